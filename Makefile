@@ -1,0 +1,35 @@
+# Two entry points for a fresh machine: `make demo` and `make test`. Both create .venv.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+OUT ?= out/demo
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test build venv bench clean
+
+$(STAMP): pyproject.toml CMakeLists.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q "scikit-build-core>=0.10" "pybind11>=2.12"
+	# torch==2.13.0 is the CPU build that lies on this machine's disk (train extra only).
+	$(PIP) install -q --no-build-isolation -e ".[test,train]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+# Rebuild the C++ core after editing cpp/ (serialised: helpers share one build folder).
+build: $(STAMP)
+	flock /tmp/msotq-build.lock $(PIP) install -q --no-build-isolation --no-deps -e .
+
+demo: build
+	$(VENV)/bin/msotq demo --out $(OUT)
+
+test: build
+	$(PY) -m pytest -q
+
+bench: build
+	$(PY) bench/run_all.py
+
+clean:
+	rm -rf build $(VENV) out

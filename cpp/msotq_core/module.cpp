@@ -1,0 +1,14 @@
+// The private extension msotq._core. Each topic registers itself from its bind_*.cpp file.
+#include <pybind11/pybind11.h>
+
+namespace py = pybind11;
+
+namespace msotq {
+void register_voxel(py::module_& m);
+}  // namespace msotq
+
+PYBIND11_MODULE(_core, m) {
+  m.doc() = "MSOT-Q C++ core (private; use the msotq façade modules)";
+  m.attr("__core_version__") = "0.1.0";
+  msotq::register_voxel(m);
+}

@@ -1,0 +1,5 @@
+import sys
+
+from msotq.cli import main
+
+sys.exit(main())

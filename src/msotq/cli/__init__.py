@@ -1,0 +1,70 @@
+"""The `msotq` command line: thin over library functions. Heavy imports sit inside commands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from msotq import __version__
+from msotq.errors import InputError, MsotqError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="MSOT-Q: quadruped SLAM and target tracking.")
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        from msotq import _core  # proves that the extension loads
+
+        typer.echo(f"msotq {__version__} (core {_core.__core_version__})")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version_callback, is_eager=True,
+                                 help="Print the version and check that the C++ core loads."),
+) -> None:
+    """MSOT-Q command line."""
+
+
+@app.command("dump-config")
+def dump_config(
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML file to merge over the defaults."),
+) -> None:
+    """Print the effective configuration (the defaults, or a file merged over them) as YAML."""
+    from msotq.config import config_to_yaml, load_config
+
+    typer.echo(config_to_yaml(load_config(config)), nl=False)
+
+
+def _register_subcommands() -> None:
+    from msotq.cli import sim
+
+    app.add_typer(sim.app, name="sim")
+
+
+_register_subcommands()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: known errors become one line on stderr; 2 for bad input, 1 at run time.
+
+    Usage errors are typer's own (exit 2). The console script calls `sys.exit(main())`;
+    tests call `main([...])` and read the code.
+    """
+    try:
+        app(args=argv, prog_name="msotq")
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    except InputError as e:
+        typer.echo(f"error: {e}", err=True)
+        return 2
+    except MsotqError as e:
+        typer.echo(f"error: {e}", err=True)
+        return 1
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        return 130
+    return 0

@@ -1,0 +1,34 @@
+"""`msotq sim ...`: simulated recordings."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from msotq.cli.common import check_duration, prepare_out_dir
+
+app = typer.Typer(no_args_is_help=True, help="Simulated world and recordings.")
+
+
+@app.command("record")
+def record(
+    scenario: str = typer.Option("default", help="default | corridor | blocks | open"),
+    seed: int = typer.Option(1, help="World and route seed."),
+    duration: float = typer.Option(20.0, help="Simulated seconds."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
+) -> None:
+    """Record a ROS 2 bag (MCAP) of LiDAR, RGB-D, stereo and IMU, with ground-truth TUM files."""
+    from msotq.config import load_config, save_config
+
+    check_duration(duration)
+    cfg = load_config(config, overrides={"sim": {"world": {"scenario": scenario}}})
+    out_dir = prepare_out_dir(out)
+    save_config(cfg, out_dir)
+
+    from msotq.sim.recorder import record_run
+
+    summary = record_run(cfg, seed=seed, duration_s=duration, out_dir=out_dir)
+    typer.echo(summary.to_text())

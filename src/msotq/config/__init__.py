@@ -1,0 +1,66 @@
+"""The one configuration model: a frozen root with a nested section per stage.
+
+Defaults live in code; a YAML file overrides any subset. Unknown keys are an error.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from msotq.config.base import Section
+from msotq.config.sim import SimConfig
+from msotq.errors import ConfigError
+
+
+class MsotqConfig(Section):
+    sim: SimConfig = SimConfig()
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> MsotqConfig:
+    """Defaults, then the YAML file (if any), then `overrides` (nested dicts)."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            loaded = yaml.safe_load(p.read_text())
+        except OSError as e:
+            raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from e
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{p}: not valid YAML ({e})") from e
+        if loaded is not None and not isinstance(loaded, dict):
+            raise ConfigError(f"{p}: expected a mapping at the top level, got {type(loaded).__name__}")
+        data = loaded or {}
+    if overrides:
+        data = _merge(data, overrides)
+    try:
+        return MsotqConfig.model_validate(data)
+    except ValidationError as e:
+        where = str(path) if path is not None else "config"
+        err = e.errors()[0]
+        field = ".".join(str(x) for x in err["loc"])
+        raise ConfigError(f"{where}: field '{field}': {err['msg']}") from e
+
+
+def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def config_to_yaml(cfg: MsotqConfig) -> str:
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+
+
+def save_config(cfg: MsotqConfig, out_dir: str | Path) -> Path:
+    """Write the effective config next to a run's results."""
+    p = Path(out_dir) / "config.yaml"
+    p.write_text(config_to_yaml(cfg))
+    return p
+
+
+__all__ = ["MsotqConfig", "load_config", "save_config", "config_to_yaml"]

@@ -1,0 +1,74 @@
+"""Configuration model and the CLI's error contract."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from msotq.cli import main
+from msotq.config import MsotqConfig, load_config, save_config
+from msotq.errors import ConfigError
+
+
+def test_defaults_round_trip_through_yaml(tmp_path: Path) -> None:
+    cfg = load_config()
+    p = save_config(cfg, tmp_path)
+    assert load_config(p) == cfg
+
+
+def test_yaml_overrides_a_subset(tmp_path: Path) -> None:
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump({"sim": {"lidar": {"rate_hz": 20.0}}}))
+    cfg = load_config(p)
+    assert cfg.sim.lidar.rate_hz == 20.0
+    assert cfg.sim.imu == MsotqConfig().sim.imu
+
+
+def test_config_is_frozen() -> None:
+    cfg = load_config()
+    with pytest.raises(Exception):
+        cfg.sim.lidar.rate_hz = 5.0  # type: ignore[misc]
+
+
+def test_unknown_key_names_the_field(tmp_path: Path) -> None:
+    p = tmp_path / "c.yaml"
+    p.write_text("sim:\n  lidar:\n    beams_typo: 3\n")
+    with pytest.raises(ConfigError, match=r"c.yaml: field 'sim.lidar.beams_typo'"):
+        load_config(p)
+
+
+def test_cli_version(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--version"]) == 0
+    assert "core" in capsys.readouterr().out
+
+
+def test_cli_dump_config_is_valid_yaml(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["dump-config"]) == 0
+    assert MsotqConfig.model_validate(yaml.safe_load(capsys.readouterr().out)) == MsotqConfig()
+
+
+def test_cli_unknown_config_key_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    p = tmp_path / "bad.yaml"
+    p.write_text("nonsense: 1\n")
+    assert main(["dump-config", "--config", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "nonsense" in err
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["sim", "record", "--duration", "-1"], "--duration"),
+        (["sim", "record", "--scenario", "moon"], "scenario"),
+    ],
+)
+def test_cli_record_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str) -> None:
+    assert main([*args, "--out", str(tmp_path / "o")]) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_cli_record_unwritable_out_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["sim", "record", "--duration", "1", "--out", str(blocker / "sub")]) == 2
+    assert "output folder" in capsys.readouterr().err
