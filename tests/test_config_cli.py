@@ -72,3 +72,20 @@ def test_cli_record_unwritable_out_exits_2(tmp_path: Path, capsys: pytest.Captur
     blocker.write_text("x")
     assert main(["sim", "record", "--duration", "1", "--out", str(blocker / "sub")]) == 2
     assert "output folder" in capsys.readouterr().err
+
+
+def test_calibration_yaml_round_trip(tmp_path: Path) -> None:
+    import numpy as np
+
+    from msotq.calibration import Calibration
+    from msotq.geometry import R_from_rpy, make_T
+    from msotq.types import CameraInfo
+
+    K = np.array([[200.0, 0, 160], [0, 200.0, 120], [0, 0, 1]])
+    cal = Calibration(T_base_lidar=make_T(R_from_rpy(0.1, 0.2, 0.3), np.array([0.2, 0, 0.1])),
+                      cam_left=CameraInfo(320, 240, K, frame_id="cam_left"), stereo_baseline_m=0.12)
+    back = Calibration.load_yaml(cal.save_yaml(tmp_path / "calibration.yaml"))
+    np.testing.assert_allclose(back.T_base_lidar, cal.T_base_lidar)
+    np.testing.assert_allclose(back.cam_left.K, K)
+    np.testing.assert_allclose(back.T_sensor("lidar", "base") @ back.T_base_lidar, np.eye(4), atol=1e-12)
+    assert back.stereo_baseline_m == 0.12
