@@ -12,12 +12,14 @@ import yaml
 from pydantic import ValidationError
 
 from msotq.config.base import Section
+from msotq.config.lio import LioConfig
 from msotq.config.sim import SimConfig
 from msotq.errors import ConfigError
 
 
 class MsotqConfig(Section):
     sim: SimConfig = SimConfig()
+    lio: LioConfig = LioConfig()
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> MsotqConfig:

@@ -1,0 +1,40 @@
+"""LiDAR-inertial odometry settings (FAST-LIO2 defaults from REFERENCES.md where they apply)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from msotq.config.base import Section
+
+
+class LioConfig(Section):
+    # Preprocessing
+    min_range_m: float = Field(0.5, ge=0)  # drops returns from the robot's own legs
+    max_range_m: float = Field(60.0, gt=0)
+    point_decimation: int = Field(1, ge=1)  # keep every n-th point (FAST-LIO: 4 on a 32-beam Velodyne)
+    # 0.3 m rather than FAST-LIO's 0.5 m: a 16-beam scan of a 20 m arena leaves too few planes at 0.5.
+    scan_downsample_m: float = Field(0.3, gt=0)
+    map_downsample_m: float = Field(0.3, gt=0)
+    deskew: bool = True
+    # Plane fit and residual acceptance
+    n_neighbours: int = Field(5, ge=3)
+    max_neighbour_sq_dist_m2: float = Field(5.0, gt=0)
+    plane_threshold_m: float = Field(0.1, gt=0)
+    point_noise_m2: float = Field(0.001, gt=0)  # measurement variance of one point-to-plane residual
+    # Iterated update
+    max_iterations: int = Field(4, ge=1)
+    convergence_threshold: float = Field(0.001, gt=0)  # on every component of the iterate's correction
+    # IMU noise (FAST-LIO's convention: per-sample variances, scaled by dt^2 in Q)
+    acc_cov: float = Field(0.1, gt=0)
+    gyr_cov: float = Field(0.1, gt=0)
+    bias_acc_cov: float = Field(1e-4, gt=0)
+    bias_gyr_cov: float = Field(1e-4, gt=0)
+    init_imu_samples: int = Field(20, ge=10)  # at rest, for gravity direction and gyro bias
+    gravity_mps2: float = Field(9.81, gt=0)
+    max_imu_gap_s: float = Field(0.5, gt=0)  # longer gaps are reported; the filter coasts on velocity
+    # LiDAR-only mode: constant velocity prior, its per-scan random-walk std
+    lo_rot_std_rad: float = Field(0.05, gt=0)
+    lo_trans_std_m: float = Field(0.1, gt=0)
+    # Map management: points beyond this from the robot are removed so memory stays bounded
+    map_radius_m: float = Field(100.0, gt=0)
+    min_points_for_update: int = Field(20, ge=6)
