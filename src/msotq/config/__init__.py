@@ -13,12 +13,16 @@ from pydantic import ValidationError
 
 from msotq.config.base import Section
 from msotq.config.lio import LioConfig
+from msotq.config.locomotion import LocomotionConfig
+from msotq.config.fusion import FusionConfig
 from msotq.config.sim import SimConfig
 from msotq.errors import ConfigError
 
 
 class MsotqConfig(Section):
     sim: SimConfig = SimConfig()
+    fusion: FusionConfig = FusionConfig()
+    locomotion: LocomotionConfig = LocomotionConfig()
     lio: LioConfig = LioConfig()
 
 
