@@ -1,0 +1,196 @@
+#include "de.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+namespace msotq {
+namespace {
+
+// xoshiro256** (Blackman & Vigna): fast and good enough for DE's sampling.
+class Rng {
+ public:
+  explicit Rng(std::uint64_t seed) {
+    std::uint64_t z = seed;
+    for (auto& si : s_) si = splitmix(z);
+  }
+  std::uint64_t next() {
+    const std::uint64_t result = rotl(s_[1] * 5, 7) * 9;
+    const std::uint64_t t = s_[1] << 17;
+    s_[2] ^= s_[0];
+    s_[3] ^= s_[1];
+    s_[1] ^= s_[2];
+    s_[0] ^= s_[3];
+    s_[2] ^= t;
+    s_[3] = rotl(s_[3], 45);
+    return result;
+  }
+  double uniform() { return static_cast<double>(next() >> 11) * 0x1.0p-53; }
+  int below(int n) { return static_cast<int>(uniform() * n); }
+
+ private:
+  static std::uint64_t rotl(std::uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
+  static std::uint64_t splitmix(std::uint64_t& z) {
+    z += 0x9e3779b97f4a7c15ULL;
+    std::uint64_t r = z;
+    r = (r ^ (r >> 30)) * 0xbf58476d1ce4e5b9ULL;
+    r = (r ^ (r >> 27)) * 0x94d049bb133111ebULL;
+    return r ^ (r >> 31);
+  }
+  std::uint64_t s_[4];
+};
+
+double wrap_angle(double a) { return std::atan2(std::sin(a), std::cos(a)); }
+
+bool all_finite(const double* a, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i)
+    if (!std::isfinite(a[i])) return false;
+  return true;
+}
+
+}  // namespace
+
+void validate(const MpcProblem& p) {
+  if (p.horizon < 1) throw std::invalid_argument("mpc problem: horizon must be >= 1");
+  if (!(p.dt_s > 0.0) || !std::isfinite(p.dt_s))
+    throw std::invalid_argument("mpc problem: dt_s must be finite and > 0");
+  const std::size_t n3 = static_cast<std::size_t>(p.horizon) * 3;
+  if (p.ref_states.size() != n3 || p.ref_inputs.size() != n3)
+    throw std::invalid_argument("mpc problem: ref_states and ref_inputs must be horizon x 3");
+  if (!all_finite(p.x0, 3) || !all_finite(p.u_prev, 3) ||
+      !all_finite(p.ref_states.data(), n3) || !all_finite(p.ref_inputs.data(), n3))
+    throw std::invalid_argument("mpc problem: state, references and previous input must be finite");
+  const double w[4] = {p.w_position, p.w_yaw, p.w_input, p.w_smooth};
+  for (double wi : w)
+    if (!(wi >= 0.0) || !std::isfinite(wi))
+      throw std::invalid_argument("mpc problem: weights must be finite and >= 0");
+  for (int j = 0; j < 3; ++j)
+    if (!std::isfinite(p.u_min[j]) || !std::isfinite(p.u_max[j]) || !(p.u_min[j] <= p.u_max[j]))
+      throw std::invalid_argument("mpc problem: bounds must be finite with u_min <= u_max");
+}
+
+double mpc_cost(const MpcProblem& p, const double* u) {
+  double x = p.x0[0], y = p.x0[1], th = p.x0[2];
+  const double* up = p.u_prev;
+  double j_state = 0.0, j_input = 0.0, j_smooth = 0.0, j_yaw = 0.0;
+  for (int k = 0; k < p.horizon; ++k) {
+    const double* uk = u + 3 * k;
+    const double c = std::cos(th), s = std::sin(th);
+    x += p.dt_s * (uk[0] * c - uk[1] * s);
+    y += p.dt_s * (uk[0] * s + uk[1] * c);
+    th += p.dt_s * uk[2];
+    const double* r = p.ref_states.data() + 3 * k;
+    const double* ur = p.ref_inputs.data() + 3 * k;
+    const double ex = x - r[0], ey = y - r[1], eth = wrap_angle(th - r[2]);
+    j_state += ex * ex + ey * ey;
+    j_yaw += eth * eth;
+    for (int i = 0; i < 3; ++i) {
+      const double di = uk[i] - ur[i], si = uk[i] - up[i];
+      j_input += di * di;
+      j_smooth += si * si;
+    }
+    up = uk;
+  }
+  return p.w_position * j_state + p.w_yaw * j_yaw + p.w_input * j_input + p.w_smooth * j_smooth;
+}
+
+DeStrategy parse_strategy(const std::string& name) {
+  if (name == "rand1bin") return DeStrategy::Rand1Bin;
+  if (name == "currenttobest1bin") return DeStrategy::CurrentToBest1Bin;
+  throw std::invalid_argument("de strategy: expected 'rand1bin' or 'currenttobest1bin', got '" +
+                              name + "'");
+}
+
+DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* init, int n_init) {
+  validate(p);
+  if (opt.population < 4) throw std::invalid_argument("de: population must be >= 4");
+  if (opt.max_generations < 0) throw std::invalid_argument("de: max_generations must be >= 0");
+  if (!(opt.f_min > 0.0) || !(opt.f_max >= opt.f_min) || !(opt.f_max <= 2.0))
+    throw std::invalid_argument("de: need 0 < f_min <= f_max <= 2");
+  if (!(opt.crossover >= 0.0 && opt.crossover <= 1.0))
+    throw std::invalid_argument("de: crossover must be in [0, 1]");
+  if (n_init < 0 || n_init > opt.population)
+    throw std::invalid_argument("de: n_init must be in [0, population]");
+
+  const int dim = 3 * p.horizon;
+  const int np = opt.population;
+  double lo[3], hi[3];
+  for (int j = 0; j < 3; ++j) lo[j] = p.u_min[j], hi[j] = p.u_max[j];
+
+  Rng rng(opt.seed);
+  std::vector<double> pop(static_cast<std::size_t>(np) * dim), cost(np);
+  for (int i = 0; i < np; ++i) {
+    double* m = &pop[static_cast<std::size_t>(i) * dim];
+    for (int d = 0; d < dim; ++d) {
+      const int j = d % 3;
+      if (i < n_init) {
+        const double v = init[static_cast<std::size_t>(i) * dim + d];
+        if (!std::isfinite(v)) throw std::invalid_argument("de: initial members must be finite");
+        m[d] = std::min(hi[j], std::max(lo[j], v));
+      } else {
+        m[d] = lo[j] + rng.uniform() * (hi[j] - lo[j]);
+      }
+    }
+    cost[i] = mpc_cost(p, m);
+  }
+  std::int64_t evals = np;
+  int best = static_cast<int>(std::min_element(cost.begin(), cost.end()) - cost.begin());
+
+  std::vector<double> trial(dim);
+  DeResult res;
+  int gen = 0;
+  for (; gen < opt.max_generations; ++gen) {
+    double cmin = cost[best], cmax = cost[best];
+    for (double c : cost) cmax = std::max(cmax, c);
+    if (cmax - cmin <= opt.atol + opt.rtol * std::abs(cmin)) {
+      res.converged = true;
+      break;
+    }
+    for (int i = 0; i < np; ++i) {
+      int r1, r2, r3;
+      do r1 = rng.below(np); while (r1 == i);
+      do r2 = rng.below(np); while (r2 == i || r2 == r1);
+      do r3 = rng.below(np); while (r3 == i || r3 == r1 || r3 == r2);
+      const double f = opt.f_min + rng.uniform() * (opt.f_max - opt.f_min);
+      const double* xi = &pop[static_cast<std::size_t>(i) * dim];
+      const double* a = &pop[static_cast<std::size_t>(r1) * dim];
+      const double* b = &pop[static_cast<std::size_t>(r2) * dim];
+      const double* c = &pop[static_cast<std::size_t>(r3) * dim];
+      const double* xb = &pop[static_cast<std::size_t>(best) * dim];
+      const int jrand = rng.below(dim);
+      for (int d = 0; d < dim; ++d) {
+        if (d != jrand && rng.uniform() >= opt.crossover) {
+          trial[d] = xi[d];
+          continue;
+        }
+        double v = opt.strategy == DeStrategy::Rand1Bin
+                       ? a[d] + f * (b[d] - c[d])
+                       : xi[d] + f * (xb[d] - xi[d]) + f * (a[d] - b[d]);
+        // Out of bounds: go halfway from the parent to the violated bound, which keeps
+        // the search near a constrained optimum instead of piling members on the bound.
+        const int j = d % 3;
+        if (v < lo[j]) v = 0.5 * (xi[d] + lo[j]);
+        if (v > hi[j]) v = 0.5 * (xi[d] + hi[j]);
+        trial[d] = v;
+      }
+      const double ct = mpc_cost(p, trial.data());
+      ++evals;
+      // Immediate update: a better trial joins the population at once (faster than
+      // SciPy's deferred mode for a scalar cost, the same selection rule).
+      if (ct <= cost[i]) {
+        std::copy(trial.begin(), trial.end(), pop.begin() + static_cast<std::ptrdiff_t>(i) * dim);
+        cost[i] = ct;
+        if (ct < cost[best]) best = i;
+      }
+    }
+  }
+  res.u.assign(pop.begin() + static_cast<std::ptrdiff_t>(best) * dim,
+               pop.begin() + static_cast<std::ptrdiff_t>(best + 1) * dim);
+  res.cost = cost[best];
+  res.generations = gen;
+  res.evaluations = evals;
+  return res;
+}
+
+}  // namespace msotq

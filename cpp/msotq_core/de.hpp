@@ -1,0 +1,62 @@
+// Differential evolution for the velocity MPC (paper eqs. 14-17), with the rollout and the
+// cost in C++ so that one solve fits a 10 Hz planner's budget.
+#pragma once
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace msotq {
+
+// One MPC problem: horizon N, inputs u_k = (v, s, omega) in the body frame.
+// The model is the omnidirectional one (s appears in both position equations):
+//   x' = v cos(th) - s sin(th),  y' = v sin(th) + s cos(th),  th' = omega  (forward Euler).
+struct MpcProblem {
+  int horizon = 0;
+  double dt_s = 0.1;
+  double x0[3] = {0, 0, 0};
+  std::vector<double> ref_states;  // N x 3: desired (x, y, yaw) after each step
+  std::vector<double> ref_inputs;  // N x 3: desired (v, s, omega) at each step
+  double u_prev[3] = {0, 0, 0};    // the command applied last, for the smoothness term
+  // Weights of eq. 16: w1 on position and yaw error, w2 on the input reference, w3 on
+  // input smoothness.
+  double w_position = 1.0, w_yaw = 1.0, w_input = 0.5, w_smooth = 2.0;
+  double u_min[3] = {0, 0, 0};
+  double u_max[3] = {0, 0, 0};
+};
+
+// Throws std::invalid_argument unless the problem is well formed (finite, sizes, bounds).
+void validate(const MpcProblem& p);
+
+// The cost of eq. 16 for the N x 3 input sequence u (row-major). No bound check.
+double mpc_cost(const MpcProblem& p, const double* u);
+
+enum class DeStrategy { Rand1Bin, CurrentToBest1Bin };
+
+struct DeOptions {
+  int population = 24;
+  int max_generations = 300;
+  double f_min = 0.5;  // mutation factor drawn per trial in [f_min, f_max] (dither)
+  double f_max = 0.8;
+  double crossover = 0.9;
+  DeStrategy strategy = DeStrategy::CurrentToBest1Bin;
+  // Stop when the population's cost spread is below atol + rtol * |best cost|.
+  double rtol = 1e-6;
+  double atol = 1e-10;
+  std::uint64_t seed = 1;
+};
+
+struct DeResult {
+  std::vector<double> u;  // N x 3, the best member
+  double cost = 0.0;
+  int generations = 0;
+  std::int64_t evaluations = 0;
+  bool converged = false;
+};
+
+// Minimises mpc_cost within the bounds. `init` holds n_init members (n_init x 3N,
+// row-major), clipped into the bounds; the rest of the population is uniform random.
+DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* init, int n_init);
+
+DeStrategy parse_strategy(const std::string& name);
+
+}  // namespace msotq
