@@ -18,6 +18,12 @@ class WorldConfig(Section):
     wall_segment_m: float = Field(2.0, gt=0.2)  # short segments keep textures from smearing
     n_blocks: int = Field(14, ge=0)
     texture_px: int = Field(128, ge=16)
+    texture_variants: int = Field(12, ge=1)  # distinct random textures shared by the bodies
+    floor_tile_m: float = Field(2.0, gt=0.2)  # floor drawn as tiles so its texture keeps detail
+    block_size_m: tuple[float, float] = (0.4, 1.6)  # edge length range of box obstacles
+    block_height_m: tuple[float, float] = (0.5, 1.4)
+    start_clearance_m: float = Field(1.2, ge=0)  # kept free around the A1 and Husky starts
+    texture_cache_dir: str = ""  # empty: ~/.cache/msotq/textures
 
 
 class LidarConfig(Section):
@@ -25,10 +31,13 @@ class LidarConfig(Section):
     n_beams: int = Field(16, ge=1)
     vertical_fov_deg: float = Field(30.0, gt=0)
     azimuth_steps: int = Field(1024, ge=8)
-    time_slices: int = Field(16, ge=1)  # rays cast per slice; the body moves between slices
+    # The sweep is cast in this many slices, each at one physics tick with the sensor pose and
+    # the world of that tick (clamped to the ticks per sweep); 50 = every tick at 500 Hz.
+    time_slices: int = Field(50, ge=1)
     min_range_m: float = Field(0.3, ge=0)
     max_range_m: float = Field(100.0, gt=0)
     range_noise_m: float = Field(0.02, ge=0)
+    ray_threads: int = Field(0, ge=0)  # rayTestBatch numThreads; 0 = all cores
 
 
 class RgbdConfig(Section):
@@ -63,7 +72,52 @@ class TargetConfig(Section):
     max_speed_mps: float = Field(1.0, gt=0)
     route_waypoints: int = Field(12, ge=2)
     stop_probability: float = Field(0.2, ge=0, le=1)
+    stop_duration_s: tuple[float, float] = (0.5, 2.5)
     start_distance_m: float = Field(3.0, gt=0)
+    max_accel_mps2: float = Field(1.5, gt=0)
+    max_yaw_rate_radps: float = Field(2.5, gt=0)  # abrupt turns: the Husky turns in place
+    grid_resolution_m: float = Field(0.1, gt=0)
+    inflation_m: float = Field(0.55, ge=0)  # Husky half diagonal plus a margin
+    # Scripted route: world (x, y) waypoints; empty = a seeded random route.
+    scripted_waypoints_m: tuple[tuple[float, float], ...] = ()
+
+
+class MountConfig(Section):
+    """Sensor mounts on the A1 trunk (base frame: x forward, y left, z up)."""
+
+    lidar_xyz_m: tuple[float, float, float] = (0.05, 0.0, 0.13)  # on top of the trunk
+    camera_xyz_m: tuple[float, float, float] = (0.20, 0.0, 0.04)  # the face of the trunk
+    camera_pitch_deg: float = 0.0  # positive looks down
+    imu_from_urdf: bool = True  # the A1's imu_link
+
+
+class A1MotionConfig(Section):
+    """Kinematic A1 motion used until the walking gait drives it (issue 3)."""
+
+    speed_mps: float = Field(0.5, gt=0)
+    follow_distance_m: float = Field(3.0, gt=0)  # along the target's path
+    bounce_m: float = Field(0.01, ge=0)  # trot bounce at twice the stride rate
+    stride_hz: float = Field(1.0, gt=0)  # one gait cycle; the bounce is at 2x
+    roll_pitch_deg: float = Field(1.5, ge=0)
+    vibration_m: float = Field(0.002, ge=0)  # high-frequency foot-strike content
+    vibration_deg: float = Field(0.3, ge=0)
+
+
+class FaultConfig(Section):
+    """Injected sensor faults; start < 0 disables one."""
+
+    lidar_dropout_start_s: float = -1.0
+    lidar_dropout_duration_s: float = Field(0.0, ge=0)
+    camera_blackout_start_s: float = -1.0
+    camera_blackout_duration_s: float = Field(0.0, ge=0)
+
+    def lidar_out(self, t_s: float) -> bool:
+        return self.lidar_dropout_start_s >= 0 and (
+            self.lidar_dropout_start_s <= t_s < self.lidar_dropout_start_s + self.lidar_dropout_duration_s)
+
+    def camera_out(self, t_s: float) -> bool:
+        return self.camera_blackout_start_s >= 0 and (
+            self.camera_blackout_start_s <= t_s < self.camera_blackout_start_s + self.camera_blackout_duration_s)
 
 
 class SimConfig(Section):
@@ -74,3 +128,6 @@ class SimConfig(Section):
     stereo: StereoConfig = StereoConfig()
     imu: ImuConfig = ImuConfig()
     target: TargetConfig = TargetConfig()
+    mounts: MountConfig = MountConfig()
+    a1_motion: A1MotionConfig = A1MotionConfig()
+    faults: FaultConfig = FaultConfig()

@@ -1,0 +1,310 @@
+"""The seeded world: an arena of walls and box obstacles, as pure data and as PyBullet bodies.
+
+`build_world_spec` is pure (no PyBullet): the same (config, seed) always gives the same
+`WorldSpec`, which answers free-space queries for route planning and sampling.
+`spawn_world` turns a spec into textured PyBullet bodies. Long walls are built from short
+segments and the floor from tiles, so each texture covers a small patch and keeps its detail
+(one texture stretched over a 20 m wall would be smeared into a few pixels per metre).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from msotq.config.sim import WorldConfig
+
+WALL_THICKNESS_M = 0.2
+FLOOR_THICKNESS_M = 0.02
+
+
+@dataclass(frozen=True)
+class Box:
+    """An upright box: centre in world (m), half extents (m) in its own frame, yaw about z."""
+
+    center_m: tuple[float, float, float]
+    half_extents_m: tuple[float, float, float]
+    yaw_rad: float = 0.0
+    kind: str = "block"  # "wall" | "block"
+
+    def footprint_xy(self) -> np.ndarray:
+        """The 4 corners (4, 2) of the box seen from above, counter-clockwise."""
+        hx, hy = self.half_extents_m[0], self.half_extents_m[1]
+        c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)
+        local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+        return local @ np.array([[c, s], [-s, c]]) + np.array(self.center_m[:2])
+
+    def contains_xy(self, xy: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+        """Which of the (N, 2) points lie within `margin_m` of the footprint (N,) bool."""
+        d = np.atleast_2d(xy) - np.array(self.center_m[:2])
+        c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)
+        lx = np.abs(d[:, 0] * c + d[:, 1] * s) - self.half_extents_m[0]
+        ly = np.abs(-d[:, 0] * s + d[:, 1] * c) - self.half_extents_m[1]
+        # Distance from a rectangle: outside part of (lx, ly) plus the inside part.
+        outside = np.hypot(np.maximum(lx, 0), np.maximum(ly, 0))
+        inside = np.minimum(np.maximum(lx, ly), 0)
+        return (outside + inside) <= margin_m
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    scenario: str
+    seed: int
+    arena_size_m: float  # square arena [-a/2, a/2]^2, walls on its border
+    walls: tuple[Box, ...]
+    blocks: tuple[Box, ...]
+    a1_start_xyyaw: tuple[float, float, float]
+    husky_start_xyyaw: tuple[float, float, float]
+    wall_height_m: float = 1.5
+    floor_tile_m: float = 2.0
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def boxes(self) -> tuple[Box, ...]:
+        return self.walls + self.blocks
+
+    def is_free(self, xy: np.ndarray, clearance_m: float = 0.0) -> np.ndarray:
+        """(N,) bool: points inside the arena and farther than `clearance_m` from every box."""
+        p = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+        half = self.arena_size_m / 2 - WALL_THICKNESS_M / 2 - clearance_m
+        free = (np.abs(p[:, 0]) < half) & (np.abs(p[:, 1]) < half)
+        for b in self.boxes:
+            free &= ~b.contains_xy(p, clearance_m)
+        return free
+
+    def occupancy_grid(self, resolution_m: float, inflation_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Boolean grid (ny, nx) of occupied cells (True) over the arena, and its origin (x0, y0).
+
+        Cell (i, j) covers x0 + j*res .. x0 + (j+1)*res; its centre is tested.
+        """
+        key = ("grid", round(resolution_m, 6), round(inflation_m, 6))
+        if key not in self._cache:
+            n = int(np.ceil(self.arena_size_m / resolution_m))
+            x0 = -n * resolution_m / 2
+            c = x0 + (np.arange(n) + 0.5) * resolution_m
+            X, Y = np.meshgrid(c, c)
+            free = self.is_free(np.column_stack([X.ravel(), Y.ravel()]), inflation_m).reshape(n, n)
+            self._cache[key] = (~free, np.array([x0, x0]))
+        grid, origin = self._cache[key]
+        return grid, origin
+
+    def sample_free_points(self, n: int, rng: np.random.Generator, clearance_m: float = 0.5,
+                           max_tries: int = 10000) -> np.ndarray:
+        """`n` uniformly drawn (x, y) points at least `clearance_m` from walls and boxes."""
+        out: list[np.ndarray] = []
+        half = self.arena_size_m / 2
+        tries = 0
+        while sum(len(o) for o in out) < n and tries < max_tries:
+            cand = rng.uniform(-half, half, size=(max(4 * n, 16), 2))
+            out.append(cand[self.is_free(cand, clearance_m)])
+            tries += 1
+        pts = np.concatenate(out) if out else np.zeros((0, 2))
+        if len(pts) < n:
+            raise ValueError(f"world '{self.scenario}': found only {len(pts)} free points of {n}")
+        return pts[:n]
+
+
+# ---------------------------------------------------------------- generation (pure)
+
+def _segmented_wall(p0: np.ndarray, p1: np.ndarray, height_m: float, segment_m: float) -> list[Box]:
+    """A straight wall from p0 to p1 as segments no longer than `segment_m`."""
+    length = float(np.linalg.norm(p1 - p0))
+    n = max(1, int(np.ceil(length / segment_m - 1e-9)))
+    yaw = float(np.arctan2(p1[1] - p0[1], p1[0] - p0[0]))
+    seg = length / n
+    out = []
+    for k in range(n):
+        c = p0 + (p1 - p0) * (k + 0.5) / n
+        out.append(Box((float(c[0]), float(c[1]), height_m / 2), (seg / 2, WALL_THICKNESS_M / 2, height_m / 2),
+                       yaw, "wall"))
+    return out
+
+
+def _perimeter(a: float, height_m: float, segment_m: float) -> list[Box]:
+    h = a / 2
+    corners = [np.array(c, dtype=float) for c in ((-h, -h), (h, -h), (h, h), (-h, h))]
+    walls: list[Box] = []
+    for i in range(4):
+        walls += _segmented_wall(corners[i], corners[(i + 1) % 4], height_m, segment_m)
+    return walls
+
+
+def _random_blocks(rng: np.random.Generator, n: int, cfg: WorldConfig, walls: list[Box], a: float,
+                   keep_free: list[np.ndarray], keep_radius_m: float) -> list[Box]:
+    """Place up to `n` boxes of varied size, not overlapping walls, each other or the start area."""
+    blocks: list[Box] = []
+    half = a / 2 - 1.0
+    for _ in range(n * 30):
+        if len(blocks) >= n:
+            break
+        sx, sy = rng.uniform(*cfg.block_size_m, size=2)
+        hz = rng.uniform(*cfg.block_height_m)
+        c = rng.uniform(-half, half, size=2)
+        b = Box((float(c[0]), float(c[1]), hz / 2), (sx / 2, sy / 2, hz / 2), float(rng.uniform(0, np.pi)))
+        corners = b.footprint_xy()
+        probe = np.vstack([corners, c[None, :]])
+        # A 1 m gap to every other box keeps passages open for the Husky and the A1.
+        if any(o.contains_xy(probe, 1.0).any() for o in walls + blocks):
+            continue
+        if any(b.contains_xy(k[None, :], keep_radius_m)[0] for k in keep_free):
+            continue
+        if np.any(np.abs(corners) > a / 2 - 0.8):
+            continue
+        blocks.append(b)
+    return blocks
+
+
+def build_world_spec(cfg: WorldConfig, seed: int) -> WorldSpec:
+    """The arena for `cfg.scenario` and `seed`: walls, box obstacles and the two start poses.
+
+    Scenarios: `default` (perimeter, a few interior walls, blocks), `corridor` (a 3 m wide
+    corridor with side rooms and a few blocks), `blocks` (a dense field of boxes), `open`
+    (perimeter and three blocks). The A1 starts near the west wall facing east, the Husky
+    `start_distance` (3 m) ahead of it.
+    """
+    rng = np.random.default_rng([seed, _scenario_code(cfg.scenario)])
+    a = cfg.arena_size_m
+    hgt, seg = cfg.wall_height_m, cfg.wall_segment_m
+    walls = _perimeter(a, hgt, seg)
+    a1_xy = np.array([-a / 2 + 2.0, 0.0])
+    husky_xy = a1_xy + np.array([3.0, 0.0])
+    keep = [a1_xy, husky_xy, (a1_xy + husky_xy) / 2]
+    n_blocks = cfg.n_blocks
+    if cfg.scenario == "default":
+        # Two interior walls with gaps, so the target can pass behind them.
+        q = a / 4
+        walls += _segmented_wall(np.array([-q * 0.3, q * 0.4]), np.array([-q * 0.3, a / 2]), hgt, seg)
+        walls += _segmented_wall(np.array([q, -a / 2]), np.array([q, -q * 0.6]), hgt, seg)
+    elif cfg.scenario == "corridor":
+        w = 1.5  # half width of the corridor along x
+        for y in (-w, w):
+            # Each corridor wall has two door openings of 2 m.
+            xs = [-a / 2, -a / 6 - 1, -a / 6 + 1, a / 6 - 1, a / 6 + 1, a / 2]
+            for x0, x1 in ((xs[0], xs[1]), (xs[2], xs[3]), (xs[4], xs[5])):
+                walls += _segmented_wall(np.array([x0, y]), np.array([x1, y]), hgt, seg)
+        n_blocks = max(2, n_blocks // 3)
+    elif cfg.scenario == "blocks":
+        n_blocks = 2 * n_blocks
+    elif cfg.scenario == "open":
+        n_blocks = min(3, n_blocks)
+    blocks = _random_blocks(rng, n_blocks, cfg, walls, a, keep, cfg.start_clearance_m)
+    if cfg.scenario == "corridor":
+        # Blocks only in the side rooms: one in the corridor could close it to the Husky.
+        blocks = [b for b in blocks if np.all(np.abs(b.footprint_xy()[:, 1]) > 1.5)]
+    return WorldSpec(cfg.scenario, seed, a, tuple(walls), tuple(blocks),
+                     (float(a1_xy[0]), float(a1_xy[1]), 0.0), (float(husky_xy[0]), float(husky_xy[1]), 0.0),
+                     hgt, cfg.floor_tile_m)
+
+
+def _scenario_code(name: str) -> int:
+    return int(hashlib.sha1(name.encode()).hexdigest()[:8], 16)
+
+
+# ---------------------------------------------------------------- textures
+
+def make_texture(rng: np.random.Generator, size_px: int) -> np.ndarray:
+    """A high-contrast random RGB pattern (size, size, 3) uint8: blobs, bars and speckle.
+
+    Corner-rich, non-repeating patterns give ORB and KLT something to lock on to at every scale.
+    """
+    img = np.empty((size_px, size_px, 3), np.uint8)
+    base = rng.integers(30, 226, size=3)
+    img[:] = base
+    n_rect = int(rng.integers(12, 30))
+    for _ in range(n_rect):
+        w, h = rng.integers(size_px // 16, size_px // 3, size=2)
+        x, y = rng.integers(0, size_px, size=2)
+        col = rng.integers(0, 256, size=3)
+        if rng.random() < 0.5:
+            col = 255 - base + rng.integers(-30, 30, size=3)  # contrast against the ground colour
+        img[y:y + h, x:x + w] = np.clip(col, 0, 255)
+    # Fine speckle so that close-up views still have texture.
+    speckle = rng.random((size_px // 4, size_px // 4)) < 0.25
+    speckle = np.kron(speckle, np.ones((4, 4), bool))
+    img[speckle] = (255 - img[speckle].astype(np.int16)).clip(0, 255).astype(np.uint8)
+    return img
+
+
+def texture_files(n: int, size_px: int, seed: int, cache_dir: str | Path | None = None) -> list[Path]:
+    """Write (or reuse) `n` PNG textures in the cache folder and return their paths."""
+    import cv2
+
+    d = Path(cache_dir) if cache_dir else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "msotq" / "textures"
+    d.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng([seed, 7919])
+    paths = []
+    for k in range(n):
+        img = make_texture(rng, size_px)
+        p = d / f"tex_s{seed}_n{size_px}_{k}.png"
+        if not p.exists():
+            tmp = p.with_suffix(f".{os.getpid()}.tmp.png")
+            cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            os.replace(tmp, p)  # atomic: parallel runs never read a half-written file
+        paths.append(p)
+    return paths
+
+
+# ---------------------------------------------------------------- PyBullet
+
+@dataclass(frozen=True)
+class WorldBodies:
+    """PyBullet ids of what `spawn_world` created, and each body's LiDAR reflectivity (0..1)."""
+
+    floor_id: int
+    wall_ids: tuple[int, ...]
+    block_ids: tuple[int, ...]
+    tile_ids: tuple[int, ...]
+    reflectivity: dict[int, float]
+
+
+def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_px: int = 128,
+                texture_variants: int = 12, texture_cache_dir: str | Path | None = None) -> WorldBodies:
+    """Create the floor, walls and blocks of `spec` in `client`, each with a random texture.
+
+    Collision: one infinite ground plane plus a box per wall segment and block (static, so they
+    fall in Bullet's static group and the sensor ray mask hits them). The floor's look comes from
+    visual-only tiles laid on the plane.
+    """
+    import pybullet as pb
+
+    tex_paths = texture_files(texture_variants, texture_px, spec.seed, texture_cache_dir)
+    tex_ids = [pb.loadTexture(str(p), physicsClientId=client) for p in tex_paths]
+    reflectivity: dict[int, float] = {}
+
+    plane_col = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=client)
+    floor = pb.createMultiBody(0, plane_col, -1, [0, 0, 0], physicsClientId=client)
+    pb.changeVisualShape(floor, -1, rgbaColor=[0, 0, 0, 0], physicsClientId=client)
+    reflectivity[floor] = 0.3
+
+    tiles = []
+    a, t = spec.arena_size_m, spec.floor_tile_m
+    n = int(np.ceil(a / t))
+    tile_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[t / 2, t / 2, FLOOR_THICKNESS_M / 2],
+                                    physicsClientId=client)
+    for i in range(n):
+        for j in range(n):
+            x = -n * t / 2 + (i + 0.5) * t
+            y = -n * t / 2 + (j + 0.5) * t
+            b = pb.createMultiBody(0, -1, tile_vis, [x, y, -FLOOR_THICKNESS_M / 2 + 1e-3], physicsClientId=client)
+            pb.changeVisualShape(b, -1, textureUniqueId=tex_ids[int(rng.integers(len(tex_ids)))],
+                                 rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+            tiles.append(b)
+
+    def make_box(box: Box) -> int:
+        he = list(box.half_extents_m)
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=client)
+        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=client)
+        q = pb.getQuaternionFromEuler([0, 0, box.yaw_rad])
+        b = pb.createMultiBody(0, col, vis, list(box.center_m), q, physicsClientId=client)
+        pb.changeVisualShape(b, -1, textureUniqueId=tex_ids[int(rng.integers(len(tex_ids)))],
+                             rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+        reflectivity[b] = float(rng.uniform(0.2, 0.9))
+        return b
+
+    walls = tuple(make_box(w) for w in spec.walls)
+    blocks = tuple(make_box(b) for b in spec.blocks)
+    return WorldBodies(floor, walls, blocks, tuple(tiles), reflectivity)
