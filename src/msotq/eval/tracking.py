@@ -1,0 +1,85 @@
+"""Target-following metrics (Follow-Bench style), from a run's logged time series.
+
+Ground truth enters here and only here: `tracked` means the tracker claimed the target and
+its estimate lay within `tolerance_m` of the true target position, so a confident but wrong
+track does not count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TrackingMetrics:
+    duration_s: float
+    longest_tracked_s: float
+    total_tracked_s: float
+    tracked_fraction: float
+    visible_fraction: float  # fraction of time with a detection of the target
+    mean_following_distance_m: float
+    max_following_distance_m: float
+    losses: int
+    median_reacquire_s: float  # nan when the target was never lost
+    max_reacquire_s: float
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) index ranges where mask is True."""
+    m = np.concatenate([[False], mask.astype(bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def tracked_mask(claimed: np.ndarray, est_xy: np.ndarray, gt_xy: np.ndarray, tolerance_m: float = 1.0) -> np.ndarray:
+    err = np.linalg.norm(np.asarray(est_xy) - np.asarray(gt_xy), axis=1)
+    return np.asarray(claimed, dtype=bool) & np.isfinite(err) & (err <= tolerance_m)
+
+
+def tracking_metrics(stamps_s: np.ndarray, tracked: np.ndarray, visible: np.ndarray,
+                     robot_xy: np.ndarray, target_xy: np.ndarray, min_loss_s: float = 0.5) -> TrackingMetrics:
+    """Metrics over uniformly or non-uniformly sampled stamps.
+
+    A loss is a gap in `tracked` longer than `min_loss_s` that ends in reacquisition or at
+    the end of the run; its length is the time to reacquire (open gaps count as losses but
+    not in the reacquisition statistics).
+    """
+    t = np.asarray(stamps_s, dtype=np.float64)
+    if t.ndim != 1 or len(t) < 2:
+        raise ValueError("tracking_metrics: need at least two stamps")
+    dt = np.diff(t, append=t[-1] + np.median(np.diff(t)))
+    tracked = np.asarray(tracked, dtype=bool)
+    visible = np.asarray(visible, dtype=bool)
+    duration = float(dt.sum())
+    runs = _runs(tracked)
+    longest = max((float(dt[a:b].sum()) for a, b in runs), default=0.0)
+    total = float(dt[tracked].sum())
+    gaps = _runs(~tracked)
+    losses, reacquire = 0, []
+    for a, b in gaps:
+        gap_s = float(dt[a:b].sum())
+        if a == 0 and not tracked[:b].any():
+            continue  # not yet acquired at the start: not a loss
+        if gap_s < min_loss_s:
+            continue
+        losses += 1
+        if b < len(t):
+            reacquire.append(gap_s)
+    dist = np.linalg.norm(np.asarray(robot_xy) - np.asarray(target_xy), axis=1)
+    return TrackingMetrics(
+        duration_s=duration,
+        longest_tracked_s=longest,
+        total_tracked_s=total,
+        tracked_fraction=total / duration if duration > 0 else 0.0,
+        visible_fraction=float(dt[visible].sum() / duration) if duration > 0 else 0.0,
+        mean_following_distance_m=float(np.average(dist, weights=dt)),
+        max_following_distance_m=float(dist.max()),
+        losses=losses,
+        median_reacquire_s=float(np.median(reacquire)) if reacquire else float("nan"),
+        max_reacquire_s=float(max(reacquire)) if reacquire else float("nan"),
+    )
