@@ -183,6 +183,19 @@ class StereoPair:
 
 
 @dataclass(frozen=True)
+class RgbdFrame:
+    """A colour image with its registered depth (same size, same camera) and the intrinsics."""
+
+    image: Image
+    depth: DepthImage
+    info: CameraInfo
+
+    @property
+    def stamp_s(self) -> float:
+        return self.image.stamp_s
+
+
+@dataclass(frozen=True)
 class PoseEstimate:
     """An estimate of the base pose in the world frame, with a 6x6 covariance (rot, trans)."""
 

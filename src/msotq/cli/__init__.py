@@ -43,6 +43,9 @@ def _register_subcommands() -> None:
     from msotq.cli import sim
 
     app.add_typer(sim.app, name="sim")
+    from msotq.cli import eval as eval_cli
+
+    app.add_typer(eval_cli.app, name="eval")
 
 
 _register_subcommands()

@@ -1,1 +1,97 @@
-"""msotq.io"""
+"""Dataset loaders and file formats behind one interface (`msotq.io.base.Dataset`).
+
+`open_dataset(path)` recognises the layout and returns the matching loader:
+
+| layout | loader |
+|---|---|
+| folder with `bag/`, `calibration.yaml`, `gt_base.tum` (our sim recording) | `rosbag.SimRecording` |
+| ROS 1 `.bag` file; ROS 2 bag folder (`metadata.yaml` + `.db3`/`.mcap`) | `rosbag.RosbagDataset` |
+| KITTI odometry sequence (`velodyne/` or `image_0/`, `times.txt`, `calib.txt`) | `kitti.KittiOdometry` |
+| KITTI raw drive (`velodyne_points/`, `oxts/`; calib files beside or above) | `kitti.KittiRaw` |
+| EuRoC ASL (`mav0/` or the `mav0` folder itself) | `euroc.EurocDataset` |
+| folder of `.pcd` / `.bin` scans (optional `times.txt`) | `folder.ScanFolder` |
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from msotq.errors import DataError
+from msotq.io.base import Dataset, Event, event_stamp_s
+
+_LAYOUTS = ("a sim recording (bag/ + calibration.yaml + gt_base.tum), a ROS 1 .bag file, a ROS 2 bag "
+            "folder (metadata.yaml + .db3/.mcap), a KITTI odometry sequence (velodyne/ or image_0/ + "
+            "times.txt + calib.txt), a KITTI raw drive (velodyne_points/ + oxts/), an EuRoC mav0 folder, "
+            "or a folder of .pcd/.bin scans")
+
+
+def detect_format(path: str | Path) -> str:
+    """The layout name of `path`: sim, rosbag1, rosbag2, kitti_odometry, kitti_raw, euroc, scan_folder."""
+    p = Path(path)
+    if not p.exists():
+        raise DataError(f"{p}: no such file or folder; expected {_LAYOUTS}")
+    if p.is_file():
+        if p.suffix == ".bag":
+            return "rosbag1"
+        if p.suffix in (".db3", ".mcap") and (p.parent / "metadata.yaml").is_file():
+            return "rosbag2"
+        raise DataError(f"{p}: unknown file type; expected {_LAYOUTS}")
+    if (p / "bag").is_dir() and (p / "calibration.yaml").is_file() and (p / "gt_base.tum").is_file():
+        return "sim"
+    if (p / "metadata.yaml").is_file() and (any(p.glob("*.db3")) or any(p.glob("*.mcap"))):
+        return "rosbag2"
+    if (p / "mav0").is_dir() or (p.name == "mav0" and (p / "cam0").is_dir()) or \
+            ((p / "cam0" / "data.csv").is_file() and (p / "imu0").is_dir()):
+        return "euroc"
+    if (p / "times.txt").is_file() and ((p / "velodyne").is_dir() or (p / "image_0").is_dir()):
+        return "kitti_odometry"
+    if (p / "velodyne_points").is_dir() or (p / "oxts").is_dir():
+        return "kitti_raw"
+    if any(p.glob("*.pcd")) or any(p.glob("*.bin")):
+        return "scan_folder"
+    bags = sorted(p.glob("*.bag"))
+    if len(bags) == 1:
+        return "rosbag1"
+    raise DataError(f"{p}: unrecognised dataset layout; expected {_LAYOUTS}")
+
+
+def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic: str | None = None,
+                 left_topic: str | None = None, right_topic: str | None = None,
+                 time_field: str | None = None, time_unit: str | None = None,
+                 deskew: bool = True) -> Dataset:
+    """Open any supported recording (see the module table).
+
+    Topics are found by message type unless given. `time_field` / `time_unit` ('s', 'ms',
+    'us', 'ns') override the detection of the per-point time in PointCloud2 messages; with
+    `deskew=False` a cloud without a time field is accepted and its points get offset 0.
+    """
+    p = Path(path)
+    fmt = detect_format(p)
+    if fmt in ("sim", "rosbag1", "rosbag2"):
+        from msotq.io.rosbag import RosbagDataset, SimRecording
+
+        cls = SimRecording if fmt == "sim" else RosbagDataset
+        if fmt == "rosbag1" and p.is_dir():
+            p = sorted(p.glob("*.bag"))[0]
+        if fmt == "rosbag2" and p.is_file():
+            p = p.parent
+        return cls(p, lidar_topic=lidar_topic, imu_topic=imu_topic, left_topic=left_topic,
+                   right_topic=right_topic, time_field=time_field, time_unit=time_unit, deskew=deskew)
+    if fmt == "kitti_odometry":
+        from msotq.io.kitti import KittiOdometry
+
+        return KittiOdometry(p)
+    if fmt == "kitti_raw":
+        from msotq.io.kitti import KittiRaw
+
+        return KittiRaw(p)
+    if fmt == "euroc":
+        from msotq.io.euroc import EurocDataset
+
+        return EurocDataset(p)
+    from msotq.io.folder import ScanFolder
+
+    return ScanFolder(p)
+
+
+__all__ = ["Dataset", "Event", "event_stamp_s", "open_dataset", "detect_format"]

@@ -1,0 +1,83 @@
+"""Absolute pose error (translation part), as `evo_ape tum GT EST -a` computes it.
+
+Stamps are associated nearest-in-time within `max_time_diff_s` (evo's own association, so
+that the matched pairs are identical), then the estimate is aligned to the ground truth by
+the SE(3) Umeyama fit (no scale) and the per-pose position errors are summarised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from msotq.errors import InputError
+from msotq.eval.trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class ApeResult:
+    mean: float
+    median: float
+    min: float
+    rmse: float
+    max: float
+    std: float
+    n: int  # associated pose pairs
+
+    def to_dict(self) -> dict[str, float | int]:
+        return asdict(self)
+
+
+def associate(gt: Trajectory, est: Trajectory, max_time_diff_s: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (i_gt, i_est) of pose pairs whose stamps differ by at most `max_time_diff_s`.
+
+    The shorter trajectory is walked and each of its poses takes the nearest pose of the
+    other, exactly as evo's `associate_trajectories` does.
+    """
+    from evo.core.sync import matching_time_indices
+
+    est_longer = len(est) > len(gt)
+    short, long_ = (gt, est) if est_longer else (est, gt)
+    i_short, i_long = matching_time_indices(short.stamps_s, long_.stamps_s.copy(), max_time_diff_s)
+    i_short_a = np.asarray(i_short, dtype=np.int64)
+    i_long_a = np.asarray(i_long, dtype=np.int64)
+    return (i_short_a, i_long_a) if est_longer else (i_long_a, i_short_a)
+
+
+def umeyama_se3(src_m: np.ndarray, dst_m: np.ndarray) -> np.ndarray:
+    """The rigid T (4x4) minimising sum ||dst - T src||^2 over N x 3 point pairs (Umeyama 1991, no scale)."""
+    mu_s, mu_d = src_m.mean(axis=0), dst_m.mean(axis=0)
+    cov = (dst_m - mu_d).T @ (src_m - mu_s) / src_m.shape[0]
+    U, _, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    # A reflection is never a valid rotation: flip the smallest singular direction instead.
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0
+    R = U @ S @ Vt
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = mu_d - R @ mu_s
+    return T
+
+
+def ape(gt: Trajectory, est: Trajectory, align: bool = True, max_time_diff_s: float = 0.01) -> ApeResult:
+    """Translation APE of `est` against `gt` in metres."""
+    if len(gt) == 0 or len(est) == 0:
+        raise InputError(f"APE: both trajectories need poses (ground truth {len(gt)}, estimate {len(est)})")
+    i_gt, i_est = associate(gt, est, max_time_diff_s)
+    if i_gt.shape[0] == 0:
+        raise InputError(
+            f"APE: no stamps match within {max_time_diff_s} s (ground truth {gt.stamps_s[0]:.3f}.."
+            f"{gt.stamps_s[-1]:.3f} s, estimate {est.stamps_s[0]:.3f}..{est.stamps_s[-1]:.3f} s)")
+    p_gt = gt.positions[i_gt]
+    p_est = est.positions[i_est]
+    if align:
+        if i_gt.shape[0] < 3:
+            raise InputError(f"APE: alignment needs at least 3 associated poses, got {i_gt.shape[0]}")
+        T_gt_est = umeyama_se3(p_est, p_gt)
+        p_est = p_est @ T_gt_est[:3, :3].T + T_gt_est[:3, 3]
+    err = np.linalg.norm(p_gt - p_est, axis=1)
+    return ApeResult(mean=float(np.mean(err)), median=float(np.median(err)), min=float(np.min(err)),
+                     rmse=float(np.sqrt(np.mean(err**2))), max=float(np.max(err)), std=float(np.std(err)),
+                     n=int(err.shape[0]))

@@ -1,0 +1,155 @@
+"""The one interface every dataset loader offers, whatever the file format underneath.
+
+A `Dataset` streams typed messages from `msotq.types` in time order (`events()`), or one
+kind at a time; `ds[i]` gives the i-th LiDAR scan as (points N x 3, per-point time offsets
+in seconds), kiss-icp style. Ground truth (`ground_truth()`) is for evaluation only.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from abc import ABC, abstractmethod
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+
+from msotq.calibration import Calibration
+from msotq.eval.trajectory import Trajectory
+from msotq.types import ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair
+
+Event = Union[LidarScan, ImuSample, StereoPair, RgbdFrame]
+SENSORS = frozenset({"lidar", "imu", "stereo", "rgbd"})
+IMU_GAP_REPORT_S = 0.5  # issue #4: IMU gaps over 0.5 s are reported
+
+
+def event_stamp_s(ev: Event) -> float:
+    """When an event becomes available: a LiDAR sweep at its end, everything else at its stamp."""
+    return ev.end_stamp_s if isinstance(ev, LidarScan) else float(ev.stamp_s)
+
+
+def new_stats() -> dict:
+    return {
+        "nan_points_dropped": 0,   # non-finite points removed from scans
+        "backwards_skipped": 0,    # messages whose stamp went back in time, skipped
+        "imu_gaps": [],            # [(start_stamp_s, gap_s)] for gaps over IMU_GAP_REPORT_S
+        "imu_gap_max_s": 0.0,
+        "corrupt": None,           # a message naming the file when reading stopped early
+    }
+
+
+def finite_points(points_m: np.ndarray, *others: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], int]:
+    """Drop rows with a non-finite coordinate; returns (points, others filtered alike, dropped count)."""
+    keep = np.isfinite(points_m).all(axis=1)
+    dropped = int(keep.shape[0] - np.count_nonzero(keep))
+    if dropped == 0:
+        return points_m, list(others), 0
+    return points_m[keep], [o[keep] for o in others], dropped
+
+
+def record_imu_gaps(stats: dict, stamps_s: np.ndarray, threshold_s: float = IMU_GAP_REPORT_S) -> None:
+    if stamps_s.shape[0] < 2:
+        return
+    dt = np.diff(stamps_s)
+    stats["imu_gap_max_s"] = max(float(stats["imu_gap_max_s"]), float(dt.max()))
+    for i in np.flatnonzero(dt > threshold_s):
+        stats["imu_gaps"].append((float(stamps_s[i]), float(dt[i])))
+
+
+class MonotonicFilter:
+    """Per-stream check that stamps never go back; counts what it rejects in `stats`."""
+
+    def __init__(self, stats: dict) -> None:
+        self._stats = stats
+        self._last: dict[str, float] = {}
+
+    def accept(self, stream: str, stamp_s: float) -> bool:
+        last = self._last.get(stream)
+        if last is not None and stamp_s < last:
+            self._stats["backwards_skipped"] += 1
+            return False
+        self._last[stream] = stamp_s
+        return True
+
+
+def time_ordered(events: Iterable[Event], horizon_s: float) -> Iterator[Event]:
+    """Re-order a nearly ordered stream (e.g. a bag in log order) by `event_stamp_s`.
+
+    An event is released once a later one is `horizon_s` past it, so streams that are out of
+    order by less than the horizon come out sorted; the rest keep their arrival order.
+    """
+    heap: list[tuple[float, int, Event]] = []
+    counter = itertools.count()
+    newest = -np.inf
+    for ev in events:
+        t = event_stamp_s(ev)
+        newest = max(newest, t)
+        heapq.heappush(heap, (t, next(counter), ev))
+        while heap and heap[0][0] <= newest - horizon_s:
+            yield heapq.heappop(heap)[2]
+    while heap:
+        yield heapq.heappop(heap)[2]
+
+
+class Dataset(ABC):
+    """A recording: its sensors, calibration, message streams and (maybe) ground truth."""
+
+    format_name: str = "dataset"
+
+    def __init__(self, path: str | Path, calibration: Calibration, sensors: Iterable[str]) -> None:
+        self.path = Path(path)
+        self.calibration = calibration
+        self.sensors: frozenset[str] = frozenset(sensors)
+        unknown = self.sensors - SENSORS
+        if unknown:
+            raise ValueError(f"Dataset: unknown sensors {sorted(unknown)}; expected a subset of {sorted(SENSORS)}")
+        self.stats: dict = new_stats()
+
+    # Streams. Loaders override the ones their format has.
+    def lidar_scans(self) -> Iterator[LidarScan]:
+        """Sweeps in time order, in the lidar frame; `stamp_s` is the sweep start."""
+        return iter(())
+
+    def imu(self) -> ImuBatch:
+        """All IMU samples (imu frame), in time order."""
+        return ImuBatch.empty()
+
+    def stereo_frames(self) -> Iterator[StereoPair]:
+        """Rectified stereo pairs in time order (intrinsics: `calibration.cam_left`)."""
+        return iter(())
+
+    def rgbd_frames(self) -> Iterator[RgbdFrame]:
+        return iter(())
+
+    def ground_truth(self) -> Trajectory | None:
+        """T_world_base at the dataset's ground-truth stamps. EVALUATION ONLY."""
+        return None
+
+    def events(self) -> Iterator[Event]:
+        """Every message in time order; a LidarScan comes at its sweep end time."""
+        imu = self.imu()
+        imu_events = (ImuSample(float(t), g, a) for t, g, a in zip(imu.stamp_s, imu.gyro_radps, imu.accel_mps2))
+        yield from heapq.merge(self.lidar_scans(), imu_events, self.stereo_frames(), self.rgbd_frames(),
+                               key=event_stamp_s)
+
+    # kiss-icp style random access to LiDAR scans (stereo frames when there is no LiDAR).
+    @abstractmethod
+    def __len__(self) -> int: ...
+
+    def scan(self, i: int) -> LidarScan:
+        """The i-th LiDAR scan. Loaders with random-access files override this."""
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"{self.path}: scan {i} out of range (0..{n - 1})")
+        i %= n
+        return next(itertools.islice(self.lidar_scans(), i, None))
+
+    def __getitem__(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(points N x 3 in the lidar frame, per-point time since the sweep start in seconds)."""
+        s = self.scan(i)
+        return s.points_m, s.time_offset_s
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.path)!r}, sensors={sorted(self.sensors)}, n={len(self)})"
