@@ -15,12 +15,14 @@ from msotq.config.base import Section
 from msotq.config.lio import LioConfig
 from msotq.config.locomotion import LocomotionConfig
 from msotq.config.fusion import FusionConfig
+from msotq.config.planning import PlanningConfig
 from msotq.config.sim import SimConfig
 from msotq.errors import ConfigError
 
 
 class MsotqConfig(Section):
     sim: SimConfig = SimConfig()
+    planning: PlanningConfig = PlanningConfig()
     fusion: FusionConfig = FusionConfig()
     locomotion: LocomotionConfig = LocomotionConfig()
     lio: LioConfig = LioConfig()

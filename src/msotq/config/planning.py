@@ -1,0 +1,106 @@
+"""Planner (OctoMap, peacock library, S = M ∘ D, recovery) and velocity-MPC settings.
+
+Defaults follow TROT-Q (shared/REFERENCES.md) where it has a figure; our own choices say why.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from msotq.config.base import Section
+
+
+class OccupancyConfig(Section):
+    resolution_m: float = Field(0.2, ge=0.05, le=0.5)  # TROT-Q 0.2 m
+    prob_hit: float = Field(0.9, gt=0.5, lt=1.0)  # TROT-Q hit 0.9 / miss 0.4
+    prob_miss: float = Field(0.4, gt=0.0, lt=0.5)
+    max_range_m: float = Field(12.0, gt=0.5)  # rays are cut here: far returns are noisy and slow
+    # The query cache covers this box in the world frame (the arena plus a margin).
+    bounds_min_m: tuple[float, float, float] = (-12.0, -12.0, -0.4)
+    bounds_max_m: tuple[float, float, float] = (12.0, 12.0, 1.2)
+    ground_z_m: float = 0.0  # nominal floor height in the world frame
+    step_height_m: float = Field(0.15, gt=0.0)  # A1 can step about this much
+    body_height_m: float = Field(0.45, gt=0.0)  # the volume above the floor that must be free
+    prune_every_updates: int = Field(20, ge=1)
+
+
+class PeacockConfig(Section):
+    # Rows: speed classes; columns: end headings from -max to +max in heading_step steps.
+    speed_classes_mps: tuple[float, ...] = (0.3, 0.5, 0.8)
+    max_heading_deg: float = Field(90.0, gt=0.0, le=180.0)
+    heading_step_deg: float = Field(5.0, gt=0.0)  # TROT-Q: 37 columns at 5 degrees
+    duration_s: float = Field(3.5, gt=0.0)  # TROT-Q: v 0.5 m/s over 3.5 s
+    sample_dt_s: float = Field(0.1, gt=0.0)
+
+
+class ScoringConfig(Section):
+    robot_radius_m: float = Field(0.3, gt=0.0)  # footprint cylinder (TROT-Q 0.25 m + margin)
+    clearance_good_m: float = Field(0.6, gt=0.0)  # clearance beyond this scores fully
+    check_from_fraction: float = Field(0.0, ge=0.0, lt=1.0)  # TROT-Q checks 0.4T..T; we check all
+    unknown_sample_weight: float = Field(0.09 / 0.11, ge=0.0, le=1.0)  # TROT-Q 0.09 vs 0.11
+    # Dynamic window: the velocities reachable within window_s from the current ones.
+    window_s: float = Field(0.5, gt=0.0)
+    max_accel_mps2: float = Field(1.0, gt=0.0)
+    max_yaw_accel_radps2: float = Field(2.0, gt=0.0)
+    distance_gain: float = Field(10.0, gt=0.0)  # TROT-Q D = 10 / distance
+    distance_floor_m: float = Field(0.1, gt=0.0)  # caps D where an end point meets the goal
+    following_distance_m: float = Field(1.5, gt=0.0)  # stop within this (TROT-Q 1.5 m)
+    tie_tolerance: float = Field(0.01, ge=0.0)  # relative to max S
+    known_fraction_min: float = Field(0.2, ge=0.0, le=1.0)  # below: the map counts as empty
+
+
+class RecoveryConfig(Section):
+    unknown_cell_cost: float = Field(3.0, ge=1.0)  # A* prefers seen free space
+    arrival_radius_m: float = Field(0.6, gt=0.0)
+    search_yaw_rate_radps: float = Field(0.6, gt=0.0)
+    search_turn_rad: float = Field(6.3, gt=0.0)  # a full turn, then stop
+    path_speed_mps: float = Field(0.5, gt=0.0)
+    replan_period_s: float = Field(1.0, gt=0.0)
+
+
+class MpcConfig(Section):
+    horizon: int = Field(10, ge=1, le=50)
+    dt_s: float = Field(0.1, gt=0.0)
+    # Eq. 16 weights (TROT-Q: position 1, yaw 1, input 0.5, smoothness 2).
+    w_position: float = Field(1.0, ge=0.0)
+    w_yaw: float = Field(1.0, ge=0.0)
+    w_input: float = Field(0.5, ge=0.0)
+    w_smooth: float = Field(2.0, ge=0.0)
+    v_bounds_mps: tuple[float, float] = (-0.5, 1.0)
+    s_bounds_mps: tuple[float, float] = (-0.3, 0.3)
+    omega_bounds_radps: tuple[float, float] = (-1.5, 1.5)
+    solver: Literal["core_de", "scipy_de", "slsqp"] = "core_de"
+    # Our C++ DE.
+    de_population: int = Field(24, ge=4)
+    de_max_generations: int = Field(300, ge=0)
+    de_f_min: float = Field(0.5, gt=0.0)
+    de_f_max: float = Field(0.8, gt=0.0)
+    de_crossover: float = Field(0.9, ge=0.0, le=1.0)
+    de_strategy: Literal["rand1bin", "currenttobest1bin"] = "currenttobest1bin"
+    de_rtol: float = Field(1e-6, ge=0.0)
+    de_seed: int = Field(1, ge=0)
+    # SciPy DE (the paper's solver).
+    scipy_de_popsize: int = Field(5, ge=1)
+    scipy_de_maxiter: int = Field(20, ge=1)
+    scipy_de_polish: bool = False
+    # Reference infeasible when the solution's mean position error exceeds this.
+    infeasible_error_m: float = Field(0.15, gt=0.0)
+
+    @model_validator(mode="after")
+    def _bounds_ordered(self) -> "MpcConfig":
+        for name in ("v_bounds_mps", "s_bounds_mps", "omega_bounds_radps"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"{name}: expected (min, max) with min <= max, got {(lo, hi)}")
+        return self
+
+
+class PlanningConfig(Section):
+    rate_hz: float = Field(10.0, ge=1.0)  # the paper replans at >= 10 Hz
+    occupancy: OccupancyConfig = OccupancyConfig()
+    peacock: PeacockConfig = PeacockConfig()
+    scoring: ScoringConfig = ScoringConfig()
+    recovery: RecoveryConfig = RecoveryConfig()
+    mpc: MpcConfig = MpcConfig()
