@@ -1,0 +1,360 @@
+"""LiDAR-inertial odometry: FAST-LIO2's iterated error-state Kalman filter on an ikd-tree map.
+
+Per scan: IMU forward propagation with covariance up to the sweep's end; backward
+propagation that de-skews each point to the end time from its own timestamp; an iterated
+update on frame-to-map point-to-plane residuals (5 neighbours, plane threshold 0.1 m, far
+neighbours rejected); and a map update from the posterior pose. The hot path (kNN, plane fit,
+residual and Jacobian sums) is the C++ core's `msotq.slam.lio_kernel`, or its NumPy
+reference `msotq.slam.lio_reference` where the core is missing.
+
+Without an IMU (KITTI odometry) the same update runs on a 6-dof pose with a constant-velocity
+prior: the LiDAR-only mode ("lo").
+
+State and error state are those of `msotq.slam.imu_propagation` (gravity as a 3-vector with a
+norm constraint; the LiDAR-IMU extrinsic is taken from the calibration, not estimated).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from msotq.calibration import Calibration
+from msotq.config.lio import LioConfig
+from msotq.errors import DataError, SlamError
+from msotq.geometry.se3 import exp_so3, hat, log_so3, make_T
+from msotq.slam import imu_propagation as ip
+from msotq.types import ImuBatch, LidarScan, PoseEstimate
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class _Pose:
+    R: np.ndarray
+    p: np.ndarray
+
+
+def _pose_boxplus(x: _Pose, dx: np.ndarray) -> _Pose:
+    return _Pose(x.R @ exp_so3(dx[0:3]), x.p + dx[3:6])
+
+
+def _pose_boxminus(a: _Pose, b: _Pose) -> np.ndarray:
+    return np.concatenate([log_so3(b.R.T @ a.R), a.p - b.p])
+
+
+@dataclass
+class UpdateInfo:
+    iterations: int = 0
+    n_valid: int = 0
+    converged: bool = False
+    degenerate: bool = False
+
+
+def _voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    try:
+        from msotq.geometry.voxel import voxel_downsample
+        return voxel_downsample(points, voxel_m)
+    except ImportError:  # the core is not built: a NumPy centroid grid
+        keys = np.floor(points / voxel_m).astype(np.int64)
+        _, inv = np.unique(keys, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        sums = np.zeros((inv.max() + 1, 3))
+        np.add.at(sums, inv, points)
+        return sums / np.bincount(inv)[:, None]
+
+
+def _make_backend(name: str, resolution_m: float) -> tuple[object, Callable]:
+    """(map, point_to_plane_terms) from the C++ core, or the NumPy reference."""
+    if name in ("auto", "core"):
+        try:
+            from msotq.slam.ikdtree import IkdTree
+            from msotq.slam.lio_kernel import point_to_plane_terms
+            return IkdTree(resolution_m), point_to_plane_terms
+        except (ImportError, AttributeError) as e:
+            if name == "core":
+                raise SlamError(f"LIO backend 'core': the C++ ikd-tree/kernel is not available ({e})") from e
+            log.warning("LIO: C++ ikd-tree/kernel not available (%s); using the slow NumPy reference", e)
+    from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
+    return ReferenceMap(resolution_m), point_to_plane_terms
+
+
+def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callable, boxplus: Callable,
+                    boxminus: Callable, terms_fn: Callable, cfg: LioConfig) -> tuple[object, np.ndarray, UpdateInfo]:
+    """FAST-LIO2's iterated update (its eq. 18), over any state whose first six error
+    components are [dθ, dp] of the body pose.
+
+    With A = HᵀR⁻¹H + P⁻¹ (H non-zero on the pose block only), each iterate moves by
+    δ = A⁻¹(−HᵀR⁻¹r − P⁻¹ (x ⊟ x̂)), which is −K r − (I − K H)(x ⊟ x̂); the manifold Jacobian J
+    is taken as I, its error being second order in the small iterate offsets. The posterior
+    covariance is A⁻¹ = (I − K H) P at the last linearisation.
+    """
+    P0_inv = np.linalg.inv(P0)
+    x = x0
+    info = UpdateInfo()
+    A = P0_inv
+    for it in range(cfg.max_iterations):
+        R, p = pose_of(x)
+        terms = terms_fn(points_body, R, p)
+        info.iterations = it + 1
+        info.n_valid = int(terms.n_valid)
+        if terms.n_valid < cfg.min_points_for_update:
+            info.degenerate = True
+            break
+        A = P0_inv.copy()
+        A[:6, :6] += terms.HtRinvH
+        b = -P0_inv @ boxminus(x, x0)
+        b[:6] -= terms.HtRinvz
+        delta = np.linalg.solve(A, b)
+        x = boxplus(x, delta)
+        if np.all(np.abs(delta) < cfg.convergence_threshold):
+            info.converged = True
+            break
+    P = np.linalg.inv(A) if not info.degenerate else P0
+    return x, 0.5 * (P + P.T), info
+
+
+class LioOdometry:
+    """One scan in, one pose out: `process(scan, imu) -> PoseEstimate` (T_world_base).
+
+    `mode` is "lio" (IMU-driven) or "lo" (LiDAR only, constant velocity). The world frame is
+    gravity-aligned (z up) with the base at its origin at start-up. `stats` counts what was
+    dropped or skipped; `last_timing_ms` holds the last scan's breakdown.
+    """
+
+    def __init__(self, cfg: LioConfig, calibration: Calibration, mode: str = "lio", backend: str = "auto") -> None:
+        if mode not in ("lio", "lo"):
+            raise ValueError(f"LioOdometry: mode must be 'lio' or 'lo', got {mode!r}")
+        self.cfg = cfg
+        self.mode = mode
+        self.calibration = calibration
+        self.noise = ip.ImuNoise(cfg.acc_cov, cfg.gyr_cov, cfg.bias_acc_cov, cfg.bias_gyr_cov)
+        body = "imu" if mode == "lio" else "base"
+        T_body_lidar = calibration.T_sensor(body, "lidar")
+        self._R_body_lidar, self._p_body_lidar = T_body_lidar[:3, :3].copy(), T_body_lidar[:3, 3].copy()
+        self._T_body_base = calibration.T_sensor(body, "base")
+        self.map, self._kernel = _make_backend(backend, cfg.map_downsample_m)
+        self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
+                            "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0}
+        self.last_timing_ms: dict[str, float] = {}
+        self._initialised = False
+        self._t_s: float | None = None  # time of the state
+        self._init_buffer: list[ImuBatch] = []
+        self._x: ip.NavState | None = None
+        self._P = np.eye(ip.DIM)
+        self._last_gyro = np.zeros(3)
+        self._last_acc = np.zeros(3)
+        self._t_imu_last = -np.inf
+        self._pose: _Pose | None = None  # LO mode
+        self._twist_per_s = np.zeros(6)  # LO mode: body twist [ω, v] in rad/s, m/s
+        self._last_estimate: PoseEstimate | None = None
+
+    @classmethod
+    def from_config(cls, cfg, calibration: Calibration, mode: str = "lio", backend: str = "auto") -> "LioOdometry":
+        """`cfg` is the root `MsotqConfig` or its `LioConfig` section."""
+        lio_cfg = getattr(cfg, "lio", cfg)
+        if not isinstance(lio_cfg, LioConfig):
+            raise TypeError(f"LioOdometry.from_config: expected MsotqConfig or LioConfig, got {type(cfg).__name__}")
+        return cls(lio_cfg, calibration, mode=mode, backend=backend)
+
+    # ---- preprocessing --------------------------------------------------------------------
+    def _preprocess(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray]:
+        """Finite, in-range, decimated points in the body frame and their absolute times."""
+        pts, off = scan.points_m, scan.time_offset_s
+        finite = np.isfinite(pts).all(axis=1) & np.isfinite(off)
+        self.stats["nan_points_dropped"] += int((~finite).sum())
+        rng = np.linalg.norm(np.where(finite[:, None], pts, 0.0), axis=1)
+        keep = finite & (rng >= self.cfg.min_range_m) & (rng <= self.cfg.max_range_m)
+        idx = np.flatnonzero(keep)[:: self.cfg.point_decimation]
+        if self.cfg.deskew and idx.size > 1 and np.ptp(off[idx]) == 0.0:
+            raise DataError(f"scan at {scan.stamp_s:.6f} s: field 't': expected per-point times for de-skew, "
+                            "got none (all equal); pass --no-deskew to run without")
+        p_body = pts[idx] @ self._R_body_lidar.T + self._p_body_lidar
+        return p_body, scan.stamp_s + off[idx]
+
+    # ---- the two modes ----------------------------------------------------------------------
+    def process(self, scan: LidarScan, imu: ImuBatch) -> PoseEstimate:
+        """Register one sweep; `imu` holds the samples up to the sweep end (older ones already
+        consumed are ignored). Returns the base pose at the sweep end."""
+        t0 = time.perf_counter()
+        t_end = float(scan.end_stamp_s)
+        if self._t_s is not None and t_end <= self._t_s:
+            self.stats["backwards_skipped"] += 1
+            return self._invalid(t_end)
+        self.stats["scans"] += 1
+        pts, times = self._preprocess(scan)
+        if self.mode == "lio":
+            est = self._process_lio(pts, times, t_end, imu, t0)
+        else:
+            est = self._process_lo(pts, times, t_end, t0)
+        self.last_timing_ms["total"] = (time.perf_counter() - t0) * 1e3
+        self._last_estimate = est
+        return est
+
+    def _invalid(self, stamp_s: float) -> PoseEstimate:
+        T = self._last_estimate.T_world_base if self._last_estimate is not None else np.eye(4)
+        return PoseEstimate(stamp_s, T, np.eye(6), valid=False)
+
+    def _new_imu(self, imu: ImuBatch) -> ImuBatch:
+        # Samples already consumed (a caller may pass an overlapping batch) are not new.
+        m = imu.stamp_s > self._t_imu_last
+        return ImuBatch(imu.stamp_s[m], imu.gyro_radps[m], imu.accel_mps2[m])
+
+    def _initialise(self, t_end: float) -> bool:
+        """At rest: gravity direction from the mean specific force, gyro bias from the mean rate."""
+        batch = ImuBatch(np.concatenate([b.stamp_s for b in self._init_buffer]),
+                         np.vstack([b.gyro_radps for b in self._init_buffer]),
+                         np.vstack([b.accel_mps2 for b in self._init_buffer]))
+        if len(batch) < self.cfg.init_imu_samples:
+            return False
+        acc_mean = batch.accel_mps2.mean(axis=0)
+        if np.linalg.norm(batch.accel_mps2.std(axis=0)) > 0.5:
+            log.warning("LIO: IMU initialisation while moving (accel std %.2f m/s²); gravity may be off",
+                        float(np.linalg.norm(batch.accel_mps2.std(axis=0))))
+        R_world_imu = ip.gravity_aligned_rotation(acc_mean)
+        # The world origin is the base at start-up, z up; the imu sits at T_base_imu from it.
+        # T_world_imu = T_world_base0 T_base_imu with the base at the origin: p = -R_world_imu t_imu_base.
+        p_world_imu = -(R_world_imu @ self._T_body_base[:3, 3])
+        g = np.array([0.0, 0.0, -self.cfg.gravity_mps2])
+        self._x = ip.NavState(R_world_imu, p_world_imu, np.zeros(3), batch.gyro_radps.mean(axis=0), np.zeros(3), g)
+        self._P = np.diag(np.concatenate([np.full(3, 1e-4), np.full(3, 1e-6), np.full(3, 1e-2),
+                                          np.full(3, 1e-4), np.full(3, 1e-3), np.full(3, 1e-5)]))
+        self._last_gyro, self._last_acc = batch.gyro_radps[-1], batch.accel_mps2[-1]
+        self._t_s = float(batch.stamp_s[-1])
+        self._initialised = True
+        return True
+
+    def _process_lio(self, pts: np.ndarray, times: np.ndarray, t_end: float, imu: ImuBatch,
+                     t0: float) -> PoseEstimate:
+        imu = self._new_imu(imu)
+        self.stats["imu_samples"] += len(imu)
+        if len(imu):
+            self._t_imu_last = float(imu.stamp_s[-1])
+        if not self._initialised:
+            self._init_buffer.append(imu)
+            if not self._initialise(t_end):
+                self.stats["uninitialised_scans"] += 1
+                self._t_s = t_end
+                return self._invalid(t_end)
+            # The first scan taken at rest: no motion to remove; it seeds the map.
+            x, P = self._x, self._P
+            if t_end > self._t_s:
+                x, P, _, _ = ip.propagate(x, P, self._t_s, t_end, self._last_gyro, self._last_acc,
+                                          ImuBatch.empty(), self.noise, self.cfg.max_imu_gap_s)
+            self._x, self._P, self._t_s = x, P, t_end
+            t1 = time.perf_counter()
+            self._update_map(_voxel_downsample(pts, self.cfg.scan_downsample_m), x.R, x.p)
+            self.last_timing_ms = {"propagate": 0.0, "deskew": 0.0, "update": 0.0,
+                                   "map": (time.perf_counter() - t1) * 1e3}
+            return self._estimate_lio(t_end)
+
+        # Forward propagation to the sweep end.
+        x_pred, P_pred, trace, n_gaps = ip.propagate(self._x, self._P, self._t_s, t_end, self._last_gyro,
+                                                     self._last_acc, imu, self.noise, self.cfg.max_imu_gap_s)
+        if n_gaps:
+            self.stats["imu_gaps"] += n_gaps
+            log.warning("LIO: IMU gap over %.1f s before %.3f s; coasting on constant velocity",
+                        self.cfg.max_imu_gap_s, t_end)
+        if len(imu):
+            self._last_gyro, self._last_acc = imu.gyro_radps[-1], imu.accel_mps2[-1]
+        t1 = time.perf_counter()
+        # Backward propagation: each point to the end pose, from its own time.
+        if self.cfg.deskew:
+            pts = ip.deskew_to_end(pts, times, trace, x_pred.R, x_pred.p)
+        scan_ds = _voxel_downsample(pts, self.cfg.scan_downsample_m)
+        t2 = time.perf_counter()
+        x_post, P_post, info = iterated_update(
+            x_pred, P_pred, scan_ds, lambda s: (s.R, s.p), ip.boxplus, ip.boxminus, self._terms, self.cfg)
+        if info.degenerate:
+            self.stats["degenerate_updates"] += 1
+        t3 = time.perf_counter()
+        self._update_map(scan_ds, x_post.R, x_post.p)
+        t4 = time.perf_counter()
+        self._x, self._P, self._t_s = x_post, P_post, t_end
+        self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
+                               "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
+                               "iterations": float(info.iterations), "n_valid": float(info.n_valid)}
+        return self._estimate_lio(t_end)
+
+    def _process_lo(self, pts: np.ndarray, times: np.ndarray, t_end: float, t0: float) -> PoseEstimate:
+        if self._pose is None:
+            self._pose = _Pose(np.eye(3), np.zeros(3))
+            self._t_s = t_end
+            t1 = time.perf_counter()
+            self._update_map(_voxel_downsample(pts, self.cfg.scan_downsample_m), self._pose.R, self._pose.p)
+            self.last_timing_ms = {"propagate": 0.0, "deskew": 0.0, "update": 0.0,
+                                   "map": (time.perf_counter() - t1) * 1e3}
+            return self._estimate_lo(t_end, np.eye(6) * 1e-6)
+        dt = t_end - self._t_s
+        w, v = self._twist_per_s[:3], self._twist_per_s[3:]
+        pred = _Pose(self._pose.R @ exp_so3(w * dt), self._pose.p + self._pose.R @ (v * dt))
+        t1 = time.perf_counter()
+        if self.cfg.deskew:
+            pts = ip.deskew_constant_velocity(pts, times, t_end, w, v)
+        scan_ds = _voxel_downsample(pts, self.cfg.scan_downsample_m)
+        t2 = time.perf_counter()
+        P0 = np.diag(np.concatenate([np.full(3, self.cfg.lo_rot_std_rad**2), np.full(3, self.cfg.lo_trans_std_m**2)]))
+        post, P, info = iterated_update(pred, P0, scan_ds, lambda s: (s.R, s.p), _pose_boxplus, _pose_boxminus,
+                                        self._terms, self.cfg)
+        if info.degenerate:
+            self.stats["degenerate_updates"] += 1
+        t3 = time.perf_counter()
+        self._update_map(scan_ds, post.R, post.p)
+        t4 = time.perf_counter()
+        if dt > 0:
+            delta = _pose_boxminus(post, self._pose)  # [log(R_prev^T R), p - p_prev] in world
+            self._twist_per_s = np.concatenate([delta[:3], self._pose.R.T @ delta[3:]]) / dt
+        self._pose, self._t_s = post, t_end
+        self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
+                               "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
+                               "iterations": float(info.iterations), "n_valid": float(info.n_valid)}
+        return self._estimate_lo(t_end, P)
+
+    # ---- shared pieces ----------------------------------------------------------------------
+    def _terms(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray):
+        c = self.cfg
+        return self._kernel(self.map, points_body, R, p, n_neighbours=c.n_neighbours,
+                            max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
+                            plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2)
+
+    def _update_map(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray) -> None:
+        self.map.add_points(points_body @ R.T + p)
+        if self.stats["scans"] % 20 == 0:
+            self.map.crop_outside(p, self.cfg.map_radius_m)
+
+    def _estimate_lio(self, stamp_s: float) -> PoseEstimate:
+        x = self._x
+        T_world_base = make_T(x.R, x.p) @ self._T_body_base
+        return PoseEstimate(stamp_s, T_world_base, _base_covariance(self._P[:6, :6], x.R, self._T_body_base),
+                            velocity_world_mps=x.v)
+
+    def _estimate_lo(self, stamp_s: float, P: np.ndarray) -> PoseEstimate:
+        T_world_base = make_T(self._pose.R, self._pose.p)
+        v_world = self._pose.R @ self._twist_per_s[3:]
+        return PoseEstimate(stamp_s, T_world_base, 0.5 * (P + P.T), velocity_world_mps=v_world)
+
+    def map_points(self) -> np.ndarray:
+        """The downsampled global map in the world frame (N, 3)."""
+        return np.asarray(self.map.points(), dtype=np.float64).reshape(-1, 3)
+
+
+def _base_covariance(P_pose: np.ndarray, R_world_body: np.ndarray, T_body_base: np.ndarray) -> np.ndarray:
+    """Covariance of [dθ_base (right, base frame), dp_base (world)] from the body's.
+
+    T_world_base = T_world_body T_body_base, so dθ_base = R_body_baseᵀ dθ and
+    dp_base = dp − R hat(t_body_base) dθ.
+    """
+    R_bb, t_bb = T_body_base[:3, :3], T_body_base[:3, 3]
+    J = np.zeros((6, 6))
+    J[:3, :3] = R_bb.T
+    J[3:, :3] = -R_world_body @ hat(t_bb)
+    J[3:, 3:] = np.eye(3)
+    C = J @ P_pose @ J.T
+    return 0.5 * (C + C.T)
+
+
+__all__ = ["LioOdometry", "iterated_update", "UpdateInfo"]

@@ -1,0 +1,146 @@
+"""Pure NumPy/SciPy reference of the LIO hot path, with the C++ core's API
+(docs/architecture.md, "LIO"): a voxel-downsampled point map like `IkdTree`, and
+`point_to_plane_terms` like `msotq.slam.lio_kernel`.
+
+It is slow (the k-d tree is rebuilt on every insert) but small enough to check by eye; the
+C++ core is tested against it, and the filter runs on it (`backend="reference"`) where the
+core is missing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+class ReferenceMap:
+    """At most one point per voxel of side `resolution_m`, the one nearest the voxel centre
+    (on-insert box downsampling, as the ikd-tree does), searched with a scipy k-d tree."""
+
+    def __init__(self, resolution_m: float) -> None:
+        self.resolution_m = float(resolution_m)
+        self._voxels: dict[tuple[int, int, int], np.ndarray] = {}
+        self._points = np.zeros((0, 3))
+        self._tree: cKDTree | None = None
+
+    def __len__(self) -> int:
+        return len(self._voxels)
+
+    def _rebuild(self) -> None:
+        self._points = np.array(list(self._voxels.values())).reshape(-1, 3)
+        self._tree = cKDTree(self._points) if len(self._points) else None
+
+    def add_points(self, points_m: np.ndarray, downsample: bool = True) -> int:
+        res = self.resolution_m
+        keys = np.floor(points_m / res).astype(np.int64)
+        dist_c = np.linalg.norm(points_m - (keys + 0.5) * res, axis=1)
+        n_added = 0
+        for key_row, p, dc in zip(map(tuple, keys), points_m, dist_c):
+            old = self._voxels.get(key_row)
+            if old is None:
+                n_added += 1
+                self._voxels[key_row] = p.copy()
+            elif np.linalg.norm(old - (np.array(key_row) + 0.5) * res) > dc:
+                self._voxels[key_row] = p.copy()
+        self._rebuild()
+        return n_added
+
+    def crop_outside(self, center_xyz: np.ndarray, half_size_m: float) -> int:
+        """Delete the points outside the axis-aligned cube of half side `half_size_m`."""
+        c = np.asarray(center_xyz, dtype=np.float64)
+        drop = [k for k, p in self._voxels.items() if np.any(np.abs(p - c) > half_size_m)]
+        for k in drop:
+            del self._voxels[k]
+        if drop:
+            self._rebuild()
+        return len(drop)
+
+    def knn(self, queries_m: np.ndarray, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
+        """(squared distances (M, k), neighbours (M, k, 3)); inf / NaN where the map has fewer than k."""
+        m = queries_m.shape[0]
+        if self._tree is None or m == 0:
+            return np.full((m, k), np.inf), np.full((m, k, 3), np.nan)
+        d, i = self._tree.query(queries_m, k=k)
+        d, i = d.reshape(m, k), i.reshape(m, k)
+        valid = np.isfinite(d)
+        nb = np.where(valid[..., None], self._points[np.where(valid, i, 0)], np.nan)
+        return np.where(valid, d * d, np.inf), nb
+
+    def points(self) -> np.ndarray:
+        return self._points.copy()
+
+
+def fit_planes(neighbours: np.ndarray, sq_dists: np.ndarray, max_sq_dist_m2: float,
+               plane_threshold_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plane by PCA of each neighbour set: n = the covariance's least eigenvector, d = -n·centroid.
+
+    Returns (valid (N,), unit normals (N, 3), offsets d (N,)) with the plane n·x + d = 0.
+    FAST-LIO2's rejection: the farthest neighbour beyond `max_sq_dist_m2`, or any neighbour
+    farther than `plane_threshold_m` from the plane.
+    """
+    valid = np.isfinite(sq_dists).all(axis=1) & (sq_dists.max(axis=1, initial=0.0) <= max_sq_dist_m2)
+    A = np.where(valid[:, None, None], neighbours, 0.0)
+    centroid = A.mean(axis=1)
+    D = A - centroid[:, None]
+    cov = np.einsum("nki,nkj->nij", D, D)
+    _, vecs = np.linalg.eigh(cov)
+    normal = vecs[:, :, 0]
+    d = -np.einsum("ni,ni->n", normal, centroid)
+    dist = np.abs(np.einsum("nkj,nj->nk", A, normal) + d[:, None])
+    valid &= (dist <= plane_threshold_m).all(axis=1)
+    normal[~valid] = 0.0
+    d[~valid] = 0.0
+    return valid, normal, d
+
+
+@dataclass(frozen=True)
+class PlaneTerms:
+    HtRinvH: np.ndarray  # (6, 6) or (12, 12)
+    HtRinvz: np.ndarray  # (6,) or (12,)
+    n_valid: int
+    sum_sq_residual_m2: float
+    valid: np.ndarray | None = None  # (N,) with return_rows
+    residual_m: np.ndarray | None = None  # (N,)
+    H: np.ndarray | None = None  # (N, 6|12)
+    normal_world: np.ndarray | None = None  # (N, 3)
+
+
+def point_to_plane_terms(tree, points_body: np.ndarray, R_world_body: np.ndarray, p_world_body: np.ndarray, *,
+                         R_body_lidar: np.ndarray | None = None, p_body_lidar: np.ndarray | None = None,
+                         estimate_extrinsic: bool = False, n_neighbours: int = 5,
+                         max_neighbour_sq_dist_m2: float = 5.0, plane_threshold_m: float = 0.1,
+                         point_noise_m2: float = 0.001, return_rows: bool = False) -> PlaneTerms:
+    """Point-to-plane residuals r = n·p_world + d and their normal equations.
+
+    Right perturbations R <- R Exp(dθ), p <- p + dp (and the extrinsic alike), so
+    dr/ddθ = (p_body × Rᵀn)ᵀ, dr/ddp = nᵀ, dr/ddθ_bl = (p_lidar × R_blᵀRᵀn)ᵀ, dr/ddp_bl = (Rᵀn)ᵀ.
+    A residual is accepted with a valid plane and s = 1 - 0.9|r|/sqrt(‖p‖) > 0.9, ‖p‖ the
+    norm of the point as passed in.
+    """
+    pts = np.asarray(points_body, dtype=np.float64)
+    R = np.asarray(R_world_body, dtype=np.float64)
+    t = np.asarray(p_world_body, dtype=np.float64)
+    has_ext = R_body_lidar is not None or p_body_lidar is not None
+    R_bl = np.eye(3) if R_body_lidar is None else np.asarray(R_body_lidar, dtype=np.float64)
+    t_bl = np.zeros(3) if p_body_lidar is None else np.asarray(p_body_lidar, dtype=np.float64)
+    p_body = pts @ R_bl.T + t_bl if has_ext else pts
+    world = p_body @ R.T + t
+    sq, nb = tree.knn(world, n_neighbours)
+    ok, normal, d = fit_planes(nb, sq, max_neighbour_sq_dist_m2, plane_threshold_m)
+    r = np.einsum("ni,ni->n", world, normal) + d
+    score = 1.0 - 0.9 * np.abs(r) / np.sqrt(np.maximum(np.linalg.norm(pts, axis=1), 1e-12))
+    ok &= score > 0.9
+    c = normal @ R  # row i: Rᵀ n_i
+    cols = [np.cross(p_body, c), normal]
+    if estimate_extrinsic:
+        cols += [np.cross(pts, c @ R_bl), c]
+    H = np.hstack(cols)
+    H[~ok] = 0.0
+    r = np.where(ok, r, 0.0)
+    terms = PlaneTerms(H.T @ H / point_noise_m2, H.T @ r / point_noise_m2, int(ok.sum()), float(r @ r))
+    if not return_rows:
+        return terms
+    normal = np.where(ok[:, None], normal, 0.0)
+    return PlaneTerms(terms.HtRinvH, terms.HtRinvz, terms.n_valid, terms.sum_sq_residual_m2, ok, r, H, normal)
