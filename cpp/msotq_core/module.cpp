@@ -5,6 +5,7 @@ namespace py = pybind11;
 
 namespace msotq {
 void register_voxel(py::module_& m);
+void register_ikdtree(py::module_& m);
 void register_de(py::module_& m);
 }  // namespace msotq
 
@@ -12,5 +13,6 @@ PYBIND11_MODULE(_core, m) {
   m.doc() = "MSOT-Q C++ core (private; use the msotq façade modules)";
   m.attr("__core_version__") = "0.1.0";
   msotq::register_voxel(m);
+  msotq::register_ikdtree(m);
   msotq::register_de(m);
 }
