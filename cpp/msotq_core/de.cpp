@@ -41,7 +41,29 @@ class Rng {
   std::uint64_t s_[4];
 };
 
-double wrap_angle(double a) { return std::atan2(std::sin(a), std::cos(a)); }
+constexpr double kTwoPi = 6.283185307179586476925286766559;
+
+// Angle into [-pi, pi]: nearbyint keeps it branch-free and exact to rounding.
+double wrap_angle(double a) {
+  const double turns = a / kTwoPi;
+  return a - kTwoPi * static_cast<double>(static_cast<long long>(turns + (turns >= 0 ? 0.5 : -0.5)));
+}
+
+// cos and sin of a yaw increment. Increments are small (|omega dt| <= 0.15 rad with the
+// default bounds), where a Taylor series to the 10th/11th order is exact to ~1e-13 and
+// several times cheaper than the libm calls; larger increments fall back to libm.
+inline void small_sincos(double a, double& c, double& s) {
+  if (std::abs(a) > 0.4) {
+    c = std::cos(a);
+    s = std::sin(a);
+    return;
+  }
+  const double a2 = a * a;
+  c = 1.0 + a2 * (-1.0 / 2 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320 +
+      a2 * (-1.0 / 3628800 + a2 * (1.0 / 479001600))))));
+  s = a * (1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (1.0 / 362880 +
+      a2 * (-1.0 / 39916800 + a2 * (1.0 / 6227020800.0)))))));
+}
 
 bool all_finite(const double* a, std::size_t n) {
   for (std::size_t i = 0; i < n; ++i)
@@ -72,14 +94,21 @@ void validate(const MpcProblem& p) {
 
 double mpc_cost(const MpcProblem& p, const double* u) {
   double x = p.x0[0], y = p.x0[1], th = p.x0[2];
+  // The heading's cos/sin are carried by rotation (angle addition), one small sincos a step.
+  double c = std::cos(th), s = std::sin(th);
   const double* up = p.u_prev;
   double j_state = 0.0, j_input = 0.0, j_smooth = 0.0, j_yaw = 0.0;
   for (int k = 0; k < p.horizon; ++k) {
     const double* uk = u + 3 * k;
-    const double c = std::cos(th), s = std::sin(th);
     x += p.dt_s * (uk[0] * c - uk[1] * s);
     y += p.dt_s * (uk[0] * s + uk[1] * c);
-    th += p.dt_s * uk[2];
+    const double dth = p.dt_s * uk[2];
+    th += dth;
+    double cd, sd;
+    small_sincos(dth, cd, sd);
+    const double c_next = c * cd - s * sd;
+    s = s * cd + c * sd;
+    c = c_next;
     const double* r = p.ref_states.data() + 3 * k;
     const double* ur = p.ref_inputs.data() + 3 * k;
     const double ex = x - r[0], ey = y - r[1], eth = wrap_angle(th - r[2]);
