@@ -255,6 +255,9 @@ class VelocityCommand:
     s_mps: float
     omega_radps: float
     stamp_s: float = 0.0
+    # False when the MPC could not follow its reference within the bounds; the command is
+    # then the best bounded one (control.mpc).
+    feasible: bool = True
 
 
 @dataclass(frozen=True)
