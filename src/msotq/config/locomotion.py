@@ -1,0 +1,72 @@
+"""Trot gait, leg PD, state estimator and command limits of the A1's locomotion layer.
+
+Defaults follow motion_imitation's A1 trot (REFERENCES.md): 0.5 s cycle, duty 0.6, Raibert
+gain 0.03, joint PD kp 100, and the issue's command limits.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from msotq.config.base import Section
+
+
+class GaitConfig(Section):
+    cycle_s: float = Field(0.5, gt=0.1)
+    duty_factor: float = Field(0.6, gt=0.3, lt=0.95)
+    swing_height_m: float = Field(0.08, ge=0.04, le=0.12)  # issue: 6-10 cm clearance
+    body_height_m: float = Field(0.28, gt=0.15, lt=0.36)
+    raibert_gain_s: float = Field(0.03, ge=0)  # m per (m/s) of velocity error
+    # Nominal stance foot offset from the hip, outward (m); widens the support polygon.
+    foot_lateral_offset_m: float = Field(0.0, ge=-0.05, le=0.08)
+    foot_forward_offset_m: float = Field(0.0, ge=-0.1, le=0.1)
+
+
+class PdConfig(Section):
+    kp_stance_nm_per_rad: float = Field(100.0, gt=0)
+    kd_stance_nms_per_rad: float = Field(2.0, ge=0)
+    kp_swing_nm_per_rad: float = Field(60.0, gt=0)
+    kd_swing_nms_per_rad: float = Field(1.5, ge=0)
+    # Stance legs carry the body weight through J^T f (feed-forward), so the PD only corrects.
+    body_mass_kg: float = Field(12.5, gt=0)
+    height_kp_n_per_m: float = Field(400.0, ge=0)
+    height_kd_ns_per_m: float = Field(40.0, ge=0)
+    attitude_kp_nm_per_rad: float = Field(60.0, ge=0)
+    attitude_kd_nms_per_rad: float = Field(4.0, ge=0)
+    velocity_kp_n_per_mps: float = Field(40.0, ge=0)
+    # Trim of the stance sweep from the estimated (vx, vy, ω) error, averaged over a cycle.
+    tracking_kp: float = Field(0.3, ge=0)
+    tracking_ki_per_s: float = Field(1.0, ge=0)
+
+
+class EstimatorConfig(Section):
+    mahony_kp: float = Field(1.0, ge=0)  # accel correction gain of the attitude filter, 1/s
+    mahony_ki: float = Field(0.02, ge=0)  # gyro-bias integration gain, 1/s^2
+    # Complementary filter: IMU-integrated velocity pulled toward leg odometry with this
+    # time constant; short enough to stop drift, long enough to smooth the stance switches.
+    velocity_time_constant_s: float = Field(0.05, gt=0)
+
+
+class CommandLimits(Section):
+    v_min_mps: float = -0.5
+    v_max_mps: float = 1.0
+    s_max_mps: float = Field(0.3, ge=0)
+    omega_max_radps: float = Field(1.5, ge=0)
+    accel_v_mps2: float = Field(1.0, gt=0)
+    accel_s_mps2: float = Field(1.0, gt=0)
+    accel_omega_radps2: float = Field(3.0, gt=0)
+
+
+class FallConfig(Section):
+    max_tilt_rad: float = Field(0.7, gt=0.1)  # roll or pitch beyond this is a fall
+    min_height_m: float = Field(0.14, gt=0.0)  # trunk lower than this (leg kinematics) is a fall
+    standup_duration_s: float = Field(1.5, gt=0.2)
+
+
+class LocomotionConfig(Section):
+    control_rate_hz: float = Field(500.0, ge=200)
+    gait: GaitConfig = GaitConfig()
+    pd: PdConfig = PdConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
+    limits: CommandLimits = CommandLimits()
+    fall: FallConfig = FallConfig()

@@ -1,0 +1,40 @@
+"""Thin pybullet adapter: encoders in, motor torques out, once per physics tick."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+
+from msotq.locomotion.controller import JointCommand, Locomotion
+from msotq.sim.robots import RobotHandle
+from msotq.types import ImuSample
+
+
+class A1Driver:
+    """Reads the 12 joint encoders, runs the controller, sends torques (TORQUE_CONTROL).
+
+    `load_a1` has already switched off pybullet's default velocity motors, so the torques
+    sent here are all that moves the legs.
+    """
+
+    def __init__(self, client: int, handle: RobotHandle, controller: Locomotion) -> None:
+        self.client = client
+        self.handle = handle
+        self.controller = controller
+        self._joint_ids = list(handle.joint_ids)
+        self.last_command: JointCommand | None = None
+
+    def read_encoders(self) -> tuple[np.ndarray, np.ndarray]:
+        states = pb.getJointStates(self.handle.body_id, self._joint_ids, physicsClientId=self.client)
+        q = np.fromiter((s[0] for s in states), float, 12)
+        qd = np.fromiter((s[1] for s in states), float, 12)
+        return q, qd
+
+    def apply(self, t_s: float, imu: ImuSample | None) -> JointCommand:
+        """Call once per physics tick, before stepSimulation."""
+        q, qd = self.read_encoders()
+        cmd = self.controller.step(t_s, q, qd, imu)
+        pb.setJointMotorControlArray(self.handle.body_id, self._joint_ids, pb.TORQUE_CONTROL,
+                                     forces=cmd.torque_nm.tolist(), physicsClientId=self.client)
+        self.last_command = cmd
+        return cmd

@@ -1,0 +1,86 @@
+"""Analytic leg kinematics of the Unitree A1, vectorised over its four legs.
+
+Legs in the order FR, FL, RR, RL; joints per leg (hip about x, thigh about y, calf about y).
+Positions are in the URDF `base` (trunk) frame: x forward, y left, z up. Geometry from
+pybullet_data's a1.urdf: hip joints at (±0.183, ±0.047, 0), thigh joint 0.08505 m outward
+of the hip, thigh and calf 0.2 m each.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+HIP_OFFSET_M = 0.08505
+THIGH_LENGTH_M = 0.2
+CALF_LENGTH_M = 0.2
+# Left legs have their thigh outward along +y, right legs along -y.
+LEG_SIDE_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])
+HIP_POSITIONS_BASE_M = np.array([
+    [0.183, -0.047, 0.0],
+    [0.183, 0.047, 0.0],
+    [-0.183, -0.047, 0.0],
+    [-0.183, 0.047, 0.0],
+])
+
+
+def foot_positions_in_hip(q_rad: np.ndarray) -> np.ndarray:
+    """(4, 3) joint angles -> (4, 3) foot positions relative to each hip joint, base axes."""
+    q1, q2, q3 = q_rad[:, 0], q_rad[:, 1], q_rad[:, 2]
+    y_off = LEG_SIDE_SIGN * HIP_OFFSET_M
+    x = -THIGH_LENGTH_M * np.sin(q2) - CALF_LENGTH_M * np.sin(q2 + q3)
+    z_leg = -THIGH_LENGTH_M * np.cos(q2) - CALF_LENGTH_M * np.cos(q2 + q3)
+    c1, s1 = np.cos(q1), np.sin(q1)
+    return np.stack([x, c1 * y_off - s1 * z_leg, s1 * y_off + c1 * z_leg], axis=1)
+
+
+def foot_positions_in_base(q_rad: np.ndarray) -> np.ndarray:
+    return foot_positions_in_hip(q_rad) + HIP_POSITIONS_BASE_M
+
+
+def leg_jacobians(q_rad: np.ndarray) -> np.ndarray:
+    """(4, 3) joint angles -> (4, 3, 3) d foot position / d joint angles, per leg."""
+    q1, q2, q3 = q_rad[:, 0], q_rad[:, 1], q_rad[:, 2]
+    y_off = LEG_SIDE_SIGN * HIP_OFFSET_M
+    s2, c2 = np.sin(q2), np.cos(q2)
+    s23, c23 = np.sin(q2 + q3), np.cos(q2 + q3)
+    c1, s1 = np.cos(q1), np.sin(q1)
+    lt, lc = THIGH_LENGTH_M, CALF_LENGTH_M
+    z_leg = -lt * c2 - lc * c23
+    dz_dq2 = lt * s2 + lc * s23
+    dz_dq3 = lc * s23
+    jac = np.empty((q_rad.shape[0], 3, 3))
+    jac[:, 0, 0] = 0.0
+    jac[:, 0, 1] = -lt * c2 - lc * c23
+    jac[:, 0, 2] = -lc * c23
+    jac[:, 1, 0] = -s1 * y_off - c1 * z_leg
+    jac[:, 1, 1] = -s1 * dz_dq2
+    jac[:, 1, 2] = -s1 * dz_dq3
+    jac[:, 2, 0] = c1 * y_off - s1 * z_leg
+    jac[:, 2, 1] = c1 * dz_dq2
+    jac[:, 2, 2] = c1 * dz_dq3
+    return jac
+
+
+def leg_inverse_kinematics(p_foot_base_m: np.ndarray) -> np.ndarray:
+    """(4, 3) foot positions in the base frame -> (4, 3) joint angles (knee bent backwards).
+
+    Targets outside the workspace are pulled onto its boundary (the leg stretches as far as
+    it can in that direction) rather than producing NaN.
+    """
+    p = p_foot_base_m - HIP_POSITIONS_BASE_M
+    px, py, pz = p[:, 0], p[:, 1], p[:, 2]
+    y_off = LEG_SIDE_SIGN * HIP_OFFSET_M
+    # Hip: in the y-z plane the thigh joint sits y_off sideways; the rest of the leg lies in
+    # the plane at that offset, at signed length z_leg (< 0: below the hip).
+    r_yz2 = np.maximum(py * py + pz * pz, y_off * y_off + 1e-6)
+    z_leg = -np.sqrt(r_yz2 - y_off * y_off)
+    q1 = np.arctan2(pz, py) - np.arctan2(z_leg, y_off)
+    q1 = (q1 + np.pi) % (2 * np.pi) - np.pi
+    # Knee: the thigh-calf triangle; clamp to the reachable range.
+    lt, lc = THIGH_LENGTH_M, CALF_LENGTH_M
+    r2 = np.clip(px * px + z_leg * z_leg, (lt - lc) ** 2 + 1e-6, (lt + lc) ** 2 * 0.9999)
+    cos_q3 = np.clip((r2 - lt * lt - lc * lc) / (2 * lt * lc), -1.0, 1.0)
+    q3 = -np.arccos(cos_q3)
+    # Thigh: angle of the hip-foot line, corrected for the triangle's inner angle.
+    q2 = np.arctan2(-px, -z_leg) - np.arctan2(lc * np.sin(q3), lt + lc * np.cos(q3))
+    return np.stack([q1, q2, q3], axis=1)

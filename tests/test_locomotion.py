@@ -1,0 +1,119 @@
+"""The locomotion layer: command handling, estimator and fall logic, and short walks in physics.
+
+The walking scenarios read the simulator's ground truth only to judge the result (distance
+walked, heading turned, trunk height); the controller itself sees encoders and the IMU.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from msotq.config.locomotion import CommandLimits, LocomotionConfig
+from msotq.locomotion.controller import STAND_POSE_RAD, TORQUE_LIMIT_NM, Locomotion, Mode
+from msotq.locomotion.estimator import MahonyAttitude, quat_to_matrix, roll_pitch_yaw
+from msotq.types import ImuSample, VelocityCommand
+
+LEVEL_IMU_ACCEL = np.array([0.0, 0.0, 9.81])
+
+
+def _tick(loco: Locomotion, t: float, accel=LEVEL_IMU_ACCEL, gyro=np.zeros(3)):
+    return loco.step(t, STAND_POSE_RAD, np.zeros(12), ImuSample(t, gyro, accel))
+
+
+def test_commands_are_clipped_and_non_finite_counted() -> None:
+    loco = Locomotion()
+    loco.set_command(VelocityCommand(5.0, -1.0, 9.0))
+    assert loco.stats.clipped == 1 and loco.stats.non_finite == 0
+    np.testing.assert_allclose(loco._cmd_target, [1.0, -0.3, 1.5])
+    loco.set_command(VelocityCommand(float("nan"), 0.1, float("inf")))
+    assert loco.stats.non_finite == 1
+    np.testing.assert_allclose(loco._cmd_target, [0.0, 0.1, 0.0])
+    loco.set_command(VelocityCommand(0.3, 0.0, 0.0))
+    assert loco.stats.received == 3 and loco.stats.clipped == 1
+    for k in range(50):
+        cmd = _tick(loco, k * 0.002)
+        assert np.all(np.isfinite(cmd.torque_nm))
+        assert np.all(np.abs(cmd.torque_nm) <= TORQUE_LIMIT_NM + 1e-12)
+
+
+def test_acceleration_limit_ramps_the_command() -> None:
+    cfg = LocomotionConfig(limits=CommandLimits(accel_v_mps2=0.5))
+    loco = Locomotion(cfg)
+    loco.set_command(VelocityCommand(1.0, 0.0, 0.0))
+    for k in range(101):  # 0.2 s at 500 Hz
+        _tick(loco, k * 0.002)
+    assert loco.command[0] == pytest.approx(0.5 * 0.2, abs=1e-9)
+
+
+def test_mahony_recovers_tilt_and_gyro_bias() -> None:
+    roll, pitch = 0.2, -0.1
+    # Specific force at rest points up: world z seen in the tilted base frame.
+    g_base = 9.81 * np.array([-math.sin(pitch), math.sin(roll) * math.cos(pitch),
+                              math.cos(roll) * math.cos(pitch)])
+    bias = np.array([0.01, -0.02, 0.0])
+    att = MahonyAttitude(kp=1.0, ki=0.05)
+    att.reset_from_accel(LEVEL_IMU_ACCEL)  # starts wrong: level
+    for _ in range(200 * 120):
+        att.update(bias, g_base, 0.005)
+    r, p, _ = roll_pitch_yaw(quat_to_matrix(att.q_world_base))
+    assert r == pytest.approx(roll, abs=2e-3) and p == pytest.approx(pitch, abs=2e-3)
+    # Roll and pitch gyro biases are observable through gravity; yaw's is not.
+    np.testing.assert_allclose(att.gyro_bias_radps[:2], bias[:2], atol=2e-3)
+
+
+def test_fall_is_detected_reported_and_recovery_starts() -> None:
+    loco = Locomotion()
+    for k in range(10):
+        _tick(loco, k * 0.002)
+    assert loco.mode == Mode.STAND and not loco.events
+    tipped = 9.81 * np.array([0.0, math.sin(1.2), math.cos(1.2)])  # rolled 1.2 rad
+    t = 0.02
+    for _ in range(200 * 5):
+        _tick(loco, t, accel=tipped)
+        t += 0.005
+        if loco.mode == Mode.RECOVER:
+            break
+    assert loco.mode == Mode.RECOVER
+    assert [e.kind for e in loco.events] == ["fall"]
+
+
+def _walk(cmd: VelocityCommand, settle_s: float, walk_s: float):
+    from msotq.locomotion.harness import make_walk_world
+
+    world = make_walk_world(seed=3)
+    try:
+        world.run(settle_s)
+        world.controller.set_command(cmd)
+        world.run(1.5)  # accelerate
+        p0, _, _, yaw0 = world.base_pose()
+        heights = []
+        n = int(round(walk_s / 0.002))
+        for k in range(n):
+            world.step()
+            if k % 25 == 0:
+                heights.append(world.base_pose()[0][2])
+        p1, _, _, yaw1 = world.base_pose()
+        return world.controller, p0, p1, yaw0, yaw1, np.array(heights)
+    finally:
+        world.close()
+
+
+def test_trots_forward_at_the_commanded_speed() -> None:
+    ctrl, p0, p1, yaw0, _, heights = _walk(VelocityCommand(0.5, 0.0, 0.0), 0.7, 2.0)
+    heading = np.array([math.cos(yaw0), math.sin(yaw0)])
+    forward_m = float((p1 - p0)[:2] @ heading)
+    # 2 s at 0.5 m/s = 1.0 m; ±20 % allows for the gait's within-cycle speed swing.
+    assert forward_m == pytest.approx(1.0, rel=0.2)
+    assert not ctrl.events
+    # Trunk height: the stand settles at about 0.30 m; no sagging or bouncing off.
+    assert heights.min() > 0.25 and heights.max() < 0.36
+
+
+def test_turns_under_a_yaw_rate_command() -> None:
+    ctrl, p0, p1, yaw0, yaw1, _ = _walk(VelocityCommand(0.0, 0.0, 1.0), 0.7, 2.0)
+    turned = (yaw1 - yaw0 + math.pi) % (2 * math.pi) - math.pi
+    # 2 s at 1 rad/s; ±25 % as above. Turning in place: little translation.
+    assert turned == pytest.approx(2.0, rel=0.25)
+    assert np.linalg.norm((p1 - p0)[:2]) < 0.3
+    assert not ctrl.events
