@@ -1,0 +1,582 @@
+"""ROS 1 bags and ROS 2 bags (sqlite3 or MCAP), read with rosbags' `AnyReader`; our sim recordings.
+
+Stamps are converted to float seconds here, at the edge. Topics are found by message type
+(PointCloud2, Imu, Image, CameraInfo, TFMessage) unless given. The per-point time of a
+PointCloud2 may be called `t`, `time`, `timestamp`, `offset_time` or `time_offset`, in
+s/ms/us/ns, relative to the header stamp or absolute; the unit and the reference are detected
+once per topic (see `detect_time_encoding`), or given.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from msotq.calibration import Calibration
+from msotq.errors import DataError
+from msotq.eval.trajectory import Trajectory
+from msotq.io.base import (Dataset, Event, MonotonicFilter, finite_points, new_stats, record_imu_gaps,
+                           time_ordered)
+from msotq.types import CameraInfo, DepthImage, Image, ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair
+
+TIME_FIELD_NAMES = ("t", "time", "timestamp", "offset_time", "time_offset", "time_stamp")
+TIME_UNITS_S = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+_POINTFIELD_DTYPES = {1: np.int8, 2: np.uint8, 3: np.int16, 4: np.uint16, 5: np.int32, 6: np.uint32,
+                      7: np.float32, 8: np.float64}
+_PAIR_TOL_S = 1e-3  # left/right and colour/depth images of one instant carry the same stamp
+_BASE_FRAMES = ("base", "base_link", "trunk", "base_footprint", "body")
+
+_T_POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+_T_IMU = "sensor_msgs/msg/Imu"
+_T_IMAGE = "sensor_msgs/msg/Image"
+_T_CAMINFO = "sensor_msgs/msg/CameraInfo"
+_T_TF = "tf2_msgs/msg/TFMessage"
+
+
+def stamp_to_s(stamp: object) -> float:
+    """builtin_interfaces/Time (sec, nanosec) or ROS 1 time to float seconds."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True)
+class TimeEncoding:
+    """How one topic's per-point times are written."""
+
+    field: str | None  # None: the cloud has no time field (only allowed without deskew)
+    unit_s: float  # seconds per raw unit
+    absolute: bool  # raw values are absolute stamps, not offsets from the header stamp
+
+
+def cloud_array(msg: object, where: str) -> np.ndarray:
+    """The PointCloud2's points as a structured array (one record per point, padding kept out)."""
+    fields = msg.fields  # type: ignore[attr-defined]
+    names, formats, offsets = [], [], []
+    endian = ">" if msg.is_bigendian else "<"  # type: ignore[attr-defined]
+    for f in fields:
+        base = _POINTFIELD_DTYPES.get(int(f.datatype))
+        if base is None:
+            raise DataError(f"{where}: PointCloud2 field '{f.name}': unknown datatype {f.datatype}")
+        if f.name in names or not f.name:
+            continue
+        dt = np.dtype(base).newbyteorder(endian)
+        names.append(f.name)
+        formats.append((dt, (int(f.count),)) if int(f.count) > 1 else dt)
+        offsets.append(int(f.offset))
+    step = int(msg.point_step)  # type: ignore[attr-defined]
+    n = int(msg.width) * int(msg.height)  # type: ignore[attr-defined]
+    try:
+        dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step})
+    except ValueError as e:
+        raise DataError(f"{where}: PointCloud2 fields do not fit point_step {step} ({e})") from e
+    data = np.asarray(msg.data, dtype=np.uint8)  # type: ignore[attr-defined]
+    row_step = int(msg.row_step)  # type: ignore[attr-defined]
+    h, w = int(msg.height), int(msg.width)  # type: ignore[attr-defined]
+    if h > 1 and row_step != w * step:
+        if data.shape[0] < h * row_step:
+            raise DataError(f"{where}: PointCloud2 data shorter than height x row_step")
+        data = data[: h * row_step].reshape(h, row_step)[:, : w * step].reshape(-1)
+    if data.shape[0] < n * step:
+        raise DataError(f"{where}: PointCloud2 data has {data.shape[0]} bytes, expected {n * step}")
+    return np.frombuffer(data[: n * step].tobytes(), dtype=dtype, count=n)
+
+
+def _infer_unit_s(raw: np.ndarray, is_float: bool) -> float:
+    """Pick the unit that makes the sweep's time span a plausible LiDAR sweep (2 ms .. 2 s)."""
+    span = float(np.max(raw) - np.min(raw)) if raw.size else 0.0
+    for unit in (1.0, 1e-3, 1e-6, 1e-9):
+        if 2e-3 < span * unit <= 2.0:
+            return unit
+    return 1.0 if is_float else 1e-9
+
+
+def detect_time_encoding(rec: np.ndarray, header_s: float, *, time_field: str | None = None,
+                         time_unit: str | None = None, where: str = "cloud") -> TimeEncoding:
+    """Find the time field and decide its unit and whether it is absolute, from one sweep.
+
+    Unit: the one that makes the sweep span between 2 ms and 2 s (so s, ms, us and ns are
+    told apart by magnitude); a constant field falls back to s for floats, ns for integers.
+    Absolute: the values (in that unit) lie nearer the header stamp than zero.
+    """
+    names = rec.dtype.names or ()
+    if time_field is not None:
+        if time_field not in names:
+            raise DataError(f"{where}: PointCloud2 has no field '{time_field}' (fields: {', '.join(names)})")
+        field = time_field
+    else:
+        found = [n for n in TIME_FIELD_NAMES if n in names]
+        if not found:
+            return TimeEncoding(None, 1.0, False)
+        field = found[0]
+    raw = rec[field].astype(np.float64).reshape(-1)
+    raw = raw[np.isfinite(raw)]
+    if time_unit is not None:
+        if time_unit not in TIME_UNITS_S:
+            raise DataError(f"time_unit: expected one of {', '.join(TIME_UNITS_S)}, got {time_unit!r}")
+        unit = TIME_UNITS_S[time_unit]
+    else:
+        unit = _infer_unit_s(raw, np.issubdtype(rec.dtype[field].base, np.floating))
+    med = float(np.median(raw)) * unit if raw.size else 0.0
+    absolute = abs(med - header_s) < abs(med)
+    return TimeEncoding(field, unit, absolute)
+
+
+def scan_from_cloud(msg: object, enc: TimeEncoding, where: str) -> tuple[LidarScan, int]:
+    """A LidarScan (stamp = earliest point time) and the number of non-finite points dropped."""
+    header_s = stamp_to_s(msg.header.stamp)  # type: ignore[attr-defined]
+    rec = cloud_array(msg, where)
+    names = rec.dtype.names or ()
+    for axis in ("x", "y", "z"):
+        if axis not in names:
+            raise DataError(f"{where}: PointCloud2 has no field '{axis}'; expected x, y, z")
+    pts = np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)
+    inten_name = next((n for n in ("intensity", "reflectivity", "i") if n in names), None)
+    inten = rec[inten_name].astype(np.float32) if inten_name else np.zeros(pts.shape[0], np.float32)
+    ring_name = next((n for n in ("ring", "line", "channel") if n in names), None)
+    ring = rec[ring_name].astype(np.uint16) if ring_name else np.zeros(pts.shape[0], np.uint16)
+    if enc.field is not None:
+        t_abs = rec[enc.field].astype(np.float64) * enc.unit_s
+        if not enc.absolute:
+            t_abs = t_abs + header_s
+    else:
+        t_abs = np.full(pts.shape[0], header_s)
+    pts, (inten, ring, t_abs), dropped = finite_points(pts, inten, ring, t_abs)
+    good_t = np.isfinite(t_abs)
+    if not good_t.all():
+        dropped += int((~good_t).sum())
+        pts, inten, ring, t_abs = pts[good_t], inten[good_t], ring[good_t], t_abs[good_t]
+    # The sweep starts at its earliest point: drivers stamp the header at the start or the end.
+    start_s = float(t_abs.min()) if t_abs.size else header_s
+    frame = msg.header.frame_id or "lidar"  # type: ignore[attr-defined]
+    return LidarScan(start_s, pts, inten, t_abs - start_s, ring, frame), dropped
+
+
+def image_pixels(msg: object, where: str) -> np.ndarray:
+    """An Image message as a NumPy array: uint8 (H,W) or (H,W,3) RGB, or float32 depth in metres."""
+    h, w = int(msg.height), int(msg.width)  # type: ignore[attr-defined]
+    enc = str(msg.encoding).lower()  # type: ignore[attr-defined]
+    step = int(msg.step)  # type: ignore[attr-defined]
+    data = np.asarray(msg.data, dtype=np.uint8)  # type: ignore[attr-defined]
+    layouts = {"mono8": (np.uint8, 1), "8uc1": (np.uint8, 1), "rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3),
+               "32fc1": (np.float32, 1), "16uc1": (np.uint16, 1), "mono16": (np.uint16, 1)}
+    if enc not in layouts:
+        raise DataError(f"{where}: image encoding '{msg.encoding}': expected one of "  # type: ignore[attr-defined]
+                        f"{', '.join(layouts)}")
+    dt, ch = layouts[enc]
+    row_bytes = w * ch * np.dtype(dt).itemsize
+    if step < row_bytes or data.shape[0] < h * step:
+        raise DataError(f"{where}: image data has {data.shape[0]} bytes, expected {h} rows of {step}")
+    rows = data[: h * step].reshape(h, step)[:, :row_bytes]
+    endian = ">" if msg.is_bigendian else "<"  # type: ignore[attr-defined]
+    arr = np.frombuffer(rows.tobytes(), dtype=np.dtype(dt).newbyteorder(endian)).reshape(h, w, ch)
+    if enc == "bgr8":
+        arr = arr[:, :, ::-1]
+    arr = arr[:, :, 0] if ch == 1 else arr
+    if enc == "32fc1":
+        return arr.astype(np.float32)
+    if dt == np.uint16:  # depth in mm; 0 means no return
+        d = arr.astype(np.float32) / 1000.0
+        d[arr == 0] = np.nan
+        return d
+    return np.ascontiguousarray(arr)
+
+
+def camera_info_from_msg(msg: object, frame_id: str) -> tuple[CameraInfo, np.ndarray]:
+    """(CameraInfo from K and D, the 3x4 projection P) of a sensor_msgs/CameraInfo."""
+    K = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, dtype=np.float64)  # type: ignore
+    D = np.asarray(getattr(msg, "d", None) if hasattr(msg, "d") else msg.D, dtype=np.float64)  # type: ignore
+    P = np.asarray(getattr(msg, "p", None) if hasattr(msg, "p") else msg.P, dtype=np.float64)  # type: ignore
+    dist = np.zeros(5)
+    dist[: min(5, D.size)] = D[:5]
+    return CameraInfo(int(msg.width), int(msg.height), K.reshape(3, 3), dist, frame_id), P.reshape(3, 4)  # type: ignore
+
+
+def _tf_to_matrix(tf: object) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    tr, q = tf.transform.translation, tf.transform.rotation  # type: ignore[attr-defined]
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    T[:3, 3] = [tr.x, tr.y, tr.z]
+    return T
+
+
+def resolve_tf(edges: dict[tuple[str, str], np.ndarray], a: str, b: str) -> np.ndarray | None:
+    """T_a_b through a tree of (parent, child) -> T_parent_child edges, or None if unconnected."""
+    adj: dict[str, list[tuple[str, np.ndarray]]] = {}
+    for (parent, child), T in edges.items():
+        adj.setdefault(parent, []).append((child, T))
+        adj.setdefault(child, []).append((parent, np.linalg.inv(T)))
+    frontier = [(a, np.eye(4))]
+    seen = {a}
+    while frontier:
+        node, T_a_node = frontier.pop()
+        if node == b:
+            return T_a_node
+        for nxt, T_node_nxt in adj.get(node, []):
+            if nxt not in seen:
+                seen.add(nxt)
+                frontier.append((nxt, T_a_node @ T_node_nxt))
+    return None
+
+
+class RosbagDataset(Dataset):
+    """A ROS 1 `.bag` file or a ROS 2 bag folder (sqlite3 or MCAP storage)."""
+
+    format_name = "rosbag"
+
+    def __init__(self, path: str | Path, *, lidar_topic: str | None = None, imu_topic: str | None = None,
+                 left_topic: str | None = None, right_topic: str | None = None,
+                 rgb_topic: str | None = None, depth_topic: str | None = None,
+                 time_field: str | None = None, time_unit: str | None = None, deskew: bool = True,
+                 calibration: Calibration | None = None) -> None:
+        self._bag_path = Path(path)
+        self.stats = new_stats()  # filled while probing; Dataset.__init__ starts it afresh
+        self._time_field, self._time_unit, self._deskew = time_field, time_unit, deskew
+        # Opening costs about a second (metadata and message definitions are parsed), so one
+        # reader stays open for the dataset's life; a second, concurrent stream opens its own.
+        self._shared_reader = self._reader()
+        self._shared_busy = False
+        conns = list(self._shared_reader.connections)
+        self._topics = {c.topic: c.msgtype for c in conns}
+        self._counts: dict[str, int] = {}
+        for c in conns:
+            self._counts[c.topic] = self._counts.get(c.topic, 0) + int(c.msgcount)
+        self.lidar_topic = self._pick(lidar_topic, _T_POINTCLOUD2, "lidar_topic", ("points", "lidar", "velodyne"))
+        self.imu_topic = self._pick(imu_topic, _T_IMU, "imu_topic", ("imu",))
+        images = [t for t, m in self._topics.items() if m == _T_IMAGE]
+        self.left_topic = self._pick_image(left_topic, images, "left_topic", "left")
+        self.right_topic = self._pick_image(right_topic, images, "right_topic", "right")
+        if (self.left_topic is None) != (self.right_topic is None):
+            raise DataError(f"{self._bag_path}: stereo needs a left and a right image topic, found only "
+                            f"{self.left_topic or self.right_topic}; give left_topic and right_topic")
+        self.depth_topic = self._pick_image(depth_topic, images, "depth_topic", "depth")
+        rgb_candidates = [t for t in images if t not in (self.left_topic, self.right_topic, self.depth_topic)]
+        self.rgb_topic = rgb_topic if rgb_topic is not None else (
+            next((t for t in rgb_candidates if "color" in t or "rgb" in t), None) if self.depth_topic else None)
+        if rgb_topic is not None and rgb_topic not in images:
+            raise DataError(f"{self._bag_path}: rgb_topic '{rgb_topic}' is not an Image topic in the bag")
+        sensors = set()
+        if self.lidar_topic:
+            sensors.add("lidar")
+        if self.imu_topic:
+            sensors.add("imu")
+        if self.left_topic:
+            sensors.add("stereo")
+        if self.rgb_topic and self.depth_topic:
+            sensors.add("rgbd")
+        self._lidar_enc: TimeEncoding | None = None
+        self._imu_cache: ImuBatch | None = None
+        self._rgbd_info: CameraInfo | None = None
+        cal = calibration if calibration is not None else self._calibration_from_bag()
+        super().__init__(self._bag_path, cal, sensors)
+        if self.lidar_topic:
+            self._lidar_enc = self._probe_time_encoding()
+
+    # --- opening and topics ---------------------------------------------------------------
+    def _reader(self):  # noqa: ANN202 - rosbags' AnyReader, imported lazily
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        is_ros1 = self._bag_path.suffix == ".bag"
+        store = get_typestore(Stores.ROS1_NOETIC if is_ros1 else Stores.ROS2_HUMBLE)
+        try:
+            reader = AnyReader([self._bag_path], default_typestore=store)
+            reader.open()
+        except Exception as e:  # rosbags raises several unrelated types for damaged files
+            raise DataError(f"{self._bag_path}: cannot open as a ROS {'1' if is_ros1 else '2'} bag "
+                            f"({type(e).__name__}: {e})") from e
+        return reader
+
+    def _pick(self, given: str | None, msgtype: str, option: str, hints: tuple[str, ...]) -> str | None:
+        if given is not None:
+            if self._topics.get(given) != msgtype:
+                have = ", ".join(t for t, m in self._topics.items() if m == msgtype) or "none"
+                raise DataError(f"{self._bag_path}: {option} '{given}' is not a {msgtype} topic (those: {have})")
+            return given
+        cands = [t for t, m in self._topics.items() if m == msgtype]
+        if len(cands) <= 1:
+            return cands[0] if cands else None
+        hinted = [t for t in cands if any(h in t for h in hints)]
+        pool = hinted or cands
+        return max(pool, key=lambda t: self._counts.get(t, 0))
+
+    def _pick_image(self, given: str | None, images: list[str], option: str, word: str) -> str | None:
+        if given is not None:
+            if given not in images:
+                raise DataError(f"{self._bag_path}: {option} '{given}' is not an Image topic in the bag")
+            return given
+        cands = [t for t in images if word in t.lower()]
+        return sorted(cands, key=lambda t: ("image_raw" not in t, "rect" not in t, t))[0] if cands else None
+
+    def _messages(self, topics: list[str]) -> Iterator[tuple[str, object]]:
+        """(topic, message) in log order; a damaged bag stops with a DataError naming it."""
+        use_shared = not self._shared_busy and self._shared_reader is not None
+        reader = self._shared_reader if use_shared else self._reader()
+        if use_shared:
+            self._shared_busy = True
+        try:
+            conns = [c for c in reader.connections if c.topic in topics]
+            if not conns:
+                return
+            it = reader.messages(connections=conns)
+            while True:
+                try:
+                    item = next(it)
+                except StopIteration:
+                    return
+                except Exception as e:  # truncated chunk, bad CRC, sqlite error...
+                    self.stats["corrupt"] = f"{self._bag_path}: {type(e).__name__}: {e}"
+                    raise DataError(f"{self._bag_path}: bag is truncated or corrupt; reading stopped "
+                                    f"({type(e).__name__}: {e})") from e
+                conn, _log_ns, raw = item
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as e:
+                    self.stats["corrupt"] = f"{self._bag_path}: topic {conn.topic}: {e}"
+                    raise DataError(f"{self._bag_path}: topic {conn.topic}: message cannot be decoded "
+                                    f"({type(e).__name__}: {e})") from e
+                yield conn.topic, msg
+        finally:
+            if use_shared:
+                self._shared_busy = False
+            else:
+                reader.close()
+
+    def close(self) -> None:
+        """Close the bag (also done when the dataset is garbage-collected)."""
+        if getattr(self, "_shared_reader", None) is not None:
+            self._shared_reader.close()
+            self._shared_reader = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: the reader may be half torn down
+            pass
+
+    def _first(self, topic: str) -> object | None:
+        return self._firsts([topic]).get(topic)
+
+    def _firsts(self, topics: list[str]) -> dict[str, object]:
+        """The first message of each topic, in one pass that stops when all are found."""
+        out: dict[str, object] = {}
+        want = {t for t in topics if t}
+        if not want:
+            return out
+        gen = self._messages(sorted(want))
+        for topic, msg in gen:
+            out.setdefault(topic, msg)
+            if len(out) == len(want):
+                break
+        gen.close()
+        return out
+
+    # --- calibration ------------------------------------------------------------------------
+    def _calibration_from_bag(self) -> Calibration:
+        """calibration.yaml beside the bag if present, else /tf_static and CameraInfo messages."""
+        for cand in (self._bag_path.parent / "calibration.yaml",
+                     self._bag_path / "calibration.yaml" if self._bag_path.is_dir() else None):
+            if cand is not None and cand.is_file():
+                return Calibration.load_yaml(cand)
+        kwargs: dict = {}
+        tf_topics = [t for t, m in self._topics.items() if m == _T_TF and "static" in t]
+        edges: dict[tuple[str, str], np.ndarray] = {}
+        for _, msg in self._messages(tf_topics):
+            for tf in msg.transforms:  # type: ignore[attr-defined]
+                edges[(tf.header.frame_id.lstrip("/"), tf.child_frame_id.lstrip("/"))] = _tf_to_matrix(tf)
+        frames = {f for e in edges for f in e}
+        base = next((b for b in _BASE_FRAMES if b in frames), None)
+        sensor_frames = {}
+        sensor_topics = (("lidar", self.lidar_topic), ("imu", self.imu_topic), ("cam_left", self.left_topic),
+                         ("cam_right", self.right_topic), ("cam_rgbd", self.rgb_topic))
+        info_topics = [self._info_topic(t) for t in (self.left_topic, self.right_topic, self.rgb_topic) if t]
+        firsts = self._firsts([t for _, t in sensor_topics if t] + [t for t in info_topics if t])
+        for key, topic in sensor_topics:
+            msg = firsts.get(topic) if topic else None
+            if msg is not None:
+                sensor_frames[key] = msg.header.frame_id.lstrip("/")  # type: ignore[attr-defined]
+        if base is None and "imu" in sensor_frames:
+            base = sensor_frames["imu"]  # no base frame: the IMU is the body, as in FAST-LIO
+        if base is not None:
+            for key, frame in sensor_frames.items():
+                T = resolve_tf(edges, base, frame)
+                if T is not None:
+                    kwargs[f"T_base_{key}"] = T
+        if self.left_topic and self.right_topic:
+            left_info = self._camera_info_for(self.left_topic, "cam_left", firsts)
+            right_info = self._camera_info_for(self.right_topic, "cam_right", firsts)
+            if left_info is not None:
+                kwargs["cam_left"] = left_info[0]
+                if right_info is not None and abs(right_info[1][0, 0]) > 0:
+                    # rectified right projection: P[0,3] = -fx * baseline
+                    kwargs["stereo_baseline_m"] = float(-right_info[1][0, 3] / right_info[1][0, 0])
+        if self.rgb_topic:
+            info = self._camera_info_for(self.rgb_topic, "cam_rgbd", firsts)
+            if info is not None:
+                kwargs["cam_rgbd"] = info[0]
+        return Calibration(**kwargs)
+
+    def _info_topic(self, image_topic: str) -> str | None:
+        """The CameraInfo topic in the image topic's namespace (`/ns/image_raw` -> `/ns/camera_info`)."""
+        ns = image_topic.rsplit("/", 1)[0]
+        infos = [t for t, m in self._topics.items() if m == _T_CAMINFO and t.rsplit("/", 1)[0] == ns]
+        return infos[0] if infos else None
+
+    def _camera_info_for(self, image_topic: str, frame: str,
+                         firsts: dict[str, object]) -> tuple[CameraInfo, np.ndarray] | None:
+        info_topic = self._info_topic(image_topic)
+        msg = firsts.get(info_topic) if info_topic else None
+        return None if msg is None else camera_info_from_msg(msg, frame)
+
+    def _rgbd_info_from_bag(self) -> CameraInfo | None:
+        if self._rgbd_info is None and self.rgb_topic:
+            info_topic = self._info_topic(self.rgb_topic)
+            got = self._camera_info_for(self.rgb_topic, "cam_rgbd", self._firsts([info_topic] if info_topic else []))
+            self._rgbd_info = got[0] if got else None
+        return self._rgbd_info
+
+    def _probe_time_encoding(self) -> TimeEncoding:
+        """Decide the time encoding on the first sweep stamped at least 1 s from the clock's zero
+        (near zero, absolute and relative times cannot be told apart), or on the last one."""
+        enc = None
+        where = f"{self._bag_path}: topic {self.lidar_topic}"
+        gen = self._messages([self.lidar_topic])  # type: ignore[list-item]
+        for _, msg in itertools.islice(gen, 50):
+            header_s = stamp_to_s(msg.header.stamp)  # type: ignore[attr-defined]
+            enc = detect_time_encoding(cloud_array(msg, where), header_s, time_field=self._time_field,
+                                       time_unit=self._time_unit, where=where)
+            if header_s >= 1.0:
+                break
+        gen.close()
+        if enc is None:
+            return TimeEncoding(None, 1.0, False)
+        if enc.field is None and self._deskew:
+            raise DataError(f"{where}: PointCloud2 has no per-point time field (looked for "
+                            f"{', '.join(TIME_FIELD_NAMES)}); de-skewing needs one. Give time_field, or "
+                            f"run without de-skew (--no-deskew) to take every point at the header stamp")
+        self.stats["lidar_time"] = {"field": enc.field, "unit_s": enc.unit_s, "absolute": enc.absolute}
+        return enc
+
+    # --- streams ------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        if self.lidar_topic:
+            return self._counts.get(self.lidar_topic, 0)
+        return self._counts.get(self.left_topic, 0) if self.left_topic else 0
+
+    def _convert(self, topic: str, msg: object, mono: MonotonicFilter, pending: dict) -> list[Event]:
+        """Turn one message into zero or more events (images wait in `pending` for their pair)."""
+        where = f"{self._bag_path}: topic {topic}"
+        stamp = stamp_to_s(msg.header.stamp)  # type: ignore[attr-defined]
+        if topic == self.lidar_topic:
+            if not mono.accept(topic, stamp):
+                return []
+            assert self._lidar_enc is not None
+            scan, dropped = scan_from_cloud(msg, self._lidar_enc, where)
+            self.stats["nan_points_dropped"] += dropped
+            return [scan]
+        if topic == self.imu_topic:
+            if not mono.accept(topic, stamp):
+                return []
+            w, a = msg.angular_velocity, msg.linear_acceleration  # type: ignore[attr-defined]
+            return [ImuSample(stamp, np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z]))]
+        if not mono.accept(topic, stamp):
+            return []
+        pixels = image_pixels(msg, where)
+        pair = (self.left_topic, self.right_topic) if topic in (self.left_topic, self.right_topic) \
+            else (self.rgb_topic, self.depth_topic)
+        other = pair[1] if topic == pair[0] else pair[0]
+        waiting = pending.setdefault(other, [])
+        match = next((k for k, (t, _) in enumerate(waiting) if abs(t - stamp) <= _PAIR_TOL_S), None)
+        if match is None:
+            pending.setdefault(topic, []).append((stamp, pixels))
+            # An image whose partner never came is dropped once it is well out of date.
+            for tp in pair:
+                lst = pending.get(tp, [])
+                stale = [x for x in lst if x[0] < stamp - 1.0]
+                if stale:
+                    self.stats["unpaired_images"] = self.stats.get("unpaired_images", 0) + len(stale)
+                    pending[tp] = [x for x in lst if x[0] >= stamp - 1.0]
+            return []
+        t_other, px_other = waiting.pop(match)
+        mine_first = topic == pair[0]
+        first, second = (pixels, px_other) if mine_first else (px_other, pixels)
+        t0 = stamp if mine_first else t_other
+        if pair[0] == self.left_topic:
+            return [StereoPair(t0, _as_uint8(first, where), _as_uint8(second, where))]
+        info = self.calibration.cam_rgbd or self._rgbd_info_from_bag()
+        if info is None:
+            raise DataError(f"{self._bag_path}: RGB-D frames need camera intrinsics; expected a CameraInfo "
+                            f"beside {self.rgb_topic} or cam_rgbd in calibration.yaml")
+        return [RgbdFrame(Image(t0, _as_uint8(first, where), "cam_rgbd"),
+                          DepthImage(t0, second, "cam_rgbd"), info)]
+
+    def _stream(self, topics: list[str | None]) -> Iterator[Event]:
+        wanted = [t for t in topics if t]
+        mono = MonotonicFilter(self.stats)
+        pending: dict = {}
+        for topic, msg in self._messages(wanted):
+            yield from self._convert(topic, msg, mono, pending)
+
+    def lidar_scans(self) -> Iterator[LidarScan]:
+        yield from self._stream([self.lidar_topic])  # type: ignore[misc]
+
+    def imu(self) -> ImuBatch:
+        if self._imu_cache is None:
+            samples = list(self._stream([self.imu_topic]))
+            self._imu_cache = ImuBatch.from_samples(samples)  # type: ignore[arg-type]
+            record_imu_gaps(self.stats, self._imu_cache.stamp_s)
+        return self._imu_cache
+
+    def stereo_frames(self) -> Iterator[StereoPair]:
+        yield from self._stream([self.left_topic, self.right_topic])  # type: ignore[misc]
+
+    def rgbd_frames(self) -> Iterator[RgbdFrame]:
+        if "rgbd" in self.sensors:
+            yield from self._stream([self.rgb_topic, self.depth_topic])  # type: ignore[misc]
+
+    def events(self) -> Iterator[Event]:
+        """One pass through the bag; re-ordered by event time within a 1 s horizon."""
+        topics = [self.lidar_topic, self.imu_topic, self.left_topic, self.right_topic]
+        if "rgbd" in self.sensors:
+            topics += [self.rgb_topic, self.depth_topic]
+        imu_stamps: list[float] = []
+        try:
+            for ev in time_ordered(self._stream(topics), horizon_s=1.0):
+                if isinstance(ev, ImuSample):
+                    imu_stamps.append(ev.stamp_s)
+                yield ev
+        finally:
+            if self._imu_cache is None:  # imu() has not reported the gaps already
+                record_imu_gaps(self.stats, np.asarray(imu_stamps))
+
+
+def _as_uint8(px: np.ndarray, where: str) -> np.ndarray:
+    if px.dtype != np.uint8:
+        raise DataError(f"{where}: expected an 8-bit image (mono8, rgb8, bgr8), got {px.dtype}")
+    return px
+
+
+class SimRecording(RosbagDataset):
+    """Our simulator's recording: `bag/` (ROS 2, MCAP), `calibration.yaml`, `gt_base.tum`."""
+
+    format_name = "sim"
+
+    def __init__(self, path: str | Path, **kwargs: object) -> None:
+        root = Path(path)
+        self.root = root
+        for need in ("bag", "calibration.yaml", "gt_base.tum"):
+            if not (root / need).exists():
+                raise DataError(f"{root}: not a sim recording: '{need}' is missing "
+                                f"(expected bag/, calibration.yaml, gt_base.tum)")
+        cal = Calibration.load_yaml(root / "calibration.yaml")
+        super().__init__(root / "bag", calibration=cal, **kwargs)  # type: ignore[arg-type]
+        self.path = root
+
+    def ground_truth(self) -> Trajectory | None:
+        from msotq.io.tum import read_tum
+
+        return read_tum(self.root / "gt_base.tum")
