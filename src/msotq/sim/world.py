@@ -248,6 +248,83 @@ def texture_files(n: int, size_px: int, seed: int, cache_dir: str | Path | None 
     return paths
 
 
+def texture_atlas(paths: list[Path], cache_dir: str | Path | None = None) -> tuple[Path, int]:
+    """Tile the textures into one square atlas image (n x n cells); return its path and n."""
+    import cv2
+
+    n = int(np.ceil(np.sqrt(len(paths))))
+    imgs = [cv2.imread(str(p)) for p in paths]
+    px = imgs[0].shape[0]
+    atlas = np.zeros((n * px, n * px, 3), np.uint8)
+    for k in range(n * n):
+        i, j = divmod(k, n)
+        atlas[i * px:(i + 1) * px, j * px:(j + 1) * px] = imgs[k % len(imgs)]
+    p = paths[0].parent / f"atlas_{paths[0].stem}_{len(paths)}.png"
+    if not p.exists():
+        tmp = p.with_suffix(f".{os.getpid()}.tmp.png")
+        cv2.imwrite(str(tmp), atlas)
+        os.replace(tmp, p)
+    return p, n
+
+
+def floor_mesh(arena_m: float, tile_m: float, n_cells: int, rng: np.random.Generator
+               ) -> tuple[list[list[float]], list[int], list[list[float]], list[list[float]]]:
+    """Vertices, triangle indices, UVs and normals of a floor of square tiles at z = 0, each tile
+    showing one random cell of an n_cells x n_cells texture atlas."""
+    n = int(np.ceil(arena_m / tile_m))
+    x0 = -n * tile_m / 2
+    verts, idx, uvs = [], [], []
+    inset = 0.5 / 256  # keep samples off the neighbouring atlas cell
+    for i in range(n):
+        for j in range(n):
+            ci, cj = rng.integers(n_cells, size=2)
+            u0, v0 = cj / n_cells + inset, ci / n_cells + inset
+            u1, v1 = (cj + 1) / n_cells - inset, (ci + 1) / n_cells - inset
+            xa, ya = x0 + i * tile_m, x0 + j * tile_m
+            b = len(verts)
+            verts += [[xa, ya, 0.0], [xa + tile_m, ya, 0.0], [xa + tile_m, ya + tile_m, 0.0], [xa, ya + tile_m, 0.0]]
+            uvs += [[u0, v0], [u1, v0], [u1, v1], [u0, v1]]
+            idx += [b, b + 1, b + 2, b, b + 2, b + 3]
+    normals = [[0.0, 0.0, 1.0]] * len(verts)
+    return verts, idx, uvs, normals
+
+
+def boxes_mesh(boxes: tuple[Box, ...], n_cells: int, rng: np.random.Generator
+               ) -> tuple[list[list[float]], list[int], list[list[float]], list[list[float]]]:
+    """One triangle mesh (world coordinates) of the four sides and the top of every box, each
+    face mapped to one random cell of the texture atlas (u along the face, v up)."""
+    verts: list[list[float]] = []
+    idx: list[int] = []
+    uvs: list[list[float]] = []
+    normals: list[list[float]] = []
+    inset = 0.5 / 256
+    for box in boxes:
+        c = np.array(box.center_m)
+        R = np.array([[np.cos(box.yaw_rad), -np.sin(box.yaw_rad), 0], [np.sin(box.yaw_rad), np.cos(box.yaw_rad), 0],
+                      [0, 0, 1.0]])
+        hx, hy, hz = box.half_extents_m
+        corners = {(sx, sy, sz): c + R @ np.array([sx * hx, sy * hy, sz * hz])
+                   for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)}
+        # Each face as 4 corners counter-clockwise seen from outside, and its outward normal.
+        faces = [
+            ([(1, -1, -1), (1, 1, -1), (1, 1, 1), (1, -1, 1)], R[:, 0]),
+            ([(-1, 1, -1), (-1, -1, -1), (-1, -1, 1), (-1, 1, 1)], -R[:, 0]),
+            ([(1, 1, -1), (-1, 1, -1), (-1, 1, 1), (1, 1, 1)], R[:, 1]),
+            ([(-1, -1, -1), (1, -1, -1), (1, -1, 1), (-1, -1, 1)], -R[:, 1]),
+            ([(-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)], R[:, 2]),
+        ]
+        for keys, n in faces:
+            ci, cj = rng.integers(n_cells, size=2)
+            u0, v0 = cj / n_cells + inset, ci / n_cells + inset
+            u1, v1 = (cj + 1) / n_cells - inset, (ci + 1) / n_cells - inset
+            b = len(verts)
+            verts += [corners[k].tolist() for k in keys]
+            uvs += [[u0, v0], [u1, v0], [u1, v1], [u0, v1]]
+            normals += [n.tolist()] * 4
+            idx += [b, b + 1, b + 2, b, b + 2, b + 3]
+    return verts, idx, uvs, normals
+
+
 # ---------------------------------------------------------------- PyBullet
 
 @dataclass(frozen=True)
@@ -257,22 +334,22 @@ class WorldBodies:
     floor_id: int
     wall_ids: tuple[int, ...]
     block_ids: tuple[int, ...]
-    tile_ids: tuple[int, ...]
+    mesh_ids: tuple[int, ...]  # visual-only meshes: the floor tiles and all box faces
     reflectivity: dict[int, float]
 
 
 def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_px: int = 128,
                 texture_variants: int = 12, texture_cache_dir: str | Path | None = None) -> WorldBodies:
-    """Create the floor, walls and blocks of `spec` in `client`, each with a random texture.
+    """Create the floor, walls and blocks of `spec` in `client`, with random textures.
 
-    Collision: one infinite ground plane plus a box per wall segment and block (static, so they
-    fall in Bullet's static group and the sensor ray mask hits them). The floor's look comes from
-    visual-only tiles laid on the plane.
+    Collision: one infinite ground plane plus a collision-only box per wall segment and block
+    (static, so they fall in Bullet's static group and the sensor ray mask hits them). The look
+    comes from two visual-only meshes (floor tiles; every box face), because the tiny
+    renderer's cost grows with the number of bodies far more than with triangles.
     """
     import pybullet as pb
 
     tex_paths = texture_files(texture_variants, texture_px, spec.seed, texture_cache_dir)
-    tex_ids = [pb.loadTexture(str(p), physicsClientId=client) for p in tex_paths]
     reflectivity: dict[int, float] = {}
 
     plane_col = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=client)
@@ -280,31 +357,35 @@ def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_
     pb.changeVisualShape(floor, -1, rgbaColor=[0, 0, 0, 0], physicsClientId=client)
     reflectivity[floor] = 0.3
 
-    tiles = []
-    a, t = spec.arena_size_m, spec.floor_tile_m
-    n = int(np.ceil(a / t))
-    tile_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[t / 2, t / 2, FLOOR_THICKNESS_M / 2],
-                                    physicsClientId=client)
-    for i in range(n):
-        for j in range(n):
-            x = -n * t / 2 + (i + 0.5) * t
-            y = -n * t / 2 + (j + 0.5) * t
-            b = pb.createMultiBody(0, -1, tile_vis, [x, y, -FLOOR_THICKNESS_M / 2 + 1e-3], physicsClientId=client)
-            pb.changeVisualShape(b, -1, textureUniqueId=tex_ids[int(rng.integers(len(tex_ids)))],
-                                 rgbaColor=[1, 1, 1, 1], physicsClientId=client)
-            tiles.append(b)
+    # The floor is ONE visual mesh of tiles, each mapped to a random cell of a texture atlas:
+    # the tiny renderer's cost grows with the number of bodies, not with triangles.
+    atlas_path, n_cells = texture_atlas(tex_paths, texture_cache_dir)
+    atlas_id = pb.loadTexture(str(atlas_path), physicsClientId=client)
+    verts, idx, uvs, normals = floor_mesh(spec.arena_size_m, spec.floor_tile_m, n_cells, rng)
+    floor_vis = pb.createVisualShape(pb.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=normals,
+                                     physicsClientId=client)
+    floor_mesh_id = pb.createMultiBody(0, -1, floor_vis, [0, 0, 1e-3], physicsClientId=client)
+    pb.changeVisualShape(floor_mesh_id, -1, textureUniqueId=atlas_id, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+    meshes = [floor_mesh_id]
 
+    # Walls and blocks: a collision-only body each (for rays, contacts and reflectivity), and
+    # all of their faces in ONE visual mesh, each face showing a random atlas cell.
     def make_box(box: Box) -> int:
-        he = list(box.half_extents_m)
-        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=client)
-        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=client)
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(box.half_extents_m), physicsClientId=client)
         q = pb.getQuaternionFromEuler([0, 0, box.yaw_rad])
-        b = pb.createMultiBody(0, col, vis, list(box.center_m), q, physicsClientId=client)
-        pb.changeVisualShape(b, -1, textureUniqueId=tex_ids[int(rng.integers(len(tex_ids)))],
-                             rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+        b = pb.createMultiBody(0, col, -1, list(box.center_m), q, physicsClientId=client)
+        # Without a visual shape PyBullet draws the collision box; alpha 0 makes the tiny
+        # renderer skip it (else it z-fights with the textured mesh and costs a body's render).
+        pb.changeVisualShape(b, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=client)
         reflectivity[b] = float(rng.uniform(0.2, 0.9))
         return b
 
     walls = tuple(make_box(w) for w in spec.walls)
     blocks = tuple(make_box(b) for b in spec.blocks)
-    return WorldBodies(floor, walls, blocks, tuple(tiles), reflectivity)
+    verts, idx, uvs, normals = boxes_mesh(spec.boxes, n_cells, rng)
+    box_vis = pb.createVisualShape(pb.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=normals,
+                                   physicsClientId=client)
+    boxes_mesh_id = pb.createMultiBody(0, -1, box_vis, [0, 0, 0], physicsClientId=client)
+    pb.changeVisualShape(boxes_mesh_id, -1, textureUniqueId=atlas_id, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
+    meshes.append(boxes_mesh_id)
+    return WorldBodies(floor, walls, blocks, tuple(meshes), reflectivity)
