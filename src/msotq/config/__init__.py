@@ -17,6 +17,7 @@ from msotq.config.locomotion import LocomotionConfig
 from msotq.config.fusion import FusionConfig
 from msotq.config.planning import PlanningConfig
 from msotq.config.sim import SimConfig
+from msotq.config.vo import VoConfig
 from msotq.errors import ConfigError
 
 
@@ -26,6 +27,7 @@ class MsotqConfig(Section):
     fusion: FusionConfig = FusionConfig()
     locomotion: LocomotionConfig = LocomotionConfig()
     lio: LioConfig = LioConfig()
+    vo: VoConfig = VoConfig()
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> MsotqConfig:

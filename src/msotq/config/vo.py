@@ -1,0 +1,75 @@
+"""Stereo visual(-inertial) odometry settings (`msotq.slam.vo`)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from msotq.config.base import Section
+
+
+class OrbConfig(Section):
+    # ORB-SLAM2 uses 1000-2000 features at 752x480 with 8 levels at scale 1.2; we need fewer
+    # because we also track with KLT between keyframes.
+    n_features: int = Field(600, ge=20)
+    scale_factor: float = Field(1.2, gt=1.0, lt=2.0)
+    n_levels: int = Field(4, ge=1, le=12)
+    fast_threshold: int = Field(12, ge=1, le=100)
+    edge_threshold_px: int = Field(15, ge=3)
+    grid_cols: int = Field(8, ge=1)  # bucketing: features spread over a grid of cells
+    grid_rows: int = Field(6, ge=1)
+
+
+class StereoMatchConfig(Section):
+    ratio: float = Field(0.8, gt=0, le=1.0)  # Lowe's d1/d2 test, eq. 8
+    max_hamming: int = Field(64, ge=1, le=256)
+    max_row_diff_px: float = Field(1.5, ge=0)  # epipolar constraint on rectified pairs
+    min_disparity_px: float = Field(1.0, gt=0)
+    min_depth_m: float = Field(0.2, gt=0)
+    max_depth_m: float = Field(25.0, gt=0)
+
+
+class KltConfig(Section):
+    window_px: int = Field(15, ge=5)
+    pyramid_levels: int = Field(3, ge=0, le=8)
+    max_iterations: int = Field(10, ge=1)
+    fb_max_px: float = Field(1.0, gt=0)  # forward-backward round-trip error allowed
+
+
+class PoseConfig(Section):
+    ransac_iterations: int = Field(100, ge=10)
+    ransac_reproj_px: float = Field(2.0, gt=0)
+    min_inliers: int = Field(15, ge=6)
+    pixel_sigma_px: float = Field(1.0, gt=0)  # reprojection noise for the covariance
+    huber_px: float = Field(1.5, gt=0)
+    refine_iterations: int = Field(8, ge=1)
+    # Gyro prior (VIO): sigma of the integrated inter-frame rotation, and the largest
+    # disagreement between a visual rotation and the gyro before the visual one is distrusted.
+    gyro_prior_sigma_rad: float = Field(0.002, gt=0)
+    gyro_gate_deg: float = Field(3.0, gt=0)
+
+
+class KeyframeConfig(Section):
+    min_tracked: int = Field(80, ge=10)  # fewer tracked points than this: new keyframe
+    min_tracked_ratio: float = Field(0.6, gt=0, le=1.0)  # of the keyframe's starting count
+    max_translation_m: float = Field(0.3, gt=0)
+    max_rotation_deg: float = Field(10.0, gt=0)
+    max_frames: int = Field(10, ge=1)
+    min_new_point_spacing_px: float = Field(10.0, ge=0)
+
+
+class WindowConfig(Section):
+    enabled: bool = True
+    n_keyframes: int = Field(5, ge=2)  # the local bundle adjustment's window
+    max_iterations: int = Field(5, ge=1)
+    huber_px: float = Field(1.5, gt=0)
+
+
+class VoConfig(Section):
+    orb: OrbConfig = OrbConfig()
+    stereo: StereoMatchConfig = StereoMatchConfig()
+    klt: KltConfig = KltConfig()
+    pose: PoseConfig = PoseConfig()
+    keyframe: KeyframeConfig = KeyframeConfig()
+    window: WindowConfig = WindowConfig()
+    min_init_points: int = Field(30, ge=6)  # stereo points needed to (re)start tracking
+    min_texture_std: float = Field(3.0, ge=0)  # grey-level spread below which a view is blank

@@ -1,0 +1,93 @@
+"""Local bundle adjustment over the last K keyframes (GTSAM stereo and projection factors).
+
+The oldest keyframe in the window is held fixed (it fixes the gauge); landmarks seen by
+at least two keyframes of the window take part. With a gyro, consecutive keyframes are
+also tied by their integrated rotation, which holds rotation drift down where the view
+alone is weak.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from msotq.geometry.se3 import inv_se3
+
+
+@dataclass
+class Keyframe:
+    """A keyframe's pose and what it saw: landmark ids with (uL, uR, v); uR is NaN for a
+    landmark seen in the left image only."""
+
+    index: int
+    T_world_cam: np.ndarray
+    landmark_ids: np.ndarray
+    obs_px: np.ndarray  # (N, 3): uL, uR, v
+    R_prev_cur_gyro: np.ndarray | None = None  # gyro rotation from the previous keyframe
+    n_frames_from_prev: int = 1
+    extra: dict = field(default_factory=dict)
+
+
+def optimise_window(keyframes: list[Keyframe], landmarks_world: dict[int, np.ndarray],
+                    fx: float, fy: float, cx: float, cy: float, baseline_m: float,
+                    pixel_sigma_px: float, huber_px: float, max_iterations: int,
+                    gyro_sigma_rad: float | None) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
+    """Refined `T_world_cam` of each keyframe and refined positions of the landmarks used.
+
+    Returns the inputs unchanged when there is too little to optimise.
+    """
+    poses_in = [kf.T_world_cam for kf in keyframes]
+    if len(keyframes) < 2:
+        return poses_in, {}
+    counts: dict[int, int] = {}
+    for kf in keyframes:
+        for j in kf.landmark_ids.tolist():
+            counts[j] = counts.get(j, 0) + 1
+    used = {j for j, c in counts.items() if c >= 2 and j in landmarks_world}
+    if len(used) < 10:
+        return poses_in, {}
+
+    X = gtsam.symbol_shorthand.X
+    L = gtsam.symbol_shorthand.L
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    K_stereo = gtsam.Cal3_S2Stereo(fx, fy, 0.0, cx, cy, baseline_m)
+    K_mono = gtsam.Cal3_S2(fx, fy, 0.0, cx, cy)
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_px / pixel_sigma_px)
+    stereo_noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(3, pixel_sigma_px))
+    mono_noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(2, pixel_sigma_px))
+
+    for k, kf in enumerate(keyframes):
+        values.insert(X(k), gtsam.Pose3(kf.T_world_cam))
+        for j, (ul, ur, v) in zip(kf.landmark_ids.tolist(), kf.obs_px):
+            if j not in used:
+                continue
+            if np.isfinite(ur):
+                graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(ul, ur, v), stereo_noise,
+                                                      X(k), L(j), K_stereo))
+            else:
+                graph.add(gtsam.GenericProjectionFactorCal3_S2(np.array([ul, v]), mono_noise,
+                                                               X(k), L(j), K_mono))
+        if k > 0 and gyro_sigma_rad is not None and kf.R_prev_cur_gyro is not None:
+            # Rotation-only tie: translation sigma so large that it carries no information.
+            rot_sigma = gyro_sigma_rad * np.sqrt(max(kf.n_frames_from_prev, 1))
+            noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([rot_sigma] * 3 + [1e3] * 3))
+            T_rel = np.eye(4)
+            T_rel[:3, :3] = kf.R_prev_cur_gyro
+            T_rel[:3, 3] = (inv_se3(keyframes[k - 1].T_world_cam) @ kf.T_world_cam)[:3, 3]
+            graph.add(gtsam.BetweenFactorPose3(X(k - 1), X(k), gtsam.Pose3(T_rel), noise))
+    graph.add(gtsam.NonlinearEqualityPose3(X(0), gtsam.Pose3(keyframes[0].T_world_cam)))
+    for j in used:
+        values.insert(L(j), gtsam.Point3(landmarks_world[j]))
+
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    try:
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    except RuntimeError:  # an indeterminate system (e.g. a landmark behind a camera)
+        return poses_in, {}
+    poses = [result.atPose3(X(k)).matrix() for k in range(len(keyframes))]
+    points = {j: np.asarray(result.atPoint3(L(j))) for j in used}
+    return poses, points
