@@ -6,6 +6,7 @@ namespace py = pybind11;
 namespace msotq {
 void register_voxel(py::module_& m);
 void register_ikdtree(py::module_& m);
+void register_lio(py::module_& m);
 void register_de(py::module_& m);
 }  // namespace msotq
 
@@ -14,5 +15,6 @@ PYBIND11_MODULE(_core, m) {
   m.attr("__core_version__") = "0.1.0";
   msotq::register_voxel(m);
   msotq::register_ikdtree(m);
+  msotq::register_lio(m);
   msotq::register_de(m);
 }
