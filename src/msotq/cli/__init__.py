@@ -43,9 +43,15 @@ def _register_subcommands() -> None:
     from msotq.cli import sim
 
     app.add_typer(sim.app, name="sim")
+    from msotq.cli import detector as detector_cli
+
+    app.add_typer(detector_cli.app, name="detector")
     from msotq.cli import eval as eval_cli
 
     app.add_typer(eval_cli.app, name="eval")
+    from msotq.cli import slam as slam_cli
+
+    app.command("slam")(slam_cli.slam)
 
 
 _register_subcommands()

@@ -186,8 +186,11 @@ def deskew_constant_velocity(points: np.ndarray, times_s: np.ndarray, t_end_s: f
 
 
 def gravity_aligned_rotation(acc_mean: np.ndarray) -> np.ndarray:
-    """R_world_imu with zero yaw such that the measured specific force points along +z."""
-    z_imu = acc_mean / np.linalg.norm(acc_mean)  # world +z seen in the imu frame
+    """R_world_frame: the smallest rotation taking the mean specific force (in that frame) to +z.
+
+    It levels the frame without turning it about the vertical more than the tilt requires.
+    """
+    z_imu = acc_mean / np.linalg.norm(acc_mean)  # world +z seen in the frame
     axis = np.cross(z_imu, [0.0, 0.0, 1.0])
     s, c = np.linalg.norm(axis), float(np.dot(z_imu, [0.0, 0.0, 1.0]))
     if s < 1e-9:

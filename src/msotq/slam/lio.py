@@ -215,7 +215,9 @@ class LioOdometry:
         if np.linalg.norm(batch.accel_mps2.std(axis=0)) > 0.5:
             log.warning("LIO: IMU initialisation while moving (accel std %.2f m/s²); gravity may be off",
                         float(np.linalg.norm(batch.accel_mps2.std(axis=0))))
-        R_world_imu = ip.gravity_aligned_rotation(acc_mean)
+        # Level the base (not the imu), so that the world's x axis is the base's heading at start.
+        R_base_imu = self._T_body_base[:3, :3].T
+        R_world_imu = ip.gravity_aligned_rotation(R_base_imu @ acc_mean) @ R_base_imu
         # The world origin is the base at start-up, z up; the imu sits at T_base_imu from it.
         # T_world_imu = T_world_base0 T_base_imu with the base at the origin: p = -R_world_imu t_imu_base.
         p_world_imu = -(R_world_imu @ self._T_body_base[:3, 3])
@@ -247,7 +249,7 @@ class LioOdometry:
                                           ImuBatch.empty(), self.noise, self.cfg.max_imu_gap_s)
             self._x, self._P, self._t_s = x, P, t_end
             t1 = time.perf_counter()
-            self._update_map(_voxel_downsample(pts, self.cfg.scan_downsample_m), x.R, x.p)
+            self._update_map(pts, x.R, x.p)
             self.last_timing_ms = {"propagate": 0.0, "deskew": 0.0, "update": 0.0,
                                    "map": (time.perf_counter() - t1) * 1e3}
             return self._estimate_lio(t_end)
@@ -272,7 +274,7 @@ class LioOdometry:
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         t3 = time.perf_counter()
-        self._update_map(scan_ds, x_post.R, x_post.p)
+        self._update_map(pts, x_post.R, x_post.p)
         t4 = time.perf_counter()
         self._x, self._P, self._t_s = x_post, P_post, t_end
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
@@ -285,7 +287,7 @@ class LioOdometry:
             self._pose = _Pose(np.eye(3), np.zeros(3))
             self._t_s = t_end
             t1 = time.perf_counter()
-            self._update_map(_voxel_downsample(pts, self.cfg.scan_downsample_m), self._pose.R, self._pose.p)
+            self._update_map(pts, self._pose.R, self._pose.p)
             self.last_timing_ms = {"propagate": 0.0, "deskew": 0.0, "update": 0.0,
                                    "map": (time.perf_counter() - t1) * 1e3}
             return self._estimate_lo(t_end, np.eye(6) * 1e-6)
@@ -303,7 +305,7 @@ class LioOdometry:
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         t3 = time.perf_counter()
-        self._update_map(scan_ds, post.R, post.p)
+        self._update_map(pts, post.R, post.p)
         t4 = time.perf_counter()
         if dt > 0:
             delta = _pose_boxminus(post, self._pose)  # [log(R_prev^T R), p - p_prev] in world
@@ -322,7 +324,9 @@ class LioOdometry:
                             plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2)
 
     def _update_map(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray) -> None:
-        self.map.add_points(points_body @ R.T + p)
+        """Insert the de-skewed scan at the map resolution (not the coarser registration
+        downsampling: sparse map points make 5-neighbour planes straddle edges and bias r)."""
+        self.map.add_points(_voxel_downsample(points_body, self.cfg.map_downsample_m) @ R.T + p)
         if self.stats["scans"] % 20 == 0:
             self.map.crop_outside(p, self.cfg.map_radius_m)
 

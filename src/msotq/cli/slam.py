@@ -1,0 +1,47 @@
+"""`msotq slam DATA --mode lio|lo --out DIR`: odometry over a recording (thin over slam.runner)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from msotq.cli.common import prepare_out_dir
+
+
+def slam(
+    data: Path = typer.Argument(..., help="Recording: sim folder, ROS 1/2 bag, KITTI sequence, scan folder."),
+    mode: str = typer.Option("lio", "--mode", "-m", help="lio | lo (LiDAR only; chosen automatically without IMU)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
+    no_deskew: bool = typer.Option(False, "--no-deskew", help="Accept clouds without per-point time; no de-skew."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
+    lidar_topic: Optional[str] = typer.Option(None, "--lidar-topic", help="PointCloud2 topic (default: found)."),
+    imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="Imu topic (default: found)."),
+    backend: str = typer.Option("auto", "--backend", help="auto | core | reference (NumPy, slow)."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Estimate the trajectory and map; writes trajectory.tum (and .kitti), map.pcd, timing.json, config.yaml."""
+    import logging
+
+    from msotq.config import load_config
+    from msotq.errors import InputError
+    from msotq.io import open_dataset
+    from msotq.slam.runner import RunOptions, run_odometry
+
+    if backend not in ("auto", "core", "reference"):
+        raise InputError(f"--backend: expected auto, core or reference, got {backend!r}")
+    logging.basicConfig(level=logging.WARNING, format="warning: %(message)s")
+    cfg = load_config(config)
+    if no_deskew:
+        cfg = cfg.model_copy(update={"lio": cfg.lio.model_copy(update={"deskew": False})})
+    out_dir = prepare_out_dir(out)
+    ds = open_dataset(data, lidar_topic=lidar_topic, imu_topic=imu_topic, deskew=not no_deskew)
+    res = run_odometry(ds, mode, cfg, out_dir, RunOptions(deskew=not no_deskew, backend=backend), progress=progress)
+    traj = res.trajectory()
+    typer.echo(f"{res.mode}: {len(traj)} poses, path {traj.path_length_m():.2f} m; wrote "
+               + ", ".join(sorted(p.name for p in res.files.values())) + f" to {out_dir}")
+    for key in ("nan_points_dropped", "backwards_skipped", "odometry_nan_points_dropped",
+                "odometry_backwards_skipped", "odometry_imu_gaps", "odometry_degenerate_updates"):
+        if res.stats.get(key):
+            typer.echo(f"  {key}: {res.stats[key]}")

@@ -1,0 +1,233 @@
+"""Run an odometry mode over a Dataset and write what a user expects from it.
+
+Outputs in the run folder: `trajectory.tum` (T_world_base per estimate), `trajectory.kitti`
+(KITTI data only: the left camera's poses in its first frame, through the calibration's
+T_base_cam_left, one per scan), `map.pcd` (the downsampled global map, where the mode keeps
+one), `timing.json` (per-scan breakdown in ms), `stats.json` and `config.yaml`. A run that
+fails midway writes what it computed so far and then raises.
+
+Modes are a registry of factories, name -> (config, dataset, options) -> driver; a driver
+turns the dataset's time-ordered events into pose estimates. Adding a mode is one line in
+`MODES`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Callable, Protocol
+
+import numpy as np
+
+from msotq.config import MsotqConfig, save_config
+from msotq.errors import InputError
+from msotq.types import ImuBatch, ImuSample, LidarScan, PoseEstimate
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    deskew: bool = True
+    backend: str = "auto"  # LIO kernel: "auto" | "core" | "reference"
+
+
+class OdometryDriver(Protocol):
+    stats: dict
+    last_timing_ms: dict
+
+    def feed(self, event: object) -> PoseEstimate | None:
+        """Consume one event; return a pose when this event produced one."""
+
+    def map_points(self) -> np.ndarray | None:
+        """The global map (N, 3) in the world frame, or None for a mode without one."""
+
+
+class LidarOdometryDriver:
+    """Buffers IMU samples and runs `LioOdometry.process` on each sweep (at its end time)."""
+
+    def __init__(self, odometry) -> None:
+        self.odometry = odometry
+        self._imu: list[ImuSample] = []
+        self._last_imu_s = -np.inf
+        self.stats = odometry.stats
+        self.stats.setdefault("imu_backwards_skipped", 0)
+
+    @property
+    def last_timing_ms(self) -> dict:
+        return self.odometry.last_timing_ms
+
+    def feed(self, event: object) -> PoseEstimate | None:
+        if isinstance(event, ImuSample):
+            if event.stamp_s < self._last_imu_s:
+                self.stats["imu_backwards_skipped"] += 1
+                return None
+            self._last_imu_s = event.stamp_s
+            self._imu.append(event)
+            return None
+        if not isinstance(event, LidarScan):
+            return None
+        batch = ImuBatch.from_samples(self._imu)
+        # Keep the newest sample: the next interval starts from it.
+        self._imu = self._imu[-1:]
+        est = self.odometry.process(event, batch)
+        return est if est.valid else None
+
+    def map_points(self) -> np.ndarray | None:
+        return self.odometry.map_points()
+
+
+def _lidar_factory(mode: str) -> Callable[[MsotqConfig, object, RunOptions], OdometryDriver]:
+    def make(cfg: MsotqConfig, dataset, opts: RunOptions) -> OdometryDriver:
+        from msotq.slam.lio import LioOdometry
+
+        lio_cfg = cfg.lio.model_copy(update={"deskew": cfg.lio.deskew and opts.deskew})
+        return LidarOdometryDriver(LioOdometry(lio_cfg, dataset.calibration, mode=mode, backend=opts.backend))
+    return make
+
+
+# mode name -> factory(cfg, dataset, options) -> OdometryDriver. One line per mode.
+MODES = MappingProxyType({
+    "lio": _lidar_factory("lio"),
+    "lo": _lidar_factory("lo"),
+})
+_NEEDS = MappingProxyType({"lio": {"lidar", "imu"}, "lo": {"lidar"}})
+
+
+@dataclass
+class RunResult:
+    mode: str
+    out_dir: Path
+    stamps_s: list[float] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+    timing: list[dict] = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    error: str | None = None
+    files: dict[str, Path] = field(default_factory=dict)
+
+    def trajectory(self):
+        from msotq.eval.trajectory import Trajectory
+
+        if not self.poses:
+            return Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
+        return Trajectory(np.array(self.stamps_s), np.stack(self.poses))
+
+
+def choose_mode(mode: str, sensors: frozenset[str], where: object) -> tuple[str, list[str]]:
+    """The mode to run and any warning: LIO on data without an IMU falls back to LO."""
+    if mode not in MODES:
+        raise InputError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if mode == "lio" and "imu" not in sensors and "lidar" in sensors:
+        return "lo", [f"{where}: no IMU in the data; running LiDAR-only odometry (mode lo)"]
+    missing = _NEEDS.get(mode, set()) - set(sensors)
+    if missing:
+        raise InputError(f"{where}: mode {mode!r} needs {sorted(missing)} data; the dataset has {sorted(sensors)}")
+    return mode, []
+
+
+def run_odometry(dataset, mode: str, cfg: MsotqConfig, out_dir: str | Path, opts: RunOptions = RunOptions(),
+                 progress: bool = True) -> RunResult:
+    """Run `mode` over every event of `dataset`; write the outputs (also on failure)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    mode, warnings = choose_mode(mode, dataset.sensors, dataset.path)
+    for w in warnings:
+        log.warning(w)
+    save_config(cfg, out)
+    driver = MODES[mode](cfg, dataset, opts)
+    result = RunResult(mode=mode, out_dir=out, warnings=warnings)
+    total = len(dataset) if "lidar" in dataset.sensors else None
+    try:
+        with _progress(progress, total, f"slam {mode}") as advance:
+            for event in dataset.events():
+                t0 = time.perf_counter()
+                est = driver.feed(event)
+                if isinstance(event, LidarScan):
+                    advance()
+                if est is not None:
+                    result.stamps_s.append(float(est.stamp_s))
+                    result.poses.append(np.array(est.T_world_base))
+                    timing = {"stamp_s": float(est.stamp_s), **driver.last_timing_ms,
+                              "wall": (time.perf_counter() - t0) * 1e3}
+                    result.timing.append(timing)
+    except BaseException as e:
+        result.error = f"{type(e).__name__}: {e}"
+        raise
+    finally:
+        # Also on failure: the poses, map and timings computed so far.
+        result.stats = {**getattr(dataset, "stats", {}), **{f"odometry_{k}": v for k, v in driver.stats.items()}}
+        _write_outputs(result, driver, dataset)
+    return result
+
+
+def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
+    from msotq.io.tum import write_kitti, write_tum
+
+    out = result.out_dir
+    traj = result.trajectory()
+    result.files["trajectory.tum"] = write_tum(out / "trajectory.tum", traj)
+    if str(getattr(dataset, "format_name", "")).startswith("kitti") and len(traj):
+        result.files["trajectory.kitti"] = write_kitti(out / "trajectory.kitti",
+                                                       kitti_camera_trajectory(traj, dataset.calibration))
+    pts = driver.map_points()
+    if pts is not None:
+        from msotq.io.pcd import write_pcd
+
+        result.files["map.pcd"] = write_pcd(out / "map.pcd", np.asarray(pts, dtype=np.float64).reshape(-1, 3))
+    keys = ("propagate", "deskew", "update", "map", "total", "wall")
+    summary = {k: float(np.median([t[k] for t in result.timing if k in t])) for k in keys
+               if any(k in t for t in result.timing)}
+    (out / "timing.json").write_text(json.dumps({"unit": "ms", "median": summary, "per_scan": result.timing}, indent=1))
+    result.files["timing.json"] = out / "timing.json"
+    stats = {"mode": result.mode, "n_poses": len(traj), "warnings": result.warnings, "error": result.error,
+             **result.stats}
+    (out / "stats.json").write_text(json.dumps(stats, indent=1, default=_jsonable))
+    result.files["stats.json"] = out / "stats.json"
+    result.files["config.yaml"] = out / "config.yaml"
+
+
+def kitti_camera_trajectory(traj, calibration):
+    """KITTI ground truth's convention: left camera poses in the first camera frame."""
+    from msotq.eval.trajectory import Trajectory
+
+    T_base_cam = np.asarray(calibration.T_base_cam_left)
+    T_cam_base = np.linalg.inv(T_base_cam)
+    first_inv = T_cam_base @ np.linalg.inv(traj.poses[0])
+    poses = np.array([first_inv @ T @ T_base_cam for T in traj.poses])
+    return Trajectory(traj.stamps_s, poses)
+
+
+def _jsonable(o: object) -> object:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+class _progress:
+    """A rich progress bar over the scans (or a no-op): `with _progress(...) as advance`."""
+
+    def __init__(self, enabled: bool, total: int | None, label: str) -> None:
+        self.enabled, self.total, self.label = enabled, total, label
+        self._p = None
+
+    def __enter__(self) -> Callable[[], None]:
+        if not self.enabled:
+            return lambda: None
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                           TimeRemainingColumn(), transient=False)
+        self._p.__enter__()
+        task = self._p.add_task(self.label, total=self.total)
+        return lambda: self._p.advance(task)
+
+    def __exit__(self, *exc) -> None:
+        if self._p is not None:
+            self._p.__exit__(*exc)

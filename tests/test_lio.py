@@ -1,0 +1,250 @@
+"""LIO: propagation, de-skew, the iterated update and short synthetic sequences.
+
+The scenes are a ray-cast room of boxes (tests/lio_synth.py); the IMU follows from an
+analytic trajectory's derivatives, with the sim's noise levels where stated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from tests.lio_synth import (Motion, make_imu, make_scan, room_boxes, sample_box_surfaces)
+from scipy.spatial.transform import Rotation
+
+from msotq.calibration import Calibration
+from msotq.config.lio import LioConfig
+from msotq.errors import DataError
+from msotq.geometry.se3 import exp_so3, inv_se3, make_T
+from msotq.slam import imu_propagation as ip
+from msotq.slam.lio import LioOdometry, iterated_update
+from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
+from msotq.types import ImuBatch, LidarScan
+
+
+def _true_state(m: Motion, t: float, h: float = 1e-4) -> ip.NavState:
+    v = (m.position(t + h) - m.position(t - h)) / (2 * h)
+    return ip.NavState(m.R(t), m.position(t), v, np.zeros(3), np.zeros(3), np.array([0.0, 0.0, -9.81]))
+
+
+def _rot_err_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return float(np.rad2deg(np.linalg.norm(Rotation.from_matrix(Ra.T @ Rb).as_rotvec())))
+
+
+def test_propagation_follows_analytic_motion():
+    """Feeds the true state at t0 (isolating propagation from estimation) and 1 s of ideal
+    200 Hz IMU while the body loops and bounces at 4 Hz."""
+    m = Motion()
+    t0, t1 = 2.0, 3.0
+    imu = make_imu(m, t0, t1)
+    x0 = _true_state(m, t0)
+    P0 = np.eye(ip.DIM) * 1e-6
+    x1, P1, trace, n_gaps = ip.propagate(x0, P0, t0, t1, imu.gyro_radps[0], imu.accel_mps2[0],
+                                         imu.between(t0, t1), ip.ImuNoise())
+    truth = _true_state(m, t1)
+    # Midpoint integration at 5 ms of a 4 Hz, 1 cm bounce: the local error per step is
+    # O(dt³·jerk); over 200 steps it stays at the millimetre / 0.05° level. 5 mm, 0.1°
+    # and 1 cm/s leave room while catching any sign or frame error (those give decimetres).
+    assert np.linalg.norm(x1.p - truth.p) < 5e-3
+    assert _rot_err_deg(x1.R, truth.R) < 0.1
+    assert np.linalg.norm(x1.v - truth.v) < 1e-2
+    assert n_gaps == 0
+    # Covariance: symmetric, positive definite, and grown in position and attitude.
+    assert np.allclose(P1, P1.T, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(P1) > 0)
+    assert np.all(np.diag(P1)[:9] > np.diag(P0)[:9])
+    # The trace reproduces the states it passed through.
+    assert trace.t_s[0] == t0 and np.all(np.diff(trace.t_s) >= 0)
+
+
+def test_imu_gap_is_counted_and_coasts():
+    """A 0.8 s hole in the IMU: the filter holds velocity rather than integrating a stale sample."""
+    x0 = ip.NavState(np.eye(3), np.zeros(3), np.array([0.5, 0.0, 0.0]), np.zeros(3), np.zeros(3),
+                     np.array([0.0, 0.0, -9.81]))
+    stale_acc = np.array([3.0, 0.0, 9.81])  # a large forward push, if it were integrated
+    imu = ImuBatch(np.array([0.9]), np.zeros((1, 3)), stale_acc[None])
+    x1, P1, _, n_gaps = ip.propagate(x0, np.eye(ip.DIM) * 1e-4, 0.0, 1.0, np.zeros(3), stale_acc, imu,
+                                     ip.ImuNoise(), max_gap_s=0.5)
+    assert n_gaps == 1
+    assert np.all(np.isfinite(x1.p)) and np.all(np.isfinite(P1))
+    # Coasting over the 0.9 s gap at 0.5 m/s, then 0.1 s on the fresh sample after it.
+    assert x1.p[0] == pytest.approx(0.5 * 0.9 + 0.5 * 0.1 + 0.5 * 3.0 * 0.1**2, abs=1e-9)
+    assert P1[3, 3] > 1e-4  # the gap left its mark on the position covariance
+
+
+def test_deskew_restores_the_undistorted_scan():
+    """A sweep taken while moving (0.1 s, ~0.5 m/s, yawing, bouncing) is de-skewed with the
+    trace of ideal-IMU propagation from the true start state (given, to isolate de-skew);
+    every point must land where the end pose sees it."""
+    m = Motion(speed_scale=2.0)
+    boxes = room_boxes()
+    t_start = 3.0
+    scan, times = make_scan(m, t_start, boxes)
+    t_end = scan.end_stamp_s
+    imu = make_imu(m, t_start - 0.05, t_end + 0.05)
+    x0 = _true_state(m, t_start)
+    i0 = np.searchsorted(imu.stamp_s, t_start, side="right") - 1
+    x1, _, trace, _ = ip.propagate(x0, np.eye(ip.DIM) * 1e-6, t_start, t_end, imu.gyro_radps[i0],
+                                   imu.accel_mps2[i0], imu.between(t_start, t_end), ip.ImuNoise())
+    desk = ip.deskew_to_end(scan.points_m, times, trace, x1.R, x1.p)
+    # Ground truth: each point mapped through its own true pose, then into the true end pose.
+    T_end_inv = inv_se3(m.T(t_end))
+    truth = np.array([(T_end_inv @ m.T(t) @ np.append(p, 1.0))[:3] for p, t in zip(scan.points_m, times)])
+    err = np.linalg.norm(desk - truth, axis=1)
+    raw_err = np.linalg.norm(scan.points_m - truth, axis=1)
+    # Residual error is the propagation's own over 0.1 s (sub-mm) plus the bias-free midpoint
+    # rule's; 5 mm at the 99th percentile. The raw sweep is off by decimetres at its start.
+    assert np.percentile(err, 99) < 5e-3
+    assert np.percentile(raw_err, 99) > 0.05
+
+
+def test_reference_jacobian_matches_finite_differences():
+    """The kernel's H (right perturbation) against central differences of r at fixed planes."""
+    rng = np.random.default_rng(1)
+    tree = ReferenceMap(0.05)
+    tree.add_points(sample_box_surfaces(room_boxes(), 0.05))
+    m = Motion()
+    scan, _ = make_scan(m, 0.0, room_boxes())
+    pts = scan.points_m[rng.choice(len(scan), 300, replace=False)]
+    R, p = m.R(0.0), m.position(0.0)
+    terms = point_to_plane_terms(tree, pts, R, p, return_rows=True)
+    ok = terms.valid
+    assert ok.sum() > 200
+    n, d = terms.normal_world[ok], (terms.residual_m[ok] - np.einsum("ni,ni->n", pts[ok] @ R.T + p, terms.normal_world[ok]))
+    eps = 1e-6
+    for k in range(6):
+        dx = np.zeros(6)
+        dx[k] = eps
+        rp = np.einsum("ni,ni->n", pts[ok] @ (R @ exp_so3(dx[:3])).T + p + dx[3:], n) + d
+        dx[k] = -eps
+        rm = np.einsum("ni,ni->n", pts[ok] @ (R @ exp_so3(dx[:3])).T + p + dx[3:], n) + d
+        assert np.allclose((rp - rm) / (2 * eps), terms.H[ok, k], atol=1e-6)
+    assert np.allclose(terms.HtRinvH, terms.H.T @ terms.H / 0.001)
+
+
+def test_iekf_converges_from_a_perturbed_pose():
+    """Known map (dense box surfaces), a scan from the true pose, and a prior 0.25 m / 4° off
+    with a matching covariance: the iterated update must recover the pose."""
+    boxes = room_boxes()
+    tree = ReferenceMap(0.1)
+    tree.add_points(sample_box_surfaces(boxes, 0.05))
+    m = Motion()
+    t = 2.5
+    scan, _ = make_scan(m, t, boxes, moving=False)
+    R_true, p_true = m.R(t), m.position(t)
+    prior = ip.NavState(R_true @ exp_so3(np.deg2rad([2.0, -2.0, 3.0])), p_true + np.array([0.15, -0.15, 0.1]),
+                        np.zeros(3), np.zeros(3), np.zeros(3), np.array([0.0, 0.0, -9.81]))
+    P0 = np.eye(ip.DIM) * 1e-2
+    P0[:3, :3] = np.eye(3) * np.deg2rad(5.0) ** 2
+    P0[3:6, 3:6] = np.eye(3) * 0.3**2
+    cfg = LioConfig(max_iterations=10, plane_threshold_m=0.1)
+    pts = scan.points_m[::4]
+
+    def terms(p_body, R, p):
+        return point_to_plane_terms(tree, p_body, R, p)
+
+    x, P, info = iterated_update(prior, P0, pts, lambda s: (s.R, s.p), ip.boxplus, ip.boxminus, terms, cfg)
+    # Points are noise-free and the map is a 5 cm sampling of the exact surfaces thinned to
+    # 0.1 m voxels, so the planes are exact up to sampling: millimetres and hundredths of a degree.
+    assert info.converged and not info.degenerate
+    assert np.linalg.norm(x.p - p_true) < 0.01
+    assert _rot_err_deg(x.R, R_true) < 0.1
+    # The posterior is tighter than the prior in every pose direction.
+    assert np.all(np.diag(P)[:6] < np.diag(P0)[:6])
+
+
+def _run_sequence(mode: str, duration_s: float, seed: int, n_azimuth: int = 360):
+    rng = np.random.default_rng(seed)
+    m = Motion()
+    boxes = room_boxes()
+    imu = make_imu(m, 0.0, duration_s + 0.2, rng=rng, gyro_bias=np.array([0.003, -0.002, 0.004]),
+                   acc_bias=np.array([0.02, -0.03, 0.01]))
+    odo = LioOdometry(LioConfig(), Calibration(), mode=mode, backend="reference")
+    T0_inv = inv_se3(m.T(0.0))  # the filter's world is the start pose (gravity-aligned)
+    errs, path, last = [], 0.0, None
+    for k in range(int(round(duration_s / 0.1))):
+        scan, _ = make_scan(m, k * 0.1, boxes, rng=rng, range_noise_m=0.02, n_azimuth=n_azimuth)
+        est = odo.process(scan, imu.between(k * 0.1 - 0.1, scan.end_stamp_s))
+        T_true = T0_inv @ m.T(scan.end_stamp_s)
+        if last is not None:
+            path += float(np.linalg.norm(T_true[:3, 3] - last))
+        last = T_true[:3, 3]
+        if est.valid:
+            errs.append(np.linalg.norm(est.T_world_base[:3, 3] - T_true[:3, 3]))
+    return np.array(errs), path, odo
+
+
+def test_lio_tracks_a_synthetic_sequence():
+    """8 s in the room (1 s at rest, then a bouncing loop), IMU with the sim's noise and
+    constant biases, 2 cm range noise."""
+    errs, path, odo = _run_sequence("lio", 8.0, seed=0)
+    # ~4 m of path. No alignment: the filter's world is the start pose, gravity-aligned from a
+    # biased accelerometer (0.03 m/s² -> 3 mrad of tilt, 1.5 cm at 5 m), so 2 cm worst case and
+    # 1 cm RMSE (0.25 % of the path) are what a correct filter reaches here; a frame or sign
+    # error gives decimetres.
+    assert path > 3.0
+    assert len(errs) >= 75
+    assert errs.max() < 0.02
+    assert np.sqrt(np.mean(errs**2)) < 0.01
+    assert odo.stats["degenerate_updates"] == 0
+
+
+def test_lo_mode_tracks_without_imu():
+    """The same sequence without the IMU: constant velocity prior and scan-to-map update."""
+    errs, path, odo = _run_sequence("lo", 6.0, seed=1)
+    # Without gravity and IMU the bounce is absorbed by the scan match alone; 5 cm max.
+    assert errs.max() < 0.05
+    assert odo.stats["imu_samples"] == 0
+
+
+def test_bad_points_are_dropped_and_counted():
+    m = Motion()
+    scan, _ = make_scan(m, 0.0, room_boxes())
+    pts = scan.points_m.copy()
+    pts[:7, 0] = np.nan
+    pts[7:10, 1] = np.inf
+    bad = LidarScan(scan.stamp_s, pts, scan.intensity, scan.time_offset_s, scan.ring)
+    odo = LioOdometry(LioConfig(), Calibration(), mode="lo", backend="reference")
+    est = odo.process(bad, ImuBatch.empty())
+    assert est.valid and np.all(np.isfinite(est.T_world_base))
+    assert odo.stats["nan_points_dropped"] == 10
+
+
+def test_missing_point_times_is_an_error_unless_deskew_is_off():
+    m = Motion()
+    scan, _ = make_scan(m, 0.0, room_boxes())
+    flat = LidarScan(scan.stamp_s, scan.points_m, scan.intensity, np.zeros(len(scan)), scan.ring)
+    with pytest.raises(DataError, match="--no-deskew"):
+        LioOdometry(LioConfig(), Calibration(), mode="lo", backend="reference").process(flat, ImuBatch.empty())
+    est = LioOdometry(LioConfig(deskew=False), Calibration(), mode="lo", backend="reference").process(
+        flat, ImuBatch.empty())
+    assert est.valid
+
+
+def test_scans_going_back_in_time_are_skipped():
+    m = Motion()
+    boxes = room_boxes()
+    odo = LioOdometry(LioConfig(), Calibration(), mode="lo", backend="reference")
+    odo.process(make_scan(m, 0.2, boxes)[0], ImuBatch.empty())
+    est = odo.process(make_scan(m, 0.0, boxes)[0], ImuBatch.empty())
+    assert not est.valid
+    assert odo.stats["backwards_skipped"] == 1
+
+
+def test_base_pose_uses_the_calibration():
+    """With the imu mounted 0.1 m ahead of and rotated from the base, the pose reported is still
+    the base's: at rest it stays at the world origin, level."""
+    T_base_imu = make_T(exp_so3(np.array([0.0, 0.0, 0.3])), np.array([0.1, 0.0, 0.05]))
+    calib = Calibration(T_base_imu=T_base_imu, T_base_lidar=np.eye(4))
+    m = Motion(rest_s=10.0)  # at rest throughout
+    boxes = room_boxes()
+    # The IMU at rest measures gravity in its own (rotated) frame.
+    n = 100
+    acc = np.tile(T_base_imu[:3, :3].T @ np.array([0.0, 0.0, 9.81]), (n, 1))
+    imu = ImuBatch(np.arange(n) * 0.005, np.zeros((n, 3)), acc)
+    odo = LioOdometry(LioConfig(), calib, mode="lio", backend="reference")
+    est = None
+    for k in range(4):
+        scan, _ = make_scan(m, k * 0.1, boxes)
+        est = odo.process(scan, imu.between(-1, scan.end_stamp_s))
+    assert est is not None and est.valid
+    assert np.allclose(est.T_world_base, np.eye(4), atol=5e-3)
