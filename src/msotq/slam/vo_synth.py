@@ -207,12 +207,12 @@ class SynthSequence:
 def make_sequence(n_frames: int = 30, rate_hz: float = 10.0, width: int = 320, height: int = 240,
                   hfov_deg: float = 87.0, baseline_m: float = 0.12, seed: int = 0,
                   black_frames: tuple[int, int] | None = None, speed_mps: float = 0.5,
-                  gyro_bias: np.ndarray | None = None) -> SynthSequence:
+                  gyro_bias: np.ndarray | None = None, supersample: int = 2) -> SynthSequence:
     """A walking sequence; frames in [black_frames[0], black_frames[1]) are all black."""
     rng = np.random.default_rng(seed)
     cam = pinhole(width, height, hfov_deg)
     calib = rig_calibration(cam, baseline_m)
-    renderer = StereoRenderer(room_scene(rng), cam, baseline_m, seed=seed)
+    renderer = StereoRenderer(room_scene(rng), cam, baseline_m, seed=seed, supersample=supersample)
 
     def pose(t: float) -> np.ndarray:
         return walking_pose(t, speed_mps=speed_mps)

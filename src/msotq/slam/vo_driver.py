@@ -1,0 +1,65 @@
+"""`msotq slam --mode vo|vio`: feeds a Dataset's events to `StereoVO` (the runner's driver).
+
+IMU samples are buffered between stereo pairs; each pair is processed with the samples since
+the previous one (plus the last one before it, so that the gyro covers the whole interval).
+Every pose is returned, coasted ones too (they keep the trajectory whole across a blank
+stretch); `stats` counts the frames lost and the restarts.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from msotq.types import ImuBatch, ImuSample, PoseEstimate, StereoPair
+
+
+class StereoOdometryDriver:
+    def __init__(self, odometry) -> None:
+        self.odometry = odometry
+        self._imu: list[ImuSample] = []
+        self._last_imu_s = -np.inf
+        self.stats: dict = {"frames": 0, "frames_lost": 0, "reinitialisations": 0, "keyframes": 0,
+                            "imu_backwards_skipped": 0, "lost_stamps_s": []}
+        self.last_timing_ms: dict = {}
+
+    def feed(self, event: object) -> PoseEstimate | None:
+        if isinstance(event, ImuSample):
+            if event.stamp_s < self._last_imu_s:
+                self.stats["imu_backwards_skipped"] += 1
+                return None
+            self._last_imu_s = event.stamp_s
+            self._imu.append(event)
+            return None
+        if not isinstance(event, StereoPair):
+            return None
+        batch = ImuBatch.from_samples(self._imu)
+        self._imu = self._imu[-1:]
+        t0 = time.perf_counter()
+        est = self.odometry.process(event, batch)
+        self.last_timing_ms = {"total": (time.perf_counter() - t0) * 1e3}
+        st = self.odometry.status
+        self.stats["frames"] += 1
+        if st is not None:
+            if st.tracking_lost:
+                self.stats["frames_lost"] += 1
+                self.stats["lost_stamps_s"].append(float(st.stamp_s))
+            self.stats["reinitialisations"] += int(st.state.value == "reinitialised")
+            self.stats["keyframes"] += int(bool(st.keyframe))
+        return est
+
+    def map_points(self) -> np.ndarray | None:
+        return None
+
+
+def make_vo_driver(cfg, dataset, opts) -> StereoOdometryDriver:
+    from msotq.slam.vo import StereoVO
+
+    return StereoOdometryDriver(StereoVO.from_config(cfg, dataset.calibration, use_imu=False))
+
+
+def make_vio_driver(cfg, dataset, opts) -> StereoOdometryDriver:
+    from msotq.slam.vo import StereoVO
+
+    return StereoOdometryDriver(StereoVO.from_config(cfg, dataset.calibration, use_imu=True))
