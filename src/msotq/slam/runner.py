@@ -25,6 +25,7 @@ import numpy as np
 
 from msotq.config import MsotqConfig, save_config
 from msotq.errors import InputError
+from msotq.slam.vo_driver import make_vio_driver, make_vo_driver
 from msotq.types import ImuBatch, ImuSample, LidarScan, PoseEstimate
 
 log = logging.getLogger(__name__)
@@ -94,8 +95,10 @@ def _lidar_factory(mode: str) -> Callable[[MsotqConfig, object, RunOptions], Odo
 MODES = MappingProxyType({
     "lio": _lidar_factory("lio"),
     "lo": _lidar_factory("lo"),
+    "vo": make_vo_driver,
+    "vio": make_vio_driver,
 })
-_NEEDS = MappingProxyType({"lio": {"lidar", "imu"}, "lo": {"lidar"}})
+_NEEDS = MappingProxyType({"lio": {"lidar", "imu"}, "lo": {"lidar"}, "vo": {"stereo"}, "vio": {"stereo", "imu"}})
 
 
 @dataclass
