@@ -1,0 +1,358 @@
+"""Simulated sensors: a spinning 16-beam LiDAR, an RGB-D camera, a stereo pair and an IMU.
+
+Each sensor turns simulator state into the typed messages of `msotq.types`, stamped on the
+simulator's clock. Extrinsics come from `sensor_calibration`, the one place that defines
+where each sensor sits on the A1 trunk. Camera optical frames: z forward, x right, y down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from msotq.calibration import Calibration
+from msotq.config.sim import ImuConfig, LidarConfig, MountConfig, RgbdConfig, SimConfig, StereoConfig
+from msotq.geometry.se3 import make_T
+from msotq.types import CameraInfo, DepthImage, Image, ImuSample, LidarScan, StereoPair
+
+GRAVITY_MPS2 = 9.81
+RAY_BATCH_MAX = 16383  # rayTestBatch returns at most this many results per call
+
+
+def fire_ticks(rate_hz: float, physics_rate_hz: float, tick: int) -> bool:
+    """Whether a sensor at `rate_hz` fires at physics tick `tick`: at the first tick at or after
+    each nominal time k / rate_hz (integer arithmetic up to a 1e-9 tolerance, so 30 Hz frames
+    every third land on the 10 Hz stereo ticks)."""
+    k_now = np.floor(tick * rate_hz / physics_rate_hz + 1e-9)
+    k_prev = np.floor((tick - 1) * rate_hz / physics_rate_hz + 1e-9) if tick > 0 else -1
+    return bool(k_now > k_prev)
+
+
+# ---------------------------------------------------------------- calibration
+
+def camera_info(width: int, height: int, hfov_deg: float, frame_id: str) -> CameraInfo:
+    """Square-pixel pinhole intrinsics matching PyBullet's OpenGL projection.
+
+    OpenGL puts pixel i's centre at i + 0.5 of the viewport, so the principal point in the
+    usual (centre of pixel 0 at 0) convention is (W - 1) / 2, (H - 1) / 2.
+    """
+    fx = (width / 2) / np.tan(np.radians(hfov_deg) / 2)
+    K = np.array([[fx, 0, (width - 1) / 2], [0, fx, (height - 1) / 2], [0, 0, 1.0]])
+    return CameraInfo(width, height, K, np.zeros(5), frame_id)
+
+
+def R_base_optical(pitch_down_rad: float = 0.0) -> np.ndarray:
+    """Rotation of a forward-looking optical frame (z fwd, x right, y down) in the base frame."""
+    R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    # Pitching down is a rotation about the base's +y axis.
+    return Rotation.from_rotvec([0.0, pitch_down_rad, 0.0]).as_matrix() @ R0
+
+
+def sensor_calibration(cfg: SimConfig, T_base_imu: np.ndarray) -> Calibration:
+    """Extrinsics and intrinsics of every sensor. The stereo left camera coincides with the
+    RGB-D colour camera; the right one sits `baseline_m` along the left's +x (to the right)."""
+    m: MountConfig = cfg.mounts
+    T_base_lidar = make_T(np.eye(3), np.array(m.lidar_xyz_m))
+    T_base_cam = make_T(R_base_optical(np.radians(m.camera_pitch_deg)), np.array(m.camera_xyz_m))
+    T_cam_left_right = make_T(np.eye(3), np.array([cfg.stereo.baseline_m, 0.0, 0.0]))
+    return Calibration(
+        T_base_imu=T_base_imu,
+        T_base_lidar=T_base_lidar,
+        T_base_cam_left=T_base_cam,
+        T_base_cam_right=T_base_cam @ T_cam_left_right,
+        T_base_cam_rgbd=T_base_cam,
+        cam_left=camera_info(cfg.stereo.width, cfg.stereo.height, cfg.stereo.hfov_deg, "cam_left"),
+        cam_rgbd=camera_info(cfg.rgbd.width, cfg.rgbd.height, cfg.rgbd.hfov_deg, "cam_rgbd"),
+        stereo_baseline_m=cfg.stereo.baseline_m,
+        lidar_sweep_s=1.0 / cfg.lidar.rate_hz,
+    )
+
+
+# ---------------------------------------------------------------- LiDAR
+
+def lidar_directions(n_beams: int, vertical_fov_deg: float, azimuth_steps: int) -> np.ndarray:
+    """Unit ray directions (azimuth_steps, n_beams, 3) in the lidar frame; azimuth increases
+    counter-clockwise from +x, beams from the lowest elevation up (ring 0 = lowest)."""
+    el = np.radians(np.linspace(-vertical_fov_deg / 2, vertical_fov_deg / 2, n_beams))
+    az = 2 * np.pi * np.arange(azimuth_steps) / azimuth_steps
+    A, E = np.meshgrid(az, el, indexing="ij")
+    return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1)
+
+
+class Lidar:
+    """A VLP-16-like spinning LiDAR, cast in time slices through each sweep.
+
+    `process` is called at every physics tick with the lidar pose of that tick. The sweep's
+    azimuth columns are split into slices; each slice is cast at its own tick with that tick's
+    sensor pose and world, and its points carry that tick's time since the sweep start. A
+    moving sensor's sweep is therefore distorted as a real spinning LiDAR's is.
+    """
+
+    def __init__(self, cfg: LidarConfig, physics_rate_hz: float, rng: np.random.Generator,
+                 ray_mask: int) -> None:
+        self.cfg = cfg
+        self.physics_rate_hz = physics_rate_hz
+        self.rng = rng
+        self.ray_mask = ray_mask
+        self.dirs = lidar_directions(cfg.n_beams, cfg.vertical_fov_deg, cfg.azimuth_steps)
+        self.ticks_per_sweep = max(1, int(round(physics_rate_hz / cfg.rate_hz)))
+        n_slices = min(cfg.time_slices, self.ticks_per_sweep)
+        cols = np.array_split(np.arange(cfg.azimuth_steps), n_slices)
+        # Tick (within the sweep) at which each slice is cast.
+        self.slice_ticks = {int(i * self.ticks_per_sweep // n_slices): c for i, c in enumerate(cols)}
+        self._parts: list[tuple[np.ndarray, ...]] = []
+        self._sweep_start_tick = 0
+
+    @staticmethod
+    def from_config(cfg: SimConfig, rng: np.random.Generator, ray_mask: int) -> "Lidar":
+        return Lidar(cfg.lidar, cfg.physics_rate_hz, rng, ray_mask)
+
+    def process(self, client: int, tick: int, T_world_lidar: np.ndarray,
+                reflectivity: dict[int, float]) -> LidarScan | None:
+        """Cast the slice due at `tick` (if any); return the sweep when its last slice is cast."""
+        k = tick % self.ticks_per_sweep
+        if k == 0:
+            self._parts = []
+            self._sweep_start_tick = tick
+        cols = self.slice_ticks.get(k)
+        if cols is not None:
+            self._parts.append(self._cast(client, cols, T_world_lidar, (tick - self._sweep_start_tick) / self.physics_rate_hz,
+                                          reflectivity))
+        if k == self.ticks_per_sweep - 1:
+            return self._assemble()
+        return None
+
+    def _cast(self, client: int, cols: np.ndarray, T_world_lidar: np.ndarray, t_offset_s: float,
+              reflectivity: dict[int, float]) -> tuple[np.ndarray, ...]:
+        import pybullet as pb
+
+        c = self.cfg
+        d_l = self.dirs[cols].reshape(-1, 3)
+        ring = np.tile(np.arange(c.n_beams, dtype=np.uint16), len(cols))
+        R, p = T_world_lidar[:3, :3], T_world_lidar[:3, 3]
+        d_w = d_l @ R.T
+        start = p + d_w * c.min_range_m
+        end = p + d_w * c.max_range_m
+        results = []
+        for i in range(0, len(d_w), RAY_BATCH_MAX):
+            results += pb.rayTestBatch(start[i:i + RAY_BATCH_MAX], end[i:i + RAY_BATCH_MAX],
+                                       numThreads=c.ray_threads, collisionFilterMask=self.ray_mask,
+                                       physicsClientId=client)
+        uid = np.fromiter((r[0] for r in results), np.int64, len(results))
+        frac = np.fromiter((r[2] for r in results), np.float64, len(results))
+        hit = uid >= 0
+        normal = np.array([r[4] for r in results]) if len(results) else np.zeros((0, 3))
+        rng_m = c.min_range_m + frac * (c.max_range_m - c.min_range_m)
+        rng_m = rng_m + self.rng.normal(0.0, c.range_noise_m, rng_m.shape)
+        keep = hit & (rng_m >= c.min_range_m) & (rng_m <= c.max_range_m)
+        # Intensity: the body's reflectivity times the cosine of the incidence angle, in 0..255.
+        refl = np.array([reflectivity.get(int(u), 0.6) for u in uid[keep]])
+        cos_inc = np.abs(np.einsum("ij,ij->i", normal[keep], d_w[keep])) if keep.any() else np.zeros(0)
+        return (d_l[keep] * rng_m[keep, None], (255.0 * refl * cos_inc).astype(np.float32),
+                np.full(int(keep.sum()), t_offset_s), ring[keep])
+
+    def _assemble(self) -> LidarScan:
+        stamp = self._sweep_start_tick / self.physics_rate_hz
+        if not self._parts:
+            return LidarScan(stamp, np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0))
+        pts, inten, t, ring = (np.concatenate(x) for x in zip(*self._parts))
+        self._parts = []
+        return LidarScan(stamp, pts, inten, t, ring)
+
+
+# ---------------------------------------------------------------- cameras
+
+def view_matrix(T_world_cam: np.ndarray) -> list[float]:
+    """PyBullet (OpenGL, column-major) view matrix of an optical frame z fwd, x right, y down."""
+    # OpenGL's camera looks along -z with y up: flip the optical y and z axes.
+    T_cam_gl = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_gl_world = np.linalg.inv(T_world_cam @ T_cam_gl)
+    return T_gl_world.T.reshape(-1).tolist()
+
+
+def projection_matrix(info: CameraInfo, near_m: float, far_m: float) -> list[float]:
+    vfov_deg = np.degrees(2 * np.arctan((info.height / 2) / info.fy))
+    import pybullet as pb
+
+    return pb.computeProjectionMatrixFOV(vfov_deg, info.width / info.height, near_m, far_m)
+
+
+def linear_depth_m(zbuffer: np.ndarray, near_m: float, far_m: float) -> np.ndarray:
+    """Depth along the optical axis from OpenGL's non-linear [0, 1] z-buffer."""
+    return far_m * near_m / (far_m - (far_m - near_m) * zbuffer)
+
+
+def render(client: int, info: CameraInfo, T_world_cam: np.ndarray, near_m: float, far_m: float,
+           segmentation: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """RGB (H, W, 3) uint8, depth (H, W) float64 metres (inf: nothing within far) and, if asked,
+    the body-id segmentation (H, W) int32 (-1: background)."""
+    import pybullet as pb
+
+    flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
+    _, _, rgba, zbuf, seg = pb.getCameraImage(
+        info.width, info.height, view_matrix(T_world_cam), projection_matrix(info, near_m, far_m),
+        renderer=pb.ER_TINY_RENDERER, flags=flags, physicsClientId=client)
+    rgb = np.asarray(rgba, np.uint8).reshape(info.height, info.width, 4)[:, :, :3]
+    z = np.asarray(zbuf, np.float64).reshape(info.height, info.width)
+    depth = linear_depth_m(z, near_m, far_m)
+    depth[z >= 1.0 - 1e-7] = np.inf
+    seg_ids = np.asarray(seg, np.int32).reshape(info.height, info.width) if segmentation else None
+    return np.ascontiguousarray(rgb), depth, seg_ids
+
+
+@dataclass(frozen=True)
+class RgbdFrame:
+    """One RGB-D frame. `gt_segmentation` (PyBullet body id per pixel, -1 background) is simulator
+    GROUND TRUTH: for detector labels and evaluation only, never for perception."""
+
+    color: Image
+    depth: DepthImage
+    gt_segmentation: np.ndarray
+
+
+class RgbdCamera:
+    """An RGB-D camera: colour and depth aligned (one optical frame), depth noise ~ z^2."""
+
+    def __init__(self, cfg: RgbdConfig, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.info = camera_info(cfg.width, cfg.height, cfg.hfov_deg, "cam_rgbd")
+
+    @staticmethod
+    def from_config(cfg: SimConfig, rng: np.random.Generator) -> "RgbdCamera":
+        return RgbdCamera(cfg.rgbd, rng)
+
+    def process(self, client: int, stamp_s: float, T_world_cam: np.ndarray, blackout: bool = False) -> RgbdFrame:
+        c = self.cfg
+        rgb, depth, seg = render(client, self.info, T_world_cam, c.near_m, c.far_m)
+        return self.from_render(stamp_s, rgb, depth, seg, blackout)
+
+    def from_render(self, stamp_s: float, rgb: np.ndarray, depth: np.ndarray, seg: np.ndarray,
+                    blackout: bool = False) -> RgbdFrame:
+        c = self.cfg
+        valid = np.isfinite(depth) & (depth <= c.far_m)
+        noisy = np.full(depth.shape, np.nan)
+        noisy[valid] = depth[valid] * (1.0 + self.rng.normal(0.0, 1.0, int(valid.sum())) * c.depth_noise_m * depth[valid])
+        if blackout:
+            rgb = np.zeros_like(rgb)
+            noisy = np.full_like(noisy, np.nan)
+        return RgbdFrame(Image(stamp_s, rgb, "cam_rgbd"), DepthImage(stamp_s, noisy.astype(np.float32), "cam_rgbd"),
+                         seg)
+
+
+def to_mono8(rgb: np.ndarray) -> np.ndarray:
+    """ITU-R BT.601 luma, as OpenCV's RGB2GRAY."""
+    g = rgb[..., 0] * 0.299 + rgb[..., 1] * 0.587 + rgb[..., 2] * 0.114
+    return np.clip(np.rint(g), 0, 255).astype(np.uint8)
+
+
+class StereoCamera:
+    """A rectified grey stereo pair: same intrinsics, parallel axes, right = left + B along x."""
+
+    def __init__(self, cfg: StereoConfig, near_m: float = 0.1, far_m: float = 50.0) -> None:
+        self.cfg = cfg
+        self.near_m, self.far_m = near_m, far_m
+        self.info_left = camera_info(cfg.width, cfg.height, cfg.hfov_deg, "cam_left")
+        self.info_right = camera_info(cfg.width, cfg.height, cfg.hfov_deg, "cam_right")
+
+    @staticmethod
+    def from_config(cfg: SimConfig) -> "StereoCamera":
+        return StereoCamera(cfg.stereo, cfg.rgbd.near_m, max(cfg.rgbd.far_m, 50.0))
+
+    def shares_rgbd_render(self, rgbd: RgbdCamera) -> bool:
+        return np.allclose(self.info_left.K, rgbd.info.K) and (self.info_left.width, self.info_left.height) == (
+            rgbd.info.width, rgbd.info.height)
+
+    def process(self, client: int, stamp_s: float, T_world_left: np.ndarray, T_world_right: np.ndarray,
+                left_rgb: np.ndarray | None = None, blackout: bool = False) -> StereoPair:
+        """Render the pair; `left_rgb` reuses an RGB-D render of the same pose and time."""
+        if left_rgb is None:
+            left_rgb, _, _ = render(client, self.info_left, T_world_left, self.near_m, self.far_m, False)
+        right_rgb, _, _ = render(client, self.info_right, T_world_right, self.near_m, self.far_m, False)
+        left, right = to_mono8(left_rgb), to_mono8(right_rgb)
+        if blackout:
+            left, right = np.zeros_like(left), np.zeros_like(right)
+        return StereoPair(stamp_s, left, right)
+
+
+# ---------------------------------------------------------------- IMU
+
+@dataclass(frozen=True)
+class ImuTruth:
+    """IMU-frame state at one physics tick: pose in the world and the frame origin's velocity."""
+
+    t_s: float
+    R_world_imu: np.ndarray
+    p_world_m: np.ndarray
+    v_world_mps: np.ndarray
+
+
+class Imu:
+    """A BMI088-class IMU sampled at `rate_hz` from the physics-rate state.
+
+    Each sample is the mean over its sample period, as a real IMU's anti-alias filter gives:
+    specific force f = R_imu_world (dv/dt - g) with dv the change of the (interpolated) IMU
+    velocity over the period, and angular rate = log(R_{k-1}^T R_k) / dt. Integrating the noise-
+    free samples therefore reproduces the motion. Noise: white with sigma_d = density*sqrt(rate),
+    plus a bias random walk with sigma = rw * sqrt(dt) per sample.
+    """
+
+    def __init__(self, cfg: ImuConfig, rng: np.random.Generator, gravity_mps2: float = GRAVITY_MPS2) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.g_world = np.array([0.0, 0.0, -gravity_mps2])
+        self.dt_s = 1.0 / cfg.rate_hz
+        self._k = 0  # next sample index: time k * dt
+        self._prev_tick: ImuTruth | None = None
+        self._prev_sample: tuple[np.ndarray, np.ndarray] | None = None  # (R, v) at the last sample time
+        self.gyro_bias = np.zeros(3)
+        self.accel_bias = np.zeros(3)
+
+    @staticmethod
+    def from_config(cfg: SimConfig, rng: np.random.Generator) -> "Imu":
+        return Imu(cfg.imu, rng)
+
+    def process(self, state: ImuTruth) -> list[ImuSample]:
+        """Feed one physics tick; return the samples whose times fall in (previous tick, this tick]."""
+        out: list[ImuSample] = []
+        prev = self._prev_tick
+        self._prev_tick = state
+        if prev is None:
+            # The first tick: start the sample clock here.
+            self._k = int(np.ceil(state.t_s * self.cfg.rate_hz - 1e-9))
+            if abs(self._k * self.dt_s - state.t_s) < 1e-9:
+                self._prev_sample = (state.R_world_imu, state.v_world_mps)
+                self._k += 1
+            return out
+        while self._k * self.dt_s <= state.t_s + 1e-9:
+            t_k = self._k * self.dt_s
+            a = (t_k - prev.t_s) / (state.t_s - prev.t_s)
+            R_k = _slerp(prev.R_world_imu, state.R_world_imu, a)
+            v_k = (1 - a) * prev.v_world_mps + a * state.v_world_mps
+            if self._prev_sample is not None:
+                out.append(self._sample(t_k, *self._prev_sample, R_k, v_k))
+            self._prev_sample = (R_k, v_k)
+            self._k += 1
+        return out
+
+    def _sample(self, t_s: float, R0: np.ndarray, v0: np.ndarray, R1: np.ndarray, v1: np.ndarray) -> ImuSample:
+        dt = self.dt_s
+        gyro = Rotation.from_matrix(R0.T @ R1).as_rotvec() / dt
+        R_mid = _slerp(R0, R1, 0.5)
+        accel = R_mid.T @ ((v1 - v0) / dt - self.g_world)
+        c = self.cfg
+        self.gyro_bias = self.gyro_bias + self.rng.normal(0, c.gyro_bias_random_walk * np.sqrt(dt), 3)
+        self.accel_bias = self.accel_bias + self.rng.normal(0, c.accel_bias_random_walk * np.sqrt(dt), 3)
+        gyro = gyro + self.gyro_bias + self.rng.normal(0, c.gyro_noise_density * np.sqrt(c.rate_hz), 3)
+        accel = accel + self.accel_bias + self.rng.normal(0, c.accel_noise_density * np.sqrt(c.rate_hz), 3)
+        return ImuSample(t_s, gyro, accel)
+
+
+def _slerp(R0: np.ndarray, R1: np.ndarray, a: float) -> np.ndarray:
+    if a <= 0.0:
+        return R0
+    if a >= 1.0:
+        return R1
+    return Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([R0, R1])))(a).as_matrix()

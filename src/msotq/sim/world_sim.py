@@ -1,0 +1,213 @@
+"""The simulation: one PyBullet DIRECT client at the physics rate, the world, the A1, the
+Husky, the sensors and the clock.
+
+`Simulation.step()` senses the current physics tick (the sensors due at it fire) and then
+advances one tick. The A1's motion source is pluggable (`base_motion`, see `a1_motion`);
+by default it moves kinematically behind the target until the walking gait replaces it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from msotq.calibration import Calibration
+from msotq.config import MsotqConfig
+from msotq.config.sim import SimConfig
+from msotq.errors import SimError
+from msotq.sim.a1_motion import BaseMotion, KinematicFollower
+from msotq.sim.robots import A1_IMU_LINK_ID, SENSOR_RAY_MASK, RobotHandle, load_a1, load_husky
+from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, RgbdCamera, RgbdFrame, StereoCamera, fire_ticks, sensor_calibration
+from msotq.sim.target import TargetMotion, target_path
+from msotq.sim.world import WorldBodies, WorldSpec, build_world_spec, spawn_world
+from msotq.types import ImuSample, LidarScan, StereoPair
+
+ALL_SENSORS = frozenset({"lidar", "rgbd", "stereo", "imu"})
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Simulator ground truth at one physics tick: for evaluation only, never for estimation."""
+
+    t_s: float
+    T_world_base: np.ndarray
+    T_world_imu: np.ndarray
+    T_world_lidar: np.ndarray
+    T_world_cam_left: np.ndarray
+    T_world_cam_right: np.ndarray
+    T_world_cam_rgbd: np.ndarray
+    T_world_target: np.ndarray
+
+
+@dataclass(frozen=True)
+class SimStep:
+    """What fired at one physics tick. `gt` is ground truth (evaluation only)."""
+
+    tick: int
+    t_s: float
+    imu: tuple[ImuSample, ...]
+    lidar: LidarScan | None
+    rgbd: RgbdFrame | None
+    stereo: StereoPair | None
+    gt: GroundTruth
+
+
+def _T(pos: object, quat_xyzw: object) -> np.ndarray:
+    import pybullet as pb
+
+    T = np.eye(4)
+    T[:3, :3] = np.array(pb.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
+    T[:3, 3] = pos
+    return T
+
+
+class Simulation:
+    def __init__(self, cfg: MsotqConfig | SimConfig, seed: int, horizon_s: float = 600.0,
+                 base_motion: BaseMotion | None = None, sensors: frozenset[str] = ALL_SENSORS) -> None:
+        import pybullet as pb
+
+        self.cfg: SimConfig = cfg.sim if isinstance(cfg, MsotqConfig) else cfg
+        c = self.cfg
+        unknown = set(sensors) - ALL_SENSORS
+        if unknown:
+            raise ValueError(f"Simulation: unknown sensors {sorted(unknown)}; expected a subset of {sorted(ALL_SENSORS)}")
+        self.sensors = frozenset(sensors)
+        self.seed = seed
+        self.horizon_s = horizon_s
+        # Independent streams, so that switching a sensor off does not change the others' noise.
+        ss = np.random.SeedSequence([seed, 20261213])
+        r_world, r_target, r_lidar, r_rgbd, r_imu = (np.random.default_rng(s) for s in ss.spawn(5))
+        self.client = pb.connect(pb.DIRECT)
+        if self.client < 0:
+            raise SimError("PyBullet: cannot open a DIRECT client")
+        self.dt_s = 1.0 / c.physics_rate_hz
+        pb.setGravity(0, 0, -GRAVITY_MPS2, physicsClientId=self.client)
+        pb.setTimeStep(self.dt_s, physicsClientId=self.client)
+        self.spec: WorldSpec = build_world_spec(c.world, seed)
+        self.bodies: WorldBodies = spawn_world(self.client, self.spec, r_world, c.world.texture_px,
+                                               c.world.texture_variants, c.world.texture_cache_dir or None)
+        self.a1: RobotHandle = load_a1(self.client, self.spec.a1_start_xyyaw[:2], self.spec.a1_start_xyyaw[2])
+        self.husky: RobotHandle = load_husky(self.client, self.spec.husky_start_xyyaw[:2], self.spec.husky_start_xyyaw[2])
+        self.bodies.reflectivity[self.husky.body_id] = 0.85
+        # The A1's cameras cannot see its own body (they sit in front of the trunk, the legs stay
+        # below the field of view), but the tiny renderer still spends ~100 ms a frame on its
+        # meshes: hide them from rendering (alpha 0). Rays use collision shapes and are unaffected.
+        for link in range(-1, pb.getNumJoints(self.a1.body_id, physicsClientId=self.client)):
+            pb.changeVisualShape(self.a1.body_id, link, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client)
+        self.bodies.reflectivity[self.a1.body_id] = 0.5
+
+        path, route = target_path(self.spec, c.target, r_target, horizon_s)
+        self.target = TargetMotion(path, route, self._settled_husky_height())
+        self.base_motion: BaseMotion = base_motion or KinematicFollower(
+            c.a1_motion, self.spec.a1_start_xyyaw, path, c.physics_rate_hz, horizon_s)
+
+        # IMU frame: the A1's imu_link, fixed to the trunk; read off the model once.
+        base_pos, base_q = pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)
+        ls = pb.getLinkState(self.a1.body_id, A1_IMU_LINK_ID, computeForwardKinematics=1, physicsClientId=self.client)
+        T_base_imu = np.linalg.inv(_T(base_pos, base_q)) @ _T(ls[4], ls[5])
+        self.calibration: Calibration = sensor_calibration(c, T_base_imu)
+
+        self.lidar = Lidar.from_config(c, r_lidar, SENSOR_RAY_MASK)
+        self.rgbd = RgbdCamera.from_config(c, r_rgbd)
+        self.stereo = StereoCamera.from_config(c)
+        self.imu = Imu.from_config(c, r_imu)
+        self.tick = 0
+        self.timing_s: dict[str, float] = {k: 0.0 for k in ("physics", "motion", "lidar", "rgbd", "stereo", "imu", "gt")}
+
+        self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids, 0.0)
+        self.base_motion.after_step(self, 0.0)
+
+    @property
+    def t_s(self) -> float:
+        return self.tick * self.dt_s
+
+    def _settled_husky_height(self) -> float:
+        """Let the Husky settle on its wheels once, to find the height of its base at rest."""
+        import pybullet as pb
+
+        for _ in range(300):
+            pb.stepSimulation(physicsClientId=self.client)
+        z = pb.getBasePositionAndOrientation(self.husky.body_id, physicsClientId=self.client)[0][2]
+        return float(z)
+
+    def ground_truth(self) -> GroundTruth:
+        import pybullet as pb
+
+        pos, q = pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)
+        T_wb = _T(pos, q)
+        cal = self.calibration
+        return GroundTruth(self.t_s, T_wb, T_wb @ cal.T_base_imu, T_wb @ cal.T_base_lidar, T_wb @ cal.T_base_cam_left,
+                           T_wb @ cal.T_base_cam_right, T_wb @ cal.T_base_cam_rgbd, self.target.pose(self.t_s))
+
+    def _imu_truth(self, gt: GroundTruth) -> ImuTruth:
+        import pybullet as pb
+
+        ls = pb.getLinkState(self.a1.body_id, A1_IMU_LINK_ID, computeLinkVelocity=1, computeForwardKinematics=1,
+                             physicsClientId=self.client)
+        return ImuTruth(gt.t_s, gt.T_world_imu[:3, :3], gt.T_world_imu[:3, 3], np.array(ls[6]))
+
+    def step(self) -> SimStep:
+        """Sense the current tick, then advance the physics one tick."""
+        import pybullet as pb
+
+        c, n, t = self.cfg, self.tick, self.t_s
+        clock = time.perf_counter
+        t0 = clock()
+        gt = self.ground_truth()
+        t1 = clock()
+        self.timing_s["gt"] += t1 - t0
+        imu: tuple[ImuSample, ...] = ()
+        if "imu" in self.sensors:
+            imu = tuple(self.imu.process(self._imu_truth(gt)))
+            t2 = clock()
+            self.timing_s["imu"] += t2 - t1
+            t1 = t2
+        scan = None
+        if "lidar" in self.sensors:
+            scan = self.lidar.process(self.client, n, gt.T_world_lidar, self.bodies.reflectivity)
+            if scan is not None and (c.faults.lidar_out(scan.stamp_s) or c.faults.lidar_out(scan.end_stamp_s)):
+                scan = None
+            t2 = clock()
+            self.timing_s["lidar"] += t2 - t1
+            t1 = t2
+        rgbd = None
+        blackout = c.faults.camera_out(t)
+        if "rgbd" in self.sensors and fire_ticks(c.rgbd.rate_hz, c.physics_rate_hz, n):
+            rgbd = self.rgbd.process(self.client, t, gt.T_world_cam_rgbd, blackout)
+            t2 = clock()
+            self.timing_s["rgbd"] += t2 - t1
+            t1 = t2
+        stereo = None
+        if "stereo" in self.sensors and fire_ticks(c.stereo.rate_hz, c.physics_rate_hz, n):
+            left = None
+            if rgbd is not None and self.stereo.shares_rgbd_render(self.rgbd) and not blackout:
+                left = np.asarray(rgbd.color.pixels)  # same optical frame and time: reuse the render
+            stereo = self.stereo.process(self.client, t, gt.T_world_cam_left, gt.T_world_cam_right, left, blackout)
+            t2 = clock()
+            self.timing_s["stereo"] += t2 - t1
+            t1 = t2
+
+        self.base_motion.before_step(self, t)
+        pb.stepSimulation(physicsClientId=self.client)
+        t2 = clock()
+        self.timing_s["physics"] += t2 - t1
+        self.tick += 1
+        self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids, self.t_s)
+        self.base_motion.after_step(self, self.t_s)
+        self.timing_s["motion"] += clock() - t2
+        return SimStep(n, t, imu, scan, rgbd, stereo, gt)
+
+    def close(self) -> None:
+        import pybullet as pb
+
+        if self.client >= 0:
+            pb.disconnect(physicsClientId=self.client)
+            self.client = -1
+
+    def __enter__(self) -> "Simulation":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
