@@ -117,3 +117,15 @@ def test_turns_under_a_yaw_rate_command() -> None:
     assert turned == pytest.approx(2.0, rel=0.25)
     assert np.linalg.norm((p1 - p0)[:2]) < 0.3
     assert not ctrl.events
+
+
+@pytest.mark.parametrize("n_feet", [2, 3, 4])
+def test_vertical_force_distribution_is_least_squares(n_feet: int) -> None:
+    from msotq.locomotion.controller import distribute_vertical_forces
+
+    rng = np.random.default_rng(n_feet)
+    xy = rng.uniform(-0.2, 0.2, size=(n_feet, 2))
+    cols = [(1.0, y, -x) for x, y in xy]
+    wrench = (120.0, 3.0, -2.0)
+    ref = np.linalg.lstsq(np.array(cols).T, np.array(wrench), rcond=None)[0]  # min-norm LS
+    np.testing.assert_allclose(distribute_vertical_forces(cols, wrench), ref, rtol=1e-6, atol=1e-6)

@@ -84,3 +84,16 @@ def test_jacobian_matches_finite_differences() -> None:
         dq[:, k] = eps
         num[:, :, k] = (foot_positions_in_base(q + dq) - foot_positions_in_base(q - dq)) / (2 * eps)
     np.testing.assert_allclose(leg_jacobians(q), num, atol=1e-8)
+
+
+def test_scalar_hot_path_matches_the_vectorised_kinematics() -> None:
+    from msotq.locomotion.kinematics import leg_fk_jacobian, leg_ik
+
+    rng = np.random.default_rng(4)
+    for q in _random_joint_angles(rng, 20):
+        p_ref, j_ref = foot_positions_in_base(q), leg_jacobians(q)
+        for leg in range(4):
+            p, jac = leg_fk_jacobian(leg, *q[leg])
+            np.testing.assert_allclose(p, p_ref[leg], atol=1e-12)
+            np.testing.assert_allclose(np.array(jac), j_ref[leg], atol=1e-12)
+            np.testing.assert_allclose(leg_ik(leg, *p), q[leg], atol=1e-9)

@@ -10,7 +10,7 @@ J^T f), and detects falls, after which it runs a stand-up and resumes.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
@@ -18,18 +18,18 @@ import numpy as np
 from msotq.config.locomotion import LocomotionConfig
 from msotq.locomotion.estimator import BodyState, LegImuEstimator
 from msotq.locomotion.gait import (
+    TROT_PHASE_OFFSETS,
     TrotScheduler,
-    raibert_footholds,
-    swing_height,
-    swing_horizontal_fraction,
+    raibert_foothold,
+    swing_fraction,
+    swing_z,
 )
 from msotq.locomotion.kinematics import (
+    HIP_OFFSET_M,
     HIP_POSITIONS_BASE_M,
     LEG_SIDE_SIGN,
-    HIP_OFFSET_M,
     foot_positions_in_base,
-    leg_inverse_kinematics,
-    leg_jacobians,
+    leg_ik,
 )
 from msotq.locomotion.pd import joint_pd_torques
 from msotq.types import ImuSample, VelocityCommand
@@ -39,6 +39,10 @@ CROUCH_POSE_RAD = np.tile([0.0, 1.2, -2.5], 4)
 TORQUE_LIMIT_NM = np.tile([20.0, 55.0, 55.0], 4)
 JOINT_LOWER_RAD = np.tile([-0.802851455917, -1.0471975512, -2.69653369433], 4)
 JOINT_UPPER_RAD = np.tile([0.802851455917, 4.18879020479, -0.916297857297], 4)
+_Q_LO = tuple(float(v) for v in JOINT_LOWER_RAD)
+_Q_HI = tuple(float(v) for v in JOINT_UPPER_RAD)
+_TAU_LIM = tuple(float(v) for v in TORQUE_LIMIT_NM)
+_PHASE_OFFSETS = tuple(float(v) for v in TROT_PHASE_OFFSETS)
 SETTLE_S = 0.5  # stand still this long after start-up or recovery before the gait starts
 
 
@@ -70,14 +74,6 @@ class CommandStats:
     received: int = 0
     clipped: int = 0  # any component beyond the limits
     non_finite: int = 0  # NaN or inf in any component: replaced by 0 (stop)
-
-
-@dataclass
-class _LegTargets:
-    """Foot targets in the level, heading-aligned base frame, (4, 3)."""
-
-    p_level_m: np.ndarray
-    liftoff_level_m: np.ndarray = field(default_factory=lambda: np.zeros((4, 3)))
 
 
 def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStats) -> np.ndarray:
@@ -112,24 +108,28 @@ class Locomotion:
         self.mode = Mode.STAND
         self.state: BodyState | None = None
         self._cmd_target = np.zeros(3)
-        self._cmd = np.zeros(3)  # acceleration-limited command actually followed
+        self._cmd_target_f = [0.0, 0.0, 0.0]
+        self._cmd_f = [0.0, 0.0, 0.0]  # acceleration-limited command actually followed
         self._t_last: float | None = None
         self._mode_start_s = 0.0
         self._gait_time_s = 0.0
-        self._prev_stance = np.ones(4, dtype=bool)
+        self._prev_stance = [True] * 4
         self._recover_from_q = STAND_POSE_RAD.copy()
         self._height_integral_m = 0.0
         # Gait-cycle averages of the estimated (vx, vy, ω) and the integral of their error,
         # which trims the stance sweep so that slip and asymmetry do not bias tracking.
-        self._twist_avg = np.zeros(3)
-        self._twist_cmd_avg = np.zeros(3)
-        self._twist_integral = np.zeros(3)
+        self._twist_avg = [0.0, 0.0, 0.0]
+        self._twist_cmd_avg = [0.0, 0.0, 0.0]
+        self._twist_integral = [0.0, 0.0, 0.0]
         nominal = HIP_POSITIONS_BASE_M.copy()
         nominal[:, 1] += LEG_SIDE_SIGN * (HIP_OFFSET_M + g.foot_lateral_offset_m)
         nominal[:, 0] += g.foot_forward_offset_m
         nominal[:, 2] = -g.body_height_m
         self._nominal_feet_level = nominal
-        self._legs = _LegTargets(nominal.copy())
+        self._nominal = [[float(v) for v in row] for row in nominal]
+        # Foot targets in the level, heading-aligned base frame, and where each swing began.
+        self._p = [list(row) for row in self._nominal]
+        self._liftoff = [list(row) for row in self._nominal]
         pd = self.cfg.pd
         self._kp_stance = np.full(12, pd.kp_stance_nm_per_rad)
         self._kd_stance = np.full(12, pd.kd_stance_nms_per_rad)
@@ -144,17 +144,18 @@ class Locomotion:
     def set_command(self, cmd: VelocityCommand) -> None:
         """Take a new (v, s, ω) target; clipped to the limits, NaN counted and replaced by 0."""
         self._cmd_target = clip_command(cmd, self.cfg, self.stats)
+        self._cmd_target_f = [float(v) for v in self._cmd_target]
 
     @property
     def command(self) -> np.ndarray:
         """The acceleration-limited (v, s, ω) the gait follows now."""
-        return self._cmd.copy()
+        return np.array(self._cmd_f)
 
     def step(self, t_s: float, joint_pos_rad: np.ndarray, joint_vel_radps: np.ndarray,
              imu: ImuSample | None) -> JointCommand:
         """One control tick: encoders (12,) and the newest IMU sample (None: none new)."""
-        q = np.asarray(joint_pos_rad, dtype=float)
-        qd = np.asarray(joint_vel_radps, dtype=float)
+        q = [float(v) for v in joint_pos_rad]
+        qd = [float(v) for v in joint_vel_radps]
         if self._t_last is None:
             self._t_last = t_s
             self._mode_start_s = t_s
@@ -164,29 +165,29 @@ class Locomotion:
             self.estimator.update_imu(imu.stamp_s, imu.gyro_radps, imu.accel_mps2)
         self._ramp_command(dt)
 
+        duty = self.scheduler.duty_factor
         if self.mode == Mode.TROT:
-            phases = self.scheduler.leg_phases(self._gait_time_s)
-            stance = self.scheduler.in_stance(phases)
+            phase0 = self._gait_time_s / self.scheduler.cycle_s
+            phases = [(phase0 + off) % 1.0 for off in _PHASE_OFFSETS]
+            stance = [ph < duty for ph in phases]
+            # Leg odometry only from legs well inside their stance: touch-down and lift-off
+            # moments are when a foot is most likely to slip or not yet be loaded.
+            stance_w = [1.0 if 0.05 * duty < ph < 0.9 * duty else 0.0 for ph in phases]
         else:
-            phases = np.zeros(4)
-            stance = np.ones(4, dtype=bool)
-        # Leg odometry only from legs well inside their stance: touch-down and lift-off
-        # moments are when a foot is most likely to slip or not yet be loaded.
-        stance_w = (stance & (phases > 0.05 * self.scheduler.duty_factor)
-                    & (phases < 0.9 * self.scheduler.duty_factor)).astype(float)
-        if self.mode != Mode.TROT:
-            stance_w = np.ones(4)
+            phases = [0.0] * 4
+            stance = [True] * 4
+            stance_w = [1.0] * 4
         state = self.estimator.update(dt, q, qd, stance_w)
         self.state = state
 
         if self.mode != Mode.RECOVER and self._fallen(state):
-            self._begin_recovery(t_s, q, state)
+            self._begin_recovery(t_s, np.array(q), state)
         if self.mode == Mode.RECOVER:
-            return self._recover_step(t_s, q, qd, state)
+            return self._recover_step(t_s, np.array(q), np.array(qd), state)
         if self.mode == Mode.STAND and t_s - self._mode_start_s >= SETTLE_S:
             self.mode = Mode.TROT
             self._gait_time_s = 0.0
-            self._prev_stance = np.ones(4, dtype=bool)
+            self._prev_stance = [True] * 4
         if self.mode == Mode.TROT:
             self._gait_time_s += dt
         return self._gait_step(t_s, dt, q, qd, state, phases, stance)
@@ -194,107 +195,137 @@ class Locomotion:
     # -- gait -------------------------------------------------------------------------------
     def _ramp_command(self, dt: float) -> None:
         lim = self.cfg.limits
-        rate = np.array([lim.accel_v_mps2, lim.accel_s_mps2, lim.accel_omega_radps2]) * dt
-        self._cmd = self._cmd + np.clip(self._cmd_target - self._cmd, -rate, rate)
+        rates = (lim.accel_v_mps2, lim.accel_s_mps2, lim.accel_omega_radps2)
+        c = self._cmd_f
+        for i in range(3):
+            step = rates[i] * dt
+            c[i] += min(step, max(-step, self._cmd_target_f[i] - c[i]))
 
-    def _gait_step(self, t_s: float, dt: float, q: np.ndarray, qd: np.ndarray, state: BodyState,
-                   phases: np.ndarray, stance: np.ndarray) -> JointCommand:
+    def _gait_step(self, t_s: float, dt: float, q: list[float], qd: list[float], state: BodyState,
+                   phases: list[float], stance: list[bool]) -> JointCommand:
         g = self.cfg.gait
-        v_cmd = np.array([self._cmd[0], self._cmd[1], 0.0])
-        w_cmd = float(self._cmd[2]) if self.mode == Mode.TROT else 0.0
-        if self.mode != Mode.TROT:
-            v_cmd = np.zeros(3)
-        legs = self._legs
-        lifting = self._prev_stance & ~stance
-        if lifting.any():
-            legs.liftoff_level_m[lifting] = legs.p_level_m[lifting]
-        self._prev_stance = stance.copy()
+        trot = self.mode == Mode.TROT
+        vx_c, vy_c, w_c = self._cmd_f if trot else (0.0, 0.0, 0.0)
+        vx_e, vy_e, vz_e = state.v_level_mps
+        w_e = state.omega_base_radps[2]
 
         # Height hold: an integrator on the leg-kinematics height absorbs the PD's sag.
         h_err = g.body_height_m - state.height_m
-        self._height_integral_m = float(np.clip(self._height_integral_m + 2.0 * h_err * dt, -0.03, 0.03))
+        self._height_integral_m = min(0.03, max(-0.03, self._height_integral_m + 2.0 * h_err * dt))
         z_stance = -(g.body_height_m + self._height_integral_m)
 
-        p = legs.p_level_m
-        twist_cmd = np.array([v_cmd[0], v_cmd[1], w_cmd])
-        twist_sweep = twist_cmd
-        if self.mode == Mode.TROT:
-            twist_est = np.array([state.v_level_mps[0], state.v_level_mps[1], state.omega_base_radps[2]])
-            a = min(1.0, dt / self.cfg.gait.cycle_s)
-            self._twist_avg += (twist_est - self._twist_avg) * a
-            # The command goes through the same filter, so that its lag is no error.
-            self._twist_cmd_avg += (twist_cmd - self._twist_cmd_avg) * a
-            err = self._twist_cmd_avg - self._twist_avg
-            self._twist_integral = np.clip(self._twist_integral + self.cfg.pd.tracking_ki_per_s * err * dt,
-                                           -0.3, 0.3)
-            twist_sweep = twist_cmd + self.cfg.pd.tracking_kp * err + self._twist_integral
-        # Stance feet stay on the ground: in the body's level frame they move back at the
-        # body velocity and turn against the yaw rate.
-        sweep = np.array([twist_sweep[0], twist_sweep[1], 0.0])[None, :] + twist_sweep[2] * np.stack(
-            [-p[:, 1], p[:, 0], np.zeros(4)], axis=1)
-        p_st = p - sweep * dt
-        p_st[:, 2] = z_stance
-        if self.mode == Mode.TROT and (~stance).any():
-            land = raibert_footholds(self._nominal_feet_level, state.v_level_mps, v_cmd,
-                                     float(state.omega_base_radps[2]), w_cmd,
-                                     self.scheduler.stance_s, g.raibert_gain_s)
-            # A landing point never more than 0.15 m from the nominal foothold.
-            d = land - self._nominal_feet_level[:, :2]
-            land = self._nominal_feet_level[:, :2] + np.clip(d, -0.15, 0.15)
-            prog = self.scheduler.swing_progress(phases)
-            frac = swing_horizontal_fraction(prog)[:, None]
-            p0 = legs.liftoff_level_m
-            p_sw = np.empty((4, 3))
-            p_sw[:, :2] = p0[:, :2] + (land - p0[:, :2]) * frac
-            p_sw[:, 2] = swing_height(prog, p0[:, 2], np.full(4, z_stance), g.swing_height_m)
-            p = np.where(stance[:, None], p_st, p_sw)
-        else:
-            # Standing: ease the feet back to the nominal stance.
-            p = p_st + (self._nominal_feet_level - p_st) * min(1.0, dt / 0.2) * np.array([1.0, 1.0, 0.0])
-        legs.p_level_m = p
+        sx, sy, sw = vx_c, vy_c, w_c
+        if trot:
+            a = min(1.0, dt / g.cycle_s)
+            pd = self.cfg.pd
+            est = (vx_e, vy_e, w_e)
+            cmd = (vx_c, vy_c, w_c)
+            trim = [0.0, 0.0, 0.0]
+            for i in range(3):
+                self._twist_avg[i] += (est[i] - self._twist_avg[i]) * a
+                # The command goes through the same filter, so that its lag is no error.
+                self._twist_cmd_avg[i] += (cmd[i] - self._twist_cmd_avg[i]) * a
+                err = self._twist_cmd_avg[i] - self._twist_avg[i]
+                self._twist_integral[i] = min(0.3, max(-0.3, self._twist_integral[i]
+                                                       + pd.tracking_ki_per_s * err * dt))
+                trim[i] = pd.tracking_kp * err + self._twist_integral[i]
+            sx, sy, sw = vx_c + trim[0], vy_c + trim[1], w_c + trim[2]
 
-        # The level-frame targets are used as base-frame targets: the legs then hold the base
-        # parallel to the ground the feet stand on (a tilt is an error the PD pushes back).
-        p_base = p
-        q_des = leg_inverse_kinematics(p_base).reshape(12)
-        q_des = np.clip(q_des, JOINT_LOWER_RAD, JOINT_UPPER_RAD)
-        tau_ff = self._stance_feedforward(q, state, stance, p)
-        stance12 = np.repeat(stance, 3)
-        kp = np.where(stance12, self._kp_stance, self._kp_swing)
-        kd = np.where(stance12, self._kd_stance, self._kd_swing)
-        tau = joint_pd_torques(q_des, np.zeros(12), q, qd, kp, kd, tau_ff, TORQUE_LIMIT_NM)
-        return JointCommand(t_s, tau, q_des, self.mode)
+        half_stance = self.scheduler.stance_s / 2.0
+        k_r = g.raibert_gain_s
+        swing_frac = 1.0 - self.scheduler.duty_factor
+        targets = self._p
+        for leg in range(4):
+            p = targets[leg]
+            if self._prev_stance[leg] and not stance[leg]:
+                self._liftoff[leg] = list(p)
+            if not trot:
+                # Standing: ease the feet back to the nominal stance.
+                nx, ny, _ = self._nominal[leg]
+                a = min(1.0, dt / 0.2)
+                p[0] += (nx - p[0]) * a
+                p[1] += (ny - p[1]) * a
+                p[2] = z_stance
+            elif stance[leg]:
+                # Stance feet stay on the ground: in the body's level frame they move back at
+                # the body velocity and turn against the yaw rate.
+                x, y = p[0], p[1]
+                p[0] = x - (sx - sw * y) * dt
+                p[1] = y - (sy + sw * x) * dt
+                p[2] = z_stance
+            else:
+                nx, ny, _ = self._nominal[leg]
+                lx, ly = raibert_foothold(nx, ny, vx_e, vy_e, w_e, vx_c, vy_c, w_c, half_stance, k_r)
+                # A landing point never more than 0.15 m from the nominal foothold.
+                lx = nx + min(0.15, max(-0.15, lx - nx))
+                ly = ny + min(0.15, max(-0.15, ly - ny))
+                prog = min(1.0, max(0.0, (phases[leg] - self.scheduler.duty_factor) / swing_frac))
+                frac = swing_fraction(prog)
+                x0, y0, z0 = self._liftoff[leg]
+                p[0] = x0 + (lx - x0) * frac
+                p[1] = y0 + (ly - y0) * frac
+                p[2] = swing_z(prog, z0, z_stance, g.swing_height_m)
+        self._prev_stance = list(stance)
 
-    def _stance_feedforward(self, q: np.ndarray, state: BodyState, stance: np.ndarray,
-                            p_level: np.ndarray) -> np.ndarray:
-        """Joint torques τ = −J^T f that make the stance feet push the body's weight, plus a
+        forces = self._stance_forces(state, stance, targets)
+        R = state.R_level_base
+        tau = [0.0] * 12
+        q_des = [0.0] * 12
+        pd = self.cfg.pd
+        for leg in range(4):
+            k = 3 * leg
+            # The level-frame targets are used as base-frame targets: the legs then hold the
+            # base parallel to the ground the feet stand on (a tilt is an error they push back).
+            x, y, z = targets[leg]
+            qs = leg_ik(leg, x, y, z)
+            if stance[leg]:
+                kp, kd = pd.kp_stance_nm_per_rad, pd.kd_stance_nms_per_rad
+            else:
+                kp, kd = pd.kp_swing_nm_per_rad, pd.kd_swing_nms_per_rad
+            f = forces[leg]
+            if f is not None:
+                # Ground reaction f (level frame) → base frame → joint torques −J^T f.
+                fb = [R[0][i] * f[0] + R[1][i] * f[1] + R[2][i] * f[2] for i in range(3)]
+                jac = state.jacobians[leg]
+            for j in range(3):
+                qdj = min(_Q_HI[k + j], max(_Q_LO[k + j], qs[j]))
+                q_des[k + j] = qdj
+                t = kp * (qdj - q[k + j]) - kd * qd[k + j]
+                if f is not None:
+                    t -= jac[0][j] * fb[0] + jac[1][j] * fb[1] + jac[2][j] * fb[2]
+                lim = _TAU_LIM[k + j]
+                tau[k + j] = min(lim, max(-lim, t))
+        return JointCommand(t_s, np.array(tau), np.array(q_des), self.mode)
+
+    def _stance_forces(self, state: BodyState, stance: list[bool],
+                       p_level: list[list[float]]) -> list[tuple[float, float, float] | None]:
+        """Ground reaction forces (level frame) for the stance feet: the body's weight plus a
         height and attitude PD, distributed over the stance feet by least squares."""
-        n = int(stance.sum())
+        idx = [leg for leg in range(4) if stance[leg]]
+        out: list[tuple[float, float, float] | None] = [None] * 4
+        n = len(idx)
         if n == 0:
-            return np.zeros(12)
+            return out
         pd = self.cfg.pd
         g = self.cfg.gait
-        v = state.v_level_mps
-        fz_total = pd.body_mass_kg * 9.81 + pd.height_kp_n_per_m * (g.body_height_m - state.height_m) \
-            - pd.height_kd_ns_per_m * v[2]
-        w = state.omega_base_radps
-        mx = -pd.attitude_kp_nm_per_rad * state.roll_rad - pd.attitude_kd_nms_per_rad * w[0]
-        my = -pd.attitude_kp_nm_per_rad * state.pitch_rad - pd.attitude_kd_nms_per_rad * w[1]
-        idx = np.flatnonzero(stance)
-        r = p_level[idx]
-        # Fz = Σ f_i, Mx = Σ y_i f_i, My = −Σ x_i f_i; minimum-norm least squares.
-        A = np.vstack([np.ones(n), r[:, 1], -r[:, 0]])
-        f_z = np.linalg.lstsq(A, np.array([fz_total, mx, my]), rcond=None)[0]
-        f_z = np.clip(f_z, 0.0, 250.0)
-        v_err = np.array([self._cmd[0], self._cmd[1]]) - v[:2] if self.mode == Mode.TROT else -v[:2]
-        f_xy = np.clip(pd.velocity_kp_n_per_mps * v_err / n, -30.0, 30.0)
-        f_level = np.zeros((4, 3))
-        f_level[idx, 0] = f_xy[0]
-        f_level[idx, 1] = f_xy[1]
-        f_level[idx, 2] = f_z
-        f_base = f_level @ state.R_level_base  # rows: R_level_base^T f
-        jac = leg_jacobians(q.reshape(4, 3))
-        return -np.einsum("lji,lj->li", jac, f_base).reshape(12)
+        vx, vy, vz = state.v_level_mps
+        wx, wy, _ = state.omega_base_radps
+        fz_total = (pd.body_mass_kg * 9.81 + pd.height_kp_n_per_m * (g.body_height_m - state.height_m)
+                    - pd.height_kd_ns_per_m * vz)
+        mx = -pd.attitude_kp_nm_per_rad * state.roll_rad - pd.attitude_kd_nms_per_rad * wx
+        my = -pd.attitude_kp_nm_per_rad * state.pitch_rad - pd.attitude_kd_nms_per_rad * wy
+        # Fz = Σ f_i, Mx = Σ y_i f_i, My = −Σ x_i f_i.
+        cols = [(1.0, p_level[i][1], -p_level[i][0]) for i in idx]
+        fz = distribute_vertical_forces(cols, (fz_total, mx, my))
+        if self.mode == Mode.TROT:
+            ex, ey = self._cmd_f[0] - vx, self._cmd_f[1] - vy
+        else:
+            ex, ey = -vx, -vy
+        fx = min(30.0, max(-30.0, pd.velocity_kp_n_per_mps * ex / n))
+        fy = min(30.0, max(-30.0, pd.velocity_kp_n_per_mps * ey / n))
+        for i, f in zip(idx, fz):
+            out[i] = (fx, fy, min(250.0, max(0.0, f)))
+        return out
 
     # -- falls ------------------------------------------------------------------------------
     def _fallen(self, state: BodyState) -> bool:
@@ -329,10 +360,11 @@ class Locomotion:
                 self._mode_start_s = t_s
                 self.estimator.reset_velocity()
                 self._height_integral_m = 0.0
-                self._twist_avg[:] = 0.0
-                self._twist_cmd_avg[:] = 0.0
-                self._twist_integral[:] = 0.0
-                self._legs = _LegTargets(foot_positions_in_base(q.reshape(4, 3)) @ state.R_level_base.T)
+                self._twist_avg = [0.0, 0.0, 0.0]
+                self._twist_cmd_avg = [0.0, 0.0, 0.0]
+                self._twist_integral = [0.0, 0.0, 0.0]
+                feet = foot_positions_in_base(q.reshape(4, 3)) @ np.array(state.R_level_base).T
+                self._p = [[float(v) for v in row] for row in feet]
             else:  # still on its side: try again from here
                 self._mode_start_s = t_s
                 self._recover_from_q = q.copy()
@@ -340,3 +372,29 @@ class Locomotion:
 
 
 LocomotionController = Locomotion
+
+
+def distribute_vertical_forces(columns: list[tuple[float, float, float]],
+                               wrench: tuple[float, float, float]) -> list[float]:
+    """Least-squares vertical foot forces f with A f = wrench, A's columns (1, y_i, −x_i).
+
+    Two feet (a trot's diagonal): more equations than unknowns, (AᵀA) f = Aᵀb. Three or four:
+    the minimum-norm solution f = Aᵀ (AAᵀ)⁻¹ b. One foot carries the whole weight.
+    """
+    n = len(columns)
+    if n == 1:
+        return [wrench[0]]
+    if n == 2:
+        a, b = columns
+        m00 = sum(x * x for x in a)
+        m01 = sum(x * y for x, y in zip(a, b))
+        m11 = sum(y * y for y in b)
+        r0 = sum(x * w for x, w in zip(a, wrench))
+        r1 = sum(y * w for y, w in zip(b, wrench))
+        det = m00 * m11 - m01 * m01
+        if abs(det) < 1e-12:
+            return [wrench[0] / 2.0] * 2
+        return [(m11 * r0 - m01 * r1) / det, (m00 * r1 - m01 * r0) / det]
+    A = np.array(columns).T
+    lam = np.linalg.solve(A @ A.T + 1e-9 * np.eye(3), np.array(wrench))
+    return [float(v) for v in A.T @ lam]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msotq.locomotion.kinematics import foot_positions_in_base, leg_jacobians
+from msotq.locomotion.kinematics import leg_fk_jacobian
 
 GRAVITY_MPS2 = 9.81
 FOOT_RADIUS_M = 0.02  # collision sphere of the A1's toe in a1.urdf
@@ -28,24 +28,6 @@ def quat_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
     ])
-
-
-def quat_integrate(q_wxyz: np.ndarray, omega_radps: np.ndarray, dt_s: float) -> np.ndarray:
-    """q ⊗ exp(ω dt / 2), renormalised."""
-    angle = float(np.linalg.norm(omega_radps)) * dt_s
-    if angle < 1e-12:
-        return q_wxyz
-    axis = omega_radps / np.linalg.norm(omega_radps)
-    s = math.sin(angle / 2.0)
-    dw, dx, dy, dz = math.cos(angle / 2.0), axis[0] * s, axis[1] * s, axis[2] * s
-    w, x, y, z = q_wxyz
-    out = np.array([
-        w * dw - x * dx - y * dy - z * dz,
-        w * dx + x * dw + y * dz - z * dy,
-        w * dy - x * dz + y * dw + z * dx,
-        w * dz + x * dy - y * dx + z * dw,
-    ])
-    return out / np.linalg.norm(out)
 
 
 def roll_pitch_yaw(R_world_base: np.ndarray) -> tuple[float, float, float]:
@@ -67,59 +49,96 @@ def level_rotation(roll_rad: float, pitch_rad: float) -> np.ndarray:
 
 
 class MahonyAttitude:
-    """Attitude of the base (= imu frame on the A1) in the world, from gyro and accelerometer."""
+    """Attitude of the base (= imu frame on the A1) in the world, from gyro and accelerometer.
+
+    Plain floats inside: it runs at the IMU rate inside the 500 Hz control tick.
+    """
 
     def __init__(self, kp: float, ki: float) -> None:
         self.kp = kp
         self.ki = ki
-        self.q_world_base = np.array([1.0, 0.0, 0.0, 0.0])
-        self.gyro_bias_radps = np.zeros(3)
-        self.omega_radps = np.zeros(3)  # bias-corrected rate, base frame
+        self._q = (1.0, 0.0, 0.0, 0.0)  # w, x, y, z
+        self._bias = [0.0, 0.0, 0.0]
+        self.omega = (0.0, 0.0, 0.0)  # bias-corrected rate, base frame
         self._initialised = False
 
-    def reset_from_accel(self, accel_mps2: np.ndarray, yaw_rad: float = 0.0) -> None:
+    @property
+    def q_world_base(self) -> np.ndarray:
+        return np.array(self._q)
+
+    @property
+    def gyro_bias_radps(self) -> np.ndarray:
+        return np.array(self._bias)
+
+    @property
+    def omega_radps(self) -> np.ndarray:
+        return np.array(self.omega)
+
+    def reset_from_accel(self, accel_mps2, yaw_rad: float = 0.0) -> None:
         """Roll and pitch from the gravity direction at rest."""
-        ax, ay, az = accel_mps2
+        ax, ay, az = (float(a) for a in accel_mps2)
         roll = math.atan2(ay, az)
         pitch = math.atan2(-ax, math.hypot(ay, az))
         cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
         cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
         cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-        self.q_world_base = np.array([
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ])
+        self._q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                   cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
         self._initialised = True
 
-    def update(self, gyro_radps: np.ndarray, accel_mps2: np.ndarray, dt_s: float) -> None:
+    def update(self, gyro_radps, accel_mps2, dt_s: float) -> None:
         if not self._initialised:
             self.reset_from_accel(accel_mps2)
-        correction = np.zeros(3)
-        norm = float(np.linalg.norm(accel_mps2))
+        gx, gy, gz = (float(v) for v in gyro_radps)
+        ax, ay, az = (float(v) for v in accel_mps2)
+        w, x, y, z = self._q
+        ex = ey = ez = 0.0
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
         # Trust the accelerometer as a gravity sensor only near 1 g: during foot impacts the
         # specific force is mostly the body's own acceleration.
         if 0.5 * GRAVITY_MPS2 < norm < 1.5 * GRAVITY_MPS2:
-            R = quat_to_matrix(self.q_world_base)
-            up_pred = R[2, :]  # world z in base axes
-            correction = np.cross(accel_mps2 / norm, up_pred)
-            self.gyro_bias_radps -= self.ki * correction * dt_s
-        self.omega_radps = gyro_radps - self.gyro_bias_radps
-        self.q_world_base = quat_integrate(self.q_world_base, self.omega_radps + self.kp * correction, dt_s)
+            ax, ay, az = ax / norm, ay / norm, az / norm
+            # World z in base axes (third row of R_world_base).
+            ux, uy, uz = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+            ex, ey, ez = ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux
+            b = self._bias
+            b[0] -= self.ki * ex * dt_s
+            b[1] -= self.ki * ey * dt_s
+            b[2] -= self.ki * ez * dt_s
+        b = self._bias
+        self.omega = (gx - b[0], gy - b[1], gz - b[2])
+        self._q = _quat_step(self._q, self.omega[0] + self.kp * ex, self.omega[1] + self.kp * ey,
+                             self.omega[2] + self.kp * ez, dt_s)
+
+
+def _quat_step(q: tuple[float, float, float, float], wx: float, wy: float, wz: float,
+               dt_s: float) -> tuple[float, float, float, float]:
+    rate = math.sqrt(wx * wx + wy * wy + wz * wz)
+    angle = rate * dt_s
+    if angle < 1e-12:
+        return q
+    s = math.sin(angle / 2.0) / rate
+    dw, dx, dy, dz = math.cos(angle / 2.0), wx * s, wy * s, wz * s
+    w, x, y, z = q
+    o = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
+         w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)
+    n = math.sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2] + o[3] * o[3])
+    return (o[0] / n, o[1] / n, o[2] / n, o[3] / n)
 
 
 @dataclass(frozen=True)
 class BodyState:
-    """The controller's view of the base: estimates only."""
+    """The controller's view of the base: estimates only. Plain floats and tuples."""
 
     roll_rad: float
     pitch_rad: float
     yaw_rad: float
-    omega_base_radps: np.ndarray  # (3,)
-    v_level_mps: np.ndarray  # (3,) base velocity in the level, heading-aligned frame
+    omega_base_radps: tuple[float, float, float]
+    v_level_mps: tuple[float, float, float]  # base velocity in the level, heading-aligned frame
     height_m: float  # base above the stance feet
-    R_level_base: np.ndarray  # (3, 3)
+    R_level_base: tuple[tuple[float, float, float], ...]  # rows
+    feet_base_m: tuple[tuple[float, float, float], ...]  # (4) from the encoders
+    jacobians: tuple  # (4) 3×3 leg Jacobians at the measured joint angles
 
 
 class LegImuEstimator:
@@ -129,48 +148,76 @@ class LegImuEstimator:
                  nominal_height_m: float) -> None:
         self.attitude = MahonyAttitude(mahony_kp, mahony_ki)
         self.tau_s = velocity_time_constant_s
-        self.v_level_mps = np.zeros(3)
+        self._v = [0.0, 0.0, 0.0]
         self.height_m = nominal_height_m
         self._last_imu_stamp_s: float | None = None
-        self._accel_mps2 = np.array([0.0, 0.0, GRAVITY_MPS2])
+        self._accel = (0.0, 0.0, GRAVITY_MPS2)
+
+    @property
+    def v_level_mps(self) -> np.ndarray:
+        return np.array(self._v)
 
     def reset_velocity(self) -> None:
-        self.v_level_mps = np.zeros(3)
+        self._v = [0.0, 0.0, 0.0]
 
-    def update_imu(self, stamp_s: float, gyro_radps: np.ndarray, accel_mps2: np.ndarray) -> None:
+    def update_imu(self, stamp_s: float, gyro_radps, accel_mps2) -> None:
         if self._last_imu_stamp_s is not None and stamp_s <= self._last_imu_stamp_s:
             return  # the same sample again (IMU slower than the controller)
         dt = 0.005 if self._last_imu_stamp_s is None else min(stamp_s - self._last_imu_stamp_s, 0.05)
         self._last_imu_stamp_s = stamp_s
         self.attitude.update(gyro_radps, accel_mps2, dt)
-        self._accel_mps2 = np.asarray(accel_mps2, dtype=float)
+        self._accel = (float(accel_mps2[0]), float(accel_mps2[1]), float(accel_mps2[2]))
 
-    def update(self, dt_s: float, q_rad: np.ndarray, qd_radps: np.ndarray,
-               stance_weight: np.ndarray) -> BodyState:
+    def update(self, dt_s: float, q: list[float], qd: list[float], stance_weight: list[float]) -> BodyState:
         """Propagate with the last IMU sample, correct with legs whose weight is > 0."""
-        R_wb = quat_to_matrix(self.attitude.q_world_base)
-        roll, pitch, yaw = roll_pitch_yaw(R_wb)
-        R_lb = level_rotation(roll, pitch)
-        omega = self.attitude.omega_radps
-        accel_level = R_lb @ self._accel_mps2
-        accel_level[2] -= GRAVITY_MPS2
-        self.v_level_mps = self.v_level_mps + accel_level * dt_s
-        total = float(stance_weight.sum())
+        w, x, y, z = self.attitude._q
+        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        r00, r10 = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z)
+        pitch = -math.asin(max(-1.0, min(1.0, r20)))
+        roll = math.atan2(r21, r22)
+        yaw = math.atan2(r10, r00)
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        R = ((cp, sp * sr, sp * cr), (0.0, cr, -sr), (-sp, cp * sr, cp * cr))  # Ry(pitch) Rx(roll)
+        ox, oy, oz = self.attitude.omega
+        ax, ay, az = self._accel
+        v = self._v
+        for i in range(3):
+            Ri = R[i]
+            v[i] += (Ri[0] * ax + Ri[1] * ay + Ri[2] * az - (GRAVITY_MPS2 if i == 2 else 0.0)) * dt_s
+        feet = []
+        jacs = []
+        total = 0.0
+        vb = [0.0, 0.0, 0.0]
+        hz = 0.0
+        wcx = wcy = 0.0
+        for leg in range(4):
+            k = 3 * leg
+            p, jac = leg_fk_jacobian(leg, q[k], q[k + 1], q[k + 2])
+            feet.append(p)
+            jacs.append(jac)
+            wgt = stance_weight[leg]
+            if wgt <= 0.0:
+                continue
+            d1, d2, d3 = qd[k], qd[k + 1], qd[k + 2]
+            # Foot velocity relative to the base: J q̇ + ω × p.
+            for i in range(3):
+                Ji = jac[i]
+                vb[i] -= wgt * (Ji[0] * d1 + Ji[1] * d2 + Ji[2] * d3)
+            vb[0] -= wgt * (oy * p[2] - oz * p[1])
+            vb[1] -= wgt * (oz * p[0] - ox * p[2])
+            vb[2] -= wgt * (ox * p[1] - oy * p[0])
+            hz -= wgt * (R[2][0] * p[0] + R[2][1] * p[1] + R[2][2] * p[2])
+            wcx += wgt * d1
+            wcy += wgt * (d2 + d3)
+            total += wgt
         if total > 0.0:
-            q = q_rad.reshape(4, 3)
-            qd = qd_radps.reshape(4, 3)
-            p_feet = foot_positions_in_base(q)
-            jac = leg_jacobians(q)
-            v_feet_rel = np.einsum("lij,lj->li", jac, qd) + np.cross(omega, p_feet)
-            v_base_leg = R_lb @ (-(stance_weight @ v_feet_rel) / total)
+            vl = [(R[i][0] * vb[0] + R[i][1] * vb[1] + R[i][2] * vb[2]) / total for i in range(3)]
             # The toe is a ball: it rolls, so its centre moves over the ground at ω_calf × r.
-            w_calf_y = omega[1] + float(stance_weight @ (qd[:, 1] + qd[:, 2])) / total
-            w_calf_x = omega[0] + float(stance_weight @ qd[:, 0]) / total
-            v_base_leg[0] += w_calf_y * FOOT_RADIUS_M
-            v_base_leg[1] -= w_calf_x * FOOT_RADIUS_M
+            vl[0] += (oy + wcy / total) * FOOT_RADIUS_M
+            vl[1] -= (ox + wcx / total) * FOOT_RADIUS_M
             alpha = min(1.0, dt_s / self.tau_s)
-            self.v_level_mps = self.v_level_mps + alpha * (v_base_leg - self.v_level_mps)
-            h_feet = -(p_feet @ R_lb[2, :])
-            h_leg = float(stance_weight @ h_feet) / total
-            self.height_m += min(1.0, dt_s / 0.02) * (h_leg - self.height_m)
-        return BodyState(roll, pitch, yaw, omega, self.v_level_mps.copy(), self.height_m, R_lb)
+            for i in range(3):
+                v[i] += alpha * (vl[i] - v[i])
+            self.height_m += min(1.0, dt_s / 0.02) * (hz / total - self.height_m)
+        return BodyState(roll, pitch, yaw, (ox, oy, oz), (v[0], v[1], v[2]), self.height_m, R,
+                         tuple(feet), tuple(jacs))

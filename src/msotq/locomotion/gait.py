@@ -6,6 +6,8 @@ it is in stance for phase < duty factor and in swing for the rest.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # FR and RL step together, FL and RR half a cycle later.
@@ -77,3 +79,26 @@ def swing_height(progress: np.ndarray, z_start_m: np.ndarray, z_end_m: np.ndarra
     a = 2.0 * (z_start_m + z_end_m) - 4.0 * z_top
     b = 4.0 * z_top - 3.0 * z_start_m - z_end_m
     return a * progress * progress + b * progress + z_start_m
+
+
+# -- scalar forms for the controller's per-tick loop (same rules as above) ------------------
+def raibert_foothold(hip_x_m: float, hip_y_m: float, vx_est: float, vy_est: float, w_est: float,
+                     vx_cmd: float, vy_cmd: float, w_cmd: float, half_stance_s: float,
+                     gain_s: float) -> tuple[float, float]:
+    vhx_e, vhy_e = vx_est - w_est * hip_y_m, vy_est + w_est * hip_x_m
+    vhx_c, vhy_c = vx_cmd - w_cmd * hip_y_m, vy_cmd + w_cmd * hip_x_m
+    return (hip_x_m + vhx_e * half_stance_s + gain_s * (vhx_e - vhx_c),
+            hip_y_m + vhy_e * half_stance_s + gain_s * (vhy_e - vhy_c))
+
+
+def swing_fraction(progress: float) -> float:
+    if progress <= 0.5:
+        return 0.8 * math.sin(progress * math.pi)
+    return 0.8 + (progress - 0.5) * 0.4
+
+
+def swing_z(progress: float, z_start_m: float, z_end_m: float, clearance_m: float) -> float:
+    z_top = max(z_start_m, z_end_m) + clearance_m
+    a = 2.0 * (z_start_m + z_end_m) - 4.0 * z_top
+    b = 4.0 * z_top - 3.0 * z_start_m - z_end_m
+    return (a * progress + b) * progress + z_start_m

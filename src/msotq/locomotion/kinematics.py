@@ -8,6 +8,8 @@ of the hip, thigh and calf 0.2 m each.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 HIP_OFFSET_M = 0.08505
@@ -84,3 +86,46 @@ def leg_inverse_kinematics(p_foot_base_m: np.ndarray) -> np.ndarray:
     # Thigh: angle of the hip-foot line, corrected for the triangle's inner angle.
     q2 = np.arctan2(-px, -z_leg) - np.arctan2(lc * np.sin(q3), lt + lc * np.cos(q3))
     return np.stack([q1, q2, q3], axis=1)
+
+
+# -- one leg at a time, on plain floats ---------------------------------------------------
+# The controller runs these 4× per tick at 500 Hz; on (4, 3) arrays NumPy's per-call overhead
+# costs more than the arithmetic, so the hot path uses scalar math (tested against the above).
+_HIP_XYZ = tuple(tuple(float(v) for v in row) for row in HIP_POSITIONS_BASE_M)
+_Y_OFF = tuple(float(s) * HIP_OFFSET_M for s in LEG_SIDE_SIGN)
+
+
+def leg_fk_jacobian(leg: int, q1: float, q2: float, q3: float) -> tuple[tuple[float, float, float],
+                                                                       tuple[tuple[float, ...], ...]]:
+    """Foot position in the base frame and the 3×3 Jacobian (rows x, y, z) of one leg."""
+    y_off = _Y_OFF[leg]
+    s1, c1 = math.sin(q1), math.cos(q1)
+    s2, c2 = math.sin(q2), math.cos(q2)
+    s23, c23 = math.sin(q2 + q3), math.cos(q2 + q3)
+    lt, lc = THIGH_LENGTH_M, CALF_LENGTH_M
+    x = -lt * s2 - lc * s23
+    z_leg = -lt * c2 - lc * c23
+    dz2 = lt * s2 + lc * s23
+    dz3 = lc * s23
+    hip = _HIP_XYZ[leg]
+    p = (x + hip[0], c1 * y_off - s1 * z_leg + hip[1], s1 * y_off + c1 * z_leg + hip[2])
+    jac = ((0.0, z_leg, -lc * c23),
+           (-s1 * y_off - c1 * z_leg, -s1 * dz2, -s1 * dz3),
+           (c1 * y_off - s1 * z_leg, c1 * dz2, c1 * dz3))
+    return p, jac
+
+
+def leg_ik(leg: int, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Joint angles for one foot position in the base frame (as `leg_inverse_kinematics`)."""
+    hip = _HIP_XYZ[leg]
+    px, py, pz = x - hip[0], y - hip[1], z - hip[2]
+    y_off = _Y_OFF[leg]
+    r_yz2 = max(py * py + pz * pz, y_off * y_off + 1e-6)
+    z_leg = -math.sqrt(r_yz2 - y_off * y_off)
+    q1 = math.atan2(pz, py) - math.atan2(z_leg, y_off)
+    q1 = (q1 + math.pi) % (2 * math.pi) - math.pi
+    lt, lc = THIGH_LENGTH_M, CALF_LENGTH_M
+    r2 = min(max(px * px + z_leg * z_leg, (lt - lc) ** 2 + 1e-6), (lt + lc) ** 2 * 0.9999)
+    q3 = -math.acos(min(1.0, max(-1.0, (r2 - lt * lt - lc * lc) / (2 * lt * lc))))
+    q2 = math.atan2(-px, -z_leg) - math.atan2(lc * math.sin(q3), lt + lc * math.cos(q3))
+    return q1, q2, q3
