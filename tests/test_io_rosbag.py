@@ -219,3 +219,15 @@ def test_sim_recording_folder(tmp_path):
     gt = ds.ground_truth()
     assert gt is not None and len(gt) == 4 and gt.path_length_m() == pytest.approx(0.15)
     assert sum(isinstance(e, StereoPair) for e in ds.events()) == 4
+
+
+def test_indexing_a_bag_in_order_and_backwards(tmp_path):
+    path = _bag_path(tmp_path, "ros2_mcap")
+    write_bag(path, BagSpec(n_scans=4, imu=False))
+    ds = open_dataset(path)
+    seq = [ds[i][0] for i in range(len(ds))]
+    again = ds[1][0]  # going back restarts the stream
+    np.testing.assert_array_equal(again, seq[1])
+    np.testing.assert_array_equal(ds[-1][0], sweep_points(3)[0])
+    with pytest.raises(IndexError):
+        ds[4]

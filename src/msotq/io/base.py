@@ -139,12 +139,25 @@ class Dataset(ABC):
     def __len__(self) -> int: ...
 
     def scan(self, i: int) -> LidarScan:
-        """The i-th LiDAR scan. Loaders with random-access files override this."""
+        """The i-th LiDAR scan. Loaders with random-access files override this; here a stream
+        is kept open so that reading scans in order (as kiss-icp's pipeline does) is one pass."""
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"{self.path}: scan {i} out of range (0..{n - 1})")
         i %= n
-        return next(itertools.islice(self.lidar_scans(), i, None))
+        cursor = getattr(self, "_scan_cursor", None)
+        if cursor is None or cursor[0] > i:
+            cursor = [0, self.lidar_scans()]
+        skip = i - cursor[0]
+        try:
+            s = next(itertools.islice(cursor[1], skip, None))
+        except StopIteration:
+            # fewer scans than the header count (skipped backwards messages)
+            self._scan_cursor = None
+            raise IndexError(f"{self.path}: scan {i} not available ({cursor[0] + skip} read)") from None
+        cursor[0] = i + 1
+        self._scan_cursor = cursor
+        return s
 
     def __getitem__(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(points N x 3 in the lidar frame, per-point time since the sweep start in seconds)."""
