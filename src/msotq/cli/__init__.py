@@ -52,6 +52,9 @@ def _register_subcommands() -> None:
     from msotq.cli import slam as slam_cli
 
     app.command("slam")(slam_cli.slam)
+    from msotq.cli import bench as bench_cli
+
+    app.add_typer(bench_cli.app, name="bench")
 
 
 _register_subcommands()

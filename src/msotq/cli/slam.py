@@ -1,4 +1,4 @@
-"""`msotq slam DATA --mode lio|lo --out DIR`: odometry over a recording (thin over slam.runner)."""
+"""`msotq slam DATA --mode auto|fused|lio|lo|vio|vo --out DIR`: odometry over a recording (thin over slam.runner)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from msotq.cli.common import prepare_out_dir
 
 def slam(
     data: Path = typer.Argument(..., help="Recording: sim folder, ROS 1/2 bag, KITTI sequence, scan folder."),
-    mode: str = typer.Option("lio", "--mode", "-m", help="lio | lo (LiDAR only; chosen automatically without IMU)."),
+    mode: str = typer.Option("auto", "--mode", "-m",
+                             help="auto | fused | lio | lo | vio | vo. auto: fused with LiDAR, stereo and IMU, else the richest the data allows."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
     no_deskew: bool = typer.Option(False, "--no-deskew", help="Accept clouds without per-point time; no de-skew."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),

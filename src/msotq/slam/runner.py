@@ -25,6 +25,7 @@ import numpy as np
 
 from msotq.config import MsotqConfig, save_config
 from msotq.errors import InputError
+from msotq.slam.fused_driver import make_fused_driver
 from msotq.slam.vo_driver import make_vio_driver, make_vo_driver
 from msotq.types import ImuBatch, ImuSample, LidarScan, PoseEstimate
 
@@ -97,8 +98,10 @@ MODES = MappingProxyType({
     "lo": _lidar_factory("lo"),
     "vo": make_vo_driver,
     "vio": make_vio_driver,
+    "fused": make_fused_driver,
 })
-_NEEDS = MappingProxyType({"lio": {"lidar", "imu"}, "lo": {"lidar"}, "vo": {"stereo"}, "vio": {"stereo", "imu"}})
+_NEEDS = MappingProxyType({"lio": {"lidar", "imu"}, "lo": {"lidar"}, "vo": {"stereo"}, "vio": {"stereo", "imu"},
+                           "fused": {"lidar", "stereo", "imu"}})
 
 
 @dataclass
@@ -121,16 +124,32 @@ class RunResult:
         return Trajectory(np.array(self.stamps_s), np.stack(self.poses))
 
 
+def auto_mode(sensors: frozenset[str]) -> str:
+    """The richest mode the data supports: fused with LiDAR, stereo and IMU."""
+    s = set(sensors)
+    for mode in ("fused", "lio", "vio", "lo", "vo"):
+        if _NEEDS[mode] <= s:
+            return mode
+    return "lio"  # choose_mode then names what is missing
+
+
 def choose_mode(mode: str, sensors: frozenset[str], where: object) -> tuple[str, list[str]]:
-    """The mode to run and any warning: LIO on data without an IMU falls back to LO."""
+    """The mode to run and any warning: `auto` picks from the data; LIO on data without an IMU
+    falls back to LO; fused without stereo falls back to LIO."""
+    if mode == "auto":
+        mode = auto_mode(sensors)
     if mode not in MODES:
-        raise InputError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
+        raise InputError(f"--mode: expected auto or one of {', '.join(MODES)}, got {mode!r}")
+    warnings: list[str] = []
+    if mode == "fused" and "stereo" not in sensors and {"lidar", "imu"} <= set(sensors):
+        warnings.append(f"{where}: no stereo camera in the data; fused mode falls back to LiDAR-inertial (mode lio)")
+        mode = "lio"
     if mode == "lio" and "imu" not in sensors and "lidar" in sensors:
-        return "lo", [f"{where}: no IMU in the data; running LiDAR-only odometry (mode lo)"]
+        return "lo", warnings + [f"{where}: no IMU in the data; running LiDAR-only odometry (mode lo)"]
     missing = _NEEDS.get(mode, set()) - set(sensors)
     if missing:
         raise InputError(f"{where}: mode {mode!r} needs {sorted(missing)} data; the dataset has {sorted(sensors)}")
-    return mode, []
+    return mode, warnings
 
 
 def run_odometry(dataset, mode: str, cfg: MsotqConfig, out_dir: str | Path, opts: RunOptions = RunOptions(),

@@ -1,0 +1,140 @@
+"""`msotq slam --mode fused`: LIO + VIO + IMU through the GTSAM fusion graph.
+
+One keyframe per LiDAR sweep, at the sweep's end time. The VO's poses come at their own
+stamps; each keyframe waits until the VO has a pose at or after it, and the VO pose at the
+keyframe time is interpolated on SE(3) between the two that bracket it. A keyframe that
+the VO does not reach within `_VO_WAIT_S` (the VO is lost, black frames, no stereo) goes
+in with the LIO and the IMU alone. A coasted VO pose (tracking lost) is not a measurement.
+
+The global map is built from the fused keyframe poses: each sweep, downsampled, is kept in
+the LiDAR frame and placed with its keyframe's fused pose.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from msotq.geometry import exp_so3, inv_se3, log_so3, make_T, transform_points, voxel_downsample
+from msotq.slam.fusion import FusionGraph
+from msotq.types import ImuBatch, ImuSample, LidarScan, PoseEstimate, StereoPair
+
+_VO_WAIT_S = 0.25  # how long past a keyframe to wait for the VO before going without it
+_MAP_SCAN_VOXEL_M = 0.2
+_MAP_VOXEL_M = 0.1
+
+
+def interpolate_pose(t: float, t0: float, T0: np.ndarray, t1: float, T1: np.ndarray) -> np.ndarray:
+    """SE(3) interpolation (rotation on the geodesic, translation linear) at t in [t0, t1]."""
+    if t1 <= t0:
+        return T0.copy()
+    a = (t - t0) / (t1 - t0)
+    R = T0[:3, :3] @ exp_so3(a * log_so3(T0[:3, :3].T @ T1[:3, :3]))
+    return make_T(R, (1 - a) * T0[:3, 3] + a * T1[:3, 3])
+
+
+class FusedDriver:
+    def __init__(self, lio_driver, vo_driver, graph: FusionGraph, T_base_lidar: np.ndarray, has_stereo: bool) -> None:
+        self.lio = lio_driver
+        self.vo = vo_driver
+        self.graph = graph
+        self.T_base_lidar = np.asarray(T_base_lidar)
+        self.has_stereo = has_stereo
+        self._imu: list[ImuSample] = []
+        self._last_kf_s = -np.inf
+        self._pending: deque[tuple[float, PoseEstimate | None, np.ndarray]] = deque()
+        self._vo_hist: deque[tuple[float, np.ndarray | None]] = deque(maxlen=64)
+        self._keyframe_scans: list[tuple[np.ndarray, np.ndarray]] = []  # (T_world_base, points_lidar)
+        self._newest_event_s = -np.inf
+        self.stats: dict = {"keyframes": 0, "keyframes_without_lio": 0, "keyframes_without_vo": 0}
+        self.last_timing_ms: dict = {}
+
+    @property
+    def health(self):
+        return self.graph.stats.health
+
+    def feed(self, event: object) -> PoseEstimate | None:
+        stamp = getattr(event, "stamp_s", None)
+        if isinstance(event, ImuSample):
+            if not self._imu or event.stamp_s >= self._imu[-1].stamp_s:
+                self._imu.append(event)
+            self.lio.feed(event)
+            if self.vo is not None:
+                self.vo.feed(event)
+            self._newest_event_s = max(self._newest_event_s, event.stamp_s)
+        elif isinstance(event, StereoPair) and self.vo is not None:
+            est = self.vo.feed(event)
+            status = getattr(self.vo.odometry, "status", None)
+            good = est is not None and est.valid and not (status is not None and status.tracking_lost)
+            self._vo_hist.append((event.stamp_s, np.array(est.T_world_base) if good else None))
+            self._newest_event_s = max(self._newest_event_s, event.stamp_s)
+        elif isinstance(event, LidarScan):
+            est = self.lio.feed(event)
+            t_kf = float(event.end_stamp_s)
+            pts = voxel_downsample(event.points_m, _MAP_SCAN_VOXEL_M) if len(event) else np.zeros((0, 3))
+            self._pending.append((t_kf, est, pts))
+            self._newest_event_s = max(self._newest_event_s, t_kf)
+        elif stamp is not None:
+            self._newest_event_s = max(self._newest_event_s, float(stamp))
+        return self._flush_one()
+
+    def _vo_at(self, t: float) -> tuple[bool, np.ndarray | None]:
+        """(decided, T_vo): decided is False while the VO may still deliver a pose at t."""
+        if not self.has_stereo:
+            return True, None
+        before = [(s, T) for s, T in self._vo_hist if s <= t]
+        after = [(s, T) for s, T in self._vo_hist if s >= t]
+        if after:
+            if not before:
+                return True, None
+            (s0, T0), (s1, T1) = before[-1], after[0]
+            if T0 is None or T1 is None or s1 - s0 > 2 * _VO_WAIT_S:
+                return True, None
+            return True, interpolate_pose(t, s0, T0, s1, T1)
+        return (self._newest_event_s - t > _VO_WAIT_S), None
+
+    def _flush_one(self) -> PoseEstimate | None:
+        if not self._pending:
+            return None
+        t_kf, lio_est, pts = self._pending[0]
+        decided, T_vo = self._vo_at(t_kf)
+        if not decided:
+            return None
+        self._pending.popleft()
+        if t_kf <= self._last_kf_s:
+            return None
+        batch = ImuBatch.from_samples([s for s in self._imu if s.stamp_s <= t_kf])
+        self._imu = [s for s in self._imu if s.stamp_s > t_kf] or self._imu[-1:]
+        vo_est = PoseEstimate(t_kf, T_vo) if T_vo is not None else None
+        lio_ok = lio_est is not None and lio_est.valid
+        self.stats["keyframes"] += 1
+        self.stats["keyframes_without_lio"] += int(not lio_ok)
+        self.stats["keyframes_without_vo"] += int(vo_est is None)
+        fused = self.graph.process(t_kf, batch, lio_est if lio_ok else None, vo_est)
+        self._last_kf_s = t_kf
+        self.last_timing_ms = {"fusion": self.graph.stats.update_ms[-1], **{f"lio_{k}": v for k, v in self.lio.last_timing_ms.items()}}
+        self._keyframe_scans.append((np.array(fused.T_world_base), pts))
+        return fused
+
+    def map_points(self) -> np.ndarray | None:
+        if not self._keyframe_scans:
+            return np.zeros((0, 3))
+        clouds = [transform_points(T @ self.T_base_lidar, p) for T, p in self._keyframe_scans if len(p)]
+        return voxel_downsample(np.concatenate(clouds), _MAP_VOXEL_M) if clouds else np.zeros((0, 3))
+
+
+def make_fused_driver(cfg, dataset, opts) -> FusedDriver:
+    from msotq.slam.lio import LioOdometry
+    from msotq.slam.runner import LidarOdometryDriver
+    from msotq.slam.vo_driver import make_vio_driver
+
+    lio_cfg = cfg.lio.model_copy(update={"deskew": cfg.lio.deskew and opts.deskew})
+    lio = LidarOdometryDriver(LioOdometry(lio_cfg, dataset.calibration, mode="lio", backend=opts.backend))
+    has_stereo = "stereo" in dataset.sensors
+    vo = make_vio_driver(cfg, dataset, opts) if has_stereo else None
+    graph = FusionGraph.from_config(cfg.fusion, dataset.calibration)
+    return FusedDriver(lio, vo, graph, dataset.calibration.T_base_lidar, has_stereo)
+
+
+__all__ = ["FusedDriver", "interpolate_pose", "make_fused_driver", "inv_se3"]
