@@ -29,7 +29,7 @@ class StereoMatchConfig(Section):
 
 
 class KltConfig(Section):
-    window_px: int = Field(15, ge=5)
+    window_px: int = Field(11, ge=5)
     pyramid_levels: int = Field(3, ge=0, le=8)
     max_iterations: int = Field(10, ge=1)
     fb_max_px: float = Field(1.0, gt=0)  # forward-backward round-trip error allowed

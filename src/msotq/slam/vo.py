@@ -15,6 +15,8 @@ from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 
+import time
+
 import cv2
 import numpy as np
 
@@ -73,6 +75,11 @@ def integrate_gyro(imu: ImuBatch, t0_s: float, t1_s: float, bias_radps: np.ndarr
     return R, int(len(stamps))
 
 
+def _is_blank(grey: np.ndarray, min_std: float) -> bool:
+    """A black or featureless view (grey-level spread of a sparse sample below `min_std`)."""
+    return float(grey[::4, ::4].std()) < min_std
+
+
 def gravity_aligned_R_world_base(accel_imu_mps2: np.ndarray, R_base_imu: np.ndarray) -> np.ndarray:
     """The smallest rotation taking the measured 'up' (mean specific force) to world +z."""
     up_base = R_base_imu @ accel_imu_mps2
@@ -119,6 +126,7 @@ class StereoVO:
         self._frame_index = 0
         self._next_landmark_id = 0
         self.status: VoStatus | None = None
+        self.last_timing_ms: dict[str, float] = {}
 
     @classmethod
     def from_config(cls, cfg, calibration: Calibration, use_imu: bool) -> "StereoVO":
@@ -142,6 +150,8 @@ class StereoVO:
     def process(self, pair: StereoPair, imu: ImuBatch | None = None) -> PoseEstimate:
         """The base pose in the world for this pair. `imu` holds (at least) the samples since
         the previous pair; it is ignored in VO mode."""
+        t_start = time.perf_counter()
+        self.last_timing_ms = {}
         stamp = float(pair.stamp_s)
         if self._prev_stamp is not None and stamp <= self._prev_stamp:
             raise InputError(f"StereoPair.stamp_s: expected increasing stamps, got {stamp} after {self._prev_stamp}")
@@ -171,6 +181,7 @@ class StereoVO:
             out = self._track(stamp, grey_l, grey_r, R_prev_cur_cam)
         self._prev_stamp = stamp
         self._frame_index += 1
+        self.last_timing_ms["total"] = (time.perf_counter() - t_start) * 1e3
         return out
 
     # -- stages -----------------------------------------------------------------------
@@ -188,7 +199,7 @@ class StereoVO:
     def _start_map(self, stamp: float, grey_l: np.ndarray, grey_r: np.ndarray) -> bool:
         """A fresh map from this frame's stereo points, at the current pose; False if blank."""
         self._reset_map()
-        if float(grey_l.std()) < self.cfg.min_texture_std:
+        if _is_blank(grey_l, self.cfg.min_texture_std):
             return False
         n = self._add_keyframe(grey_l, grey_r, np.zeros(0, dtype=int), np.zeros((0, 2)), None)
         if n < self.cfg.min_init_points:
@@ -214,12 +225,15 @@ class StereoVO:
         self._dt = stamp - self._prev_stamp
         T_pred = self._predict(R_prev_cur_cam)
         T_prev = self._T_world_cam.copy()
-        blank = float(grey_l.std()) < self.cfg.min_texture_std
+        blank = _is_blank(grey_l, self.cfg.min_texture_std)
 
         if self._prev_grey is None or len(self._track_ids) == 0 or blank:
             return self._lost_or_restart(stamp, grey_l, grey_r, T_pred, T_prev, blank)
 
+        t0 = time.perf_counter()
         ids, xy = self._klt(self._prev_grey, grey_l, self._track_xy)
+        t1 = time.perf_counter()
+        self.last_timing_ms["klt"] = (t1 - t0) * 1e3
         ok = ids >= 0
         tracked_ids = self._track_ids[ok]
         tracked_xy = xy[ok]
@@ -228,6 +242,7 @@ class StereoVO:
         if n_tracked >= self.cfg.pose.min_inliers:
             X = np.stack([self._landmarks[j] for j in tracked_ids.tolist()])
             fit = self._solve_pose(X, tracked_xy, T_pred, R_prev_cur_cam)
+        self.last_timing_ms["pose"] = (time.perf_counter() - t1) * 1e3
         if fit is None:
             return self._lost_or_restart(stamp, grey_l, grey_r, T_pred, T_prev, blank)
 
@@ -243,7 +258,9 @@ class StereoVO:
         is_kf = self._need_keyframe()
         state = VoState.TRACKING
         if is_kf:
+            t2 = time.perf_counter()
             self._add_keyframe(grey_l, grey_r, self._track_ids, self._track_xy, R_prev_cur_cam)
+            self.last_timing_ms["keyframe"] = (time.perf_counter() - t2) * 1e3
         self._frames_lost = 0
         self._set_prev(grey_l)
         self._set_status(stamp, state, n_tracked, int(inliers.sum()), rms, is_kf)
@@ -377,7 +394,9 @@ class StereoVO:
                       self._frames_since_kf)
         self._window.append(kf)
         if self.cfg.window.enabled and len(self._window) >= 2:
+            t0 = time.perf_counter()
             self._run_window()
+            self.last_timing_ms["window"] = (time.perf_counter() - t0) * 1e3
         self._track_ids = ids
         self._track_xy = np.concatenate([track_xy, xl])
         self._kf_T_world_cam = self._T_world_cam.copy()

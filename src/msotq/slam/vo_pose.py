@@ -77,25 +77,36 @@ def ransac_translation(K: np.ndarray, R_cam_world: np.ndarray, X_world: np.ndarr
     A[:, 1, 1] = 1.0
     A[:, 1, 2] = -yn
     b = np.stack([xn * q[:, 2] - q[:, 0], yn * q[:, 2] - q[:, 1]], 1)
-    pairs = np.stack([rng.integers(0, n, iterations), rng.integers(0, n, iterations)], 1)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    if len(pairs) == 0:
+    best_t, best_inl, best_count, done, needed = None, None, 0, 0, iterations
+    while done < min(iterations, needed):
+        # Hypotheses in small batches, stopping once a 99.9 % chance of one all-inlier
+        # pair has been drawn at the best inlier ratio seen (2-point sample: ratio^2).
+        m = 16
+        pairs = np.stack([rng.integers(0, n, m), rng.integers(0, n, m)], 1)
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        done += m
+        if len(pairs) == 0:
+            continue
+        As = A[pairs].reshape(-1, 4, 3)
+        bs = b[pairs].reshape(-1, 4)
+        AtA = np.einsum("mki,mkj->mij", As, As) + 1e-9 * np.eye(3)
+        Atb = np.einsum("mki,mk->mi", As, bs)
+        t_hyp = np.linalg.solve(AtA, Atb[..., None])[..., 0]  # (m, 3)
+        Xc = q[None, :, :] + t_hyp[:, None, :]
+        z = Xc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            du = K[0, 0] * Xc[..., 0] / z + K[0, 2] - uv_px[None, :, 0]
+            dv = K[1, 1] * Xc[..., 1] / z + K[1, 2] - uv_px[None, :, 1]
+        inl = (du * du + dv * dv < threshold_px**2) & (z > 1e-3)
+        counts = inl.sum(1)
+        k = int(np.argmax(counts))
+        if counts[k] > best_count:
+            best_count, best_t, best_inl = int(counts[k]), t_hyp[k], inl[k]
+            ratio = best_count / n
+            needed = int(np.ceil(np.log(1e-3) / np.log(max(1.0 - ratio**2, 1e-12)))) if ratio < 1 else 1
+    if best_count < 3:
         return None
-    As = A[pairs].reshape(-1, 4, 3)
-    bs = b[pairs].reshape(-1, 4)
-    AtA = np.einsum("mki,mkj->mij", As, As) + 1e-9 * np.eye(3)
-    Atb = np.einsum("mki,mk->mi", As, bs)
-    t_hyp = np.linalg.solve(AtA, Atb[..., None])[..., 0]  # (M, 3)
-    Xc = q[None, :, :] + t_hyp[:, None, :]
-    z = Xc[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        du = K[0, 0] * Xc[..., 0] / z + K[0, 2] - uv_px[None, :, 0]
-        dv = K[1, 1] * Xc[..., 1] / z + K[1, 2] - uv_px[None, :, 1]
-    inl = (du * du + dv * dv < threshold_px**2) & (z > 1e-3)
-    best = int(np.argmax(inl.sum(1)))
-    if inl[best].sum() < 3:
-        return None
-    return make_T(R_cam_world, t_hyp[best]), inl[best]
+    return make_T(R_cam_world, best_t), best_inl
 
 
 def refine_pose(K: np.ndarray, T_init: np.ndarray, X_world: np.ndarray, uv_px: np.ndarray,
