@@ -23,6 +23,7 @@ class BagSpec:
     time_unit_s: float = 1.0
     time_absolute: bool = False
     t0_s: float = 1000.0
+    header_at_end: bool = False  # velodyne_pointcloud: header = last packet, offsets negative
     n_scans: int = 5
     imu_rate_hz: float = 200.0
     imu: bool = True
@@ -78,7 +79,8 @@ def cloud_msg(ts, spec: BagSpec, k: int, header_s: float, pts: np.ndarray, offs:
     rec["intensity"] = np.arange(pts.shape[0])
     rec["ring"] = np.arange(pts.shape[0]) % 16
     if spec.time_field is not None:
-        t = (offs + (header_s if spec.time_absolute else 0.0)) / spec.time_unit_s
+        rel = offs - SWEEP_S if spec.header_at_end else offs
+        t = (rel + (header_s if spec.time_absolute else 0.0)) / spec.time_unit_s
         rec[spec.time_field] = np.round(t) if spec.time_dtype.startswith("u") else t
     fields = [PF(name=n, offset=dt.fields[n][1], datatype=code, count=1) for n, _, code in names]
     return T["sensor_msgs/msg/PointCloud2"](
@@ -154,8 +156,9 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
         if spec.nan_points:
             pts = pts.copy()
             pts[: spec.nan_points, k % 3] = np.nan if k % 2 == 0 else np.inf
+        header_s = h + SWEEP_S if spec.header_at_end else h
         msgs.append(("/lidar/points", "sensor_msgs/msg/PointCloud2", spec.t0_s + (k + 1) * SWEEP_S,
-                     cloud_msg(ts, spec, k, h, pts, offs)))
+                     cloud_msg(ts, spec, k, header_s, pts, offs)))
     if spec.imu:
         t_end = spec.t0_s + spec.n_scans * SWEEP_S
         stamps = np.arange(spec.t0_s, t_end, 1.0 / spec.imu_rate_hz)

@@ -108,6 +108,16 @@ def test_time_field_variants_are_detected(tmp_path, fmt, name, dtype, unit, abso
         assert scan.stamp_s == pytest.approx(1000.0 + k * SWEEP_S, abs=2e-6)
 
 
+def test_header_stamped_at_sweep_end_gives_the_sweep_start(tmp_path):
+    """velodyne_pointcloud stamps the last packet; its `time` offsets are negative."""
+    path = _bag_path(tmp_path, "ros2_mcap")
+    write_bag(path, BagSpec(time_field="time", header_at_end=True, n_scans=3, imu=False))
+    ds = open_dataset(path)
+    for k, scan in enumerate(ds.lidar_scans()):
+        np.testing.assert_allclose(scan.time_offset_s, sweep_points(k)[1], atol=1e-6)
+        assert scan.stamp_s == pytest.approx(1000.0 + k * SWEEP_S, abs=1e-6)
+
+
 def test_absolute_times_on_a_clock_starting_at_zero(tmp_path):
     """A sim clock starts at 0, where absolute and relative times look alike; the loader decides on
     a later sweep, so the first sweeps are right too."""
