@@ -17,9 +17,9 @@ class WorldConfig(Section):
     wall_height_m: float = Field(1.5, gt=0.2)
     wall_segment_m: float = Field(2.0, gt=0.2)  # short segments keep textures from smearing
     n_blocks: int = Field(14, ge=0)
-    texture_px: int = Field(128, ge=16)
+    texture_px: int = Field(256, ge=16)
     texture_variants: int = Field(12, ge=1)  # distinct random textures shared by the bodies
-    floor_tile_m: float = Field(2.0, gt=0.2)  # floor drawn as tiles so its texture keeps detail
+    floor_tile_m: float = Field(1.0, gt=0.2)  # floor drawn as tiles so its texture keeps detail
     block_size_m: tuple[float, float] = (0.4, 1.6)  # edge length range of box obstacles
     block_height_m: tuple[float, float] = (0.5, 1.4)
     start_clearance_m: float = Field(1.2, ge=0)  # kept free around the A1 and Husky starts

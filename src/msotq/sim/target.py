@@ -184,7 +184,7 @@ def drive_polyline(route: np.ndarray, yaw0_rad: float, cfg: TargetConfig, rng: n
             remaining = length - s
             v_brake = np.sqrt(2 * cfg.max_accel_mps2 * remaining)
             v = min(cruise, v + cfg.max_accel_mps2 * dt, v_brake)
-            v = max(v, 0.05)  # never stall short of the corner
+            v = max(v, min(cfg.max_accel_mps2 * dt, cruise))  # never stall short of the corner
             s = min(length, s + v * dt)
             push(*(p0 + u * s), yaw, v)
     t = np.array(ts)

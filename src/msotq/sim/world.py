@@ -338,7 +338,7 @@ class WorldBodies:
     reflectivity: dict[int, float]
 
 
-def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_px: int = 128,
+def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_px: int = 256,
                 texture_variants: int = 12, texture_cache_dir: str | Path | None = None) -> WorldBodies:
     """Create the floor, walls and blocks of `spec` in `client`, with random textures.
 
