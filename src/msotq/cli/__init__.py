@@ -43,6 +43,9 @@ def _register_subcommands() -> None:
     from msotq.cli import sim
 
     app.add_typer(sim.app, name="sim")
+    from msotq.cli import demo as demo_cli
+
+    app.command("demo")(demo_cli.demo)
     from msotq.cli import detector as detector_cli
 
     app.add_typer(detector_cli.app, name="detector")
