@@ -129,3 +129,30 @@ def test_vertical_force_distribution_is_least_squares(n_feet: int) -> None:
     wrench = (120.0, 3.0, -2.0)
     ref = np.linalg.lstsq(np.array(cols).T, np.array(wrench), rcond=None)[0]  # min-norm LS
     np.testing.assert_allclose(distribute_vertical_forces(cols, wrench), ref, rtol=1e-6, atol=1e-6)
+
+
+def test_collapse_is_reported_and_the_robot_stands_up_and_walks_on() -> None:
+    """The trunk is dropped into a crouch mid-trot (a stand-in for a fall that leaves it on its
+    feet): the controller must report the fall, stand up, say so, and trot again."""
+    import pybullet as pb
+
+    from msotq.locomotion.harness import make_walk_world
+    from msotq.sim.robots import A1_JOINT_IDS
+
+    world = make_walk_world(seed=5)
+    try:
+        world.controller.set_command(VelocityCommand(0.3, 0.0, 0.0))
+        world.run(1.5)
+        pos, _, _, _ = world.base_pose()
+        body = world.robot.body_id
+        pb.resetBasePositionAndOrientation(body, [pos[0], pos[1], 0.15], [0, 0, 0, 1])
+        for jid, angle in zip(A1_JOINT_IDS, np.tile([0.0, 1.2, -2.5], 4)):
+            pb.resetJointState(body, jid, float(angle), 0.0)
+        world.run(5.0)
+        kinds = [e.kind for e in world.controller.events]
+        assert kinds[0] == "fall" and kinds[-1] == "recovered"
+        assert world.controller.mode == Mode.TROT
+        z = world.base_pose()[0][2]
+        assert 0.25 < z < 0.36  # back at standing height (about 0.30 m)
+    finally:
+        world.close()

@@ -35,7 +35,7 @@ from msotq.locomotion.pd import joint_pd_torques
 from msotq.types import ImuSample, VelocityCommand
 
 STAND_POSE_RAD = np.tile([0.0, 0.8, -1.6], 4)
-CROUCH_POSE_RAD = np.tile([0.0, 1.2, -2.5], 4)
+CROUCH_POSE_RAD = np.tile([0.0, 1.2, -2.5], 4)  # feet under the hips, trunk about 0.15 m up
 TORQUE_LIMIT_NM = np.tile([20.0, 55.0, 55.0], 4)
 JOINT_LOWER_RAD = np.tile([-0.802851455917, -1.0471975512, -2.69653369433], 4)
 JOINT_UPPER_RAD = np.tile([0.802851455917, 4.18879020479, -0.916297857297], 4)
@@ -43,6 +43,7 @@ _Q_LO = tuple(float(v) for v in JOINT_LOWER_RAD)
 _Q_HI = tuple(float(v) for v in JOINT_UPPER_RAD)
 _TAU_LIM = tuple(float(v) for v in TORQUE_LIMIT_NM)
 _PHASE_OFFSETS = tuple(float(v) for v in TROT_PHASE_OFFSETS)
+STAND_UP_RATE_MPS = 0.25  # feet-to-trunk height change while standing up
 SETTLE_S = 0.5  # stand still this long after start-up or recovery before the gait starts
 
 
@@ -65,7 +66,7 @@ class JointCommand:
 @dataclass(frozen=True)
 class LocomotionEvent:
     stamp_s: float
-    kind: str  # "fall" or "recovered"
+    kind: str  # "fall", "recovery_retry" (still tipped after a try) or "recovered"
     detail: str = ""
 
 
@@ -115,6 +116,10 @@ class Locomotion:
         self._gait_time_s = 0.0
         self._prev_stance = [True] * 4
         self._recover_from_q = STAND_POSE_RAD.copy()
+        self._recovery_failed_reported = False
+        self._standing_up_after_fall = False
+        self._first_tick = True
+        self._stood_up = False
         self._height_integral_m = 0.0
         # Gait-cycle averages of the estimated (vx, vy, ω) and the integral of their error,
         # which trims the stance sweep so that slip and asymmetry do not bias tracking.
@@ -179,12 +184,17 @@ class Locomotion:
             stance_w = [1.0] * 4
         state = self.estimator.update(dt, q, qd, stance_w)
         self.state = state
+        if self._first_tick:
+            self._first_tick = False
+            self._enter_stand(t_s, state, after_fall=False)
 
         if self.mode != Mode.RECOVER and self._fallen(state):
             self._begin_recovery(t_s, np.array(q), state)
         if self.mode == Mode.RECOVER:
             return self._recover_step(t_s, np.array(q), np.array(qd), state)
-        if self.mode == Mode.STAND and t_s - self._mode_start_s >= SETTLE_S:
+        if self.mode == Mode.STAND and t_s - self._mode_start_s >= SETTLE_S and self._stood_up:
+            if self._standing_up_after_fall:
+                self.events.append(LocomotionEvent(t_s, "recovered"))
             self.mode = Mode.TROT
             self._gait_time_s = 0.0
             self._prev_stance = [True] * 4
@@ -242,10 +252,11 @@ class Locomotion:
             if not trot:
                 # Standing: ease the feet back to the nominal stance.
                 nx, ny, _ = self._nominal[leg]
-                a = min(1.0, dt / 0.2)
+                a = min(1.0, dt / 0.3)
                 p[0] += (nx - p[0]) * a
                 p[1] += (ny - p[1]) * a
-                p[2] = z_stance
+                rise = STAND_UP_RATE_MPS * dt
+                p[2] += min(rise, max(-rise, z_stance - p[2]))
             elif stance[leg]:
                 # Stance feet stay on the ground: in the body's level frame they move back at
                 # the body velocity and turn against the yaw rate.
@@ -266,6 +277,8 @@ class Locomotion:
                 p[1] = y0 + (ly - y0) * frac
                 p[2] = swing_z(prog, z0, z_stance, g.swing_height_m)
         self._prev_stance = list(stance)
+        if not trot:
+            self._stood_up = all(abs(p[2] - z_stance) < 2e-3 for p in targets)
 
         forces = self._stance_forces(state, stance, targets)
         R = state.R_level_base
@@ -330,8 +343,9 @@ class Locomotion:
     # -- falls ------------------------------------------------------------------------------
     def _fallen(self, state: BodyState) -> bool:
         f = self.cfg.fall
-        return (abs(state.roll_rad) > f.max_tilt_rad or abs(state.pitch_rad) > f.max_tilt_rad
-                or state.height_m < f.min_height_m)
+        tipped = abs(state.roll_rad) > f.max_tilt_rad or abs(state.pitch_rad) > f.max_tilt_rad
+        # Low trunk counts while walking; standing up from a crouch starts low on purpose.
+        return tipped or (self.mode == Mode.TROT and state.height_m < f.min_height_m)
 
     def _begin_recovery(self, t_s: float, q: np.ndarray, state: BodyState) -> None:
         self.events.append(LocomotionEvent(
@@ -340,35 +354,43 @@ class Locomotion:
         self.mode = Mode.RECOVER
         self._mode_start_s = t_s
         self._recover_from_q = q.copy()
+        self._recovery_failed_reported = False
 
     def _recover_step(self, t_s: float, q: np.ndarray, qd: np.ndarray, state: BodyState) -> JointCommand:
-        """Fold the legs into a crouch, then push up to the stand pose, at joint level."""
+        """Fold the legs into a crouch under the body (joint space); once the base is upright,
+        the stand-up ramp of STAND lifts it. On its side or back it cannot right itself: it
+        reports that once and keeps trying."""
         dur = self.cfg.fall.standup_duration_s
         s = (t_s - self._mode_start_s) / dur
-        if s < 0.4:
-            a = 0.5 - 0.5 * math.cos(math.pi * s / 0.4)
-            q_des = self._recover_from_q + (CROUCH_POSE_RAD - self._recover_from_q) * a
-        else:
-            a = 0.5 - 0.5 * math.cos(math.pi * min(1.0, (s - 0.4) / 0.6))
-            q_des = CROUCH_POSE_RAD + (STAND_POSE_RAD - CROUCH_POSE_RAD) * a
+        a = 0.5 - 0.5 * math.cos(math.pi * min(1.0, s / 0.4))
+        q_des = self._recover_from_q + (CROUCH_POSE_RAD - self._recover_from_q) * a
         tau = joint_pd_torques(q_des, np.zeros(12), q, qd, self._kp_stance, self._kd_stance,
                                np.zeros(12), TORQUE_LIMIT_NM)
-        if s >= 1.0 + SETTLE_S / dur:
+        if s >= 0.6:
             if abs(state.roll_rad) < 0.3 and abs(state.pitch_rad) < 0.3:
-                self.events.append(LocomotionEvent(t_s, "recovered"))
-                self.mode = Mode.STAND
-                self._mode_start_s = t_s
-                self.estimator.reset_velocity()
-                self._height_integral_m = 0.0
-                self._twist_avg = [0.0, 0.0, 0.0]
-                self._twist_cmd_avg = [0.0, 0.0, 0.0]
-                self._twist_integral = [0.0, 0.0, 0.0]
-                feet = foot_positions_in_base(q.reshape(4, 3)) @ np.array(state.R_level_base).T
-                self._p = [[float(v) for v in row] for row in feet]
-            else:  # still on its side: try again from here
+                self._enter_stand(t_s, state, after_fall=True)
+            else:
+                if not self._recovery_failed_reported:
+                    self.events.append(LocomotionEvent(
+                        t_s, "recovery_retry", f"roll {state.roll_rad:.2f} rad, pitch {state.pitch_rad:.2f} rad"))
+                    self._recovery_failed_reported = True
                 self._mode_start_s = t_s
                 self._recover_from_q = q.copy()
         return JointCommand(t_s, tau, q_des, self.mode)
+
+    def _enter_stand(self, t_s: float, state: BodyState, after_fall: bool) -> None:
+        """Stand from wherever the feet are now: the targets start at the measured feet."""
+        self.mode = Mode.STAND
+        self._mode_start_s = t_s
+        self._standing_up_after_fall = after_fall
+        self.estimator.reset_velocity()
+        self._height_integral_m = 0.0
+        self._twist_avg = [0.0, 0.0, 0.0]
+        self._twist_cmd_avg = [0.0, 0.0, 0.0]
+        self._twist_integral = [0.0, 0.0, 0.0]
+        R = state.R_level_base
+        self._p = [[R[i][0] * f[0] + R[i][1] * f[1] + R[i][2] * f[2] for i in range(3)]
+                   for f in state.feet_base_m]
 
 
 LocomotionController = Locomotion
