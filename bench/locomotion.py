@@ -170,7 +170,7 @@ def imu_spectrum(v_mps: float, seed: int, duration_s: float) -> dict[str, Any]:
             "rms_mps2_xyz": x.std(axis=0).tolist()}
 
 
-def endurance(duration_s: float, seed: int) -> dict[str, Any]:
+def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     w = make_walk_world(seed=seed)
     run = Run(w)
@@ -189,6 +189,10 @@ def endurance(duration_s: float, seed: int) -> dict[str, Any]:
         p = w.base_pose()[0]
         path_m += float(np.linalg.norm((p - p_prev)[:2]))
         p_prev = p
+        # Progress so far, in case the run is stopped before the end.
+        save_results(name, {"endurance_partial": {"simulated_s": w.t_s - SETTLE_S, "commands": n_cmds,
+                                                  "fell": run.fell, "path_m": path_m,
+                                                  "wall_s": time.time() - wall0}})
     out = {"requested_s": duration_s, "simulated_s": w.t_s - SETTLE_S, "commands": n_cmds,
            "fell": run.fell, "controller_fall_events": sum(e.kind == "fall" for e in w.controller.events),
            "min_trunk_z_m": run.min_z_m, "max_tilt_rad": run.max_tilt_rad, "path_m": path_m,
@@ -252,7 +256,7 @@ def main() -> None:
               s["peak_frequency_hz_xyz"][i], s["median_spectrum_floor_mps2_xyz"][i], s["rms_mps2_xyz"][i]]
              for i, ax in enumerate("xyz")]) + "\n")
     if "endurance" in parts:
-        res["endurance"] = endurance(args.endurance_s, args.seed + 40)
+        res["endurance"] = endurance(args.endurance_s, args.seed + 40, name)
         e = res["endurance"]
         print(markdown_table(["requested (s)", "simulated (s)", "commands", "fell", "controller fall events",
                               "min trunk z (m)", "max tilt (rad)", "path (m)", "wall (s)"],
