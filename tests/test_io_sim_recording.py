@@ -15,6 +15,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from msotq.calibration import Calibration
+from msotq.errors import DataError
 from msotq.io import event_stamp_s, open_dataset
 from msotq.io.rosbag import SimRecording
 from msotq.types import CameraInfo, ImuSample, LidarScan, RgbdFrame, StereoPair
@@ -139,3 +140,25 @@ def test_two_second_simulated_recording(tmp_path):
     gt = ds.ground_truth()
     assert gt is not None and gt.stamps_s[-1] == pytest.approx(2.0, abs=0.01)
     assert ds.calibration.cam_left is not None and ds.calibration.stereo_baseline_m > 0
+
+
+def test_recording_cut_short_is_read_up_to_the_damage(tmp_path):
+    """A recorder killed mid-run leaves an MCAP with no footer and no metadata.yaml: the intact
+    chunks are read, then a DataError names the file, so a runner can keep what it computed."""
+    write_recording(tmp_path / "rec", n_scans=24)
+    bag = tmp_path / "rec" / "bag"
+    mcap = next(bag.glob("*.mcap"))
+    data = mcap.read_bytes()
+    assert len(data) > 3 * 2**20  # several 1 MiB chunks, so some survive the cut
+    mcap.write_bytes(data[: int(len(data) * 0.7)])
+    (bag / "metadata.yaml").unlink()
+    ds = open_dataset(tmp_path / "rec")
+    got = []
+    with pytest.raises(DataError, match="bag.mcap: bag is truncated or corrupt at byte"):
+        for ev in ds.events():
+            got.append(ev)
+    scans = [e for e in got if isinstance(e, LidarScan)]
+    assert 5 <= len(scans) < 24
+    for k, s in enumerate(scans):  # what came through is intact
+        np.testing.assert_allclose(s.points_m, _scan(k).points_m, atol=1e-5)
+    assert ds.stats["corrupt"] is not None

@@ -33,12 +33,13 @@ def detect_format(path: str | Path) -> str:
     if p.is_file():
         if p.suffix == ".bag":
             return "rosbag1"
-        if p.suffix in (".db3", ".mcap") and (p.parent / "metadata.yaml").is_file():
+        if (p.suffix == ".db3" and (p.parent / "metadata.yaml").is_file()) or p.suffix == ".mcap":
             return "rosbag2"
         raise DataError(f"{p}: unknown file type; expected {_LAYOUTS}")
     if (p / "bag").is_dir() and (p / "calibration.yaml").is_file() and (p / "gt_base.tum").is_file():
         return "sim"
-    if (p / "metadata.yaml").is_file() and (any(p.glob("*.db3")) or any(p.glob("*.mcap"))):
+    # A cut-short MCAP recording may lack metadata.yaml; the loader salvages it.
+    if ((p / "metadata.yaml").is_file() and any(p.glob("*.db3"))) or any(p.glob("*.mcap")):
         return "rosbag2"
     if (p / "mav0").is_dir() or (p.name == "mav0" and (p / "cam0").is_dir()) or \
             ((p / "cam0" / "data.csv").is_file() and (p / "imu0").is_dir()):

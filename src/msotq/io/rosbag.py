@@ -282,14 +282,39 @@ class RosbagDataset(Dataset):
         from rosbags.typesys import Stores, get_typestore
 
         is_ros1 = self._bag_path.suffix == ".bag"
+        if getattr(self, "_salvage", None) is not None:
+            return self._salvage
         store = get_typestore(Stores.ROS1_NOETIC if is_ros1 else Stores.ROS2_HUMBLE)
         try:
             reader = AnyReader([self._bag_path], default_typestore=store)
             reader.open()
         except Exception as e:  # rosbags raises several unrelated types for damaged files
+            salvage = None if is_ros1 else self._try_salvage()
+            if salvage is not None:
+                return salvage
             raise DataError(f"{self._bag_path}: cannot open as a ROS {'1' if is_ros1 else '2'} bag "
                             f"({type(e).__name__}: {e})") from e
         return reader
+
+    def _try_salvage(self):  # noqa: ANN202 - McapSalvage or None
+        """A cut-short MCAP recording (no footer, maybe no metadata.yaml): read its intact records."""
+        from msotq.io.mcap_salvage import McapSalvage
+
+        files = sorted(self._bag_path.glob("*.mcap")) if self._bag_path.is_dir() else []
+        if len(files) != 1:
+            return None
+        try:
+            salvage = McapSalvage(files[0])
+        except (OSError, ValueError):
+            return None
+        if salvage.n_messages == 0:
+            return None
+        self._salvage = salvage
+        if salvage.stopped_at is not None:
+            self._truncation_note = (
+                f"{files[0]}: bag is truncated or corrupt at byte {salvage.stopped_at}; {salvage.n_messages} "
+                f"messages up to log time {salvage.last_log_ns * 1e-9:.3f} s were read, then reading stopped")
+        return salvage
 
     def _pick(self, given: str | None, msgtype: str, option: str, hints: tuple[str, ...]) -> str | None:
         if given is not None:
@@ -312,8 +337,9 @@ class RosbagDataset(Dataset):
         cands = [t for t in images if word in t.lower()]
         return sorted(cands, key=lambda t: ("image_raw" not in t, "rect" not in t, t))[0] if cands else None
 
-    def _messages(self, topics: list[str]) -> Iterator[tuple[str, object]]:
-        """(topic, message) in log order; a damaged bag stops with a DataError naming it."""
+    def _messages(self, topics: list[str], raise_at_damage: bool = True) -> Iterator[tuple[str, object]]:
+        """(topic, message) in log order; a damaged bag stops with a DataError naming it (after the
+        messages before the damage, so a caller can keep what it computed)."""
         use_shared = not self._shared_busy and self._shared_reader is not None
         reader = self._shared_reader if use_shared else self._reader()
         if use_shared:
@@ -327,6 +353,11 @@ class RosbagDataset(Dataset):
                 try:
                     item = next(it)
                 except StopIteration:
+                    note = getattr(self, "_truncation_note", None)
+                    if note is not None:
+                        self.stats["corrupt"] = note
+                        if raise_at_damage:
+                            raise DataError(note) from None
                     return
                 except Exception as e:  # truncated chunk, bad CRC, sqlite error...
                     self.stats["corrupt"] = f"{self._bag_path}: {type(e).__name__}: {e}"
@@ -367,7 +398,7 @@ class RosbagDataset(Dataset):
         want = {t for t in topics if t}
         if not want:
             return out
-        gen = self._messages(sorted(want))
+        gen = self._messages(sorted(want), raise_at_damage=False)
         for topic, msg in gen:
             out.setdefault(topic, msg)
             if len(out) == len(want):
@@ -385,7 +416,7 @@ class RosbagDataset(Dataset):
         kwargs: dict = {}
         tf_topics = [t for t, m in self._topics.items() if m == _T_TF and "static" in t]
         edges: dict[tuple[str, str], np.ndarray] = {}
-        for _, msg in self._messages(tf_topics):
+        for _, msg in self._messages(tf_topics, raise_at_damage=False):
             for tf in msg.transforms:  # type: ignore[attr-defined]
                 edges[(tf.header.frame_id.lstrip("/"), tf.child_frame_id.lstrip("/"))] = _tf_to_matrix(tf)
         frames = {f for e in edges for f in e}
@@ -444,7 +475,7 @@ class RosbagDataset(Dataset):
         (near zero, absolute and relative times cannot be told apart), or on the last one."""
         enc = None
         where = f"{self._bag_path}: topic {self.lidar_topic}"
-        gen = self._messages([self.lidar_topic])  # type: ignore[list-item]
+        gen = self._messages([self.lidar_topic], raise_at_damage=False)  # type: ignore[list-item]
         for _, msg in itertools.islice(gen, 50):
             header_s = stamp_to_s(msg.header.stamp)  # type: ignore[attr-defined]
             enc = detect_time_encoding(cloud_array(msg, where), header_s, time_field=self._time_field,
