@@ -156,3 +156,41 @@ def test_collapse_is_reported_and_the_robot_stands_up_and_walks_on() -> None:
         assert 0.25 < z < 0.36  # back at standing height (about 0.30 m)
     finally:
         world.close()
+
+
+def test_trot_schedule_pairs_diagonals_and_keeps_the_duty_factor() -> None:
+    from msotq.locomotion.gait import TrotScheduler
+
+    sched = TrotScheduler(0.5, 0.6)
+    ts = np.arange(0.0, 5.0, 0.002)
+    stance = np.array([[ph < 0.6 for ph in sched.leg_phases(t)] for t in ts])
+    np.testing.assert_array_equal(stance[:, 0], stance[:, 3])  # FR with RL
+    np.testing.assert_array_equal(stance[:, 1], stance[:, 2])  # FL with RR
+    assert stance.mean(axis=0) == pytest.approx([0.6] * 4, abs=0.01)
+    assert stance.sum(axis=1).min() >= 2  # duty > 0.5: never fewer than two feet down
+
+
+def test_swing_path_clears_and_lands_where_planned() -> None:
+    from msotq.locomotion.gait import swing_fraction, swing_z
+
+    s = np.linspace(0, 1, 101)
+    z = np.array([swing_z(p, -0.28, -0.28, 0.08) for p in s])
+    frac = np.array([swing_fraction(p) for p in s])
+    assert z[0] == pytest.approx(-0.28) and z[-1] == pytest.approx(-0.28)
+    assert z.max() == pytest.approx(-0.20, abs=1e-9)  # 8 cm clearance (issue: 6-10 cm)
+    assert frac[0] == 0.0 and frac[-1] == pytest.approx(1.0)
+    assert np.all(np.diff(frac) >= 0) and frac[50] == pytest.approx(0.8)
+
+
+def test_raibert_foothold_terms() -> None:
+    from msotq.locomotion.gait import raibert_foothold
+
+    # At rest: under the hip. Walking at v with v measured = v commanded: v · T_st / 2 ahead.
+    assert raibert_foothold(0.18, -0.13, 0, 0, 0, 0, 0, 0, 0.15, 0.03) == pytest.approx((0.18, -0.13))
+    assert raibert_foothold(0.18, -0.13, 0.5, 0, 0, 0.5, 0, 0, 0.15, 0.03) == pytest.approx((0.255, -0.13))
+    # Faster than commanded: step further out to brake. Turning left: the right front hip
+    # moves forward and to the left (ω × r), and its foothold leads it by T_st / 2.
+    fast = raibert_foothold(0.18, -0.13, 0.6, 0, 0, 0.5, 0, 0, 0.15, 0.03)
+    assert fast[0] > 0.255 + 0.015
+    turn = raibert_foothold(0.18, -0.13, 0, 0, 1.0, 0, 0, 1.0, 0.15, 0.03)
+    assert turn[0] == pytest.approx(0.18 + 0.13 * 0.15) and turn[1] == pytest.approx(-0.13 + 0.18 * 0.15)

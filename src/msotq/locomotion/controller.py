@@ -18,7 +18,6 @@ import numpy as np
 from msotq.config.locomotion import LocomotionConfig
 from msotq.locomotion.estimator import BodyState, LegImuEstimator
 from msotq.locomotion.gait import (
-    TROT_PHASE_OFFSETS,
     TrotScheduler,
     raibert_foothold,
     swing_fraction,
@@ -28,7 +27,6 @@ from msotq.locomotion.kinematics import (
     HIP_OFFSET_M,
     HIP_POSITIONS_BASE_M,
     LEG_SIDE_SIGN,
-    foot_positions_in_base,
     leg_ik,
 )
 from msotq.locomotion.pd import joint_pd_torques
@@ -42,7 +40,6 @@ JOINT_UPPER_RAD = np.tile([0.802851455917, 4.18879020479, -0.916297857297], 4)
 _Q_LO = tuple(float(v) for v in JOINT_LOWER_RAD)
 _Q_HI = tuple(float(v) for v in JOINT_UPPER_RAD)
 _TAU_LIM = tuple(float(v) for v in TORQUE_LIMIT_NM)
-_PHASE_OFFSETS = tuple(float(v) for v in TROT_PHASE_OFFSETS)
 STAND_UP_RATE_MPS = 0.25  # feet-to-trunk height change while standing up
 SETTLE_S = 0.5  # stand still this long after start-up or recovery before the gait starts
 
@@ -172,8 +169,7 @@ class Locomotion:
 
         duty = self.scheduler.duty_factor
         if self.mode == Mode.TROT:
-            phase0 = self._gait_time_s / self.scheduler.cycle_s
-            phases = [(phase0 + off) % 1.0 for off in _PHASE_OFFSETS]
+            phases = self.scheduler.leg_phases(self._gait_time_s)
             stance = [ph < duty for ph in phases]
             # Leg odometry only from legs well inside their stance: touch-down and lift-off
             # moments are when a foot is most likely to slip or not yet be loaded.
@@ -243,7 +239,6 @@ class Locomotion:
 
         half_stance = self.scheduler.stance_s / 2.0
         k_r = g.raibert_gain_s
-        swing_frac = 1.0 - self.scheduler.duty_factor
         targets = self._p
         for leg in range(4):
             p = targets[leg]
@@ -270,7 +265,7 @@ class Locomotion:
                 # A landing point never more than 0.15 m from the nominal foothold.
                 lx = nx + min(0.15, max(-0.15, lx - nx))
                 ly = ny + min(0.15, max(-0.15, ly - ny))
-                prog = min(1.0, max(0.0, (phases[leg] - self.scheduler.duty_factor) / swing_frac))
+                prog = self.scheduler.swing_progress(phases[leg])
                 frac = swing_fraction(prog)
                 x0, y0, z0 = self._liftoff[leg]
                 p[0] = x0 + (lx - x0) * frac

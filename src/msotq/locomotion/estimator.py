@@ -38,16 +38,6 @@ def roll_pitch_yaw(R_world_base: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def level_rotation(roll_rad: float, pitch_rad: float) -> np.ndarray:
-    """R_level_base = Ry(pitch) Rx(roll): base axes into the gravity-aligned, heading-aligned frame."""
-    cr, sr, cp, sp = math.cos(roll_rad), math.sin(roll_rad), math.cos(pitch_rad), math.sin(pitch_rad)
-    return np.array([
-        [cp, sp * sr, sp * cr],
-        [0.0, cr, -sr],
-        [-sp, cp * sr, cp * cr],
-    ])
-
-
 class MahonyAttitude:
     """Attitude of the base (= imu frame on the A1) in the world, from gyro and accelerometer.
 

@@ -1,17 +1,16 @@
 """Trot phase scheduling, Raibert foot placement and swing trajectories (pure functions).
 
 Diagonal pairs FR+RL and FL+RR alternate. Each leg's local phase runs 0..1 over one cycle;
-it is in stance for phase < duty factor and in swing for the rest.
+it is in stance for phase < duty factor and in swing for the rest. Plain floats: these run
+for every leg at every 500 Hz control tick, where NumPy's per-call overhead would dominate.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
 # FR and RL step together, FL and RR half a cycle later.
-TROT_PHASE_OFFSETS = np.array([0.0, 0.5, 0.5, 0.0])
+TROT_PHASE_OFFSETS = (0.0, 0.5, 0.5, 0.0)
 
 
 class TrotScheduler:
@@ -29,62 +28,25 @@ class TrotScheduler:
     def swing_s(self) -> float:
         return self.cycle_s * (1.0 - self.duty_factor)
 
-    def leg_phases(self, gait_time_s: float) -> np.ndarray:
-        """(4,) local phase in [0, 1) of each leg."""
-        return (gait_time_s / self.cycle_s + TROT_PHASE_OFFSETS) % 1.0
+    def leg_phases(self, gait_time_s: float) -> list[float]:
+        """Local phase in [0, 1) of each leg (FR, FL, RR, RL)."""
+        base = gait_time_s / self.cycle_s
+        return [(base + off) % 1.0 for off in TROT_PHASE_OFFSETS]
 
-    def in_stance(self, phases: np.ndarray) -> np.ndarray:
-        return phases < self.duty_factor
-
-    def swing_progress(self, phases: np.ndarray) -> np.ndarray:
-        """(4,) 0..1 through swing (0 for stance legs)."""
-        return np.clip((phases - self.duty_factor) / (1.0 - self.duty_factor), 0.0, 1.0)
+    def swing_progress(self, phase: float) -> float:
+        """0..1 through the swing (0 in stance)."""
+        return min(1.0, max(0.0, (phase - self.duty_factor) / (1.0 - self.duty_factor)))
 
 
-def raibert_footholds(
-    hip_nominal_h_m: np.ndarray,
-    v_est_h_mps: np.ndarray,
-    v_cmd_h_mps: np.ndarray,
-    omega_est_radps: float,
-    omega_cmd_radps: float,
-    stance_s: float,
-    gain_s: float,
-) -> np.ndarray:
-    """Landing points (4, 2) in the level, heading-aligned body frame.
-
-    Each foot lands under its hip, ahead by the hip's velocity over half a stance (so that
-    the stance is symmetric about the hip), corrected by gain × (measured − commanded)
-    velocity. The hip velocity includes the yaw term ω × r_hip.
-    """
-    hips = hip_nominal_h_m[:, :2]
-    twist = np.stack([-hips[:, 1], hips[:, 0]], axis=1)  # z-hat × r, per unit yaw rate
-    v_hip_est = v_est_h_mps[None, :2] + omega_est_radps * twist
-    v_hip_cmd = v_cmd_h_mps[None, :2] + omega_cmd_radps * twist
-    return hips + v_hip_est * (stance_s / 2.0) + gain_s * (v_hip_est - v_hip_cmd)
-
-
-def swing_horizontal_fraction(progress: np.ndarray) -> np.ndarray:
-    """0..1 share of the horizontal motion done; 80 % of it in the first half of swing,
-    so that the foot is over its landing point before it comes down."""
-    first = 0.8 * np.sin(np.clip(progress, 0.0, 0.5) * np.pi)
-    return np.where(progress <= 0.5, first, 0.8 + (progress - 0.5) * 0.4)
-
-
-def swing_height(progress: np.ndarray, z_start_m: np.ndarray, z_end_m: np.ndarray,
-                 clearance_m: float) -> np.ndarray:
-    """Parabola through the lift-off and landing heights, peaking `clearance_m` above the
-    higher of the two at mid-swing."""
-    z_top = np.maximum(z_start_m, z_end_m) + clearance_m
-    # Quadratic through (0, z0), (0.5, z_top), (1, z1).
-    a = 2.0 * (z_start_m + z_end_m) - 4.0 * z_top
-    b = 4.0 * z_top - 3.0 * z_start_m - z_end_m
-    return a * progress * progress + b * progress + z_start_m
-
-
-# -- scalar forms for the controller's per-tick loop (same rules as above) ------------------
 def raibert_foothold(hip_x_m: float, hip_y_m: float, vx_est: float, vy_est: float, w_est: float,
                      vx_cmd: float, vy_cmd: float, w_cmd: float, half_stance_s: float,
                      gain_s: float) -> tuple[float, float]:
+    """Landing point in the level, heading-aligned body frame.
+
+    The foot lands under its hip, ahead by the hip's velocity over half a stance (so that the
+    stance is symmetric about the hip), corrected by gain × (measured − commanded) hip
+    velocity. The hip velocity includes the yaw term ω × r_hip.
+    """
     vhx_e, vhy_e = vx_est - w_est * hip_y_m, vy_est + w_est * hip_x_m
     vhx_c, vhy_c = vx_cmd - w_cmd * hip_y_m, vy_cmd + w_cmd * hip_x_m
     return (hip_x_m + vhx_e * half_stance_s + gain_s * (vhx_e - vhx_c),
@@ -92,13 +54,18 @@ def raibert_foothold(hip_x_m: float, hip_y_m: float, vx_est: float, vy_est: floa
 
 
 def swing_fraction(progress: float) -> float:
+    """0..1 share of the horizontal motion done; 80 % of it in the first half of swing, so
+    that the foot is over its landing point before it comes down."""
     if progress <= 0.5:
         return 0.8 * math.sin(progress * math.pi)
     return 0.8 + (progress - 0.5) * 0.4
 
 
 def swing_z(progress: float, z_start_m: float, z_end_m: float, clearance_m: float) -> float:
+    """Parabola through the lift-off and landing heights, peaking `clearance_m` above the
+    higher of the two at mid-swing."""
     z_top = max(z_start_m, z_end_m) + clearance_m
+    # Quadratic through (0, z0), (0.5, z_top), (1, z1).
     a = 2.0 * (z_start_m + z_end_m) - 4.0 * z_top
     b = 4.0 * z_top - 3.0 * z_start_m - z_end_m
     return (a * progress + b) * progress + z_start_m
