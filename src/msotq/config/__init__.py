@@ -13,6 +13,7 @@ from pydantic import ValidationError
 
 from msotq.config.base import Section
 from msotq.config.lio import LioConfig
+from msotq.config.mission import MissionConfig
 from msotq.config.locomotion import LocomotionConfig
 from msotq.config.fusion import FusionConfig
 from msotq.config.planning import PlanningConfig
@@ -28,6 +29,7 @@ class MsotqConfig(Section):
     locomotion: LocomotionConfig = LocomotionConfig()
     lio: LioConfig = LioConfig()
     vo: VoConfig = VoConfig()
+    mission: MissionConfig = MissionConfig()
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> MsotqConfig:

@@ -1,0 +1,25 @@
+"""Closed-loop mission settings: stage rates, evaluation tolerances, the target-hiding fault."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from msotq.config.base import Section
+
+
+class MissionConfig(Section):
+    detect_rate_hz: float = Field(10.0, gt=0)  # detector runs on every k-th RGB-D frame
+    plan_rate_hz: float = Field(10.0, gt=0)  # planner + MPC; the paper's ≥ 10 Hz
+    occupancy_rate_hz: float = Field(5.0, gt=0)  # OctoMap updates (TROT-Q: 5 Hz)
+    depth_to_occupancy: bool = True  # also insert depth points (at the occupancy rate)
+    depth_stride_px: int = Field(6, ge=1)  # subsample depth pixels for the OctoMap
+    log_rate_hz: float = Field(10.0, gt=0)
+    tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
+    startup_s: float = Field(1.5, ge=0)  # stand still while the gait settles and the IMU initialises
+    # Fault: the target disappears from every sensor for a while (it "hides").
+    target_hidden_start_s: float = -1.0
+    target_hidden_duration_s: float = Field(0.0, ge=0)
+
+    def target_hidden(self, t_s: float) -> bool:
+        return self.target_hidden_start_s >= 0 and self.target_hidden_start_s <= t_s < (
+            self.target_hidden_start_s + self.target_hidden_duration_s)

@@ -1,0 +1,494 @@
+"""The closed loop: simulator → sensors → fused SLAM → detection and tracking → occupancy
+and the peacock planner → MPC → trot controller → simulator.
+
+`Mission` owns the clock (the simulator's) and wires the stages; each stage sees only sensor
+data and the other stages' estimates. Simulator ground truth is logged beside the estimates
+for `msotq.eval` alone: the evaluation maps estimates into the simulator's world through
+the A1's first pose (evo's `--align_origin`), which no stage ever sees.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from msotq.config import MsotqConfig, save_config
+from msotq.types import ImuBatch, ImuSample, PoseEstimate, TargetState, TrackStatus, VelocityCommand
+
+log = logging.getLogger(__name__)
+
+STAGES = ("slam", "detector", "target", "occupancy", "planner", "mpc", "locomotion")
+
+
+class LeggedMotion:
+    """The A1's motion source in the closed loop: its own trot controller through the joint
+    motors. The mission hands it each IMU sample as the simulator produces it."""
+
+    def __init__(self, locomotion) -> None:
+        self.locomotion = locomotion
+        self._driver = None
+        self._imu: ImuSample | None = None
+        self.compute_s = 0.0
+
+    def push_imu(self, sample: ImuSample) -> None:
+        self._imu = sample
+
+    def before_step(self, sim, t_s: float) -> None:
+        from msotq.locomotion.driver import A1Driver
+
+        if self._driver is None:
+            self._driver = A1Driver(sim.client, sim.a1, self.locomotion)
+        t0 = time.perf_counter()
+        imu, self._imu = self._imu, None
+        self._driver.apply(t_s, imu)
+        self.compute_s += time.perf_counter() - t0
+
+    def after_step(self, sim, t_s: float) -> None:
+        pass
+
+
+class TargetHider:
+    """Fault injection: the target vanishes from every sensor (rendering and rays) for a while."""
+
+    def __init__(self, client: int, body_id: int) -> None:
+        import pybullet as pb
+
+        self.client, self.body_id = client, body_id
+        self.hidden = False
+        self._rgba = {row[1]: row[7] for row in pb.getVisualShapeData(body_id, physicsClientId=client)}
+        self._groups = {}
+        for link in range(-1, pb.getNumJoints(body_id, physicsClientId=client)):
+            self._groups[link] = None
+
+    def set_hidden(self, hidden: bool) -> None:
+        import pybullet as pb
+
+        from msotq.sim.robots import ALL_GROUPS, TARGET_GROUP
+
+        if hidden == self.hidden:
+            return
+        for link in self._groups:
+            # Group 0 matches no ray mask; the Husky is moved kinematically, so physics is unaffected.
+            pb.setCollisionFilterGroupMask(self.body_id, link, 0 if hidden else TARGET_GROUP, ALL_GROUPS,
+                                           physicsClientId=self.client)
+            rgba = self._rgba.get(link, (1, 1, 1, 1))
+            pb.changeVisualShape(self.body_id, link, rgbaColor=[rgba[0], rgba[1], rgba[2], 0.0 if hidden else rgba[3]],
+                                 physicsClientId=self.client)
+        self.hidden = hidden
+
+
+@dataclass
+class MissionLog:
+    """Time series at the log rate. `gt_*` and `visible_gt` are ground truth (evaluation only)."""
+
+    t_s: list[float] = field(default_factory=list)
+    est_T_world_base: list[np.ndarray] = field(default_factory=list)
+    gt_T_world_base: list[np.ndarray] = field(default_factory=list)
+    est_target_xyz: list[np.ndarray] = field(default_factory=list)
+    gt_target_xyz: list[np.ndarray] = field(default_factory=list)
+    track_status: list[str] = field(default_factory=list)
+    detected: list[bool] = field(default_factory=list)
+    visible_gt: list[bool] = field(default_factory=list)
+    planner_mode: list[str] = field(default_factory=list)
+    command: list[tuple[float, float, float]] = field(default_factory=list)
+    in_collision: list[bool] = field(default_factory=list)
+
+
+@dataclass
+class MissionResult:
+    out_dir: Path
+    report: dict
+    files: dict[str, Path]
+    interrupted: bool = False
+
+
+class Mission:
+    """One closed-loop run. `step()` advances one physics tick; `run()` the whole duration."""
+
+    def __init__(self, cfg: MsotqConfig, seed: int, duration_s: float) -> None:
+        from msotq.control.mpc import VelocityMpc
+        from msotq.locomotion.controller import Locomotion
+        from msotq.perception.detector import Detector
+        from msotq.perception.target import TargetLocator
+        from msotq.perception.tracker import TargetTracker
+        from msotq.planning.planner import Planner
+        from msotq.sim.world_sim import Simulation
+        from msotq.slam.fused_driver import FusedDriver
+        from msotq.slam.fusion import FusionGraph
+        from msotq.slam.lio import LioOdometry
+        from msotq.slam.runner import LidarOdometryDriver
+        from msotq.slam.vo import StereoVO
+        from msotq.slam.vo_driver import StereoOdometryDriver
+
+        self.cfg = cfg
+        self.duration_s = duration_s
+        self.locomotion = Locomotion.from_config(cfg.locomotion)
+        self.motion = LeggedMotion(self.locomotion)
+        self.sim = Simulation(cfg, seed, horizon_s=duration_s + 10.0, base_motion=self.motion)
+        cal = self.sim.calibration
+        self.calibration = cal
+        self.slam = FusedDriver(LidarOdometryDriver(LioOdometry.from_config(cfg.lio, cal, mode="lio")),
+                                StereoOdometryDriver(StereoVO.from_config(cfg, cal, use_imu=True)),
+                                FusionGraph.from_config(cfg.fusion, cal), cal.T_base_lidar, has_stereo=True)
+        self.detector = Detector.from_config(cfg)
+        self.locator = TargetLocator.from_config(cfg)
+        self.tracker = TargetTracker.from_config(cfg)
+        self.planner = Planner.from_config(cfg.planning)
+        self.mpc = VelocityMpc.from_config(cfg.planning.mpc)
+        self.hider = TargetHider(self.sim.client, self.sim.husky.body_id)
+        self.obstacle_ids = frozenset(self.sim.bodies.wall_ids + self.sim.bodies.block_ids)
+
+        m = cfg.mission
+        phys = cfg.sim.physics_rate_hz
+        self._plan_every = max(1, round(phys / m.plan_rate_hz))
+        self._log_every = max(1, round(phys / m.log_rate_hz))
+        self._detect_period_s = 1.0 / m.detect_rate_hz
+        self._occ_period_s = 1.0 / m.occupancy_rate_hz
+        self._imu_recent: deque[ImuSample] = deque(maxlen=int(2 * cfg.sim.imu.rate_hz))
+        self._recent_scans: deque = deque(maxlen=8)
+        self._last_detect_s = -np.inf
+        self._last_occ_s = -np.inf
+        self._u_prev = np.zeros(3)
+        self.pose: PoseEstimate | None = None
+        self.target: TargetState | None = None
+        self.keyframes: list[PoseEstimate] = []
+        self.log = MissionLog()
+        self.compute_s = {k: 0.0 for k in STAGES}
+        self.events: list[dict] = []
+        self._last_detected = False
+        self._collision_prev = False
+        self.collisions = 0
+        self._hidden_prev = False
+        self._last_plan = None
+
+    # -- the loop --------------------------------------------------------------------------
+    def step(self) -> None:
+        clock = time.perf_counter
+        m = self.cfg.mission
+        hidden = m.target_hidden(self.sim.t_s)
+        if hidden != self._hidden_prev:
+            self.hider.set_hidden(hidden)
+            self.events.append({"t_s": self.sim.t_s, "event": "target hidden" if hidden else "target shown"})
+            self._hidden_prev = hidden
+        s = self.sim.step()
+        t = s.t_s
+
+        t0 = clock()
+        for sample in s.imu:
+            self.motion.push_imu(sample)
+            self._imu_recent.append(sample)
+            self._on_keyframe(self.slam.feed(sample))
+        if s.stereo is not None:
+            self._on_keyframe(self.slam.feed(s.stereo))
+        if s.lidar is not None:
+            self._recent_scans.append(s.lidar)
+            self._on_keyframe(self.slam.feed(s.lidar))
+        if self.slam.graph.initialised:
+            since = [x for x in self._imu_recent if x.stamp_s > self.slam.graph._stamp_s]
+            self.pose = self.slam.graph.predict(t, ImuBatch.from_samples(since))
+        self.compute_s["slam"] += clock() - t0
+
+        if s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9:
+            self._last_detect_s = t
+            self._detect(s)
+
+        if s.tick % self._plan_every == 0:
+            self._plan(t)
+        if s.tick % self._log_every == 0:
+            self._log(s)
+
+    def _on_keyframe(self, est: PoseEstimate | None) -> None:
+        if est is None:
+            return
+        self.keyframes.append(est)
+        if est.stamp_s - self._last_occ_s < self._occ_period_s - 1e-9:
+            return
+        scan = next((sc for sc in reversed(self._recent_scans) if abs(sc.end_stamp_s - est.stamp_s) < 1e-6), None)
+        if scan is None:
+            return
+        t0 = time.perf_counter()
+        self._last_occ_s = est.stamp_s
+        self.planner.occupancy.update_from_scan(scan, est, self.calibration.T_base_lidar)
+        self.compute_s["occupancy"] += time.perf_counter() - t0
+
+    def _detect(self, s) -> None:
+        t0 = time.perf_counter()
+        dets = self.detector.detect(s.rgbd.color)
+        t1 = time.perf_counter()
+        self.compute_s["detector"] += t1 - t0
+        meas = None
+        if self.pose is not None and self.pose.valid:
+            last_scan = self._recent_scans[-1] if self._recent_scans else None
+            meas = self.locator.process(dets, s.rgbd.depth, self.sim.rgbd.info, self.calibration.T_base_cam_rgbd,
+                                        self.pose, lidar=last_scan, T_base_lidar=self.calibration.T_base_lidar)
+        self.target = self.tracker.update(s.t_s, meas)
+        self._last_detected = meas is not None
+        t2 = time.perf_counter()
+        self.compute_s["target"] += t2 - t1
+        m = self.cfg.mission
+        if m.depth_to_occupancy and self.pose is not None and s.t_s - self._last_occ_s >= 0.5 * self._occ_period_s:
+            self._depth_to_occupancy(s)
+            self.compute_s["occupancy"] += time.perf_counter() - t2
+
+    def _depth_to_occupancy(self, s) -> None:
+        from msotq.perception.target import backproject
+
+        k = self.cfg.mission.depth_stride_px
+        depth = np.asarray(s.rgbd.depth.depth_m)[::k, ::k]
+        v, u = np.mgrid[0:depth.shape[0], 0:depth.shape[1]]
+        ok = np.isfinite(depth) & (depth > 0.2) & (depth < self.cfg.planning.occupancy.max_range_m)
+        if not ok.any():
+            return
+        pts = backproject(u[ok] * k, v[ok] * k, depth[ok], self.sim.rgbd.info)
+        self.planner.occupancy.update_from_points(pts, self.pose.T_world_base @ self.calibration.T_base_cam_rgbd)
+
+    def _plan(self, t: float) -> None:
+        from msotq.planning.planner import pose_xyyaw
+
+        if t < self.cfg.mission.startup_s or self.pose is None:
+            return
+        target = self.target if self.target is not None else self.tracker.update(t, None)
+        t0 = time.perf_counter()
+        now = self.locomotion.command
+        plan = self.planner.plan(self.pose, target, VelocityCommand(float(now[0]), float(now[1]), float(now[2]), t))
+        t1 = time.perf_counter()
+        self.compute_s["planner"] += t1 - t0
+        if self._last_plan is None or plan.mode != self._last_plan.mode:
+            self.events.append({"t_s": t, "event": f"planner {plan.mode.value}", "reason": plan.reason})
+        self._last_plan = plan
+        cmd = self.mpc.solve(plan.reference, pose_xyyaw(self.pose.T_world_base), self._u_prev, t)
+        self.compute_s["mpc"] += time.perf_counter() - t1
+        self.locomotion.set_command(cmd)
+        self._u_prev = np.array([cmd.v_mps, cmd.s_mps, cmd.omega_radps])
+
+    def _log(self, s) -> None:
+        import pybullet as pb
+
+        g = self.log
+        g.t_s.append(s.t_s)
+        g.est_T_world_base.append(np.array(self.pose.T_world_base) if self.pose is not None else np.full((4, 4), np.nan))
+        g.gt_T_world_base.append(np.array(s.gt.T_world_base))
+        tgt = self.target
+        g.est_target_xyz.append(np.array(tgt.position_world_m) if tgt is not None else np.full(3, np.nan))
+        g.gt_target_xyz.append(np.array(s.gt.T_world_target[:3, 3]))
+        g.track_status.append(tgt.status.value if tgt is not None else TrackStatus.LOST.value)
+        g.detected.append(self._last_detected)
+        g.visible_gt.append(self._target_visible_gt())
+        g.planner_mode.append(self._last_plan.mode.value if self._last_plan is not None else "stop")
+        g.command.append(tuple(float(x) for x in self._u_prev))
+        contacts = pb.getContactPoints(bodyA=self.sim.a1.body_id, physicsClientId=self.sim.client)
+        hit = any(c[2] in self.obstacle_ids for c in contacts)
+        if hit and not self._collision_prev:
+            self.collisions += 1
+            self.events.append({"t_s": s.t_s, "event": "collision"})
+        self._collision_prev = hit
+        g.in_collision.append(hit)
+
+    def _target_visible_gt(self) -> bool:
+        """Ground truth for evaluation: the target is in the camera's view and not occluded
+        (a ray from the camera reaches it). Used only for the visibility metric."""
+        import pybullet as pb
+
+        gt = self.sim.ground_truth()
+        if self.hider.hidden:
+            return False
+        T_cam = gt.T_world_cam_rgbd
+        p_cam = np.linalg.inv(T_cam) @ np.append(gt.T_world_target[:3, 3] + [0, 0, 0.15], 1.0)
+        if p_cam[2] <= 0.3:
+            return False
+        info = self.sim.rgbd.info
+        u = info.fx * p_cam[0] / p_cam[2] + info.cx
+        v = info.fy * p_cam[1] / p_cam[2] + info.cy
+        if not (0 <= u < info.width and 0 <= v < info.height) or p_cam[2] > self.cfg.perception.target.max_range_m:
+            return False
+        hit = pb.rayTest(T_cam[:3, 3].tolist(), (gt.T_world_target[:3, 3] + [0, 0, 0.15]).tolist(),
+                         physicsClientId=self.sim.client)[0]
+        return hit[0] == self.sim.husky.body_id
+
+    def run(self, progress: bool = True) -> bool:
+        """Run to the duration; returns False when interrupted (Ctrl-C): the log stays usable."""
+        n_ticks = int(round(self.duration_s * self.cfg.sim.physics_rate_hz))
+        self._wall_start = time.perf_counter()
+        try:
+            if progress:
+                from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+                with Progress(TextColumn("track"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
+                              TimeRemainingColumn()) as bar:
+                    task = bar.add_task("track", total=self.duration_s)
+                    for i in range(n_ticks):
+                        self.step()
+                        if i % 50 == 0:
+                            bar.update(task, completed=self.sim.t_s)
+            else:
+                for _ in range(n_ticks):
+                    self.step()
+        except KeyboardInterrupt:
+            self.events.append({"t_s": self.sim.t_s, "event": "interrupted"})
+            return False
+        finally:
+            self.wall_s = time.perf_counter() - self._wall_start
+        return True
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) -> MissionResult:
+    """Report, figures, trajectories, maps and config of a (possibly interrupted) run."""
+    from msotq.eval import figures
+    from msotq.eval.ape import ape
+    from msotq.eval.tracking import tracked_mask, tracking_metrics
+    from msotq.eval.trajectory import Trajectory
+    from msotq.io.pcd import write_pcd
+    from msotq.io.tum import write_tum
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {"config.yaml": save_config(mission.cfg, out)}
+    g = mission.log
+    t = np.asarray(g.t_s)
+    report: dict = {"scenario": mission.cfg.sim.world.scenario, "seed": mission.sim.seed,
+                    "duration_s": float(mission.sim.t_s), "interrupted": interrupted}
+    if len(t) < 2:
+        report["error"] = "run too short to evaluate"
+        (out / "report.json").write_text(json.dumps(report, indent=1))
+        files["report.json"] = out / "report.json"
+        return MissionResult(out, report, files, interrupted)
+
+    gt_T = np.stack(g.gt_T_world_base)
+    est_T = np.stack(g.est_T_world_base)
+    have = np.isfinite(est_T[:, 0, 0])
+    # Evaluation frame: estimates mapped into the simulator's world through the first pose.
+    if have.any():
+        i0 = int(np.argmax(have))
+        T_sim_est = gt_T[i0] @ np.linalg.inv(est_T[i0])
+    else:
+        T_sim_est = np.eye(4)
+    est_in_sim = np.einsum("ij,njk->nik", T_sim_est, np.where(have[:, None, None], est_T, np.eye(4)))
+    tgt_est = np.stack(g.est_target_xyz)
+    tgt_est_sim = tgt_est @ T_sim_est[:3, :3].T + T_sim_est[:3, 3]
+    tgt_gt = np.stack(g.gt_target_xyz)
+    claimed = np.isin(np.asarray(g.track_status), [TrackStatus.VISIBLE.value, TrackStatus.PREDICTED.value])
+    tracked = tracked_mask(claimed, tgt_est_sim[:, :2], tgt_gt[:, :2], mission.cfg.mission.tracked_tolerance_m)
+    metrics = tracking_metrics(t, tracked, np.asarray(g.visible_gt), gt_T[:, :2, 3], tgt_gt[:, :2])
+    report["tracking"] = metrics.to_dict()
+    report["detected_fraction"] = float(np.mean(g.detected))
+    falls = [e for e in mission.locomotion.events if e.kind == "fall"]
+    report["safety"] = {"collisions": mission.collisions, "falls": len(falls),
+                        "time_in_collision_s": float(np.sum(g.in_collision) / mission.cfg.mission.log_rate_hz)}
+    kf = mission.keyframes
+    files_traj = {}
+    if kf:
+        est_traj = Trajectory(np.array([k.stamp_s for k in kf]), np.stack([k.T_world_base for k in kf]))
+        files_traj["robot_est.tum"] = write_tum(out / "robot_est.tum", est_traj)
+    gt_traj = Trajectory(t, gt_T)
+    files_traj["robot_gt.tum"] = write_tum(out / "robot_gt.tum", gt_traj)
+    ok_t = np.isfinite(tgt_est_sim[:, 0])
+    if ok_t.any():
+        files_traj["target_est.tum"] = write_tum(out / "target_est.tum", Trajectory(t[ok_t], _positions_to_poses(tgt_est[ok_t])))
+    files_traj["target_gt.tum"] = write_tum(out / "target_gt.tum", Trajectory(t, _positions_to_poses(tgt_gt)))
+    files.update(files_traj)
+    if kf and len(kf) >= 3:
+        try:
+            a = ape(gt_traj, est_traj, align=True, max_time_diff_s=0.5 / mission.cfg.mission.log_rate_hz)
+            report["slam_ape_m"] = a.to_dict()
+        except Exception as e:  # noqa: BLE001 - a report is still written without the APE
+            report["slam_ape_m"] = {"error": str(e)}
+    report["slam"] = {k: v for k, v in mission.slam.stats.items()}
+    report["slam"]["health_bad"] = {src: int(sum(1 for h in mission.slam.health if h.source == src and not h.ok))
+                                    for src in ("lio", "vo")}
+    sim_t = max(mission.sim.t_s, 1e-9)
+    compute = dict(mission.compute_s)
+    compute["locomotion"] = mission.motion.compute_s
+    report["compute_s_per_sim_s"] = {k: v / sim_t for k, v in compute.items()}
+    report["compute_s_per_sim_s"]["stack_total"] = sum(compute.values()) / sim_t
+    report["sim_s_per_sim_s"] = {k: v / sim_t for k, v in mission.sim.timing_s.items()}
+    report["wall_s"] = float(getattr(mission, "wall_s", float("nan")))
+    report["real_time_factor"] = sim_t / report["wall_s"] if report["wall_s"] > 0 else float("nan")
+    report["events"] = sorted(mission.events + [{"t_s": e.stamp_s, "event": e.kind, "detail": e.detail}
+                                                for e in mission.locomotion.events], key=lambda e: e["t_s"])
+    report["locomotion_command_stats"] = {k: v for k, v in vars(mission.locomotion.stats).items()}
+
+    pts = mission.slam.map_points()
+    if pts is not None and len(pts):
+        files["map.pcd"] = write_pcd(out / "map.pcd", pts)
+    try:
+        files["octomap.bt"] = mission.planner.occupancy.write_bt(out / "octomap.bt")
+    except Exception as e:  # noqa: BLE001
+        report["octomap_error"] = str(e)
+
+    obstacles = [(b.center_m[:2], b.half_extents_m[:2], b.yaw_rad) for b in mission.sim.spec.boxes]
+    files["top_view.png"] = figures.top_view(out / "top_view.png", gt_T[:, :2, 3], tgt_gt[:, :2], obstacles,
+                                             est_in_sim[have, :2, 3], title="A1 following the target")
+    if pts is not None and len(pts):
+        map_sim = pts @ T_sim_est[:3, :3].T + T_sim_est[:3, 3]
+        files["map.png"] = figures.map_with_trajectories(out / "map.png", map_sim, est_in_sim[have, :3, 3], gt_T[:, :3, 3])
+    dist = np.linalg.norm(gt_T[:, :2, 3] - tgt_gt[:, :2], axis=1)
+    files["distance.png"] = figures.distance_and_visibility(out / "distance.png", t, dist, np.asarray(g.visible_gt),
+                                                           mission.cfg.planning.scoring.following_distance_m)
+    if isinstance(report.get("slam_ape_m"), dict) and "rmse" in report["slam_ape_m"]:
+        files["ape.png"] = figures.ape_table(out / "ape.png", {"fused": report["slam_ape_m"]})
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=_jsonable))
+    files["report.json"] = out / "report.json"
+    (out / "report.md").write_text(report_markdown(report))
+    files["report.md"] = out / "report.md"
+    return MissionResult(out, report, files, interrupted)
+
+
+def _positions_to_poses(xyz: np.ndarray) -> np.ndarray:
+    T = np.tile(np.eye(4), (len(xyz), 1, 1))
+    T[:, :3, 3] = xyz
+    return T
+
+
+def _jsonable(o: object) -> object:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def report_markdown(r: dict) -> str:
+    lines = [f"# MSOT-Q run: scenario `{r['scenario']}`, seed {r['seed']}", "",
+             f"Simulated {r['duration_s']:.1f} s" + (" (interrupted)" if r.get("interrupted") else "") + ".", ""]
+    tr = r.get("tracking", {})
+    if tr:
+        lines += ["## Tracking", "", "| metric | value |", "|---|---|"]
+        lines += [f"| {k} | {v:.3f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in tr.items()]
+        lines += [f"| detected_fraction | {r.get('detected_fraction', float('nan')):.3f} |", ""]
+    if "safety" in r:
+        lines += ["## Safety", "", f"collisions: {r['safety']['collisions']}, falls: {r['safety']['falls']}", ""]
+    ape = r.get("slam_ape_m", {})
+    if "rmse" in ape:
+        lines += ["## SLAM APE (fused, aligned) [m]", "", "| MEAN | MEDIAN | MIN | RMSE | MAX |", "|---|---|---|---|---|",
+                  f"| {ape['mean']:.3f} | {ape['median']:.3f} | {ape['min']:.3f} | {ape['rmse']:.3f} | {ape['max']:.3f} |", ""]
+    comp = r.get("compute_s_per_sim_s", {})
+    if comp:
+        lines += ["## Compute (s per simulated s)", "", "| stage | s/s |", "|---|---|"]
+        lines += [f"| {k} | {v:.3f} |" for k, v in comp.items()]
+        lines += ["", f"Real-time factor (whole run incl. simulator): {r.get('real_time_factor', float('nan')):.2f}", ""]
+    ev = r.get("events", [])
+    if ev:
+        lines += ["## Events", ""] + [f"- {e.get('t_s', float('nan')):.2f} s: {e.get('event')}" for e in ev[:100]]
+    return "\n".join(lines) + "\n"
+
+
+def run_mission(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Path, progress: bool = True) -> MissionResult:
+    """Build, run and report one closed-loop mission; on Ctrl-C the report covers what ran."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, out)
+    mission = Mission(cfg, seed, duration_s)
+    try:
+        completed = mission.run(progress=progress)
+        return write_outputs(mission, out, interrupted=not completed)
+    finally:
+        mission.close()
