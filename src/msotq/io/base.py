@@ -83,12 +83,18 @@ def time_ordered(events: Iterable[Event], horizon_s: float) -> Iterator[Event]:
     heap: list[tuple[float, int, Event]] = []
     counter = itertools.count()
     newest = -np.inf
-    for ev in events:
-        t = event_stamp_s(ev)
-        newest = max(newest, t)
-        heapq.heappush(heap, (t, next(counter), ev))
-        while heap and heap[0][0] <= newest - horizon_s:
+    try:
+        for ev in events:
+            t = event_stamp_s(ev)
+            newest = max(newest, t)
+            heapq.heappush(heap, (t, next(counter), ev))
+            while heap and heap[0][0] <= newest - horizon_s:
+                yield heapq.heappop(heap)[2]
+    except Exception:
+        # The source broke (a damaged bag): hand out what it gave before passing the error on.
+        while heap:
             yield heapq.heappop(heap)[2]
+        raise
     while heap:
         yield heapq.heappop(heap)[2]
 
