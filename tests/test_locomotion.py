@@ -194,3 +194,30 @@ def test_raibert_foothold_terms() -> None:
     assert fast[0] > 0.255 + 0.015
     turn = raibert_foothold(0.18, -0.13, 0, 0, 1.0, 0, 0, 1.0, 0.15, 0.03)
     assert turn[0] == pytest.approx(0.18 + 0.13 * 0.15) and turn[1] == pytest.approx(-0.13 + 0.18 * 0.15)
+
+
+def test_driver_runs_the_controller_at_its_rate_and_holds_torques_between() -> None:
+    from msotq.locomotion.harness import make_walk_world
+
+    calls = []
+    world = make_walk_world(Locomotion(LocomotionConfig(control_rate_hz=250.0)))
+    try:
+        real_step = world.controller.step
+        world.controller.step = lambda *a: calls.append(a[0]) or real_step(*a)
+        world.run(1.0)
+    finally:
+        world.close()
+    assert len(calls) == pytest.approx(250, abs=1)  # 500 Hz physics, every other tick
+    assert np.allclose(np.diff(calls), 0.004)
+
+
+def test_broken_encoder_reading_sends_no_nan_torque() -> None:
+    loco = Locomotion()
+    _tick(loco, 0.0)
+    q = STAND_POSE_RAD.copy()
+    q[4] = np.nan
+    cmd = loco.step(0.002, q, np.zeros(12), ImuSample(0.002, np.zeros(3), LEVEL_IMU_ACCEL))
+    assert np.all(np.isfinite(cmd.torque_nm)) and loco.stats.bad_sensor_ticks == 1
+    bad_imu = ImuSample(0.004, np.array([np.nan, 0, 0]), LEVEL_IMU_ACCEL)
+    cmd = loco.step(0.004, STAND_POSE_RAD, np.zeros(12), bad_imu)
+    assert np.all(np.isfinite(cmd.torque_nm)) and loco.stats.bad_sensor_ticks == 2

@@ -72,6 +72,7 @@ class CommandStats:
     received: int = 0
     clipped: int = 0  # any component beyond the limits
     non_finite: int = 0  # NaN or inf in any component: replaced by 0 (stop)
+    bad_sensor_ticks: int = 0  # non-finite encoder or IMU readings: IMU sample dropped, legs limp
 
 
 def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStats) -> np.ndarray:
@@ -158,6 +159,14 @@ class Locomotion:
         """One control tick: encoders (12,) and the newest IMU sample (None: none new)."""
         q = [float(v) for v in joint_pos_rad]
         qd = [float(v) for v in joint_vel_radps]
+        if imu is not None and not (np.isfinite(imu.gyro_radps).all() and np.isfinite(imu.accel_mps2).all()):
+            self.stats.bad_sensor_ticks += 1
+            imu = None
+        if not all(math.isfinite(v) for v in q + qd):
+            # Nothing sensible can be computed from a broken encoder: send no torque at all
+            # rather than a NaN, and let the next good tick take over.
+            self.stats.bad_sensor_ticks += 1
+            return JointCommand(t_s, np.zeros(12), STAND_POSE_RAD.copy(), self.mode)
         if self._t_last is None:
             self._t_last = t_s
             self._mode_start_s = t_s

@@ -23,6 +23,11 @@ class A1Driver:
         self.controller = controller
         self._joint_ids = list(handle.joint_ids)
         self.last_command: JointCommand | None = None
+        # The controller runs at its own rate (≤ the physics rate); between its ticks the
+        # last torques are held, as a motor driver would.
+        self._period_s = 1.0 / controller.cfg.control_rate_hz
+        self._next_tick_s = -np.inf
+        self._pending_imu: ImuSample | None = None
 
     def read_encoders(self) -> tuple[np.ndarray, np.ndarray]:
         states = pb.getJointStates(self.handle.body_id, self._joint_ids, physicsClientId=self.client)
@@ -32,8 +37,17 @@ class A1Driver:
 
     def apply(self, t_s: float, imu: ImuSample | None) -> JointCommand:
         """Call once per physics tick, before stepSimulation."""
-        q, qd = self.read_encoders()
-        cmd = self.controller.step(t_s, q, qd, imu)
+        if imu is not None:
+            self._pending_imu = imu
+        if t_s + 1e-9 >= self._next_tick_s or self.last_command is None:
+            # Drift-free schedule; after a gap (or at start) it restarts from now.
+            nxt = self._next_tick_s + self._period_s
+            self._next_tick_s = nxt if nxt > t_s else t_s + self._period_s
+            q, qd = self.read_encoders()
+            cmd = self.controller.step(t_s, q, qd, self._pending_imu)
+            self._pending_imu = None
+        else:
+            cmd = self.last_command
         pb.setJointMotorControlArray(self.handle.body_id, self._joint_ids, pb.TORQUE_CONTROL,
                                      forces=cmd.torque_nm.tolist(), physicsClientId=self.client)
         self.last_command = cmd
