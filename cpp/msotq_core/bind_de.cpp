@@ -62,7 +62,7 @@ void register_de(py::module_& m) {
          const ArrayD& u_prev, const ArrayD& weights, const ArrayD& u_min, const ArrayD& u_max,
          double dt_s, const ArrayD& init, int population, int max_generations, double f_min,
          double f_max, double crossover, const std::string& strategy, double rtol, double atol,
-         std::uint64_t seed) {
+         double local_fraction, double local_sigma, std::uint64_t seed) {
         const MpcProblem p =
             make_problem(x0, ref_states, ref_inputs, u_prev, weights, u_min, u_max, dt_s);
         require_cols(init, 3 * p.horizon, "de_solve_mpc init");
@@ -75,6 +75,8 @@ void register_de(py::module_& m) {
         opt.strategy = parse_strategy(strategy);
         opt.rtol = rtol;
         opt.atol = atol;
+        opt.local_fraction = local_fraction;
+        opt.local_sigma = local_sigma;
         opt.seed = seed;
         DeResult r;
         {
@@ -93,7 +95,7 @@ void register_de(py::module_& m) {
       py::arg("weights"), py::arg("u_min"), py::arg("u_max"), py::arg("dt_s"), py::arg("init"),
       py::arg("population"), py::arg("max_generations"), py::arg("f_min"), py::arg("f_max"),
       py::arg("crossover"), py::arg("strategy"), py::arg("rtol"), py::arg("atol"),
-      py::arg("seed"),
+      py::arg("local_fraction"), py::arg("local_sigma"), py::arg("seed"),
       "Differential evolution on the MPC cost; init rows seed the population.");
 }
 

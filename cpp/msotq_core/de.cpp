@@ -28,6 +28,10 @@ class Rng {
   }
   double uniform() { return static_cast<double>(next() >> 11) * 0x1.0p-53; }
   int below(int n) { return static_cast<int>(uniform() * n); }
+  double normal() {  // Box-Muller; DE draws few normals (initialisation only)
+    const double u1 = 1.0 - uniform(), u2 = uniform();
+    return std::sqrt(-2.0 * std::log(u1)) * std::cos(6.283185307179586 * u2);
+  }
 
  private:
   static std::uint64_t rotl(std::uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
@@ -42,6 +46,7 @@ class Rng {
 };
 
 constexpr double kTwoPi = 6.283185307179586476925286766559;
+constexpr double kPi = 0.5 * kTwoPi;
 
 // Angle into [-pi, pi]: nearbyint keeps it branch-free and exact to rounding.
 double wrap_angle(double a) {
@@ -50,19 +55,18 @@ double wrap_angle(double a) {
 }
 
 // cos and sin of a yaw increment. Increments are small (|omega dt| <= 0.15 rad with the
-// default bounds), where a Taylor series to the 10th/11th order is exact to ~1e-13 and
-// several times cheaper than the libm calls; larger increments fall back to libm.
+// default bounds), where a short Taylor series is exact to ~1e-13 (with the a^8 and a^9
+// terms kept) and several times cheaper than the libm calls; larger ones use libm.
 inline void small_sincos(double a, double& c, double& s) {
-  if (std::abs(a) > 0.4) {
+  if (std::abs(a) > 0.16) {
     c = std::cos(a);
     s = std::sin(a);
     return;
   }
+  // |a| <= 0.16: the first omitted terms, a^8/8! and a^9/9!, are below 1.1e-11 and 2e-13.
   const double a2 = a * a;
-  c = 1.0 + a2 * (-1.0 / 2 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320 +
-      a2 * (-1.0 / 3628800 + a2 * (1.0 / 479001600))))));
-  s = a * (1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (1.0 / 362880 +
-      a2 * (-1.0 / 39916800 + a2 * (1.0 / 6227020800.0)))))));
+  c = 1.0 + a2 * (-1.0 / 2 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320))));
+  s = a * (1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (1.0 / 362880)))));
 }
 
 bool all_finite(const double* a, std::size_t n) {
@@ -93,16 +97,36 @@ void validate(const MpcProblem& p) {
 }
 
 double mpc_cost(const MpcProblem& p, const double* u) {
+  const int n = p.horizon;
+  // Input terms first: they do not depend on the rollout, and with an accumulator per
+  // input they do not form one long chain of dependent additions.
+  double ji[3] = {0, 0, 0}, js[3] = {0, 0, 0};
+  for (int j = 0; j < 3; ++j) {
+    const double sj = u[j] - p.u_prev[j];
+    js[j] = sj * sj;
+  }
+  for (int k = 0; k < n; ++k) {
+    const double* uk = u + 3 * k;
+    const double* ur = p.ref_inputs.data() + 3 * k;
+    for (int j = 0; j < 3; ++j) {
+      const double dj = uk[j] - ur[j];
+      ji[j] += dj * dj;
+      if (k > 0) {
+        const double sj = uk[j] - uk[j - 3];
+        js[j] += sj * sj;
+      }
+    }
+  }
   double x = p.x0[0], y = p.x0[1], th = p.x0[2];
   // The heading's cos/sin are carried by rotation (angle addition), one small sincos a step.
   double c = std::cos(th), s = std::sin(th);
-  const double* up = p.u_prev;
-  double j_state = 0.0, j_input = 0.0, j_smooth = 0.0, j_yaw = 0.0;
-  for (int k = 0; k < p.horizon; ++k) {
+  double j_state = 0.0, j_yaw = 0.0;
+  const double dt = p.dt_s;
+  for (int k = 0; k < n; ++k) {
     const double* uk = u + 3 * k;
-    x += p.dt_s * (uk[0] * c - uk[1] * s);
-    y += p.dt_s * (uk[0] * s + uk[1] * c);
-    const double dth = p.dt_s * uk[2];
+    x += dt * (uk[0] * c - uk[1] * s);
+    y += dt * (uk[0] * s + uk[1] * c);
+    const double dth = dt * uk[2];
     th += dth;
     double cd, sd;
     small_sincos(dth, cd, sd);
@@ -110,25 +134,22 @@ double mpc_cost(const MpcProblem& p, const double* u) {
     s = s * cd + c * sd;
     c = c_next;
     const double* r = p.ref_states.data() + 3 * k;
-    const double* ur = p.ref_inputs.data() + 3 * k;
-    const double ex = x - r[0], ey = y - r[1], eth = wrap_angle(th - r[2]);
+    const double ex = x - r[0], ey = y - r[1];
+    double eth = th - r[2];
+    if (eth > kPi || eth < -kPi) eth = wrap_angle(eth);  // rare: references are unwrapped
     j_state += ex * ex + ey * ey;
     j_yaw += eth * eth;
-    for (int i = 0; i < 3; ++i) {
-      const double di = uk[i] - ur[i], si = uk[i] - up[i];
-      j_input += di * di;
-      j_smooth += si * si;
-    }
-    up = uk;
   }
-  return p.w_position * j_state + p.w_yaw * j_yaw + p.w_input * j_input + p.w_smooth * j_smooth;
+  return p.w_position * j_state + p.w_yaw * j_yaw + p.w_input * (ji[0] + ji[1] + ji[2]) +
+         p.w_smooth * (js[0] + js[1] + js[2]);
 }
 
 DeStrategy parse_strategy(const std::string& name) {
   if (name == "rand1bin") return DeStrategy::Rand1Bin;
   if (name == "currenttobest1bin") return DeStrategy::CurrentToBest1Bin;
-  throw std::invalid_argument("de strategy: expected 'rand1bin' or 'currenttobest1bin', got '" +
-                              name + "'");
+  if (name == "best1bin") return DeStrategy::Best1Bin;
+  throw std::invalid_argument(
+      "de strategy: expected 'rand1bin', 'currenttobest1bin' or 'best1bin', got '" + name + "'");
 }
 
 DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* init, int n_init) {
@@ -141,6 +162,8 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
     throw std::invalid_argument("de: crossover must be in [0, 1]");
   if (n_init < 0 || n_init > opt.population)
     throw std::invalid_argument("de: n_init must be in [0, population]");
+  if (!(opt.local_fraction >= 0.0 && opt.local_fraction <= 1.0) || !(opt.local_sigma >= 0.0))
+    throw std::invalid_argument("de: need local_fraction in [0, 1] and local_sigma >= 0");
 
   const int dim = 3 * p.horizon;
   const int np = opt.population;
@@ -149,17 +172,21 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
 
   Rng rng(opt.seed);
   std::vector<double> pop(static_cast<std::size_t>(np) * dim), cost(np);
+  const int n_local = n_init > 0 ? static_cast<int>(std::lround(opt.local_fraction * (np - n_init))) : 0;
   for (int i = 0; i < np; ++i) {
     double* m = &pop[static_cast<std::size_t>(i) * dim];
     for (int d = 0; d < dim; ++d) {
       const int j = d % 3;
+      double v;
       if (i < n_init) {
-        const double v = init[static_cast<std::size_t>(i) * dim + d];
+        v = init[static_cast<std::size_t>(i) * dim + d];
         if (!std::isfinite(v)) throw std::invalid_argument("de: initial members must be finite");
-        m[d] = std::min(hi[j], std::max(lo[j], v));
+      } else if (i < n_init + n_local) {
+        v = pop[d] + opt.local_sigma * (hi[j] - lo[j]) * rng.normal();
       } else {
-        m[d] = lo[j] + rng.uniform() * (hi[j] - lo[j]);
+        v = lo[j] + rng.uniform() * (hi[j] - lo[j]);
       }
+      m[d] = std::min(hi[j], std::max(lo[j], v));
     }
     cost[i] = mpc_cost(p, m);
   }
@@ -188,17 +215,19 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
       const double* c = &pop[static_cast<std::size_t>(r3) * dim];
       const double* xb = &pop[static_cast<std::size_t>(best) * dim];
       const int jrand = rng.below(dim);
-      for (int d = 0; d < dim; ++d) {
+      for (int d = 0, j = 0; d < dim; ++d, j = (j == 2 ? 0 : j + 1)) {  // j = d % 3 without a division
         if (d != jrand && rng.uniform() >= opt.crossover) {
           trial[d] = xi[d];
           continue;
         }
-        double v = opt.strategy == DeStrategy::Rand1Bin
-                       ? a[d] + f * (b[d] - c[d])
-                       : xi[d] + f * (xb[d] - xi[d]) + f * (a[d] - b[d]);
+        double v;
+        switch (opt.strategy) {
+          case DeStrategy::Rand1Bin: v = a[d] + f * (b[d] - c[d]); break;
+          case DeStrategy::Best1Bin: v = xb[d] + f * (a[d] - b[d]); break;
+          default: v = xi[d] + f * (xb[d] - xi[d]) + f * (a[d] - b[d]); break;
+        }
         // Out of bounds: go halfway from the parent to the violated bound, which keeps
         // the search near a constrained optimum instead of piling members on the bound.
-        const int j = d % 3;
         if (v < lo[j]) v = 0.5 * (xi[d] + lo[j]);
         if (v > hi[j]) v = 0.5 * (xi[d] + hi[j]);
         trial[d] = v;

@@ -30,7 +30,7 @@ void validate(const MpcProblem& p);
 // The cost of eq. 16 for the N x 3 input sequence u (row-major). No bound check.
 double mpc_cost(const MpcProblem& p, const double* u);
 
-enum class DeStrategy { Rand1Bin, CurrentToBest1Bin };
+enum class DeStrategy { Rand1Bin, CurrentToBest1Bin, Best1Bin };
 
 struct DeOptions {
   int population = 24;
@@ -42,6 +42,12 @@ struct DeOptions {
   // Stop when the population's cost spread is below atol + rtol * |best cost|.
   double rtol = 1e-6;
   double atol = 1e-10;
+  // Random members beyond the given ones: this fraction is drawn around the first given
+  // member (Gaussian, sigma = local_sigma x the bound range per input), the rest uniformly
+  // in the bounds. Near a warm start most of the optimum's basin is close by; uniform
+  // members in 3N dimensions spend generations just contracting.
+  double local_fraction = 0.0;
+  double local_sigma = 0.05;
   std::uint64_t seed = 1;
 };
 
@@ -54,7 +60,7 @@ struct DeResult {
 };
 
 // Minimises mpc_cost within the bounds. `init` holds n_init members (n_init x 3N,
-// row-major), clipped into the bounds; the rest of the population is uniform random.
+// row-major), clipped into the bounds; the rest is random (see DeOptions::local_fraction).
 DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* init, int n_init);
 
 DeStrategy parse_strategy(const std::string& name);
