@@ -261,3 +261,36 @@ def test_features_empty_image_gives_no_matches():
     assert len(f) == 0
     m = match_stereo(f, Features.empty(), StereoMatchConfig(), 100.0, 0.1)
     assert len(m) == 0
+
+
+# -- the runner ------------------------------------------------------------------------
+
+def test_slam_runner_vo_and_vio_modes_write_outputs(seq, tmp_path):
+    from msotq.config import load_config
+    from msotq.io.base import Dataset
+    from msotq.io.tum import read_tum
+    from msotq.slam.runner import run_odometry
+
+    class SynthDataset(Dataset):
+        format_name = "synthetic"
+
+        def __init__(self) -> None:
+            super().__init__(tmp_path / "synthetic", seq.calibration, {"stereo", "imu"})
+
+        def stereo_frames(self):
+            return iter(seq.pairs[:15])
+
+        def imu(self):
+            return seq.imu
+
+        def __len__(self) -> int:
+            return 15
+
+    for mode in ("vo", "vio"):
+        res = run_odometry(SynthDataset(), mode, load_config(), tmp_path / mode, progress=False)
+        assert res.mode == mode and res.error is None
+        traj = read_tum(tmp_path / mode / "trajectory.tum")
+        assert len(traj) == 15
+        assert np.allclose(traj.stamps_s, [p.stamp_s for p in seq.pairs[:15]])
+        for name in ("timing.json", "config.yaml", "stats.json"):
+            assert (tmp_path / mode / name).is_file()

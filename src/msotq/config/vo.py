@@ -46,6 +46,9 @@ class PoseConfig(Section):
     # disagreement between a visual rotation and the gyro before the visual one is distrusted.
     gyro_prior_sigma_rad: float = Field(0.002, gt=0)
     gyro_gate_deg: float = Field(3.0, gt=0)
+    # Online gyro bias: the fraction of each frame's gyro-vs-visual rotation gap taken up
+    # (a slow low-pass; 0 turns it off).
+    gyro_bias_gain: float = Field(0.02, ge=0, le=1)
 
 
 class KeyframeConfig(Section):

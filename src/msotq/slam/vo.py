@@ -449,7 +449,7 @@ class StereoVO:
         err_cam = log_so3_small(R_prev_cur_cam.T @ R_vis)  # what the gyro missed, rad
         err_imu = self.R_cam_imu.T @ err_cam
         dt = max(self._dt, 1e-6)
-        self._gyro_bias = self._gyro_bias - 0.02 * err_imu / dt
+        self._gyro_bias = self._gyro_bias - self.cfg.pose.gyro_bias_gain * err_imu / dt
 
     def _cov_base(self, cov_cam_world: np.ndarray) -> np.ndarray:
         """Covariance of T_world_base's right perturbation from T_cam_world's left one."""
