@@ -55,6 +55,9 @@ def _register_subcommands() -> None:
     from msotq.cli import slam as slam_cli
 
     app.command("slam")(slam_cli.slam)
+    from msotq.cli import track as track_cli
+
+    app.command("track")(track_cli.track)
     from msotq.cli import bench as bench_cli
 
     app.add_typer(bench_cli.app, name="bench")

@@ -40,3 +40,38 @@ def bench_slam(
     (out_dir / "table1.md").write_text(table + "\n")
     (out_dir / "table1.json").write_text(json.dumps([r.to_dict() for r in rows], indent=1, default=str))
     typer.echo(table)
+
+
+@app.command("track")
+def bench_track(
+    seeds: str = typer.Option("1-10", help="Seeds: ranges and lists, e.g. 1-20 or 1,4,7."),
+    scenarios: str = typer.Option("default", help="Comma-separated scenarios; each runs every seed."),
+    duration: float = typer.Option(300.0, help="Simulated seconds per run."),
+    out: Path = typer.Option(Path("out/bench_track"), "--out", "-o", help="Output folder."),
+    workers: int = typer.Option(2, help="Local worker processes."),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address",
+                                              help="Run on Ray instead: 'local' or a cluster address (extra: ray)."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
+) -> None:
+    """Scenario sweep: success rate and median tracking metrics over many closed-loop runs."""
+    from msotq.cli.common import check_duration
+    from msotq.config import config_to_yaml, load_config, save_config
+    from msotq.errors import InputError
+    from msotq.eval.scenario_bench import Job, aggregate, markdown, parse_seeds, run_sweep, write_sweep
+
+    check_duration(duration)
+    if workers < 1:
+        raise InputError(f"--workers: expected at least 1, got {workers}")
+    seed_list = parse_seeds(seeds)
+    names = [s.strip() for s in scenarios.split(",") if s.strip()]
+    cfg = load_config(config)
+    for name in names:  # validate every scenario name before starting anything
+        load_config(config, overrides={"sim": {"world": {"scenario": name}}})
+    out_dir = prepare_out_dir(out)
+    save_config(cfg, out_dir)
+    text = config_to_yaml(cfg)
+    jobs = [Job(sc, sd, duration, str(out_dir / f"{sc}_seed{sd}"), text) for sc in names for sd in seed_list]
+    rows = run_sweep(jobs, workers=workers, ray_address=ray_address)
+    agg = aggregate(rows)
+    write_sweep(out_dir, rows, agg)
+    typer.echo(markdown(rows, agg))

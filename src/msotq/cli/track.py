@@ -1,0 +1,46 @@
+"""`msotq track`: one closed-loop target-tracking run in simulation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from msotq.cli.common import check_duration, prepare_out_dir
+
+
+def track(
+    scenario: str = typer.Option("default", help="default | corridor | blocks | open"),
+    seed: int = typer.Option(1, help="World and route seed."),
+    duration: float = typer.Option(60.0, help="Simulated seconds."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Follow the target with the whole stack; writes report.json/.md, figures, TUM files,
+    map.pcd, octomap.bt and config.yaml. Ctrl-C still writes the report up to that point."""
+    from msotq.config import load_config
+
+    check_duration(duration)
+    cfg = load_config(config, overrides={"sim": {"world": {"scenario": scenario}}})
+    out_dir = prepare_out_dir(out)
+    from msotq.mission import run_mission
+
+    res = run_mission(cfg, seed, duration, out_dir, progress=progress)
+    typer.echo(summary_line(res.report))
+    typer.echo(f"wrote {', '.join(sorted(res.files))} to {out_dir}")
+
+
+def summary_line(r: dict) -> str:
+    tr, sf = r.get("tracking", {}), r.get("safety", {})
+    ape = r.get("slam_ape_m", {})
+    parts = [f"{r.get('duration_s', 0):.1f} s" + (" (interrupted)" if r.get("interrupted") else "")]
+    if tr:
+        parts.append(f"tracked {100 * tr['tracked_fraction']:.0f}% (longest {tr['longest_tracked_s']:.1f} s), "
+                     f"losses {tr['losses']}, mean distance {tr['mean_following_distance_m']:.2f} m")
+    if sf:
+        parts.append(f"collisions {sf['collisions']}, falls {sf['falls']}")
+    if "rmse" in ape:
+        parts.append(f"APE RMSE {ape['rmse']:.3f} m")
+    return "; ".join(parts)

@@ -1,0 +1,158 @@
+"""Scenario sweep: many closed-loop runs, in a local process pool or on a Ray cluster.
+
+Each job is one `run_mission` with its own seed (and scenario) and its own output folder;
+the sweep aggregates success rate and median metrics. `ray_address` switches the same jobs
+to Ray (`pip install msotq[ray]`): "local" starts a local instance, anything else is
+passed to `ray.init(address=...)`.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from msotq.errors import InputError
+
+
+@dataclass(frozen=True)
+class Job:
+    scenario: str
+    seed: int
+    duration_s: float
+    out_dir: str
+    config_yaml: str  # the effective config, so every worker runs exactly the same settings
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'1-5,8,10-12' -> [1, 2, 3, 4, 5, 8, 10, 11, 12]."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                if b < a:
+                    raise ValueError
+                seeds.extend(range(a, b + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise InputError(f"--seeds: expected numbers and ranges like '1-20' or '1,4,7', got {text!r}") from None
+    if not seeds:
+        raise InputError(f"--seeds: expected at least one seed, got {text!r}")
+    return seeds
+
+
+def run_job(job: Job) -> dict:
+    """One run; returns its summary (never raises: a failed run is a failed row)."""
+    import yaml
+
+    from msotq.config import MsotqConfig
+    from msotq.mission import run_mission
+
+    try:
+        cfg = MsotqConfig.model_validate(yaml.safe_load(job.config_yaml))
+        cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={
+            "world": cfg.sim.world.model_copy(update={"scenario": job.scenario})})})
+        res = run_mission(cfg, job.seed, job.duration_s, job.out_dir, progress=False)
+        return {"scenario": job.scenario, "seed": job.seed, "out_dir": job.out_dir, **summarise(res.report)}
+    except Exception as e:  # noqa: BLE001 - one failed run must not stop the sweep
+        return {"scenario": job.scenario, "seed": job.seed, "out_dir": job.out_dir, "error": f"{type(e).__name__}: {e}"}
+
+
+def summarise(report: dict) -> dict:
+    tr = report.get("tracking", {})
+    sf = report.get("safety", {})
+    return {
+        "duration_s": report.get("duration_s"),
+        "tracked_fraction": tr.get("tracked_fraction"),
+        "longest_tracked_s": tr.get("longest_tracked_s"),
+        "losses": tr.get("losses"),
+        "median_reacquire_s": tr.get("median_reacquire_s"),
+        "mean_following_distance_m": tr.get("mean_following_distance_m"),
+        "collisions": sf.get("collisions"),
+        "falls": sf.get("falls"),
+        "ape_rmse_m": report.get("slam_ape_m", {}).get("rmse"),
+        "stack_compute_s_per_sim_s": report.get("compute_s_per_sim_s", {}).get("stack_total"),
+    }
+
+
+def success(row: dict, min_tracked_fraction: float = 0.9) -> bool:
+    return ("error" not in row and row.get("falls") == 0 and row.get("collisions") == 0
+            and (row.get("tracked_fraction") or 0.0) >= min_tracked_fraction)
+
+
+def run_sweep(jobs: list, workers: int = 2, ray_address: str | None = None, fn=run_job) -> list[dict]:
+    """Run `fn(job)` for every job, in order of `jobs`; `fn` must be importable (picklable)."""
+    if ray_address:
+        return _run_ray(jobs, ray_address, fn)
+    if workers <= 1:
+        return [fn(j) for j in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(fn, jobs))
+
+
+def _run_ray(jobs: list, address: str, fn) -> list[dict]:
+    try:
+        import ray
+    except ImportError as e:
+        raise InputError("--ray-address: Ray is not installed; install the extra: pip install 'msotq[ray]'") from e
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=None if address == "local" else address, include_dashboard=False,
+                 ignore_reinit_error=True, log_to_driver=False)
+    try:
+        remote = ray.remote(fn)
+        return ray.get([remote.remote(j) for j in jobs])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def aggregate(rows: list[dict]) -> dict:
+    ok = [r for r in rows if "error" not in r]
+
+    def med(key: str) -> float:
+        vals = [r[key] for r in ok if r.get(key) is not None and np.isfinite(r[key])]
+        return float(np.median(vals)) if vals else float("nan")
+
+    return {
+        "runs": len(rows),
+        "failed_runs": len(rows) - len(ok),
+        "success_rate": float(np.mean([success(r) for r in rows])) if rows else float("nan"),
+        "runs_without_collision": int(sum(r.get("collisions") == 0 for r in ok)),
+        "runs_without_fall": int(sum(r.get("falls") == 0 for r in ok)),
+        **{f"median_{k}": med(k) for k in ("tracked_fraction", "longest_tracked_s", "median_reacquire_s",
+                                           "mean_following_distance_m", "ape_rmse_m", "stack_compute_s_per_sim_s")},
+    }
+
+
+def markdown(rows: list[dict], agg: dict) -> str:
+    head = ["scenario", "seed", "tracked %", "longest [s]", "losses", "reacquire [s]", "distance [m]",
+            "collisions", "falls", "APE RMSE [m]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def f(v, fmt="{:.2f}"):
+        return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else fmt.format(v)
+
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['scenario']} | {r['seed']} | failed: {r['error']} |" + " |" * (len(head) - 3))
+            continue
+        lines.append(f"| {r['scenario']} | {r['seed']} | {f(100 * r['tracked_fraction'], '{:.0f}')} | "
+                     f"{f(r['longest_tracked_s'], '{:.1f}')} | {r['losses']} | {f(r['median_reacquire_s'], '{:.1f}')} | "
+                     f"{f(r['mean_following_distance_m'])} | {r['collisions']} | {r['falls']} | {f(r['ape_rmse_m'], '{:.3f}')} |")
+    lines += ["", "| aggregate | value |", "|---|---|"] + [f"| {k} | {f(v) if isinstance(v, float) else v} |"
+                                                          for k, v in agg.items()]
+    return "\n".join(lines)
+
+
+def write_sweep(out_dir: Path, rows: list[dict], agg: dict) -> None:
+    (out_dir / "sweep.json").write_text(json.dumps({"aggregate": agg, "runs": rows}, indent=1, default=str))
+    (out_dir / "sweep.md").write_text(markdown(rows, agg) + "\n")
