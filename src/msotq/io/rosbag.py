@@ -81,7 +81,7 @@ def cloud_array(msg: object, where: str) -> np.ndarray:
         data = data[: h * row_step].reshape(h, row_step)[:, : w * step].reshape(-1)
     if data.shape[0] < n * step:
         raise DataError(f"{where}: PointCloud2 data has {data.shape[0]} bytes, expected {n * step}")
-    return np.frombuffer(data[: n * step].tobytes(), dtype=dtype, count=n)
+    return np.frombuffer(np.ascontiguousarray(data[: n * step]), dtype=dtype, count=n)
 
 
 def _infer_unit_s(raw: np.ndarray, is_float: bool) -> float:
@@ -132,7 +132,8 @@ def scan_from_cloud(msg: object, enc: TimeEncoding, where: str) -> tuple[LidarSc
     for axis in ("x", "y", "z"):
         if axis not in names:
             raise DataError(f"{where}: PointCloud2 has no field '{axis}'; expected x, y, z")
-    pts = np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)
+    pts = np.empty((rec.shape[0], 3))
+    pts[:, 0], pts[:, 1], pts[:, 2] = rec["x"], rec["y"], rec["z"]
     inten_name = next((n for n in ("intensity", "reflectivity", "i") if n in names), None)
     inten = rec[inten_name].astype(np.float32) if inten_name else np.zeros(pts.shape[0], np.float32)
     ring_name = next((n for n in ("ring", "line", "channel") if n in names), None)
