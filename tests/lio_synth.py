@@ -148,9 +148,10 @@ def make_scan(motion: Motion, t_start: float, boxes: np.ndarray, sweep_s: float 
     d_l, ring, az_idx = lidar_rays(n_beams, n_azimuth)
     offs = az_idx * (sweep_s / n_azimuth)
     times = t_start + offs
-    t_cast = times if moving else np.full_like(times, t_start)
-    Rw = motion.R(t_cast) @ T_bl[:3, :3]
-    pw = motion.position(t_cast) + np.einsum("nij,j->ni", motion.R(t_cast), T_bl[:3, 3])
+    col_t = t_start + np.arange(n_azimuth) * (sweep_s / n_azimuth) if moving else np.full(n_azimuth, t_start)
+    R_col = motion.R(col_t)  # one pose per azimuth column, shared by its beams
+    Rw = (R_col @ T_bl[:3, :3])[az_idx]
+    pw = (motion.position(col_t) + np.einsum("nij,j->ni", R_col, T_bl[:3, 3]))[az_idx]
     dirs_w = np.einsum("nij,nj->ni", Rw, d_l)
     r = ray_cast(pw, dirs_w, boxes)
     ok = np.isfinite(r)

@@ -158,7 +158,7 @@ def _run_sequence(mode: str, duration_s: float, seed: int, n_azimuth: int = 360)
     boxes = room_boxes()
     imu = make_imu(m, 0.0, duration_s + 0.2, rng=rng, gyro_bias=np.array([0.003, -0.002, 0.004]),
                    acc_bias=np.array([0.02, -0.03, 0.01]))
-    odo = LioOdometry(LioConfig(), Calibration(), mode=mode, backend="reference")
+    odo = LioOdometry(LioConfig(), Calibration(), mode=mode, backend="core")
     T0_inv = inv_se3(m.T(0.0))  # the filter's world is the start pose (gravity-aligned)
     errs, path, last = [], 0.0, None
     for k in range(int(round(duration_s / 0.1))):
@@ -248,3 +248,26 @@ def test_base_pose_uses_the_calibration():
         est = odo.process(scan, imu.between(-1, scan.end_stamp_s))
     assert est is not None and est.valid
     assert np.allclose(est.T_world_base, np.eye(4), atol=5e-3)
+
+
+def test_core_kernel_matches_the_reference():
+    """The C++ ikd-tree + kernel against the NumPy reference on the same map and scan: the same
+    accepted points and the same normal equations (the PCA plane and the rules are the same)."""
+    from msotq.slam.ikdtree import IkdTree
+    from msotq.slam.lio_kernel import point_to_plane_terms as core_terms
+
+    surfaces = sample_box_surfaces(room_boxes(), 0.05)
+    ref, core = ReferenceMap(0.1), IkdTree(0.1)
+    ref.add_points(surfaces)
+    core.add_points(surfaces)
+    m = Motion()
+    scan, _ = make_scan(m, 2.0, room_boxes(), moving=False, rng=np.random.default_rng(3), range_noise_m=0.02)
+    R, p = m.R(2.0) @ exp_so3(np.array([0.01, -0.01, 0.02])), m.position(2.0) + 0.03
+    a = point_to_plane_terms(ref, scan.points_m, R, p, return_rows=True)
+    b = core_terms(core, scan.points_m, R, p, return_rows=True)
+    # Voxel keepers can differ where two points tie for a voxel centre; allow 1 % of points.
+    agree = a.valid == b.valid
+    assert agree.mean() > 0.99
+    both = a.valid & b.valid
+    assert np.allclose(np.abs(a.residual_m[both]), np.abs(b.residual_m[both]), atol=1e-9)
+    assert np.allclose(a.HtRinvH, b.HtRinvH, rtol=0.02, atol=1e-3 * np.abs(a.HtRinvH).max())

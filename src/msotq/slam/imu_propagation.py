@@ -84,78 +84,96 @@ def exp_so3_batch(w: np.ndarray) -> np.ndarray:
     return np.eye(3)[None] + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
-def _step(x: NavState, P: np.ndarray, gyro: np.ndarray, acc: np.ndarray, dt: float, noise: ImuNoise,
-          coast: bool) -> tuple[NavState, np.ndarray, np.ndarray, np.ndarray]:
-    """One Euler step of the kinematics and of P = F P F^T + (dt Fw) Q (dt Fw)^T.
-
-    `coast` (an IMU gap): the accelerometer is not trusted over the gap, so velocity is held
-    and only the process noise grows.
-    """
-    omega = gyro - x.bg
-    a_imu = acc - x.ba
-    acc_world = np.zeros(3) if coast else x.R @ a_imu + x.g
-    R_new = x.R @ exp_so3(omega * dt)
-    p_new = x.p + x.v * dt + 0.5 * acc_world * dt * dt
-    v_new = x.v + acc_world * dt
-
-    F = np.eye(DIM)
-    F[ROT, ROT] = exp_so3(-omega * dt)
-    F[ROT, BG] = -np.eye(3) * dt
-    F[POS, VEL] = np.eye(3) * dt
-    if not coast:
-        F[VEL, ROT] = -x.R @ hat(a_imu) * dt
-        F[VEL, BA] = -x.R * dt
-        F[VEL, GRAV] = np.eye(3) * dt
-    Fw = np.zeros((DIM, 12))  # noise order: gyro, acc, bias gyro, bias acc
-    Fw[ROT, 0:3] = -np.eye(3)
-    Fw[VEL, 3:6] = -x.R
-    Fw[BG, 6:9] = np.eye(3)
-    Fw[BA, 9:12] = np.eye(3)
-    q = np.repeat([noise.gyr_cov, noise.acc_cov, noise.bias_gyr_cov, noise.bias_acc_cov], 3)
-    FwdT = Fw * dt
-    P_new = F @ P @ F.T + (FwdT * q) @ FwdT.T
-    return NavState(R_new, p_new, v_new, x.bg, x.ba, x.g), P_new, omega, acc_world
-
-
 def propagate(x: NavState, P: np.ndarray, t0_s: float, t1_s: float, last_gyro: np.ndarray,
               last_acc: np.ndarray, imu: ImuBatch, noise: ImuNoise,
-              max_gap_s: float = 0.5) -> tuple[NavState, np.ndarray, PropagationTrace, int]:
+              max_gap_s: float = 0.5, cov_step_s: float = 0.02) -> tuple[NavState, np.ndarray, PropagationTrace, int]:
     """Propagate the state from t0 to t1 over the IMU samples with t0 < stamp <= t1.
 
     `last_gyro/last_acc` is the last sample at or before t0. Each segment between two
     samples uses their mean (FAST-LIO2's midpoint rule); the tail after the last sample
     holds it. Returns the state at t1, its covariance, the trace, and the number of IMU
-    gaps longer than `max_gap_s` met (each coasted on constant velocity).
+    gaps longer than `max_gap_s` met (each coasted on constant velocity: the accelerometer
+    is not trusted across a gap; only the process noise grows).
+
+    Per segment: R <- R Exp(ω dt), p <- p + v dt + a dt²/2, v <- v + a dt with a = R(acc - ba) + g,
+    and P <- F P Fᵀ + (dt Fw) Q (dt Fw)ᵀ (in steps of `cov_step_s`; 0: every segment). Fw maps [gyro, acc, bias gyro, bias acc] noise to
+    [dθ, dv, dbg, dba] through -I, -R, I, I, so with isotropic Q that term is diagonal (R Q Rᵀ = Q).
     """
     m = (imu.stamp_s > t0_s) & (imu.stamp_s <= t1_s)
     stamps = np.concatenate([[t0_s], imu.stamp_s[m], [t1_s]])
     gyros = np.vstack([last_gyro[None], imu.gyro_radps[m]])
     accs = np.vstack([last_acc[None], imu.accel_mps2[m]])
-    n_seg = stamps.shape[0] - 1
-    t_list, R_list, p_list, v_list, w_list, a_list = [], [], [], [], [], []
-    n_gaps = 0
+    dts = np.diff(stamps)
+    n_seg = dts.shape[0]
+    gyro_seg = np.vstack([0.5 * (gyros[:-1] + gyros[1:]), gyros[-1:]])
+    acc_seg = np.vstack([0.5 * (accs[:-1] + accs[1:]), accs[-1:]])
+    coast = dts > max_gap_s
+    omega = gyro_seg - x.bg
+    a_imu = acc_seg - x.ba
+    # Nominal state, segment by segment (batched but for the rotation chain).
+    dR = exp_so3_batch(omega * dts[:, None])
+    Rs = np.empty((n_seg + 1, 3, 3))
+    Rs[0] = x.R
     for j in range(n_seg):
-        dt = float(stamps[j + 1] - stamps[j])
-        if j + 1 < gyros.shape[0]:
-            gyro, acc = 0.5 * (gyros[j] + gyros[j + 1]), 0.5 * (accs[j] + accs[j + 1])
-        else:
-            gyro, acc = gyros[j], accs[j]
-        coast = dt > max_gap_s
-        n_gaps += int(coast)
-        t_list.append(stamps[j])
-        R_list.append(x.R)
-        p_list.append(x.p)
-        v_list.append(x.v)
+        Rs[j + 1] = Rs[j] @ dR[j]
+    acc_world = np.einsum("nij,nj->ni", Rs[:-1], a_imu) + x.g
+    acc_world[coast] = 0.0
+    vs = x.v + np.vstack([np.zeros(3), np.cumsum(acc_world * dts[:, None], axis=0)])
+    ps = x.p + np.vstack([np.zeros(3), np.cumsum(vs[:-1] * dts[:, None] + 0.5 * acc_world * (dts**2)[:, None],
+                                                 axis=0)])
+    # Covariance in steps of about `cov_step_s` (several IMU segments each, which keeps the
+    # Python work per scan small): F from the step's mean rate and acceleration and its exact
+    # rotation; the noise term sums FAST-LIO2's per-segment q dt² over the step.
+    q = np.array([noise.gyr_cov, noise.acc_cov, noise.bias_gyr_cov, noise.bias_acc_cov])
+    rel = stamps[:-1] - t0_s
+    step_id = np.floor(rel / cov_step_s).astype(np.int64) if cov_step_s > 0 else np.arange(n_seg)
+    step_id[coast] = -1 - np.arange(int(coast.sum()))  # a gap is a step of its own
+    starts = np.flatnonzero(np.r_[True, step_id[1:] != step_id[:-1]])
+    ends = np.r_[starts[1:], n_seg]
+    diag = np.arange(DIM)
+    eye3 = np.eye(3)
+    for a, b in zip(starts, ends):
+        dt = float(dts[a:b].sum())
         if dt <= 0.0:
-            w_list.append(gyro - x.bg)
-            a_list.append(np.zeros(3))
             continue
-        x, P, omega, acc_world = _step(x, P, gyro, acc, dt, noise, coast)
-        w_list.append(omega)
-        a_list.append(acc_world)
-    trace = PropagationTrace(np.array(t_list), np.array(R_list), np.array(p_list), np.array(v_list),
-                             np.array(w_list), np.array(a_list))
-    return x, P, trace, n_gaps
+        w = dts[a:b, None] / dt
+        F = np.eye(DIM)
+        F[ROT, ROT] = (Rs[a].T @ Rs[b]).T
+        F[ROT, BG] = -eye3 * dt
+        F[POS, VEL] = eye3 * dt
+        if not coast[a]:
+            a_mean = (a_imu[a:b] * w).sum(axis=0)
+            R_mid = Rs[(a + b) // 2]
+            F[VEL, ROT] = -R_mid @ hat(a_mean) * dt
+            F[VEL, BA] = -R_mid * dt
+            F[VEL, GRAV] = eye3 * dt
+        P = F @ P @ F.T
+        sum_dt2 = float((dts[a:b] ** 2).sum())
+        P[diag[ROT], diag[ROT]] += q[0] * sum_dt2
+        P[diag[VEL], diag[VEL]] += q[1] * sum_dt2
+        P[diag[BG], diag[BG]] += q[2] * sum_dt2
+        P[diag[BA], diag[BA]] += q[3] * sum_dt2
+    x_new = NavState(Rs[-1], ps[-1], vs[-1], x.bg, x.ba, x.g)
+    trace = PropagationTrace(stamps[:-1].copy(), Rs[:-1], ps[:-1], vs[:-1], omega, acc_world)
+    return x_new, P, trace, int(coast.sum())
+
+
+def deskew_to_end(points_imu: np.ndarray, times_s: np.ndarray, trace: PropagationTrace,
+                  R_end: np.ndarray, p_end: np.ndarray) -> np.ndarray:
+    """Express each point, measured in the imu frame at its own time, in the imu frame at
+    the end pose (R_end, p_end): backward propagation through the trace.
+
+    Points earlier than the trace are moved with its first segment's motion (extrapolated).
+    Within a segment (one IMU period) the rotation is applied to first order, R (I + hat(ω τ)):
+    its error, |ω τ|²/2 < 1e-5 rad at 1 rad/s over 5 ms, is far below the range noise.
+    """
+    idx = np.clip(np.searchsorted(trace.t_s, times_s, side="right") - 1, 0, trace.t_s.shape[0] - 1)
+    tau = (times_s - trace.t_s[idx])[:, None]
+    local = points_imu + np.cross(trace.omega_imu[idx] * tau, points_imu)
+    p_pt = trace.p[idx] + trace.v[idx] * tau + 0.5 * trace.acc_world[idx] * tau * tau
+    M = np.einsum("ji,njk->nik", R_end, trace.R)  # R_endᵀ R_j per segment
+    out = np.einsum("nij,nj->ni", M[idx], local)
+    return out + (p_pt - p_end) @ R_end
 
 
 def deskew_to_end(points_imu: np.ndarray, times_s: np.ndarray, trace: PropagationTrace,

@@ -166,15 +166,17 @@ class LioOdometry:
         """Finite, in-range, decimated points in the body frame and their absolute times."""
         pts, off = scan.points_m, scan.time_offset_s
         finite = np.isfinite(pts).all(axis=1) & np.isfinite(off)
-        self.stats["nan_points_dropped"] += int((~finite).sum())
-        rng = np.linalg.norm(np.where(finite[:, None], pts, 0.0), axis=1)
-        keep = finite & (rng >= self.cfg.min_range_m) & (rng <= self.cfg.max_range_m)
-        idx = np.flatnonzero(keep)[:: self.cfg.point_decimation]
-        if self.cfg.deskew and idx.size > 1 and np.ptp(off[idx]) == 0.0:
+        idx = np.flatnonzero(finite)
+        self.stats["nan_points_dropped"] += int(finite.shape[0] - idx.shape[0])
+        idx = idx[:: self.cfg.point_decimation]
+        p = pts[idx]
+        r2 = np.einsum("ij,ij->i", p, p)
+        keep = (r2 >= self.cfg.min_range_m**2) & (r2 <= self.cfg.max_range_m**2)
+        p, t = p[keep], off[idx[keep]]
+        if self.cfg.deskew and t.shape[0] > 1 and t.max() == t.min():
             raise DataError(f"scan at {scan.stamp_s:.6f} s: field 't': expected per-point times for de-skew, "
                             "got none (all equal); pass --no-deskew to run without")
-        p_body = pts[idx] @ self._R_body_lidar.T + self._p_body_lidar
-        return p_body, scan.stamp_s + off[idx]
+        return p @ self._R_body_lidar.T + self._p_body_lidar, scan.stamp_s + t
 
     # ---- the two modes ----------------------------------------------------------------------
     def process(self, scan: LidarScan, imu: ImuBatch) -> PoseEstimate:

@@ -1,0 +1,165 @@
+"""Our LIO against KISS-ICP on the same scans, in one process: APE RMSE and per-scan time.
+
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.lio_vs_kiss --data out/rec_s1 out/rec_s2 out/rec_s3
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.lio_vs_kiss --synthetic 30    # ray-cast room, no sim needed
+
+Each recording is a `msotq sim record` folder (or anything `msotq.io.open_dataset` reads
+that has ground truth). Ground truth is read here only to score both systems. KISS-ICP
+runs with `load_config(None)` (voxel = max_range / 100), the scans given as N x 3 float64
+points in the lidar frame with their per-point times; its poses (first lidar frame) are
+mapped to the base with the calibration. Both are scored with `msotq.eval.ape` after SE(3)
+alignment, against ground truth interpolated at each estimate's stamp (the sweep end).
+Per-scan time is wall time of the call that registers the scan (ours: `LioOdometry.process`;
+theirs: `register_frame`), 2 shared cores, OMP_NUM_THREADS=1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from bench._common import markdown_table, save_results
+from msotq.config import load_config
+from msotq.eval.ape import ape
+from msotq.eval.trajectory import Trajectory
+from msotq.slam.lio import LioOdometry
+from msotq.types import ImuBatch, LidarScan
+
+
+def interpolate(gt: Trajectory, stamps_s: np.ndarray) -> tuple[Trajectory, np.ndarray]:
+    """Ground truth at `stamps_s` (linear in position, slerp in rotation); mask of stamps inside it."""
+    inside = (stamps_s >= gt.stamps_s[0]) & (stamps_s <= gt.stamps_s[-1])
+    t = stamps_s[inside]
+    pos = np.stack([np.interp(t, gt.stamps_s, gt.positions[:, k]) for k in range(3)], axis=1)
+    rot = Slerp(gt.stamps_s, Rotation.from_matrix(gt.poses[:, :3, :3]))(t).as_matrix()
+    P = np.tile(np.eye(4), (t.shape[0], 1, 1))
+    P[:, :3, :3], P[:, :3, 3] = rot, pos
+    return Trajectory(t, P), inside
+
+
+def score(gt: Trajectory, stamps_s: np.ndarray, poses: np.ndarray) -> dict[str, float]:
+    gt_i, inside = interpolate(gt, stamps_s)
+    est = Trajectory(stamps_s[inside], poses[inside])
+    res = ape(gt_i, est, align=True)
+    length = gt_i.path_length_m()
+    return {"rmse_m": res.rmse, "max_m": res.max, "n": res.n, "path_m": length,
+            "rmse_pct_path": 100.0 * res.rmse / max(length, 1e-9)}
+
+
+def run_ours(scans: list[LidarScan], imu: ImuBatch, calibration, cfg) -> tuple[np.ndarray, np.ndarray, list[float], dict]:
+    odo = LioOdometry.from_config(cfg, calibration, mode="lio" if len(imu) else "lo")
+    stamps, poses, times, parts = [], [], [], []
+    t_prev = -np.inf
+    for scan in scans:
+        batch = imu.between(t_prev, scan.end_stamp_s)
+        t0 = time.perf_counter()
+        est = odo.process(scan, batch)
+        times.append((time.perf_counter() - t0) * 1e3)
+        parts.append(dict(odo.last_timing_ms))
+        t_prev = scan.end_stamp_s
+        if est.valid:
+            stamps.append(est.stamp_s)
+            poses.append(est.T_world_base)
+    keys = ("propagate", "deskew", "update", "map", "iterations", "n_valid")
+    breakdown = {k: float(np.median([p[k] for p in parts if k in p])) for k in keys}
+    return np.array(stamps), np.array(poses), times, {**odo.stats, "median_breakdown_ms": breakdown}
+
+
+def run_kiss(scans: list[LidarScan], T_lidar_base: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    from kiss_icp.config import load_config as kiss_config
+    from kiss_icp.kiss_icp import KissICP
+
+    kiss = KissICP(kiss_config(None))
+    stamps, poses, times = [], [], []
+    for scan in scans:
+        ok = np.isfinite(scan.points_m).all(axis=1)
+        pts = np.ascontiguousarray(scan.points_m[ok], dtype=np.float64)
+        ts = np.ascontiguousarray(scan.time_offset_s[ok], dtype=np.float64)
+        t0 = time.perf_counter()
+        kiss.register_frame(pts, ts)
+        times.append((time.perf_counter() - t0) * 1e3)
+        stamps.append(scan.end_stamp_s)
+        poses.append(kiss.last_pose @ T_lidar_base)
+    return np.array(stamps), np.array(poses), times
+
+
+def bench_one(name: str, scans: list[LidarScan], imu: ImuBatch, calibration, gt: Trajectory, cfg) -> dict[str, Any]:
+    s_o, p_o, t_o, stats = run_ours(scans, imu, calibration, cfg)
+    s_k, p_k, t_k = run_kiss(scans, calibration.T_sensor("lidar", "base"))
+    ours, kiss = score(gt, s_o, p_o), score(gt, s_k, p_k)
+    # KISS-ICP's pose may refer to mid-sweep rather than the end: score it both ways, keep its best.
+    sweep = np.array([s.end_stamp_s - s.stamp_s for s in scans])
+    kiss_mid = score(gt, s_k - 0.5 * sweep, p_k)
+    if kiss_mid["rmse_m"] < kiss["rmse_m"]:
+        kiss = {**kiss_mid, "stamp": "mid-sweep"}
+    return {
+        "dataset": name, "n_scans": len(scans), "points_per_scan": float(np.median([len(s) for s in scans])),
+        "ours": {**ours, "median_ms": float(np.median(t_o)), "p90_ms": float(np.percentile(t_o, 90)), "stats": stats},
+        "kiss_icp": {**kiss, "median_ms": float(np.median(t_k)), "p90_ms": float(np.percentile(t_k, 90))},
+        "rmse_ratio": ours["rmse_m"] / max(kiss["rmse_m"], 1e-12),
+        "time_ratio": float(np.median(t_o) / np.median(t_k)),
+    }
+
+
+def load_recording(path: Path) -> tuple[list[LidarScan], ImuBatch, object, Trajectory]:
+    from msotq.io import open_dataset
+
+    ds = open_dataset(path)
+    gt = ds.ground_truth()
+    if gt is None:
+        raise SystemExit(f"{path}: no ground truth to score against")
+    return list(ds.lidar_scans()), ds.imu(), ds.calibration, gt
+
+
+def synthetic(duration_s: float, seed: int) -> tuple[list[LidarScan], ImuBatch, object, Trajectory]:
+    """The ray-cast room of tests/lio_synth.py: 16 x 1024 sweeps at 10 Hz, BMI088-class IMU noise."""
+    from msotq.calibration import Calibration
+    from tests.lio_synth import Motion, make_imu, make_scan, room_boxes
+
+    rng = np.random.default_rng(seed)
+    m, boxes = Motion(), room_boxes()
+    imu = make_imu(m, 0.0, duration_s + 0.2, rng=rng, gyro_bias=np.array([0.003, -0.002, 0.004]),
+                   acc_bias=np.array([0.02, -0.03, 0.01]))
+    scans = [make_scan(m, k * 0.1, boxes, rng=rng, range_noise_m=0.02, n_azimuth=1024)[0]
+             for k in range(int(duration_s / 0.1))]
+    t = np.arange(0.0, duration_s + 0.1, 0.005)
+    gt = Trajectory(t, np.array([m.T(x) for x in t]))
+    return scans, imu, Calibration(), gt
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", nargs="*", type=Path, default=[], help="sim recording folders")
+    ap.add_argument("--synthetic", type=float, default=0.0, help="also run a synthetic sequence of this many s")
+    ap.add_argument("--config", type=Path, default=None)
+    ap.add_argument("--name", default="lio_vs_kiss")
+    args = ap.parse_args()
+    cfg = load_config(args.config)
+    rows = []
+    for path in args.data:
+        scans, imu, calib, gt = load_recording(path)
+        rows.append(bench_one(path.name, scans, imu, calib, gt, cfg))
+        print(f"{path.name}: done", flush=True)
+    if args.synthetic > 0:
+        scans, imu, calib, gt = synthetic(args.synthetic, seed=0)
+        rows.append(bench_one(f"synthetic room {args.synthetic:.0f} s", scans, imu, calib, gt, cfg))
+    table = markdown_table(
+        ["data", "scans", "pts/scan", "path m", "ours RMSE m", "ours % path", "KISS RMSE m", "RMSE ratio",
+         "ours median ms", "KISS median ms", "time ratio"],
+        [[r["dataset"], r["n_scans"], int(r["points_per_scan"]), r["ours"]["path_m"], r["ours"]["rmse_m"],
+          r["ours"]["rmse_pct_path"], r["kiss_icp"]["rmse_m"], r["rmse_ratio"], r["ours"]["median_ms"],
+          r["kiss_icp"]["median_ms"], r["time_ratio"]] for r in rows])
+    print(table)
+    for r in rows:
+        print(f"{r['dataset']}: ours median breakdown (ms; iterations, points used): "
+              f"{r['ours']['stats']['median_breakdown_ms']}")
+    print(f"saved {save_results(args.name, {'rows': rows, 'config': cfg.lio.model_dump()})}")
+
+
+if __name__ == "__main__":
+    main()
