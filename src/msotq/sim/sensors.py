@@ -33,13 +33,14 @@ def fire_ticks(rate_hz: float, physics_rate_hz: float, tick: int) -> bool:
 # ---------------------------------------------------------------- calibration
 
 def camera_info(width: int, height: int, hfov_deg: float, frame_id: str) -> CameraInfo:
-    """Square-pixel pinhole intrinsics matching PyBullet's OpenGL projection.
+    """Square-pixel pinhole intrinsics of PyBullet's tiny renderer at this size and field of view.
 
-    OpenGL puts pixel i's centre at i + 0.5 of the viewport, so the principal point in the
-    usual (centre of pixel 0 at 0) convention is (W - 1) / 2, (H - 1) / 2.
+    The principal point (cx, cy) = (W/2, H/2 - 1) (centre of pixel 0 at 0) is where the tiny
+    renderer puts it: it samples at pixel corners and flips rows. Measured against ray casts to
+    1e-5 m of depth in tests/test_sim_sensors.py::test_depth_agrees_with_ray_cast_range.
     """
     fx = (width / 2) / np.tan(np.radians(hfov_deg) / 2)
-    K = np.array([[fx, 0, (width - 1) / 2], [0, fx, (height - 1) / 2], [0, 0, 1.0]])
+    K = np.array([[fx, 0, width / 2], [0, fx, height / 2 - 1], [0, 0, 1.0]])
     return CameraInfo(width, height, K, np.zeros(5), frame_id)
 
 
@@ -197,7 +198,7 @@ def render(client: int, info: CameraInfo, T_world_cam: np.ndarray, near_m: float
     rgb = np.asarray(rgba, np.uint8).reshape(info.height, info.width, 4)[:, :, :3]
     z = np.asarray(zbuf, np.float64).reshape(info.height, info.width)
     depth = linear_depth_m(z, near_m, far_m)
-    depth[z >= 1.0 - 1e-7] = np.inf
+    depth[depth >= far_m * (1 - 1e-4)] = np.inf  # the cleared z-buffer (1.0): nothing within far
     seg_ids = np.asarray(seg, np.int32).reshape(info.height, info.width) if segmentation else None
     return np.ascontiguousarray(rgb), depth, seg_ids
 

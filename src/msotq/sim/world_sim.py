@@ -39,6 +39,8 @@ class GroundTruth:
     T_world_cam_right: np.ndarray
     T_world_cam_rgbd: np.ndarray
     T_world_target: np.ndarray
+    v_world_base_mps: np.ndarray  # linear velocity of the base origin
+    v_world_imu_mps: np.ndarray  # linear velocity of the imu frame's origin
 
 
 @dataclass(frozen=True)
@@ -135,18 +137,20 @@ class Simulation:
     def ground_truth(self) -> GroundTruth:
         import pybullet as pb
 
-        pos, q = pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)
+        body, cl = self.a1.body_id, self.client
+        pos, q = pb.getBasePositionAndOrientation(body, physicsClientId=cl)
         T_wb = _T(pos, q)
         cal = self.calibration
+        v_base = np.array(pb.getBaseVelocity(body, physicsClientId=cl)[0])
+        ls = pb.getLinkState(body, A1_IMU_LINK_ID, computeLinkVelocity=1, computeForwardKinematics=1, physicsClientId=cl)
         return GroundTruth(self.t_s, T_wb, T_wb @ cal.T_base_imu, T_wb @ cal.T_base_lidar, T_wb @ cal.T_base_cam_left,
-                           T_wb @ cal.T_base_cam_right, T_wb @ cal.T_base_cam_rgbd, self.target.pose(self.t_s))
+                           T_wb @ cal.T_base_cam_right, T_wb @ cal.T_base_cam_rgbd, self.target.pose(self.t_s),
+                           v_base, np.array(ls[6]))
 
-    def _imu_truth(self, gt: GroundTruth) -> ImuTruth:
-        import pybullet as pb
-
-        ls = pb.getLinkState(self.a1.body_id, A1_IMU_LINK_ID, computeLinkVelocity=1, computeForwardKinematics=1,
-                             physicsClientId=self.client)
-        return ImuTruth(gt.t_s, gt.T_world_imu[:3, :3], gt.T_world_imu[:3, 3], np.array(ls[6]))
+    @staticmethod
+    def imu_truth(gt: GroundTruth) -> ImuTruth:
+        """The IMU model's input at one tick: the imu frame's pose and velocity."""
+        return ImuTruth(gt.t_s, gt.T_world_imu[:3, :3], gt.T_world_imu[:3, 3], gt.v_world_imu_mps)
 
     def step(self) -> SimStep:
         """Sense the current tick, then advance the physics one tick."""
@@ -160,7 +164,7 @@ class Simulation:
         self.timing_s["gt"] += t1 - t0
         imu: tuple[ImuSample, ...] = ()
         if "imu" in self.sensors:
-            imu = tuple(self.imu.process(self._imu_truth(gt)))
+            imu = tuple(self.imu.process(self.imu_truth(gt)))
             t2 = clock()
             self.timing_s["imu"] += t2 - t1
             t1 = t2
