@@ -33,6 +33,7 @@ class BagSpec:
     nan_points: int = 0
     backwards_scan: bool = False  # one scan stamped before its predecessor
     imu_gap_s: float = 0.0  # a hole in the IMU stream in the middle
+    accel_in_g: bool = False  # Livox's built-in IMU reports specific force in g
     extra: dict = field(default_factory=dict)
 
 
@@ -89,14 +90,14 @@ def cloud_msg(ts, spec: BagSpec, k: int, header_s: float, pts: np.ndarray, offs:
         data=np.frombuffer(rec.tobytes(), dtype=np.uint8), is_dense=False)
 
 
-def imu_msg(ts, stamp_s: float, fmt: str):
+def imu_msg(ts, stamp_s: float, fmt: str, accel_scale: float = 1.0):
     T = ts.types
     V = T["geometry_msgs/msg/Vector3"]
     Q = T["geometry_msgs/msg/Quaternion"]
     return T["sensor_msgs/msg/Imu"](
         header=_header(ts, stamp_s, "imu", fmt), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0),
         orientation_covariance=np.zeros(9), angular_velocity=V(x=0.01, y=-0.02, z=0.3),
-        angular_velocity_covariance=np.zeros(9), linear_acceleration=V(x=0.1, y=0.0, z=9.81),
+        angular_velocity_covariance=np.zeros(9), linear_acceleration=V(x=0.1 * accel_scale, y=0.0, z=9.81 * accel_scale),
         linear_acceleration_covariance=np.zeros(9))
 
 
@@ -166,7 +167,8 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
             mid = spec.t0_s + 0.5 * (t_end - spec.t0_s)
             stamps = stamps[(stamps < mid) | (stamps >= mid + spec.imu_gap_s)]
         for t in stamps:
-            msgs.append(("/imu/data", "sensor_msgs/msg/Imu", t, imu_msg(ts, float(t), spec.fmt)))
+            msgs.append(("/imu/data", "sensor_msgs/msg/Imu", t,
+                         imu_msg(ts, float(t), spec.fmt, 1 / 9.80665 if spec.accel_in_g else 1.0)))
     if spec.stereo or spec.rgbd:
         for k in range(spec.n_scans):
             t = spec.t0_s + k * SWEEP_S + 0.033

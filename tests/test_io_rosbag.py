@@ -241,3 +241,24 @@ def test_indexing_a_bag_in_order_and_backwards(tmp_path):
     np.testing.assert_array_equal(ds[-1][0], sweep_points(3)[0])
     with pytest.raises(IndexError):
         ds[4]
+
+
+def test_imu_in_g_is_converted_to_mps2(tmp_path):
+    path = _bag_path(tmp_path, "ros2_mcap")
+    write_bag(path, BagSpec(n_scans=2, accel_in_g=True))
+    ds = open_dataset(path)
+    assert ds.stats["imu_accel_unit"] == "g"
+    np.testing.assert_allclose(ds.imu().accel_mps2[0], [0.1, 0.0, 9.81], atol=1e-9)
+    write_bag(tmp_path / "b", BagSpec(n_scans=2))
+    assert open_dataset(tmp_path / "b").stats["imu_accel_unit"] == "m/s^2"
+
+
+def test_recording_layout_without_ground_truth(tmp_path):
+    """A real robot's recording in our layout: bag/ + calibration.yaml, no gt_base.tum."""
+    rec = tmp_path / "robot"
+    rec.mkdir()
+    write_bag(rec / "bag", BagSpec(n_scans=2))
+    Calibration(T_base_lidar=T_BASE_LIDAR).save_yaml(rec / "calibration.yaml")
+    with open_dataset(rec) as ds:
+        assert detect_format(rec) == "sim" and ds.ground_truth() is None
+        np.testing.assert_allclose(ds.calibration.T_base_lidar, T_BASE_LIDAR)

@@ -4,7 +4,7 @@
 
 | layout | loader |
 |---|---|
-| folder with `bag/`, `calibration.yaml`, `gt_base.tum` (our sim recording) | `rosbag.SimRecording` |
+| folder with `bag/`, `calibration.yaml` (+ `gt_base.tum`: our sim recording) | `rosbag.SimRecording` |
 | ROS 1 `.bag` file; ROS 2 bag folder (`metadata.yaml` + `.db3`/`.mcap`) | `rosbag.RosbagDataset` |
 | KITTI odometry sequence (`velodyne/` or `image_0/`, `times.txt`, `calib.txt`) | `kitti.KittiOdometry` |
 | KITTI raw drive (`velodyne_points/`, `oxts/`; calib files beside or above) | `kitti.KittiRaw` |
@@ -19,7 +19,7 @@ from pathlib import Path
 from msotq.errors import DataError
 from msotq.io.base import Dataset, Event, event_stamp_s
 
-_LAYOUTS = ("a sim recording (bag/ + calibration.yaml + gt_base.tum), a ROS 1 .bag file, a ROS 2 bag "
+_LAYOUTS = ("a sim recording (bag/ + calibration.yaml [+ gt_base.tum]), a ROS 1 .bag file, a ROS 2 bag "
             "folder (metadata.yaml + .db3/.mcap), a KITTI odometry sequence (velodyne/ or image_0/ + "
             "times.txt + calib.txt), a KITTI raw drive (velodyne_points/ + oxts/), an EuRoC mav0 folder, "
             "or a folder of .pcd/.bin scans")
@@ -36,7 +36,7 @@ def detect_format(path: str | Path) -> str:
         if (p.suffix == ".db3" and (p.parent / "metadata.yaml").is_file()) or p.suffix == ".mcap":
             return "rosbag2"
         raise DataError(f"{p}: unknown file type; expected {_LAYOUTS}")
-    if (p / "bag").is_dir() and (p / "calibration.yaml").is_file() and (p / "gt_base.tum").is_file():
+    if (p / "bag").is_dir() and (p / "calibration.yaml").is_file():
         return "sim"
     # A cut-short MCAP recording may lack metadata.yaml; the loader salvages it.
     if ((p / "metadata.yaml").is_file() and any(p.glob("*.db3"))) or any(p.glob("*.mcap")):

@@ -172,5 +172,14 @@ class Dataset(ABC):
         s = self.scan(i)
         return s.points_m, s.time_offset_s
 
+    def close(self) -> None:
+        """Release open files (bags keep a reader open); the dataset can be re-opened by iterating."""
+
+    def __enter__(self) -> "Dataset":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self.path)!r}, sensors={sorted(self.sensors)}, n={len(self)})"

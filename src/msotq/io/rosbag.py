@@ -276,6 +276,7 @@ class RosbagDataset(Dataset):
         super().__init__(self._bag_path, cal, sensors)
         if self.lidar_topic:
             self._lidar_enc = self._probe_time_encoding()
+        self._accel_scale = self._probe_accel_scale() if self.imu_topic else 1.0
 
     # --- opening and topics ---------------------------------------------------------------
     def _reader(self):  # noqa: ANN202 - rosbags' AnyReader, imported lazily
@@ -471,6 +472,22 @@ class RosbagDataset(Dataset):
             self._rgbd_info = got[0] if got else None
         return self._rgbd_info
 
+    def _probe_accel_scale(self) -> float:
+        """9.80665 if the IMU reports specific force in g (Livox's built-in IMU does), else 1.
+
+        Decided on the median norm of the first 100 samples: about 1 in g, about 9.8 in m/s^2,
+        whatever the motion of a walking robot or a hand-held sensor.
+        """
+        gen = self._messages([self.imu_topic], raise_at_damage=False)  # type: ignore[list-item]
+        norms = []
+        for _, msg in itertools.islice(gen, 100):
+            a = msg.linear_acceleration  # type: ignore[attr-defined]
+            norms.append(float(np.sqrt(a.x * a.x + a.y * a.y + a.z * a.z)))
+        gen.close()
+        in_g = bool(norms) and 0.5 < float(np.median(norms)) < 2.0
+        self.stats["imu_accel_unit"] = "g" if in_g else "m/s^2"
+        return 9.80665 if in_g else 1.0
+
     def _probe_time_encoding(self) -> TimeEncoding:
         """Decide the time encoding on the first sweep stamped at least 1 s from the clock's zero
         (near zero, absolute and relative times cannot be told apart), or on the last one."""
@@ -514,7 +531,8 @@ class RosbagDataset(Dataset):
             if not mono.accept(topic, stamp):
                 return []
             w, a = msg.angular_velocity, msg.linear_acceleration  # type: ignore[attr-defined]
-            return [ImuSample(stamp, np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z]))]
+            accel = np.array([a.x, a.y, a.z]) * self._accel_scale
+            return [ImuSample(stamp, np.array([w.x, w.y, w.z]), accel)]
         if not mono.accept(topic, stamp):
             return []
         pixels = image_pixels(msg, where)
@@ -593,22 +611,25 @@ def _as_uint8(px: np.ndarray, where: str) -> np.ndarray:
 
 
 class SimRecording(RosbagDataset):
-    """Our simulator's recording: `bag/` (ROS 2, MCAP), `calibration.yaml`, `gt_base.tum`."""
+    """Our recording layout: `bag/` (ROS 2, MCAP), `calibration.yaml`, and `gt_base.tum` from the
+    simulator (a recording from a real robot in this layout simply has no ground truth)."""
 
     format_name = "sim"
 
     def __init__(self, path: str | Path, **kwargs: object) -> None:
         root = Path(path)
         self.root = root
-        for need in ("bag", "calibration.yaml", "gt_base.tum"):
+        for need in ("bag", "calibration.yaml"):
             if not (root / need).exists():
                 raise DataError(f"{root}: not a sim recording: '{need}' is missing "
-                                f"(expected bag/, calibration.yaml, gt_base.tum)")
+                                f"(expected bag/, calibration.yaml and, for evaluation, gt_base.tum)")
         cal = Calibration.load_yaml(root / "calibration.yaml")
         super().__init__(root / "bag", calibration=cal, **kwargs)  # type: ignore[arg-type]
         self.path = root
 
     def ground_truth(self) -> Trajectory | None:
+        """`gt_base.tum` (T_world_base from the simulator), or None. EVALUATION ONLY."""
         from msotq.io.tum import read_tum
 
-        return read_tum(self.root / "gt_base.tum")
+        gt = self.root / "gt_base.tum"
+        return read_tum(gt) if gt.is_file() else None
