@@ -222,3 +222,12 @@ def test_azimuth_fraction_is_monotonic_clockwise():
     ang = np.linspace(np.pi - 1e-3, -np.pi + 1e-3, 50)  # clockwise from behind
     frac = azimuth_time_fraction(np.column_stack([np.cos(ang), np.sin(ang), np.zeros(50)]))
     assert np.all(np.diff(frac) > 0) and frac[0] < 0.01 and frac[-1] > 0.99
+
+
+def test_one_level_too_high_names_the_folder_to_give(tmp_path):
+    seq = make_odometry(tmp_path / "o")
+    with pytest.raises(DataError, match=f"give one sequence folder, e.g. {seq}"):
+        open_dataset(tmp_path / "o" / "dataset")
+    drive = make_raw(tmp_path / "r")
+    with pytest.raises(DataError, match=f"give one drive folder, e.g. {drive}"):
+        open_dataset(drive.parent)

@@ -53,6 +53,15 @@ def detect_format(path: str | Path) -> str:
     bags = sorted(p.glob("*.bag"))
     if len(bags) == 1:
         return "rosbag1"
+    # One level too high is the usual slip: name the folder to give instead.
+    seqs = sorted(d for d in (p / "sequences").glob("*") if d.is_dir()) if (p / "sequences").is_dir() else []
+    if seqs:
+        raise DataError(f"{p}: a KITTI odometry root; give one sequence folder, e.g. {seqs[0]}")
+    drives = sorted(d for d in p.glob("*_drive_*") if d.is_dir())
+    if drives:
+        raise DataError(f"{p}: a KITTI raw date folder; give one drive folder, e.g. {drives[0]}")
+    if len(bags) > 1:
+        raise DataError(f"{p}: {len(bags)} ROS 1 bags; give one .bag file")
     raise DataError(f"{p}: unrecognised dataset layout; expected {_LAYOUTS}")
 
 
