@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from typing import Any
 
 import numpy as np
+import pybullet as pb
 
 from bench._common import markdown_table, save_results
 from msotq.locomotion.harness import PHYSICS_DT_S, WalkWorld, make_walk_world
@@ -33,7 +35,8 @@ class Run:
     def __init__(self, world: WalkWorld) -> None:
         self.w = world
         self.cmd = VelocityCommand(0.0, 0.0, 0.0)
-        self.tick_s: list[float] = []
+        self.tick_s: list[float] = []  # wall clock per controller tick
+        self.tick_cpu_s: list[float] = []  # this thread's CPU time: what 8 busy neighbours don't inflate
         self.fell = False
         self.min_z_m = 1.0
         self.max_tilt_rad = 0.0
@@ -47,12 +50,11 @@ class Run:
         imu = w.imu.sample(w.t_s)
         if force_n is not None:
             w.push(force_n)
-        t0 = time.perf_counter()
         q, qd = w.driver.read_encoders()
+        t0, c0 = time.perf_counter(), time.thread_time()
         cmd = w.controller.step(w.t_s, q, qd, imu)
+        self.tick_cpu_s.append(time.thread_time() - c0)
         self.tick_s.append(time.perf_counter() - t0)
-        import pybullet as pb
-
         pb.setJointMotorControlArray(w.robot.body_id, list(w.robot.joint_ids), pb.TORQUE_CONTROL,
                                      forces=cmd.torque_nm.tolist(), physicsClientId=w.client)
         pb.stepSimulation(physicsClientId=w.client)
@@ -69,7 +71,7 @@ class Run:
             self.step(force_n)
 
 
-def tracking_case(name: str, cmd: VelocityCommand, seed: int) -> tuple[dict[str, Any], list[float]]:
+def tracking_case(name: str, cmd: VelocityCommand, seed: int) -> tuple[dict[str, Any], Run]:
     w = make_walk_world(seed=seed)
     run = Run(w)
     run.run(SETTLE_S)
@@ -97,7 +99,7 @@ def tracking_case(name: str, cmd: VelocityCommand, seed: int) -> tuple[dict[str,
         "steady_error_pct": err_pct, "rise_time_90_s": rise_s,
         "cross_axis_mean": {("vx", "vy", "wz")[i]: float(mean[i]) for i in others},
         "fell": run.fell, "events": [e.kind for e in w.controller.events],
-    }, run.tick_s
+    }, run
 
 
 def push_case(force_n: float, v_mps: float, direction: int, seed: int) -> dict[str, Any]:
@@ -196,7 +198,8 @@ def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
     out = {"requested_s": duration_s, "simulated_s": w.t_s - SETTLE_S, "commands": n_cmds,
            "fell": run.fell, "controller_fall_events": sum(e.kind == "fall" for e in w.controller.events),
            "min_trunk_z_m": run.min_z_m, "max_tilt_rad": run.max_tilt_rad, "path_m": path_m,
-           "wall_s": time.time() - wall0, "tick_median_ms": 1e3 * float(np.median(run.tick_s))}
+           "wall_s": time.time() - wall0, "tick_median_ms": 1e3 * float(np.median(run.tick_s)),
+           "tick_cpu_median_ms": 1e3 * float(np.median(run.tick_cpu_s))}
     w.close()
     return out
 
@@ -211,6 +214,7 @@ def main() -> None:
     res: dict[str, Any] = {}
     name = "locomotion_endurance" if parts == {"endurance"} else "locomotion"
     ticks: list[float] = []
+    ticks_cpu: list[float] = []
     if "tracking" in parts:
         cases = [("v=0.2", VelocityCommand(0.2, 0, 0)), ("v=0.5", VelocityCommand(0.5, 0, 0)),
                  ("v=0.8", VelocityCommand(0.8, 0, 0)), ("s=+0.2", VelocityCommand(0, 0.2, 0)),
@@ -218,20 +222,26 @@ def main() -> None:
                  ("w=-1.0", VelocityCommand(0, 0, -1.0))]
         res["tracking"] = []
         for i, (n, c) in enumerate(cases):
-            r, t = tracking_case(n, c, args.seed + i)
+            r, run = tracking_case(n, c, args.seed + i)
             res["tracking"].append(r)
-            ticks += t
+            ticks += run.tick_s
+            ticks_cpu += run.tick_cpu_s
             save_results(name, res)
         res["compute"] = {"ticks": len(ticks), "median_ms": 1e3 * float(np.median(ticks)),
                           "p90_ms": 1e3 * float(np.percentile(ticks, 90)),
-                          "p99_ms": 1e3 * float(np.percentile(ticks, 99))}
+                          "p99_ms": 1e3 * float(np.percentile(ticks, 99)),
+                          "cpu_median_ms": 1e3 * float(np.median(ticks_cpu)),
+                          "cpu_p90_ms": 1e3 * float(np.percentile(ticks_cpu, 90)),
+                          "load_average_1min": os.getloadavg()[0]}
         print(markdown_table(
             ["case", "command", "steady mean (vx, vy, ω)", "error %", "rise 90 % (s)", "fell"],
             [[r["case"], str(r["command"]), "(" + ", ".join(f"{x:.3f}" for x in r["steady_mean"]) + ")",
               r["steady_error_pct"], r["rise_time_90_s"], r["fell"]] for r in res["tracking"]]))
         c = res["compute"]
-        print(f"\ncontroller compute per tick: median {c['median_ms']:.3f} ms, p90 {c['p90_ms']:.3f} ms, "
-              f"p99 {c['p99_ms']:.3f} ms over {c['ticks']} ticks\n")
+        print(f"\ncontroller compute per tick over {c['ticks']} ticks: wall median {c['median_ms']:.3f} ms, "
+              f"p90 {c['p90_ms']:.3f} ms, p99 {c['p99_ms']:.3f} ms; thread CPU median {c['cpu_median_ms']:.3f} ms, "
+              f"p90 {c['cpu_p90_ms']:.3f} ms (1-min load average {c['load_average_1min']:.1f} on "
+              f"{os.cpu_count()} cores)\n")
     if "push" in parts:
         res["push"] = [push_case(f, v, d, args.seed + 10) for f in (100.0, 150.0) for v in (0.0, 0.5)
                        for d in (1, -1)]

@@ -157,12 +157,13 @@ class Locomotion:
     def step(self, t_s: float, joint_pos_rad: np.ndarray, joint_vel_radps: np.ndarray,
              imu: ImuSample | None) -> JointCommand:
         """One control tick: encoders (12,) and the newest IMU sample (None: none new)."""
-        q = [float(v) for v in joint_pos_rad]
-        qd = [float(v) for v in joint_vel_radps]
-        if imu is not None and not (np.isfinite(imu.gyro_radps).all() and np.isfinite(imu.accel_mps2).all()):
+        q = np.asarray(joint_pos_rad, dtype=float).tolist()
+        qd = np.asarray(joint_vel_radps, dtype=float).tolist()
+        # A sum is NaN or inf exactly when some term is: one cheap check per array.
+        if imu is not None and not math.isfinite(float(imu.gyro_radps.sum() + imu.accel_mps2.sum())):
             self.stats.bad_sensor_ticks += 1
             imu = None
-        if not all(math.isfinite(v) for v in q + qd):
+        if not math.isfinite(sum(q) + sum(qd)):
             # Nothing sensible can be computed from a broken encoder: send no torque at all
             # rather than a NaN, and let the next good tick take over.
             self.stats.bad_sensor_ticks += 1
@@ -285,33 +286,45 @@ class Locomotion:
             self._stood_up = all(abs(p[2] - z_stance) < 2e-3 for p in targets)
 
         forces = self._stance_forces(state, stance, targets)
-        R = state.R_level_base
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.R_level_base
+        pd = self.cfg.pd
+        q_lo, q_hi, lim = _Q_LO, _Q_HI, _TAU_LIM
         tau = [0.0] * 12
         q_des = [0.0] * 12
-        pd = self.cfg.pd
         for leg in range(4):
             k = 3 * leg
             # The level-frame targets are used as base-frame targets: the legs then hold the
             # base parallel to the ground the feet stand on (a tilt is an error they push back).
             x, y, z = targets[leg]
-            qs = leg_ik(leg, x, y, z)
+            a0, a1, a2 = leg_ik(leg, x, y, z)
+            a0 = q_hi[k] if a0 > q_hi[k] else (q_lo[k] if a0 < q_lo[k] else a0)
+            a1 = q_hi[k + 1] if a1 > q_hi[k + 1] else (q_lo[k + 1] if a1 < q_lo[k + 1] else a1)
+            a2 = q_hi[k + 2] if a2 > q_hi[k + 2] else (q_lo[k + 2] if a2 < q_lo[k + 2] else a2)
+            q_des[k], q_des[k + 1], q_des[k + 2] = a0, a1, a2  # clamped (conditionals: cheaper than min/max)
             if stance[leg]:
                 kp, kd = pd.kp_stance_nm_per_rad, pd.kd_stance_nms_per_rad
             else:
                 kp, kd = pd.kp_swing_nm_per_rad, pd.kd_swing_nms_per_rad
+            t0 = kp * (a0 - q[k]) - kd * qd[k]
+            t1 = kp * (a1 - q[k + 1]) - kd * qd[k + 1]
+            t2 = kp * (a2 - q[k + 2]) - kd * qd[k + 2]
             f = forces[leg]
             if f is not None:
-                # Ground reaction f (level frame) → base frame → joint torques −J^T f.
-                fb = [R[0][i] * f[0] + R[1][i] * f[1] + R[2][i] * f[2] for i in range(3)]
-                jac = state.jacobians[leg]
-            for j in range(3):
-                qdj = min(_Q_HI[k + j], max(_Q_LO[k + j], qs[j]))
-                q_des[k + j] = qdj
-                t = kp * (qdj - q[k + j]) - kd * qd[k + j]
-                if f is not None:
-                    t -= jac[0][j] * fb[0] + jac[1][j] * fb[1] + jac[2][j] * fb[2]
-                lim = _TAU_LIM[k + j]
-                tau[k + j] = min(lim, max(-lim, t))
+                # Ground reaction f (level frame) → base frame (Rᵀ f) → joint torques −Jᵀ f.
+                fx, fy, fz = f
+                b0 = r00 * fx + r10 * fy + r20 * fz
+                b1 = r01 * fx + r11 * fy + r21 * fz
+                b2 = r02 * fx + r12 * fy + r22 * fz
+                j0, j1, j2 = state.jacobians[leg]
+                t0 -= j0[0] * b0 + j1[0] * b1 + j2[0] * b2
+                t1 -= j0[1] * b0 + j1[1] * b1 + j2[1] * b2
+                t2 -= j0[2] * b0 + j1[2] * b1 + j2[2] * b2
+            m = lim[k]
+            tau[k] = m if t0 > m else (-m if t0 < -m else t0)
+            m = lim[k + 1]
+            tau[k + 1] = m if t1 > m else (-m if t1 < -m else t1)
+            m = lim[k + 2]
+            tau[k + 2] = m if t2 > m else (-m if t2 < -m else t2)
         return JointCommand(t_s, np.array(tau), np.array(q_des), self.mode)
 
     def _stance_forces(self, state: BodyState, stance: list[bool],

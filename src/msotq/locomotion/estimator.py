@@ -116,9 +116,13 @@ def _quat_step(q: tuple[float, float, float, float], wx: float, wy: float, wz: f
     return (o[0] / n, o[1] / n, o[2] / n, o[3] / n)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class BodyState:
-    """The controller's view of the base: estimates only. Plain floats and tuples."""
+    """The controller's view of the base: estimates only. Plain floats and tuples.
+
+    Not frozen: a frozen dataclass's __init__ costs microseconds that a 500 Hz tick
+    notices; the controller only reads it.
+    """
 
     roll_rad: float
     pitch_rad: float
@@ -155,8 +159,10 @@ class LegImuEstimator:
             return  # the same sample again (IMU slower than the controller)
         dt = 0.005 if self._last_imu_stamp_s is None else min(stamp_s - self._last_imu_stamp_s, 0.05)
         self._last_imu_stamp_s = stamp_s
-        self.attitude.update(gyro_radps, accel_mps2, dt)
-        self._accel = (float(accel_mps2[0]), float(accel_mps2[1]), float(accel_mps2[2]))
+        gyro = np.asarray(gyro_radps, dtype=float).tolist()
+        accel = np.asarray(accel_mps2, dtype=float).tolist()
+        self.attitude.update(gyro, accel, dt)
+        self._accel = tuple(accel)
 
     def update(self, dt_s: float, q: list[float], qd: list[float], stance_weight: list[float]) -> BodyState:
         """Propagate with the last IMU sample, correct with legs whose weight is > 0."""
