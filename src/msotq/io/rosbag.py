@@ -186,10 +186,15 @@ def image_pixels(msg: object, where: str) -> np.ndarray:
 
 
 def camera_info_from_msg(msg: object, frame_id: str) -> tuple[CameraInfo, np.ndarray]:
-    """(CameraInfo from K and D, the 3x4 projection P) of a sensor_msgs/CameraInfo."""
-    K = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, dtype=np.float64)  # type: ignore
-    D = np.asarray(getattr(msg, "d", None) if hasattr(msg, "d") else msg.D, dtype=np.float64)  # type: ignore
-    P = np.asarray(getattr(msg, "p", None) if hasattr(msg, "p") else msg.P, dtype=np.float64)  # type: ignore
+    """(CameraInfo from K and D, the 3x4 projection P) of a sensor_msgs/CameraInfo.
+
+    ROS 2 names the fields k, d, p; ROS 1 K, D, P.
+    """
+    def field(name: str) -> np.ndarray:
+        return np.asarray(getattr(msg, name.lower(), None) if hasattr(msg, name.lower()) else getattr(msg, name),
+                          dtype=np.float64)
+
+    K, D, P = field("K"), field("D"), field("P")
     dist = np.zeros(5)
     dist[: min(5, D.size)] = D[:5]
     return CameraInfo(int(msg.width), int(msg.height), K.reshape(3, 3), dist, frame_id), P.reshape(3, 4)  # type: ignore
