@@ -187,11 +187,15 @@ void IkdTree::pullup(Node* n) {
   n->tree_deleted = n->invalid == n->size;
 }
 
+bool IkdTree::needs_rebuild(std::int32_t size, std::int32_t invalid, std::int32_t max_child) const {
+  if (size <= kMinCheckedSize) return false;
+  if (invalid > alpha_del_ * size) return true;
+  return max_child > alpha_bal_ * (size - 1);
+}
+
 bool IkdTree::needs_rebuild(const Node* n) const {
-  if (n->size <= kMinCheckedSize) return false;
-  if (n->invalid > alpha_del_ * n->size) return true;
   const std::int32_t ls = n->left ? n->left->size : 0, rs = n->right ? n->right->size : 0;
-  return std::max(ls, rs) > alpha_bal_ * (n->size - 1);
+  return needs_rebuild(n->size, n->invalid, std::max(ls, rs));
 }
 
 IkdTree::Node* IkdTree::build(std::vector<Point3>& pts, std::size_t begin, std::size_t end) {
@@ -235,8 +239,33 @@ void IkdTree::rebuild(Node*& slot) {
   slot = build(pts, 0, pts.size());
 }
 
-// Unbalanced subtrees are rebuilt on the way back up, as ikd-Tree does, so that every ancestor
-// recounts itself from its rebuilt child (a rebuild drops deleted nodes, changing the counts).
+// Rebuilds run in two phases. Phase 1 (the insert or delete itself) marks, on the way back
+// up, every node that breaks the criteria and which of its ancestors lie above a mark. Phase 2
+// rebuilds only the topmost marked subtrees (a mark below a mark is pointless work) and then
+// recounts their ancestors without re-checking them: a rebuild drops deleted nodes, and checking
+// the ancestors at once would cascade rebuilds to the root after every large delete. They are
+// checked by the next operation that passes through them.
+void IkdTree::mark(Node* n) {
+  n->pending = needs_rebuild(n);
+  n->has_pending = false;
+  for (const Node* c : {n->left, n->right})
+    if (c && (c->pending || c->has_pending)) n->has_pending = true;
+}
+
+void IkdTree::run_rebuilds(Node*& slot) {
+  Node* n = slot;
+  if (!n) return;
+  if (n->pending) {
+    rebuild(slot);
+    return;
+  }
+  if (!n->has_pending) return;
+  run_rebuilds(n->left);
+  run_rebuilds(n->right);
+  n->has_pending = false;
+  pullup(n);
+}
+
 void IkdTree::insert(Node*& slot, const Point3& p, int axis) {
   if (!slot) {
     slot = alloc(p, axis);
@@ -246,11 +275,23 @@ void IkdTree::insert(Node*& slot, const Point3& p, int axis) {
   pushdown(n);
   Node*& child = p[n->axis] < n->p[n->axis] ? n->left : n->right;
   insert(child, p, (n->axis + 1) % 3);
-  pullup(n);
-  if (needs_rebuild(n)) rebuild(slot);
+  // Counts and box grow by the one new point: no need to read the sibling (a cache miss per
+  // level on a large map). The sibling's size follows from the node's.
+  const Node* c = child;
+  ++n->size;
+  for (int a = 0; a < 3; ++a) {
+    n->bmin[a] = std::min(n->bmin[a], p[a]);
+    n->bmax[a] = std::max(n->bmax[a], p[a]);
+  }
+  n->tree_deleted = false;
+  n->has_pending = c->pending || c->has_pending;
+  n->pending = needs_rebuild(n->size, n->invalid, std::max(c->size, n->size - 1 - c->size));
 }
 
-void IkdTree::insert_one(const Point3& p) { insert(root_, p, 0); }
+void IkdTree::insert_one(const Point3& p) {
+  insert(root_, p, 0);
+  run_rebuilds(root_);
+}
 
 template <class Region>
 std::int64_t IkdTree::remove(Node*& slot, const Region& region) {
@@ -275,19 +316,37 @@ std::int64_t IkdTree::remove(Node*& slot, const Region& region) {
   removed += remove(n->left, region);
   removed += remove(n->right, region);
   pullup(n);
-  if (needs_rebuild(n)) rebuild(slot);
+  mark(n);
   return removed;
 }
 
 template <class Region>
 std::int64_t IkdTree::remove_region(const Region& region) {
   const std::int64_t removed = remove(root_, region);
+  run_rebuilds(root_);
   // A fully deleted root would otherwise stay as garbage below kMinCheckedSize.
   if (root_ && root_->invalid == root_->size) {
     free_subtree(root_);
     root_ = nullptr;
   }
   return removed;
+}
+
+// Moves the first valid point found in `region` to p. Searches prune by bounding boxes, never
+// by split values, so a node's point may move (within its voxel); only the boxes above it change.
+template <class Region>
+bool IkdTree::replace_first(Node* n, const Region& region, const Point3& p) {
+  if (!n || n->tree_deleted || region.overlap(n) == Overlap::kNone) return false;
+  pushdown(n);
+  bool done = false;
+  if (!n->deleted && region.contains(n->p)) {
+    n->p = p;
+    done = true;
+  }
+  if (!done) done = replace_first(n->left, region, p);
+  if (!done) done = replace_first(n->right, region, p);
+  if (done) pullup(n);
+  return done;
 }
 
 template <class Region>
@@ -347,8 +406,13 @@ std::int64_t IkdTree::add_downsampled(const double* points, std::int64_t n) {
       }
     }
     const bool take_new = b.d < keep_d;
-    // Several map points share the voxel only after inserts without downsampling; fold them.
-    if (take_new || found.size() > 1) {
+    if (found.size() == 1) {
+      if (take_new) {
+        replace_first(root_, voxel, b.p);
+        ++added;
+      }
+    } else {
+      // Several map points share the voxel only after inserts without downsampling; fold them.
       remove_region(voxel);
       insert_one(take_new ? b.p : keep);
       added += take_new ? 1 : 0;

@@ -6,9 +6,11 @@
 // - Lazy deletion: a deleted flag per node, a "whole subtree deleted" tag pushed down on demand,
 //   and per-subtree counts (size, invalid) and a bounding box of the valid points, so that a box
 //   delete touches O(boundary) nodes and a search prunes deleted and far subtrees at once.
-// - Scapegoat rebalancing: after every insert/delete, each node on the touched path (bottom up)
-//   that breaks  max(|left|,|right|) <= alpha_bal * (size - 1)  or  invalid <= alpha_del * size
-//   is rebuilt into a balanced subtree of its valid points (deleted points are dropped there).
+// - Scapegoat rebalancing: after every insert/delete, the topmost nodes on the touched paths
+//   that break  max(|left|,|right|) <= alpha_bal * (size - 1)  or  invalid <= alpha_del * size
+//   are rebuilt into balanced subtrees of their valid points (deleted points are dropped there).
+// - A new point that wins its voxel replaces the map's point in place (same node, coordinates
+//   moved within the voxel): the map content is ikd-Tree's, without a delete + insert.
 //   The paper rebuilds subtrees above 1500 points on a second thread; this rebuild is
 //   single-threaded (the machine this runs on has 2 shared cores, and a second writer would need
 //   the operation log of the paper). Amortised cost is the same; the price is a latency spike
@@ -76,6 +78,8 @@ class IkdTree {
     std::uint8_t axis = 0;
     bool deleted = false;       // this node's point is deleted
     bool tree_deleted = false;  // every node below is deleted; children may not know yet
+    bool pending = false;       // marked for rebuild by the current operation
+    bool has_pending = false;   // a node below is marked
   };
 
  private:
@@ -84,8 +88,13 @@ class IkdTree {
   void pushdown(Node* n);
   void pullup(Node* n);
   bool needs_rebuild(const Node* n) const;
+  bool needs_rebuild(std::int32_t size, std::int32_t invalid, std::int32_t max_child) const;
   void rebuild(Node*& slot);
   Node* build(std::vector<Point3>& pts, std::size_t begin, std::size_t end);
+  void mark(Node* n);
+  void run_rebuilds(Node*& slot);
+  template <class Region>
+  bool replace_first(Node* n, const Region& region, const Point3& p);
   void insert(Node*& slot, const Point3& p, int axis);
   void insert_one(const Point3& p);
   template <class Region>
