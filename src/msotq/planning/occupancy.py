@@ -1,0 +1,221 @@
+"""The OctoMap (pyoctomap) and a dense query cache refreshed on each update.
+
+The OcTree is the map: scans go in by ray insertion (`insertPointCloud` with a maximum
+range), it is pruned every few updates and exported as `.bt`. Per-cell pyoctomap queries
+cost microseconds each in Python, too slow for scoring thousands of trajectory samples in
+a 20 ms planner cycle, so every `update` walks the tree's leaves once and writes a dense
+3D grid (unknown / free / occupied) plus a 2.5D traversability grid with a clearance
+field. The planner queries only that cache, with NumPy indexing.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyoctomap
+from scipy.ndimage import distance_transform_edt, maximum_filter
+
+from msotq.config.planning import OccupancyConfig
+from msotq.errors import InputError
+from msotq.geometry.se3 import transform_points
+from msotq.types import LidarScan, PoseEstimate
+
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1  # 3D cell states
+TRAVERSABLE, TRAV_UNKNOWN, BLOCKED = 0, 1, 2  # 2D column classes
+
+
+@dataclass(frozen=True)
+class TraversabilityGrid:
+    """A 2D projection of the map: a class per column and the distance to the nearest
+    blocked column. Cell (i, j) covers x in origin_x + [i, i+1) res, likewise y."""
+
+    classes: np.ndarray  # (nx, ny) int8: TRAVERSABLE, TRAV_UNKNOWN or BLOCKED
+    clearance_m: np.ndarray  # (nx, ny) float32: distance from the cell centre to a blocked cell
+    origin_xy_m: np.ndarray  # (2,)
+    resolution_m: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.classes.shape  # type: ignore[return-value]
+
+    def cell_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cell indices of points (..., 2) and whether they are inside the grid."""
+        ij = np.floor((xy - self.origin_xy_m) / self.resolution_m).astype(np.int64)
+        i, j = ij[..., 0], ij[..., 1]
+        inside = (i >= 0) & (j >= 0) & (i < self.classes.shape[0]) & (j < self.classes.shape[1])
+        return np.clip(i, 0, self.classes.shape[0] - 1), np.clip(j, 0, self.classes.shape[1] - 1), inside
+
+    def lookup(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Class and clearance at points (..., 2); outside the grid is unknown with zero clearance."""
+        i, j, inside = self.cell_of(xy)
+        cls = np.where(inside, self.classes[i, j], TRAV_UNKNOWN)
+        clr = np.where(inside, self.clearance_m[i, j], 0.0)
+        return cls, clr
+
+    def cell_centre(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        return self.origin_xy_m + (np.stack([i, j], axis=-1) + 0.5) * self.resolution_m
+
+    def known_fraction(self, centre_xy: np.ndarray, radius_m: float) -> float:
+        """Fraction of the columns within radius that are not unknown."""
+        i0, j0, _ = self.cell_of(np.asarray(centre_xy))
+        r = int(np.ceil(radius_m / self.resolution_m))
+        sub = self.classes[max(0, i0 - r): i0 + r + 1, max(0, j0 - r): j0 + r + 1]
+        return float(np.mean(sub != TRAV_UNKNOWN)) if sub.size else 0.0
+
+
+def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: float, step_height_m: float,
+                     body_height_m: float) -> np.ndarray:
+    """Traversability of each column of a dense (nx, ny, nz) grid of UNKNOWN/FREE/OCCUPIED.
+
+    Traversable: the body volume (a step above the floor up to the body height) is free and
+    ground is seen within a step height of the floor (in this or a neighbouring column). Blocked: anything occupied in the body
+    volume, or a floor band seen entirely free (a drop). Otherwise unknown.
+    """
+    ground = (z_centres_m >= ground_z_m - step_height_m) & (z_centres_m <= ground_z_m + step_height_m)
+    body = (z_centres_m > ground_z_m + step_height_m) & (z_centres_m <= ground_z_m + body_height_m)
+    g, b = cells[:, :, ground], cells[:, :, body]
+    # A 16-beam LiDAR hits the floor in rings with gaps between them; the floor is
+    # continuous, so a ground return in a neighbouring column counts as ground here too.
+    ground_seen = maximum_filter(np.any(g == OCCUPIED, axis=2), size=3)
+    drop = np.all(g == FREE, axis=2)
+    body_occupied = np.any(b == OCCUPIED, axis=2)
+    body_free = np.all(b == FREE, axis=2)
+    out = np.full(cells.shape[:2], TRAV_UNKNOWN, dtype=np.int8)
+    out[ground_seen & body_free] = TRAVERSABLE
+    out[body_occupied | drop] = BLOCKED
+    return out
+
+
+def clearance_field(classes: np.ndarray, resolution_m: float) -> np.ndarray:
+    """Distance from each cell centre to the nearest blocked cell's edge (metres)."""
+    blocked = classes == BLOCKED
+    if not blocked.any():
+        return np.full(classes.shape, np.inf, dtype=np.float32)
+    d = distance_transform_edt(~blocked) * resolution_m
+    # The EDT measures centre to centre; the obstacle's edge is half a cell nearer.
+    return np.maximum(d - 0.5 * resolution_m, 0.0).astype(np.float32)
+
+
+class OccupancyMap:
+    def __init__(self, cfg: OccupancyConfig) -> None:
+        self.cfg = cfg
+        self.tree = pyoctomap.OcTree(cfg.resolution_m)
+        self.tree.setProbHit(cfg.prob_hit)
+        self.tree.setProbMiss(cfg.prob_miss)
+        res = cfg.resolution_m
+        self._lo = np.asarray(cfg.bounds_min_m, dtype=np.float64)
+        hi = np.asarray(cfg.bounds_max_m, dtype=np.float64)
+        if np.any(hi <= self._lo):
+            raise InputError(f"occupancy config: field 'bounds_max_m': expected > bounds_min_m, got {tuple(hi)}")
+        self._shape = tuple(int(n) for n in np.ceil((hi - self._lo) / res))
+        self._hi = self._lo + np.asarray(self._shape) * res
+        self.cells = np.full(self._shape, UNKNOWN, dtype=np.int8)
+        self.z_centres_m = self._lo[2] + (np.arange(self._shape[2]) + 0.5) * res
+        self.n_updates = 0
+        self.grid = self._project()
+
+    @classmethod
+    def from_config(cls, cfg: OccupancyConfig) -> "OccupancyMap":
+        return cls(cfg)
+
+    def update(self, points_world: np.ndarray, origin_world: np.ndarray) -> None:
+        """Insert one cloud by ray casting from the sensor origin, then refresh the cache."""
+        pts = np.ascontiguousarray(points_world, dtype=np.float64)
+        origin = np.ascontiguousarray(origin_world, dtype=np.float64).reshape(-1)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise InputError(f"OccupancyMap.update: field 'points_world': expected N x 3, got {pts.shape}")
+        if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+            raise InputError(f"OccupancyMap.update: field 'origin_world': expected finite (3,), got {origin}")
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if pts.shape[0]:
+            self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m)
+        self.n_updates += 1
+        if self.n_updates % self.cfg.prune_every_updates == 0:
+            self.prune()
+        self.refresh()
+
+    def prune(self) -> int:
+        """Collapse inner nodes whose eight children agree, deepest first (pyoctomap exposes
+        only the per-node `pruneNode`). Returns the number of nodes pruned. Ray insertion
+        already prunes along the rays it touches; this pass catches the rest."""
+        inner: list[tuple[int, np.ndarray]] = []
+        depth_max = self.tree.getTreeDepth()
+        for node in self.tree.begin_tree():
+            d = node.getDepth()
+            if d < depth_max:
+                inner.append((d, np.asarray(node.getCoordinate(), dtype=np.float64)))
+        inner.sort(key=lambda dc: -dc[0])  # children before parents: no pointer outlives its node
+        n = 0
+        for d, c in inner:
+            nd = self.tree.search(c, d)
+            if nd is not None and self.tree.nodeHasChildren(nd) and self.tree.isNodeCollapsible(nd):
+                n += bool(self.tree.pruneNode(nd))
+        return n
+
+    def update_from_scan(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray) -> None:
+        """A LiDAR scan through the SLAM pose estimate (the scan is assumed deskewed)."""
+        T_world_lidar = pose.T_world_base @ np.asarray(T_base_lidar, dtype=np.float64)
+        self.update(transform_points(T_world_lidar, scan.points_m), T_world_lidar[:3, 3])
+
+    def update_from_points(self, points_sensor: np.ndarray, T_world_sensor: np.ndarray) -> None:
+        """Depth-camera (or any sensor) points through the estimated sensor pose."""
+        T = np.asarray(T_world_sensor, dtype=np.float64)
+        self.update(transform_points(T, np.asarray(points_sensor, dtype=np.float64)), T[:3, 3])
+
+    def refresh(self) -> None:
+        """Rewrite the dense cache from the tree's leaves and re-project it."""
+        res = self.cfg.resolution_m
+        cells = np.full(self._shape, UNKNOWN, dtype=np.int8)
+        small_idx: list[np.ndarray] = []
+        small_val: list[int] = []
+        for leaf in self.tree.begin_leafs_bbx(self._lo, self._hi):
+            c = np.asarray(leaf.getCoordinate(), dtype=np.float64)
+            size = leaf.getSize()
+            val = OCCUPIED if self.tree.isNodeOccupied(leaf) else FREE
+            if size <= res * 1.01:
+                small_idx.append(c)
+                small_val.append(val)
+                continue
+            a = np.floor((c - 0.5 * size - self._lo) / res + 0.5).astype(int)
+            b = a + int(round(size / res))
+            a, b = np.maximum(a, 0), np.minimum(b, self._shape)
+            if np.all(b > a):
+                cells[a[0]:b[0], a[1]:b[1], a[2]:b[2]] = val
+        if small_idx:
+            ijk = np.floor((np.asarray(small_idx) - self._lo) / res).astype(int)
+            ok = np.all((ijk >= 0) & (ijk < self._shape), axis=1)
+            ijk = ijk[ok]
+            cells[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.asarray(small_val, dtype=np.int8)[ok]
+        self.cells = cells
+        self.grid = self._project()
+
+    def _project(self) -> TraversabilityGrid:
+        classes = classify_columns(self.cells, self.z_centres_m, self.cfg.ground_z_m, self.cfg.step_height_m,
+                                   self.cfg.body_height_m)
+        return TraversabilityGrid(classes, clearance_field(classes, self.cfg.resolution_m), self._lo[:2].copy(),
+                                  self.cfg.resolution_m)
+
+    def occupancy_at(self, points_world: np.ndarray) -> np.ndarray:
+        """UNKNOWN / FREE / OCCUPIED for points (M, 3), from the cache."""
+        ijk = np.floor((np.asarray(points_world, dtype=np.float64) - self._lo) / self.cfg.resolution_m).astype(int)
+        ok = np.all((ijk >= 0) & (ijk < self._shape), axis=1)
+        out = np.full(ijk.shape[0], UNKNOWN, dtype=np.int8)
+        out[ok] = self.cells[ijk[ok, 0], ijk[ok, 1], ijk[ok, 2]]
+        return out
+
+    def write_bt(self, path: str | Path) -> Path:
+        """Export the OctoMap as a binary `.bt` file (readable by octovis and octomap_server)."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        # OcTree::writeBinary converts the tree to maximum likelihood in place, which would
+        # make every later update slower to change a cell; so write a copy (via .ot).
+        with tempfile.TemporaryDirectory() as tmp:
+            ot = str(Path(tmp) / "map.ot")
+            self.tree.write(ot)
+            copy = self.tree.read(ot)
+            if copy is None or not copy.writeBinary(str(p)):
+                raise OSError(f"{p}: pyoctomap could not write the .bt file")
+        return p

@@ -1,0 +1,170 @@
+"""The local planner and its explicit state machine: TRACK / RECOVER / SEARCH / STOP.
+
+TRACK   target visible or predicted: score the peacock library on the map (S = M ∘ D),
+        take argmax S and hand its poses to the MPC as the reference; replanned every cycle
+        (≥ 10 Hz), so only the first step of each is ever followed.
+STOP    target within the following distance, no target ever seen after a search, no
+        valid pose estimate, or no collision-free trajectory and no turn that helps.
+RECOVER tracker says LOST (or the target position is not finite): A* on the traversability
+        projection to the predicted / last seen target position.
+SEARCH  arrived there (or no path / no goal): rotate in place to scan; a reacquisition
+        returns to TRACK; after a full turn without one, STOP.
+
+Inputs are estimates only: the SLAM pose (`PoseEstimate`) and the tracker (`TargetState`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from msotq.config.planning import PlanningConfig
+from msotq.planning.occupancy import OccupancyMap
+from msotq.planning.peacock import PeacockLibrary, to_world
+from msotq.planning.recovery import path_reference_poses, plan_path
+from msotq.planning.scoring import Scores, score
+from msotq.types import PoseEstimate, ReferenceTrajectory, TargetState, TrackStatus, VelocityCommand
+
+
+class PlannerMode(str, Enum):
+    TRACK = "track"
+    RECOVER = "recover"
+    SEARCH = "search"
+    STOP = "stop"
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    mode: PlannerMode
+    reference: ReferenceTrajectory  # world-frame poses for the MPC
+    reason: str  # why this mode, in words (logged and shown)
+    scores: Scores | None = None  # TRACK: M, D, S and the selection
+    path_xy: np.ndarray | None = None  # RECOVER: the A* path
+
+
+def pose_xyyaw(T_world_base: np.ndarray) -> np.ndarray:
+    return np.array([T_world_base[0, 3], T_world_base[1, 3], np.arctan2(T_world_base[1, 0], T_world_base[0, 0])])
+
+
+class Planner:
+    def __init__(self, cfg: PlanningConfig, occupancy: OccupancyMap, library: PeacockLibrary) -> None:
+        self.cfg = cfg
+        self.occupancy = occupancy
+        self.library = library
+        self.mode = PlannerMode.STOP
+        self._searched_rad = 0.0
+        self._search_dir = 1.0
+        self._last_stamp: float | None = None
+        self._path: np.ndarray | None = None
+        self._path_goal: np.ndarray | None = None
+        self._path_stamp = -np.inf
+
+    @classmethod
+    def from_config(cls, cfg: PlanningConfig, occupancy: OccupancyMap | None = None) -> "Planner":
+        occ = occupancy if occupancy is not None else OccupancyMap.from_config(cfg.occupancy)
+        lib = PeacockLibrary.from_config(cfg.peacock, cfg.mpc, cfg.scoring.max_accel_mps2,
+                                         cfg.scoring.max_yaw_accel_radps2)
+        return cls(cfg, occ, lib)
+
+    def plan(self, pose: PoseEstimate, target: TargetState, velocity_now: VelocityCommand | None = None) -> PlanResult:
+        t = float(pose.stamp_s)
+        dt = 0.0 if self._last_stamp is None else max(0.0, t - self._last_stamp)
+        self._last_stamp = t
+        x = pose_xyyaw(pose.T_world_base)
+        if not pose.valid or not np.all(np.isfinite(x)):
+            return self._stop(t, x, "no valid pose estimate")
+        u_now = np.zeros(3) if velocity_now is None else np.array(
+            [velocity_now.v_mps, velocity_now.s_mps, velocity_now.omega_radps])
+
+        tracked = target.status in (TrackStatus.VISIBLE, TrackStatus.PREDICTED)
+        position_ok = bool(np.all(np.isfinite(target.position_world_m)))
+        if tracked and position_ok:
+            self._searched_rad = 0.0
+            self._path = None
+            return self._track(t, x, u_now, target.position_world_m[:2])
+
+        goal = self._recovery_goal(target)
+        if self.mode == PlannerMode.SEARCH or goal is None:
+            return self._search(t, x, dt, goal, "no target position to go to" if goal is None else "scanning")
+        if np.linalg.norm(goal - x[:2]) <= self.cfg.recovery.arrival_radius_m:
+            return self._search(t, x, dt, goal, "arrived at the last known target position")
+        return self._recover(t, x, dt, goal)
+
+    # --- modes -------------------------------------------------------------------------
+    def _track(self, t: float, x: np.ndarray, u_now: np.ndarray, target_xy: np.ndarray) -> PlanResult:
+        sc = self.cfg.scoring
+        if np.linalg.norm(target_xy - x[:2]) <= sc.following_distance_m:
+            return self._stop(t, x, "target within the following distance")
+        scores = score(self.library, self.occupancy.grid, x, u_now, target_xy, sc)
+        if scores.best is None:
+            # Nothing collision-free ahead (a dead end, or a wall across the whole fan):
+            # turn in place toward the target; the next cycles score the new heading.
+            bearing = np.arctan2(target_xy[1] - x[1], target_xy[0] - x[0])
+            self.mode = PlannerMode.TRACK
+            return PlanResult(PlannerMode.TRACK, self._rotate_reference(t, x, bearing),
+                              "no valid trajectory: turning toward the target", scores)
+        r, c = scores.best
+        poses = to_world(self.library.poses_body[r, c], x)
+        self.mode = PlannerMode.TRACK
+        why = "conservative: map nearly empty, slowest row" if scores.conservative else f"best trajectory {r},{c}"
+        return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + self.library.t_s[r, c], poses), why, scores)
+
+    def _recover(self, t: float, x: np.ndarray, dt: float, goal: np.ndarray) -> PlanResult:
+        rc = self.cfg.recovery
+        stale = self._path is None or self._path_goal is None or np.linalg.norm(goal - self._path_goal) > 0.5
+        if stale or t - self._path_stamp >= rc.replan_period_s:
+            self._path = plan_path(self.occupancy.grid, x[:2], goal, self.cfg.scoring.robot_radius_m,
+                                   rc.unknown_cell_cost)
+            self._path_goal, self._path_stamp = goal.copy(), t
+        if self._path is None:
+            return self._search(t, x, dt, goal, "no path to the last known target position")
+        # Follow the path from the point nearest the robot.
+        k = int(np.argmin(np.linalg.norm(self._path - x[:2], axis=1)))
+        path = np.vstack([x[:2], self._path[k + 1:]]) if k + 1 < len(self._path) else np.vstack([x[:2], self._path[-1:]])
+        n = int(round(self.library.t_s[0, 0, -1] / self.cfg.peacock.sample_dt_s)) + 1
+        poses = path_reference_poses(path, x[2], rc.path_speed_mps, self.cfg.peacock.sample_dt_s, n)
+        self.mode = PlannerMode.RECOVER
+        stamps = t + self.cfg.peacock.sample_dt_s * np.arange(n)
+        return PlanResult(PlannerMode.RECOVER, ReferenceTrajectory(stamps, poses),
+                          "target lost: A* to its last known position", path_xy=self._path)
+
+    def _search(self, t: float, x: np.ndarray, dt: float, goal: np.ndarray | None, why: str) -> PlanResult:
+        rc = self.cfg.recovery
+        if self.mode != PlannerMode.SEARCH:
+            self._searched_rad = 0.0
+            if goal is not None:  # start turning toward where the target was heading
+                bearing = np.arctan2(goal[1] - x[1], goal[0] - x[0])
+                self._search_dir = 1.0 if np.sin(bearing - x[2]) >= 0 else -1.0
+        else:
+            self._searched_rad += rc.search_yaw_rate_radps * dt
+        if self._searched_rad >= rc.search_turn_rad:
+            return self._stop(t, x, "search finished without reacquiring the target")
+        self.mode = PlannerMode.SEARCH
+        yaw_goal = x[2] + self._search_dir * rc.search_yaw_rate_radps * self.library.t_s[0, 0, -1]
+        return PlanResult(PlannerMode.SEARCH, self._rotate_reference(t, x, yaw_goal, rc.search_yaw_rate_radps), why)
+
+    def _stop(self, t: float, x: np.ndarray, why: str) -> PlanResult:
+        self.mode = PlannerMode.STOP
+        n = 11
+        poses = np.repeat(np.nan_to_num(x)[None], n, axis=0)
+        return PlanResult(PlannerMode.STOP, ReferenceTrajectory(t + 0.1 * np.arange(n), poses), why)
+
+    # --- helpers -----------------------------------------------------------------------
+    def _recovery_goal(self, target: TargetState) -> np.ndarray | None:
+        """The tracker's prediction while it has one, else the last seen position."""
+        for p in (target.position_world_m, target.last_seen_position_world_m):
+            if np.all(np.isfinite(p)):
+                return np.asarray(p[:2], dtype=np.float64)
+        return None
+
+    def _rotate_reference(self, t: float, x: np.ndarray, yaw_goal: float, rate_radps: float | None = None) -> ReferenceTrajectory:
+        """Turn in place toward yaw_goal at a bounded yaw rate."""
+        rate = rate_radps if rate_radps is not None else 0.8 * self.cfg.mpc.omega_bounds_radps[1]
+        dyaw = float(np.arctan2(np.sin(yaw_goal - x[2]), np.cos(yaw_goal - x[2]))) if rate_radps is None else yaw_goal - x[2]
+        dt = self.cfg.peacock.sample_dt_s
+        n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
+        steps = np.clip(rate * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
+        poses = np.column_stack([np.full(n, x[0]), np.full(n, x[1]), x[2] + steps])
+        return ReferenceTrajectory(t + dt * np.arange(n), poses)

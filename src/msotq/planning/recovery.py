@@ -1,0 +1,117 @@
+"""Target-loss recovery: A* on the 2D traversability projection of the OctoMap.
+
+The paper's future work asks for "a robust global planner to reduce the risk of target
+loss". When the tracker reports LOST, the planner drives to the last seen (or predicted)
+target position along an A* path, then scans for the target on arrival.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+from msotq.planning.occupancy import TRAV_UNKNOWN, TraversabilityGrid
+from msotq.planning.scoring import footprint_ok
+
+_STEPS = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+          (1, 1, np.sqrt(2)), (1, -1, np.sqrt(2)), (-1, 1, np.sqrt(2)), (-1, -1, np.sqrt(2))]
+
+
+def step_costs(grid: TraversabilityGrid, robot_radius_m: float, unknown_cell_cost: float) -> np.ndarray:
+    """Cost of entering each cell: 1 free, `unknown_cell_cost` unknown, inf within the
+    robot's radius of a blocked column."""
+    cost = np.where(grid.classes == TRAV_UNKNOWN, unknown_cell_cost, 1.0)
+    return np.where(footprint_ok(grid.clearance_m, grid.classes, robot_radius_m), cost, np.inf)
+
+
+def nearest_passable(cost: np.ndarray, ij: tuple[int, int], max_cells: int) -> tuple[int, int] | None:
+    """The passable cell nearest to ij within max_cells (ij itself if passable)."""
+    i0, j0 = ij
+    lo_i, lo_j = max(0, i0 - max_cells), max(0, j0 - max_cells)
+    sub = cost[lo_i: i0 + max_cells + 1, lo_j: j0 + max_cells + 1]
+    ii, jj = np.nonzero(np.isfinite(sub))
+    if ii.size == 0:
+        return None
+    k = int(np.argmin((ii + lo_i - i0) ** 2 + (jj + lo_j - j0) ** 2))
+    return int(ii[k] + lo_i), int(jj[k] + lo_j)
+
+
+def astar(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]] | None:
+    """8-connected A* with the octile heuristic (admissible: every step costs >= 1 per cell).
+    The start cell may be impassable (the robot can stand near a wall); the path leaves it."""
+    nx, ny = cost.shape
+    g = np.full(cost.shape, np.inf)
+    parent = -np.ones(cost.shape + (2,), dtype=np.int64)
+    g[start] = 0.0
+    gi, gj = goal
+
+    def h(i: int, j: int) -> float:
+        di, dj = abs(i - gi), abs(j - gj)
+        return (di + dj) + (np.sqrt(2) - 2) * min(di, dj)
+
+    heap = [(h(*start), 0.0, start)]
+    closed = np.zeros(cost.shape, dtype=bool)
+    while heap:
+        _, gc, (i, j) = heapq.heappop(heap)
+        if closed[i, j]:
+            continue
+        closed[i, j] = True
+        if (i, j) == goal:
+            path = [(i, j)]
+            while (i, j) != start:
+                i, j = parent[i, j]
+                path.append((int(i), int(j)))
+            return path[::-1]
+        for di, dj, w in _STEPS:
+            a, b = i + di, j + dj
+            if 0 <= a < nx and 0 <= b < ny and not closed[a, b] and np.isfinite(cost[a, b]):
+                ng = gc + w * cost[a, b]
+                if ng < g[a, b]:
+                    g[a, b] = ng
+                    parent[a, b] = (i, j)
+                    heapq.heappush(heap, (ng + h(a, b), ng, (a, b)))
+    return None
+
+
+def plan_path(grid: TraversabilityGrid, start_xy: np.ndarray, goal_xy: np.ndarray, robot_radius_m: float,
+              unknown_cell_cost: float, goal_search_m: float = 1.0) -> np.ndarray | None:
+    """A collision-free path (P, 2) of cell centres from start to (near) goal, or None."""
+    cost = step_costs(grid, robot_radius_m, unknown_cell_cost)
+    si, sj, s_in = grid.cell_of(np.asarray(start_xy, dtype=np.float64))
+    gi, gj, g_in = grid.cell_of(np.asarray(goal_xy, dtype=np.float64))
+    if not (s_in and g_in):
+        return None
+    goal = nearest_passable(cost, (int(gi), int(gj)), int(np.ceil(goal_search_m / grid.resolution_m)))
+    if goal is None:
+        return None
+    cells = astar(cost, (int(si), int(sj)), goal)
+    if cells is None:
+        return None
+    ij = np.asarray(cells)
+    path = grid.cell_centre(ij[:, 0], ij[:, 1])
+    path[0] = np.asarray(start_xy)[:2]
+    return path
+
+
+def path_reference_poses(path_xy: np.ndarray, yaw0: float, speed_mps: float, dt_s: float,
+                         n_samples: int) -> np.ndarray:
+    """Poses (n, 3) moving along the path at constant speed, facing along it."""
+    seg = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
+    s_along = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.minimum(speed_mps * dt_s * np.arange(n_samples), s_along[-1])
+    x = np.interp(s, s_along, path_xy[:, 0])
+    y = np.interp(s, s_along, path_xy[:, 1])
+    if path_xy.shape[0] >= 2:
+        # heading toward a point a little ahead smooths the staircase of cell centres
+        ahead = np.minimum(s + 0.4, s_along[-1])
+        hx, hy = np.interp(ahead, s_along, path_xy[:, 0]) - x, np.interp(ahead, s_along, path_xy[:, 1]) - y
+        yaw = np.where(np.hypot(hx, hy) > 1e-6, np.arctan2(hy, hx), np.nan)
+        yaw = np.where(np.isnan(yaw), yaw0, yaw)
+        for k in range(1, n_samples):
+            if np.hypot(hx[k], hy[k]) <= 1e-6:
+                yaw[k] = yaw[k - 1]
+    else:
+        yaw = np.full(n_samples, yaw0)
+    yaw = np.unwrap(np.concatenate([[yaw0], yaw]))[1:]
+    return np.stack([x, y, yaw], axis=1)

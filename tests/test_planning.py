@@ -1,0 +1,218 @@
+"""Planner scenarios on synthetic occupancy maps built by ray insertion into the OctoMap.
+
+The maps are made by scanning box worlds from known sensor positions (a test fixture that
+isolates the planner from SLAM). Collision checks of the chosen trajectory use the true
+boxes: that is evaluation against ground truth, allowed in a test.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from msotq.config.planning import PlanningConfig
+from msotq.planning.occupancy import BLOCKED, TRAV_UNKNOWN, TRAVERSABLE, OccupancyMap, TraversabilityGrid
+from msotq.planning.peacock import to_world
+from msotq.planning.planner import Planner, PlannerMode
+from msotq.planning.scoring import distance_matrix, score_matrix, select
+from msotq.planning.synthetic import BoxWorld, map_world, wall
+from msotq.types import PoseEstimate, TargetState, TrackStatus
+
+CFG = PlanningConfig()
+RADIUS = CFG.scoring.robot_radius_m
+A = 8.0  # half-size of the test arenas
+SENSOR_Z = 0.35
+
+
+def box_world(*extra: np.ndarray) -> BoxWorld:
+    return BoxWorld(np.array([wall(-A, -A, A, -A), wall(-A, A, A, A), wall(-A, -A, -A, A), wall(A, -A, A, A), *extra]))
+
+
+def build_map(world: BoxWorld, origins_xy: list[tuple[float, float]]) -> OccupancyMap:
+    occ = OccupancyMap.from_config(CFG.occupancy)
+    map_world(occ, world, np.array([[x, y, SENSOR_Z] for x, y in origins_xy]), azimuth_steps=540)
+    return occ
+
+
+def pose_at(x: float, y: float, yaw: float, t: float = 0.0) -> PoseEstimate:
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    T[:2, 3] = (x, y)
+    return PoseEstimate(t, T)
+
+
+def target_at(x: float, y: float, status: TrackStatus = TrackStatus.VISIBLE, t: float = 0.0) -> TargetState:
+    p = np.array([x, y, 0.3])
+    return TargetState(t, status, p, np.zeros(3), np.eye(6), t, p)
+
+
+def clear_of_boxes(xy: np.ndarray, world: BoxWorld, radius_m: float) -> bool:
+    """True if every point is at least radius from every box (in the plane)."""
+    b = world.boxes_m
+    dx = np.maximum(0.0, np.maximum(b[None, :, 0] - xy[:, None, 0], xy[:, None, 0] - b[None, :, 3]))
+    dy = np.maximum(0.0, np.maximum(b[None, :, 1] - xy[:, None, 1], xy[:, None, 1] - b[None, :, 4]))
+    return bool(np.all(np.hypot(dx, dy) >= radius_m))
+
+
+def check_track(world: BoxWorld, occ: OccupancyMap, pose: PoseEstimate, target: TargetState):
+    planner = Planner.from_config(CFG, occ)
+    res = planner.plan(pose, target)
+    assert res.mode == PlannerMode.TRACK
+    xy = res.reference.poses_xyyaw[:, :2]
+    # Collision-free against the true boxes, with the footprint less one map cell (the map
+    # quantises obstacles to 0.2 m cells, so a true clearance can be up to a cell less).
+    assert clear_of_boxes(xy, world, RADIUS - CFG.occupancy.resolution_m)
+    start_d = np.linalg.norm(target.position_world_m[:2] - pose.T_world_base[:2, 3])
+    end_d = np.linalg.norm(target.position_world_m[:2] - xy[-1])
+    return res, start_d, end_d
+
+
+@pytest.fixture(scope="module")
+def wall_ahead():
+    world = box_world(wall(2.0, -1.5, 2.0, 1.5))
+    return world, build_map(world, [(0, 0), (0.5, 1.0), (0.5, -1.0)])
+
+
+def test_wall_ahead_collision_free_and_nearer(wall_ahead) -> None:
+    world, occ = wall_ahead
+    res, d0, d1 = check_track(world, occ, pose_at(0, 0, 0), target_at(5.0, 0.0))
+    assert d1 < d0 - 0.5  # at least half a metre nearer (the slowest row travels 1.05 m)
+    # The wall is blocked in the map.
+    cls, _ = occ.grid.lookup(np.array([[1.9, 0.0], [1.9, 1.0]]))  # the face the LiDAR sees
+    assert np.all(cls == BLOCKED)
+
+
+def test_corridor_goes_straight() -> None:
+    world = box_world(wall(-1.0, 1.0, 7.0, 1.0), wall(-1.0, -1.0, 7.0, -1.0))
+    occ = build_map(world, [(0, 0), (2.5, 0), (5.0, 0)])
+    res, d0, d1 = check_track(world, occ, pose_at(0, 0, 0), target_at(6.0, 0.0))
+    assert d1 < d0 - 1.0
+    assert np.all(np.abs(res.reference.poses_xyyaw[:, 1]) < 0.2)  # stays on the corridor's axis
+
+
+def test_target_behind_wall_recovery_goes_around(wall_ahead) -> None:
+    """LOST behind the wall: A* reaches the last seen position on a collision-free path."""
+    world, occ = wall_ahead
+    planner = Planner.from_config(CFG, occ)
+    goal = np.array([4.0, 0.0])
+    tgt = TargetState(0.0, TrackStatus.LOST, np.full(3, np.nan), np.zeros(3), np.eye(6), -1.0, np.array([4.0, 0.0, 0.3]))
+    res = planner.plan(pose_at(0, 0, 0), tgt)
+    assert res.mode == PlannerMode.RECOVER
+    path = res.path_xy
+    assert np.linalg.norm(path[-1] - goal) <= 1.0
+    assert clear_of_boxes(path[1:], world, RADIUS - CFG.occupancy.resolution_m)
+    assert np.max(np.abs(path[:, 1])) > 1.5  # around the wall's end, not through it
+    # The reference follows the path; near the goal the planner switches to scanning.
+    assert clear_of_boxes(res.reference.poses_xyyaw[:, :2], world, RADIUS - CFG.occupancy.resolution_m)
+    res2 = planner.plan(pose_at(3.8, 0.2, 0.0, t=10.0), tgt)
+    assert res2.mode == PlannerMode.SEARCH
+    res3 = planner.plan(pose_at(3.8, 0.2, 0.3, t=10.1), target_at(6.0, 0.0, t=10.1))
+    assert res3.mode == PlannerMode.TRACK  # reacquired
+
+
+def test_dead_end_turns_then_leaves() -> None:
+    """Facing the end of a dead end with the target behind: no forward trajectory is free,
+    so the robot turns in place toward the target; once turned, it drives out."""
+    world = box_world(wall(1.0, -0.9, 1.0, 0.9), wall(-3.0, 0.9, 1.0, 0.9), wall(-3.0, -0.9, 1.0, -0.9))
+    occ = build_map(world, [(0.0, 0.0), (-2.0, 0.0)])
+    planner = Planner.from_config(CFG, occ)
+    tgt = target_at(-5.0, 0.0)
+    res = planner.plan(pose_at(0.0, 0.0, 0.0), tgt)
+    assert res.mode == PlannerMode.TRACK and res.scores.best is None
+    xy = res.reference.poses_xyyaw
+    np.testing.assert_allclose(xy[:, :2], 0.0, atol=1e-12)  # in place
+    assert abs(xy[-1, 2]) > 1.0  # turning (toward ±π)
+    res2, d0, d1 = check_track(world, occ, pose_at(0.0, 0.0, np.pi), tgt)
+    assert d1 < d0 - 0.5
+
+
+def test_s_is_hadamard_product(wall_ahead) -> None:
+    world, occ = wall_ahead
+    res = Planner.from_config(CFG, occ).plan(pose_at(0, 0, 0.3), target_at(5.0, 2.0))
+    sc = res.scores
+    np.testing.assert_array_equal(sc.S, sc.M * sc.D)
+    r, c = sc.best
+    assert sc.S[r, c] >= sc.S.max() * (1 - CFG.scoring.tie_tolerance)
+    assert np.all((sc.M >= 0) & (sc.M <= 1))
+
+
+def open_grid(n: int = 80, res: float = 0.2) -> TraversabilityGrid:
+    classes = np.full((n, n), TRAVERSABLE, dtype=np.int8)
+    return TraversabilityGrid(classes, np.full((n, n), np.inf, np.float32), np.array([-n * res / 2] * 2), res)
+
+
+def test_ties_go_straight() -> None:
+    planner = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy))
+    lib = planner.library
+    # Moving at 0.5 m/s every row is inside the dynamic window; in the open all score > 0.
+    M = score_matrix(lib, open_grid(), np.zeros(3), np.array([0.5, 0.0, 0.0]), CFG.scoring)
+    assert np.all(M[lib.valid] > 0)
+    S = np.ones_like(M)
+    assert select(S, 0.01, lib.middle) == lib.middle
+    # A target straight ahead: the straight column wins.
+    D = distance_matrix(lib, np.zeros(3), np.array([6.0, 0.0]), CFG.scoring)
+    assert select(M * D, 0.01, lib.middle)[1] == lib.middle[1]
+
+
+def test_unknown_end_point_is_invalid() -> None:
+    g = open_grid()
+    planner = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy))
+    lib = planner.library
+    ends = to_world(lib.poses_body[:, :, -1], np.zeros(3))[..., :2]
+    i, j, _ = g.cell_of(ends[1, lib.middle[1]])
+    cls = g.classes.copy()
+    cls[i, j] = TRAV_UNKNOWN
+    g2 = TraversabilityGrid(cls, g.clearance_m, g.origin_xy_m, g.resolution_m)
+    M = score_matrix(lib, g2, np.zeros(3), np.zeros(3), CFG.scoring)
+    assert M[1, lib.middle[1]] == 0.0 and M[0, lib.middle[1]] > 0
+
+
+def test_dynamic_window_excludes_unreachable_speeds() -> None:
+    """At rest, the 0.8 m/s row is beyond 1 m/s² × 0.5 s: it scores 0; at 0.8 m/s it does not."""
+    planner = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy))
+    lib = planner.library
+    g = open_grid()
+    fast = int(np.argmax(lib.speeds_mps))
+    M_rest = score_matrix(lib, g, np.zeros(3), np.zeros(3), CFG.scoring)
+    M_fast = score_matrix(lib, g, np.zeros(3), np.array([0.8, 0.0, 0.0]), CFG.scoring)
+    assert M_rest[fast, lib.middle[1]] == 0.0 and M_fast[fast, lib.middle[1]] > 0.0
+
+
+def test_nan_or_unknown_target_switches_explicitly(wall_ahead) -> None:
+    _, occ = wall_ahead
+    planner = Planner.from_config(CFG, occ)
+    nan = np.full(3, np.nan)
+    never_seen = TargetState(0.0, TrackStatus.LOST, nan, np.zeros(3), np.eye(6), -np.inf, nan)
+    res = planner.plan(pose_at(0, 0, 0), never_seen)
+    assert res.mode == PlannerMode.SEARCH
+    # Scanning a full turn without a target ends in STOP.
+    t = 0.0
+    while res.mode == PlannerMode.SEARCH and t < 30:
+        t += 0.1
+        res = planner.plan(pose_at(0, 0, 0, t), never_seen)
+    assert res.mode == PlannerMode.STOP
+    # "Visible" with a NaN position is not trusted: it goes to the last seen position.
+    planner2 = Planner.from_config(CFG, occ)
+    bad = TargetState(0.0, TrackStatus.VISIBLE, nan, np.zeros(3), np.eye(6), -1.0, np.array([-3.0, 3.0, 0.3]))
+    assert planner2.plan(pose_at(0, 0, 0), bad).mode == PlannerMode.RECOVER
+
+
+def test_within_following_distance_stops(wall_ahead) -> None:
+    _, occ = wall_ahead
+    res = Planner.from_config(CFG, occ).plan(pose_at(0, 0, 0), target_at(1.2, 0.0))
+    assert res.mode == PlannerMode.STOP
+    np.testing.assert_allclose(res.reference.poses_xyyaw, 0.0, atol=1e-12)
+
+
+def test_invalid_pose_stops(wall_ahead) -> None:
+    _, occ = wall_ahead
+    pose = PoseEstimate(0.0, np.eye(4), valid=False)
+    assert Planner.from_config(CFG, occ).plan(pose, target_at(5.0, 0.0)).mode == PlannerMode.STOP
+
+
+def test_empty_map_gives_conservative_speed() -> None:
+    res = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy)).plan(pose_at(0, 0, 0), target_at(6.0, 0.0))
+    assert res.mode == PlannerMode.TRACK and res.scores.conservative
+    r, _ = res.scores.best
+    planner = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy))
+    assert planner.library.speeds_mps[r] == planner.library.speeds_mps.min()

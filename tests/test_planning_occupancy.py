@@ -1,0 +1,119 @@
+"""OctoMap wrapper (ray insertion, classification, pruning, .bt) and the peacock library."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyoctomap
+import pytest
+
+from msotq.config.planning import PlanningConfig
+from msotq.control.model import rollout
+from msotq.errors import InputError
+from msotq.planning.occupancy import (BLOCKED, FREE, OCCUPIED, TRAV_UNKNOWN, TRAVERSABLE, UNKNOWN, OccupancyMap,
+                                      classify_columns)
+from msotq.planning.peacock import PeacockLibrary
+from msotq.planning.synthetic import BoxWorld, cast_rays, lidar_directions, wall
+from msotq.types import LidarScan, PoseEstimate
+
+CFG = PlanningConfig()
+
+
+def small_map() -> OccupancyMap:
+    cfg = CFG.occupancy.model_copy(update={"bounds_min_m": (-6.0, -6.0, -0.4), "bounds_max_m": (6.0, 6.0, 1.2)})
+    return OccupancyMap.from_config(cfg)
+
+
+def test_classify_columns() -> None:
+    z = np.array([-0.1, 0.1, 0.3, 0.5])  # floor band: -0.1 and 0.1; body: 0.3 (and 0.5 above it)
+    cols = np.array([
+        [[OCCUPIED, FREE, FREE, FREE]],  # floor seen, body free
+        [[OCCUPIED, FREE, OCCUPIED, FREE]],  # obstacle in the body volume
+        [[FREE, FREE, FREE, FREE]],  # floor band seen empty: a hole
+        [[UNKNOWN, UNKNOWN, UNKNOWN, UNKNOWN]],
+    ]).reshape(4, 1, 4)
+    # Without the neighbour rule the column classes are exact; with it the hole's neighbours
+    # lend it ground, so check the hole on its own.
+    out = classify_columns(cols, z, 0.0, 0.15, 0.45)
+    assert out[0, 0] == TRAVERSABLE and out[1, 0] == BLOCKED and out[2, 0] == BLOCKED
+    alone = classify_columns(cols[3:], z, 0.0, 0.15, 0.45)
+    assert alone[0, 0] == TRAV_UNKNOWN
+
+
+def test_scan_through_pose_lands_in_world() -> None:
+    """A wall 3 m ahead of a robot at (1, 2) facing +y shows up at y = 5 in the world."""
+    world_in_sensor = BoxWorld(np.array([wall(3.0, -1.0, 3.0, 1.0)]))  # x = 3 m ahead of the sensor
+    pts = cast_rays(world_in_sensor, np.zeros(3), lidar_directions(azimuth_steps=360), 10.0)
+    scan = LidarScan(0.0, pts, np.zeros(len(pts)), np.zeros(len(pts)), np.zeros(len(pts), np.uint16))
+    T = np.eye(4)
+    T[:2, :2] = [[0, -1], [1, 0]]  # yaw +90°
+    T[:3, 3] = (1.0, 2.0, 0.35)
+    occ = small_map()
+    occ.update_from_scan(scan, PoseEstimate(0.0, T), np.eye(4))
+    assert occ.occupancy_at(np.array([[1.0, 4.95, 0.4]]))[0] == OCCUPIED
+    assert occ.occupancy_at(np.array([[1.0, 3.5, 0.4]]))[0] == FREE  # the ray passed here
+    assert occ.occupancy_at(np.array([[-3.0, -3.0, 0.4]]))[0] == UNKNOWN  # never seen
+
+
+def test_rays_clear_a_removed_obstacle_and_respect_max_range() -> None:
+    occ = small_map()
+    o = np.array([0.0, 0.0, 0.4])
+    occ.update(np.array([[2.0, 0.0, 0.4]]), o)
+    assert occ.occupancy_at(np.array([[2.0, 0.0, 0.4]]))[0] == OCCUPIED
+    for _ in range(6):  # the obstacle is gone: returns from behind it clear the cell
+        occ.update(np.array([[4.0, 0.0, 0.4]]), o)
+    assert occ.occupancy_at(np.array([[2.0, 0.0, 0.4]]))[0] == FREE
+    cfg = CFG.occupancy.model_copy(update={"max_range_m": 3.0, "bounds_min_m": (-6.0, -6.0, -0.4),
+                                           "bounds_max_m": (6.0, 6.0, 1.2)})
+    short = OccupancyMap.from_config(cfg)
+    short.update(np.array([[5.0, 0.0, 0.4]]), o)
+    assert short.occupancy_at(np.array([[5.0, 0.0, 0.4]]))[0] == UNKNOWN  # beyond max range: not a hit
+    assert short.occupancy_at(np.array([[2.0, 0.0, 0.4]]))[0] == FREE  # but the ray clears up to it
+
+
+def test_prune_and_bt_export_keep_the_map(tmp_path) -> None:
+    world = BoxWorld(np.array([wall(2.0, -1.0, 2.0, 1.0), wall(-3.0, -2.0, 3.0, -2.0)]))
+    occ = small_map()
+    for o in ([0.0, 0.0, 0.35], [0.5, 0.5, 0.35]):
+        occ.update(cast_rays(world, np.array(o), lidar_directions(azimuth_steps=360), 8.0), np.array(o))
+    before = occ.cells.copy()
+    occ.prune()
+    occ.refresh()
+    np.testing.assert_array_equal(occ.cells, before)
+    leaves = occ.tree.getNumLeafNodes()
+    p = occ.write_bt(tmp_path / "map.bt")
+    assert occ.tree.getNumLeafNodes() == leaves  # the live tree is not converted in place
+    loaded = pyoctomap.OcTree(str(p).encode())
+    probe = np.array([1.9, 0.0, 0.4])
+    node = loaded.search(probe)
+    assert node is not None and loaded.isNodeOccupied(node)
+    free = loaded.search(np.array([1.0, 0.0, 0.4]))
+    assert free is not None and not loaded.isNodeOccupied(free)
+
+
+def test_update_rejects_bad_input() -> None:
+    occ = small_map()
+    with pytest.raises(InputError):
+        occ.update(np.zeros((5, 2)), np.zeros(3))
+    with pytest.raises(InputError):
+        occ.update(np.zeros((5, 3)), np.array([np.nan, 0, 0]))
+
+
+def test_peacock_library_within_limits_and_consistent() -> None:
+    lib = PeacockLibrary.from_config(CFG.peacock, CFG.mpc)
+    assert lib.shape == (3, 37) and lib.valid.all()
+    v, s, w = lib.inputs[..., 0], lib.inputs[..., 1], lib.inputs[..., 2]
+    m = CFG.mpc
+    assert v.min() >= m.v_bounds_mps[0] and v.max() <= m.v_bounds_mps[1] + 1e-9
+    assert np.abs(s).max() <= m.s_bounds_mps[1] and np.abs(w).max() <= m.omega_bounds_radps[1] + 1e-9
+    # Mirror symmetry: column c and its mirror differ only in the sign of y and yaw.
+    np.testing.assert_allclose(lib.poses_body[:, 0, :, 1], -lib.poses_body[:, -1, :, 1], atol=1e-9)
+    # End headings span −90°…+90°.
+    np.testing.assert_allclose(lib.poses_body[1, [0, 18, 36], -1, 2], np.deg2rad([-90, 0, 90]), atol=1e-9)
+    # The inputs drive the MPC's model along the poses (forward Euler on the sampled inputs:
+    # within 0.15 m after 3.5–5 s is the discretisation, not a mismatch of the model).
+    for r, c in [(0, 0), (1, 18), (2, 30)]:
+        t = lib.t_s[r, c]
+        x = rollout(np.zeros(3), lib.inputs[r, c, :-1], float(t[1] - t[0]))
+        assert np.max(np.linalg.norm(x[:, :2] - lib.poses_body[r, c, 1:, :2], axis=1)) < 0.15
+    # Cached: built once per configuration.
+    assert PeacockLibrary.from_config(CFG.peacock, CFG.mpc) is lib
