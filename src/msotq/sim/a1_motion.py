@@ -18,6 +18,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from msotq.config.sim import A1MotionConfig
 from msotq.sim.robots import A1_JOINT_IDS, A1_STAND_HEIGHT_M, A1_STAND_POSE_RAD
+from msotq.sim.sensors import log_so3_small
 from msotq.sim.target import TimedPath
 
 if TYPE_CHECKING:
@@ -30,6 +31,16 @@ class BaseMotion(Protocol):
 
     def after_step(self, sim: "Simulation", t_s: float) -> None:
         """Called with the new time, after the physics step."""
+
+
+def R_from_rpy(rpy: np.ndarray) -> np.ndarray:
+    """Rz(yaw) Ry(pitch) Rx(roll), PyBullet's Euler convention."""
+    cr, sr = np.cos(rpy[0]), np.sin(rpy[0])
+    cp, sp = np.cos(rpy[1]), np.sin(rpy[1])
+    cy, sy = np.cos(rpy[2]), np.sin(rpy[2])
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
 
 
 def resample_polyline(xy: np.ndarray, step_m: float) -> np.ndarray:
@@ -118,11 +129,7 @@ class KinematicFollower:
         p_b, rpy_b = self.pose(t_s + h)
         q = pb.getQuaternionFromEuler(rpy.tolist())
         pb.resetBasePositionAndOrientation(body_id, p.tolist(), q, physicsClientId=client)
-        from scipy.spatial.transform import Rotation
-
-        Ra = Rotation.from_euler("xyz", rpy_a)
-        Rb = Rotation.from_euler("xyz", rpy_b)
-        omega_world = (Rb * Ra.inv()).as_rotvec() / (2 * h)
+        omega_world = log_so3_small(R_from_rpy(rpy_b) @ R_from_rpy(rpy_a).T) / (2 * h)
         pb.resetBaseVelocity(body_id, ((p_b - p_a) / (2 * h)).tolist(), omega_world.tolist(), physicsClientId=client)
         for jid, angle in zip(A1_JOINT_IDS, self.leg_angles(t_s)):
             pb.resetJointState(body_id, jid, float(angle), 0.0, physicsClientId=client)

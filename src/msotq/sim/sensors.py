@@ -10,11 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from msotq.calibration import Calibration
 from msotq.config.sim import ImuConfig, LidarConfig, MountConfig, RgbdConfig, SimConfig, StereoConfig
-from msotq.geometry.se3 import make_T
+from msotq.geometry.se3 import exp_so3, make_T
 from msotq.types import CameraInfo, DepthImage, Image, ImuSample, LidarScan, StereoPair
 
 GRAVITY_MPS2 = 9.81
@@ -340,8 +340,9 @@ class Imu:
 
     def _sample(self, t_s: float, R0: np.ndarray, v0: np.ndarray, R1: np.ndarray, v1: np.ndarray) -> ImuSample:
         dt = self.dt_s
-        gyro = Rotation.from_matrix(R0.T @ R1).as_rotvec() / dt
-        R_mid = _slerp(R0, R1, 0.5)
+        w = log_so3_small(R0.T @ R1)
+        gyro = w / dt
+        R_mid = R0 @ exp_so3(0.5 * w)
         accel = R_mid.T @ ((v1 - v0) / dt - self.g_world)
         c = self.cfg
         self.gyro_bias = self.gyro_bias + self.rng.normal(0, c.gyro_bias_random_walk * np.sqrt(dt), 3)
@@ -351,9 +352,19 @@ class Imu:
         return ImuSample(t_s, gyro, accel)
 
 
+def log_so3_small(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of R for angles below pi (no scipy: this runs at the IMU rate)."""
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    theta = float(np.arccos(c))
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-6:
+        return 0.5 * v  # first order: R ~ I + hat(w)
+    return theta / (2.0 * np.sin(theta)) * v
+
+
 def _slerp(R0: np.ndarray, R1: np.ndarray, a: float) -> np.ndarray:
     if a <= 0.0:
         return R0
     if a >= 1.0:
         return R1
-    return Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([R0, R1])))(a).as_matrix()
+    return R0 @ exp_so3(a * log_so3_small(R0.T @ R1))

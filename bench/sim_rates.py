@@ -1,0 +1,113 @@
+"""Simulator cost: wall (and CPU) time per simulated second, per sensor and in total.
+
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates               # 10 simulated s
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates --duration 20 --record
+
+Runs `msotq.sim.world_sim.Simulation` (default scenario, seed 1, all sensors) and reads its
+per-component timers; `--record` also times a full `record_run` (bag serialisation included).
+Peers measured in the same world and run: one `rayTestBatch` of a whole 16x1024 sweep
+(against our 50 time slices) and one bare `getCameraImage` (against our RGB-D frame with
+depth linearisation and noise). Writes bench/results/sim_rates.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench._common import markdown_table, save_results
+from msotq.config import load_config
+from msotq.sim.sensors import lidar_directions, projection_matrix, view_matrix
+from msotq.sim.world_sim import Simulation
+
+
+def peers(sim: Simulation, repeats: int = 5) -> dict[str, float]:
+    import pybullet as pb
+
+    gt = sim.ground_truth()
+    T = gt.T_world_lidar
+    c = sim.cfg.lidar
+    d = lidar_directions(c.n_beams, c.vertical_fov_deg, c.azimuth_steps).reshape(-1, 3) @ T[:3, :3].T
+    start, end = T[:3, 3] + d * c.min_range_m, T[:3, 3] + d * c.max_range_m
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        pb.rayTestBatch(start[:16383], end[:16383], numThreads=c.ray_threads, physicsClientId=sim.client)
+    one_batch = (time.perf_counter() - t0) / repeats
+    info = sim.rgbd.info
+    vm, pm = view_matrix(gt.T_world_cam_rgbd), projection_matrix(info, sim.cfg.rgbd.near_m, sim.cfg.rgbd.far_m)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        pb.getCameraImage(info.width, info.height, vm, pm, renderer=pb.ER_TINY_RENDERER, physicsClientId=sim.client)
+    bare = (time.perf_counter() - t0) / repeats
+    return {"lidar_one_batch_s": one_batch, "camera_bare_render_s": bare}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
+    ap.add_argument("--record", action="store_true", help="also time record_run (writes a bag to a temp dir)")
+    args = ap.parse_args()
+    cfg = load_config()
+    c = cfg.sim
+    t_init = time.perf_counter()
+    sim = Simulation(cfg, seed=1, horizon_s=args.duration + 1.0)
+    init_s = time.perf_counter() - t_init
+    n = int(round(args.duration * c.physics_rate_hz))
+    counts = {"lidar": 0, "rgbd": 0, "stereo": 0, "imu": 0}
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    for _ in range(n):
+        s = sim.step()
+        counts["imu"] += len(s.imu)
+        counts["lidar"] += s.lidar is not None
+        counts["rgbd"] += s.rgbd is not None
+        counts["stereo"] += s.stereo is not None
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    peer = peers(sim)
+    timing = dict(sim.timing_s)
+    sim.close()
+    D = args.duration
+    rows = []
+    per_event = {"lidar": "sweep", "rgbd": "frame", "stereo": "pair", "imu": "sample"}
+    for k in ("physics", "motion", "gt", "imu", "lidar", "rgbd", "stereo"):
+        ev = counts.get(k)
+        rows.append([k, timing[k] / D, f"{1e3 * timing[k] / ev:.2f} ms/{per_event[k]}" if ev else "-"])
+    rows.append(["total (wall)", wall / D, f"{n} ticks"])
+    rows.append(["total (CPU of this process)", cpu / D, ""])
+    results = {"duration_s": D, "init_s": init_s, "counts": counts, "timing_s": timing, "wall_s": wall, "cpu_s": cpu,
+               "wall_per_sim_s": wall / D, "cpu_per_sim_s": cpu / D, "peers": peer,
+               "lidar_sweep_s": timing["lidar"] / max(counts["lidar"], 1),
+               "rgbd_frame_s": timing["rgbd"] / max(counts["rgbd"], 1)}
+    results["lidar_sliced_over_one_batch"] = results["lidar_sweep_s"] / peer["lidar_one_batch_s"]
+    results["rgbd_frame_over_bare_render"] = results["rgbd_frame_s"] / peer["camera_bare_render_s"]
+    if args.record:
+        from msotq.sim.recorder import record_run
+
+        with tempfile.TemporaryDirectory() as tmp:
+            w0, c0 = time.perf_counter(), time.process_time()
+            summary = record_run(cfg, seed=1, duration_s=D, out_dir=Path(tmp), progress=False)
+            results["record_wall_per_sim_s"] = (time.perf_counter() - w0) / D
+            results["record_cpu_per_sim_s"] = (time.process_time() - c0) / D
+            results["bag_bytes_per_sim_s"] = sum(p.stat().st_size for p in (Path(tmp) / "bag").iterdir()) / D
+            results["record_summary"] = summary.topics
+    print(f"Simulator, default scenario, seed 1, {D:.0f} simulated s, all sensors "
+          f"(init {init_s:.1f} s, not counted)\n")
+    print(markdown_table(["component", "wall s per simulated s", "per event"], rows))
+    print()
+    print(markdown_table(["ours vs peer (same world, same run)", "ours", "peer", "ratio"], [
+        ["LiDAR sweep: 50 time slices vs one rayTestBatch", results["lidar_sweep_s"], peer["lidar_one_batch_s"],
+         results["lidar_sliced_over_one_batch"]],
+        ["RGB-D frame vs bare getCameraImage", results["rgbd_frame_s"], peer["camera_bare_render_s"],
+         results["rgbd_frame_over_bare_render"]],
+    ]))
+    if args.record:
+        print(f"\nrecord_run: {results['record_wall_per_sim_s']:.3g} s wall, {results['record_cpu_per_sim_s']:.3g} s CPU "
+              f"per simulated s; bag {results['bag_bytes_per_sim_s'] / 1e6:.1f} MB per simulated s")
+    print(f"\nsaved {save_results('sim_rates', results)}")
+
+
+if __name__ == "__main__":
+    main()
