@@ -104,6 +104,29 @@ struct VoxelKeyHash {
   }
 };
 
+// Morton (Z-order) code of a lattice cell, 21 bits per axis: sorting a batch by it makes
+// consecutive queries and inserts walk the same tree paths, so they hit the cache. A scan's
+// point order (ring by ring, or random after downsampling) is otherwise poor for a large map.
+std::uint64_t spread_bits(std::uint64_t v) {
+  v &= 0x1fffff;
+  v = (v | v << 32) & 0x1f00000000ffffULL;
+  v = (v | v << 16) & 0x1f0000ff0000ffULL;
+  v = (v | v << 8) & 0x100f00f00f00f00fULL;
+  v = (v | v << 4) & 0x10c30c30c30c30c3ULL;
+  v = (v | v << 2) & 0x1249249249249249ULL;
+  return v;
+}
+
+std::uint64_t morton(std::int64_t x, std::int64_t y, std::int64_t z) {
+  // Offset so that negative cells sort before positive ones within 2^20 cells of the origin.
+  const std::int64_t o = 1 << 20;
+  return spread_bits(static_cast<std::uint64_t>(x + o)) | spread_bits(static_cast<std::uint64_t>(y + o)) << 1 |
+         spread_bits(static_cast<std::uint64_t>(z + o)) << 2;
+}
+
+// Cells of this many map voxels group the batch; ~1 m at LIO resolutions.
+constexpr double kOrderCellVoxels = 8.0;
+
 void check_finite_point(const Point3& p, const char* what) {
   if (!std::isfinite(p[0]) || !std::isfinite(p[1]) || !std::isfinite(p[2]))
     throw std::invalid_argument(std::string(what) + ": coordinates must be finite");
@@ -384,6 +407,21 @@ std::int64_t IkdTree::add_downsampled(const double* points, std::int64_t n) {
       best[it->second].d = d;
     }
   }
+  {
+    const double cell = kOrderCellVoxels;
+    auto code = [cell](const VoxelKey& k) {
+      return morton(static_cast<std::int64_t>(std::floor(k[0] / cell)),
+                    static_cast<std::int64_t>(std::floor(k[1] / cell)),
+                    static_cast<std::int64_t>(std::floor(k[2] / cell)));
+    };
+    std::vector<std::pair<std::uint64_t, std::size_t>> order(best.size());
+    for (std::size_t i = 0; i < best.size(); ++i) order[i] = {code(best[i].key), i};
+    std::sort(order.begin(), order.end());
+    std::vector<Best> sorted;
+    sorted.reserve(best.size());
+    for (const auto& [c, i] : order) sorted.push_back(best[i]);
+    best.swap(sorted);
+  }
   std::vector<const Node*> found;
   std::int64_t added = 0;
   for (const Best& b : best) {
@@ -513,7 +551,17 @@ void IkdTree::knn_batch(const double* queries, std::int64_t m, int k, double* di
   std::vector<double> d(static_cast<std::size_t>(k));
   std::vector<const Node*> nodes(static_cast<std::size_t>(k));
   const double nan = std::numeric_limits<double>::quiet_NaN();
+  const double cell = kOrderCellVoxels * resolution_m_;
+  std::vector<std::pair<std::uint64_t, std::int64_t>> order(static_cast<std::size_t>(m));
   for (std::int64_t i = 0; i < m; ++i) {
+    const double* q = &queries[3 * i];
+    order[static_cast<std::size_t>(i)] = {
+        morton(static_cast<std::int64_t>(std::floor(q[0] / cell)), static_cast<std::int64_t>(std::floor(q[1] / cell)),
+               static_cast<std::int64_t>(std::floor(q[2] / cell))),
+        i};
+  }
+  std::sort(order.begin(), order.end());
+  for (const auto& [code, i] : order) {
     KBest best{k, 0, d.data(), nodes.data()};
     knn_rec(root_, row(queries, i), best);
     for (int j = 0; j < k; ++j) {
