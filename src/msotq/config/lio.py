@@ -11,11 +11,11 @@ class LioConfig(Section):
     # Preprocessing
     min_range_m: float = Field(0.5, ge=0)  # drops returns from the robot's own legs
     max_range_m: float = Field(60.0, gt=0)
-    point_decimation: int = Field(1, ge=1)  # keep every n-th point (FAST-LIO: 4 on a 32-beam Velodyne)
-    # Registration at 0.3 m rather than FAST-LIO2's 0.5 m: a 16-beam scan of a 20 m arena leaves too
-    # few planes at 0.5. The map is finer (see LioOdometry._update_map).
-    scan_downsample_m: float = Field(0.3, gt=0)
-    map_downsample_m: float = Field(0.1, gt=0)  # the map keeps detail; registration uses the coarser scan
+    point_decimation: int = Field(4, ge=1)  # keep every n-th point (FAST-LIO2's Velodyne default)
+    scan_downsample_m: float = Field(0.5, gt=0)  # registration points (FAST-LIO2's default)
+    # The map is finer than the registration scan: with 0.5 m map voxels a 16-beam scan's
+    # 5-neighbour planes straddle edges and bias the residuals (seen as mm drift at rest).
+    map_downsample_m: float = Field(0.2, gt=0)
     deskew: bool = True
     # Plane fit and residual acceptance
     n_neighbours: int = Field(5, ge=3)

@@ -138,6 +138,7 @@ class LioOdometry:
         self._R_body_lidar, self._p_body_lidar = T_body_lidar[:3, :3].copy(), T_body_lidar[:3, 3].copy()
         self._T_body_base = calibration.T_sensor(body, "base")
         self.map, self._kernel = _make_backend(backend, cfg.map_downsample_m)
+        self._occupied: set[int] = set()  # map voxels holding a point
         self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
                             "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0}
         self.last_timing_ms: dict[str, float] = {}
@@ -327,10 +328,22 @@ class LioOdometry:
 
     def _update_map(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray) -> None:
         """Insert the de-skewed scan at the map resolution (not the coarser registration
-        downsampling: sparse map points make 5-neighbour planes straddle edges and bias r)."""
-        self.map.add_points(_voxel_downsample(points_body, self.cfg.map_downsample_m) @ R.T + p)
-        if self.stats["scans"] % 20 == 0:
-            self.map.crop_outside(p, self.cfg.map_radius_m)
+        downsampling: sparse map points make 5-neighbour planes straddle edges and bias r).
+
+        Points whose map voxel is already occupied are not offered to the tree (as FAST-LIO2's
+        map_incremental skips them): after the first scans most are, and the tree's own
+        on-insert downsampling search is the costly part of an insert.
+        """
+        res = self.cfg.map_downsample_m
+        world = _voxel_downsample(points_body, res) @ R.T + p
+        keys = _voxel_keys(world, res)
+        occupied = self._occupied
+        new = np.fromiter((k not in occupied for k in keys.tolist()), dtype=bool, count=keys.shape[0])
+        if new.any():
+            self.map.add_points(world[new])
+            occupied.update(keys[new].tolist())
+        if self.stats["scans"] % 20 == 0 and self.map.crop_outside(p, self.cfg.map_radius_m):
+            self._occupied = set(_voxel_keys(self.map_points(), res).tolist())
 
     def _estimate_lio(self, stamp_s: float) -> PoseEstimate:
         x = self._x
@@ -346,6 +359,12 @@ class LioOdometry:
     def map_points(self) -> np.ndarray:
         """The downsampled global map in the world frame (N, 3)."""
         return np.asarray(self.map.points(), dtype=np.float64).reshape(-1, 3)
+
+
+def _voxel_keys(points_m: np.ndarray, voxel_m: float) -> np.ndarray:
+    """One int64 per voxel (21 bits per axis, ±1e6 voxels): a cheap hashable key."""
+    ijk = np.floor(points_m / voxel_m).astype(np.int64) + (1 << 20)
+    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
 
 
 def _base_covariance(P_pose: np.ndarray, R_world_body: np.ndarray, T_body_base: np.ndarray) -> np.ndarray:
