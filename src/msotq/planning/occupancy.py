@@ -169,26 +169,31 @@ class OccupancyMap:
         """Rewrite the dense cache from the tree's leaves and re-project it."""
         res = self.cfg.resolution_m
         cells = np.full(self._shape, UNKNOWN, dtype=np.int8)
-        small_idx: list[np.ndarray] = []
-        small_val: list[int] = []
-        for leaf in self.tree.begin_leafs_bbx(self._lo, self._hi):
-            c = np.asarray(leaf.getCoordinate(), dtype=np.float64)
-            size = leaf.getSize()
-            val = OCCUPIED if self.tree.isNodeOccupied(leaf) else FREE
-            if size <= res * 1.01:
-                small_idx.append(c)
-                small_val.append(val)
-                continue
-            a = np.floor((c - 0.5 * size - self._lo) / res + 0.5).astype(int)
-            b = a + int(round(size / res))
-            a, b = np.maximum(a, 0), np.minimum(b, self._shape)
-            if np.all(b > a):
-                cells[a[0]:b[0], a[1]:b[1], a[2]:b[2]] = val
-        if small_idx:
-            ijk = np.floor((np.asarray(small_idx) - self._lo) / res).astype(int)
+        # One pass over the leaves with as little Python per leaf as possible; the writes
+        # into the grid are vectorised afterwards.
+        coords, sizes, occupied = [], [], []
+        is_occupied = self.tree.isNodeOccupied
+        # (the plain leaf iterator with a bounds check in NumPy is twice as fast as pyoctomap's
+        # bounding-box iterator)
+        for leaf in self.tree.begin_leafs():
+            coords.append(leaf.getCoordinate())
+            sizes.append(leaf.getSize())
+            occupied.append(is_occupied(leaf))
+        if coords:
+            c = np.asarray(coords, dtype=np.float64)
+            size = np.asarray(sizes, dtype=np.float64)
+            val = np.where(np.asarray(occupied, dtype=bool), OCCUPIED, FREE).astype(np.int8)
+            small = size <= res * 1.01
+            ijk = np.floor((c[small] - self._lo) / res).astype(int)
             ok = np.all((ijk >= 0) & (ijk < self._shape), axis=1)
-            ijk = ijk[ok]
-            cells[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.asarray(small_val, dtype=np.int8)[ok]
+            cells[ijk[ok, 0], ijk[ok, 1], ijk[ok, 2]] = val[small][ok]
+            big = np.nonzero(~small)[0]
+            lo_idx = np.floor((c[big] - 0.5 * size[big, None] - self._lo) / res + 0.5).astype(int)
+            hi_idx = lo_idx + np.round(size[big] / res).astype(int)[:, None]
+            lo_idx, hi_idx = np.maximum(lo_idx, 0), np.minimum(hi_idx, self._shape)
+            for (a0, a1, a2), (b0, b1, b2), v in zip(lo_idx, hi_idx, val[big]):
+                if a0 < b0 and a1 < b1 and a2 < b2:
+                    cells[a0:b0, a1:b1, a2:b2] = v
         self.cells = cells
         self.grid = self._project()
 

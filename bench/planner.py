@@ -1,0 +1,111 @@
+"""Planner cycle time on a map of the whole arena, with the full 3 × 37 peacock library.
+
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.planner
+
+A synthetic 20 m arena with blocks is scanned into the OctoMap from nine sensor
+positions (ray insertion, 16 × 720 rays each). Then the planner runs TRACK cycles from
+random free poses toward random targets (scoring M over 111 trajectories × 36 samples,
+D, S = M ∘ D, selection), RECOVER cycles (A* to a random goal), and, for comparison, the
+same trajectory samples queried cell by cell through pyoctomap instead of the cache.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from bench._common import markdown_table, save_results
+from msotq.config.planning import PlanningConfig
+from msotq.planning.occupancy import TRAVERSABLE, OccupancyMap
+from msotq.planning.peacock import to_world
+from msotq.planning.planner import Planner, PlannerMode
+from msotq.planning.recovery import plan_path
+from msotq.planning.synthetic import arena, cast_rays, lidar_directions
+from msotq.types import PoseEstimate, TargetState, TrackStatus
+
+
+def pose(x: np.ndarray, t: float) -> PoseEstimate:
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(x[2]), -np.sin(x[2])], [np.sin(x[2]), np.cos(x[2])]]
+    T[:2, 3] = x[:2]
+    return PoseEstimate(t, T)
+
+
+def stats(samples_s: list[float]) -> tuple[float, float, float]:
+    a = 1e3 * np.asarray(samples_s)
+    return float(np.median(a)), float(np.percentile(a, 95)), float(a.max())
+
+
+def main() -> None:
+    cfg = PlanningConfig()
+    rng = np.random.default_rng(0)
+    world = arena(20.0, blocks=14, seed=0)
+    occ = OccupancyMap.from_config(cfg.occupancy)
+    dirs = lidar_directions(azimuth_steps=720)
+    insert_s, refresh_s = [], []
+    for x in (-6.0, 0.0, 6.0):
+        for y in (-6.0, 0.0, 6.0):
+            o = np.array([x, y, 0.35])
+            pts = cast_rays(world, o, dirs, cfg.occupancy.max_range_m)
+            t0 = time.perf_counter()
+            occ.tree.insertPointCloud(np.ascontiguousarray(pts), o, max_range=cfg.occupancy.max_range_m)
+            t1 = time.perf_counter()
+            occ.refresh()
+            insert_s.append(t1 - t0)
+            refresh_s.append(time.perf_counter() - t1)
+    grid = occ.grid
+    free = np.argwhere((grid.classes == TRAVERSABLE) & (grid.clearance_m > 0.6))
+    planner = Planner.from_config(cfg, occ)
+    track_s, modes = [], []
+    for k in range(300):
+        c = free[rng.integers(len(free))]
+        x = np.array([*grid.cell_centre(c[0], c[1]), rng.uniform(-np.pi, np.pi)])
+        g = free[rng.integers(len(free))]
+        tgt = np.array([*grid.cell_centre(g[0], g[1]), 0.3])
+        ts = TargetState(0.1 * k, TrackStatus.VISIBLE, tgt, np.zeros(3), np.eye(6), 0.1 * k, tgt)
+        t0 = time.perf_counter()
+        res = planner.plan(pose(x, 0.1 * k), ts)
+        track_s.append(time.perf_counter() - t0)
+        modes.append(res.mode)
+    astar_s, found = [], 0
+    for _ in range(30):
+        a, b = free[rng.integers(len(free))], free[rng.integers(len(free))]
+        t0 = time.perf_counter()
+        path = plan_path(grid, grid.cell_centre(a[0], a[1]), grid.cell_centre(b[0], b[1]),
+                         cfg.scoring.robot_radius_m, cfg.recovery.unknown_cell_cost)
+        astar_s.append(time.perf_counter() - t0)
+        found += path is not None
+    # The same 111 × 36 samples queried through pyoctomap one by one (what the cache avoids).
+    samples = to_world(planner.library.poses_body, np.array([0.0, 0.0, 0.0]))[..., :2].reshape(-1, 2)
+    pts = np.column_stack([samples, np.full(len(samples), 0.3)])
+    t0 = time.perf_counter()
+    for p in pts:
+        node = occ.tree.search(p)
+        if node is not None:
+            occ.tree.isNodeOccupied(node)
+    per_cell_s = time.perf_counter() - t0
+
+    n_track = sum(m == PlannerMode.TRACK for m in modes)
+    rows = [
+        ["planner cycle (TRACK: M, D, S, select), 3 × 37 × 36 samples", len(track_s), *stats(track_s)],
+        ["A* recovery path, arena grid", len(astar_s), *stats(astar_s)],
+        ["map: insertPointCloud, 16 × 720 rays", len(insert_s), *stats(insert_s)],
+        ["map: cache refresh (leaf walk + 2.5D projection + clearance)", len(refresh_s), *stats(refresh_s)],
+        ["pyoctomap per-cell queries of the same 3996 samples (no cache)", 1, 1e3 * per_cell_s, 1e3 * per_cell_s,
+         1e3 * per_cell_s],
+    ]
+    headers = ["operation", "runs", "median ms", "p95 ms", "max ms"]
+    print(markdown_table(headers, rows))
+    print(f"\nTRACK cycles: {n_track}/{len(modes)} (others STOP within the following distance); "
+          f"A* found {found}/{len(astar_s)} paths; grid {grid.shape} at {grid.resolution_m} m; "
+          f"load average {os.getloadavg()}")
+    save_results("planner", {"rows": [dict(zip(headers, r)) for r in rows], "grid_shape": grid.shape,
+                             "track_cycles": n_track, "astar_found": found, "load_average": os.getloadavg(),
+                             "library_shape": planner.library.shape, "samples_per_trajectory":
+                             int(planner.library.poses_body.shape[2])})
+
+
+if __name__ == "__main__":
+    main()
