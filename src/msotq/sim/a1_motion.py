@@ -2,8 +2,8 @@
 
 `BaseMotion` is the hook: the simulation calls `before_step` just before each physics step
 (a walking gait applies its joint torques here) and `after_step` just after it (a kinematic
-motion overrides the base state here). `KinematicFollower` is the stand-in used until the
-gait of issue 3 drives the A1: it moves the base along a smoothed copy of the target's path,
+motion overrides the base state here). `WalkingMotion` plugs in the gait of issue 3.
+`KinematicFollower` is the stand-in used until the gait drives the A1: it moves the base along a smoothed copy of the target's path,
 a few metres behind it, with trot-like bounce, roll/pitch sway and foot-strike vibration,
 and swings the legs for looks. It sets the base velocity to the exact derivative of the
 pose it sets, so that the IMU (which reads the simulated velocity) sees a consistent motion.
@@ -31,6 +31,26 @@ class BaseMotion(Protocol):
 
     def after_step(self, sim: "Simulation", t_s: float) -> None:
         """Called with the new time, after the physics step."""
+
+
+class WalkingMotion:
+    """The A1 walks under `msotq.locomotion` (issue 3): every tick, before the physics step,
+    its driver reads the encoders and the newest simulated IMU sample and sends joint torques.
+    Whoever owns the mission sets the velocity command on `locomotion` (`set_command`)."""
+
+    def __init__(self, locomotion: object) -> None:
+        self.locomotion = locomotion
+        self.driver: object | None = None
+
+    def before_step(self, sim: "Simulation", t_s: float) -> None:
+        if self.driver is None:
+            from msotq.locomotion import A1Driver
+
+            self.driver = A1Driver(sim.client, sim.a1, self.locomotion)  # type: ignore[arg-type]
+        self.driver.apply(t_s, sim.latest_imu)  # type: ignore[attr-defined]
+
+    def after_step(self, sim: "Simulation", t_s: float) -> None:
+        pass
 
 
 def R_from_rpy(rpy: np.ndarray) -> np.ndarray:

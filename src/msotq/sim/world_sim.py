@@ -90,8 +90,9 @@ class Simulation:
         self.spec: WorldSpec = build_world_spec(c.world, seed)
         self.bodies: WorldBodies = spawn_world(self.client, self.spec, r_world, c.world.texture_px,
                                                c.world.texture_variants, c.world.texture_cache_dir or None)
-        self.a1: RobotHandle = load_a1(self.client, self.spec.a1_start_xyyaw[:2], self.spec.a1_start_xyyaw[2])
         self.husky: RobotHandle = load_husky(self.client, self.spec.husky_start_xyyaw[:2], self.spec.husky_start_xyyaw[2])
+        husky_height_m = self._settled_husky_height()  # before the A1 exists: it would sag meanwhile
+        self.a1: RobotHandle = load_a1(self.client, self.spec.a1_start_xyyaw[:2], self.spec.a1_start_xyyaw[2])
         self.bodies.reflectivity[self.husky.body_id] = 0.85
         # The A1's cameras cannot see its own body (they sit in front of the trunk, the legs stay
         # below the field of view), but the tiny renderer still spends ~100 ms a frame on its
@@ -101,7 +102,7 @@ class Simulation:
         self.bodies.reflectivity[self.a1.body_id] = 0.5
 
         path, route = target_path(self.spec, c.target, r_target, horizon_s)
-        self.target = TargetMotion(path, route, self._settled_husky_height())
+        self.target = TargetMotion(path, route, husky_height_m)
         self.base_motion: BaseMotion = base_motion or KinematicFollower(
             c.a1_motion, self.spec.a1_start_xyyaw, path, c.physics_rate_hz, horizon_s)
 
@@ -116,6 +117,7 @@ class Simulation:
         self.stereo = StereoCamera.from_config(c)
         self.imu = Imu.from_config(c, r_imu)
         self.tick = 0
+        self.latest_imu: ImuSample | None = None  # the newest IMU sample of the current tick, if any
         self.timing_s: dict[str, float] = {k: 0.0 for k in ("physics", "motion", "lidar", "rgbd", "stereo", "imu", "gt")}
 
         self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids, 0.0)
@@ -165,6 +167,7 @@ class Simulation:
         imu: tuple[ImuSample, ...] = ()
         if "imu" in self.sensors:
             imu = tuple(self.imu.process(self.imu_truth(gt)))
+            self.latest_imu = imu[-1] if imu else None
             t2 = clock()
             self.timing_s["imu"] += t2 - t1
             t1 = t2
