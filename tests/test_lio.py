@@ -13,7 +13,6 @@ from scipy.spatial.transform import Rotation
 
 from msotq.calibration import Calibration
 from msotq.config.lio import LioConfig
-from msotq.errors import DataError
 from msotq.geometry.se3 import exp_so3, inv_se3, make_T
 from msotq.slam import imu_propagation as ip
 from msotq.slam.lio import LioOdometry, iterated_update
@@ -214,15 +213,19 @@ def test_bad_points_are_dropped_and_counted():
     assert odo.stats["nan_points_dropped"] == 10
 
 
-def test_missing_point_times_is_an_error_unless_deskew_is_off():
-    m = Motion()
+def test_clouds_already_motion_compensated_pass_through():
+    """Zero offsets (KITTI odometry publishes compensated scans; a missing time field is the
+    loader's DataError unless --no-deskew): de-skew is then the identity, with or without it."""
+    m = Motion(rest_s=10.0)
     scan, _ = make_scan(m, 0.0, room_boxes())
     flat = LidarScan(scan.stamp_s, scan.points_m, scan.intensity, np.zeros(len(scan)), scan.ring)
-    with pytest.raises(DataError, match="--no-deskew"):
-        LioOdometry(LioConfig(), Calibration(), mode="lo", backend="reference").process(flat, ImuBatch.empty())
-    est = LioOdometry(LioConfig(deskew=False), Calibration(), mode="lo", backend="reference").process(
-        flat, ImuBatch.empty())
-    assert est.valid
+    poses = []
+    for deskew in (True, False):
+        odo = LioOdometry(LioConfig(deskew=deskew), Calibration(), mode="lo", backend="reference")
+        odo.process(flat, ImuBatch.empty())
+        poses.append(odo.process(LidarScan(0.1, flat.points_m, flat.intensity, flat.time_offset_s, flat.ring),
+                                 ImuBatch.empty()).T_world_base)
+    assert np.allclose(poses[0], poses[1]) and np.allclose(poses[0], np.eye(4), atol=1e-3)
 
 
 def test_scans_going_back_in_time_are_skipped():

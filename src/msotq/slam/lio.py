@@ -25,7 +25,7 @@ import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.config.lio import LioConfig
-from msotq.errors import DataError, SlamError
+from msotq.errors import SlamError
 from msotq.geometry.se3 import exp_so3, hat, log_so3, make_T
 from msotq.slam import imu_propagation as ip
 from msotq.types import ImuBatch, LidarScan, PoseEstimate
@@ -164,7 +164,12 @@ class LioOdometry:
 
     # ---- preprocessing --------------------------------------------------------------------
     def _preprocess(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray]:
-        """Finite, in-range, decimated points in the body frame and their absolute times."""
+        """Finite, in-range, decimated points in the body frame and their absolute times.
+
+        A cloud without per-point times is the loader's error to raise (unless de-skew is off);
+        offsets that are all zero here come from clouds already motion-compensated (KITTI
+        odometry), for which de-skew changes nothing.
+        """
         pts, off = scan.points_m, scan.time_offset_s
         finite = np.isfinite(pts).all(axis=1) & np.isfinite(off)
         idx = np.flatnonzero(finite)
@@ -174,9 +179,6 @@ class LioOdometry:
         r2 = np.einsum("ij,ij->i", p, p)
         keep = (r2 >= self.cfg.min_range_m**2) & (r2 <= self.cfg.max_range_m**2)
         p, t = p[keep], off[idx[keep]]
-        if self.cfg.deskew and t.shape[0] > 1 and t.max() == t.min():
-            raise DataError(f"scan at {scan.stamp_s:.6f} s: field 't': expected per-point times for de-skew, "
-                            "got none (all equal); pass --no-deskew to run without")
         return p @ self._R_body_lidar.T + self._p_body_lidar, scan.stamp_s + t
 
     # ---- the two modes ----------------------------------------------------------------------

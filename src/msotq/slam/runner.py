@@ -194,8 +194,9 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
     traj = result.trajectory()
     result.files["trajectory.tum"] = write_tum(out / "trajectory.tum", traj)
     if str(getattr(dataset, "format_name", "")).startswith("kitti") and len(traj):
-        result.files["trajectory.kitti"] = write_kitti(out / "trajectory.kitti",
-                                                       kitti_camera_trajectory(traj, dataset.calibration))
+        to_cam = getattr(dataset, "to_camera_frame", None)  # the loader knows KITTI's Tr
+        cam = to_cam(traj) if to_cam is not None else kitti_camera_trajectory(traj, dataset.calibration)
+        result.files["trajectory.kitti"] = write_kitti(out / "trajectory.kitti", cam)
     pts = driver.map_points()
     if pts is not None:
         from msotq.io.pcd import write_pcd
