@@ -47,3 +47,28 @@ def test_walking_gait_plugs_in() -> None:
         sim.close()
     p = st.gt.T_world_base[:3, 3]
     assert p[0] - sim.spec.a1_start_xyyaw[0] > 0.5 and p[2] > 0.2
+
+
+def test_fault_injection_drops_lidar_and_blacks_out_cameras() -> None:
+    # Small images and sweeps keep it quick; the fault logic does not depend on their size.
+    over = {"sim": {"world": {"scenario": "open"}, "rgbd": {"width": 80, "height": 60},
+                    "stereo": {"width": 80, "height": 60}, "lidar": {"azimuth_steps": 128},
+                    "faults": {"lidar_dropout_start_s": 0.1, "lidar_dropout_duration_s": 0.15,
+                               "camera_blackout_start_s": 0.2, "camera_blackout_duration_s": 0.1}}}
+    sim = Simulation(load_config(overrides=over), seed=1, horizon_s=1.0,
+                     sensors=frozenset({"lidar", "rgbd", "stereo"}))
+    try:
+        steps = [sim.step() for _ in range(250)]
+    finally:
+        sim.close()
+    scans = [s.lidar.stamp_s for s in steps if s.lidar is not None]
+    # Sweeps starting at 0, 0.3 and 0.4 s survive; those overlapping [0.1, 0.25) are dropped.
+    assert np.allclose(scans, [0.0, 0.3, 0.4])
+    frames = [s.rgbd for s in steps if s.rgbd is not None]
+    pairs = [s.stereo for s in steps if s.stereo is not None]
+    for f in frames:
+        dark = 0.2 <= f.color.stamp_s < 0.3
+        assert (f.color.pixels.max() == 0) == dark
+        assert np.isnan(f.depth.depth_m).all() == dark
+    for p in pairs:
+        assert (p.left.max() == 0 and p.right.max() == 0) == (0.2 <= p.stamp_s < 0.3)

@@ -112,12 +112,16 @@ class FaultConfig(Section):
     camera_blackout_duration_s: float = Field(0.0, ge=0)
 
     def lidar_out(self, t_s: float) -> bool:
-        return self.lidar_dropout_start_s >= 0 and (
-            self.lidar_dropout_start_s <= t_s < self.lidar_dropout_start_s + self.lidar_dropout_duration_s)
+        return _within(t_s, self.lidar_dropout_start_s, self.lidar_dropout_duration_s)
 
     def camera_out(self, t_s: float) -> bool:
-        return self.camera_blackout_start_s >= 0 and (
-            self.camera_blackout_start_s <= t_s < self.camera_blackout_start_s + self.camera_blackout_duration_s)
+        return _within(t_s, self.camera_blackout_start_s, self.camera_blackout_duration_s)
+
+
+def _within(t_s: float, start_s: float, duration_s: float) -> bool:
+    """start <= t < start + duration, robust to tick times like 150 * 0.002 != 0.3."""
+    eps = 1e-9
+    return start_s >= 0 and start_s - eps <= t_s < start_s + duration_s - eps
 
 
 class SimConfig(Section):
