@@ -118,6 +118,8 @@ def main() -> None:
         ("core_de", f"pop {m.de_population}, ≤{m.de_max_generations} gen, {m.de_strategy}, F {m.de_f_min}–{m.de_f_max}, "
                     f"CR {m.de_crossover}, rtol {m.de_rtol}, {m.de_local_fraction:.0%} of members near the warm start "
                     f"(σ {m.de_local_sigma} × range)", core, len(probs)),
+        ("core_de", "as above, ≤160 generations", make_solver(m.model_copy(update={"de_max_generations": 160})),
+         len(probs)),
         ("scipy_de", "popsize 5, maxiter 20, no polish (MPC budget)", ScipyDeSolver(5, 20, False), len(probs)),
         ("scipy_de", "popsize 15, maxiter 200, no polish", ScipyDeSolver(15, 200, False), args.scipy_subset),
         ("scipy_de", "popsize 15, maxiter 1000, no polish", ScipyDeSolver(15, 1000, False), args.scipy_subset // 2),

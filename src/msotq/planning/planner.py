@@ -2,7 +2,8 @@
 
 TRACK   target visible or predicted: score the peacock library on the map (S = M ∘ D),
         take argmax S and hand its poses to the MPC as the reference; replanned every cycle
-        (≥ 10 Hz), so only the first step of each is ever followed.
+        (≥ 10 Hz), so only the first step of each is ever followed. When the straight line
+        to the target crosses an obstacle, D is taken toward a carrot on the A* path instead.
 STOP    target within the following distance, no target ever seen after a search, no
         valid pose estimate, or no collision-free trajectory and no turn that helps.
 RECOVER tracker says LOST (or the target position is not finite): A* on the traversability
@@ -21,11 +22,19 @@ from enum import Enum
 import numpy as np
 
 from msotq.config.planning import PlanningConfig
-from msotq.planning.occupancy import OccupancyMap
+from msotq.planning.occupancy import BLOCKED, OccupancyMap, TraversabilityGrid
 from msotq.planning.peacock import PeacockLibrary, to_world
 from msotq.planning.recovery import path_reference_poses, plan_path
 from msotq.planning.scoring import Scores, score
 from msotq.types import PoseEstimate, ReferenceTrajectory, TargetState, TrackStatus, VelocityCommand
+
+
+def line_blocked(grid: TraversabilityGrid, a_xy: np.ndarray, b_xy: np.ndarray) -> bool:
+    """Does the straight segment a→b cross a blocked column?"""
+    n = max(2, int(np.ceil(np.linalg.norm(b_xy - a_xy) / (0.5 * grid.resolution_m))))
+    pts = a_xy[None] + np.linspace(0.0, 1.0, n)[:, None] * (b_xy - a_xy)[None]
+    cls, _ = grid.lookup(pts)
+    return bool(np.any(cls == BLOCKED))
 
 
 class PlannerMode(str, Enum):
@@ -82,7 +91,6 @@ class Planner:
         position_ok = bool(np.all(np.isfinite(target.position_world_m)))
         if tracked and position_ok:
             self._searched_rad = 0.0
-            self._path = None
             return self._track(t, x, u_now, target.position_world_m[:2])
 
         goal = self._recovery_goal(target)
@@ -97,11 +105,18 @@ class Planner:
         sc = self.cfg.scoring
         if np.linalg.norm(target_xy - x[:2]) <= sc.following_distance_m:
             return self._stop(t, x, "target within the following distance")
-        scores = score(self.library, self.occupancy.grid, x, u_now, target_xy, sc)
+        goal_xy, cfg_d = target_xy, sc
+        if line_blocked(self.occupancy.grid, x[:2], target_xy):
+            # The target is behind an obstacle: M ∘ D alone would push into the wall (a
+            # local minimum), so D pulls toward a carrot on the A* path to the target.
+            carrot = self._carrot(t, x, target_xy)
+            if carrot is not None:
+                goal_xy, cfg_d = carrot, sc.model_copy(update={"following_distance_m": 0.0})
+        scores = score(self.library, self.occupancy.grid, x, u_now, goal_xy, cfg_d)
         if scores.best is None:
             # Nothing collision-free ahead (a dead end, or a wall across the whole fan):
-            # turn in place toward the target; the next cycles score the new heading.
-            bearing = np.arctan2(target_xy[1] - x[1], target_xy[0] - x[0])
+            # turn in place toward the goal; the next cycles score the new heading.
+            bearing = np.arctan2(goal_xy[1] - x[1], goal_xy[0] - x[0])
             self.mode = PlannerMode.TRACK
             return PlanResult(PlannerMode.TRACK, self._rotate_reference(t, x, bearing),
                               "no valid trajectory: turning toward the target", scores)
@@ -152,6 +167,22 @@ class Planner:
         return PlanResult(PlannerMode.STOP, ReferenceTrajectory(t + 0.1 * np.arange(n), poses), why)
 
     # --- helpers -----------------------------------------------------------------------
+    def _carrot(self, t: float, x: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """A point about one trajectory length ahead on the (cached) A* path to goal."""
+        rc = self.cfg.recovery
+        stale = self._path is None or self._path_goal is None or np.linalg.norm(goal - self._path_goal) > 0.5
+        if stale or t - self._path_stamp >= rc.replan_period_s:
+            self._path = plan_path(self.occupancy.grid, x[:2], goal, self.cfg.scoring.robot_radius_m,
+                                   rc.unknown_cell_cost)
+            self._path_goal, self._path_stamp = goal.copy(), t
+        if self._path is None:
+            return None
+        k = int(np.argmin(np.linalg.norm(self._path - x[:2], axis=1)))
+        ahead = np.linalg.norm(self._path[k:] - x[:2], axis=1)
+        lookahead = float(np.median(np.linalg.norm(self.library.poses_body[:, :, -1, :2], axis=2)))
+        far = np.nonzero(ahead >= lookahead)[0]
+        return self._path[k + far[0]] if far.size else self._path[-1]
+
     def _recovery_goal(self, target: TargetState) -> np.ndarray | None:
         """The tracker's prediction while it has one, else the last seen position."""
         for p in (target.position_world_m, target.last_seen_position_world_m):
