@@ -117,3 +117,20 @@ def test_peacock_library_within_limits_and_consistent() -> None:
         assert np.max(np.linalg.norm(x[:, :2] - lib.poses_body[r, c, 1:, :2], axis=1)) < 0.15
     # Cached: built once per configuration.
     assert PeacockLibrary.from_config(CFG.peacock, CFG.mpc) is lib
+
+
+def test_depth_image_back_projects_through_the_pose() -> None:
+    """A flat wall 2 m in front of the camera (optical z forward) lands 2 m ahead of it."""
+    from msotq.types import CameraInfo, DepthImage
+
+    info = CameraInfo(64, 48, np.array([[40.0, 0, 32], [0, 40.0, 24], [0, 0, 1]]))
+    depth = np.full((48, 64), 2.0, np.float32)
+    depth[:5] = np.nan  # no return
+    occ = small_map()
+    # optical frame → base: z_opt = x_base, x_opt = −y_base, y_opt = −z_base
+    T_base_cam = np.eye(4)
+    T_base_cam[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
+    T_base_cam[:3, 3] = (0.0, 0.0, 0.4)
+    occ.update_from_depth(DepthImage(0.0, depth), info, PoseEstimate(0.0, np.eye(4)), T_base_cam, stride=2)
+    assert occ.occupancy_at(np.array([[2.05, 0.0, 0.4]]))[0] == OCCUPIED
+    assert occ.occupancy_at(np.array([[1.0, 0.0, 0.4]]))[0] == FREE

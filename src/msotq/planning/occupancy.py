@@ -21,7 +21,7 @@ from scipy.ndimage import distance_transform_edt, maximum_filter
 from msotq.config.planning import OccupancyConfig
 from msotq.errors import InputError
 from msotq.geometry.se3 import transform_points
-from msotq.types import LidarScan, PoseEstimate
+from msotq.types import CameraInfo, DepthImage, LidarScan, PoseEstimate
 
 UNKNOWN, FREE, OCCUPIED = -1, 0, 1  # 3D cell states
 TRAVERSABLE, TRAV_UNKNOWN, BLOCKED = 0, 1, 2  # 2D column classes
@@ -99,6 +99,16 @@ def clearance_field(classes: np.ndarray, resolution_m: float) -> np.ndarray:
     return np.maximum(d - 0.5 * resolution_m, 0.0).astype(np.float32)
 
 
+def depth_to_points(depth: DepthImage, info: CameraInfo, stride: int = 4) -> np.ndarray:
+    """Back-project a depth image (optical frame: x right, y down, z forward) to N x 3 points,
+    skipping pixels without a return (NaN or non-positive)."""
+    d = depth.depth_m[::stride, ::stride].astype(np.float64)
+    v, u = np.mgrid[0:depth.depth_m.shape[0]:stride, 0:depth.depth_m.shape[1]:stride]
+    ok = np.isfinite(d) & (d > 0)
+    z = d[ok]
+    return np.column_stack([(u[ok] - info.cx) / info.fx * z, (v[ok] - info.cy) / info.fy * z, z])
+
+
 class OccupancyMap:
     def __init__(self, cfg: OccupancyConfig) -> None:
         self.cfg = cfg
@@ -164,6 +174,12 @@ class OccupancyMap:
         """Depth-camera (or any sensor) points through the estimated sensor pose."""
         T = np.asarray(T_world_sensor, dtype=np.float64)
         self.update(transform_points(T, np.asarray(points_sensor, dtype=np.float64)), T[:3, 3])
+
+    def update_from_depth(self, depth: DepthImage, info: CameraInfo, pose: PoseEstimate, T_base_cam: np.ndarray,
+                          stride: int = 4) -> None:
+        """A depth image (every `stride`-th pixel) through the SLAM pose estimate."""
+        pts = depth_to_points(depth, info, stride)
+        self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64))
 
     def refresh(self) -> None:
         """Rewrite the dense cache from the tree's leaves and re-project it."""

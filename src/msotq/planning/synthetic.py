@@ -7,8 +7,12 @@ and `bench/` can build an OctoMap through the same ray insertion without the sim
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from msotq.planning.occupancy import OccupancyMap
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,3 @@ def map_world(occupancy: "OccupancyMap", world: BoxWorld, origins_m: np.ndarray,
     rng = occupancy.cfg.max_range_m if max_range_m is None else max_range_m
     for o in np.atleast_2d(origins_m):
         occupancy.update(cast_rays(world, o, dirs, rng), o)
-
-
-from msotq.planning.occupancy import OccupancyMap  # noqa: E402  (type used above; no cycle)
