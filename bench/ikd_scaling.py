@@ -161,11 +161,15 @@ def raw_timings(tree: IkdTree, x_end_m: float, args: argparse.Namespace) -> list
     cKDTree(m)
     st_b = _ms(t0)
     out.append({"op": f"build from {n_map} points (ms)", "ikd": ikd_b, "static": st_b})
-    new = corridor_scan(x_end_m + 30.0, rng, 10000, args.range_m)
+    # Fresh surface points spread over the mapped corridor (no downsampling: every one is a new
+    # node), then a scan-like batch with downsampling. Rebuilds they trigger are included.
+    new = np.vstack([corridor_scan(x, rng, 100, args.range_m) for x in np.linspace(0, x_end_m, 100)])
+    rb0 = tree.rebuild_count
     t0 = _clock()
     tree.add_points(new, downsample=False)
-    out.append({"op": "insert 10000 points, no downsampling (us/point)", "ikd": _ms(t0) * 1e3 / 10000, "static": float("nan")})
-    new = corridor_scan(x_end_m + 60.0, rng, 10000, args.range_m)
+    out.append({"op": f"insert 10000 points, no downsampling ({tree.rebuild_count - rb0} rebuilds) (us/point)",
+                "ikd": _ms(t0) * 1e3 / 10000, "static": float("nan")})
+    new = corridor_scan(x_end_m * 0.5, rng, 10000, args.range_m)
     t0 = _clock()
     tree.add_points(new, downsample=True)
     out.append({"op": "insert 10000 points, downsampled (us/point)", "ikd": _ms(t0) * 1e3 / 10000, "static": float("nan")})
@@ -207,6 +211,7 @@ def main() -> None:
         "final_depth": tree.depth(),
         "rebuilds": tree.rebuild_count,
         "median_ratio_last_over_first_bin": last["total_ms_median"] / first["total_ms_median"],
+        "median_ratio_max_bin_over_first_bin": max(b["total_ms_median"] for b in bins) / first["total_ms_median"],
         "mean_ratio_last_over_first_bin": last["total_ms_mean"] / first["total_ms_mean"],
         "static_over_ikd_median_last_bin": last["static_total_ms_median"] / last["total_ms_median"],
         "wall_s": time.perf_counter() - t_run,

@@ -44,6 +44,17 @@ def test_knn_exact_after_random_inserts_and_deletes(k: int) -> None:
         assert_knn_exact(tree, rng.uniform(-9, 9, size=(300, 3)), k)
 
 
+def test_knn_exact_far_from_the_origin() -> None:
+    """Subtree boxes are stored in float (rounded outward); 5 km out, a float's step is 0.5 mm,
+    coarser than the spacing of these points, and the results must still be exact."""
+    rng = np.random.default_rng(11)
+    tree = IkdTree(0.0001)
+    offset = np.array([5000.0, -3000.0, 20.0])
+    tree.add_points(offset + rng.uniform(0, 0.05, size=(4000, 3)), downsample=False)
+    tree.delete_box(offset, offset + 0.01)
+    assert_knn_exact(tree, offset + rng.uniform(-0.01, 0.06, size=(300, 3)), 5)
+
+
 def test_delete_box_removes_exactly_the_box() -> None:
     rng = np.random.default_rng(3)
     pts = rng.uniform(-5, 5, size=(20000, 3))

@@ -17,11 +17,33 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 enum class Overlap { kNone, kAll, kPartial };
 
 void set_empty_box(IkdTree::Node* n) {
-  n->bmin = {kInf, kInf, kInf};
-  n->bmax = {-kInf, -kInf, -kInf};
+  constexpr float inf = std::numeric_limits<float>::infinity();
+  n->bmin = {inf, inf, inf};
+  n->bmax = {-inf, -inf, -inf};
 }
 
 bool box_empty(const IkdTree::Node* n) { return n->bmin[0] > n->bmax[0]; }
+
+// Boxes are stored in float, rounded outward, so they always contain their points: every
+// pruning test stays conservative (exact results) at 24 bytes less per node.
+float round_down(double v) {
+  float f = static_cast<float>(v);
+  if (static_cast<double>(f) > v) f = std::nextafter(f, -std::numeric_limits<float>::infinity());
+  return f;
+}
+
+float round_up(double v) {
+  float f = static_cast<float>(v);
+  if (static_cast<double>(f) < v) f = std::nextafter(f, std::numeric_limits<float>::infinity());
+  return f;
+}
+
+void set_point_box(IkdTree::Node* n, const Point3& p) {
+  for (int a = 0; a < 3; ++a) {
+    n->bmin[a] = round_down(p[a]);
+    n->bmax[a] = round_up(p[a]);
+  }
+}
 
 double dist_sq(const Point3& a, const Point3& b) {
   const double dx = a[0] - b[0], dy = a[1] - b[1], dz = a[2] - b[2];
@@ -165,8 +187,7 @@ IkdTree::Node* IkdTree::alloc(const Point3& p, int axis) {
     n = &pool_.back();
   }
   n->p = p;
-  n->bmin = p;
-  n->bmax = p;
+  set_point_box(n, p);
   n->axis = static_cast<std::uint8_t>(axis);
   return n;
 }
@@ -195,8 +216,7 @@ void IkdTree::pullup(Node* n) {
   if (n->deleted) {
     set_empty_box(n);
   } else {
-    n->bmin = n->p;
-    n->bmax = n->p;
+    set_point_box(n, n->p);
   }
   for (const Node* c : {n->left, n->right}) {
     if (!c) continue;
@@ -303,8 +323,8 @@ void IkdTree::insert(Node*& slot, const Point3& p, int axis) {
   const Node* c = child;
   ++n->size;
   for (int a = 0; a < 3; ++a) {
-    n->bmin[a] = std::min(n->bmin[a], p[a]);
-    n->bmax[a] = std::max(n->bmax[a], p[a]);
+    n->bmin[a] = std::min(n->bmin[a], round_down(p[a]));
+    n->bmax[a] = std::max(n->bmax[a], round_up(p[a]));
   }
   n->tree_deleted = false;
   n->has_pending = c->pending || c->has_pending;

@@ -70,7 +70,8 @@ class IkdTree {
  public:
   struct Node {
     Point3 p;
-    Point3 bmin, bmax;  // bounding box of the subtree's valid points; empty: bmin > bmax
+    // Bounding box of the subtree's valid points, rounded outward to float; empty: bmin > bmax.
+    std::array<float, 3> bmin, bmax;
     Node* left = nullptr;
     Node* right = nullptr;
     std::int32_t size = 1;     // nodes in the subtree, deleted ones included
