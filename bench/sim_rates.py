@@ -21,7 +21,7 @@ import numpy as np
 
 from bench._common import markdown_table, save_results
 from msotq.config import load_config
-from msotq.sim.sensors import lidar_directions, projection_matrix, view_matrix
+from msotq.sim.sensors import RENDER_FAR_M, lidar_directions, projection_matrix, view_matrix
 from msotq.sim.world_sim import Simulation
 
 
@@ -38,7 +38,7 @@ def peers(sim: Simulation, repeats: int = 5) -> dict[str, float]:
         pb.rayTestBatch(start[:16383], end[:16383], numThreads=c.ray_threads, physicsClientId=sim.client)
     one_batch = (time.perf_counter() - t0) / repeats
     info = sim.rgbd.info
-    vm, pm = view_matrix(gt.T_world_cam_rgbd), projection_matrix(info, sim.cfg.rgbd.near_m, sim.cfg.rgbd.far_m)
+    vm, pm = view_matrix(gt.T_world_cam_rgbd), projection_matrix(info, sim.cfg.rgbd.near_m, RENDER_FAR_M)
     t0 = time.perf_counter()
     for _ in range(repeats):
         pb.getCameraImage(info.width, info.height, vm, pm, renderer=pb.ER_TINY_RENDERER, physicsClientId=sim.client)

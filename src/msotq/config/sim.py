@@ -46,7 +46,7 @@ class RgbdConfig(Section):
     height: int = Field(240, ge=16)
     hfov_deg: float = Field(87.0, gt=10, lt=170)
     near_m: float = Field(0.1, gt=0)
-    far_m: float = Field(20.0, gt=0)
+    far_m: float = Field(20.0, gt=0)  # depth range: NaN beyond (colour renders to 60 m)
     depth_noise_m: float = Field(0.01, ge=0)  # at 1 m; grows with depth squared
 
 

@@ -18,6 +18,9 @@ from msotq.geometry.se3 import exp_so3, make_T
 from msotq.types import CameraInfo, DepthImage, Image, ImuSample, LidarScan, StereoPair
 
 GRAVITY_MPS2 = 9.81
+# Far clipping plane of every render: colour (and stereo) images show the whole arena; the
+# RGB-D depth is cut at its own `far_m` range. One value keeps a shared left render identical.
+RENDER_FAR_M = 60.0
 RAY_BATCH_MAX = 16383  # rayTestBatch returns at most this many results per call
 
 
@@ -227,7 +230,7 @@ class RgbdCamera:
 
     def process(self, client: int, stamp_s: float, T_world_cam: np.ndarray, blackout: bool = False) -> RgbdFrame:
         c = self.cfg
-        rgb, depth, seg = render(client, self.info, T_world_cam, c.near_m, c.far_m)
+        rgb, depth, seg = render(client, self.info, T_world_cam, c.near_m, RENDER_FAR_M)
         return self.from_render(stamp_s, rgb, depth, seg, blackout)
 
     def from_render(self, stamp_s: float, rgb: np.ndarray, depth: np.ndarray, seg: np.ndarray,
@@ -252,7 +255,7 @@ def to_mono8(rgb: np.ndarray) -> np.ndarray:
 class StereoCamera:
     """A rectified grey stereo pair: same intrinsics, parallel axes, right = left + B along x."""
 
-    def __init__(self, cfg: StereoConfig, near_m: float = 0.1, far_m: float = 50.0) -> None:
+    def __init__(self, cfg: StereoConfig, near_m: float = 0.1, far_m: float = RENDER_FAR_M) -> None:
         self.cfg = cfg
         self.near_m, self.far_m = near_m, far_m
         self.info_left = camera_info(cfg.width, cfg.height, cfg.hfov_deg, "cam_left")
@@ -260,7 +263,7 @@ class StereoCamera:
 
     @staticmethod
     def from_config(cfg: SimConfig) -> "StereoCamera":
-        return StereoCamera(cfg.stereo, cfg.rgbd.near_m, max(cfg.rgbd.far_m, 50.0))
+        return StereoCamera(cfg.stereo, cfg.rgbd.near_m, RENDER_FAR_M)
 
     def shares_rgbd_render(self, rgbd: RgbdCamera) -> bool:
         return np.allclose(self.info_left.K, rgbd.info.K) and (self.info_left.width, self.info_left.height) == (

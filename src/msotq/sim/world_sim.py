@@ -8,7 +8,11 @@ by default it moves kinematically behind the target until the walking gait repla
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,6 +60,25 @@ class SimStep:
     gt: GroundTruth
 
 
+@contextlib.contextmanager
+def _quiet_c_stdout() -> Iterator[None]:
+    """Silence what C code writes to the process's stdout (file descriptor 1) meanwhile."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no usable descriptor 1: nothing to silence
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 def _T(pos: object, quat_xyzw: object) -> np.ndarray:
     import pybullet as pb
 
@@ -90,7 +113,9 @@ class Simulation:
         self.spec: WorldSpec = build_world_spec(c.world, seed)
         self.bodies: WorldBodies = spawn_world(self.client, self.spec, r_world, c.world.texture_px,
                                                c.world.texture_variants, c.world.texture_cache_dir or None)
-        self.husky: RobotHandle = load_husky(self.client, self.spec.husky_start_xyyaw[:2], self.spec.husky_start_xyyaw[2])
+        with _quiet_c_stdout():  # husky.urdf makes Bullet print a warning per link lacking inertia
+            self.husky: RobotHandle = load_husky(self.client, self.spec.husky_start_xyyaw[:2],
+                                                 self.spec.husky_start_xyyaw[2])
         husky_height_m = self._settled_husky_height()  # before the A1 exists: it would sag meanwhile
         self.a1: RobotHandle = load_a1(self.client, self.spec.a1_start_xyyaw[:2], self.spec.a1_start_xyyaw[2])
         self.bodies.reflectivity[self.husky.body_id] = 0.85
