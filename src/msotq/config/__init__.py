@@ -17,6 +17,7 @@ from msotq.config.mission import MissionConfig
 from msotq.config.locomotion import LocomotionConfig
 from msotq.config.fusion import FusionConfig
 from msotq.config.planning import PlanningConfig
+from msotq.config.perception import PerceptionConfig
 from msotq.config.sim import SimConfig
 from msotq.config.vo import VoConfig
 from msotq.errors import ConfigError
@@ -28,6 +29,7 @@ class MsotqConfig(Section):
     fusion: FusionConfig = FusionConfig()
     locomotion: LocomotionConfig = LocomotionConfig()
     lio: LioConfig = LioConfig()
+    perception: PerceptionConfig = PerceptionConfig()
     vo: VoConfig = VoConfig()
     mission: MissionConfig = MissionConfig()
 

@@ -1,0 +1,102 @@
+"""Detector speed: the shipped YOLOv4-tiny ONNX through onnxruntime and through OpenCV dnn.
+
+    .venv/bin/python bench/detector.py [--n 200]
+
+Times `Detector.detect` (letterbox + network + decode + NMS) on a rendered 320x240 frame, with
+onnxruntime at 1 and 2 threads, and the network alone through OpenCV's dnn module reading the
+same ONNX file. The machine's load average is saved with the numbers: on a shared machine it
+explains much of the spread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bench._common import markdown_table, save_results
+from msotq.config import load_config
+from msotq.perception.detector import Detector, letterbox, shipped_model_path
+from msotq.types import Image
+
+
+def rendered_frame() -> np.ndarray:
+    from msotq.config.sim import RgbdConfig, WorldConfig
+    from msotq.perception.dataset import SceneRenderer
+
+    with tempfile.TemporaryDirectory() as tex:
+        scene = SceneRenderer(WorldConfig(texture_px=128), RgbdConfig(), 515151, Path(tex), "boxes")
+        try:
+            return scene.render(False, distance_range_m=(3.0, 6.0)).rgb
+        finally:
+            scene.close()
+
+
+def time_it(fn, n: int, warmup: int = 10) -> np.ndarray:
+    for _ in range(warmup):
+        fn()
+    t = np.empty(n)
+    for k in range(n):
+        t0 = time.perf_counter()
+        fn()
+        t[k] = time.perf_counter() - t0
+    return t * 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=200)
+    args = ap.parse_args()
+    rgb = rendered_frame()
+    cfg = load_config()
+    rows, results = [], {}
+    load_before = os.getloadavg()
+    for threads in (1, 2):
+        c = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={
+            "detector": cfg.perception.detector.model_copy(update={"num_threads": threads})})})
+        det = Detector.from_config(c)
+        img = Image(0.0, rgb)
+        t = time_it(lambda: det.detect(img), args.n)
+        key = f"onnxruntime_{threads}t"
+        results[key] = {"median_ms": float(np.median(t)), "mean_ms": float(t.mean()),
+                        "p95_ms": float(np.percentile(t, 95)), "fps_median": float(1e3 / np.median(t)),
+                        "detections": len(det.detect(img))}
+        rows.append([f"onnxruntime, {threads} thread(s), detect()", *_cols(results[key])])
+    net = cv2.dnn.readNetFromONNX(str(shipped_model_path()))
+    cv2.setNumThreads(2)
+    lb, _, _ = letterbox(rgb, det.input_hw)
+    blob = np.ascontiguousarray(lb.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0
+
+    def cv_forward() -> None:
+        net.setInput(blob)
+        net.forward()
+
+    t = time_it(cv_forward, args.n)
+    results["opencv_dnn_2t_forward"] = {"median_ms": float(np.median(t)), "mean_ms": float(t.mean()),
+                                        "p95_ms": float(np.percentile(t, 95)), "fps_median": float(1e3 / np.median(t))}
+    rows.append(["OpenCV dnn (same ONNX), 2 threads, forward only", *_cols(results["opencv_dnn_2t_forward"])])
+    ratio = results["opencv_dnn_2t_forward"]["median_ms"] / results["onnxruntime_2t"]["median_ms"]
+    results["opencv_over_onnxruntime_2t"] = ratio
+    results["input_hw"] = list(det.input_hw)
+    results["load_average_before_after"] = [list(load_before), list(os.getloadavg())]
+    results["opencv"] = cv2.__version__
+    import onnxruntime
+
+    results["onnxruntime"] = onnxruntime.__version__
+    print(markdown_table(["backend", "median ms", "p95 ms", "FPS (median)"], rows))
+    print(f"\ninput {det.input_hw[1]}x{det.input_hw[0]}; OpenCV dnn / onnxruntime (2 threads) time ratio "
+          f"{ratio:.2f}; load average before {load_before[0]:.1f}, after {os.getloadavg()[0]:.1f}")
+    print(save_results("detector", results))
+
+
+def _cols(r: dict) -> list:
+    return [round(r["median_ms"], 2), round(r["p95_ms"], 2), round(r["fps_median"], 1)]
+
+
+if __name__ == "__main__":
+    main()

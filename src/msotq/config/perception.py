@@ -1,0 +1,55 @@
+"""Perception settings: the detector, the depth-centroid target locator and the target tracker."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+from pydantic import Field
+
+from msotq.config.base import Section
+
+
+class DetectorConfig(Section):
+    model_path: Optional[str] = None  # None: the shipped yolov4_tiny_husky.onnx
+    darknet_cfg: Optional[str] = None  # a user's darknet model, loaded through OpenCV dnn
+    darknet_weights: Optional[str] = None
+    imgsz: int = Field(320, ge=32)  # darknet models without width/height in [net] only
+    score_threshold: float = Field(0.25, ge=0, le=1)
+    nms_iou: float = Field(0.45, gt=0, le=1)
+    max_detections: int = Field(20, ge=1)
+    num_threads: int = Field(2, ge=1)
+
+
+class TargetLocatorConfig(Section):
+    min_score: float = Field(0.4, ge=0, le=1)
+    box_shrink: float = Field(0.1, ge=0, lt=0.5)  # fraction cut off each side: box edges hold background
+    base_height_m: float = Field(0.30, gt=0)  # the A1 trunk above the ground: the ground prior
+    ground_clearance_m: float = Field(0.06, ge=0)  # points lower than this above the ground are ground
+    cluster_gap_m: float = Field(0.35, gt=0)  # a larger jump in sorted depth starts a new cluster
+    dominant_fraction: float = Field(0.25, gt=0, le=1)  # nearest cluster holding this share of points wins
+    min_points: int = Field(8, ge=1)
+    # Visible-surface bias: the points lie on the near faces, in front of the centre. For a
+    # L × W footprint seen at heading θ the mean offset of the visible faces along the ray is
+    # (L·W/2) / (W·|cos θ| + L·|sin θ|): 0.28–0.505 m for the Husky (its URDF). The
+    # denominator is the apparent width, measured from the box; where the box is cut by the
+    # image border, the median over uniform headings (0.31 m) is used instead.
+    surface_to_centre_m: float = Field(0.31, ge=0)
+    target_length_m: float = Field(1.01, gt=0)
+    target_width_m: float = Field(0.69, gt=0)
+    target_height_m: float = Field(0.41, gt=0)
+    max_range_m: float = Field(15.0, gt=0)
+
+
+class TrackerConfig(Section):
+    lost_after_s: float = Field(3.0, gt=0)  # PREDICTED for less than this, then LOST
+    gate_chi2: float = Field(11.34, gt=0)  # 3 dof, 99 %
+    accel_noise_mps2: float = Field(1.0, gt=0)  # white-acceleration process noise
+    measurement_noise_m: float = Field(0.15, gt=0)
+    init_velocity_std_mps: float = Field(1.0, gt=0)
+    reacquire_after_misses: int = Field(3, ge=1)  # consecutive gated-out fixes that restart the track
+
+
+class PerceptionConfig(Section):
+    detector: DetectorConfig = DetectorConfig()
+    target: TargetLocatorConfig = TargetLocatorConfig()
+    tracker: TrackerConfig = TrackerConfig()

@@ -1,0 +1,229 @@
+"""The target's position from its detection box and the depth image (the paper's eq. 11).
+
+    p_world = T_world_base · T_base_cam · (centroid of the target's depth points + bias term)
+
+The depth pixels inside the (slightly shrunk) box are back-projected with the intrinsics,
+taken to the gravity-aligned world frame with the SLAM pose ESTIMATE, ground points are
+removed against the floor height found among the points in and just below the box (the
+pose's height minus the stand height where no floor is found), and the points are split into clusters along the depth; the nearest
+cluster holding a dominant share of the points is the target.
+
+Visible-surface bias: a camera sees only the target's near faces, so their centroid lies in
+front of the target's centre. For an L × W footprint seen at heading θ the visible faces'
+mean offset along the ray is (L·W/2) / (W·|cos θ| + L·|sin θ|): 0.28–0.505 m for the
+Husky's 1.01 × 0.69 m, and the denominator is the footprint's apparent width across the
+ray, which the box width gives (width_px × depth / fx). So the locator moves the centroid by
+that offset along the horizontal viewing ray without estimating the heading; where the box
+is cut by the image border it uses `surface_to_centre_m` (0.31 m, the median over
+headings). The height is set to half the target's known height above the fitted ground.
+
+Where depth is missing (no returns inside the box), the LiDAR points that project into the
+box take the depth pixels' place.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from msotq.errors import InputError
+from msotq.types import CameraInfo, DepthImage, Detection, LidarScan, PoseEstimate
+
+
+@dataclass(frozen=True)
+class TargetMeasurement:
+    stamp_s: float
+    position_world_m: np.ndarray  # (3,) the target's centre
+    covariance: np.ndarray  # (3, 3)
+    surface_centroid_world_m: np.ndarray  # (3,) before the visible-surface correction
+    n_points: int
+    source: str  # "depth" | "lidar"
+    score: float
+    box_xyxy: np.ndarray
+
+
+def backproject(u: np.ndarray, v: np.ndarray, z: np.ndarray, info: CameraInfo) -> np.ndarray:
+    """(N, 3) points in the optical frame from pixels and depth along the optical axis."""
+    return np.c_[(u - info.cx) * z / info.fx, (v - info.cy) * z / info.fy, z]
+
+
+def box_depth_points(box_xyxy: np.ndarray, depth_m: np.ndarray, info: CameraInfo, shrink: float,
+                     max_range_m: float) -> np.ndarray:
+    x0, y0, x1, y1 = box_xyxy
+    dx, dy = (x1 - x0) * shrink, (y1 - y0) * shrink
+    h, w = depth_m.shape
+    c0, c1 = int(np.clip(np.floor(x0 + dx), 0, w)), int(np.clip(np.ceil(x1 - dx), 0, w))
+    r0, r1 = int(np.clip(np.floor(y0 + dy), 0, h)), int(np.clip(np.ceil(y1 - dy), 0, h))
+    if c1 <= c0 or r1 <= r0:
+        return np.zeros((0, 3))
+    vv, uu = np.mgrid[r0:r1, c0:c1]
+    z = depth_m[r0:r1, c0:c1].astype(np.float64)
+    ok = np.isfinite(z) & (z > 0) & (z < max_range_m)
+    return backproject(uu[ok].astype(float), vv[ok].astype(float), z[ok], info)
+
+
+def lidar_points_in_box(box_xyxy: np.ndarray, points_lidar: np.ndarray, T_cam_lidar: np.ndarray,
+                        info: CameraInfo, shrink: float, max_range_m: float) -> np.ndarray:
+    p = points_lidar @ T_cam_lidar[:3, :3].T + T_cam_lidar[:3, 3]
+    p = p[(p[:, 2] > 0.1) & (p[:, 2] < max_range_m)]
+    u = info.fx * p[:, 0] / p[:, 2] + info.cx
+    v = info.fy * p[:, 1] / p[:, 2] + info.cy
+    x0, y0, x1, y1 = box_xyxy
+    dx, dy = (x1 - x0) * shrink, (y1 - y0) * shrink
+    inside = (u >= x0 + dx) & (u <= x1 - dx) & (v >= y0 + dy) & (v <= y1 - dy)
+    return p[inside]
+
+
+def fit_ground_height(points_world: np.ndarray, prior_z_m: float, window_m: float = 0.15,
+                      tol_m: float = 0.02, min_support: int = 10) -> float | None:
+    """Height of the level floor near the target: the densest ±tol height slab among points
+    within `window_m` of the prior; the lowest slab holding at least half the best count, since
+    the floor lies below the target's own low parts (wheels, bumper). None if unsupported.
+
+    The world frame is gravity-aligned (the pose estimate's roll and pitch), so the floor is
+    level there; a free plane fit lets the target's bottom edge tilt it."""
+    z = np.sort(points_world[np.abs(points_world[:, 2] - prior_z_m) < window_m, 2])
+    if len(z) < min_support:
+        return None
+    counts = np.searchsorted(z, z + 2 * tol_m, side="right") - np.arange(len(z))  # slab [z, z + 2 tol]
+    best = int(counts.max())
+    if best < min_support:
+        return None
+    first = int(np.argmax(counts >= 0.5 * best))
+    return float(np.median(z[first:first + counts[first]]))
+
+
+def surface_offset_m(apparent_width_m: float, length_m: float, width_m: float) -> float:
+    """Distance from the visible faces' centroid to the centre of an L × W footprint, along the ray.
+
+    Seen at heading θ, the near faces show widths W·|cos θ| and L·|sin θ| across the ray, with
+    centres (L/2)·|cos θ| and (W/2)·|sin θ| in front of the centre; their width-weighted mean is
+    (L·W/2) / (W·|cos θ| + L·|sin θ|), and the denominator is the footprint's apparent width.
+    So the apparent width (box width × depth / fx) gives the offset without the heading."""
+    w = float(np.clip(apparent_width_m, min(length_m, width_m), np.hypot(length_m, width_m)))
+    return length_m * width_m / 2.0 / w
+
+
+def nearest_dominant_cluster(ranges_m: np.ndarray, gap_m: float, dominant_fraction: float) -> np.ndarray:
+    """Indices of the nearest depth cluster holding at least `dominant_fraction` of the points.
+
+    Clusters split where sorted ranges jump by more than `gap_m`. An occluder in front that
+    covers only a corner of the box, or background seen past the target's edges, falls in
+    its own small cluster and is dropped.
+    """
+    order = np.argsort(ranges_m)
+    breaks = np.where(np.diff(ranges_m[order]) > gap_m)[0] + 1
+    groups = np.split(order, breaks)
+    need = dominant_fraction * len(ranges_m)
+    for g in groups:  # nearest first
+        if len(g) >= need:
+            return g
+    return max(groups, key=len)
+
+
+class TargetLocator:
+    """`process(detections, depth, info, T_base_cam, pose)` → the target's world position, or None."""
+
+    def __init__(self, min_score: float = 0.4, box_shrink: float = 0.1, base_height_m: float = 0.30,
+                 ground_clearance_m: float = 0.06,
+                 cluster_gap_m: float = 0.35, dominant_fraction: float = 0.25, min_points: int = 8,
+                 surface_to_centre_m: float = 0.31, target_height_m: float = 0.41,
+                 max_range_m: float = 15.0, target_length_m: float = 1.01, target_width_m: float = 0.69) -> None:
+        self.min_score = min_score
+        self.box_shrink = box_shrink
+        self.base_height_m = base_height_m
+        self.ground_clearance_m = ground_clearance_m
+        self.cluster_gap_m = cluster_gap_m
+        self.dominant_fraction = dominant_fraction
+        self.min_points = min_points
+        self.surface_to_centre_m = surface_to_centre_m
+        self.target_height_m = target_height_m
+        self.target_length_m = target_length_m
+        self.target_width_m = target_width_m
+        self.max_range_m = max_range_m
+
+    @staticmethod
+    def from_config(cfg: Any) -> "TargetLocator":
+        t = cfg.perception.target
+        return TargetLocator(t.min_score, t.box_shrink, t.base_height_m, t.ground_clearance_m, t.cluster_gap_m,
+                             t.dominant_fraction, t.min_points, t.surface_to_centre_m, t.target_height_m,
+                             t.max_range_m, t.target_length_m, t.target_width_m)
+
+    def process(self, detections: list[Detection], depth: DepthImage | None, info: CameraInfo,
+                T_base_cam: np.ndarray, pose: PoseEstimate, lidar: LidarScan | None = None,
+                T_base_lidar: np.ndarray | None = None) -> TargetMeasurement | None:
+        T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+        if T_base_cam.shape != (4, 4):
+            raise InputError(f"T_base_cam: expected a 4x4 transform, got shape {T_base_cam.shape}")
+        if depth is not None and depth.depth_m.shape != (info.height, info.width):
+            raise InputError(f"depth: expected ({info.height}, {info.width}) to match CameraInfo, "
+                             f"got {depth.depth_m.shape}")
+        if not pose.valid:
+            return None
+        good = [d for d in detections if d.score >= self.min_score]
+        if not good:
+            return None
+        det = max(good, key=lambda d: d.score)
+        source = "depth"
+        pts_cam = (box_depth_points(det.box_xyxy, depth.depth_m, info, self.box_shrink, self.max_range_m)
+                   if depth is not None else np.zeros((0, 3)))
+        if len(pts_cam) < self.min_points and lidar is not None and T_base_lidar is not None:
+            T_cam_lidar = np.linalg.inv(T_base_cam) @ np.asarray(T_base_lidar, dtype=np.float64)
+            pts_cam = lidar_points_in_box(det.box_xyxy, lidar.points_m, T_cam_lidar, info, self.box_shrink,
+                                          self.max_range_m)
+            source = "lidar"
+        if len(pts_cam) < self.min_points:
+            return None
+        T_world_cam = pose.T_world_base @ T_base_cam
+        pts = pts_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+        cam_w = T_world_cam[:3, 3]
+
+        prior_z = float(pose.T_world_base[2, 3] - self.base_height_m)
+        # The floor just below the box is mostly floor; inside the box the target's own low
+        # parts (wheels, bumper) could pass for a plane. Fit on both, the band outnumbering.
+        ground_pts = pts
+        if source == "depth":
+            x0, y0, x1, y1 = det.box_xyxy
+            band_h = max(4.0, 0.3 * (y1 - y0))
+            band = box_depth_points(np.array([x0, y1, x1, y1 + band_h]), depth.depth_m, info, 0.0,
+                                    self.max_range_m)
+            if len(band):
+                ground_pts = np.vstack([pts, band @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]])
+        fitted = fit_ground_height(ground_pts, prior_z)
+        ground_z = prior_z if fitted is None else fitted
+        pts = pts[pts[:, 2] - ground_z > self.ground_clearance_m]
+        if len(pts) < self.min_points:
+            return None
+        keep = nearest_dominant_cluster(np.linalg.norm(pts - cam_w, axis=1), self.cluster_gap_m,
+                                        self.dominant_fraction)
+        pts = pts[keep]
+        if len(pts) < self.min_points:
+            return None
+        centroid = np.median(pts, axis=0)  # robust to the depth noise tails (sigma grows with z²)
+        ray = centroid[:2] - cam_w[:2]
+        dist = float(np.linalg.norm(ray))
+        centre = centroid.copy()
+        offset = self.surface_to_centre_m
+        x0, _, x1, _ = det.box_xyxy
+        if x0 > 1 and x1 < info.width - 1:  # a box cut by the image border under-states the width
+            z_cam = float(np.linalg.inv(T_world_cam)[2, :3] @ centroid + np.linalg.inv(T_world_cam)[2, 3])
+            offset = surface_offset_m((x1 - x0) * z_cam / info.fx, self.target_length_m, self.target_width_m)
+        if dist > 1e-6:
+            centre[:2] += ray / dist * offset
+        centre[2] = ground_z + self.target_height_m / 2
+        cov = self._covariance(ray / max(dist, 1e-6), dist, pose)
+        return TargetMeasurement(pose.stamp_s if depth is None else depth.stamp_s, centre, cov, centroid,
+                                 len(pts), source, det.score, det.box_xyxy)
+
+    def _covariance(self, ray_xy: np.ndarray, dist_m: float, pose: PoseEstimate) -> np.ndarray:
+        """Along the ray: the heading-dependent surface offset (±0.1 m) and depth noise; across: small.
+
+        The pose's translation covariance adds, and its yaw uncertainty spreads the point across."""
+        sigma_along = 0.10 + 0.01 * dist_m
+        sigma_across = 0.04 + 0.005 * dist_m
+        R = np.array([[ray_xy[0], -ray_xy[1], 0], [ray_xy[1], ray_xy[0], 0], [0, 0, 1]])
+        cov = R @ np.diag([sigma_along**2, sigma_across**2, 0.05**2]) @ R.T
+        cov = cov + pose.covariance[3:6, 3:6] + np.eye(3) * pose.covariance[2, 2] * dist_m**2
+        return cov

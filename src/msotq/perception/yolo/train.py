@@ -1,0 +1,244 @@
+"""Training YOLOv4-tiny on a `msotq detector dataset` folder, and export to ONNX.
+
+AdamW with a linear warm-up and a cosine decay, an exponential moving average of the
+weights (the EMA is what gets validated and shipped), mosaic for all but the last epochs,
+a checkpoint per epoch (last.pt and best.pt by validation AP50). torch is imported only
+in this package (the `train` extra).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from msotq.errors import DataError, InputError
+from msotq.perception.anchors import kmeans_anchors, mean_best_iou
+from msotq.perception.detector import input_hw_for, letterbox, nms
+from msotq.perception.metrics import evaluate
+from msotq.perception.yolo.data import TrainSamples, image_size, collate, epoch_batches, load_rgb, read_split
+from msotq.perception.yolo.loss import YoloLoss
+from msotq.perception.yolo.model import YoloV4Tiny
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    epochs: int = 6
+    imgsz: int = 320
+    batch: int = 16
+    width: float = 0.5
+    lr: float = 2e-3
+    weight_decay: float = 5e-4
+    warmup_iters: int = 150
+    close_mosaic_epochs: int = 1  # the last epochs see whole frames, as at inference
+    ema_decay: float = 0.998
+    seed: int = 0
+    threads: int = 1
+    device: str = "cpu"
+    max_iters: int | None = None  # stop early (smoke runs)
+    # With a budget, the schedule runs on the fraction of the budget spent rather than on
+    # iterations, so that a shared, busy CPU still ends with a fully decayed rate on time.
+    time_budget_min: float | None = None
+    repeat: tuple[int, ...] = ()  # per data folder: how often its training frames appear per epoch
+    val_max_images: int = 240
+
+
+class ModelEma:
+    """Weights averaged over recent steps; the ramp lets early epochs follow the model closely."""
+
+    def __init__(self, model: torch.nn.Module, decay: float, tau: float = 100.0) -> None:
+        self.ema = copy.deepcopy(model).eval()
+        self.decay, self.tau, self.updates = decay, tau, 0
+        for p in self.ema.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        d = self.decay * (1 - math.exp(-self.updates / self.tau))
+        msd = model.state_dict()
+        for k, v in self.ema.state_dict().items():
+            if v.dtype.is_floating_point:
+                v.mul_(d).add_(msd[k].detach(), alpha=1 - d)
+
+
+def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        (decay if p.ndim == 4 else no_decay).append(p)  # conv kernels only; BN and biases free
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+def lr_at(it: int, progress: float, base: float, warmup: int, final_frac: float = 0.05) -> float:
+    """Linear warm-up over `warmup` iterations, then cosine in `progress` (0..1) to final_frac·base."""
+    if it < warmup:
+        return base * (it + 1) / warmup
+    return base * (final_frac + (1 - final_frac) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
+
+
+@torch.no_grad()
+def predict_boxes(model: torch.nn.Module, images: list[Path], input_hw: tuple[int, int],
+                  score_min: float = 0.001, nms_iou: float = 0.45) -> tuple[list, list]:
+    model.eval()
+    dets, scores = [], []
+    for p in images:
+        img = load_rgb(p)
+        lb, r, (px, py) = letterbox(img, input_hw)
+        x = torch.from_numpy(np.ascontiguousarray(lb.transpose(2, 0, 1)))[None].float() / 255
+        out = model(x)[0].numpy().astype(np.float64)
+        out = out[out[:, 4] >= score_min]
+        xyxy = np.c_[out[:, :2] - out[:, 2:4] / 2, out[:, :2] + out[:, 2:4] / 2]
+        xyxy = (xyxy - [px, py, px, py]) / r
+        keep = nms(xyxy, out[:, 4], nms_iou)[:20] if len(out) else np.zeros(0, int)
+        dets.append(xyxy[keep])
+        scores.append(out[keep, 4])
+    return dets, scores
+
+
+def export_onnx(model: YoloV4Tiny, input_hw: tuple[int, int], out: Path, meta: dict) -> Path:
+    """Opset 17, fixed input (1, 3, H, W) RGB in [0, 1]; boxes decoded in the graph."""
+    import onnx
+
+    model = copy.deepcopy(model).cpu().eval()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.onnx.export(model, (torch.zeros(1, 3, *input_hw),), str(out), opset_version=17, dynamo=False,
+                      input_names=["images"], output_names=["boxes"])
+    m = onnx.load(str(out))
+    for k, v in meta.items():
+        p = m.metadata_props.add()
+        p.key, p.value = k, json.dumps(v)
+    onnx.save(m, str(out))
+    return out
+
+
+def _read_dirs(data_dirs: list[Path], split: str, required: bool, repeat: tuple[int, ...] = ()
+               ) -> tuple[list[Path], list[np.ndarray]]:
+    images: list[Path] = []
+    boxes: list[np.ndarray] = []
+    for k, d in enumerate(data_dirs):
+        try:
+            i, b = read_split(Path(d), split)
+        except DataError:
+            if required:
+                raise
+            continue
+        times = repeat[k] if k < len(repeat) else 1
+        images += i * times
+        boxes += b * times
+    return images, boxes
+
+
+def train(data_dirs: Path | list[Path], out_onnx: Path, opts: TrainOptions, work_dir: Path | None = None,
+          log: Callable[[str], None] = print) -> dict:
+    """Train on the train splits of one or more dataset folders (validate on their val splits),
+    checkpoint into `work_dir` (default: next to the ONNX), export the best EMA weights."""
+    torch.manual_seed(opts.seed)
+    torch.set_num_threads(opts.threads)
+    import cv2
+
+    cv2.setNumThreads(1)
+    if opts.device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError("--device: cuda asked for but torch sees no CUDA device")
+    device = torch.device(opts.device)
+    rng = np.random.default_rng(opts.seed)
+    data_dirs = [Path(d) for d in (data_dirs if isinstance(data_dirs, (list, tuple)) else [data_dirs])]
+    work_dir = Path(work_dir) if work_dir else out_onnx.parent / (out_onnx.stem + "_train")
+    work_dir.mkdir(parents=True, exist_ok=True)
+
+    train_imgs, train_boxes = _read_dirs(data_dirs, "train", required=True, repeat=opts.repeat)
+    val_imgs, val_boxes = _read_dirs(data_dirs, "val", required=False)
+    if len(val_imgs) > opts.val_max_images:  # an even spread over the folders and worlds
+        pick = np.linspace(0, len(val_imgs) - 1, opts.val_max_images).astype(int)
+        val_imgs, val_boxes = [val_imgs[i] for i in pick], [val_boxes[i] for i in pick]
+    input_hw = input_hw_for(opts.imgsz)
+
+    # Anchors on the boxes as the network sees them (letterbox ratio of each image's size).
+    wh_list = []
+    for img_path, b in zip(train_imgs, train_boxes):
+        if len(b):
+            iw, ih = image_size(img_path)
+            wh_list.append((b[:, 2:] - b[:, :2]) * min(input_hw[0] / ih, input_hw[1] / iw))
+    wh = np.concatenate(wh_list) if wh_list else np.zeros((0, 2))
+    if len(wh) < 6:
+        raise DataError(f"{data_dirs[0]}: need at least 6 labelled boxes to fit anchors, found {len(wh)}")
+    anchors = kmeans_anchors(wh, 6, seed=opts.seed)
+    log(f"anchors (px): {np.round(anchors, 1).tolist()}  mean best IoU {mean_best_iou(wh, anchors):.3f}")
+
+    model = YoloV4Tiny([tuple(a) for a in anchors.tolist()], opts.width).to(device)
+    ema = ModelEma(model, opts.ema_decay)
+    loss_fn = YoloLoss(model.anchors)
+    optim = torch.optim.AdamW(_param_groups(model, opts.weight_decay), lr=opts.lr, betas=(0.937, 0.999))
+    samples = TrainSamples(train_imgs, train_boxes, input_hw, augment=True)
+    per_epoch = max(1, len(samples) // opts.batch)
+    total = per_epoch * opts.epochs if opts.max_iters is None else min(per_epoch * opts.epochs, opts.max_iters)
+    history: list[dict] = []
+    best_ap, it, t0 = -1.0, 0, time.time()
+    budget_s = None if opts.time_budget_min is None else opts.time_budget_min * 60.0
+    warmup = min(opts.warmup_iters, max(1, total // 10))
+
+    def progress() -> float:
+        p = it / total
+        return max(p, (time.time() - t0) / budget_s) if budget_s else p
+
+    done = False
+    for epoch in range(opts.epochs):
+        model.train()
+        losses = []
+        for batch_idx in epoch_batches(len(samples), opts.batch, rng):
+            frac = progress()
+            if it >= total or frac >= 1.0:
+                done = True
+                break
+            last_phase = epoch >= opts.epochs - opts.close_mosaic_epochs or (budget_s and frac > 0.85)
+            samples.mosaic_p = 0.0 if last_phase else 1.0
+            for g in optim.param_groups:
+                g["lr"] = lr_at(it, frac, opts.lr, warmup)
+            imgs, targets = collate([samples.get(int(i), rng) for i in batch_idx])
+            loss, parts = loss_fn(model.raw(imgs.to(device)), targets.to(device))
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            optim.step()
+            ema.update(model)
+            losses.append(float(loss.detach()))
+            history.append({"iter": it, "loss": losses[-1], **parts})
+            it += 1
+            if it % 20 == 0 or it == 1:
+                log(f"epoch {epoch} iter {it}/{total} loss {losses[-1]:.4f} box {parts['box']:.4f} "
+                    f"obj {parts['obj']:.4f} lr {optim.param_groups[0]['lr']:.2e} {time.time() - t0:.0f}s")
+        ap = float("nan")
+        if val_imgs and opts.max_iters is None:
+            dets, scores = predict_boxes(ema.ema, val_imgs, input_hw)
+            m = evaluate(val_boxes, dets, scores)
+            ap = m.ap50
+            log(f"epoch {epoch} val AP50 {m.ap50:.4f} AP50:95 {m.ap50_95:.4f} P {m.precision:.3f} "
+                f"R {m.recall:.3f}")
+        ckpt = {"model": model.state_dict(), "ema": ema.ema.state_dict(), "optim": optim.state_dict(),
+                "epoch": epoch, "iter": it, "anchors": anchors.tolist(), "options": asdict(opts),
+                "val_ap50": ap}
+        torch.save(ckpt, work_dir / "last.pt")
+        if not math.isnan(ap) and ap > best_ap:
+            best_ap = ap
+            torch.save(ckpt, work_dir / "best.pt")
+        if done or it >= total:
+            break
+    best = work_dir / "best.pt"
+    if best.exists():
+        ema.ema.load_state_dict(torch.load(best, map_location="cpu")["ema"])
+    meta = {"anchors_px": anchors.tolist(), "input_hw": list(input_hw), "width": opts.width,
+            "classes": ["husky"], "decode": "in-graph: cx cy w h (input px), score",
+            "val_ap50": best_ap, "options": asdict(opts)}
+    export_onnx(ema.ema, input_hw, out_onnx, meta)
+    summary = {"onnx": str(out_onnx), "iters": it, "seconds": time.time() - t0, "best_val_ap50": best_ap,
+               "first_losses": [h["loss"] for h in history[:5]], "last_losses": [h["loss"] for h in history[-5:]],
+               **meta}
+    (work_dir / "history.json").write_text(json.dumps(history))
+    (work_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

@@ -1,0 +1,145 @@
+"""Depth-centroid target locator (eq. 11) on synthetic depth images with a known answer.
+
+The depth images are built analytically (a ground plane, a Husky-sized box, a far wall),
+so the true target centre is exact. The pose passed in is a known pose: these unit tests
+isolate the locator from SLAM error on purpose.
+"""
+
+import numpy as np
+import pytest
+
+from msotq.errors import InputError
+from msotq.perception.camera_model import R_body_optical, camera_info
+from msotq.perception.target import TargetLocator, nearest_dominant_cluster
+from msotq.types import DepthImage, Detection, LidarScan, PoseEstimate
+
+INFO = camera_info(320, 240, 87.0)
+CAM_HEIGHT_M = 0.34  # 0.30 m stand height + the 0.04 m mount
+BASE_Z_M = 0.30
+
+
+def T_base_cam() -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R_body_optical
+    T[:3, 3] = [0.2, 0.0, CAM_HEIGHT_M - BASE_Z_M]
+    return T
+
+
+def pose(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> PoseEstimate:
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = [x, y, BASE_Z_M]
+    return PoseEstimate(0.0, T)
+
+
+def ray_depth(dist_face_m: float, half_width_m: float, height_m: float, occluder=None, wall_m: float = 12.0):
+    """Depth image (camera frame) of: ground z=0, a box face at x=dist (camera x forward), a wall.
+
+    Returns the depth and the box face's pixel bounds. `occluder` = (dist, y0, y1, top_z)."""
+    v, u = np.mgrid[0:INFO.height, 0:INFO.width].astype(float)
+    dx = np.ones_like(u)  # forward
+    dy = -(u - INFO.cx) / INFO.fx  # left
+    dz = -(v - INFO.cy) / INFO.fy  # up
+    depth = np.full(u.shape, wall_m, np.float64)  # depth = forward distance for this camera
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ground = np.where(dz < 0, CAM_HEIGHT_M / -dz, np.inf)
+    depth = np.minimum(depth, t_ground)
+    y_hit, z_hit = dy * dist_face_m, CAM_HEIGHT_M + dz * dist_face_m
+    face = (np.abs(y_hit) <= half_width_m) & (z_hit >= 0) & (z_hit <= height_m) & (dist_face_m < depth)
+    depth[face] = dist_face_m
+    if occluder is not None:
+        d, y0, y1, top = occluder
+        yo, zo = dy * d, CAM_HEIGHT_M + dz * d
+        occ = (yo >= y0) & (yo <= y1) & (zo >= 0) & (zo <= top) & (d < depth)
+        depth[occ] = d
+    ys, xs = np.nonzero(face)
+    box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
+    return depth.astype(np.float32), box
+
+
+def husky_face_on(dist_face_m: float, occluder=None):
+    # Long side facing the camera: 1.01 m wide, 0.69 m deep, 0.41 m tall (the Husky's URDF).
+    depth, box = ray_depth(dist_face_m, 0.505, 0.41, occluder)
+    # A detector's box is a little loose: grow it by 4 px, which takes in ground and wall.
+    box = box + np.array([-4, -4, 4, 4])
+    centre_cam_body = np.array([dist_face_m + 0.345, 0.0, 0.205])  # x fwd, y left, z above ground
+    return depth, box, centre_cam_body
+
+
+def world_centre(centre_body: np.ndarray, p: PoseEstimate) -> np.ndarray:
+    cam_in_base = T_base_cam()[:3, 3]
+    in_base = np.array([cam_in_base[0] + centre_body[0], centre_body[1], centre_body[2] - BASE_Z_M])
+    return p.T_world_base[:3, :3] @ in_base + p.T_world_base[:3, 3]
+
+
+@pytest.mark.parametrize("dist", [2.0, 5.0, 7.5])
+def test_centroid_with_ground_matches_the_true_centre(dist):
+    depth, box, centre = husky_face_on(dist)
+    p = pose(1.0, -2.0, 0.4)
+    m = TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), p)
+    assert m is not None and m.source == "depth"
+    truth = world_centre(centre, p)
+    # Face-on, the true surface-to-centre offset is 0.345 m against the configured 0.31 m, so
+    # ~0.04 m of error is expected; ground points left in would pull the estimate down and
+    # towards the camera by far more (tens of centimetres).
+    assert np.linalg.norm(m.position_world_m - truth) < 0.08
+    # Without the visible-surface correction the centroid lies on the face, ~0.3 m short.
+    short = np.linalg.norm(m.surface_centroid_world_m[:2] - truth[:2])
+    assert 0.25 < short < 0.45
+
+
+def test_ground_points_are_removed():
+    depth, box, centre = husky_face_on(4.0)
+    box[3] += 30  # a box reaching far down over the floor
+    m = TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose())
+    assert m is not None
+    assert np.linalg.norm(m.position_world_m - world_centre(centre, pose())) < 0.08
+
+
+def test_small_occluder_in_front_is_ignored():
+    # A post 1.5 m in front covering a corner of the box: its cluster is nearer but small.
+    depth, box, centre = husky_face_on(6.0, occluder=(4.5, 0.2, 0.35, 0.6))
+    m = TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose())
+    assert m is not None
+    err = m.position_world_m - world_centre(centre, pose())
+    # Along the ray the occluder would pull the estimate 1.5 m short; it must not. Across the
+    # ray the hidden corner shifts the visible centroid by ~0.1 m: inherent, hence 0.15 m.
+    assert abs(err[0]) < 0.08
+    assert np.linalg.norm(err) < 0.15
+
+
+def test_lidar_points_stand_in_where_depth_is_missing():
+    depth, box, centre = husky_face_on(5.0)
+    # LiDAR points sampled on the face (lidar frame = base frame here).
+    ys, zs = np.meshgrid(np.linspace(-0.5, 0.5, 40), np.linspace(0.05, 0.4, 8))
+    cam_x = T_base_cam()[0, 3]
+    pts_base = np.c_[np.full(ys.size, cam_x + 5.0), ys.ravel(), zs.ravel() - BASE_Z_M]
+    n = len(pts_base)
+    scan = LidarScan(0.0, pts_base, np.ones(n), np.zeros(n), np.zeros(n, np.uint16))
+    blind = DepthImage(0.0, np.full_like(depth, np.nan))
+    m = TargetLocator().process([Detection(box, 0.9)], blind, INFO, T_base_cam(), pose(), lidar=scan,
+                                T_base_lidar=np.eye(4))
+    assert m is not None and m.source == "lidar"
+    assert np.linalg.norm(m.position_world_m - world_centre(centre, pose())) < 0.1
+
+
+def test_no_confident_detection_gives_none():
+    depth, box, _ = husky_face_on(5.0)
+    assert TargetLocator().process([Detection(box, 0.1)], DepthImage(0.0, depth), INFO, T_base_cam(),
+                                   pose()) is None
+    assert TargetLocator().process([], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
+
+
+def test_bad_input_raises():
+    depth, box, _ = husky_face_on(5.0)
+    with pytest.raises(InputError, match="depth"):
+        TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth[:100]), INFO, T_base_cam(), pose())
+    with pytest.raises(InputError, match="T_base_cam"):
+        TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, np.eye(3), pose())
+
+
+def test_nearest_dominant_cluster_prefers_the_near_big_group():
+    r = np.r_[np.full(5, 2.0), np.full(50, 5.0) + np.linspace(0, 0.3, 50), np.full(40, 11.0)]
+    keep = nearest_dominant_cluster(r, 0.35, 0.25)
+    assert set(keep) == set(range(5, 55))
