@@ -38,6 +38,8 @@ class Run:
         self.tick_s: list[float] = []  # wall clock per controller tick
         self.tick_cpu_s: list[float] = []  # this thread's CPU time: what 8 busy neighbours don't inflate
         self.fell = False
+        self.falls = 0  # separate times the trunk went down (ground truth)
+        self._down = False
         self.min_z_m = 1.0
         self.max_tilt_rad = 0.0
         self._next_cmd_s = 0.0
@@ -63,8 +65,12 @@ class Run:
         self.min_z_m = min(self.min_z_m, float(pos[2]))
         self.max_tilt_rad = max(self.max_tilt_rad, abs(r), abs(p))
         # Ground-truth fall: trunk on the floor or tipped past 60 degrees.
-        if pos[2] < 0.15 or abs(r) > 1.05 or abs(p) > 1.05:
+        down = pos[2] < 0.15 or abs(r) > 1.05 or abs(p) > 1.05
+        if down and not self._down:
+            self.falls += 1
             self.fell = True
+        # Up again only once clearly standing: no double counting of one fall.
+        self._down = down or (self._down and (pos[2] < 0.25 or abs(r) > 0.3 or abs(p) > 0.3))
 
     def run(self, duration_s: float, force_n=None) -> None:
         for _ in range(int(round(duration_s / PHYSICS_DT_S))):
@@ -182,7 +188,8 @@ def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
     wall0 = time.time()
     path_m = 0.0
     p_prev = w.base_pose()[0]
-    while w.t_s < t_end and not run.fell:
+    # The run goes on after a fall: the controller's recovery is part of what is measured.
+    while w.t_s < t_end:
         # A new random command every 2-5 s, anywhere within the limits.
         run.cmd = VelocityCommand(float(rng.uniform(-0.5, 1.0)), float(rng.uniform(-0.3, 0.3)),
                                   float(rng.uniform(-1.5, 1.5)))
@@ -193,10 +200,12 @@ def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
         p_prev = p
         # Progress so far, in case the run is stopped before the end.
         save_results(name, {"endurance_partial": {"simulated_s": w.t_s - SETTLE_S, "commands": n_cmds,
-                                                  "fell": run.fell, "path_m": path_m,
+                                                  "falls": run.falls, "path_m": path_m,
                                                   "wall_s": time.time() - wall0}})
+    ev = [e.kind for e in w.controller.events]
     out = {"requested_s": duration_s, "simulated_s": w.t_s - SETTLE_S, "commands": n_cmds,
-           "fell": run.fell, "controller_fall_events": sum(e.kind == "fall" for e in w.controller.events),
+           "falls_ground_truth": run.falls, "controller_fall_events": ev.count("fall"),
+           "recovered_events": ev.count("recovered"), "turn_limited_commands": w.controller.stats.turn_limited,
            "min_trunk_z_m": run.min_z_m, "max_tilt_rad": run.max_tilt_rad, "path_m": path_m,
            "wall_s": time.time() - wall0, "tick_median_ms": 1e3 * float(np.median(run.tick_s)),
            "tick_cpu_median_ms": 1e3 * float(np.median(run.tick_cpu_s))}
@@ -268,11 +277,11 @@ def main() -> None:
     if "endurance" in parts:
         res["endurance"] = endurance(args.endurance_s, args.seed + 40, name)
         e = res["endurance"]
-        print(markdown_table(["requested (s)", "simulated (s)", "commands", "fell", "controller fall events",
-                              "min trunk z (m)", "max tilt (rad)", "path (m)", "wall (s)"],
-                             [[e["requested_s"], e["simulated_s"], e["commands"], e["fell"],
-                               e["controller_fall_events"], e["min_trunk_z_m"], e["max_tilt_rad"], e["path_m"],
-                               e["wall_s"]]]))
+        print(markdown_table(["simulated (s)", "commands", "falls (ground truth)", "fall events",
+                              "recovered events", "min trunk z (m)", "max tilt (rad)", "path (m)", "wall (s)"],
+                             [[e["simulated_s"], e["commands"], e["falls_ground_truth"],
+                               e["controller_fall_events"], e["recovered_events"], e["min_trunk_z_m"],
+                               e["max_tilt_rad"], e["path_m"], e["wall_s"]]]))
     p = save_results(name, res)
     print(f"\nsaved {p}")
 

@@ -25,12 +25,17 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
     loco = Locomotion()
     loco.set_command(VelocityCommand(5.0, -1.0, 9.0))
     assert loco.stats.clipped == 1 and loco.stats.non_finite == 0
-    np.testing.assert_allclose(loco._cmd_target, [1.0, -0.3, 1.5])
+    # Per-axis limits, then the turn limit |v|·|ω| <= 0.5 m/s² lowers ω at full speed.
+    speed = math.hypot(1.0, 0.3)
+    np.testing.assert_allclose(loco._cmd_target, [1.0, -0.3, 0.5 / speed])
+    assert loco.stats.turn_limited == 1
+    loco.set_command(VelocityCommand(0.0, 0.0, -9.0))  # turning on the spot: full ω
+    np.testing.assert_allclose(loco._cmd_target, [0.0, 0.0, -1.5])
     loco.set_command(VelocityCommand(float("nan"), 0.1, float("inf")))
     assert loco.stats.non_finite == 1
     np.testing.assert_allclose(loco._cmd_target, [0.0, 0.1, 0.0])
     loco.set_command(VelocityCommand(0.3, 0.0, 0.0))
-    assert loco.stats.received == 3 and loco.stats.clipped == 1
+    assert loco.stats.received == 4 and loco.stats.clipped == 2
     for k in range(50):
         cmd = _tick(loco, k * 0.002)
         assert np.all(np.isfinite(cmd.torque_nm))

@@ -52,6 +52,9 @@ class CommandLimits(Section):
     v_max_mps: float = 1.0
     s_max_mps: float = Field(0.3, ge=0)
     omega_max_radps: float = Field(1.5, ge=0)
+    # Fast and turning hard at once tips the trot over (centripetal load on a 0.26 m wide
+    # stance): |v|·|ω| is capped by lowering |ω|.
+    max_turn_accel_mps2: float = Field(0.5, gt=0)
     accel_v_mps2: float = Field(1.0, gt=0)
     accel_s_mps2: float = Field(1.0, gt=0)
     accel_omega_radps2: float = Field(3.0, gt=0)

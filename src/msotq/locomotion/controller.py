@@ -72,6 +72,7 @@ class CommandStats:
     received: int = 0
     clipped: int = 0  # any component beyond the limits
     non_finite: int = 0  # NaN or inf in any component: replaced by 0 (stop)
+    turn_limited: int = 0  # |v|·|ω| above limits.max_turn_accel_mps2: ω lowered
     bad_sensor_ticks: int = 0  # non-finite encoder or IMU readings: IMU sample dropped, legs limp
 
 
@@ -89,6 +90,10 @@ def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStat
     out = np.clip(raw, lo, hi)
     if np.any(out != raw):
         stats.clipped += 1
+    speed = math.hypot(out[0], out[1])
+    if speed * abs(out[2]) > lim.max_turn_accel_mps2:
+        out[2] = math.copysign(lim.max_turn_accel_mps2 / speed, out[2])
+        stats.turn_limited += 1
     return out
 
 
