@@ -26,6 +26,8 @@ from scipy.spatial import cKDTree
 from bench._common import markdown_table, save_results
 from msotq.geometry import voxel_downsample
 from msotq.slam.ikdtree import IkdTree
+from msotq.slam.lio_kernel import point_to_plane_terms
+from msotq.slam.lio_reference import point_to_plane_terms as numpy_point_to_plane_terms
 
 CORRIDOR_HALF_WIDTH_M = 3.0
 CORRIDOR_HEIGHT_M = 3.0
@@ -173,6 +175,18 @@ def raw_timings(tree: IkdTree, x_end_m: float, args: argparse.Namespace) -> list
     t0 = _clock()
     tree.add_points(new, downsample=True)
     out.append({"op": "insert 10000 points, downsampled (us/point)", "ikd": _ms(t0) * 1e3 / 10000, "static": float("nan")})
+    # The LIO hot path on this map: C++ kernel against the NumPy backend on the same tree.
+    scan = voxel_downsample(corridor_scan(x_end_m * 0.5, rng, args.scan_points, args.range_m), args.scan_res_m)
+    p_world = np.array([x_end_m * 0.5, 0.0, 1.5])
+    body = scan - p_world
+    t0 = _clock()
+    terms = point_to_plane_terms(tree, body, np.eye(3), p_world)
+    cpp_ms = _ms(t0)
+    t0 = _clock()
+    numpy_point_to_plane_terms(tree, body, np.eye(3), p_world)
+    np_ms = _ms(t0)
+    out.append({"op": f"point_to_plane_terms, {len(body)} points, {terms.n_valid} valid (ms) [peer: NumPy backend]",
+                "ikd": cpp_ms, "static": np_ms})
     xc = x_end_m * 0.5
     t0 = _clock()
     n_del = tree.delete_box([xc - 2, -5, -1], [xc + 2, 5, 4])
@@ -228,7 +242,7 @@ def main() -> None:
              b["total_ms_mean"], b["total_ms_max"], b["static_total_ms_median"]] for b in bins]
     print(markdown_table(headers, rows))
     print()
-    print(markdown_table(["operation", "ikd-tree", "static cKDTree"], [[r["op"], r["ikd"], r["static"]] for r in raw]))
+    print(markdown_table(["operation", "ikd-tree (C++)", "peer: static cKDTree"], [[r["op"], r["ikd"], r["static"]] for r in raw]))
     print()
     print(markdown_table(["summary", "value"], [[k, v] for k, v in summary.items()]))
     print(f"\nsaved {path}")
