@@ -42,10 +42,13 @@ class PoseConfig(Section):
     pixel_sigma_px: float = Field(1.0, gt=0)  # reprojection noise for the covariance
     huber_px: float = Field(1.5, gt=0)
     refine_iterations: int = Field(8, ge=1)
-    # Gyro prior (VIO): sigma of the integrated inter-frame rotation, and the largest
-    # disagreement between a visual rotation and the gyro before the visual one is distrusted.
-    gyro_prior_sigma_rad: float = Field(0.002, gt=0)
+    # Gyro prior (VIO): the integrated rotation over dt seconds is trusted to
+    # gyro_prior_sigma_radps * dt (a rate error, e.g. an uncorrected bias; MEMS white noise
+    # over 0.1 s is far smaller), and a visual rotation further than gyro_gate_deg from it is
+    # rejected.
+    gyro_prior_sigma_radps: float = Field(0.003, gt=0)
     gyro_gate_deg: float = Field(3.0, gt=0)
+    gyro_ransac: bool = True  # VIO: 2-point translation RANSAC under the gyro's rotation (else P3P)
     # Online gyro bias: the fraction of each frame's gyro-vs-visual rotation gap taken up
     # (a slow low-pass; 0 turns it off).
     gyro_bias_gain: float = Field(0.02, ge=0, le=1)

@@ -142,6 +142,7 @@ class StereoVO:
         self._prev_grey: np.ndarray | None = None
         self._window: deque[Keyframe] = deque(maxlen=self.cfg.window.n_keyframes)
         self._kf_T_world_cam: np.ndarray | None = None
+        self._kf_stamp = 0.0
         self._kf_start_count = 0
         self._frames_since_kf = 0
         self._R_since_kf_gyro = np.eye(3)
@@ -153,6 +154,7 @@ class StereoVO:
         t_start = time.perf_counter()
         self.last_timing_ms = {}
         stamp = float(pair.stamp_s)
+        self._stamp = stamp
         if self._prev_stamp is not None and stamp <= self._prev_stamp:
             raise InputError(f"StereoPair.stamp_s: expected increasing stamps, got {stamp} after {self._prev_stamp}")
         if pair.left.shape[:2] != self._hw:
@@ -308,7 +310,7 @@ class StereoVO:
         pc = self.cfg.pose
         T_cw_pred = inv_se3(T_world_cam_pred)
         R_prior = T_cw_pred[:3, :3] if R_prev_cur_cam is not None else None
-        if R_prior is not None:
+        if R_prior is not None and pc.gyro_ransac:
             hyp = ransac_translation(self.K, R_prior, X_world, uv, pc.ransac_iterations,
                                      pc.ransac_reproj_px, self._rng)
         else:
@@ -319,14 +321,14 @@ class StereoVO:
         if inl.sum() < pc.min_inliers:
             return None
         T, cov, _ = refine_pose(self.K, T0, X_world[inl], uv[inl], pc.refine_iterations, pc.huber_px,
-                                pc.pixel_sigma_px, R_prior, pc.gyro_prior_sigma_rad)
+                                pc.pixel_sigma_px, R_prior, self._gyro_sigma_rad(self._dt))
         # Re-select inliers under the refined pose, then polish once more on them.
         err = reprojection_errors(self.K, T, X_world, uv)
         inl = err < pc.ransac_reproj_px
         if inl.sum() < pc.min_inliers:
             return None
         T, cov, rms = refine_pose(self.K, T, X_world[inl], uv[inl], 3, pc.huber_px,
-                                  pc.pixel_sigma_px, R_prior, pc.gyro_prior_sigma_rad)
+                                  pc.pixel_sigma_px, R_prior, self._gyro_sigma_rad(self._dt))
         if R_prior is not None:
             gap_deg = np.degrees(np.linalg.norm(log_so3_small(T[:3, :3] @ R_prior.T)))
             if gap_deg > pc.gyro_gate_deg:
@@ -391,7 +393,7 @@ class StereoVO:
                               np.column_stack([xl[:, 0], xr[:, 0], xl[:, 1]])])
         kf = Keyframe(self._frame_index, T_wc.copy(), ids, obs,
                       self._R_since_kf_gyro.copy() if R_prev_cur_cam is not None else None,
-                      self._frames_since_kf)
+                      self._stamp - self._kf_stamp, new_ids)
         self._window.append(kf)
         if self.cfg.window.enabled and len(self._window) >= 2:
             t0 = time.perf_counter()
@@ -400,6 +402,7 @@ class StereoVO:
         self._track_ids = ids
         self._track_xy = np.concatenate([track_xy, xl])
         self._kf_T_world_cam = self._T_world_cam.copy()
+        self._kf_stamp = self._stamp
         self._kf_start_count = len(ids)
         self._frames_since_kf = 0
         self._R_since_kf_gyro = np.eye(3)
@@ -413,10 +416,16 @@ class StereoVO:
         poses, points = optimise_window(
             kfs, self._landmarks, K[0, 0], K[1, 1], K[0, 2], K[1, 2], self.baseline_m,
             self.cfg.pose.pixel_sigma_px, w.huber_px, w.max_iterations,
-            self.cfg.pose.gyro_prior_sigma_rad if self.use_imu else None)
+            self.cfg.pose.gyro_prior_sigma_radps if self.use_imu else None)
         if not points:
             return
         for kf, T in zip(kfs, poses):
+            # Points this keyframe triangulated that the BA left out (seen once so far) must
+            # move with it, or they would disagree with the refined pose.
+            T_fix = T @ inv_se3(kf.T_world_cam)
+            for j in kf.new_ids.tolist():
+                if j not in points and j in self._landmarks:
+                    self._landmarks[j] = T_fix[:3, :3] @ self._landmarks[j] + T_fix[:3, 3]
             kf.T_world_cam = T
         self._landmarks.update(points)
         self._T_world_cam = poses[-1].copy()
@@ -450,6 +459,9 @@ class StereoVO:
         err_imu = self.R_cam_imu.T @ err_cam
         dt = max(self._dt, 1e-6)
         self._gyro_bias = self._gyro_bias - self.cfg.pose.gyro_bias_gain * err_imu / dt
+
+    def _gyro_sigma_rad(self, dt_s: float) -> float:
+        return max(self.cfg.pose.gyro_prior_sigma_radps * dt_s, 1e-6)
 
     def _cov_base(self, cov_cam_world: np.ndarray) -> np.ndarray:
         """Covariance of T_world_base's right perturbation from T_cam_world's left one."""

@@ -26,14 +26,14 @@ class Keyframe:
     landmark_ids: np.ndarray
     obs_px: np.ndarray  # (N, 3): uL, uR, v
     R_prev_cur_gyro: np.ndarray | None = None  # gyro rotation from the previous keyframe
-    n_frames_from_prev: int = 1
-    extra: dict = field(default_factory=dict)
+    dt_from_prev_s: float = 0.1
+    new_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # triangulated here
 
 
 def optimise_window(keyframes: list[Keyframe], landmarks_world: dict[int, np.ndarray],
                     fx: float, fy: float, cx: float, cy: float, baseline_m: float,
                     pixel_sigma_px: float, huber_px: float, max_iterations: int,
-                    gyro_sigma_rad: float | None) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
+                    gyro_sigma_radps: float | None) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
     """Refined `T_world_cam` of each keyframe and refined positions of the landmarks used.
 
     Returns the inputs unchanged when there is too little to optimise.
@@ -70,9 +70,9 @@ def optimise_window(keyframes: list[Keyframe], landmarks_world: dict[int, np.nda
             else:
                 graph.add(gtsam.GenericProjectionFactorCal3_S2(np.array([ul, v]), mono_noise,
                                                                X(k), L(j), K_mono))
-        if k > 0 and gyro_sigma_rad is not None and kf.R_prev_cur_gyro is not None:
+        if k > 0 and gyro_sigma_radps is not None and kf.R_prev_cur_gyro is not None:
             # Rotation-only tie: translation sigma so large that it carries no information.
-            rot_sigma = gyro_sigma_rad * np.sqrt(max(kf.n_frames_from_prev, 1))
+            rot_sigma = max(gyro_sigma_radps * kf.dt_from_prev_s, 1e-6)
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([rot_sigma] * 3 + [1e3] * 3))
             T_rel = np.eye(4)
             T_rel[:3, :3] = kf.R_prev_cur_gyro
