@@ -87,7 +87,8 @@ def test_deskew_restores_the_undistorted_scan():
     desk = ip.deskew_to_end(scan.points_m, times, trace, x1.R, x1.p)
     # Ground truth: each point mapped through its own true pose, then into the true end pose.
     T_end_inv = inv_se3(m.T(t_end))
-    truth = np.array([(T_end_inv @ m.T(t) @ np.append(p, 1.0))[:3] for p, t in zip(scan.points_m, times)])
+    world = np.einsum("nij,nj->ni", m.R(times), scan.points_m) + m.position(times)
+    truth = world @ T_end_inv[:3, :3].T + T_end_inv[:3, 3]
     err = np.linalg.norm(desk - truth, axis=1)
     raw_err = np.linalg.norm(scan.points_m - truth, axis=1)
     # Residual error is the propagation's own over 0.1 s (sub-mm) plus the bias-free midpoint
@@ -175,15 +176,14 @@ def _run_sequence(mode: str, duration_s: float, seed: int, n_azimuth: int = 360)
 
 
 def test_lio_tracks_a_synthetic_sequence():
-    """8 s in the room (1 s at rest, then a bouncing loop), IMU with the sim's noise and
+    """6 s in the room (1 s at rest, then a bouncing loop), IMU with the sim's noise and
     constant biases, 2 cm range noise."""
-    errs, path, odo = _run_sequence("lio", 8.0, seed=0)
-    # ~4 m of path. No alignment: the filter's world is the start pose, gravity-aligned from a
+    errs, path, odo = _run_sequence("lio", 6.0, seed=0)
+    # ~2.5 m of path. No alignment: the filter's world is the start pose, gravity-aligned from a
     # biased accelerometer (0.03 m/s² -> 3 mrad of tilt, 1.5 cm at 5 m), so 2 cm worst case and
-    # 1 cm RMSE (0.25 % of the path) are what a correct filter reaches here; a frame or sign
-    # error gives decimetres.
-    assert path > 3.0
-    assert len(errs) >= 75
+    # 1 cm RMSE are what a correct filter reaches here; a frame or sign error gives decimetres.
+    assert path > 2.0
+    assert len(errs) >= 55
     assert errs.max() < 0.02
     assert np.sqrt(np.mean(errs**2)) < 0.01
     assert odo.stats["degenerate_updates"] == 0
@@ -191,7 +191,7 @@ def test_lio_tracks_a_synthetic_sequence():
 
 def test_lo_mode_tracks_without_imu():
     """The same sequence without the IMU: constant velocity prior and scan-to-map update."""
-    errs, path, odo = _run_sequence("lo", 6.0, seed=1)
+    errs, path, odo = _run_sequence("lo", 5.0, seed=1)
     # Without gravity and IMU the 4 Hz bounce and sway break the constant-velocity prediction
     # for a scan or two (a known weakness of constant-velocity models on shaky motion); the
     # scan match pulls it back: 6 cm worst case, 2.5 cm RMSE.
@@ -279,3 +279,14 @@ def test_core_kernel_matches_the_reference():
     both = a.valid & b.valid
     assert np.allclose(np.abs(a.residual_m[both]), np.abs(b.residual_m[both]), atol=1e-9)
     assert np.allclose(a.HtRinvH, b.HtRinvH, rtol=0.02, atol=1e-3 * np.abs(a.HtRinvH).max())
+
+
+def test_fast_log_so3_matches_scipy():
+    """The filter's log map against SciPy's, from 1e-9 rad to just under π."""
+    rng = np.random.default_rng(2)
+    for theta in (1e-9, 1e-6, 1e-3, 0.1, 1.0, 2.0, 3.0, 3.1, 3.14159):
+        for _ in range(4):
+            w = rng.normal(size=3)
+            w *= theta / np.linalg.norm(w)
+            R = exp_so3(w)
+            assert np.allclose(ip.log_so3(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-9)

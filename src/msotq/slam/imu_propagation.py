@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from msotq.geometry.se3 import exp_so3, hat, log_so3
+from msotq.geometry.se3 import exp_so3, hat
 from msotq.types import ImuBatch
 
 DIM = 18
@@ -58,6 +58,21 @@ class PropagationTrace:
     v: np.ndarray  # (M, 3)
     omega_imu: np.ndarray  # (M, 3)
     acc_world: np.ndarray  # (M, 3)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of R (SciPy's is exact too but costs ~10x more per call, which shows
+    at several calls per iteration). Near π it falls back to the eigenvector of R."""
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if c > 0.999999:
+        return w * (1.0 + (1.0 - c) / 3.0)  # theta/sin(theta) to second order
+    if c < -0.99:
+        from msotq.geometry.se3 import log_so3 as log_exact
+
+        return log_exact(R)
+    theta = np.arccos(min(1.0, max(-1.0, c)))
+    return w * (theta / np.sin(theta))
 
 
 def boxplus(x: NavState, dx: np.ndarray) -> NavState:

@@ -26,8 +26,9 @@ import numpy as np
 from msotq.calibration import Calibration
 from msotq.config.lio import LioConfig
 from msotq.errors import SlamError
-from msotq.geometry.se3 import exp_so3, hat, log_so3, make_T
+from msotq.geometry.se3 import exp_so3, hat, make_T
 from msotq.slam import imu_propagation as ip
+from msotq.slam.imu_propagation import log_so3
 from msotq.types import ImuBatch, LidarScan, PoseEstimate
 
 log = logging.getLogger(__name__)
@@ -340,7 +341,7 @@ class LioOdometry:
         world = _voxel_downsample(points_body, res) @ R.T + p
         keys = _voxel_keys(world, res)
         occupied = self._occupied
-        new = np.fromiter((k not in occupied for k in keys.tolist()), dtype=bool, count=keys.shape[0])
+        new = ~np.fromiter(map(occupied.__contains__, keys.tolist()), dtype=bool, count=keys.shape[0])
         if new.any():
             self.map.add_points(world[new])
             occupied.update(keys[new].tolist())

@@ -21,41 +21,37 @@ class ReferenceMap:
 
     def __init__(self, resolution_m: float) -> None:
         self.resolution_m = float(resolution_m)
-        self._voxels: dict[tuple[int, int, int], np.ndarray] = {}
         self._points = np.zeros((0, 3))
         self._tree: cKDTree | None = None
 
     def __len__(self) -> int:
-        return len(self._voxels)
+        return int(self._points.shape[0])
 
-    def _rebuild(self) -> None:
-        self._points = np.array(list(self._voxels.values())).reshape(-1, 3)
-        self._tree = cKDTree(self._points) if len(self._points) else None
+    def _keep_nearest_centre(self, pts: np.ndarray) -> np.ndarray:
+        """One point per voxel: the nearest its centre (ties: the earlier one)."""
+        keys = np.floor(pts / self.resolution_m).astype(np.int64)
+        dist = np.linalg.norm(pts - (keys + 0.5) * self.resolution_m, axis=1)
+        order = np.lexsort((np.arange(len(pts)), dist, keys[:, 2], keys[:, 1], keys[:, 0]))
+        k = keys[order]
+        first = np.r_[True, np.any(k[1:] != k[:-1], axis=1)]
+        return pts[np.sort(order[first])]
 
     def add_points(self, points_m: np.ndarray, downsample: bool = True) -> int:
-        res = self.resolution_m
-        keys = np.floor(points_m / res).astype(np.int64)
-        dist_c = np.linalg.norm(points_m - (keys + 0.5) * res, axis=1)
-        n_added = 0
-        for key_row, p, dc in zip(map(tuple, keys), points_m, dist_c):
-            old = self._voxels.get(key_row)
-            if old is None:
-                n_added += 1
-                self._voxels[key_row] = p.copy()
-            elif np.linalg.norm(old - (np.array(key_row) + 0.5) * res) > dc:
-                self._voxels[key_row] = p.copy()
-        self._rebuild()
-        return n_added
+        n_before = len(self)
+        both = np.vstack([self._points, np.asarray(points_m, dtype=np.float64).reshape(-1, 3)])
+        self._points = self._keep_nearest_centre(both) if downsample else both
+        self._tree = cKDTree(self._points) if len(self._points) else None
+        return len(self) - n_before
 
     def crop_outside(self, center_xyz: np.ndarray, half_size_m: float) -> int:
         """Delete the points outside the axis-aligned cube of half side `half_size_m`."""
         c = np.asarray(center_xyz, dtype=np.float64)
-        drop = [k for k, p in self._voxels.items() if np.any(np.abs(p - c) > half_size_m)]
-        for k in drop:
-            del self._voxels[k]
-        if drop:
-            self._rebuild()
-        return len(drop)
+        keep = np.all(np.abs(self._points - c) <= half_size_m, axis=1)
+        n_drop = int((~keep).sum())
+        if n_drop:
+            self._points = self._points[keep]
+            self._tree = cKDTree(self._points) if len(self._points) else None
+        return n_drop
 
     def knn(self, queries_m: np.ndarray, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
         """(squared distances (M, k), neighbours (M, k, 3)); inf / NaN where the map has fewer than k."""
