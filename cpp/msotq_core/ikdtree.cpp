@@ -534,19 +534,26 @@ struct KBest {
   }
 };
 
-void knn_rec(const IkdTree::Node* n, const Point3& q, KBest& best) {
-  if (!n || n->invalid == n->size) return;
-  if (box_dist_sq(q, n) >= best.worst()) return;
+// box_d: the squared distance from q to n's box, computed once by the caller.
+void knn_rec(const IkdTree::Node* n, const Point3& q, KBest& best, double box_d) {
+  if (box_d >= best.worst()) return;
   if (!n->deleted) best.offer(dist_sq(q, n->p), n);
-  const double dl = n->left ? box_dist_sq(q, n->left) : kInf;
-  const double dr = n->right ? box_dist_sq(q, n->right) : kInf;
+  const IkdTree::Node* l = n->left;
+  const IkdTree::Node* r = n->right;
+  // An empty box (no valid points below) is +inf away.
+  const double dl = l ? box_dist_sq(q, l) : kInf;
+  const double dr = r ? box_dist_sq(q, r) : kInf;
   if (dl <= dr) {
-    if (dl < best.worst()) knn_rec(n->left, q, best);
-    if (dr < best.worst()) knn_rec(n->right, q, best);
+    if (dl < best.worst()) knn_rec(l, q, best, dl);
+    if (dr < best.worst()) knn_rec(r, q, best, dr);
   } else {
-    if (dr < best.worst()) knn_rec(n->right, q, best);
-    if (dl < best.worst()) knn_rec(n->left, q, best);
+    if (dr < best.worst()) knn_rec(r, q, best, dr);
+    if (dl < best.worst()) knn_rec(l, q, best, dl);
   }
+}
+
+void knn_root(const IkdTree::Node* root, const Point3& q, KBest& best) {
+  if (root) knn_rec(root, q, best, box_dist_sq(q, root));
 }
 
 void radius_rec(const IkdTree::Node* n, const Point3& q, double r2,
@@ -583,7 +590,7 @@ void IkdTree::knn_batch(const double* queries, std::int64_t m, int k, double* di
   std::sort(order.begin(), order.end());
   for (const auto& [code, i] : order) {
     KBest best{k, 0, d.data(), nodes.data()};
-    knn_rec(root_, row(queries, i), best);
+    knn_root(root_, row(queries, i), best);
     for (int j = 0; j < k; ++j) {
       const std::int64_t o = i * k + j;
       if (j < best.count) {
