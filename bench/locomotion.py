@@ -189,7 +189,7 @@ def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
     path_m = 0.0
     p_prev = w.base_pose()[0]
     # The run goes on after a fall: the controller's recovery is part of what is measured.
-    while w.t_s < t_end:
+    while t_end - w.t_s > 0.5 * PHYSICS_DT_S:  # float clock: stop within half a tick
         # A new random command every 2-5 s, anywhere within the limits.
         run.cmd = VelocityCommand(float(rng.uniform(-0.5, 1.0)), float(rng.uniform(-0.3, 0.3)),
                                   float(rng.uniform(-1.5, 1.5)))
