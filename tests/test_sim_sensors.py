@@ -12,8 +12,7 @@ from msotq.config import load_config
 from msotq.config.sim import ImuConfig, LidarConfig, RgbdConfig, StereoConfig
 from msotq.geometry.se3 import make_T
 from msotq.sim.robots import ALL_GROUPS, SENSOR_RAY_MASK, load_a1
-from msotq.sim.sensors import (GRAVITY_MPS2, Imu, ImuTruth, Lidar, RgbdCamera, StereoCamera, R_base_optical,
-                               camera_info, render)
+from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, R_base_optical, RgbdCamera, StereoCamera
 from msotq.sim.world import make_texture
 
 ROOM_HALF_M = (3.0, 2.0)  # inner half size of the test room in x and y
@@ -199,7 +198,6 @@ def test_stereo_disparity_agrees_with_depth(client: int) -> None:
 def test_imu_at_rest_reads_gravity_within_noise() -> None:
     cfg = ImuConfig()
     imu = Imu(cfg, np.random.default_rng(0))
-    R = make_T(np.eye(3), np.zeros(3))[:3, :3]
     from scipy.spatial.transform import Rotation
 
     R = Rotation.from_euler("xyz", [0.2, -0.1, 1.0]).as_matrix()  # tilted and turned

@@ -143,7 +143,10 @@ class Simulation:
         self.imu = Imu.from_config(c, r_imu)
         self.tick = 0
         self.latest_imu: ImuSample | None = None  # the newest IMU sample of the current tick, if any
+        # Time spent per component (wall and process CPU; the CPU includes ray-cast threads).
         self.timing_s: dict[str, float] = {k: 0.0 for k in ("physics", "motion", "lidar", "rgbd", "stereo", "imu", "gt")}
+        self.timing_cpu_s: dict[str, float] = dict(self.timing_s)
+        self._lap_wall = self._lap_cpu = 0.0
 
         self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids, 0.0)
         self.base_motion.after_step(self, 0.0)
@@ -184,52 +187,52 @@ class Simulation:
         import pybullet as pb
 
         c, n, t = self.cfg, self.tick, self.t_s
-        clock = time.perf_counter
-        t0 = clock()
+        lap = self._lap
+        lap(None)
         gt = self.ground_truth()
-        t1 = clock()
-        self.timing_s["gt"] += t1 - t0
+        lap("gt")
         imu: tuple[ImuSample, ...] = ()
+        self.latest_imu = None
         if "imu" in self.sensors:
             imu = tuple(self.imu.process(self.imu_truth(gt)))
             self.latest_imu = imu[-1] if imu else None
-            t2 = clock()
-            self.timing_s["imu"] += t2 - t1
-            t1 = t2
+            lap("imu")
         scan = None
         if "lidar" in self.sensors:
             scan = self.lidar.process(self.client, n, gt.T_world_lidar, self.bodies.reflectivity)
             if scan is not None and (c.faults.lidar_out(scan.stamp_s) or c.faults.lidar_out(scan.end_stamp_s)):
                 scan = None
-            t2 = clock()
-            self.timing_s["lidar"] += t2 - t1
-            t1 = t2
+            lap("lidar")
         rgbd = None
         blackout = c.faults.camera_out(t)
         if "rgbd" in self.sensors and fire_ticks(c.rgbd.rate_hz, c.physics_rate_hz, n):
             rgbd = self.rgbd.process(self.client, t, gt.T_world_cam_rgbd, blackout)
-            t2 = clock()
-            self.timing_s["rgbd"] += t2 - t1
-            t1 = t2
+            lap("rgbd")
         stereo = None
         if "stereo" in self.sensors and fire_ticks(c.stereo.rate_hz, c.physics_rate_hz, n):
             left = None
             if rgbd is not None and self.stereo.shares_rgbd_render(self.rgbd) and not blackout:
                 left = np.asarray(rgbd.color.pixels)  # same optical frame and time: reuse the render
             stereo = self.stereo.process(self.client, t, gt.T_world_cam_left, gt.T_world_cam_right, left, blackout)
-            t2 = clock()
-            self.timing_s["stereo"] += t2 - t1
-            t1 = t2
+            lap("stereo")
 
         self.base_motion.before_step(self, t)
+        lap("motion")
         pb.stepSimulation(physicsClientId=self.client)
-        t2 = clock()
-        self.timing_s["physics"] += t2 - t1
+        lap("physics")
         self.tick += 1
         self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids, self.t_s)
         self.base_motion.after_step(self, self.t_s)
-        self.timing_s["motion"] += clock() - t2
+        lap("motion")
         return SimStep(n, t, imu, scan, rgbd, stereo, gt)
+
+    def _lap(self, name: str | None) -> None:
+        """Charge the wall and CPU time since the last lap to `name` (None: start the laps)."""
+        w, p = time.perf_counter(), time.process_time()
+        if name is not None:
+            self.timing_s[name] += w - self._lap_wall
+            self.timing_cpu_s[name] += p - self._lap_cpu
+        self._lap_wall, self._lap_cpu = w, p
 
     def close(self) -> None:
         import pybullet as pb
