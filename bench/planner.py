@@ -4,8 +4,9 @@
 
 A synthetic 20 m arena with blocks is scanned into the OctoMap from nine sensor
 positions (ray insertion, 16 × 720 rays each). Then the planner runs TRACK cycles from
-random free poses toward random targets (scoring M over 111 trajectories × 36 samples,
-D, S = M ∘ D, selection), RECOVER cycles (A* to a random goal), and, for comparison, the
+random free poses toward random moving targets (scoring M over 111 trajectories × 36
+samples, D, S = M ∘ D, selection; an A* carrot at 1 Hz when the target is behind an
+obstacle), A* paths between random free cells (recovery), and, for comparison, the
 same trajectory samples queried cell by cell through pyoctomap instead of the cache.
 """
 
@@ -58,17 +59,29 @@ def main() -> None:
     grid = occ.grid
     free = np.argwhere((grid.classes == TRAVERSABLE) & (grid.clearance_m > 0.6))
     planner = Planner.from_config(cfg, occ)
-    track_s, modes = [], []
-    for k in range(300):
+    # 40 episodes of 10 cycles at 10 Hz: the robot and the target each move 5 cm per cycle,
+    # so a target behind an obstacle costs one A* (carrot path) per second, as in operation.
+    track_s, track_cpu_s, astar_cycles, modes = [], [], 0, []
+    k = 0
+    for _ in range(40):
         c = free[rng.integers(len(free))]
         x = np.array([*grid.cell_centre(c[0], c[1]), rng.uniform(-np.pi, np.pi)])
         g = free[rng.integers(len(free))]
         tgt = np.array([*grid.cell_centre(g[0], g[1]), 0.3])
-        ts = TargetState(0.1 * k, TrackStatus.VISIBLE, tgt, np.zeros(3), np.eye(6), 0.1 * k, tgt)
-        t0 = time.perf_counter()
-        res = planner.plan(pose(x, 0.1 * k), ts)
-        track_s.append(time.perf_counter() - t0)
-        modes.append(res.mode)
+        step_tgt = 0.05 * np.array([*rng.normal(size=2), 0.0])
+        for _ in range(10):
+            k += 1
+            t = 0.1 * k
+            ts = TargetState(t, TrackStatus.VISIBLE, tgt, np.zeros(3), np.eye(6), t, tgt)
+            path_stamp = planner._path_stamp
+            c0, t0 = time.thread_time(), time.perf_counter()
+            res = planner.plan(pose(x, t), ts)
+            track_s.append(time.perf_counter() - t0)
+            track_cpu_s.append(time.thread_time() - c0)
+            astar_cycles += planner._path_stamp != path_stamp
+            modes.append(res.mode)
+            x = x + 0.05 * np.array([np.cos(x[2]), np.sin(x[2]), 0.0])
+            tgt = tgt + step_tgt
     astar_s, found = [], 0
     for _ in range(30):
         a, b = free[rng.integers(len(free))], free[rng.integers(len(free))]
@@ -89,7 +102,9 @@ def main() -> None:
 
     n_track = sum(m == PlannerMode.TRACK for m in modes)
     rows = [
-        ["planner cycle (TRACK: M, D, S, select), 3 × 37 × 36 samples", len(track_s), *stats(track_s)],
+        ["planner cycle (TRACK: M, D, S, select; A* carrot when blocked), 3 × 37 × 36 samples", len(track_s),
+         *stats(track_s)],
+        ["  same, thread CPU time", len(track_cpu_s), *stats(track_cpu_s)],
         ["A* recovery path, arena grid", len(astar_s), *stats(astar_s)],
         ["map: insertPointCloud, 16 × 720 rays", len(insert_s), *stats(insert_s)],
         ["map: cache refresh (leaf walk + 2.5D projection + clearance)", len(refresh_s), *stats(refresh_s)],
@@ -99,10 +114,11 @@ def main() -> None:
     headers = ["operation", "runs", "median ms", "p95 ms", "max ms"]
     print(markdown_table(headers, rows))
     print(f"\nTRACK cycles: {n_track}/{len(modes)} (others STOP within the following distance); "
+          f"cycles that ran A* for a carrot: {astar_cycles}; "
           f"A* found {found}/{len(astar_s)} paths; grid {grid.shape} at {grid.resolution_m} m; "
           f"load average {os.getloadavg()}")
     save_results("planner", {"rows": [dict(zip(headers, r)) for r in rows], "grid_shape": grid.shape,
-                             "track_cycles": n_track, "astar_found": found, "load_average": os.getloadavg(),
+                             "track_cycles": n_track, "astar_cycles": astar_cycles, "astar_found": found, "load_average": os.getloadavg(),
                              "library_shape": planner.library.shape, "samples_per_trajectory":
                              int(planner.library.poses_body.shape[2])})
 
