@@ -67,7 +67,7 @@ class IkdTree {
   std::int64_t rebuild_count() const;     // subtree rebuilds so far
   std::int64_t rebuilt_points() const;    // points moved by those rebuilds
 
- public:
+  // Public only so that the search helpers in ikdtree.cpp can read it; not part of the API.
   struct Node {
     Point3 p;
     // Bounding box of the subtree's valid points, rounded outward to float; empty: bmin > bmax.
