@@ -5,7 +5,8 @@
 
 Runs `msotq.sim.world_sim.Simulation` (default scenario, seed 1, all sensors) and reads its
 per-component timers; `--record` also times a full `record_run` (bag serialisation included).
-Peers measured in the same world and run: one `rayTestBatch` of a whole 16x1024 sweep
+Times are process CPU (what the simulator costs; on a shared machine the wall time also
+includes waiting for a core) and wall. Peers measured in the same world and run: one `rayTestBatch` of a whole 16x1024 sweep
 (against our 50 time slices) and one bare `getCameraImage` (against our RGB-D frame with
 depth linearisation and noise). Writes bench/results/sim_rates.json.
 """
@@ -17,7 +18,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 from bench._common import markdown_table, save_results
 from msotq.config import load_config
@@ -33,16 +33,16 @@ def peers(sim: Simulation, repeats: int = 5) -> dict[str, float]:
     c = sim.cfg.lidar
     d = lidar_directions(c.n_beams, c.vertical_fov_deg, c.azimuth_steps).reshape(-1, 3) @ T[:3, :3].T
     start, end = T[:3, 3] + d * c.min_range_m, T[:3, 3] + d * c.max_range_m
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(repeats):
         pb.rayTestBatch(start[:16383], end[:16383], numThreads=c.ray_threads, physicsClientId=sim.client)
-    one_batch = (time.perf_counter() - t0) / repeats
+    one_batch = (time.process_time() - t0) / repeats
     info = sim.rgbd.info
     vm, pm = view_matrix(gt.T_world_cam_rgbd), projection_matrix(info, sim.cfg.rgbd.near_m, RENDER_FAR_M)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(repeats):
         pb.getCameraImage(info.width, info.height, vm, pm, renderer=pb.ER_TINY_RENDERER, physicsClientId=sim.client)
-    bare = (time.perf_counter() - t0) / repeats
+    bare = (time.process_time() - t0) / repeats
     return {"lidar_one_batch_s": one_batch, "camera_bare_render_s": bare}
 
 
@@ -68,19 +68,21 @@ def main() -> None:
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     peer = peers(sim)
     timing = dict(sim.timing_s)
+    timing_cpu = dict(sim.timing_cpu_s)
     sim.close()
     D = args.duration
     rows = []
     per_event = {"lidar": "sweep", "rgbd": "frame", "stereo": "pair", "imu": "sample"}
     for k in ("physics", "motion", "gt", "imu", "lidar", "rgbd", "stereo"):
         ev = counts.get(k)
-        rows.append([k, timing[k] / D, f"{1e3 * timing[k] / ev:.2f} ms/{per_event[k]}" if ev else "-"])
-    rows.append(["total (wall)", wall / D, f"{n} ticks"])
-    rows.append(["total (CPU of this process)", cpu / D, ""])
-    results = {"duration_s": D, "init_s": init_s, "counts": counts, "timing_s": timing, "wall_s": wall, "cpu_s": cpu,
+        rows.append([k, timing_cpu[k] / D, timing[k] / D,
+                     f"{1e3 * timing_cpu[k] / ev:.2f} ms/{per_event[k]}" if ev else "-"])
+    rows.append(["total", cpu / D, wall / D, f"{n} ticks"])
+    results = {"duration_s": D, "init_s": init_s, "counts": counts, "timing_s": timing, "timing_cpu_s": timing_cpu,
+               "wall_s": wall, "cpu_s": cpu,
                "wall_per_sim_s": wall / D, "cpu_per_sim_s": cpu / D, "peers": peer,
-               "lidar_sweep_s": timing["lidar"] / max(counts["lidar"], 1),
-               "rgbd_frame_s": timing["rgbd"] / max(counts["rgbd"], 1)}
+               "lidar_sweep_s": timing_cpu["lidar"] / max(counts["lidar"], 1),
+               "rgbd_frame_s": timing_cpu["rgbd"] / max(counts["rgbd"], 1)}
     results["lidar_sliced_over_one_batch"] = results["lidar_sweep_s"] / peer["lidar_one_batch_s"]
     results["rgbd_frame_over_bare_render"] = results["rgbd_frame_s"] / peer["camera_bare_render_s"]
     if args.record:
@@ -95,9 +97,9 @@ def main() -> None:
             results["record_summary"] = summary.topics
     print(f"Simulator, default scenario, seed 1, {D:.0f} simulated s, all sensors "
           f"(init {init_s:.1f} s, not counted)\n")
-    print(markdown_table(["component", "wall s per simulated s", "per event"], rows))
+    print(markdown_table(["component", "CPU s per simulated s", "wall s per simulated s", "CPU per event"], rows))
     print()
-    print(markdown_table(["ours vs peer (same world, same run)", "ours", "peer", "ratio"], [
+    print(markdown_table(["ours vs peer (same world, same run), CPU s", "ours", "peer", "ratio"], [
         ["LiDAR sweep: 50 time slices vs one rayTestBatch", results["lidar_sweep_s"], peer["lidar_one_batch_s"],
          results["lidar_sliced_over_one_batch"]],
         ["RGB-D frame vs bare getCameraImage", results["rgbd_frame_s"], peer["camera_bare_render_s"],
