@@ -70,11 +70,15 @@ def run_ours(scans: list[LidarScan], imu: ImuBatch, calibration, cfg) -> tuple[n
     return np.array(stamps), np.array(poses), times, {**odo.stats, "median_breakdown_ms": breakdown}
 
 
-def run_kiss(scans: list[LidarScan], T_lidar_base: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[float]]:
+def run_kiss(scans: list[LidarScan], T_lidar_base: np.ndarray,
+             voxel_m: float | None = None) -> tuple[np.ndarray, np.ndarray, list[float]]:
     from kiss_icp.config import load_config as kiss_config
     from kiss_icp.kiss_icp import KissICP
 
-    kiss = KissICP(kiss_config(None))
+    config = kiss_config(None)
+    if voxel_m is not None:  # a tuned variant: REFERENCES.md measured 0.5 m on our scans
+        config.mapping.voxel_size = voxel_m
+    kiss = KissICP(config)
     stamps, poses, times = [], [], []
     for scan in scans:
         ok = np.isfinite(scan.points_m).all(axis=1)
@@ -90,19 +94,24 @@ def run_kiss(scans: list[LidarScan], T_lidar_base: np.ndarray) -> tuple[np.ndarr
 
 def bench_one(name: str, scans: list[LidarScan], imu: ImuBatch, calibration, gt: Trajectory, cfg) -> dict[str, Any]:
     s_o, p_o, t_o, stats = run_ours(scans, imu, calibration, cfg)
-    s_k, p_k, t_k = run_kiss(scans, calibration.T_sensor("lidar", "base"))
-    ours, kiss = score(gt, s_o, p_o), score(gt, s_k, p_k)
-    # KISS-ICP's pose may refer to mid-sweep rather than the end: score it both ways, keep its best.
+    ours = score(gt, s_o, p_o)
     sweep = np.array([s.end_stamp_s - s.stamp_s for s in scans])
-    kiss_mid = score(gt, s_k - 0.5 * sweep, p_k)
-    if kiss_mid["rmse_m"] < kiss["rmse_m"]:
-        kiss = {**kiss_mid, "stamp": "mid-sweep"}
+    kisses = {}
+    for label, voxel in (("kiss_icp", None), ("kiss_icp_voxel_0.5", 0.5)):
+        s_k, p_k, t_k = run_kiss(scans, calibration.T_sensor("lidar", "base"), voxel)
+        kiss = score(gt, s_k, p_k)
+        # KISS-ICP's pose may refer to mid-sweep rather than the end: score both, keep its best.
+        kiss_mid = score(gt, s_k - 0.5 * sweep, p_k)
+        if kiss_mid["rmse_m"] < kiss["rmse_m"]:
+            kiss = {**kiss_mid, "stamp": "mid-sweep"}
+        kisses[label] = {**kiss, "median_ms": float(np.median(t_k)), "p90_ms": float(np.percentile(t_k, 90))}
+    k = kisses["kiss_icp"]
     return {
         "dataset": name, "n_scans": len(scans), "points_per_scan": float(np.median([len(s) for s in scans])),
         "ours": {**ours, "median_ms": float(np.median(t_o)), "p90_ms": float(np.percentile(t_o, 90)), "stats": stats},
-        "kiss_icp": {**kiss, "median_ms": float(np.median(t_k)), "p90_ms": float(np.percentile(t_k, 90))},
-        "rmse_ratio": ours["rmse_m"] / max(kiss["rmse_m"], 1e-12),
-        "time_ratio": float(np.median(t_o) / np.median(t_k)),
+        **kisses,
+        "rmse_ratio": ours["rmse_m"] / max(k["rmse_m"], 1e-12),
+        "time_ratio": float(np.median(t_o) / k["median_ms"]),
     }
 
 
@@ -155,6 +164,12 @@ def main() -> None:
           r["ours"]["rmse_pct_path"], r["kiss_icp"]["rmse_m"], r["rmse_ratio"], r["ours"]["median_ms"],
           r["kiss_icp"]["median_ms"], r["time_ratio"]] for r in rows])
     print(table)
+    print()
+    print(markdown_table(
+        ["data", "KISS voxel 0.5 RMSE m", "ours / it", "KISS voxel 0.5 median ms", "ours / it"],
+        [[r["dataset"], r["kiss_icp_voxel_0.5"]["rmse_m"], r["ours"]["rmse_m"] / r["kiss_icp_voxel_0.5"]["rmse_m"],
+          r["kiss_icp_voxel_0.5"]["median_ms"], r["ours"]["median_ms"] / r["kiss_icp_voxel_0.5"]["median_ms"]]
+         for r in rows]))
     for r in rows:
         print(f"{r['dataset']}: ours median breakdown (ms; iterations, points used): "
               f"{r['ours']['stats']['median_breakdown_ms']}")

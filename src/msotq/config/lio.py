@@ -24,7 +24,7 @@ class LioConfig(Section):
     point_noise_m2: float = Field(0.001, gt=0)  # measurement variance of one point-to-plane residual
     # Iterated update
     max_iterations: int = Field(4, ge=1)
-    convergence_threshold: float = Field(0.001, gt=0)  # on every component of the iterate's correction
+    convergence_threshold: float = Field(0.001, gt=0)  # on each pose component of the correction, rad / m
     # IMU noise (FAST-LIO's convention: per-sample variances, scaled by dt^2 in Q)
     acc_cov: float = Field(0.1, gt=0)
     gyr_cov: float = Field(0.1, gt=0)
