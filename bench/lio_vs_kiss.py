@@ -10,7 +10,9 @@ points in the lidar frame with their per-point times; its poses (first lidar fra
 mapped to the base with the calibration. Both are scored with `msotq.eval.ape` after SE(3)
 alignment, against ground truth interpolated at each estimate's stamp (the sweep end).
 Per-scan time is wall time of the call that registers the scan (ours: `LioOdometry.process`;
-theirs: `register_frame`), 2 shared cores, OMP_NUM_THREADS=1.
+theirs: `register_frame`), 2 shared cores, OMP_NUM_THREADS=1; the systems take turns on each
+scan (rotating order) so that a shared machine's load falls on each alike. KISS-ICP also runs
+at voxel 0.5 m (REFERENCES.md's setting on our scans) for a second, tuned comparison.
 """
 
 from __future__ import annotations
@@ -51,61 +53,77 @@ def score(gt: Trajectory, stamps_s: np.ndarray, poses: np.ndarray) -> dict[str, 
             "rmse_pct_path": 100.0 * res.rmse / max(length, 1e-9)}
 
 
-def run_ours(scans: list[LidarScan], imu: ImuBatch, calibration, cfg) -> tuple[np.ndarray, np.ndarray, list[float], dict]:
-    odo = LioOdometry.from_config(cfg, calibration, mode="lio" if len(imu) else "lo")
-    stamps, poses, times, parts = [], [], [], []
-    t_prev = -np.inf
-    for scan in scans:
-        batch = imu.between(t_prev, scan.end_stamp_s)
+class _Ours:
+    def __init__(self, imu: ImuBatch, calibration, cfg) -> None:
+        self.odo = LioOdometry.from_config(cfg, calibration, mode="lio" if len(imu) else "lo")
+        self.imu, self.t_prev = imu, -np.inf
+        self.stamps, self.poses, self.times, self.parts = [], [], [], []
+
+    def step(self, scan: LidarScan) -> None:
+        batch = self.imu.between(self.t_prev, scan.end_stamp_s)
         t0 = time.perf_counter()
-        est = odo.process(scan, batch)
-        times.append((time.perf_counter() - t0) * 1e3)
-        parts.append(dict(odo.last_timing_ms))
-        t_prev = scan.end_stamp_s
+        est = self.odo.process(scan, batch)
+        self.times.append((time.perf_counter() - t0) * 1e3)
+        self.parts.append(dict(self.odo.last_timing_ms))
+        self.t_prev = scan.end_stamp_s
         if est.valid:
-            stamps.append(est.stamp_s)
-            poses.append(est.T_world_base)
-    keys = ("propagate", "deskew", "update", "map", "iterations", "n_valid")
-    breakdown = {k: float(np.median([p[k] for p in parts if k in p])) for k in keys}
-    return np.array(stamps), np.array(poses), times, {**odo.stats, "median_breakdown_ms": breakdown}
+            self.stamps.append(est.stamp_s)
+            self.poses.append(est.T_world_base)
+
+    def breakdown(self) -> dict[str, float]:
+        keys = ("propagate", "deskew", "update", "map", "iterations", "n_valid")
+        return {k: float(np.median([p[k] for p in self.parts if k in p])) for k in keys}
 
 
-def run_kiss(scans: list[LidarScan], T_lidar_base: np.ndarray,
-             voxel_m: float | None = None) -> tuple[np.ndarray, np.ndarray, list[float]]:
-    from kiss_icp.config import load_config as kiss_config
-    from kiss_icp.kiss_icp import KissICP
+class _Kiss:
+    def __init__(self, T_lidar_base: np.ndarray, voxel_m: float | None = None) -> None:
+        from kiss_icp.config import load_config as kiss_config
+        from kiss_icp.kiss_icp import KissICP
 
-    config = kiss_config(None)
-    if voxel_m is not None:  # a tuned variant: REFERENCES.md measured 0.5 m on our scans
-        config.mapping.voxel_size = voxel_m
-    kiss = KissICP(config)
-    stamps, poses, times = [], [], []
-    for scan in scans:
+        config = kiss_config(None)
+        if voxel_m is not None:  # a tuned variant: REFERENCES.md measured 0.5 m on our scans
+            config.mapping.voxel_size = voxel_m
+        self.kiss, self.T_lidar_base = KissICP(config), T_lidar_base
+        self.stamps, self.poses, self.times = [], [], []
+
+    def step(self, scan: LidarScan) -> None:
         ok = np.isfinite(scan.points_m).all(axis=1)
         pts = np.ascontiguousarray(scan.points_m[ok], dtype=np.float64)
         ts = np.ascontiguousarray(scan.time_offset_s[ok], dtype=np.float64)
         t0 = time.perf_counter()
-        kiss.register_frame(pts, ts)
-        times.append((time.perf_counter() - t0) * 1e3)
-        stamps.append(scan.end_stamp_s)
-        poses.append(kiss.last_pose @ T_lidar_base)
-    return np.array(stamps), np.array(poses), times
+        self.kiss.register_frame(pts, ts)
+        self.times.append((time.perf_counter() - t0) * 1e3)
+        self.stamps.append(scan.end_stamp_s)
+        self.poses.append(self.kiss.last_pose @ self.T_lidar_base)
 
 
 def bench_one(name: str, scans: list[LidarScan], imu: ImuBatch, calibration, gt: Trajectory, cfg) -> dict[str, Any]:
-    s_o, p_o, t_o, stats = run_ours(scans, imu, calibration, cfg)
-    ours = score(gt, s_o, p_o)
+    """All three systems step through the scans together, in rotating order, so that the
+    load of a shared machine falls on each alike."""
+    T_lidar_base = calibration.T_sensor("lidar", "base")
+    systems = {"ours": _Ours(imu, calibration, cfg), "kiss_icp": _Kiss(T_lidar_base),
+               "kiss_icp_voxel_0.5": _Kiss(T_lidar_base, 0.5)}
+    order = list(systems.values())
+    for i, scan in enumerate(scans):
+        for sys_ in order[i % 3:] + order[:i % 3]:
+            sys_.step(scan)
+    ours_sys = systems["ours"]
+    ours = score(gt, np.array(ours_sys.stamps), np.array(ours_sys.poses))
     sweep = np.array([s.end_stamp_s - s.stamp_s for s in scans])
     kisses = {}
-    for label, voxel in (("kiss_icp", None), ("kiss_icp_voxel_0.5", 0.5)):
-        s_k, p_k, t_k = run_kiss(scans, calibration.T_sensor("lidar", "base"), voxel)
+    for label in ("kiss_icp", "kiss_icp_voxel_0.5"):
+        k_sys = systems[label]
+        s_k, p_k = np.array(k_sys.stamps), np.array(k_sys.poses)
         kiss = score(gt, s_k, p_k)
         # KISS-ICP's pose may refer to mid-sweep rather than the end: score both, keep its best.
         kiss_mid = score(gt, s_k - 0.5 * sweep, p_k)
         if kiss_mid["rmse_m"] < kiss["rmse_m"]:
             kiss = {**kiss_mid, "stamp": "mid-sweep"}
-        kisses[label] = {**kiss, "median_ms": float(np.median(t_k)), "p90_ms": float(np.percentile(t_k, 90))}
+        kisses[label] = {**kiss, "median_ms": float(np.median(k_sys.times)),
+                         "p90_ms": float(np.percentile(k_sys.times, 90))}
     k = kisses["kiss_icp"]
+    t_o = ours_sys.times
+    stats = {**ours_sys.odo.stats, "median_breakdown_ms": ours_sys.breakdown()}
     return {
         "dataset": name, "n_scans": len(scans), "points_per_scan": float(np.median([len(s) for s in scans])),
         "ours": {**ours, "median_ms": float(np.median(t_o)), "p90_ms": float(np.percentile(t_o, 90)), "stats": stats},
