@@ -17,6 +17,7 @@ class GaitConfig(Section):
     swing_height_m: float = Field(0.08, ge=0.04, le=0.12)  # issue: 6-10 cm clearance
     body_height_m: float = Field(0.28, gt=0.15, lt=0.36)
     raibert_gain_s: float = Field(0.03, ge=0)  # m per (m/s) of velocity error
+    max_foothold_offset_m: float = Field(0.15, gt=0.02, le=0.25)  # from the nominal foothold, per axis
     # Nominal stance foot offset from the hip, outward (m); widens the support polygon.
     foot_lateral_offset_m: float = Field(0.0, ge=-0.05, le=0.08)
     foot_forward_offset_m: float = Field(0.0, ge=-0.1, le=0.1)

@@ -277,9 +277,10 @@ class Locomotion:
             else:
                 nx, ny, _ = self._nominal[leg]
                 lx, ly = raibert_foothold(nx, ny, vx_e, vy_e, w_e, vx_c, vy_c, w_c, half_stance, k_r)
-                # A landing point never more than 0.15 m from the nominal foothold.
-                lx = nx + min(0.15, max(-0.15, lx - nx))
-                ly = ny + min(0.15, max(-0.15, ly - ny))
+                # A landing point never further than the leg can reach well.
+                reach = g.max_foothold_offset_m
+                lx = nx + min(reach, max(-reach, lx - nx))
+                ly = ny + min(reach, max(-reach, ly - ny))
                 prog = self.scheduler.swing_progress(phases[leg])
                 frac = swing_fraction(prog)
                 x0, y0, z0 = self._liftoff[leg]
