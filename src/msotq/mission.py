@@ -26,31 +26,21 @@ log = logging.getLogger(__name__)
 STAGES = ("slam", "detector", "target", "occupancy", "planner", "mpc", "locomotion")
 
 
-class LeggedMotion:
-    """The A1's motion source in the closed loop: its own trot controller through the joint
-    motors. The mission hands it each IMU sample as the simulator produces it."""
+class TimedMotion:
+    """Wraps the A1's motion source to account its compute (the trot controller) apart from
+    the simulator's physics, for the per-stage compute report."""
 
-    def __init__(self, locomotion) -> None:
-        self.locomotion = locomotion
-        self._driver = None
-        self._imu: ImuSample | None = None
+    def __init__(self, inner) -> None:
+        self.inner = inner
         self.compute_s = 0.0
 
-    def push_imu(self, sample: ImuSample) -> None:
-        self._imu = sample
-
     def before_step(self, sim, t_s: float) -> None:
-        from msotq.locomotion.driver import A1Driver
-
-        if self._driver is None:
-            self._driver = A1Driver(sim.client, sim.a1, self.locomotion)
         t0 = time.perf_counter()
-        imu, self._imu = self._imu, None
-        self._driver.apply(t_s, imu)
+        self.inner.before_step(sim, t_s)
         self.compute_s += time.perf_counter() - t0
 
     def after_step(self, sim, t_s: float) -> None:
-        pass
+        self.inner.after_step(sim, t_s)
 
 
 class TargetHider:
@@ -118,6 +108,7 @@ class Mission:
         from msotq.perception.target import TargetLocator
         from msotq.perception.tracker import TargetTracker
         from msotq.planning.planner import Planner
+        from msotq.sim.a1_motion import WalkingMotion
         from msotq.sim.world_sim import Simulation
         from msotq.slam.fused_driver import FusedDriver
         from msotq.slam.fusion import FusionGraph
@@ -129,7 +120,7 @@ class Mission:
         self.cfg = cfg
         self.duration_s = duration_s
         self.locomotion = Locomotion.from_config(cfg.locomotion)
-        self.motion = LeggedMotion(self.locomotion)
+        self.motion = TimedMotion(WalkingMotion(self.locomotion))
         self.sim = Simulation(cfg, seed, horizon_s=duration_s + 10.0, base_motion=self.motion)
         cal = self.sim.calibration
         self.calibration = cal
@@ -181,7 +172,6 @@ class Mission:
 
         t0 = clock()
         for sample in s.imu:
-            self.motion.push_imu(sample)
             self._imu_recent.append(sample)
             self._on_keyframe(self.slam.feed(sample))
         if s.stereo is not None:
