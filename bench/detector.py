@@ -37,15 +37,23 @@ def rendered_frame() -> np.ndarray:
             scene.close()
 
 
-def time_it(fn, n: int, warmup: int = 10) -> np.ndarray:
+def time_it(fn, n: int, warmup: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and process-CPU milliseconds per call (CPU summed over the library's threads)."""
     for _ in range(warmup):
         fn()
     t = np.empty(n)
+    c = np.empty(n)
     for k in range(n):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        t[k] = time.perf_counter() - t0
-    return t * 1e3
+        t[k], c[k] = time.perf_counter() - t0, time.process_time() - c0
+    return t * 1e3, c * 1e3
+
+
+def summary(t: np.ndarray, c: np.ndarray) -> dict:
+    return {"median_ms": float(np.median(t)), "mean_ms": float(t.mean()), "p95_ms": float(np.percentile(t, 95)),
+            "fps_median": float(1e3 / np.median(t)), "cpu_ms_median": float(np.median(c)),
+            "fps_cpu_bound": float(1e3 / np.median(c))}
 
 
 def main() -> None:
@@ -61,11 +69,8 @@ def main() -> None:
             "detector": cfg.perception.detector.model_copy(update={"num_threads": threads})})})
         det = Detector.from_config(c)
         img = Image(0.0, rgb)
-        t = time_it(lambda: det.detect(img), args.n)
         key = f"onnxruntime_{threads}t"
-        results[key] = {"median_ms": float(np.median(t)), "mean_ms": float(t.mean()),
-                        "p95_ms": float(np.percentile(t, 95)), "fps_median": float(1e3 / np.median(t)),
-                        "detections": len(det.detect(img))}
+        results[key] = {**summary(*time_it(lambda: det.detect(img), args.n)), "detections": len(det.detect(img))}
         rows.append([f"onnxruntime, {threads} thread(s), detect()", *_cols(results[key])])
     net = cv2.dnn.readNetFromONNX(str(shipped_model_path()))
     cv2.setNumThreads(2)
@@ -76,9 +81,7 @@ def main() -> None:
         net.setInput(blob)
         net.forward()
 
-    t = time_it(cv_forward, args.n)
-    results["opencv_dnn_2t_forward"] = {"median_ms": float(np.median(t)), "mean_ms": float(t.mean()),
-                                        "p95_ms": float(np.percentile(t, 95)), "fps_median": float(1e3 / np.median(t))}
+    results["opencv_dnn_2t_forward"] = summary(*time_it(cv_forward, args.n))
     rows.append(["OpenCV dnn (same ONNX), 2 threads, forward only", *_cols(results["opencv_dnn_2t_forward"])])
     ratio = results["opencv_dnn_2t_forward"]["median_ms"] / results["onnxruntime_2t"]["median_ms"]
     results["opencv_over_onnxruntime_2t"] = ratio
@@ -88,14 +91,16 @@ def main() -> None:
     import onnxruntime
 
     results["onnxruntime"] = onnxruntime.__version__
-    print(markdown_table(["backend", "median ms", "p95 ms", "FPS (median)"], rows))
+    print(markdown_table(["backend", "wall median ms", "wall p95 ms", "FPS (wall median)", "CPU ms / frame",
+                          "1000 / CPU ms"], rows))
     print(f"\ninput {det.input_hw[1]}x{det.input_hw[0]}; OpenCV dnn / onnxruntime (2 threads) time ratio "
           f"{ratio:.2f}; load average before {load_before[0]:.1f}, after {os.getloadavg()[0]:.1f}")
     print(save_results("detector", results))
 
 
 def _cols(r: dict) -> list:
-    return [round(r["median_ms"], 2), round(r["p95_ms"], 2), round(r["fps_median"], 1)]
+    return [round(r["median_ms"], 2), round(r["p95_ms"], 2), round(r["fps_median"], 1), round(r["cpu_ms_median"], 2),
+            round(r["fps_cpu_bound"], 1)]
 
 
 if __name__ == "__main__":

@@ -37,7 +37,7 @@ def test_two_steps_on_a_fixed_batch_lower_the_loss(tiny_dataset):
     torch.manual_seed(0)
     torch.set_num_threads(1)
     images, boxes = read_split(tiny_dataset, "train")
-    samples = TrainSamples(images, boxes, (256, 320), augment=False)
+    samples = TrainSamples(images, boxes, (128, 160), augment=False)  # half size: the net is fully convolutional
     imgs, targets = collate([samples.get(i, np.random.default_rng(0)) for i in range(2)])
     assert len(targets) >= 1
     model = YoloV4Tiny(ANCHORS, width=0.25)

@@ -21,6 +21,7 @@ from msotq.types import Detection, Image
 
 SHIPPED_MODEL = "yolov4_tiny_husky.onnx"
 PAD_VALUE = 114
+PRE_NMS_TOP_K = 300  # bounds the NMS cost at low thresholds (AP evaluation runs at 0.001)
 
 
 def shipped_model_path() -> Path:
@@ -195,7 +196,8 @@ class Detector:
             raise InputError(f"{self.source}: expected an RGB image (H, W, 3) uint8, got {px.dtype} {px.shape}")
         img, ratio, (pad_x, pad_y) = letterbox(px, self.input_hw)
         boxes_cxcywh, scores = self._forward(img)
-        keep = scores >= self.score_threshold
+        keep = np.nonzero(scores >= self.score_threshold)[0]
+        keep = keep[np.argsort(-scores[keep])[:PRE_NMS_TOP_K]]
         boxes_cxcywh, scores = boxes_cxcywh[keep], scores[keep]
         if not len(scores):
             return []

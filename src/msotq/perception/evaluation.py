@@ -61,7 +61,9 @@ def evaluate_detector(cfg: Any, data: Path, split: str = "auto") -> dict:
     return {"data": str(data), "split": split, "model": detector.source, "input_hw": list(detector.input_hw),
             **overall, "by_distance": by_distance,
             "latency_ms_mean": float(t_ms.mean()), "latency_ms_p95": float(np.percentile(t_ms, 95)),
-            "fps": float(1e3 / t_ms.mean()), "threads": cfg.perception.detector.num_threads}
+            "fps": float(1e3 / t_ms.mean()), "threads": cfg.perception.detector.num_threads,
+            "timing_note": "detect() at score threshold 0.001 (for AP), wall clock; bench/detector.py times the "
+                           "configured threshold"}
 
 
 def _distances(data: Path, images: list[Path]) -> list[float | None]:
