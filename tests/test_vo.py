@@ -294,3 +294,32 @@ def test_slam_runner_vo_and_vio_modes_write_outputs(seq, tmp_path):
         assert np.allclose(traj.stamps_s, [p.stamp_s for p in seq.pairs[:15]])
         for name in ("timing.json", "config.yaml", "stats.json"):
             assert (tmp_path / mode / name).is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
+def test_sim_walk_vio_within_one_percent_and_better_than_vo(tmp_path, seed):
+    """A1 walking in the simulator (20 s, stereo and IMU only): VIO APE RMSE <= 1 % of the
+    path (the issue's figure), and VIO no worse than VO. Minutes of simulation: slow."""
+    from msotq.config import load_config
+    from msotq.io import open_dataset
+    from msotq.sim.recorder import record_run
+
+    # LiDAR and RGB-D nearly off: they cost most of the simulation time and the VO needs neither.
+    cfg = load_config(overrides={"sim": {"rgbd": {"rate_hz": 0.5}, "lidar": {"rate_hz": 0.5}}})
+    record_run(cfg, seed=seed, duration_s=20.0, out_dir=tmp_path / "rec", progress=False)
+    ds = open_dataset(tmp_path / "rec")
+    gt = ds.ground_truth()  # evaluation only
+    pairs, imu = list(ds.stereo_frames()), ds.imu()
+    rmse = {}
+    for use_imu in (False, True):
+        vo = StereoVO.from_config(cfg, ds.calibration, use_imu=use_imu)
+        prev, stamps, poses = -np.inf, [], []
+        for p in pairs:
+            e = vo.process(p, imu.between(prev, p.stamp_s))
+            prev = p.stamp_s
+            stamps.append(e.stamp_s)
+            poses.append(e.T_world_base)
+        rmse[use_imu] = ape(gt, Trajectory.from_poses(stamps, poses), max_time_diff_s=0.02).rmse
+    assert rmse[True] <= 0.01 * gt.path_length_m(), rmse
+    assert rmse[True] <= rmse[False] * 1.05, rmse  # 5 %: seeds where both are equally good

@@ -48,6 +48,10 @@ class PoseConfig(Section):
     # rejected.
     gyro_prior_sigma_radps: float = Field(0.003, gt=0)
     gyro_gate_deg: float = Field(3.0, gt=0)
+    # A pose that moves the camera faster than this from the prediction is a wrong PnP
+    # solution (a quadruped trots at under 2 m/s and turns at under 3 rad/s).
+    max_speed_mps: float = Field(2.0, gt=0)
+    max_rate_radps: float = Field(3.0, gt=0)
     gyro_ransac: bool = True  # VIO: 2-point translation RANSAC under the gyro's rotation (else P3P)
     # Online gyro bias: the fraction of each frame's gyro-vs-visual rotation gap taken up
     # (a slow low-pass; 0 turns it off).

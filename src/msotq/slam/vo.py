@@ -333,6 +333,12 @@ class StereoVO:
             gap_deg = np.degrees(np.linalg.norm(log_so3_small(T[:3, :3] @ R_prior.T)))
             if gap_deg > pc.gyro_gate_deg:
                 return None
+        # Motion gate: a jump no walking robot makes means a wrong solution, not motion.
+        dt = max(self._dt, 1e-3)
+        jump_m = np.linalg.norm(inv_se3(T)[:3, 3] - T_world_cam_pred[:3, 3])
+        turn_rad = np.linalg.norm(log_so3_small(T[:3, :3] @ T_world_cam_pred[:3, :3]))
+        if jump_m > pc.max_speed_mps * dt + 0.05 or turn_rad > pc.max_rate_radps * dt + 0.02:
+            return None
         return T, inl, cov, rms
 
     def _need_keyframe(self) -> bool:
