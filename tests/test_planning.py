@@ -191,6 +191,9 @@ def test_nan_or_unknown_target_switches_explicitly(wall_ahead) -> None:
         t += 0.1
         res = planner.plan(pose_at(0, 0, 0, t), never_seen)
     assert res.mode == PlannerMode.STOP
+    # and stays stopped (no endless re-search) until the target is seen again
+    assert planner.plan(pose_at(0, 0, 0, t + 0.1), never_seen).mode == PlannerMode.STOP
+    assert planner.plan(pose_at(0, 0, 0, t + 0.2), target_at(5.0, 0.0, t=t + 0.2)).mode == PlannerMode.TRACK
     # "Visible" with a NaN position is not trusted: it goes to the last seen position.
     planner2 = Planner.from_config(CFG, occ)
     bad = TargetState(0.0, TrackStatus.VISIBLE, nan, np.zeros(3), np.eye(6), -1.0, np.array([-3.0, 3.0, 0.3]))

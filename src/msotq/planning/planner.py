@@ -64,6 +64,7 @@ class Planner:
         self.library = library
         self.mode = PlannerMode.STOP
         self._searched_rad = 0.0
+        self._search_exhausted = False
         self._search_dir = 1.0
         self._last_stamp: float | None = None
         self._path: np.ndarray | None = None
@@ -91,7 +92,10 @@ class Planner:
         position_ok = bool(np.all(np.isfinite(target.position_world_m)))
         if tracked and position_ok:
             self._searched_rad = 0.0
+            self._search_exhausted = False
             return self._track(t, x, u_now, target.position_world_m[:2])
+        if self._search_exhausted:  # stays stopped until the target is reacquired
+            return self._stop(t, x, "search finished without reacquiring the target")
 
         goal = self._recovery_goal(target)
         if self.mode == PlannerMode.SEARCH or goal is None:
@@ -155,6 +159,7 @@ class Planner:
         else:
             self._searched_rad += rc.search_yaw_rate_radps * dt
         if self._searched_rad >= rc.search_turn_rad:
+            self._search_exhausted = True
             return self._stop(t, x, "search finished without reacquiring the target")
         self.mode = PlannerMode.SEARCH
         yaw_goal = x[2] + self._search_dir * rc.search_yaw_rate_radps * self.library.t_s[0, 0, -1]
