@@ -11,7 +11,8 @@ mapped to the base with the calibration. Both are scored with `msotq.eval.ape` a
 alignment, against ground truth interpolated at each estimate's stamp (the sweep end).
 Per-scan time is wall time of the call that registers the scan (ours: `LioOdometry.process`;
 theirs: `register_frame`), 2 shared cores, OMP_NUM_THREADS=1; the systems take turns on each
-scan (rotating order) so that a shared machine's load falls on each alike. KISS-ICP also runs
+scan (rotating order) so that a shared machine's load falls on each alike. CPU time
+(`process_time`, all threads: KISS-ICP runs its own thread pool) is reported beside wall time. KISS-ICP also runs
 at voxel 0.5 m (REFERENCES.md's setting on our scans) for a second, tuned comparison.
 """
 
@@ -57,13 +58,14 @@ class _Ours:
     def __init__(self, imu: ImuBatch, calibration, cfg) -> None:
         self.odo = LioOdometry.from_config(cfg, calibration, mode="lio" if len(imu) else "lo")
         self.imu, self.t_prev = imu, -np.inf
-        self.stamps, self.poses, self.times, self.parts = [], [], [], []
+        self.stamps, self.poses, self.times, self.parts, self.cpu = [], [], [], [], []
 
     def step(self, scan: LidarScan) -> None:
         batch = self.imu.between(self.t_prev, scan.end_stamp_s)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         est = self.odo.process(scan, batch)
         self.times.append((time.perf_counter() - t0) * 1e3)
+        self.cpu.append((time.process_time() - c0) * 1e3)
         self.parts.append(dict(self.odo.last_timing_ms))
         self.t_prev = scan.end_stamp_s
         if est.valid:
@@ -84,15 +86,16 @@ class _Kiss:
         if voxel_m is not None:  # a tuned variant: REFERENCES.md measured 0.5 m on our scans
             config.mapping.voxel_size = voxel_m
         self.kiss, self.T_lidar_base = KissICP(config), T_lidar_base
-        self.stamps, self.poses, self.times = [], [], []
+        self.stamps, self.poses, self.times, self.cpu = [], [], [], []
 
     def step(self, scan: LidarScan) -> None:
         ok = np.isfinite(scan.points_m).all(axis=1)
         pts = np.ascontiguousarray(scan.points_m[ok], dtype=np.float64)
         ts = np.ascontiguousarray(scan.time_offset_s[ok], dtype=np.float64)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.kiss.register_frame(pts, ts)
         self.times.append((time.perf_counter() - t0) * 1e3)
+        self.cpu.append((time.process_time() - c0) * 1e3)
         self.stamps.append(scan.end_stamp_s)
         self.poses.append(self.kiss.last_pose @ self.T_lidar_base)
 
@@ -120,16 +123,19 @@ def bench_one(name: str, scans: list[LidarScan], imu: ImuBatch, calibration, gt:
         if kiss_mid["rmse_m"] < kiss["rmse_m"]:
             kiss = {**kiss_mid, "stamp": "mid-sweep"}
         kisses[label] = {**kiss, "median_ms": float(np.median(k_sys.times)),
-                         "p90_ms": float(np.percentile(k_sys.times, 90))}
+                         "p90_ms": float(np.percentile(k_sys.times, 90)),
+                         "median_cpu_ms": float(np.median(k_sys.cpu))}
     k = kisses["kiss_icp"]
     t_o = ours_sys.times
     stats = {**ours_sys.odo.stats, "median_breakdown_ms": ours_sys.breakdown()}
     return {
         "dataset": name, "n_scans": len(scans), "points_per_scan": float(np.median([len(s) for s in scans])),
-        "ours": {**ours, "median_ms": float(np.median(t_o)), "p90_ms": float(np.percentile(t_o, 90)), "stats": stats},
+        "ours": {**ours, "median_ms": float(np.median(t_o)), "p90_ms": float(np.percentile(t_o, 90)),
+                 "median_cpu_ms": float(np.median(ours_sys.cpu)), "stats": stats},
         **kisses,
         "rmse_ratio": ours["rmse_m"] / max(k["rmse_m"], 1e-12),
         "time_ratio": float(np.median(t_o) / k["median_ms"]),
+        "cpu_ratio": float(np.median(ours_sys.cpu) / k["median_cpu_ms"]),
     }
 
 
@@ -184,8 +190,10 @@ def main() -> None:
     print(table)
     print()
     print(markdown_table(
-        ["data", "KISS voxel 0.5 RMSE m", "ours / it", "KISS voxel 0.5 median ms", "ours / it"],
-        [[r["dataset"], r["kiss_icp_voxel_0.5"]["rmse_m"], r["ours"]["rmse_m"] / r["kiss_icp_voxel_0.5"]["rmse_m"],
+        ["data", "ours CPU ms", "KISS CPU ms", "CPU ratio", "KISS voxel 0.5 RMSE m", "RMSE ratio",
+         "KISS voxel 0.5 median ms", "time ratio"],
+        [[r["dataset"], r["ours"]["median_cpu_ms"], r["kiss_icp"]["median_cpu_ms"], r["cpu_ratio"],
+          r["kiss_icp_voxel_0.5"]["rmse_m"], r["ours"]["rmse_m"] / r["kiss_icp_voxel_0.5"]["rmse_m"],
           r["kiss_icp_voxel_0.5"]["median_ms"], r["ours"]["median_ms"] / r["kiss_icp_voxel_0.5"]["median_ms"]]
          for r in rows]))
     for r in rows:
