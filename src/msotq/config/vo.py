@@ -59,7 +59,7 @@ class PoseConfig(Section):
 
 
 class KeyframeConfig(Section):
-    min_tracked: int = Field(80, ge=10)  # fewer tracked points than this: new keyframe
+    min_tracked: int = Field(50, ge=10)  # fewer tracked points than this: new keyframe
     min_tracked_ratio: float = Field(0.6, gt=0, le=1.0)  # of the keyframe's starting count
     max_translation_m: float = Field(0.3, gt=0)
     max_rotation_deg: float = Field(10.0, gt=0)
