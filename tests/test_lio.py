@@ -158,8 +158,8 @@ def _run_sequence(mode: str, duration_s: float, seed: int, n_azimuth: int = 360)
     boxes = room_boxes()
     imu = make_imu(m, 0.0, duration_s + 0.2, rng=rng, gyro_bias=np.array([0.003, -0.002, 0.004]),
                    acc_bias=np.array([0.02, -0.03, 0.01]))
-    # 360 columns are a quarter of the sim's 1024: no decimation gives the density the
-    # default (decimation 4) gives on sim scans.
+    # 360 columns are a third of the sim's 1024: without decimation the points per sweep are
+    # about those of a sim sweep decimated by 4.
     odo = LioOdometry(LioConfig(point_decimation=1), Calibration(), mode=mode, backend="core")
     T0_inv = inv_se3(m.T(0.0))  # the filter's world is the start pose (gravity-aligned)
     errs, path, last = [], 0.0, None

@@ -11,11 +11,14 @@ class LioConfig(Section):
     # Preprocessing
     min_range_m: float = Field(0.5, ge=0)  # drops returns from the robot's own legs
     max_range_m: float = Field(60.0, gt=0)
-    point_decimation: int = Field(4, ge=1)  # keep every n-th point (FAST-LIO2's Velodyne default)
+    # Every 8th point: FAST-LIO2 keeps every 4th of a Velodyne's; on our 16 x 1024 sweeps 8
+    # gives the same APE as 4 (60 s sim runs) at half the de-skew and insert cost.
+    point_decimation: int = Field(8, ge=1)
     scan_downsample_m: float = Field(0.5, gt=0)  # registration points (FAST-LIO2's default)
-    # The map is finer than the registration scan: with 0.5 m map voxels a 16-beam scan's
-    # 5-neighbour planes straddle edges and bias the residuals (seen as mm drift at rest).
-    map_downsample_m: float = Field(0.2, gt=0)
+    # The map is much finer than the registration scan: with 0.2-0.5 m map voxels a 16-beam
+    # scan's 5-neighbour planes straddle edges and bias the residuals (a slow drift: 10x the
+    # APE of 0.1 m on a 60 s sim run).
+    map_downsample_m: float = Field(0.1, gt=0)
     deskew: bool = True
     # Plane fit and residual acceptance
     n_neighbours: int = Field(5, ge=3)
