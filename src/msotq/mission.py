@@ -145,8 +145,12 @@ class Mission:
         self._recent_scans: deque = deque(maxlen=8)
         self._last_detect_s = -np.inf
         self._last_occ_s = -np.inf
+        self._last_depth_occ_s = -np.inf
+        self._last_refresh_s = -np.inf
         self._u_prev = np.zeros(3)
-        self.pose: PoseEstimate | None = None
+        self._pose: PoseEstimate | None = None
+        self._pose_stamp_s: float | None = None
+        self._t_now = 0.0
         self.target: TargetState | None = None
         self.keyframes: list[PoseEstimate] = []
         self.log = MissionLog()
@@ -171,27 +175,48 @@ class Mission:
         t = s.t_s
 
         t0 = clock()
-        for sample in s.imu:
-            self._imu_recent.append(sample)
-            self._on_keyframe(self.slam.feed(sample))
-        if s.stereo is not None:
-            self._on_keyframe(self.slam.feed(s.stereo))
-        if s.lidar is not None:
-            self._recent_scans.append(s.lidar)
-            self._on_keyframe(self.slam.feed(s.lidar))
-        if self.slam.graph.initialised:
-            since = [x for x in self._imu_recent if x.stamp_s > self.slam.graph._stamp_s]
-            self.pose = self.slam.graph.predict(t, ImuBatch.from_samples(since))
+        # SLAM starts once the A1 has landed and stands: the IMU initialisation wants rest.
+        if t >= m.slam_start_s:
+            for sample in s.imu:
+                self._imu_recent.append(sample)
+                self._on_keyframe(self.slam.feed(sample))
+            if s.stereo is not None:
+                self._on_keyframe(self.slam.feed(s.stereo))
+            if s.lidar is not None:
+                self._recent_scans.append(s.lidar)
+                self._on_keyframe(self.slam.feed(s.lidar))
+        self._pose_stamp_s = None  # the IMU-propagated pose is computed when a stage asks
+        self._t_now = t
         self.compute_s["slam"] += clock() - t0
 
         if s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9:
             self._last_detect_s = t
             self._detect(s)
 
+        if t - self._last_refresh_s >= self.cfg.mission.occupancy_refresh_period_s:
+            # The planner's dense cache is rebuilt from the whole tree: slower than inserting,
+            # so it runs at its own, lower rate.
+            t0 = clock()
+            self._last_refresh_s = t
+            self.planner.occupancy.refresh()
+            self.compute_s["occupancy"] += clock() - t0
         if s.tick % self._plan_every == 0:
             self._plan(t)
         if s.tick % self._log_every == 0:
             self._log(s)
+
+    @property
+    def pose(self) -> PoseEstimate | None:
+        """The fused pose now: the last keyframe propagated with the IMU (None before the first)."""
+        if not self.slam.graph.initialised:
+            return None
+        if self._pose_stamp_s != self._t_now:
+            t0 = time.perf_counter()
+            since = [x for x in self._imu_recent if x.stamp_s > self.slam.graph.keyframe_stamp_s]
+            self._pose = self.slam.graph.predict(self._t_now, ImuBatch.from_samples(since))
+            self._pose_stamp_s = self._t_now
+            self.compute_s["slam"] += time.perf_counter() - t0
+        return self._pose
 
     def _on_keyframe(self, est: PoseEstimate | None) -> None:
         if est is None:
@@ -202,9 +227,16 @@ class Mission:
         scan = next((sc for sc in reversed(self._recent_scans) if abs(sc.end_stamp_s - est.stamp_s) < 1e-6), None)
         if scan is None:
             return
+        from msotq.geometry import voxel_downsample
+        from msotq.types import LidarScan
+
         t0 = time.perf_counter()
         self._last_occ_s = est.stamp_s
-        self.planner.occupancy.update_from_scan(scan, est, self.calibration.T_base_lidar)
+        # Half-resolution voxels keep every cell the scan touches and cut the rays ~4x.
+        pts = voxel_downsample(scan.points_m, 0.5 * self.cfg.planning.occupancy.resolution_m)
+        n = len(pts)
+        sparse = LidarScan(scan.stamp_s, pts, np.zeros(n), np.zeros(n), np.zeros(n))
+        self.planner.occupancy.update_from_scan(sparse, est, self.calibration.T_base_lidar, refresh=False)
         self.compute_s["occupancy"] += time.perf_counter() - t0
 
     def _detect(self, s) -> None:
@@ -222,21 +254,11 @@ class Mission:
         t2 = time.perf_counter()
         self.compute_s["target"] += t2 - t1
         m = self.cfg.mission
-        if m.depth_to_occupancy and self.pose is not None and s.t_s - self._last_occ_s >= 0.5 * self._occ_period_s:
-            self._depth_to_occupancy(s)
+        if m.depth_to_occupancy and self.pose is not None and s.t_s - self._last_depth_occ_s >= self._occ_period_s:
+            self._last_depth_occ_s = s.t_s
+            self.planner.occupancy.update_from_depth(s.rgbd.depth, self.sim.rgbd.info, self.pose,
+                                                     self.calibration.T_base_cam_rgbd, m.depth_stride_px, refresh=False)
             self.compute_s["occupancy"] += time.perf_counter() - t2
-
-    def _depth_to_occupancy(self, s) -> None:
-        from msotq.perception.target import backproject
-
-        k = self.cfg.mission.depth_stride_px
-        depth = np.asarray(s.rgbd.depth.depth_m)[::k, ::k]
-        v, u = np.mgrid[0:depth.shape[0], 0:depth.shape[1]]
-        ok = np.isfinite(depth) & (depth > 0.2) & (depth < self.cfg.planning.occupancy.max_range_m)
-        if not ok.any():
-            return
-        pts = backproject(u[ok] * k, v[ok] * k, depth[ok], self.sim.rgbd.info)
-        self.planner.occupancy.update_from_points(pts, self.pose.T_world_base @ self.calibration.T_base_cam_rgbd)
 
     def _plan(self, t: float) -> None:
         from msotq.planning.planner import pose_xyyaw

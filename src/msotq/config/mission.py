@@ -10,11 +10,13 @@ from msotq.config.base import Section
 class MissionConfig(Section):
     detect_rate_hz: float = Field(10.0, gt=0)  # detector runs on every k-th RGB-D frame
     plan_rate_hz: float = Field(10.0, gt=0)  # planner + MPC; the paper's ≥ 10 Hz
-    occupancy_rate_hz: float = Field(5.0, gt=0)  # OctoMap updates (TROT-Q: 5 Hz)
+    occupancy_rate_hz: float = Field(5.0, gt=0)  # OctoMap insertions (TROT-Q: 5 Hz)
+    occupancy_refresh_period_s: float = Field(1.0, gt=0)  # the planner's dense cache of it
     depth_to_occupancy: bool = True  # also insert depth points (at the occupancy rate)
     depth_stride_px: int = Field(6, ge=1)  # subsample depth pixels for the OctoMap
     log_rate_hz: float = Field(10.0, gt=0)
     tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
+    slam_start_s: float = Field(0.3, ge=0)  # the A1 lands after ~0.2 s; the IMU initialises at rest
     startup_s: float = Field(1.5, ge=0)  # stand still while the gait settles and the IMU initialises
     # Fault: the target disappears from every sensor for a while (it "hides").
     target_hidden_start_s: float = -1.0

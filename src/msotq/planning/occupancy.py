@@ -131,8 +131,9 @@ class OccupancyMap:
     def from_config(cls, cfg: OccupancyConfig) -> "OccupancyMap":
         return cls(cfg)
 
-    def update(self, points_world: np.ndarray, origin_world: np.ndarray) -> None:
-        """Insert one cloud by ray casting from the sensor origin, then refresh the cache."""
+    def update(self, points_world: np.ndarray, origin_world: np.ndarray, refresh: bool = True) -> None:
+        """Insert one cloud by ray casting from the sensor origin, then refresh the cache
+        (`refresh=False` defers it: the cache walk costs more than the insertion)."""
         pts = np.ascontiguousarray(points_world, dtype=np.float64)
         origin = np.ascontiguousarray(origin_world, dtype=np.float64).reshape(-1)
         if pts.ndim != 2 or pts.shape[1] != 3:
@@ -145,7 +146,8 @@ class OccupancyMap:
         self.n_updates += 1
         if self.n_updates % self.cfg.prune_every_updates == 0:
             self.prune()
-        self.refresh()
+        if refresh:
+            self.refresh()
 
     def prune(self) -> int:
         """Collapse inner nodes whose eight children agree, deepest first (pyoctomap exposes
@@ -165,21 +167,22 @@ class OccupancyMap:
                 n += bool(self.tree.pruneNode(nd))
         return n
 
-    def update_from_scan(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray) -> None:
+    def update_from_scan(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray,
+                         refresh: bool = True) -> None:
         """A LiDAR scan through the SLAM pose estimate (the scan is assumed deskewed)."""
         T_world_lidar = pose.T_world_base @ np.asarray(T_base_lidar, dtype=np.float64)
-        self.update(transform_points(T_world_lidar, scan.points_m), T_world_lidar[:3, 3])
+        self.update(transform_points(T_world_lidar, scan.points_m), T_world_lidar[:3, 3], refresh)
 
-    def update_from_points(self, points_sensor: np.ndarray, T_world_sensor: np.ndarray) -> None:
+    def update_from_points(self, points_sensor: np.ndarray, T_world_sensor: np.ndarray, refresh: bool = True) -> None:
         """Depth-camera (or any sensor) points through the estimated sensor pose."""
         T = np.asarray(T_world_sensor, dtype=np.float64)
-        self.update(transform_points(T, np.asarray(points_sensor, dtype=np.float64)), T[:3, 3])
+        self.update(transform_points(T, np.asarray(points_sensor, dtype=np.float64)), T[:3, 3], refresh)
 
     def update_from_depth(self, depth: DepthImage, info: CameraInfo, pose: PoseEstimate, T_base_cam: np.ndarray,
-                          stride: int = 4) -> None:
+                          stride: int = 4, refresh: bool = True) -> None:
         """A depth image (every `stride`-th pixel) through the SLAM pose estimate."""
         pts = depth_to_points(depth, info, stride)
-        self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64))
+        self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64), refresh)
 
     def refresh(self) -> None:
         """Rewrite the dense cache from the tree's leaves and re-project it."""

@@ -110,6 +110,11 @@ class FusionGraph:
     def initialised(self) -> bool:
         return self._k >= 0
 
+    @property
+    def keyframe_stamp_s(self) -> float:
+        """Stamp of the newest keyframe (the start of what `predict` integrates)."""
+        return self._stamp_s
+
     # -- IMU -------------------------------------------------------------------------------
     def _integrate(self, pim: gtsam.PreintegratedCombinedMeasurements, imu: ImuBatch,
                    last_stamp_s: float, until_s: float) -> float:
