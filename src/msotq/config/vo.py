@@ -41,7 +41,7 @@ class PoseConfig(Section):
     min_inliers: int = Field(15, ge=6)
     pixel_sigma_px: float = Field(1.0, gt=0)  # reprojection noise for the covariance
     huber_px: float = Field(1.5, gt=0)
-    refine_iterations: int = Field(8, ge=1)
+    refine_iterations: int = Field(5, ge=1)
     # Gyro prior (VIO): the integrated rotation over dt seconds is trusted to
     # gyro_prior_sigma_radps * dt (a rate error, e.g. an uncorrected bias; MEMS white noise
     # over 0.1 s is far smaller), and a visual rotation further than gyro_gate_deg from it is

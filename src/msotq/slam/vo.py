@@ -327,7 +327,7 @@ class StereoVO:
         inl = err < pc.ransac_reproj_px
         if inl.sum() < pc.min_inliers:
             return None
-        T, cov, rms = refine_pose(self.K, T, X_world[inl], uv[inl], 3, pc.huber_px,
+        T, cov, rms = refine_pose(self.K, T, X_world[inl], uv[inl], 2, pc.huber_px,
                                   pc.pixel_sigma_px, R_prior, self._gyro_sigma_rad(self._dt))
         if R_prior is not None:
             gap_deg = np.degrees(np.linalg.norm(log_so3_small(T[:3, :3] @ R_prior.T)))

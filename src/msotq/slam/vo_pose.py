@@ -146,7 +146,7 @@ def refine_pose(K: np.ndarray, T_init: np.ndarray, X_world: np.ndarray, uv_px: n
         except np.linalg.LinAlgError:
             break
         T = make_T(exp_so3(delta[:3]), delta[3:]) @ T
-        if np.linalg.norm(delta) < 1e-7:
+        if np.linalg.norm(delta) < 1e-6:  # 1e-6 rad and m: far below the pixel noise
             break
     errs = reprojection_errors(K, T, X_world, uv_px)
     rms = float(np.sqrt(np.mean(np.minimum(errs, 1e3) ** 2))) if len(errs) else float("inf")
