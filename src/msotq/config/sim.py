@@ -95,6 +95,7 @@ class A1MotionConfig(Section):
     """Kinematic A1 motion used until the walking gait drives it (issue 3)."""
 
     speed_mps: float = Field(0.5, gt=0)
+    max_yaw_rate_radps: float = Field(1.0, gt=0)  # the trot's own comfortable turn rate
     follow_distance_m: float = Field(3.0, gt=0)  # along the target's path
     bounce_m: float = Field(0.01, ge=0)  # trot bounce at twice the stride rate
     stride_hz: float = Field(1.0, gt=0)  # one gait cycle; the bounce is at 2x

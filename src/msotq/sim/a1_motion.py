@@ -109,6 +109,16 @@ class KinematicFollower:
             s[k] = min(s[k - 1] + v[k] * dt, self.path_s[-1])
         self.s_m = s
         self.v_mps = v
+        # Heading follows the path's tangent at a walking robot's turn rate: where the route
+        # doubles back the tangent flips within centimetres, and an unlimited yaw would turn
+        # the A1 by ~180° in one camera frame (no legged robot does; the VO cannot follow it).
+        yaw_des = np.interp(s, self.path_s, self.path_yaw)
+        yaw = np.empty(n)
+        yaw[0] = yaw_des[0]
+        step = cfg.max_yaw_rate_radps * dt
+        for k in range(1, n):
+            yaw[k] = yaw[k - 1] + np.clip(yaw_des[k] - yaw[k - 1], -step, step)
+        self.yaw_rad = yaw
 
     # The pose as a function of time; the base velocity comes from its central difference.
     def pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -118,7 +128,7 @@ class KinematicFollower:
         v = float(np.interp(t_s, self.t_s, self.v_mps))
         x = float(np.interp(s, self.path_s, self.path_xy[:, 0]))
         y = float(np.interp(s, self.path_s, self.path_xy[:, 1]))
-        yaw = float(np.interp(s, self.path_s, self.path_yaw))
+        yaw = float(np.interp(t_s, self.t_s, self.yaw_rad))
         m = float(np.clip(v / 0.2, 0.0, 1.0))  # the gait's vibration fades out when standing still
         ph = 2 * np.pi * c.stride_hz * t_s
         w = 2 * np.pi * t_s
