@@ -32,3 +32,23 @@ def record(
 
     summary = record_run(cfg, seed=seed, duration_s=duration, out_dir=out_dir)
     typer.echo(summary.to_text())
+
+
+@app.command("preview")
+def preview(
+    out: Path = typer.Option(Path("out/preview"), "--out", "-o", help="Output folder."),
+    duration: float = typer.Option(15.0, help="Simulated seconds."),
+    scenario: str = typer.Option("default", help="default | corridor | blocks | open"),
+    seed: int = typer.Option(1, help="World and route seed."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
+) -> None:
+    """A short recording of the world and sensors (no stack), with a summary and figures."""
+    from msotq.config import load_config, save_config
+
+    check_duration(duration)
+    cfg = load_config(config, overrides={"sim": {"world": {"scenario": scenario}}})
+    out_dir = prepare_out_dir(out)
+    save_config(cfg, out_dir)
+    from msotq.sim.demo import run_demo
+
+    typer.echo(run_demo(cfg, seed=seed, duration_s=duration, out_dir=out_dir))
