@@ -1,6 +1,6 @@
 """The detector: the shipped model on rendered frames, OpenCV dnn darknet loading, bad input.
 
-Rendered frames come from world seeds far from the training seeds (1000-1199 boxes, 2000-2019
+Rendered frames come from world seeds far from the training seeds (1000-1199 boxes, 2000-2012
 sim worlds; see docs/detector.md). The boxes they are checked against are the exact boxes
 from pybullet's segmentation mask: ground truth, used here only to score the detector.
 """
