@@ -28,15 +28,28 @@ def test_classify_columns() -> None:
     cols = np.array([
         [[OCCUPIED, FREE, FREE, FREE]],  # floor seen, body free
         [[OCCUPIED, FREE, OCCUPIED, FREE]],  # obstacle in the body volume
-        [[FREE, FREE, FREE, FREE]],  # floor band seen empty: a hole
+        [[FREE, FREE, FREE, FREE]],  # floor band seen empty: a hole three columns wide
+        [[FREE, FREE, FREE, FREE]],
+        [[FREE, FREE, FREE, FREE]],
         [[UNKNOWN, UNKNOWN, UNKNOWN, UNKNOWN]],
-    ]).reshape(4, 1, 4)
-    # Without the neighbour rule the column classes are exact; with it the hole's neighbours
-    # lend it ground, so check the hole on its own.
+    ]).reshape(6, 1, 4)
     out = classify_columns(cols, z, 0.0, 0.15, 0.45)
-    assert out[0, 0] == TRAVERSABLE and out[1, 0] == BLOCKED and out[2, 0] == BLOCKED
-    alone = classify_columns(cols[3:], z, 0.0, 0.15, 0.45)
+    assert out[0, 0] == TRAVERSABLE and out[1, 0] == BLOCKED
+    # A hole's edge column borrows ground from its neighbour (rays grazing the floor between
+    # LiDAR rings free the floor band too, and must not read as drops); beyond it, blocked.
+    assert out[3, 0] == BLOCKED and out[4, 0] == BLOCKED
+    alone = classify_columns(cols[5:], z, 0.0, 0.15, 0.45)
     assert alone[0, 0] == TRAV_UNKNOWN
+
+
+def test_floor_band_freed_between_lidar_rings_is_not_a_drop() -> None:
+    """Columns between two rings of floor returns, whose floor band grazing rays freed."""
+    z = np.array([-0.1, 0.1, 0.3, 0.5])
+    ring = [[OCCUPIED, FREE, FREE, FREE]]
+    between = [[FREE, FREE, FREE, FREE]]
+    cols = np.array([ring, between, ring]).reshape(3, 1, 4)
+    out = classify_columns(cols, z, 0.0, 0.15, 0.45)
+    assert (out[:, 0] == TRAVERSABLE).all()
 
 
 def test_scan_through_pose_lands_in_world() -> None:

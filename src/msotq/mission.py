@@ -26,6 +26,25 @@ log = logging.getLogger(__name__)
 STAGES = ("slam", "detector", "target", "occupancy", "planner", "mpc", "locomotion")
 
 
+def mission_planning_config(cfg: MsotqConfig):
+    """The planner's map in the fused world frame, whose origin is the base at start-up: the
+    floor lies the trot's body height below it (a robot constant, not a measurement of the
+    world), and the map must reach across the arena from wherever the A1 starts."""
+    occ = cfg.planning.occupancy
+    h = cfg.locomotion.gait.body_height_m
+    reach = cfg.sim.world.arena_size_m + 2.0
+    lo, hi = occ.bounds_min_m, occ.bounds_max_m
+    res = occ.resolution_m
+
+    def on_grid(z: float) -> float:  # the cache's cells must coincide with the OctoMap's keys
+        return float(np.round(z / res) * res)
+
+    occ = occ.model_copy(update={"ground_z_m": occ.ground_z_m - h,
+                                 "bounds_min_m": (on_grid(min(lo[0], -reach)), on_grid(min(lo[1], -reach)), on_grid(lo[2] - h)),
+                                 "bounds_max_m": (on_grid(max(hi[0], reach)), on_grid(max(hi[1], reach)), on_grid(hi[2] - h))})
+    return cfg.planning.model_copy(update={"occupancy": occ})
+
+
 class TimedMotion:
     """Wraps the A1's motion source to account its compute (the trot controller) apart from
     the simulator's physics, for the per-stage compute report."""
@@ -130,7 +149,7 @@ class Mission:
         self.detector = Detector.from_config(cfg)
         self.locator = TargetLocator.from_config(cfg)
         self.tracker = TargetTracker.from_config(cfg)
-        self.planner = Planner.from_config(cfg.planning)
+        self.planner = Planner.from_config(mission_planning_config(cfg))
         self.mpc = VelocityMpc.from_config(cfg.planning.mpc)
         self.hider = TargetHider(self.sim.client, self.sim.husky.body_id)
         self.obstacle_ids = frozenset(self.sim.bodies.wall_ids + self.sim.bodies.block_ids)

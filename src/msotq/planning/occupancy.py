@@ -72,7 +72,8 @@ def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: flo
 
     Traversable: the body volume (a step above the floor up to the body height) is free and
     ground is seen within a step height of the floor (in this or a neighbouring column). Blocked: anything occupied in the body
-    volume, or a floor band seen entirely free (a drop). Otherwise unknown.
+    volume, or a floor band seen entirely free with no floor return in the neighbouring
+    columns (a drop). Otherwise unknown.
     """
     ground = (z_centres_m >= ground_z_m - step_height_m) & (z_centres_m <= ground_z_m + step_height_m)
     body = (z_centres_m > ground_z_m + step_height_m) & (z_centres_m <= ground_z_m + body_height_m)
@@ -80,7 +81,9 @@ def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: flo
     # A 16-beam LiDAR hits the floor in rings with gaps between them; the floor is
     # continuous, so a ground return in a neighbouring column counts as ground here too.
     ground_seen = maximum_filter(np.any(g == OCCUPIED, axis=2), size=3)
-    drop = np.all(g == FREE, axis=2)
+    # A drop is a floor band seen free with no floor return nearby either: rays that graze
+    # the floor between two LiDAR rings free the band of columns they pass over.
+    drop = np.all(g == FREE, axis=2) & ~ground_seen
     body_occupied = np.any(b == OCCUPIED, axis=2)
     body_free = np.all(b == FREE, axis=2)
     out = np.full(cells.shape[:2], TRAV_UNKNOWN, dtype=np.int8)
