@@ -132,7 +132,9 @@ class Planner:
 
     def _recover(self, t: float, x: np.ndarray, dt: float, goal: np.ndarray) -> PlanResult:
         rc = self.cfg.recovery
-        stale = self._path is None or self._path_goal is None or np.linalg.norm(goal - self._path_goal) > 0.5
+        # A moving target moves the goal every cycle: replan on the period, or when the goal
+        # has moved by more than a robot length since the last path.
+        stale = self._path is None or self._path_goal is None or np.linalg.norm(goal - self._path_goal) > 1.0
         if stale or t - self._path_stamp >= rc.replan_period_s:
             self._path = plan_path(self.occupancy.grid, x[:2], goal, self.cfg.scoring.robot_radius_m,
                                    rc.unknown_cell_cost)
@@ -175,7 +177,9 @@ class Planner:
     def _carrot(self, t: float, x: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """A point about one trajectory length ahead on the (cached) A* path to goal."""
         rc = self.cfg.recovery
-        stale = self._path is None or self._path_goal is None or np.linalg.norm(goal - self._path_goal) > 0.5
+        # A moving target moves the goal every cycle: replan on the period, or when the goal
+        # has moved by more than a robot length since the last path.
+        stale = self._path is None or self._path_goal is None or np.linalg.norm(goal - self._path_goal) > 1.0
         if stale or t - self._path_stamp >= rc.replan_period_s:
             self._path = plan_path(self.occupancy.grid, x[:2], goal, self.cfg.scoring.robot_radius_m,
                                    rc.unknown_cell_cost)

@@ -75,8 +75,12 @@ def astar(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> li
 
 
 def plan_path(grid: TraversabilityGrid, start_xy: np.ndarray, goal_xy: np.ndarray, robot_radius_m: float,
-              unknown_cell_cost: float, goal_search_m: float = 1.0) -> np.ndarray | None:
-    """A collision-free path (P, 2) of cell centres from start to (near) goal, or None."""
+              unknown_cell_cost: float, goal_search_m: float = 1.0, margin_m: float = 5.0) -> np.ndarray | None:
+    """A collision-free path (P, 2) of cell centres from start to (near) goal, or None.
+
+    The search is confined to the box around start and goal grown by `margin_m`: a detour
+    longer than that is not worth taking after a moving target, and without the box an
+    unreachable goal makes A* (in Python) expand the whole map."""
     cost = step_costs(grid, robot_radius_m, unknown_cell_cost)
     si, sj, s_in = grid.cell_of(np.asarray(start_xy, dtype=np.float64))
     gi, gj, g_in = grid.cell_of(np.asarray(goal_xy, dtype=np.float64))
@@ -85,10 +89,13 @@ def plan_path(grid: TraversabilityGrid, start_xy: np.ndarray, goal_xy: np.ndarra
     goal = nearest_passable(cost, (int(gi), int(gj)), int(np.ceil(goal_search_m / grid.resolution_m)))
     if goal is None:
         return None
-    cells = astar(cost, (int(si), int(sj)), goal)
+    m = int(np.ceil(margin_m / grid.resolution_m))
+    lo_i, lo_j = max(0, min(int(si), goal[0]) - m), max(0, min(int(sj), goal[1]) - m)
+    hi_i, hi_j = max(int(si), goal[0]) + m + 1, max(int(sj), goal[1]) + m + 1
+    cells = astar(cost[lo_i:hi_i, lo_j:hi_j], (int(si) - lo_i, int(sj) - lo_j), (goal[0] - lo_i, goal[1] - lo_j))
     if cells is None:
         return None
-    ij = np.asarray(cells)
+    ij = np.asarray(cells) + [lo_i, lo_j]
     path = grid.cell_centre(ij[:, 0], ij[:, 1])
     path[0] = np.asarray(start_xy)[:2]
     return path
