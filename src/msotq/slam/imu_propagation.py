@@ -229,3 +229,30 @@ def gravity_aligned_rotation(acc_mean: np.ndarray) -> np.ndarray:
     if s < 1e-9:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
     return exp_so3(axis / s * np.arctan2(s, c))
+
+
+class ImuBuffer:
+    """IMU samples collected between two sensor frames, for the drivers that feed odometry
+    from one event stream. Samples going back in time are skipped and counted in `stats`."""
+
+    def __init__(self, stats: dict) -> None:
+        self._samples: list = []
+        self._last_s = -np.inf
+        self.stats = stats
+        stats.setdefault("imu_backwards_skipped", 0)
+
+    def add(self, sample) -> None:
+        if sample.stamp_s < self._last_s:
+            self.stats["imu_backwards_skipped"] += 1
+            return
+        self._last_s = sample.stamp_s
+        self._samples.append(sample)
+
+    def take(self):
+        """The samples since the last take, as an ImuBatch; the newest is kept, since the
+        next interval starts from it."""
+        from msotq.types import ImuBatch
+
+        batch = ImuBatch.from_samples(self._samples)
+        self._samples = self._samples[-1:]
+        return batch

@@ -27,24 +27,11 @@ Raises ValueError on non-finite points or poses, a non-rotation matrix, n_neighb
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from msotq import _core
 from msotq.slam.ikdtree import IkdTree
-
-
-@dataclass(frozen=True)
-class PlaneTerms:
-    HtRinvH: np.ndarray  # (6, 6) or (12, 12)
-    HtRinvz: np.ndarray  # (6,) or (12,)
-    n_valid: int
-    sum_sq_residual_m2: float
-    valid: np.ndarray | None = None  # (N,) bool, with return_rows
-    residual_m: np.ndarray | None = None  # (N,)
-    H: np.ndarray | None = None  # (N, 6|12)
-    normal_world: np.ndarray | None = None  # (N, 3)
+from msotq.slam.lio_reference import PlaneTerms  # one result type for both backends
 
 
 def _f64(a: object | None) -> np.ndarray | None:

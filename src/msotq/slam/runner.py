@@ -27,7 +27,7 @@ from msotq.config import MsotqConfig, save_config
 from msotq.errors import InputError
 from msotq.slam.fused_driver import make_fused_driver
 from msotq.slam.vo_driver import make_vio_driver, make_vo_driver
-from msotq.types import ImuBatch, ImuSample, LidarScan, PoseEstimate
+from msotq.types import ImuSample, LidarScan, PoseEstimate
 
 log = logging.getLogger(__name__)
 
@@ -53,11 +53,11 @@ class LidarOdometryDriver:
     """Buffers IMU samples and runs `LioOdometry.process` on each sweep (at its end time)."""
 
     def __init__(self, odometry) -> None:
+        from msotq.slam.imu_propagation import ImuBuffer
+
         self.odometry = odometry
-        self._imu: list[ImuSample] = []
-        self._last_imu_s = -np.inf
         self.stats = odometry.stats
-        self.stats.setdefault("imu_backwards_skipped", 0)
+        self._imu = ImuBuffer(self.stats)
 
     @property
     def last_timing_ms(self) -> dict:
@@ -65,18 +65,11 @@ class LidarOdometryDriver:
 
     def feed(self, event: object) -> PoseEstimate | None:
         if isinstance(event, ImuSample):
-            if event.stamp_s < self._last_imu_s:
-                self.stats["imu_backwards_skipped"] += 1
-                return None
-            self._last_imu_s = event.stamp_s
-            self._imu.append(event)
+            self._imu.add(event)
             return None
         if not isinstance(event, LidarScan):
             return None
-        batch = ImuBatch.from_samples(self._imu)
-        # Keep the newest sample: the next interval starts from it.
-        self._imu = self._imu[-1:]
-        est = self.odometry.process(event, batch)
+        est = self.odometry.process(event, self._imu.take())
         return est if est.valid else None
 
     def map_points(self) -> np.ndarray | None:

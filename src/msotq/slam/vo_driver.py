@@ -12,30 +12,26 @@ import time
 
 import numpy as np
 
-from msotq.types import ImuBatch, ImuSample, PoseEstimate, StereoPair
+from msotq.types import ImuSample, PoseEstimate, StereoPair
 
 
 class StereoOdometryDriver:
     def __init__(self, odometry) -> None:
+        from msotq.slam.imu_propagation import ImuBuffer
+
         self.odometry = odometry
-        self._imu: list[ImuSample] = []
-        self._last_imu_s = -np.inf
         self.stats: dict = {"frames": 0, "frames_lost": 0, "reinitialisations": 0, "keyframes": 0,
                             "imu_backwards_skipped": 0, "lost_stamps_s": []}
+        self._imu = ImuBuffer(self.stats)
         self.last_timing_ms: dict = {}
 
     def feed(self, event: object) -> PoseEstimate | None:
         if isinstance(event, ImuSample):
-            if event.stamp_s < self._last_imu_s:
-                self.stats["imu_backwards_skipped"] += 1
-                return None
-            self._last_imu_s = event.stamp_s
-            self._imu.append(event)
+            self._imu.add(event)
             return None
         if not isinstance(event, StereoPair):
             return None
-        batch = ImuBatch.from_samples(self._imu)
-        self._imu = self._imu[-1:]
+        batch = self._imu.take()
         t0 = time.perf_counter()
         est = self.odometry.process(event, batch)
         self.last_timing_ms = {"total": (time.perf_counter() - t0) * 1e3}
