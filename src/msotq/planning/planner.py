@@ -132,13 +132,7 @@ class Planner:
 
     def _recover(self, t: float, x: np.ndarray, dt: float, goal: np.ndarray) -> PlanResult:
         rc = self.cfg.recovery
-        # A moving target moves the goal every cycle: replan on the period, or when the goal
-        # has moved by more than a robot length since the last path.
-        stale = self._path is None or self._path_goal is None or np.linalg.norm(goal - self._path_goal) > 1.0
-        if stale or t - self._path_stamp >= rc.replan_period_s:
-            self._path = plan_path(self.occupancy.grid, x[:2], goal, self.cfg.scoring.robot_radius_m,
-                                   rc.unknown_cell_cost)
-            self._path_goal, self._path_stamp = goal.copy(), t
+        self._update_path(t, x, goal)
         if self._path is None:
             return self._search(t, x, dt, goal, "no path to the last known target position")
         # Follow the path from the point nearest the robot.
@@ -174,8 +168,8 @@ class Planner:
         return PlanResult(PlannerMode.STOP, ReferenceTrajectory(t + 0.1 * np.arange(n), poses), why)
 
     # --- helpers -----------------------------------------------------------------------
-    def _carrot(self, t: float, x: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        """A point about one trajectory length ahead on the (cached) A* path to goal."""
+    def _update_path(self, t: float, x: np.ndarray, goal: np.ndarray) -> None:
+        """Re-plan the cached A* path when it is due."""
         rc = self.cfg.recovery
         # A moving target moves the goal every cycle: replan on the period, or when the goal
         # has moved by more than a robot length since the last path.
@@ -184,6 +178,10 @@ class Planner:
             self._path = plan_path(self.occupancy.grid, x[:2], goal, self.cfg.scoring.robot_radius_m,
                                    rc.unknown_cell_cost)
             self._path_goal, self._path_stamp = goal.copy(), t
+
+    def _carrot(self, t: float, x: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """A point about one trajectory length ahead on the (cached) A* path to goal."""
+        self._update_path(t, x, goal)
         if self._path is None:
             return None
         k = int(np.argmin(np.linalg.norm(self._path - x[:2], axis=1)))
