@@ -38,7 +38,7 @@ def ray_depth(dist_face_m: float, half_width_m: float, height_m: float, occluder
 
     Returns the depth and the box face's pixel bounds. `occluder` = (dist, y0, y1, top_z)."""
     v, u = np.mgrid[0:INFO.height, 0:INFO.width].astype(float)
-    dx = np.ones_like(u)  # forward
+    # forward (x) component of each ray is 1: the rays are (1, dy, dz)
     dy = -(u - INFO.cx) / INFO.fx  # left
     dz = -(v - INFO.cy) / INFO.fy  # up
     depth = np.full(u.shape, wall_m, np.float64)  # depth = forward distance for this camera

@@ -179,24 +179,6 @@ def deskew_to_end(points_imu: np.ndarray, times_s: np.ndarray, trace: Propagatio
     the end pose (R_end, p_end): backward propagation through the trace.
 
     Points earlier than the trace are moved with its first segment's motion (extrapolated).
-    Within a segment (one IMU period) the rotation is applied to first order, R (I + hat(ω τ)):
-    its error, |ω τ|²/2 < 1e-5 rad at 1 rad/s over 5 ms, is far below the range noise.
-    """
-    idx = np.clip(np.searchsorted(trace.t_s, times_s, side="right") - 1, 0, trace.t_s.shape[0] - 1)
-    tau = (times_s - trace.t_s[idx])[:, None]
-    local = points_imu + np.cross(trace.omega_imu[idx] * tau, points_imu)
-    p_pt = trace.p[idx] + trace.v[idx] * tau + 0.5 * trace.acc_world[idx] * tau * tau
-    M = np.einsum("ji,njk->nik", R_end, trace.R)  # R_endᵀ R_j per segment
-    out = np.einsum("nij,nj->ni", M[idx], local)
-    return out + (p_pt - p_end) @ R_end
-
-
-def deskew_to_end(points_imu: np.ndarray, times_s: np.ndarray, trace: PropagationTrace,
-                  R_end: np.ndarray, p_end: np.ndarray) -> np.ndarray:
-    """Express each point, measured in the imu frame at its own time, in the imu frame at
-    the end pose (R_end, p_end): backward propagation through the trace.
-
-    Points earlier than the trace are moved with its first segment's motion (extrapolated).
     """
     idx = np.clip(np.searchsorted(trace.t_s, times_s, side="right") - 1, 0, trace.t_s.shape[0] - 1)
     dt = (times_s - trace.t_s[idx])[:, None]
