@@ -7,8 +7,6 @@ from typing import Optional
 
 import typer
 
-from msotq.cli.common import check_duration, prepare_out_dir
-
 
 def demo(
     out: Path = typer.Option(Path("out/demo"), "--out", "-o", help="Output folder."),
@@ -18,15 +16,6 @@ def demo(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
 ) -> None:
     """The A1 follows the Husky with the whole stack; report, figures and maps go to --out."""
-    from msotq.cli.track import summary_line
-    from msotq.config import load_config
+    from msotq.cli.track import run_and_report
 
-    check_duration(duration)
-    cfg = load_config(config, overrides={"sim": {"world": {"scenario": scenario}}})
-    out_dir = prepare_out_dir(out)
-    from msotq.mission import run_mission
-
-    res = run_mission(cfg, seed, duration, out_dir, progress=True)
-    typer.echo(summary_line(res.report))
-    typer.echo(f"wrote {', '.join(sorted(res.files))} to {out_dir}")
-
+    run_and_report(scenario, seed, duration, out, config)

@@ -20,6 +20,12 @@ def track(
 ) -> None:
     """Follow the target with the whole stack; writes report.json/.md, figures, TUM files,
     map.pcd, octomap.bt and config.yaml. Ctrl-C still writes the report up to that point."""
+    run_and_report(scenario, seed, duration, out, config, progress)
+
+
+def run_and_report(scenario: str, seed: int, duration: float, out: Path, config: Optional[Path],
+                   progress: bool = True) -> None:
+    """Check the arguments, run one mission, print its summary (shared with `msotq demo`)."""
     from msotq.config import load_config
 
     check_duration(duration)
