@@ -195,7 +195,7 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
         from msotq.io.pcd import write_pcd
 
         result.files["map.pcd"] = write_pcd(out / "map.pcd", np.asarray(pts, dtype=np.float64).reshape(-1, 3))
-    keys = ("propagate", "deskew", "update", "map", "total", "wall")
+    keys = ("propagate", "deskew", "update", "map", "fusion", "total", "wall")
     summary = {k: float(np.median([t[k] for t in result.timing if k in t])) for k in keys
                if any(k in t for t in result.timing)}
     (out / "timing.json").write_text(json.dumps({"unit": "ms", "median": summary, "per_scan": result.timing}, indent=1))
