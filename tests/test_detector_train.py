@@ -13,6 +13,7 @@ torch = pytest.importorskip("torch")
 
 from msotq.cli import main  # noqa: E402
 from msotq.config.sim import RgbdConfig, WorldConfig  # noqa: E402
+from msotq.errors import DataError  # noqa: E402
 from msotq.perception.dataset import write_dataset  # noqa: E402
 from msotq.perception.detector import Detector  # noqa: E402
 from msotq.perception.yolo.data import TrainSamples, collate, read_split  # noqa: E402
@@ -70,6 +71,23 @@ def test_two_iteration_run_exports_a_loadable_onnx(tiny_dataset, tmp_path):
     assert det.input_hw == (256, 320)
     dets = det.detect(Image(0.0, np.zeros((240, 320, 3), np.uint8)))
     assert isinstance(dets, list)
+
+
+def test_fine_tune_starts_from_the_checkpoint_with_its_anchors_and_width(tiny_dataset, tmp_path):
+    first = train(tiny_dataset, tmp_path / "a.onnx", TrainOptions(epochs=1, batch=2, width=0.25, max_iters=2),
+                  log=lambda s: None)
+    ckpt = tmp_path / "a_train" / "last.pt"
+    # A different --width is overridden: the checkpoint's weights only fit their own width.
+    second = train(tiny_dataset, tmp_path / "b.onnx", TrainOptions(epochs=1, batch=2, width=0.5, max_iters=1,
+                                                                   init_checkpoint=str(ckpt)), log=lambda s: None)
+    assert second["width"] == 0.25
+    assert np.allclose(second["anchors_px"], first["anchors_px"])
+    saved = torch.load(tmp_path / "b_train" / "last.pt", map_location="cpu")
+    assert saved["options"]["width"] == 0.25
+    with pytest.raises(DataError, match="bad.pt"):
+        bad = tmp_path / "bad.pt"
+        bad.write_bytes(b"not a checkpoint")
+        train(tiny_dataset, tmp_path / "c.onnx", TrainOptions(max_iters=1, init_checkpoint=str(bad)), log=lambda s: None)
 
 
 def test_cli_bad_arguments_exit_2(tmp_path):

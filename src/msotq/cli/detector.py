@@ -74,6 +74,8 @@ def train(
     repeat: Optional[list[int]] = typer.Option(None, help="Per data folder, in order: how often its "
                                                 "training frames appear per epoch (default 1)."),
     seed: int = typer.Option(0),
+    init: Optional[Path] = typer.Option(None, help="Fine-tune from this checkpoint (best.pt/last.pt of an "
+                                        "earlier run): its EMA weights, anchors and width."),
 ) -> None:
     """Train YOLOv4-tiny (mosaic, flip, HSV; CIoU + objectness BCE; cosine LR; EMA) and export ONNX."""
     try:
@@ -91,7 +93,7 @@ def train(
     save_config(load_config(None), out_dir)
     opts = TrainOptions(epochs=epochs, imgsz=imgsz, batch=batch, width=width, lr=lr, threads=threads,
                         device=device, time_budget_min=time_budget_min, ema_decay=ema_decay, warmup_iters=warmup_iters, max_iters=max_iters, seed=seed,
-                        repeat=tuple(repeat or ()))
+                        repeat=tuple(repeat or ()), init_checkpoint=str(init) if init else None)
     summary = run_train(list(data), out, opts, log=lambda s: typer.echo(s))
     typer.echo(json.dumps({k: summary[k] for k in ("onnx", "iters", "seconds", "best_val_ap50")}))
 

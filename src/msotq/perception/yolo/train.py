@@ -12,7 +12,7 @@ import copy
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -48,6 +48,8 @@ class TrainOptions:
     time_budget_min: float | None = None
     repeat: tuple[int, ...] = ()  # per data folder: how often its training frames appear per epoch
     val_max_images: int = 240
+    # Fine-tune: start from this checkpoint's EMA weights, with its anchors and width.
+    init_checkpoint: str | None = None
 
 
 class ModelEma:
@@ -135,6 +137,21 @@ def _read_dirs(data_dirs: list[Path], split: str, required: bool, repeat: tuple[
     return images, boxes
 
 
+def _load_init(path: Path, input_hw: tuple[int, int]) -> dict:
+    if not path.is_file():
+        raise InputError(f"--init: checkpoint {path} not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu")
+    except Exception as e:  # torch raises several types for a damaged file
+        raise DataError(f"{path}: not a readable training checkpoint ({e})") from e
+    if not isinstance(ckpt, dict) or not {"ema", "anchors", "options"} <= set(ckpt):
+        raise DataError(f"{path}: expected a checkpoint from `msotq detector train` (keys ema, anchors, options)")
+    ck_hw = input_hw_for(int(ckpt["options"]["imgsz"]))
+    if tuple(ck_hw) != tuple(input_hw):
+        raise InputError(f"--init {path}: trained at input {ck_hw}, this run asks for {input_hw}; use its --imgsz")
+    return ckpt
+
+
 def train(data_dirs: Path | list[Path], out_onnx: Path, opts: TrainOptions, work_dir: Path | None = None,
           log: Callable[[str], None] = print) -> dict:
     """Train on the train splits of one or more dataset folders (validate on their val splits),
@@ -168,10 +185,19 @@ def train(data_dirs: Path | list[Path], out_onnx: Path, opts: TrainOptions, work
     wh = np.concatenate(wh_list) if wh_list else np.zeros((0, 2))
     if len(wh) < 6:
         raise DataError(f"{data_dirs[0]}: need at least 6 labelled boxes to fit anchors, found {len(wh)}")
-    anchors = kmeans_anchors(wh, 6, seed=opts.seed)
+    init = _load_init(Path(opts.init_checkpoint), input_hw) if opts.init_checkpoint else None
+    if init is None:
+        anchors = kmeans_anchors(wh, 6, seed=opts.seed)
+        width = opts.width
+    else:  # the heads were trained on these anchors; re-fitting them would undo that
+        anchors, width = np.asarray(init["anchors"], float), float(init["options"]["width"])
+        opts = replace(opts, width=width)  # checkpoints and metadata record the width trained
     log(f"anchors (px): {np.round(anchors, 1).tolist()}  mean best IoU {mean_best_iou(wh, anchors):.3f}")
 
-    model = YoloV4Tiny([tuple(a) for a in anchors.tolist()], opts.width).to(device)
+    model = YoloV4Tiny([tuple(a) for a in anchors.tolist()], width).to(device)
+    if init is not None:
+        model.load_state_dict(init["ema"])
+        log(f"initialised from {opts.init_checkpoint} (width {width}, its val AP50 {init.get('val_ap50')})")
     ema = ModelEma(model, opts.ema_decay)
     loss_fn = YoloLoss(model.anchors)
     optim = torch.optim.AdamW(_param_groups(model, opts.weight_decay), lr=opts.lr, betas=(0.937, 0.999))
@@ -232,7 +258,7 @@ def train(data_dirs: Path | list[Path], out_onnx: Path, opts: TrainOptions, work
     best = work_dir / "best.pt"
     if best.exists():
         ema.ema.load_state_dict(torch.load(best, map_location="cpu")["ema"])
-    meta = {"anchors_px": anchors.tolist(), "input_hw": list(input_hw), "width": opts.width,
+    meta = {"anchors_px": anchors.tolist(), "input_hw": list(input_hw), "width": width,
             "classes": ["husky"], "decode": "in-graph: cx cy w h (input px), score",
             "val_ap50": best_ap, "options": asdict(opts)}
     export_onnx(ema.ema, input_hw, out_onnx, meta)
