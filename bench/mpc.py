@@ -101,7 +101,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--record", action="store_true")
     ap.add_argument("--n", type=int, default=1000)
-    ap.add_argument("--scipy-subset", type=int, default=100, help="states for the costly SciPy DE settings")
+    ap.add_argument("--scipy-subset", type=int, default=40, help="states for the costly SciPy DE settings")
     args = ap.parse_args()
     cfg = PlanningConfig()
     if args.record or not STATES.exists():
@@ -113,13 +113,21 @@ def main() -> None:
     from msotq.control.mpc import make_solver
 
     core = make_solver(m)
+    pure = {"de_polish_iterations": 0}
+    de_settings = (f"pop {m.de_population}, {m.de_strategy}, {'jDE F/CR' if m.de_self_adaptive else 'dithered F'} "
+                   f"(F {m.de_f_min}–{m.de_f_max}), {m.de_local_fraction:.0%} of members near the warm start "
+                   f"(σ {m.de_local_sigma} × range)")
     runs: list[tuple[str, str, Any, int]] = [
         ("slsqp", "exact adjoint gradient, ftol 1e-10", SlsqpSolver(), len(probs)),
-        ("core_de", f"pop {m.de_population}, ≤{m.de_max_generations} gen, {m.de_strategy}, F {m.de_f_min}–{m.de_f_max}, "
-                    f"CR {m.de_crossover}, rtol {m.de_rtol}, {m.de_local_fraction:.0%} of members near the warm start "
-                    f"(σ {m.de_local_sigma} × range)", core, len(probs)),
-        ("core_de", "as above, ≤160 generations", make_solver(m.model_copy(update={"de_max_generations": 160})),
-         len(probs)),
+        ("core_de", f"default: {de_settings}, ≤{m.de_max_generations} gen, then ≤{m.de_polish_iterations} "
+                    "Gauss-Newton polish steps", core, len(probs)),
+        ("core_de", "pure DE (no polish): as above, ≤100 gen",
+         make_solver(m.model_copy(update={**pure, "de_max_generations": 100})), len(probs)),
+        ("core_de", "pure DE (no polish): session-1 settings (dithered F 0.6–0.9, CR 0.9), ≤120 gen",
+         make_solver(m.model_copy(update={**pure, "de_max_generations": 120, "de_self_adaptive": False,
+                                          "de_f_min": 0.6, "de_f_max": 0.9})), len(probs)),
+        ("core polish", "no DE: ≤20 Gauss-Newton steps from the warm start alone",
+         make_solver(m.model_copy(update={"de_max_generations": 0, "de_polish_iterations": 20})), len(probs)),
         ("scipy_de", "popsize 5, maxiter 20, no polish (MPC budget)", ScipyDeSolver(5, 20, False), len(probs)),
         ("scipy_de", "popsize 15, maxiter 200, no polish", ScipyDeSolver(15, 200, False), args.scipy_subset),
         ("scipy_de", "popsize 15, maxiter 1000, no polish", ScipyDeSolver(15, 1000, False), args.scipy_subset // 2),

@@ -1,5 +1,8 @@
 #include <pybind11/stl.h>
 
+#include <algorithm>
+#include <cmath>
+
 #include "bind_common.hpp"
 #include "de.hpp"
 
@@ -57,12 +60,42 @@ void register_de(py::module_& m) {
       py::arg("weights"), py::arg("u_min"), py::arg("u_max"), py::arg("dt_s"), py::arg("u"),
       "Eq. 16 cost of an N x 3 input sequence under the omnidirectional model.");
   m.def(
+      "mpc_polish",
+      [](const ArrayD& x0, const ArrayD& ref_states, const ArrayD& ref_inputs,
+         const ArrayD& u_prev, const ArrayD& weights, const ArrayD& u_min, const ArrayD& u_max,
+         double dt_s, const ArrayD& u, int max_iterations) {
+        const MpcProblem p =
+            make_problem(x0, ref_states, ref_inputs, u_prev, weights, u_min, u_max, dt_s);
+        require_cols(u, 3, "mpc_polish u");
+        if (u.shape(0) != p.horizon)
+          throw std::invalid_argument("mpc_polish u: expected horizon x 3");
+        if (max_iterations < 0)
+          throw std::invalid_argument("mpc_polish: max_iterations must be >= 0");
+        std::vector<double> x(u.data(), u.data() + u.size());
+        for (std::size_t d = 0; d < x.size(); ++d) {
+          if (!std::isfinite(x[d])) throw std::invalid_argument("mpc_polish u: must be finite");
+          x[d] = std::min(p.u_max[d % 3], std::max(p.u_min[d % 3], x[d]));
+        }
+        double cost = mpc_cost(p, x.data());
+        const int steps = polish_gauss_newton(p, x.data(), cost, max_iterations);
+        py::dict out;
+        out["u"] = to_array(std::move(x), 3);
+        out["cost"] = cost;
+        out["steps"] = steps;
+        return out;
+      },
+      py::arg("x0"), py::arg("ref_states"), py::arg("ref_inputs"), py::arg("u_prev"),
+      py::arg("weights"), py::arg("u_min"), py::arg("u_max"), py::arg("dt_s"), py::arg("u"),
+      py::arg("max_iterations"),
+      "Bounded Gauss-Newton refinement of u (clipped into the bounds first) on the eq. 16 cost.");
+  m.def(
       "de_solve_mpc",
       [](const ArrayD& x0, const ArrayD& ref_states, const ArrayD& ref_inputs,
          const ArrayD& u_prev, const ArrayD& weights, const ArrayD& u_min, const ArrayD& u_max,
          double dt_s, const ArrayD& init, int population, int max_generations, double f_min,
          double f_max, double crossover, const std::string& strategy, double rtol, double atol,
-         double local_fraction, double local_sigma, std::uint64_t seed) {
+         double local_fraction, double local_sigma, std::uint64_t seed, bool self_adaptive,
+         int polish_iterations) {
         const MpcProblem p =
             make_problem(x0, ref_states, ref_inputs, u_prev, weights, u_min, u_max, dt_s);
         require_cols(init, 3 * p.horizon, "de_solve_mpc init");
@@ -78,6 +111,8 @@ void register_de(py::module_& m) {
         opt.local_fraction = local_fraction;
         opt.local_sigma = local_sigma;
         opt.seed = seed;
+        opt.self_adaptive = self_adaptive;
+        opt.polish_iterations = polish_iterations;
         DeResult r;
         {
           py::gil_scoped_release release;
@@ -89,6 +124,8 @@ void register_de(py::module_& m) {
         out["generations"] = r.generations;
         out["evaluations"] = r.evaluations;
         out["converged"] = r.converged;
+        out["cost_before_polish"] = r.cost_before_polish;
+        out["polish_steps"] = r.polish_steps;
         return out;
       },
       py::arg("x0"), py::arg("ref_states"), py::arg("ref_inputs"), py::arg("u_prev"),
@@ -96,7 +133,9 @@ void register_de(py::module_& m) {
       py::arg("population"), py::arg("max_generations"), py::arg("f_min"), py::arg("f_max"),
       py::arg("crossover"), py::arg("strategy"), py::arg("rtol"), py::arg("atol"),
       py::arg("local_fraction"), py::arg("local_sigma"), py::arg("seed"),
-      "Differential evolution on the MPC cost; init rows seed the population.");
+      py::arg("self_adaptive") = false, py::arg("polish_iterations") = 0,
+      "Differential evolution on the MPC cost; init rows seed the population. With "
+      "polish_iterations > 0 the best member is then refined by bounded Gauss-Newton steps.");
 }
 
 }  // namespace msotq

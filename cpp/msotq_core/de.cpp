@@ -144,6 +144,159 @@ double mpc_cost(const MpcProblem& p, const double* u) {
          p.w_smooth * (js[0] + js[1] + js[2]);
 }
 
+namespace {
+
+// Cholesky solve of the n x n SPD system A x = b (A row-major, overwritten). False when A
+// is not positive definite to working precision.
+bool cholesky_solve(double* a, double* b, int n) {
+  for (int j = 0; j < n; ++j) {
+    double d = a[j * n + j];
+    for (int k = 0; k < j; ++k) d -= a[j * n + k] * a[j * n + k];
+    if (!(d > 0.0)) return false;
+    d = std::sqrt(d);
+    a[j * n + j] = d;
+    for (int i = j + 1; i < n; ++i) {
+      double v = a[i * n + j];
+      for (int k = 0; k < j; ++k) v -= a[i * n + k] * a[j * n + k];
+      a[i * n + j] = v / d;
+    }
+  }
+  for (int i = 0; i < n; ++i) {  // L y = b
+    double v = b[i];
+    for (int k = 0; k < i; ++k) v -= a[i * n + k] * b[k];
+    b[i] = v / a[i * n + i];
+  }
+  for (int i = n - 1; i >= 0; --i) {  // L^T x = y
+    double v = b[i];
+    for (int k = i + 1; k < n; ++k) v -= a[k * n + i] * b[k];
+    b[i] = v / a[i * n + i];
+  }
+  return true;
+}
+
+}  // namespace
+
+int polish_gauss_newton(const MpcProblem& p, double* u, double& cost, int max_iterations) {
+  const int n = p.horizon, dim = 3 * n;
+  const double dt = p.dt_s;
+  // Tracking residuals r (3N: x, y, yaw after each step) and their Jacobian J (3N x dim).
+  std::vector<double> J(static_cast<std::size_t>(dim) * dim), r(dim), xs(n), ys(n), H(static_cast<std::size_t>(dim) * dim),
+      g(dim), step(dim), trial(dim), Hf, gf;
+  std::vector<int> free_idx;
+  const double w_state[3] = {p.w_position, p.w_position, p.w_yaw};
+  int accepted = 0;
+  for (int it = 0; it < max_iterations; ++it) {
+    // Rollout, keeping the heading each input was applied at.
+    double x = p.x0[0], y = p.x0[1], th = p.x0[2];
+    std::fill(J.begin(), J.end(), 0.0);
+    for (int k = 0; k < n; ++k) {
+      const double* uk = u + 3 * k;
+      const double c = std::cos(th), sn = std::sin(th);
+      // d(x, y)_{m+1} / d(v_k, s_k) for every m >= k
+      for (int m = k; m < n; ++m) {
+        J[(0 * n + m) * dim + 3 * k + 0] = dt * c;
+        J[(0 * n + m) * dim + 3 * k + 1] = -dt * sn;
+        J[(1 * n + m) * dim + 3 * k + 0] = dt * sn;
+        J[(1 * n + m) * dim + 3 * k + 1] = dt * c;
+        J[(2 * n + m) * dim + 3 * k + 2] = dt;  // yaw_{m+1} / omega_k
+      }
+      x += dt * (uk[0] * c - uk[1] * sn);
+      y += dt * (uk[0] * sn + uk[1] * c);
+      th += dt * uk[2];
+      xs[k] = x;
+      ys[k] = y;
+      const double* ref = p.ref_states.data() + 3 * k;
+      r[0 * n + k] = x - ref[0];
+      r[1 * n + k] = y - ref[1];
+      r[2 * n + k] = wrap_angle(th - ref[2]);
+    }
+    // omega_k turns every later step: d x_{m+1} / d omega_k = -dt (y_{m+1} - y_{k+1}), and
+    // d y_{m+1} / d omega_k = dt (x_{m+1} - x_{k+1}), for m > k.
+    for (int k = 0; k < n; ++k)
+      for (int m = k + 1; m < n; ++m) {
+        J[(0 * n + m) * dim + 3 * k + 2] = -dt * (ys[m] - ys[k]);
+        J[(1 * n + m) * dim + 3 * k + 2] = dt * (xs[m] - xs[k]);
+      }
+    // Half the gradient and the Gauss-Newton Hessian: J^T W r and J^T W J (rows scaled by
+    // sqrt(w), accumulated row by row over J's lower-triangular pattern), plus the exact
+    // terms of the quadratic input-reference and smoothness costs.
+    std::fill(H.begin(), H.end(), 0.0);
+    std::fill(g.begin(), g.end(), 0.0);
+    for (int q = 0; q < dim; ++q) {
+      const double sw = std::sqrt(w_state[q / n]);
+      double* jq = &J[static_cast<std::size_t>(q) * dim];
+      const int cols = 3 * (q % n + 1);  // step m = q % n depends on inputs 0..m only
+      const double rq = sw * r[q];
+      for (int a = 0; a < cols; ++a) jq[a] *= sw;
+      for (int a = 0; a < cols; ++a) {
+        const double ja = jq[a];
+        if (ja == 0.0) continue;
+        g[a] += ja * rq;
+        double* ha = &H[static_cast<std::size_t>(a) * dim];
+        for (int b = 0; b <= a; ++b) ha[b] += ja * jq[b];
+      }
+    }
+    for (int a = 0; a < dim; ++a)
+      for (int b = 0; b < a; ++b) H[b * dim + a] = H[a * dim + b];
+    for (int a = 0; a < dim; ++a) {
+      const int j = a % 3, k = a / 3;
+      const double prev = k == 0 ? p.u_prev[j] : u[a - 3];
+      g[a] += p.w_input * (u[a] - p.ref_inputs[a]) + p.w_smooth * (u[a] - prev);
+      H[a * dim + a] += p.w_input + p.w_smooth;
+      if (k + 1 < n) {
+        g[a] -= p.w_smooth * (u[a + 3] - u[a]);
+        H[a * dim + a] += p.w_smooth;
+        H[a * dim + a + 3] -= p.w_smooth;
+        H[(a + 3) * dim + a] -= p.w_smooth;
+      }
+    }
+    // Hold variables on a bound that the gradient pushes outward.
+    free_idx.clear();
+    for (int a = 0; a < dim; ++a) {
+      const int j = a % 3;
+      const double span = 1e-9 * (1.0 + p.u_max[j] - p.u_min[j]);
+      const bool at_lo = u[a] <= p.u_min[j] + span && g[a] > 0.0;
+      const bool at_hi = u[a] >= p.u_max[j] - span && g[a] < 0.0;
+      if (!at_lo && !at_hi) free_idx.push_back(a);
+    }
+    const int nf = static_cast<int>(free_idx.size());
+    if (nf == 0) break;
+    Hf.assign(static_cast<std::size_t>(nf) * nf, 0.0);
+    gf.assign(nf, 0.0);
+    double trace = 0.0;
+    for (int a = 0; a < nf; ++a) trace += H[free_idx[a] * dim + free_idx[a]];
+    const double damping = 1e-10 * (trace / nf + 1e-12);  // keeps a singular system solvable
+    for (int a = 0; a < nf; ++a) {
+      gf[a] = -g[free_idx[a]];
+      for (int b = 0; b < nf; ++b) Hf[a * nf + b] = H[free_idx[a] * dim + free_idx[b]];
+      Hf[a * nf + a] += damping;
+    }
+    if (!cholesky_solve(Hf.data(), gf.data(), nf)) break;
+    std::fill(step.begin(), step.end(), 0.0);
+    for (int a = 0; a < nf; ++a) step[free_idx[a]] = gf[a];
+    // Backtrack on the true cost along the projected step.
+    bool improved = false;
+    double alpha = 1.0;
+    for (int ls = 0; ls < 6 && !improved; ++ls, alpha *= 0.5) {
+      for (int a = 0; a < dim; ++a) {
+        const int j = a % 3;
+        trial[a] = std::min(p.u_max[j], std::max(p.u_min[j], u[a] + alpha * step[a]));
+      }
+      const double ct = mpc_cost(p, trial.data());
+      if (ct < cost) {
+        const double gain = cost - ct;
+        std::copy(trial.begin(), trial.end(), u);
+        cost = ct;
+        improved = true;
+        ++accepted;
+        if (gain <= 1e-12 * (1.0 + cost)) return accepted;  // converged
+      }
+    }
+    if (!improved) break;
+  }
+  return accepted;
+}
+
 DeStrategy parse_strategy(const std::string& name) {
   if (name == "rand1bin") return DeStrategy::Rand1Bin;
   if (name == "currenttobest1bin") return DeStrategy::CurrentToBest1Bin;
@@ -164,6 +317,7 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
     throw std::invalid_argument("de: n_init must be in [0, population]");
   if (!(opt.local_fraction >= 0.0 && opt.local_fraction <= 1.0) || !(opt.local_sigma >= 0.0))
     throw std::invalid_argument("de: need local_fraction in [0, 1] and local_sigma >= 0");
+  if (opt.polish_iterations < 0) throw std::invalid_argument("de: polish_iterations must be >= 0");
 
   const int dim = 3 * p.horizon;
   const int np = opt.population;
@@ -194,6 +348,9 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
   int best = static_cast<int>(std::min_element(cost.begin(), cost.end()) - cost.begin());
 
   std::vector<double> trial(dim);
+  // jDE's per-member control parameters (constant when not self-adaptive).
+  std::vector<double> f_of(np, 0.5 * (opt.f_min + opt.f_max)), cr_of(np, opt.crossover);
+  constexpr double kRedraw = 0.1;  // jDE's tau_1 = tau_2
   DeResult res;
   int gen = 0;
   for (; gen < opt.max_generations; ++gen) {
@@ -208,7 +365,13 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
       do r1 = rng.below(np); while (r1 == i);
       do r2 = rng.below(np); while (r2 == i || r2 == r1);
       do r3 = rng.below(np); while (r3 == i || r3 == r1 || r3 == r2);
-      const double f = opt.f_min + rng.uniform() * (opt.f_max - opt.f_min);
+      double f, cr = opt.crossover;
+      if (opt.self_adaptive) {
+        f = rng.uniform() < kRedraw ? opt.f_min + rng.uniform() * (opt.f_max - opt.f_min) : f_of[i];
+        cr = rng.uniform() < kRedraw ? rng.uniform() : cr_of[i];
+      } else {
+        f = opt.f_min + rng.uniform() * (opt.f_max - opt.f_min);  // dither
+      }
       const double* xi = &pop[static_cast<std::size_t>(i) * dim];
       const double* a = &pop[static_cast<std::size_t>(r1) * dim];
       const double* b = &pop[static_cast<std::size_t>(r2) * dim];
@@ -216,7 +379,7 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
       const double* xb = &pop[static_cast<std::size_t>(best) * dim];
       const int jrand = rng.below(dim);
       for (int d = 0, j = 0; d < dim; ++d, j = (j == 2 ? 0 : j + 1)) {  // j = d % 3 without a division
-        if (d != jrand && rng.uniform() >= opt.crossover) {
+        if (d != jrand && rng.uniform() >= cr) {
           trial[d] = xi[d];
           continue;
         }
@@ -239,6 +402,8 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
       if (ct <= cost[i]) {
         std::copy(trial.begin(), trial.end(), pop.begin() + static_cast<std::ptrdiff_t>(i) * dim);
         cost[i] = ct;
+        f_of[i] = f;
+        cr_of[i] = cr;
         if (ct < cost[best]) best = i;
       }
     }
@@ -246,6 +411,9 @@ DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* i
   res.u.assign(pop.begin() + static_cast<std::ptrdiff_t>(best) * dim,
                pop.begin() + static_cast<std::ptrdiff_t>(best + 1) * dim);
   res.cost = cost[best];
+  res.cost_before_polish = res.cost;
+  if (opt.polish_iterations > 0)
+    res.polish_steps = polish_gauss_newton(p, res.u.data(), res.cost, opt.polish_iterations);
   res.generations = gen;
   res.evaluations = evals;
   return res;

@@ -48,6 +48,13 @@ struct DeOptions {
   // members in 3N dimensions spend generations just contracting.
   double local_fraction = 0.0;
   double local_sigma = 0.05;
+  // jDE (Brest et al. 2006): each member carries its own F and CR, redrawn with
+  // probability 0.1 per trial (F in [f_min, f_max], CR in [0, 1]) and inherited by a trial
+  // that wins selection; `crossover` is then only every member's starting CR.
+  bool self_adaptive = false;
+  // After the generations, at most this many bounded Gauss-Newton steps on the best
+  // member (see polish_gauss_newton); 0 keeps the result pure DE.
+  int polish_iterations = 0;
   std::uint64_t seed = 1;
 };
 
@@ -57,11 +64,21 @@ struct DeResult {
   int generations = 0;
   std::int64_t evaluations = 0;
   bool converged = false;
+  double cost_before_polish = 0.0;  // the DE's own best cost
+  int polish_steps = 0;             // Gauss-Newton steps accepted
 };
 
 // Minimises mpc_cost within the bounds. `init` holds n_init members (n_init x 3N,
 // row-major), clipped into the bounds; the rest is random (see DeOptions::local_fraction).
 DeResult solve_mpc_de(const MpcProblem& p, const DeOptions& opt, const double* init, int n_init);
+
+// A local polish, not part of DE: projected Gauss-Newton on eq. 16 (a sum of squares)
+// within the bounds. Variables at a bound whose gradient points outward are held; the
+// step on the rest solves the Gauss-Newton normal equations (exact Jacobian of the
+// rollout, constant Hessian of the input terms) and is halved until the cost drops.
+// Deterministic and monotone: the returned cost is never above the given one. Returns
+// the number of steps accepted; `u` and `cost` are updated in place.
+int polish_gauss_newton(const MpcProblem& p, double* u, double& cost, int max_iterations);
 
 DeStrategy parse_strategy(const std::string& name);
 

@@ -72,13 +72,17 @@ class MpcConfig(Section):
     s_bounds_mps: tuple[float, float] = (-0.3, 0.3)
     omega_bounds_radps: tuple[float, float] = (-1.5, 1.5)
     solver: Literal["core_de", "scipy_de", "slsqp"] = "core_de"
-    # Our C++ DE; tuned on bench/data/mpc_states.npz for SLSQP's cost within ~1 % in ~2 ms.
+    # Our C++ DE, tuned on bench/data/mpc_states.npz (bench/mpc.py): jDE-style self-adaptive
+    # F and CR, 40 generations, then at most 5 bounded Gauss-Newton polish steps on the best
+    # member (de_polish_iterations = 0 gives pure DE; 100 generations of it reach ~1.01x).
     de_population: int = Field(24, ge=4)
-    de_max_generations: int = Field(120, ge=0)
-    de_f_min: float = Field(0.6, gt=0.0)
+    de_max_generations: int = Field(40, ge=0)
+    de_f_min: float = Field(0.3, gt=0.0)
     de_f_max: float = Field(0.9, gt=0.0)
-    de_crossover: float = Field(0.9, ge=0.0, le=1.0)
+    de_crossover: float = Field(0.9, ge=0.0, le=1.0)  # the starting CR when self-adaptive
     de_strategy: Literal["rand1bin", "currenttobest1bin", "best1bin"] = "best1bin"
+    de_self_adaptive: bool = True
+    de_polish_iterations: int = Field(5, ge=0)
     de_rtol: float = Field(1e-6, ge=0.0)
     de_local_fraction: float = Field(0.75, ge=0.0, le=1.0)  # random members near the warm start
     de_local_sigma: float = Field(0.1, ge=0.0)  # their spread, as a fraction of each bound range

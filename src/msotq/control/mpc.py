@@ -60,7 +60,8 @@ def make_solver(cfg: MpcConfig) -> MpcSolver:
     return CoreDeSolver(population=cfg.de_population, max_generations=cfg.de_max_generations, f_min=cfg.de_f_min,
                         f_max=cfg.de_f_max, crossover=cfg.de_crossover, strategy=cfg.de_strategy,
                         rtol=cfg.de_rtol, local_fraction=cfg.de_local_fraction,
-                        local_sigma=cfg.de_local_sigma, seed=cfg.de_seed)
+                        local_sigma=cfg.de_local_sigma, seed=cfg.de_seed, self_adaptive=cfg.de_self_adaptive,
+                        polish_iterations=cfg.de_polish_iterations)
 
 
 def shift_solution(u: np.ndarray) -> np.ndarray:
