@@ -1,4 +1,5 @@
-"""Target tracker invariants: prediction through a gap, LOST after T, gating, re-acquisition."""
+"""Target tracker invariants: prediction through a gap, LOST after T, gating, re-acquisition,
+and confirmation (one false fix never starts or moves the track)."""
 
 import numpy as np
 import pytest
@@ -57,7 +58,7 @@ def test_predicts_through_a_gap_then_lost_after_T():
 
 def test_gating_rejects_an_outlier_and_reacquires_a_real_jump():
     rng = np.random.default_rng(1)
-    tr = TargetTracker(reacquire_after_misses=3)
+    tr = TargetTracker(confirm_fixes=3)
     s = run_track(tr, 2.0, rng)
     before = s.position_world_m.copy()
     s = tr.update(2.0, fix(2.0, before + [3.0, 0.0, 0.0]))  # a false detection 3 m off
@@ -68,7 +69,9 @@ def test_gating_rejects_an_outlier_and_reacquires_a_real_jump():
     tr.update(2.03, fix(2.03, far))
     s = tr.update(2.06, fix(2.06, far))
     assert s.status == TrackStatus.VISIBLE
-    assert np.linalg.norm(s.position_world_m - far) < 1e-9
+    # The new track fuses the three fixes; the first lay 3 m from the estimate, which is within
+    # 0.15 m of the truth (asserted above), so all three lie within 0.15 m of `far`.
+    assert np.linalg.norm(s.position_world_m - far) < 0.15
 
 
 def test_stamp_going_back_raises():
@@ -76,3 +79,80 @@ def test_stamp_going_back_raises():
     tr.update(1.0, fix(1.0, [0, 0, 0]))
     with pytest.raises(InputError, match="before"):
         tr.update(0.5, None)
+
+
+def test_first_sight_needs_the_confirming_fixes():
+    tr = TargetTracker(confirm_fixes=3)
+    for k, t in enumerate((0.0, 0.1)):
+        s = tr.update(t, fix(t, truth(t)))
+        assert s.status == TrackStatus.LOST and np.all(np.isnan(s.position_world_m))
+        assert tr.tentative_fixes == k + 1
+    s = tr.update(0.2, fix(0.2, truth(0.2)))
+    assert s.status == TrackStatus.VISIBLE and tr.tentative_fixes == 0
+    # The tentative filter fused the three fixes: it already holds the target's motion
+    # roughly (the CV prior is v = 0 with 1 m/s std), and the position is within the fix noise.
+    assert np.linalg.norm(s.position_world_m - truth(0.2)) < 0.15
+    # With one confirming fix the first fix starts the track, as a plain gated KF would.
+    assert TargetTracker(confirm_fixes=1).update(0.0, fix(0.0, truth(0.0))).status == TrackStatus.VISIBLE
+
+
+def test_a_false_fix_after_a_loss_does_not_move_the_target():
+    """The closed-loop failure: after a loss the grown covariance would gate in almost any
+    fix, so one false box near the A1 would put the target inside the following distance."""
+    rng = np.random.default_rng(2)
+    tr = TargetTracker(lost_after_s=3.0)
+    s = run_track(tr, 2.0, rng)
+    t = s.stamp_s
+    for tt in np.arange(t + 0.1, t + 4.0, 0.1):  # 4 s unseen: LOST
+        s = tr.update(float(tt), None)
+    assert s.status == TrackStatus.LOST
+    coasted, last_seen = s.position_world_m.copy(), s.last_seen_position_world_m.copy()
+    # The old gate would take this fix: the position std after 4 s of coasting is metres.
+    false_p = coasted + [-1.5, 0.8, 0.0]
+    assert np.linalg.norm(false_p - coasted) < 3.4 * np.sqrt(np.min(np.diag(s.covariance)[:3]))
+    s = tr.update(t + 4.05, fix(t + 4.05, false_p))
+    assert s.status == TrackStatus.LOST
+    assert np.allclose(s.last_seen_position_world_m, last_seen)
+    # False fixes that do not agree with each other never confirm.
+    for k in range(10):
+        tt = t + 4.1 + 0.1 * k
+        s = tr.update(tt, fix(tt, coasted + rng.uniform(-4, 4, 3) * [1, 1, 0]))
+        assert s.status == TrackStatus.LOST
+    # The real target, seen again in three consistent fixes, is re-acquired where it is.
+    t_back = t + 5.2
+    for k in range(3):
+        tt = t_back + 0.1 * k
+        s = tr.update(tt, fix(tt, truth(tt) + rng.normal(0, 0.05, 3)))
+    assert s.status == TrackStatus.VISIBLE
+    assert np.linalg.norm(s.position_world_m - truth(s.stamp_s)) < 0.2
+
+
+def test_confirming_fixes_must_come_without_a_long_gap():
+    tr = TargetTracker(confirm_fixes=3, confirm_max_gap_s=0.5)
+    p = np.array([4.0, 1.0, 0.2])
+    tr.update(0.0, fix(0.0, p))
+    tr.update(0.3, fix(0.3, p))
+    s = tr.update(1.0, fix(1.0, p))  # 0.7 s after the previous one: the count starts over
+    assert s.status == TrackStatus.LOST and tr.tentative_fixes == 1
+    tr.update(1.3, fix(1.3, p))
+    assert tr.update(1.6, fix(1.6, p)).status == TrackStatus.VISIBLE
+
+
+def test_a_fresh_track_takes_a_single_fix_in_its_gate():
+    rng = np.random.default_rng(3)
+    tr = TargetTracker(confirm_after_s=1.0)
+    s = run_track(tr, 2.0, rng)
+    t = s.stamp_s
+    s = tr.update(t + 0.5, None)
+    assert s.status == TrackStatus.PREDICTED
+    s = tr.update(t + 0.6, fix(t + 0.6, truth(t + 0.6)))  # 0.6 s since the last fix: still fresh
+    assert s.status == TrackStatus.VISIBLE
+    # After confirm_after_s without a fix even a fix in the gate needs confirming.
+    tr.update(t + 1.7, None)
+    s = tr.update(t + 1.8, fix(t + 1.8, truth(t + 1.8)))
+    assert s.status == TrackStatus.PREDICTED and tr.tentative_fixes == 1
+
+
+def test_bad_confirmation_settings_raise():
+    with pytest.raises(InputError, match="confirm_fixes"):
+        TargetTracker(confirm_fixes=0)

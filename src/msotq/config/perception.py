@@ -46,7 +46,12 @@ class TrackerConfig(Section):
     accel_noise_mps2: float = Field(1.0, gt=0)  # white-acceleration process noise
     measurement_noise_m: float = Field(0.15, gt=0)
     init_velocity_std_mps: float = Field(1.0, gt=0)
-    reacquire_after_misses: int = Field(3, ge=1)  # consecutive gated-out fixes that restart the track
+    # A new track (first sight, after the track went stale, or a fix outside its gate) needs
+    # this many mutually consistent fixes, each within confirm_max_gap_s of the previous one:
+    # one false box must not move the target (at 10 Hz detection, 3 fixes cost 0.2 s).
+    confirm_fixes: int = Field(3, ge=1)
+    confirm_max_gap_s: float = Field(0.5, gt=0)
+    confirm_after_s: float = Field(1.0, ge=0)  # a track unseen this long needs confirming again
 
 
 class PerceptionConfig(Section):

@@ -1,16 +1,22 @@
-"""The target tracker: a constant-velocity Kalman filter in the world frame, with gating.
+"""The target tracker: a constant-velocity Kalman filter in the world frame, with gating
+and confirmation.
 
-State x = [p (3), v (3)], process noise from white acceleration. A fix whose squared
-Mahalanobis distance to the prediction exceeds the χ² gate is rejected (a false detection
-or a wrong depth cluster); `reacquire_after_misses` such fixes in a row restart the track
-at the new fix, because then it is the prediction that is wrong (the target moved while
-unseen). Status: VISIBLE on an accepted fix, PREDICTED for less than `lost_after_s` since
-the last one, LOST after that. The last-seen position and time are kept for the planner's
-recovery behaviour.
+State x = [p (3), v (3)], process noise from white acceleration. While the track is fresh
+(its last accepted fix is less than `confirm_after_s` old) a fix inside the χ² gate updates
+it. Any other fix — the first one ever, one after the track went stale, or one outside the
+gate — feeds a tentative track instead, and only `confirm_fixes` mutually consistent fixes
+(each inside the tentative track's gate, none more than `confirm_max_gap_s` after the
+previous one) make it the track. One false detection therefore never moves the target:
+after a loss the covariance has grown so far that the main gate would take almost any
+fix, and a single false box could put the target inside the following distance.
+
+Status: VISIBLE on an accepted fix, PREDICTED for less than `lost_after_s` since the last
+one, LOST after that. The last-seen position and time are kept for the planner's recovery.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -38,91 +44,135 @@ def mahalanobis2(innovation: np.ndarray, S: np.ndarray) -> float:
     return float(innovation @ np.linalg.solve(S, innovation))
 
 
+@dataclass
+class _Track:
+    """One constant-velocity filter: the confirmed track, or a tentative one."""
+
+    x: np.ndarray  # (6,)
+    P: np.ndarray  # (6, 6)
+    stamp_s: float  # time x and P refer to
+    last_fix_s: float
+    n_fixes: int = 1
+
+    def predict(self, stamp_s: float, accel_noise_mps2: float) -> None:
+        dt = stamp_s - self.stamp_s
+        if dt > 0:
+            F = cv_transition(dt)
+            self.x = F @ self.x
+            self.P = F @ self.P @ F.T + cv_process_noise(dt, accel_noise_mps2)
+        self.stamp_s = stamp_s
+
+    def gate(self, z: np.ndarray, R: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        S = H @ self.P @ H.T + R
+        y = z - H @ self.x
+        return mahalanobis2(y, S), y, S
+
+    def correct(self, y: np.ndarray, S: np.ndarray, R: np.ndarray, stamp_s: float) -> None:
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.x = self.x + K @ y
+        I_KH = np.eye(6) - K @ H
+        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form keeps P symmetric PD
+        self.last_fix_s = stamp_s
+        self.n_fixes += 1
+
+
 class TargetTracker:
     def __init__(self, lost_after_s: float = 3.0, gate_chi2: float = 11.34, accel_noise_mps2: float = 1.0,
                  measurement_noise_m: float = 0.15, init_velocity_std_mps: float = 1.0,
-                 reacquire_after_misses: int = 3) -> None:
+                 confirm_fixes: int = 3, confirm_max_gap_s: float = 0.5, confirm_after_s: float = 1.0) -> None:
+        if confirm_fixes < 1 or confirm_max_gap_s <= 0 or confirm_after_s < 0:
+            raise InputError("TargetTracker: confirm_fixes >= 1, confirm_max_gap_s > 0 and confirm_after_s >= 0 "
+                             f"expected, got {confirm_fixes}, {confirm_max_gap_s}, {confirm_after_s}")
         self.lost_after_s = lost_after_s
         self.gate_chi2 = gate_chi2
         self.accel_noise_mps2 = accel_noise_mps2
         self.measurement_noise_m = measurement_noise_m
         self.init_velocity_std_mps = init_velocity_std_mps
-        self.reacquire_after_misses = reacquire_after_misses
-        self._x: np.ndarray | None = None
-        self._P = np.eye(6)
+        self.confirm_fixes = confirm_fixes
+        self.confirm_max_gap_s = confirm_max_gap_s
+        self.confirm_after_s = confirm_after_s
+        self._track: _Track | None = None
+        self._tentative: _Track | None = None
         self._stamp_s: float | None = None
-        self._last_seen_s = float("nan")
         self._last_seen_p = np.full(3, np.nan)
-        self._misses = 0
         self._visible_now = False
 
     @staticmethod
     def from_config(cfg: Any) -> "TargetTracker":
         t = cfg.perception.tracker
         return TargetTracker(t.lost_after_s, t.gate_chi2, t.accel_noise_mps2, t.measurement_noise_m,
-                             t.init_velocity_std_mps, t.reacquire_after_misses)
+                             t.init_velocity_std_mps, t.confirm_fixes, t.confirm_max_gap_s, t.confirm_after_s)
+
+    @property
+    def tentative_fixes(self) -> int:
+        """Consistent fixes gathered towards a new track (0 when none is pending)."""
+        return 0 if self._tentative is None else self._tentative.n_fixes
 
     def update(self, stamp_s: float, measurement: TargetMeasurement | None) -> TargetState:
         if self._stamp_s is not None and stamp_s < self._stamp_s:
             raise InputError(f"TargetTracker.update: stamp {stamp_s} s is before the last one, {self._stamp_s} s")
-        if self._x is not None:
-            self._predict(stamp_s - self._stamp_s)
         self._stamp_s = stamp_s
+        self._visible_now = False
+        if self._track is not None:
+            self._track.predict(stamp_s, self.accel_noise_mps2)
         if measurement is not None:
             z = np.asarray(measurement.position_world_m, float)
             R = self._measurement_cov(measurement)
-            if self._x is None:
-                self._start(z, R, stamp_s)
-            else:
-                S = H @ self._P @ H.T + R
-                y = z - H @ self._x
-                if mahalanobis2(y, S) <= self.gate_chi2:
-                    K = self._P @ H.T @ np.linalg.inv(S)
-                    self._x = self._x + K @ y
-                    I_KH = np.eye(6) - K @ H
-                    self._P = I_KH @ self._P @ I_KH.T + K @ R @ K.T  # Joseph form keeps P symmetric PD
-                    self._seen(stamp_s)
-                else:
-                    self._misses += 1
-                    if self._misses >= self.reacquire_after_misses:
-                        self._start(z, R, stamp_s)
+            if not self._update_track(z, R, stamp_s):
+                self._update_tentative(z, R, stamp_s)
         return self._state(stamp_s)
+
+    def _update_track(self, z: np.ndarray, R: np.ndarray, stamp_s: float) -> bool:
+        tr = self._track
+        if tr is None or stamp_s - tr.last_fix_s >= self.confirm_after_s:
+            return False
+        d2, y, S = tr.gate(z, R)
+        if d2 > self.gate_chi2:
+            return False
+        tr.correct(y, S, R, stamp_s)
+        self._tentative = None  # the target is where the track says: drop any rival
+        self._seen()
+        return True
+
+    def _update_tentative(self, z: np.ndarray, R: np.ndarray, stamp_s: float) -> None:
+        cand = self._tentative
+        if cand is not None and stamp_s - cand.last_fix_s <= self.confirm_max_gap_s:
+            cand.predict(stamp_s, self.accel_noise_mps2)
+            d2, y, S = cand.gate(z, R)
+            if d2 <= self.gate_chi2:
+                cand.correct(y, S, R, stamp_s)
+            else:
+                cand = None
+        else:
+            cand = None
+        if cand is None:
+            P = np.zeros((6, 6))
+            P[:3, :3] = R
+            P[3:, 3:] = np.eye(3) * self.init_velocity_std_mps**2
+            cand = _Track(np.r_[z, np.zeros(3)], P, stamp_s, stamp_s)
+        self._tentative = cand
+        if cand.n_fixes >= self.confirm_fixes:
+            self._track, self._tentative = cand, None
+            self._seen()
 
     def _measurement_cov(self, m: TargetMeasurement) -> np.ndarray:
         R = np.asarray(m.covariance, float)
         floor = self.measurement_noise_m**2
         return R + np.eye(3) * max(0.0, floor - float(np.min(np.linalg.eigvalsh(R))))
 
-    def _start(self, z: np.ndarray, R: np.ndarray, stamp_s: float) -> None:
-        self._x = np.r_[z, np.zeros(3)]
-        self._P = np.zeros((6, 6))
-        self._P[:3, :3] = R
-        self._P[3:, 3:] = np.eye(3) * self.init_velocity_std_mps**2
-        self._seen(stamp_s)
-
-    def _seen(self, stamp_s: float) -> None:
-        self._last_seen_s = stamp_s
-        self._last_seen_p = self._x[:3].copy()
-        self._misses = 0
+    def _seen(self) -> None:
+        self._last_seen_p = self._track.x[:3].copy()
         self._visible_now = True
 
-    def _predict(self, dt_s: float) -> None:
-        self._visible_now = False
-        if dt_s <= 0:
-            return
-        F = cv_transition(dt_s)
-        self._x = F @ self._x
-        self._P = F @ self._P @ F.T + cv_process_noise(dt_s, self.accel_noise_mps2)
-
     def _state(self, stamp_s: float) -> TargetState:
-        if self._x is None:
+        tr = self._track
+        if tr is None:
             return TargetState(stamp_s, TrackStatus.LOST, np.full(3, np.nan), np.zeros(3), np.diag(np.full(6, np.inf)),
                                float("nan"), np.full(3, np.nan))
         if self._visible_now:
             status = TrackStatus.VISIBLE
-        elif stamp_s - self._last_seen_s < self.lost_after_s:
+        elif stamp_s - tr.last_fix_s < self.lost_after_s:
             status = TrackStatus.PREDICTED
         else:
             status = TrackStatus.LOST
-        return TargetState(stamp_s, status, self._x[:3], self._x[3:], self._P, self._last_seen_s,
-                           self._last_seen_p)
+        return TargetState(stamp_s, status, tr.x[:3], tr.x[3:], tr.P, tr.last_fix_s, self._last_seen_p)
