@@ -74,6 +74,7 @@ def train(
     repeat: Optional[list[int]] = typer.Option(None, help="Per data folder, in order: how often its "
                                                 "training frames appear per epoch (default 1)."),
     seed: int = typer.Option(0),
+    val_max_images: int = typer.Option(240, help="Validation frames per epoch, an equal share per folder."),
     init: Optional[Path] = typer.Option(None, help="Fine-tune from this checkpoint (best.pt/last.pt of an "
                                         "earlier run): its EMA weights, anchors and width."),
 ) -> None:
@@ -93,7 +94,8 @@ def train(
     save_config(load_config(None), out_dir)
     opts = TrainOptions(epochs=epochs, imgsz=imgsz, batch=batch, width=width, lr=lr, threads=threads,
                         device=device, time_budget_min=time_budget_min, ema_decay=ema_decay, warmup_iters=warmup_iters, max_iters=max_iters, seed=seed,
-                        repeat=tuple(repeat or ()), init_checkpoint=str(init) if init else None)
+                        repeat=tuple(repeat or ()), init_checkpoint=str(init) if init else None,
+                        val_max_images=val_max_images)
     summary = run_train(list(data), out, opts, log=lambda s: typer.echo(s))
     typer.echo(json.dumps({k: summary[k] for k in ("onnx", "iters", "seconds", "best_val_ap50")}))
 

@@ -137,6 +137,24 @@ def _read_dirs(data_dirs: list[Path], split: str, required: bool, repeat: tuple[
     return images, boxes
 
 
+def _pick_val(data_dirs: list[Path], max_images: int) -> tuple[list[Path], list[np.ndarray]]:
+    """An equal share of the validation frames from each folder, spread over its worlds, so
+    that best.pt is not chosen by whichever source has the most frames."""
+    per_dir = [_read_dirs([d], "val", required=False) for d in data_dirs]
+    per_dir = [(i, b) for i, b in per_dir if i]
+    shares, left = {}, max_images
+    for n_left, k in enumerate(sorted(range(len(per_dir)), key=lambda k: len(per_dir[k][0]))):
+        shares[k] = min(len(per_dir[k][0]), left // (len(per_dir) - n_left))  # a small folder's rest goes on
+        left -= shares[k]
+    images: list[Path] = []
+    boxes: list[np.ndarray] = []
+    for k, (i, b) in enumerate(per_dir):
+        pick = np.linspace(0, len(i) - 1, shares[k]).astype(int)
+        images += [i[j] for j in pick]
+        boxes += [b[j] for j in pick]
+    return images, boxes
+
+
 def _load_init(path: Path, input_hw: tuple[int, int]) -> dict:
     if not path.is_file():
         raise InputError(f"--init: checkpoint {path} not found")
@@ -170,10 +188,7 @@ def train(data_dirs: Path | list[Path], out_onnx: Path, opts: TrainOptions, work
     work_dir.mkdir(parents=True, exist_ok=True)
 
     train_imgs, train_boxes = _read_dirs(data_dirs, "train", required=True, repeat=opts.repeat)
-    val_imgs, val_boxes = _read_dirs(data_dirs, "val", required=False)
-    if len(val_imgs) > opts.val_max_images:  # an even spread over the folders and worlds
-        pick = np.linspace(0, len(val_imgs) - 1, opts.val_max_images).astype(int)
-        val_imgs, val_boxes = [val_imgs[i] for i in pick], [val_boxes[i] for i in pick]
+    val_imgs, val_boxes = _pick_val(data_dirs, opts.val_max_images)
     input_hw = input_hw_for(opts.imgsz)
 
     # Anchors on the boxes as the network sees them (letterbox ratio of each image's size).
