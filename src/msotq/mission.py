@@ -107,6 +107,12 @@ class MissionLog:
     planner_mode: list[str] = field(default_factory=list)
     command: list[tuple[float, float, float]] = field(default_factory=list)
     in_collision: list[bool] = field(default_factory=list)
+    # SLAM health: keyframes so far, those without a LiDAR / VO measurement, and how old the
+    # keyframe is that the IMU propagates the pose from (seconds of dead reckoning).
+    keyframes: list[int] = field(default_factory=list)
+    keyframes_without_lio: list[int] = field(default_factory=list)
+    keyframes_without_vo: list[int] = field(default_factory=list)
+    pose_age_s: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -179,7 +185,10 @@ class Mission:
         self._collision_prev = False
         self.collisions = 0
         self._hidden_prev = False
+        self._faults_prev = {"lidar dropout": False, "camera blackout": False}
         self._last_plan = None
+        self.recorder = None  # `--record`: a msotq.eval.record.RunRecorder, fed from the hooks below
+        self.record_s = 0.0  # its time, apart from the stack's
 
     # -- the loop --------------------------------------------------------------------------
     def step(self) -> None:
@@ -190,6 +199,7 @@ class Mission:
             self.hider.set_hidden(hidden)
             self.events.append({"t_s": self.sim.t_s, "event": "target hidden" if hidden else "target shown"})
             self._hidden_prev = hidden
+        self._note_sensor_faults(self.sim.t_s)
         s = self.sim.step()
         t = s.t_s
 
@@ -207,6 +217,11 @@ class Mission:
         self._pose_stamp_s = None  # the IMU-propagated pose is computed when a stage asks
         self._t_now = t
         self.compute_s["slam"] += clock() - t0
+        if self.recorder is not None:
+            pose = self.pose if s.lidar is not None else None
+            t0 = clock()
+            self.recorder.sensors(s, pose)
+            self.record_s += clock() - t0
 
         if s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9:
             self._last_detect_s = t
@@ -223,6 +238,15 @@ class Mission:
             self._plan(t)
         if s.tick % self._log_every == 0:
             self._log(s)
+
+    def _note_sensor_faults(self, t: float) -> None:
+        """Events for the injected sensor faults (the stages see only their effect: no sweeps,
+        black frames)."""
+        f = self.cfg.sim.faults
+        for name, now in (("lidar dropout", f.lidar_out(t)), ("camera blackout", f.camera_out(t))):
+            if now != self._faults_prev[name]:
+                self.events.append({"t_s": t, "event": f"{name} {'start' if now else 'end'}"})
+                self._faults_prev[name] = now
 
     @property
     def pose(self) -> PoseEstimate | None:
@@ -263,6 +287,10 @@ class Mission:
         dets = self.detector.detect(s.rgbd.color)
         t1 = time.perf_counter()
         self.compute_s["detector"] += t1 - t0
+        if self.recorder is not None:
+            self.recorder.detections(s.t_s, s.rgbd.color.pixels, dets)
+            self.record_s += time.perf_counter() - t1
+            t1 = time.perf_counter()
         meas = None
         if self.pose is not None and self.pose.valid:
             last_scan = self._recent_scans[-1] if self._recent_scans else None
@@ -297,6 +325,10 @@ class Mission:
         self.compute_s["mpc"] += time.perf_counter() - t1
         self.locomotion.set_command(cmd)
         self._u_prev = np.array([cmd.v_mps, cmd.s_mps, cmd.omega_radps])
+        if self.recorder is not None:
+            t2 = time.perf_counter()
+            self.recorder.plan(t, plan, self.planner.library, pose_xyyaw(self.pose.T_world_base))
+            self.record_s += time.perf_counter() - t2
 
     def _log(self, s) -> None:
         import pybullet as pb
@@ -320,6 +352,15 @@ class Mission:
             self.events.append({"t_s": s.t_s, "event": "collision"})
         self._collision_prev = hit
         g.in_collision.append(hit)
+        st = self.slam.stats
+        g.keyframes.append(int(st["keyframes"]))
+        g.keyframes_without_lio.append(int(st["keyframes_without_lio"]))
+        g.keyframes_without_vo.append(int(st["keyframes_without_vo"]))
+        g.pose_age_s.append(s.t_s - self.keyframes[-1].stamp_s if self.keyframes else float("nan"))
+        if self.recorder is not None:
+            t0 = time.perf_counter()
+            self.recorder.state(s.t_s, self.pose, self.target, s.gt)
+            self.record_s += time.perf_counter() - t0
 
     def _target_visible_gt(self) -> bool:
         """Ground truth for evaluation: the target is in the camera's view and not occluded
@@ -441,6 +482,9 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     report["compute_s_per_sim_s"] = {k: v / sim_t for k, v in compute.items()}
     report["compute_s_per_sim_s"]["stack_total"] = sum(compute.values()) / sim_t
     report["sim_s_per_sim_s"] = {k: v / sim_t for k, v in mission.sim.timing_s.items()}
+    if mission.recorder is not None:
+        report["record"] = {"s_per_sim_s": mission.record_s / sim_t, **mission.recorder.summary()}
+        files.update(mission.recorder.files)
     report["wall_s"] = float(getattr(mission, "wall_s", float("nan")))
     report["real_time_factor"] = sim_t / report["wall_s"] if report["wall_s"] > 0 else float("nan")
     report["events"] = sorted(mission.events + [{"t_s": e.stamp_s, "event": e.kind, "detail": e.detail}
@@ -512,14 +556,24 @@ def report_markdown(r: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_mission(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Path, progress: bool = True) -> MissionResult:
-    """Build, run and report one closed-loop mission; on Ctrl-C the report covers what ran."""
+def run_mission(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Path, progress: bool = True,
+                record: bool = False) -> MissionResult:
+    """Build, run and report one closed-loop mission; on Ctrl-C the report covers what ran.
+    `record` also writes the rerun `.rrd` and the MCAP bag (`msotq.eval.record`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)
     mission = Mission(cfg, seed, duration_s)
     try:
+        if record:
+            from msotq.eval.record import RunRecorder
+
+            mission.recorder = RunRecorder(out, cfg, mission.calibration)
         completed = mission.run(progress=progress)
+        if mission.recorder is not None:
+            mission.recorder.close()
         return write_outputs(mission, out, interrupted=not completed)
     finally:
+        if mission.recorder is not None:
+            mission.recorder.close()
         mission.close()

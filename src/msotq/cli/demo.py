@@ -14,8 +14,9 @@ def demo(
     scenario: str = typer.Option("default", help="default | corridor | blocks | open"),
     seed: int = typer.Option(1, help="World and route seed."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
+    record: bool = typer.Option(False, "--record", help="Also write run.rrd (rerun) and bag/ (ROS 2 MCAP)."),
 ) -> None:
     """The A1 follows the Husky with the whole stack; report, figures and maps go to --out."""
     from msotq.cli.track import run_and_report
 
-    run_and_report(scenario, seed, duration, out, config)
+    run_and_report(scenario, seed, duration, out, config, record=record)

@@ -17,14 +17,15 @@ def track(
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    record: bool = typer.Option(False, "--record", help="Also write run.rrd (rerun) and bag/ (ROS 2 MCAP)."),
 ) -> None:
     """Follow the target with the whole stack; writes report.json/.md, figures, TUM files,
     map.pcd, octomap.bt and config.yaml. Ctrl-C still writes the report up to that point."""
-    run_and_report(scenario, seed, duration, out, config, progress)
+    run_and_report(scenario, seed, duration, out, config, progress, record)
 
 
 def run_and_report(scenario: str, seed: int, duration: float, out: Path, config: Optional[Path],
-                   progress: bool = True) -> None:
+                   progress: bool = True, record: bool = False) -> None:
     """Check the arguments, run one mission, print its summary (shared with `msotq demo`)."""
     from msotq.config import load_config
 
@@ -33,7 +34,7 @@ def run_and_report(scenario: str, seed: int, duration: float, out: Path, config:
     out_dir = prepare_out_dir(out)
     from msotq.mission import run_mission
 
-    res = run_mission(cfg, seed, duration, out_dir, progress=progress)
+    res = run_mission(cfg, seed, duration, out_dir, progress=progress, record=record)
     typer.echo(summary_line(res.report))
     typer.echo(f"wrote {', '.join(sorted(res.files))} to {out_dir}")
 

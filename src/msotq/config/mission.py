@@ -7,6 +7,14 @@ from pydantic import Field
 from msotq.config.base import Section
 
 
+class RecordConfig(Section):
+    """What `--record` writes (the rerun `.rrd` and the MCAP bag of the run)."""
+
+    bag_camera_rate_hz: float = Field(30.0, gt=0)  # RGB-D and stereo frames in the bag (≤ their sensor rates)
+    rerun_lidar_voxel_m: float = Field(0.1, ge=0)  # sweeps thinned for the viewer; 0 = every point
+    rerun_jpeg_quality: int = Field(75, ge=1, le=100)
+
+
 class MissionConfig(Section):
     detect_rate_hz: float = Field(10.0, gt=0)  # detector runs on every k-th RGB-D frame
     plan_rate_hz: float = Field(10.0, gt=0)  # planner + MPC; the paper's ≥ 10 Hz
@@ -21,6 +29,7 @@ class MissionConfig(Section):
     # Fault: the target disappears from every sensor for a while (it "hides").
     target_hidden_start_s: float = -1.0
     target_hidden_duration_s: float = Field(0.0, ge=0)
+    record: RecordConfig = RecordConfig()
 
     def target_hidden(self, t_s: float) -> bool:
         return self.target_hidden_start_s >= 0 and self.target_hidden_start_s <= t_s < (
