@@ -19,18 +19,35 @@ def record(
     duration: float = typer.Option(20.0, help="Simulated seconds."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
+    motion: Optional[str] = typer.Option(
+        None, help="walking (the A1 trots, steered along the route by a path follower on its own "
+                   "dead-reckoned pose) | kinematic (the base is set along the route each tick); "
+                   "default: the config's sim.a1_motion.mode (walking)."),
+    sensors: str = typer.Option("lidar,rgbd,stereo,imu", help="Comma-separated subset of lidar,rgbd,stereo,imu."),
 ) -> None:
     """Record a ROS 2 bag (MCAP) of LiDAR, RGB-D, stereo and IMU, with ground-truth TUM files."""
     from msotq.config import load_config, save_config
 
     check_duration(duration)
-    cfg = load_config(config, overrides={"sim": {"world": {"scenario": scenario}}})
+    from msotq.errors import InputError
+
+    over: dict = {"world": {"scenario": scenario}}
+    if motion is not None:
+        if motion not in ("walking", "kinematic"):
+            raise InputError(f"--motion: expected walking or kinematic, got {motion!r}")
+        over["a1_motion"] = {"mode": motion}
+    cfg = load_config(config, overrides={"sim": over})
     out_dir = prepare_out_dir(out)
     save_config(cfg, out_dir)
 
     from msotq.sim.recorder import record_run
 
-    summary = record_run(cfg, seed=seed, duration_s=duration, out_dir=out_dir)
+    from msotq.sim.world_sim import ALL_SENSORS
+
+    chosen = frozenset(x.strip() for x in sensors.split(",") if x.strip())
+    if not chosen or not chosen <= ALL_SENSORS:
+        raise InputError(f"--sensors: expected a comma-separated subset of {sorted(ALL_SENSORS)}, got {sensors!r}")
+    summary = record_run(cfg, seed=seed, duration_s=duration, out_dir=out_dir, sensors=chosen)
     typer.echo(summary.to_text())
 
 

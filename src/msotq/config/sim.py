@@ -92,8 +92,17 @@ class MountConfig(Section):
 
 
 class A1MotionConfig(Section):
-    """Kinematic A1 motion used until the walking gait drives it (issue 3)."""
+    """How recordings move the A1: `walking` (the trot of issue 3, steered along the route by a
+    pure-pursuit follower on the robot's own dead-reckoned pose) or `kinematic` (the base set
+    along the route each tick, with synthetic gait vibration)."""
 
+    mode: Literal["walking", "kinematic"] = "walking"
+    follower_rate_hz: float = Field(20.0, ge=10, le=50)  # the issue's command rate: 10-50 Hz
+    lookahead_m: float = Field(0.5, gt=0.05)  # pure pursuit's lookahead along the route
+    turn_in_place_rad: float = Field(0.8, gt=0)  # heading error beyond which it stops and turns
+    # Curvature speed limit of the follower: v²·κ = v·ω at most this (centripetal), below the
+    # locomotion layer's own |v|·|ω| cap so that its clipping never bends the path.
+    max_lateral_accel_mps2: float = Field(0.4, gt=0)
     speed_mps: float = Field(0.5, gt=0)
     max_yaw_rate_radps: float = Field(1.0, gt=0)  # the trot's own comfortable turn rate
     follow_distance_m: float = Field(3.0, gt=0)  # along the target's path

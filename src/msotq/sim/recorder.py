@@ -185,6 +185,10 @@ class RecordSummary:
     target_visible_fraction: float = 0.0
     mean_target_distance_m: float = 0.0
     lidar_points_per_scan: float = 0.0
+    a1_motion: str = "kinematic"  # walking: the trot under its path follower; kinematic: the base set each tick
+    collisions: int = 0  # contacts of the A1 with walls or blocks begun (ground truth, evaluation)
+    falls: int = 0  # fall events of the locomotion layer (walking only)
+    motion_eval: dict[str, float] = field(default_factory=dict)  # follower vs ground truth (evaluation)
 
     def to_text(self) -> str:
         lines = [f"recording: {self.out_dir}/bag  ({self.scenario}, seed {self.seed})",
@@ -197,7 +201,15 @@ class RecordSummary:
         lines += [f"A1 path length {self.a1_path_length_m:.2f} m, target path {self.target_path_length_m:.2f} m",
                   f"target visible in {100 * self.target_visible_fraction:.1f} % of colour frames, "
                   f"mean distance {self.mean_target_distance_m:.2f} m",
-                  f"LiDAR points per scan {self.lidar_points_per_scan:.0f}"]
+                  f"LiDAR points per scan {self.lidar_points_per_scan:.0f}",
+                  f"A1 motion {self.a1_motion}: {self.falls} falls, {self.collisions} collisions"]
+        ev = self.motion_eval
+        if "cross_track_rms_m" in ev:
+            lines.append(f"cross-track error to the route {ev['cross_track_rms_m']:.3f} m RMS, "
+                         f"{ev['cross_track_max_m']:.3f} m max (ground truth)")
+        if "drift_final_m" in ev:
+            lines.append(f"dead-reckoning drift {ev['drift_final_m']:.3f} m at the end "
+                         f"({ev['drift_final_percent_of_path']:.2f} % of path), {ev['drift_max_m']:.3f} m max")
         return "\n".join(lines)
 
     def save(self, path: Path) -> None:
@@ -215,23 +227,35 @@ def path_length_m(xy: np.ndarray) -> float:
 
 
 def record_run(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Path, progress: bool = True,
-               base_motion: object | None = None) -> RecordSummary:
+               base_motion: object | None = None, sensors: frozenset[str] | None = None) -> RecordSummary:
     """Simulate `duration_s` and write the bag, ground truth, calibration and summary to `out_dir`.
 
+    `sensors` (default all) is a subset of {"lidar", "rgbd", "stereo", "imu"}; the others are not recorded.
+    The A1 moves as `cfg.sim.a1_motion.mode` says (walking by default: the trot under its
+    path follower) unless `base_motion` is given.
     On Ctrl-C or an error midway the bag is closed properly and everything recorded so far is
     written (summary marked interrupted); the exception is then re-raised.
     """
-    from msotq.sim.world_sim import Simulation
+    from msotq.sim.a1_motion import make_base_motion
+    from msotq.sim.world_sim import ALL_SENSORS, Simulation
 
     out = Path(out_dir)
     bag_path = out / "bag"
     if bag_path.exists():
         raise InputError(f"{bag_path}: a bag exists already; choose a new --out folder")
+    if base_motion is None:
+        base_motion = make_base_motion(cfg)
+        if base_motion is not None and sensors is not None and "imu" not in sensors:
+            raise InputError(f"sensors {sorted(sensors)}: the walking A1 (sim.a1_motion.mode = walking) "
+                             f"needs the imu for its controller; add imu or use the kinematic motion")
+    motion_name = "kinematic" if base_motion is None else str(getattr(base_motion, "name", type(base_motion).__name__))
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)
     c = cfg.sim
     wall0 = time.perf_counter()
-    sim = Simulation(cfg, seed, horizon_s=duration_s + 1.0, base_motion=base_motion)  # type: ignore[arg-type]
+
+    sim = Simulation(cfg, seed, horizon_s=duration_s + 1.0, base_motion=base_motion,  # type: ignore[arg-type]
+                     sensors=ALL_SENSORS if sensors is None else sensors)
     cal = sim.calibration
     cal.save_yaml(out / "calibration.yaml")
     bag = BagWriter(bag_path)
@@ -246,6 +270,9 @@ def record_run(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Pa
     n_done = 0
     visible = frames = 0
     scan_points: list[int] = []
+    obstacles = frozenset(sim.bodies.wall_ids + sim.bodies.block_ids)
+    collisions = 0
+    touching = False
     interrupted = False
     bar = _progress(progress, duration_s)
     try:
@@ -257,6 +284,10 @@ def record_run(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Pa
             gt["base"][n], gt["imu"][n], gt["lidar"][n] = g.T_world_base, g.T_world_imu, g.T_world_lidar
             gt["cam_left"][n], gt["cam_rgbd"][n], gt["target"][n] = g.T_world_cam_left, g.T_world_cam_rgbd, g.T_world_target
             n_done = n + 1
+            if n % 5 == 0:  # 100 Hz: a contact lasts far longer than that
+                hit = in_contact(sim, obstacles)
+                collisions += int(hit and not touching)
+                touching = hit
             for sample in s.imu:
                 bag.write("imu", m.imu(sample, gyro_var, accel_var), sample.stamp_s, s.t_s)
             if s.lidar is not None:
@@ -307,9 +338,24 @@ def record_run(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Pa
             time.perf_counter() - wall0, interrupted, topics, path_length_m(base_xy), path_length_m(target_xy),
             visible / frames if frames else 0.0, float(dist.mean()) if n_done else 0.0,
             float(np.mean(scan_points)) if scan_points else 0.0)
+        summary.a1_motion, summary.collisions = motion_name, collisions
+        evaluate = getattr(sim.base_motion, "evaluation", None)
+        if evaluate is not None:
+            summary.motion_eval = evaluate(gt_t[:n_done], gt["base"][:n_done])
+            summary.falls = int(summary.motion_eval.get("falls", 0))
+            t_est, T_est = sim.base_motion.estimated_tum()  # type: ignore[attr-defined]
+            write_tum(out / "a1_leg_odometry.tum", t_est, T_est)
         summary.save(out / "summary.json")
         sim.close()
     return summary
+
+
+def in_contact(sim: object, body_ids: frozenset[int]) -> bool:
+    """Whether the A1 touches any of `body_ids` now (simulator contacts: evaluation only)."""
+    import pybullet as pb
+
+    contacts = pb.getContactPoints(bodyA=sim.a1.body_id, physicsClientId=sim.client)  # type: ignore[attr-defined]
+    return any(c[2] in body_ids for c in contacts)
 
 
 def _progress(enabled: bool, duration_s: float) -> tuple[object, object] | None:
