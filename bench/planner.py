@@ -8,6 +8,8 @@ random free poses toward random moving targets (scoring M over 111 trajectories 
 samples, D, S = M ∘ D, selection; an A* carrot at 1 Hz when the target is behind an
 obstacle), A* paths between random free cells (recovery), and, for comparison, the
 same trajectory samples queried cell by cell through pyoctomap instead of the cache.
+The map rows time each scan's update, the incremental cache refresh after it, and the
+full leaf-walk rebuild it replaces, on the same tree.
 """
 
 from __future__ import annotations
@@ -45,17 +47,20 @@ def main() -> None:
     world = arena(20.0, blocks=14, seed=0)
     occ = OccupancyMap.from_config(cfg.occupancy)
     dirs = lidar_directions(azimuth_steps=720)
-    insert_s, refresh_s = [], []
+    insert_s, refresh_s, rebuild_s, refresh_cells = [], [], [], []
     for x in (-6.0, 0.0, 6.0):
         for y in (-6.0, 0.0, 6.0):
             o = np.array([x, y, 0.35])
             pts = cast_rays(world, o, dirs, cfg.occupancy.max_range_m)
             t0 = time.perf_counter()
-            occ.tree.insertPointCloud(np.ascontiguousarray(pts), o, max_range=cfg.occupancy.max_range_m)
+            occ.update(pts, o, refresh=False)  # insertPointCloud + the C++ ray-cell sets
             t1 = time.perf_counter()
-            occ.refresh()
+            refresh_cells.append(occ.refresh())
+            t2 = time.perf_counter()
+            occ.rebuild()  # the full leaf walk, for comparison (the cache is the same after it)
             insert_s.append(t1 - t0)
-            refresh_s.append(time.perf_counter() - t1)
+            refresh_s.append(t2 - t1)
+            rebuild_s.append(time.perf_counter() - t2)
     grid = occ.grid
     free = np.argwhere((grid.classes == TRAVERSABLE) & (grid.clearance_m > 0.6))
     planner = Planner.from_config(cfg, occ)
@@ -106,8 +111,11 @@ def main() -> None:
          *stats(track_s)],
         ["  same, thread CPU time", len(track_cpu_s), *stats(track_cpu_s)],
         ["A* recovery path, arena grid", len(astar_s), *stats(astar_s)],
-        ["map: insertPointCloud, 16 × 720 rays", len(insert_s), *stats(insert_s)],
-        ["map: cache refresh (leaf walk + 2.5D projection + clearance)", len(refresh_s), *stats(refresh_s)],
+        ["map: update = insertPointCloud + ray-cell sets (C++), 16 × 720 rays", len(insert_s), *stats(insert_s)],
+        [f"map: incremental cache refresh (read back median {int(np.median(refresh_cells))} cells + 2.5D "
+         "projection + clearance)", len(refresh_s), *stats(refresh_s)],
+        ["map: full cache rebuild (walk every leaf + projection), the previous refresh", len(rebuild_s),
+         *stats(rebuild_s)],
         ["pyoctomap per-cell queries of the same 3996 samples (no cache)", 1, 1e3 * per_cell_s, 1e3 * per_cell_s,
          1e3 * per_cell_s],
     ]

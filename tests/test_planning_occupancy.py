@@ -90,7 +90,7 @@ def test_prune_and_bt_export_keep_the_map(tmp_path) -> None:
         occ.update(cast_rays(world, np.array(o), lidar_directions(azimuth_steps=360), 8.0), np.array(o))
     before = occ.cells.copy()
     occ.prune()
-    occ.refresh()
+    occ.rebuild()
     np.testing.assert_array_equal(occ.cells, before)
     leaves = occ.tree.getNumLeafNodes()
     p = occ.write_bt(tmp_path / "map.bt")
@@ -101,6 +101,48 @@ def test_prune_and_bt_export_keep_the_map(tmp_path) -> None:
     assert node is not None and loaded.isNodeOccupied(node)
     free = loaded.search(np.array([1.0, 0.0, 0.4]))
     assert free is not None and not loaded.isNodeOccupied(free)
+
+
+def test_incremental_cache_equals_a_full_leaf_walk() -> None:
+    """The incremental cache against the reference (every leaf of the tree read back):
+    scans from several places, two insertions per refresh, an obstacle that is removed and
+    scanned again, rays cut at the maximum range and a short-range depth-like cloud; the
+    two must agree cell for cell (exactly: both hold OctoMap's own states)."""
+    from msotq.planning.synthetic import arena
+
+    world = arena(12.0, blocks=8, seed=3)
+    cfg = CFG.occupancy.model_copy(update={"bounds_min_m": (-8.0, -8.0, -0.4), "bounds_max_m": (8.0, 8.0, 1.2),
+                                           "max_range_m": 6.0})
+    occ = OccupancyMap.from_config(cfg)
+    ref = OccupancyMap.from_config(cfg)
+    rng = np.random.default_rng(0)
+    dirs = lidar_directions(azimuth_steps=360)
+    moved = BoxWorld(world.boxes_m[:-1])  # the last block taken away
+    for n, o in enumerate(rng.uniform([-4, -4, 0.2], [4, 4, 0.5], (6, 3))):
+        w = world if n < 3 else moved
+        occ.update(cast_rays(w, o, dirs, 9.0), o, refresh=n % 2 == 1)  # some beyond max range
+        cam = rng.normal(size=(400, 3)) * [0.3, 0.3, 0.1] + o + [1.5, 0.0, -0.2]
+        occ.update(cam, o, refresh=False)
+        if n % 2 == 1:
+            occ.refresh()
+            ref.tree = occ.tree
+            ref.rebuild()
+            assert np.count_nonzero(occ.cells != UNKNOWN) > 1000
+            np.testing.assert_array_equal(occ.cells, ref.cells)
+            np.testing.assert_array_equal(occ.grid.classes, ref.grid.classes)
+
+
+def test_ray_cells_rejects_bad_input() -> None:
+    from msotq import _core
+
+    good = dict(points=np.zeros((2, 3)), origin=np.ones(3), max_range_m=5.0, resolution_m=0.2,
+                key_lo=[0, 0, 0], shape=[10, 10, 10], tolerance_m=1e-4)
+    for over in (dict(points=np.zeros((2, 2))), dict(origin=np.array([np.nan, 0, 0])), dict(resolution_m=0.0),
+                 dict(shape=[0, 10, 10]), dict(key_lo=[0, 0]), dict(tolerance_m=-1.0)):
+        with pytest.raises(ValueError):
+            _core.ray_cells(**{**good, **over})
+    miss, hit, query = _core.ray_cells(**good)
+    assert len(set(miss) & set(hit)) == 0 and len(set(hit) & set(query)) == 0
 
 
 def test_update_rejects_bad_input() -> None:

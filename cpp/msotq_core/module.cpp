@@ -8,6 +8,7 @@ void register_voxel(py::module_& m);
 void register_ikdtree(py::module_& m);
 void register_lio(py::module_& m);
 void register_de(py::module_& m);
+void register_occupancy(py::module_& m);
 }  // namespace msotq
 
 PYBIND11_MODULE(_core, m) {
@@ -17,4 +18,5 @@ PYBIND11_MODULE(_core, m) {
   msotq::register_ikdtree(m);
   msotq::register_lio(m);
   msotq::register_de(m);
+  msotq::register_occupancy(m);
 }

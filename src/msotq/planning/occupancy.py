@@ -1,11 +1,25 @@
-"""The OctoMap (pyoctomap) and a dense query cache refreshed on each update.
+"""The OctoMap (pyoctomap) and a dense query cache refreshed incrementally.
 
 The OcTree is the map: scans go in by ray insertion (`insertPointCloud` with a maximum
 range), it is pruned every few updates and exported as `.bt`. Per-cell pyoctomap queries
-cost microseconds each in Python, too slow for scoring thousands of trajectory samples in
-a 20 ms planner cycle, so every `update` walks the tree's leaves once and writes a dense
-3D grid (unknown / free / occupied) plus a 2.5D traversability grid with a clearance
-field. The planner queries only that cache, with NumPy indexing.
+cost about a microsecond each in Python, too slow for scoring thousands of trajectory
+samples in a 20 ms planner cycle, so the planner reads a dense cache instead: a 3D grid
+(unknown / free / occupied) of the OctoMap's own cells (the box is snapped to its keys)
+plus a 2.5D traversability grid with a clearance field, all NumPy.
+
+The cache follows the tree incrementally. Each insertion also traces its rays through the
+cache box in the C++ core (`_core.ray_cells`), which sorts the cells they touch into three
+sets. A cell every reading of the rays crosses got exactly one miss from OctoMap: unknown
+or free, it is free now (one miss takes an unknown cell below the 0.5 threshold, and a
+free one further down); an occupied one may have flipped. A cell where a ray ends got one
+hit: unknown or occupied, it is occupied now; a free one may have flipped. Wherever a ray
+passes within a tolerance of a cell edge or ends there (OctoMap steps its rays in float,
+so it may take either cell), every candidate cell is uncertain. The certain cases are
+written into the cache at once; the uncertain cells (and those that may have flipped) are
+read back from the OctoMap itself at the next `refresh` (`getLabels`, one key query each),
+which then re-projects the 2.5D grid. So the cache always holds the tree's own states;
+`rebuild` re-reads the whole tree by walking its leaves (the old, slow way) and tests
+check that both agree cell for cell.
 """
 
 from __future__ import annotations
@@ -18,12 +32,16 @@ import numpy as np
 import pyoctomap
 from scipy.ndimage import distance_transform_edt, maximum_filter
 
+from msotq import _core
 from msotq.config.planning import OccupancyConfig
 from msotq.errors import InputError
 from msotq.geometry.se3 import transform_points
 from msotq.types import CameraInfo, DepthImage, LidarScan, PoseEstimate
 
-UNKNOWN, FREE, OCCUPIED = -1, 0, 1  # 3D cell states
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1  # 3D cell states (pyoctomap's getLabels uses the same)
+# A ray passing this near a cell edge may be stepped either way by OctoMap's float
+# traversal: both cells are read back.
+RAY_TIE_TOLERANCE_M = 1e-4
 TRAVERSABLE, TRAV_UNKNOWN, BLOCKED = 0, 1, 2  # 2D column classes
 
 
@@ -119,15 +137,22 @@ class OccupancyMap:
         self.tree.setProbHit(cfg.prob_hit)
         self.tree.setProbMiss(cfg.prob_miss)
         res = cfg.resolution_m
-        self._lo = np.asarray(cfg.bounds_min_m, dtype=np.float64)
+        lo = np.asarray(cfg.bounds_min_m, dtype=np.float64)
         hi = np.asarray(cfg.bounds_max_m, dtype=np.float64)
-        if np.any(hi <= self._lo):
+        if np.any(hi <= lo):
             raise InputError(f"occupancy config: field 'bounds_max_m': expected > bounds_min_m, got {tuple(hi)}")
-        self._shape = tuple(int(n) for n in np.ceil((hi - self._lo) / res))
+        # Cache cell (i, j, k) is the OctoMap cell with key key_lo + (i, j, k) (key = floor(x / res)),
+        # so the box's corner is snapped to the nearest cell corner.
+        self._key_lo = np.round(lo / res).astype(np.int64)
+        self._lo = self._key_lo * res
+        self._shape = tuple(int(n) for n in np.ceil((hi - self._lo) / res - 1e-9))
         self._hi = self._lo + np.asarray(self._shape) * res
         self.cells = np.full(self._shape, UNKNOWN, dtype=np.int8)
         self.z_centres_m = self._lo[2] + (np.arange(self._shape[2]) + 0.5) * res
         self.n_updates = 0
+        self._pending = np.zeros(int(np.prod(self._shape)), dtype=bool)  # cells to read back
+        self.last_refresh_cells = 0
+        self._dirty = False  # the 3D cells changed since the 2.5D grid was projected
         self.grid = self._project()
 
     @classmethod
@@ -135,8 +160,9 @@ class OccupancyMap:
         return cls(cfg)
 
     def update(self, points_world: np.ndarray, origin_world: np.ndarray, refresh: bool = True) -> None:
-        """Insert one cloud by ray casting from the sensor origin, then refresh the cache
-        (`refresh=False` defers it: the cache walk costs more than the insertion)."""
+        """Insert one cloud by ray casting from the sensor origin and note the cache cells it
+        can change; then refresh the cache (`refresh=False` defers that, so that several
+        insertions share one refresh)."""
         pts = np.ascontiguousarray(points_world, dtype=np.float64)
         origin = np.ascontiguousarray(origin_world, dtype=np.float64).reshape(-1)
         if pts.ndim != 2 or pts.shape[1] != 3:
@@ -146,11 +172,27 @@ class OccupancyMap:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if pts.shape[0]:
             self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m)
+            self._note_insertion(pts, origin)
         self.n_updates += 1
         if self.n_updates % self.cfg.prune_every_updates == 0:
             self.prune()
         if refresh:
             self.refresh()
+
+    def _note_insertion(self, pts: np.ndarray, origin: np.ndarray) -> None:
+        """Write the certain outcomes of one insertion into the cache; mark the rest to read back."""
+        miss, hit, query = _core.ray_cells(pts, origin, float(self.cfg.max_range_m), float(self.cfg.resolution_m),
+                                           [int(k) for k in self._key_lo], list(self._shape), RAY_TIE_TOLERANCE_M)
+        flat = self.cells.reshape(-1)
+        pending = self._pending
+        # A cell already waiting to be read back stays so: its cached state is stale.
+        for idx, new, flips_from in ((miss, FREE, OCCUPIED), (hit, OCCUPIED, FREE)):
+            idx = idx[~pending[idx]]
+            old = flat[idx]
+            pending[idx[old == flips_from]] = True
+            flat[idx[old != flips_from]] = new
+        pending[query] = True
+        self._dirty = True
 
     def prune(self) -> int:
         """Collapse inner nodes whose eight children agree, deepest first (pyoctomap exposes
@@ -187,16 +229,32 @@ class OccupancyMap:
         pts = depth_to_points(depth, info, stride)
         self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64), refresh)
 
-    def refresh(self) -> None:
-        """Rewrite the dense cache from the tree's leaves and re-project it."""
+    def refresh(self) -> int:
+        """Read the uncertain cells of the insertions since the last refresh back from the
+        OctoMap and re-project the 2.5D grid (if anything changed). Returns the number of
+        cells read back."""
+        idx = np.flatnonzero(self._pending)
+        if idx.size:
+            ijk = np.stack(np.unravel_index(idx, self._shape), axis=1)
+            centres = (self._key_lo + ijk + 0.5) * self.cfg.resolution_m
+            self.cells.reshape(-1)[idx] = self.tree.getLabels(centres).astype(np.int8)
+            self._pending[idx] = False
+        if self._dirty:
+            self.grid = self._project()
+            self._dirty = False
+        self.last_refresh_cells = int(idx.size)
+        return self.last_refresh_cells
+
+    def rebuild(self) -> None:
+        """Rewrite the whole dense cache from the tree's leaves and re-project it: needed
+        only when the tree was changed other than through `update` (for example read from
+        a file); `refresh` keeps the cache equal to this after updates."""
         res = self.cfg.resolution_m
         cells = np.full(self._shape, UNKNOWN, dtype=np.int8)
         # One pass over the leaves with as little Python per leaf as possible; the writes
         # into the grid are vectorised afterwards.
         coords, sizes, occupied = [], [], []
         is_occupied = self.tree.isNodeOccupied
-        # (the plain leaf iterator with a bounds check in NumPy is twice as fast as pyoctomap's
-        # bounding-box iterator)
         for leaf in self.tree.begin_leafs():
             coords.append(leaf.getCoordinate())
             sizes.append(leaf.getSize())
@@ -217,6 +275,8 @@ class OccupancyMap:
                 if a0 < b0 and a1 < b1 and a2 < b2:
                     cells[a0:b0, a1:b1, a2:b2] = v
         self.cells = cells
+        self._pending[:] = False
+        self._dirty = False
         self.grid = self._project()
 
     def _project(self) -> TraversabilityGrid:
