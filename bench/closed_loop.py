@@ -3,13 +3,16 @@
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.closed_loop --seed 1 --duration 14 60
 
 Each duration is one `run_mission` on the default scenario (what `msotq track` runs), its
-outputs under out/bench_closed_loop/. Compute is wall-clock seconds per simulated second
-with the simulator's physics and rendering excluded: a shared machine inflates it.
+outputs under out/bench_closed_loop/. Compute is seconds per simulated second with the
+simulator's physics and rendering excluded, per stage: CPU (process time, which a machine
+shared with other jobs does not inflate, the figure to quote) and wall clock (which it
+does). `--faults` injects faults as `msotq track --faults` does.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from bench._common import markdown_table, save_results
@@ -17,32 +20,52 @@ from bench._common import markdown_table, save_results
 
 def main() -> None:
     from msotq.config import load_config
+    from msotq.eval.faults import fault_overrides, parse_faults
     from msotq.mission import run_mission
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--duration", type=float, nargs="+", default=[14.0])
+    ap.add_argument("--faults", default="none", help="none | standard | NAME@START[:DURATION],...")
     ap.add_argument("--out", type=Path, default=Path("out/bench_closed_loop"))
     args = ap.parse_args()
     results = []
     for duration in args.duration:
-        r = run_mission(load_config(), args.seed, duration, args.out / f"seed{args.seed}_{duration:g}s",
-                        progress=False).report
-        results.append({"seed": args.seed, "duration_s": duration, "tracking": r["tracking"],
+        cfg = load_config(overrides=fault_overrides(parse_faults(args.faults, duration)))
+        load_before = os.getloadavg()[0]
+        r = run_mission(cfg, args.seed, duration, args.out / f"seed{args.seed}_{duration:g}s", progress=False).report
+        results.append({"seed": args.seed, "duration_s": duration, "faults": args.faults, "tracking": r["tracking"],
                         "safety": r["safety"], "slam_ape_m": r.get("slam_ape_m"),
-                        "compute_s_per_sim_s": r["compute_s_per_sim_s"], "wall_s": r["wall_s"]})
+                        "compute_cpu_s_per_sim_s": r["compute_cpu_s_per_sim_s"],
+                        "compute_s_per_sim_s": r["compute_s_per_sim_s"], "sim_cpu_s_per_sim_s": r["sim_cpu_s_per_sim_s"],
+                        "fault_reports": r.get("faults", []), "wall_s": r["wall_s"],
+                        "load_average_1min": [load_before, os.getloadavg()[0]]})
     print(markdown_table(
-        ["duration [s]", "tracked %", "longest [s]", "losses", "mean distance [m]", "collisions", "falls",
-         "APE RMSE [m]", "stack s/s", "wall [s]"],
+        ["duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
+         "collisions", "falls", "APE RMSE [m]", "stack CPU s/s", "wall [s]", "load avg"],
         [[x["duration_s"], 100 * x["tracking"]["tracked_fraction"], x["tracking"]["longest_tracked_s"],
-          x["tracking"]["losses"], x["tracking"]["mean_following_distance_m"], x["safety"]["collisions"],
-          x["safety"]["falls"], (x["slam_ape_m"] or {}).get("rmse", float("nan")),
-          x["compute_s_per_sim_s"]["stack_total"], x["wall_s"]] for x in results]))
+          x["tracking"]["losses"], x["tracking"]["median_reacquire_s"], x["tracking"]["mean_following_distance_m"],
+          x["safety"]["collisions"], x["safety"]["falls"], (x["slam_ape_m"] or {}).get("rmse", float("nan")),
+          x["compute_cpu_s_per_sim_s"]["stack_total"], x["wall_s"],
+          f"{x['load_average_1min'][0]:.1f}-{x['load_average_1min'][1]:.1f}"] for x in results]))
     print()
-    stages = list(results[0]["compute_s_per_sim_s"])
-    print(markdown_table(["stage"] + [f"{x['duration_s']:g} s run" for x in results],
-                         [[k] + [x["compute_s_per_sim_s"][k] for x in results] for k in stages]))
-    print(f"saved {save_results('closed_loop', results)}")
+    stages = list(results[0]["compute_cpu_s_per_sim_s"])
+    print(markdown_table(["stage"] + [f"{x['duration_s']:g} s: CPU s/s" for x in results]
+                         + [f"{x['duration_s']:g} s: wall s/s" for x in results],
+                         [[k] + [x["compute_cpu_s_per_sim_s"][k] for x in results]
+                          + [x["compute_s_per_sim_s"][k] for x in results] for k in stages]))
+    faults = [(x["duration_s"], f) for x in results for f in x["fault_reports"]]
+    if faults:
+        print()
+        print(markdown_table(
+            ["run [s]", "fault", "start [s]", "tracked during %", "tracked again after [s]", "max dead reckoning [s]",
+             "pose error max during / after [m]", "recovered"],
+            [[d, f["fault"], f["start_s"], 100 * f.get("tracked_during_fraction", float("nan")),
+              f.get("tracked_again_after_end_s", float("nan")), f.get("slam", {}).get("max_dead_reckoning_s", float("nan")),
+              f"{f.get('slam', {}).get('position_error_max_during_m', float('nan')):.2f} / "
+              f"{f.get('slam', {}).get('position_error_max_after_m', float('nan')):.2f}", f.get("recovered", False)]
+             for d, f in faults]))
+    print(f"saved {save_results('closed_loop' if args.faults == 'none' else 'closed_loop_faults', results)}")
 
 
 if __name__ == "__main__":

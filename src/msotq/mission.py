@@ -9,10 +9,13 @@ the A1's first pose (evo's `--align_origin`), which no stage ever sees.
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import time
 from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +27,7 @@ from msotq.types import ImuBatch, ImuSample, PoseEstimate, TargetState, TrackSta
 log = logging.getLogger(__name__)
 
 STAGES = ("slam", "detector", "target", "occupancy", "planner", "mpc", "locomotion")
+RECORD_STAGE = "record"  # `--record`'s writers: timed, but not part of the stack
 
 
 def mission_planning_config(cfg: MsotqConfig):
@@ -45,18 +49,50 @@ def mission_planning_config(cfg: MsotqConfig):
     return cfg.planning.model_copy(update={"occupancy": occ})
 
 
+class StageClock:
+    """Wall and CPU seconds per stage. CPU is `process_time` (so the detector's ONNX threads
+    count), the figure a shared machine does not inflate. A stage timed inside another (the
+    OctoMap insertion a keyframe triggers, the pose a detection asks for) is charged to itself
+    alone: the outer stage's clock pauses meanwhile."""
+
+    def __init__(self, stages: tuple[str, ...]) -> None:
+        self.wall_s = {k: 0.0 for k in stages}
+        self.cpu_s = {k: 0.0 for k in stages}
+        self._open: list[list] = []  # [stage, wall mark, cpu mark], innermost last
+
+    @contextmanager
+    def __call__(self, stage: str) -> Iterator[None]:
+        self._switch(stage)
+        try:
+            yield
+        finally:
+            self._switch(None)
+
+    def _switch(self, entering: str | None) -> None:
+        w, c = time.perf_counter(), time.process_time()
+        if self._open:
+            top = self._open[-1]
+            self.wall_s[top[0]] += w - top[1]
+            self.cpu_s[top[0]] += c - top[2]
+        if entering is None:
+            self._open.pop()
+            if self._open:
+                self._open[-1][1:] = [w, c]
+        else:
+            self._open.append([entering, w, c])
+
+
 class TimedMotion:
     """Wraps the A1's motion source to account its compute (the trot controller) apart from
     the simulator's physics, for the per-stage compute report."""
 
-    def __init__(self, inner) -> None:
+    def __init__(self, inner, clock: StageClock) -> None:
         self.inner = inner
-        self.compute_s = 0.0
+        self.clock = clock
 
     def before_step(self, sim, t_s: float) -> None:
-        t0 = time.perf_counter()
-        self.inner.before_step(sim, t_s)
-        self.compute_s += time.perf_counter() - t0
+        with self.clock("locomotion"):
+            self.inner.before_step(sim, t_s)
 
     def after_step(self, sim, t_s: float) -> None:
         self.inner.after_step(sim, t_s)
@@ -145,7 +181,8 @@ class Mission:
         self.cfg = cfg
         self.duration_s = duration_s
         self.locomotion = Locomotion.from_config(cfg.locomotion)
-        self.motion = TimedMotion(WalkingMotion(self.locomotion))
+        self.clock = StageClock(STAGES + (RECORD_STAGE,))
+        self.motion = TimedMotion(WalkingMotion(self.locomotion), self.clock)
         self.sim = Simulation(cfg, seed, horizon_s=duration_s + 10.0, base_motion=self.motion)
         cal = self.sim.calibration
         self.calibration = cal
@@ -166,6 +203,7 @@ class Mission:
         self._log_every = max(1, round(phys / m.log_rate_hz))
         self._detect_period_s = 1.0 / m.detect_rate_hz
         self._occ_period_s = 1.0 / m.occupancy_rate_hz
+        self._depth_occ_period_s = 1.0 / m.depth_occupancy_rate_hz
         self._imu_recent: deque[ImuSample] = deque(maxlen=int(2 * cfg.sim.imu.rate_hz))
         self._recent_scans: deque = deque(maxlen=8)
         self._last_detect_s = -np.inf
@@ -179,7 +217,6 @@ class Mission:
         self.target: TargetState | None = None
         self.keyframes: list[PoseEstimate] = []
         self.log = MissionLog()
-        self.compute_s = {k: 0.0 for k in STAGES}
         self.events: list[dict] = []
         self._last_detected = False
         self._collision_prev = False
@@ -188,11 +225,10 @@ class Mission:
         self._faults_prev = {"lidar dropout": False, "camera blackout": False}
         self._last_plan = None
         self.recorder = None  # `--record`: a msotq.eval.record.RunRecorder, fed from the hooks below
-        self.record_s = 0.0  # its time, apart from the stack's
 
     # -- the loop --------------------------------------------------------------------------
     def step(self) -> None:
-        clock = time.perf_counter
+        clock = self.clock
         m = self.cfg.mission
         hidden = m.target_hidden(self.sim.t_s)
         if hidden != self._hidden_prev:
@@ -203,25 +239,23 @@ class Mission:
         s = self.sim.step()
         t = s.t_s
 
-        t0 = clock()
         # SLAM starts once the A1 has landed and stands: the IMU initialisation wants rest.
         if t >= m.slam_start_s:
-            for sample in s.imu:
-                self._imu_recent.append(sample)
-                self._on_keyframe(self.slam.feed(sample))
-            if s.stereo is not None:
-                self._on_keyframe(self.slam.feed(s.stereo))
-            if s.lidar is not None:
-                self._recent_scans.append(s.lidar)
-                self._on_keyframe(self.slam.feed(s.lidar))
+            with clock("slam"):
+                for sample in s.imu:
+                    self._imu_recent.append(sample)
+                    self._on_keyframe(self.slam.feed(sample))
+                if s.stereo is not None:
+                    self._on_keyframe(self.slam.feed(s.stereo))
+                if s.lidar is not None:
+                    self._recent_scans.append(s.lidar)
+                    self._on_keyframe(self.slam.feed(s.lidar))
         self._pose_stamp_s = None  # the IMU-propagated pose is computed when a stage asks
         self._t_now = t
-        self.compute_s["slam"] += clock() - t0
         if self.recorder is not None:
             pose = self.pose if s.lidar is not None else None
-            t0 = clock()
-            self.recorder.sensors(s, pose)
-            self.record_s += clock() - t0
+            with clock(RECORD_STAGE):
+                self.recorder.sensors(s, pose)
 
         if s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9:
             self._last_detect_s = t
@@ -230,10 +264,9 @@ class Mission:
         if t - self._last_refresh_s >= self.cfg.mission.occupancy_refresh_period_s:
             # The planner's dense cache is rebuilt from the whole tree: slower than inserting,
             # so it runs at its own, lower rate.
-            t0 = clock()
             self._last_refresh_s = t
-            self.planner.occupancy.refresh()
-            self.compute_s["occupancy"] += clock() - t0
+            with clock("occupancy"):
+                self.planner.occupancy.refresh()
         if s.tick % self._plan_every == 0:
             self._plan(t)
         if s.tick % self._log_every == 0:
@@ -254,11 +287,11 @@ class Mission:
         if not self.slam.graph.initialised:
             return None
         if self._pose_stamp_s != self._t_now:
-            t0 = time.perf_counter()
-            since = [x for x in self._imu_recent if x.stamp_s > self.slam.graph.keyframe_stamp_s]
-            self._pose = self.slam.graph.predict(self._t_now, ImuBatch.from_samples(since))
-            self._pose_stamp_s = self._t_now
-            self.compute_s["slam"] += time.perf_counter() - t0
+            with self.clock("slam"):
+                t_kf = self.slam.graph.keyframe_stamp_s
+                since = list(itertools.dropwhile(lambda x: x.stamp_s <= t_kf, self._imu_recent))
+                self._pose = self.slam.graph.predict(self._t_now, ImuBatch.from_samples(since))
+                self._pose_stamp_s = self._t_now
         return self._pose
 
     def _on_keyframe(self, est: PoseEstimate | None) -> None:
@@ -273,62 +306,59 @@ class Mission:
         from msotq.geometry import voxel_downsample
         from msotq.types import LidarScan
 
-        t0 = time.perf_counter()
         self._last_occ_s = est.stamp_s
-        # Half-resolution voxels keep every cell the scan touches and cut the rays ~4x.
-        pts = voxel_downsample(scan.points_m, 0.5 * self.cfg.planning.occupancy.resolution_m)
-        n = len(pts)
-        sparse = LidarScan(scan.stamp_s, pts, np.zeros(n), np.zeros(n), np.zeros(n))
-        self.planner.occupancy.update_from_scan(sparse, est, self.calibration.T_base_lidar, refresh=False)
-        self.compute_s["occupancy"] += time.perf_counter() - t0
+        with self.clock("occupancy"):
+            # Half-resolution voxels keep every cell the scan touches and cut the rays ~4x.
+            pts = voxel_downsample(scan.points_m, 0.5 * self.cfg.planning.occupancy.resolution_m)
+            n = len(pts)
+            sparse = LidarScan(scan.stamp_s, pts, np.zeros(n), np.zeros(n), np.zeros(n))
+            self.planner.occupancy.update_from_scan(sparse, est, self.calibration.T_base_lidar, refresh=False)
 
     def _detect(self, s) -> None:
-        t0 = time.perf_counter()
-        dets = self.detector.detect(s.rgbd.color)
-        t1 = time.perf_counter()
-        self.compute_s["detector"] += t1 - t0
+        clock = self.clock
+        with clock("detector"):
+            dets = self.detector.detect(s.rgbd.color)
         if self.recorder is not None:
-            self.recorder.detections(s.t_s, s.rgbd.color.pixels, dets)
-            self.record_s += time.perf_counter() - t1
-            t1 = time.perf_counter()
-        meas = None
-        if self.pose is not None and self.pose.valid:
-            last_scan = self._recent_scans[-1] if self._recent_scans else None
-            meas = self.locator.process(dets, s.rgbd.depth, self.sim.rgbd.info, self.calibration.T_base_cam_rgbd,
-                                        self.pose, lidar=last_scan, T_base_lidar=self.calibration.T_base_lidar)
-        self.target = self.tracker.update(s.t_s, meas)
-        self._last_detected = meas is not None
-        t2 = time.perf_counter()
-        self.compute_s["target"] += t2 - t1
+            with clock(RECORD_STAGE):
+                self.recorder.detections(s.t_s, s.rgbd.color.pixels, dets)
+        pose = self.pose
+        with clock("target"):
+            meas = None
+            if pose is not None and pose.valid:
+                last_scan = self._recent_scans[-1] if self._recent_scans else None
+                meas = self.locator.process(dets, s.rgbd.depth, self.sim.rgbd.info, self.calibration.T_base_cam_rgbd,
+                                            pose, lidar=last_scan, T_base_lidar=self.calibration.T_base_lidar)
+            self.target = self.tracker.update(s.t_s, meas)
+            self._last_detected = meas is not None
         m = self.cfg.mission
-        if m.depth_to_occupancy and self.pose is not None and s.t_s - self._last_depth_occ_s >= self._occ_period_s:
+        if m.depth_to_occupancy and pose is not None and s.t_s - self._last_depth_occ_s >= self._depth_occ_period_s - 1e-9:
             self._last_depth_occ_s = s.t_s
-            self.planner.occupancy.update_from_depth(s.rgbd.depth, self.sim.rgbd.info, self.pose,
-                                                     self.calibration.T_base_cam_rgbd, m.depth_stride_px, refresh=False)
-            self.compute_s["occupancy"] += time.perf_counter() - t2
+            with clock("occupancy"):
+                self.planner.occupancy.update_from_depth(s.rgbd.depth, self.sim.rgbd.info, pose,
+                                                         self.calibration.T_base_cam_rgbd, m.depth_stride_px,
+                                                         refresh=False)
 
     def _plan(self, t: float) -> None:
         from msotq.planning.planner import pose_xyyaw
 
         if t < self.cfg.mission.startup_s or self.pose is None:
             return
-        target = self.target if self.target is not None else self.tracker.update(t, None)
-        t0 = time.perf_counter()
-        now = self.locomotion.command
-        plan = self.planner.plan(self.pose, target, VelocityCommand(float(now[0]), float(now[1]), float(now[2]), t))
-        t1 = time.perf_counter()
-        self.compute_s["planner"] += t1 - t0
+        pose = self.pose
+        with self.clock("target"):
+            target = self.target if self.target is not None else self.tracker.update(t, None)
+        with self.clock("planner"):
+            now = self.locomotion.command
+            plan = self.planner.plan(pose, target, VelocityCommand(float(now[0]), float(now[1]), float(now[2]), t))
         if self._last_plan is None or plan.mode != self._last_plan.mode:
             self.events.append({"t_s": t, "event": f"planner {plan.mode.value}", "reason": plan.reason})
         self._last_plan = plan
-        cmd = self.mpc.solve(plan.reference, pose_xyyaw(self.pose.T_world_base), self._u_prev, t)
-        self.compute_s["mpc"] += time.perf_counter() - t1
+        with self.clock("mpc"):
+            cmd = self.mpc.solve(plan.reference, pose_xyyaw(pose.T_world_base), self._u_prev, t)
         self.locomotion.set_command(cmd)
         self._u_prev = np.array([cmd.v_mps, cmd.s_mps, cmd.omega_radps])
         if self.recorder is not None:
-            t2 = time.perf_counter()
-            self.recorder.plan(t, plan, self.planner.library, pose_xyyaw(self.pose.T_world_base))
-            self.record_s += time.perf_counter() - t2
+            with self.clock(RECORD_STAGE):
+                self.recorder.plan(t, plan, self.planner.library, pose_xyyaw(pose.T_world_base))
 
     def _log(self, s) -> None:
         import pybullet as pb
@@ -358,9 +388,9 @@ class Mission:
         g.keyframes_without_vo.append(int(st["keyframes_without_vo"]))
         g.pose_age_s.append(s.t_s - self.keyframes[-1].stamp_s if self.keyframes else float("nan"))
         if self.recorder is not None:
-            t0 = time.perf_counter()
-            self.recorder.state(s.t_s, self.pose, self.target, s.gt)
-            self.record_s += time.perf_counter() - t0
+            pose = self.pose
+            with self.clock(RECORD_STAGE):
+                self.recorder.state(s.t_s, pose, self.target, s.gt)
 
     def _target_visible_gt(self) -> bool:
         """Ground truth for evaluation: the target is in the camera's view and not occluded
@@ -477,16 +507,22 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     report["slam"]["health_bad"] = {src: int(sum(1 for h in mission.slam.health if h.source == src and not h.ok))
                                     for src in ("lio", "vo")}
     sim_t = max(mission.sim.t_s, 1e-9)
-    compute = dict(mission.compute_s)
-    compute["locomotion"] = mission.motion.compute_s
-    report["compute_s_per_sim_s"] = {k: v / sim_t for k, v in compute.items()}
-    report["compute_s_per_sim_s"]["stack_total"] = sum(compute.values()) / sim_t
+    for key, spent in (("compute_s_per_sim_s", mission.clock.wall_s), ("compute_cpu_s_per_sim_s", mission.clock.cpu_s)):
+        report[key] = {k: spent[k] / sim_t for k in STAGES}
+        report[key]["stack_total"] = sum(spent[k] for k in STAGES) / sim_t
+    report["sim_cpu_s_per_sim_s"] = {k: v / sim_t for k, v in mission.sim.timing_cpu_s.items()}
     report["sim_s_per_sim_s"] = {k: v / sim_t for k, v in mission.sim.timing_s.items()}
     if mission.recorder is not None:
-        report["record"] = {"s_per_sim_s": mission.record_s / sim_t, **mission.recorder.summary()}
+        report["record"] = {"cpu_s_per_sim_s": mission.clock.cpu_s[RECORD_STAGE] / sim_t, **mission.recorder.summary()}
         files.update(mission.recorder.files)
     report["wall_s"] = float(getattr(mission, "wall_s", float("nan")))
     report["real_time_factor"] = sim_t / report["wall_s"] if report["wall_s"] > 0 else float("nan")
+    from msotq.eval.faults import configured_faults, fault_report
+
+    position_error = np.where(have, np.linalg.norm(est_in_sim[:, :3, 3] - gt_T[:, :3, 3], axis=1), np.nan)
+    report["faults"] = [fault_report(w, t, tracked, np.asarray(g.detected), g.track_status, g.planner_mode, position_error,
+                                     np.asarray(g.keyframes), np.asarray(g.keyframes_without_lio), np.asarray(g.pose_age_s))
+                        for w in configured_faults(mission.cfg)]
     report["events"] = sorted(mission.events + [{"t_s": e.stamp_s, "event": e.kind, "detail": e.detail}
                                                 for e in mission.locomotion.events], key=lambda e: e["t_s"])
     report["locomotion_command_stats"] = {k: v for k, v in vars(mission.locomotion.stats).items()}
@@ -550,6 +586,20 @@ def report_markdown(r: dict) -> str:
         lines += ["## Compute (s per simulated s)", "", "| stage | s/s |", "|---|---|"]
         lines += [f"| {k} | {v:.3f} |" for k, v in comp.items()]
         lines += ["", f"Real-time factor (whole run incl. simulator): {r.get('real_time_factor', float('nan')):.2f}", ""]
+    faults = r.get("faults", [])
+    if faults:
+        lines += ["## Faults", "", "| fault | start [s] | end [s] | tracked during | tracked again after [s] | "
+                  "max dead reckoning [s] | max pose error during / after [m] | recovered |", "|---|---|---|---|---|---|---|---|"]
+        for f in faults:
+            if "slam" not in f:
+                lines.append(f"| {f['fault']} | {f['start_s']:.1f} | {f['end_s']:.1f} | {f.get('note', '')} | | | | no |")
+                continue
+            sl = f["slam"]
+            lines.append(f"| {f['fault']} | {f['start_s']:.1f} | {f['end_s']:.1f} | {100 * f['tracked_during_fraction']:.0f}% | "
+                         f"{f['tracked_again_after_end_s']:.1f} | {sl['max_dead_reckoning_s']:.1f} | "
+                         f"{sl['position_error_max_during_m']:.2f} / {sl['position_error_max_after_m']:.2f} | "
+                         f"{'yes' if f['recovered'] else 'no'} |")
+        lines += [""] + [f"- {f['fault']}: {f['what_the_stack_did']}" for f in faults if "what_the_stack_did" in f] + [""]
     ev = r.get("events", [])
     if ev:
         lines += ["## Events", ""] + [f"- {e.get('t_s', float('nan')):.2f} s: {e.get('event')}" for e in ev[:100]]

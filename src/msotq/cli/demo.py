@@ -15,8 +15,9 @@ def demo(
     seed: int = typer.Option(1, help="World and route seed."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
     record: bool = typer.Option(False, "--record", help="Also write run.rrd (rerun) and bag/ (ROS 2 MCAP)."),
+    faults: str = typer.Option("none", help="none | standard | NAME@START[:DURATION],... (see msotq track)."),
 ) -> None:
     """The A1 follows the Husky with the whole stack; report, figures and maps go to --out."""
     from msotq.cli.track import run_and_report
 
-    run_and_report(scenario, seed, duration, out, config, record=record)
+    run_and_report(scenario, seed, duration, out, config, record=record, faults=faults)

@@ -18,19 +18,25 @@ def track(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     record: bool = typer.Option(False, "--record", help="Also write run.rrd (rerun) and bag/ (ROS 2 MCAP)."),
+    faults: str = typer.Option("none", help="Inject faults: none | standard (LiDAR 2 s, camera 5 s, target hidden "
+                                            "10 s, one after another) | NAME@START[:DURATION],... with NAME in "
+                                            "lidar, camera, target."),
 ) -> None:
     """Follow the target with the whole stack; writes report.json/.md, figures, TUM files,
     map.pcd, octomap.bt and config.yaml. Ctrl-C still writes the report up to that point."""
-    run_and_report(scenario, seed, duration, out, config, progress, record)
+    run_and_report(scenario, seed, duration, out, config, progress, record, faults)
 
 
 def run_and_report(scenario: str, seed: int, duration: float, out: Path, config: Optional[Path],
-                   progress: bool = True, record: bool = False) -> None:
+                   progress: bool = True, record: bool = False, faults: str = "none") -> None:
     """Check the arguments, run one mission, print its summary (shared with `msotq demo`)."""
     from msotq.config import load_config
+    from msotq.eval.faults import fault_overrides, parse_faults
 
     check_duration(duration)
-    cfg = load_config(config, overrides={"sim": {"world": {"scenario": scenario}}})
+    overrides = fault_overrides(parse_faults(faults, duration))
+    overrides.setdefault("sim", {})["world"] = {"scenario": scenario}
+    cfg = load_config(config, overrides=overrides)
     out_dir = prepare_out_dir(out)
     from msotq.mission import run_mission
 
@@ -50,4 +56,6 @@ def summary_line(r: dict) -> str:
         parts.append(f"collisions {sf['collisions']}, falls {sf['falls']}")
     if "rmse" in ape:
         parts.append(f"APE RMSE {ape['rmse']:.3f} m")
+    for f in r.get("faults", []):
+        parts.append(f"{f['fault']} at {f['start_s']:.1f} s: " + ("recovered" if f.get("recovered") else "NOT recovered"))
     return "; ".join(parts)

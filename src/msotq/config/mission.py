@@ -20,8 +20,9 @@ class MissionConfig(Section):
     plan_rate_hz: float = Field(10.0, gt=0)  # planner + MPC; the paper's ≥ 10 Hz
     occupancy_rate_hz: float = Field(5.0, gt=0)  # OctoMap insertions (TROT-Q: 5 Hz)
     occupancy_refresh_period_s: float = Field(1.0, gt=0)  # the planner's dense cache of it
-    depth_to_occupancy: bool = True  # also insert depth points (at the occupancy rate)
+    depth_to_occupancy: bool = True  # also insert depth points (below the LiDAR's lowest ring)
     depth_stride_px: int = Field(6, ge=1)  # subsample depth pixels for the OctoMap
+    depth_occupancy_rate_hz: float = Field(5.0, gt=0)  # depth insertions (at most the detection rate)
     log_rate_hz: float = Field(10.0, gt=0)
     tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
     slam_start_s: float = Field(0.3, ge=0)  # the A1 lands after ~0.2 s; the IMU initialises at rest

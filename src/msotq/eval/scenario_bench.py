@@ -80,6 +80,7 @@ def summarise(report: dict) -> dict:
         "falls": sf.get("falls"),
         "ape_rmse_m": report.get("slam_ape_m", {}).get("rmse"),
         "stack_compute_s_per_sim_s": report.get("compute_s_per_sim_s", {}).get("stack_total"),
+        "stack_cpu_s_per_sim_s": report.get("compute_cpu_s_per_sim_s", {}).get("stack_total"),
     }
 
 
@@ -129,7 +130,8 @@ def aggregate(rows: list[dict]) -> dict:
         "runs_without_collision": int(sum(r.get("collisions") == 0 for r in ok)),
         "runs_without_fall": int(sum(r.get("falls") == 0 for r in ok)),
         **{f"median_{k}": med(k) for k in ("tracked_fraction", "longest_tracked_s", "median_reacquire_s",
-                                           "mean_following_distance_m", "ape_rmse_m", "stack_compute_s_per_sim_s")},
+                                           "mean_following_distance_m", "ape_rmse_m", "stack_compute_s_per_sim_s",
+                                           "stack_cpu_s_per_sim_s")},
     }
 
 
