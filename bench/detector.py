@@ -1,6 +1,6 @@
 """Detector speed: the shipped YOLOv4-tiny ONNX through onnxruntime and through OpenCV dnn.
 
-    .venv/bin/python bench/detector.py [--n 200]
+    .venv/bin/python -m bench.detector [--n 200] [--model M.onnx]
 
 Times `Detector.detect` (letterbox + network + decode + NMS) on a rendered 320x240 frame, with
 onnxruntime at 1 and 2 threads, and the network alone through OpenCV's dnn module reading the
@@ -59,9 +59,11 @@ def summary(t: np.ndarray, c: np.ndarray) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=200)
+    ap.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped one)")
     args = ap.parse_args()
     rgb = rendered_frame()
-    cfg = load_config()
+    model = args.model or shipped_model_path()
+    cfg = load_config(None, overrides={"perception": {"detector": {"model_path": str(model)}}})
     rows, results = [], {}
     load_before = os.getloadavg()
     for threads in (1, 2):
@@ -72,7 +74,7 @@ def main() -> None:
         key = f"onnxruntime_{threads}t"
         results[key] = {**summary(*time_it(lambda: det.detect(img), args.n)), "detections": len(det.detect(img))}
         rows.append([f"onnxruntime, {threads} thread(s), detect()", *_cols(results[key])])
-    net = cv2.dnn.readNetFromONNX(str(shipped_model_path()))
+    net = cv2.dnn.readNetFromONNX(str(model))
     cv2.setNumThreads(2)
     lb, _, _ = letterbox(rgb, det.input_hw)
     blob = np.ascontiguousarray(lb.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0
@@ -86,6 +88,7 @@ def main() -> None:
     ratio = results["opencv_dnn_2t_forward"]["median_ms"] / results["onnxruntime_2t"]["median_ms"]
     results["opencv_over_onnxruntime_2t"] = ratio
     results["input_hw"] = list(det.input_hw)
+    results["model"] = str(model)
     results["load_average_before_after"] = [list(load_before), list(os.getloadavg())]
     results["opencv"] = cv2.__version__
     import onnxruntime

@@ -57,9 +57,13 @@ def evaluate_detector(cfg: Any, data: Path, split: str = "auto") -> dict:
         if any(len(gt[i]) for i in idx):
             m = evaluate([gt[i] for i in idx], [boxes[i] for i in idx], [scores[i] for i in idx], score_threshold)
             by_distance[name] = {"ap50": m.ap50, "ap50_95": m.ap50_95, "recall": m.recall, "n_boxes": m.n_boxes}
+    # Husky-free frames: how many get any box at the threshold (what an empty scene shows).
+    neg = [i for i in range(len(gt)) if len(gt[i]) == 0]
+    neg_with_box = sum(int(np.any(scores[i] >= score_threshold)) for i in neg)
     t_ms = np.array(times[3:] if len(times) > 10 else times) * 1e3
     return {"data": str(data), "split": split, "model": detector.source, "input_hw": list(detector.input_hw),
-            **overall, "by_distance": by_distance,
+            **overall, "negative_frames": len(neg), "negative_frames_with_box": neg_with_box,
+            "by_distance": by_distance,
             "latency_ms_mean": float(t_ms.mean()), "latency_ms_p95": float(np.percentile(t_ms, 95)),
             "fps": float(1e3 / t_ms.mean()), "threads": cfg.perception.detector.num_threads,
             "timing_note": "detect() at score threshold 0.001 (for AP), wall clock; bench/detector.py times the "
@@ -78,8 +82,9 @@ def _distances(data: Path, images: list[Path]) -> list[float | None]:
 
 def metrics_table(r: dict) -> str:
     rows = ["| metric | value |", "|---|---|"]
-    for k in ("ap50", "ap50_95", "precision", "recall", "n_images", "n_boxes", "fps", "latency_ms_mean"):
-        v = r[k]
+    for k in ("ap50", "ap50_95", "precision", "recall", "n_images", "n_boxes", "negative_frames",
+              "negative_frames_with_box", "fps", "latency_ms_mean"):
+        v = r.get(k, float("nan"))
         rows.append(f"| {k} | {v:.4f} |" if isinstance(v, float) else f"| {k} | {v} |")
     for name, m in r["by_distance"].items():
         rows.append(f"| AP50 {name} | {m['ap50']:.4f} (n={m['n_boxes']}) |")
