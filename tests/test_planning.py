@@ -112,13 +112,14 @@ def test_target_behind_wall_recovery_goes_around(wall_ahead) -> None:
 
 def test_dead_end_turns_then_leaves() -> None:
     """Facing the end of a dead end with the target behind: no forward trajectory is free,
-    so the robot turns in place toward the target; once turned, it drives out."""
+    so the planner says ESCAPE and turns in place toward the A* path out (behind it); once
+    turned, it drives out."""
     world = box_world(wall(1.0, -0.9, 1.0, 0.9), wall(-3.0, 0.9, 1.0, 0.9), wall(-3.0, -0.9, 1.0, -0.9))
     occ = build_map(world, [(0.0, 0.0), (-2.0, 0.0)])
     planner = Planner.from_config(CFG, occ)
     tgt = target_at(-5.0, 0.0)
     res = planner.plan(pose_at(0.0, 0.0, 0.0), tgt)
-    assert res.mode == PlannerMode.TRACK and res.scores.best is None
+    assert res.mode == PlannerMode.ESCAPE and res.scores.best is None and "turning" in res.reason
     xy = res.reference.poses_xyyaw
     np.testing.assert_allclose(xy[:, :2], 0.0, atol=1e-12)  # in place
     assert abs(xy[-1, 2]) > 1.0  # turning (toward ±π)
@@ -154,17 +155,125 @@ def test_ties_go_straight() -> None:
     assert select(M * D, 0.01, lib.middle)[1] == lib.middle[1]
 
 
-def test_unknown_end_point_is_invalid() -> None:
+def test_unknown_end_point_is_penalised_not_invalid() -> None:
+    """Unknown space with caution: an end point in an unknown column lowers M by
+    unknown_end_weight (TROT-Q made it invalid, which ruled out every fast row in the loop);
+    occupied space stays invalid."""
     g = open_grid()
     planner = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy))
     lib = planner.library
+    r, c = lib.middle
     ends = to_world(lib.poses_body[:, :, -1], np.zeros(3))[..., :2]
-    i, j, _ = g.cell_of(ends[1, lib.middle[1]])
+    i, j, _ = g.cell_of(ends[r, c])
+    M0 = score_matrix(lib, g, np.zeros(3), np.zeros(3), CFG.scoring)
     cls = g.classes.copy()
     cls[i, j] = TRAV_UNKNOWN
-    g2 = TraversabilityGrid(cls, g.clearance_m, g.origin_xy_m, g.resolution_m)
-    M = score_matrix(lib, g2, np.zeros(3), np.zeros(3), CFG.scoring)
-    assert M[1, lib.middle[1]] == 0.0 and M[0, lib.middle[1]] > 0
+    M = score_matrix(lib, TraversabilityGrid(cls, g.clearance_m, g.origin_xy_m, g.resolution_m), np.zeros(3),
+                     np.zeros(3), CFG.scoring)
+    si, sj, _ = g.cell_of(lib.poses_body[r, c, :, :2])
+    n_unknown = int(np.sum((si == i) & (sj == j)))  # samples in that cell
+    K = lib.poses_body.shape[2]
+    expected = CFG.scoring.unknown_end_weight * (K - n_unknown + n_unknown * CFG.scoring.unknown_sample_weight) / K
+    assert M[r, c] == pytest.approx(M0[r, c] * expected, rel=1e-9)
+    cls[i, j] = BLOCKED
+    blocked = TraversabilityGrid(cls, np.where(cls == BLOCKED, 0.0, g.clearance_m).astype(np.float32),
+                                 g.origin_xy_m, g.resolution_m)
+    assert score_matrix(lib, blocked, np.zeros(3), np.zeros(3), CFG.scoring)[r, c] == 0.0
+
+
+def test_unseen_space_close_ahead_limits_speed() -> None:
+    """A band of columns nobody has seen (body band unknown) 1.0 m ahead: trajectories
+    must be able to stop before it (v·t_react + v²/2a + margin), so the fast rows through it
+    are invalid and the slow ones are not; with the band seen free (only the floor
+    unseen) every row is allowed."""
+    g = open_grid()
+    lib = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy)).library
+    sc = CFG.scoring
+    cls = g.classes.copy()
+    i0, _, _ = g.cell_of(np.array([1.0, 0.0]))
+    cls[i0:i0 + 3, :] = TRAV_UNKNOWN
+    unseen = TraversabilityGrid(cls, g.clearance_m, g.origin_xy_m, g.resolution_m,
+                                np.zeros(cls.shape, dtype=bool))
+    seen = TraversabilityGrid(cls, g.clearance_m, g.origin_xy_m, g.resolution_m, cls == TRAV_UNKNOWN)
+    moving = np.array([0.8, 0.0, 0.0])  # every forward row inside the dynamic window
+    c = lib.middle[1]
+    M_unseen = score_matrix(lib, unseen, np.zeros(3), moving, sc)
+    M_seen = score_matrix(lib, seen, np.zeros(3), moving, sc)
+    for r, v in enumerate(lib.speeds_mps):
+        if lib.lateral_mps[r] != 0.0:
+            continue
+        stop = v * sc.reaction_time_s + v**2 / (2 * sc.max_accel_mps2) + sc.unknown_stop_margin_m
+        assert (M_unseen[r, c] > 0) == (stop <= 1.0 + g.resolution_m), (v, stop)
+        assert M_seen[r, c] > 0
+    assert M_unseen[int(np.argmax(lib.speeds_mps)), c] == 0.0 and M_unseen[0, c] > 0
+
+
+def test_library_has_lateral_rows_and_reaches_the_speed_limit() -> None:
+    """Rows up to the A1's 1.0 m/s and side-stepping rows (s ≠ 0), all within the
+    locomotion limits; the inputs reproduce the poses under the omnidirectional model."""
+    from msotq.control.model import rollout
+
+    lib = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy)).library
+    m = CFG.mpc
+    assert lib.speeds_mps[lib.lateral_mps == 0].max() == pytest.approx(m.v_bounds_mps[1])
+    assert np.any(lib.lateral_mps > 0) and np.any(lib.lateral_mps < 0)
+    u = lib.inputs
+    assert u[..., 0].max() <= m.v_bounds_mps[1] + 1e-9 and u[..., 0].min() >= m.v_bounds_mps[0]
+    assert np.abs(u[..., 1]).max() <= m.s_bounds_mps[1] + 1e-9
+    assert np.abs(u[..., 2]).max() <= m.omega_bounds_radps[1] + 1e-9
+    r = int(np.nonzero(lib.lateral_mps > 0)[0][0])
+    for c, tol in ((lib.middle[1], 0.01), (0, 0.15), (lib.shape[1] - 1, 0.15)):
+        dt = lib.t_s[r, c, 1] - lib.t_s[r, c, 0]
+        sim = rollout(lib.poses_body[r, c, 0], lib.inputs[r, c, :-1], dt)
+        # Forward Euler at the 0.1 s sample step: exact on the straight one; on a ±90° turn
+        # its first-order error grows to about 0.1 m over the curve.
+        assert np.max(np.linalg.norm(sim[:, :2] - lib.poses_body[r, c, 1:, :2], axis=1)) < tol
+    assert lib.inputs[r, lib.middle[1], 0, 1] == pytest.approx(lib.lateral_mps[r])
+
+
+def test_target_driving_away_is_followed_at_speed() -> None:
+    """D aims where the target will be: a target 3 m ahead driving away at 1 m/s makes the
+    planner pick the fastest row, ending nearer where the target will be; with the same
+    target standing still, the chosen end keeps about the following distance from it."""
+    g = open_grid(120)
+    lib = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy)).library
+    moving = np.array([0.9, 0.0, 0.0])
+    M = score_matrix(lib, g, np.zeros(3), moving, CFG.scoring)
+    tgt = np.array([3.0, 0.0])
+    away = select(M * distance_matrix(lib, np.zeros(3), tgt, CFG.scoring, np.array([1.0, 0.0])), 0.01, lib.middle)
+    still = select(M * distance_matrix(lib, np.zeros(3), tgt, CFG.scoring), 0.01, lib.middle)
+    assert lib.speeds_mps[away[0]] == pytest.approx(1.0)
+    end_still = lib.poses_body[still[0], still[1], -1, :2]
+    assert abs(np.linalg.norm(end_still - tgt) - CFG.scoring.following_distance_m) < 0.3
+    assert away[1] == lib.middle[1]  # straight after it
+
+
+def test_escape_backs_off_from_a_wall_too_close() -> None:
+    """Standing 0.25 m from a wall (inside the footprint margin): ESCAPE, stepping straight
+    back, away from the true wall."""
+    world = box_world(wall(0.35, -2.0, 0.35, 2.0))
+    occ = build_map(world, [(-1.0, 0.0), (-1.5, 1.0)])
+    res = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, 0.0), target_at(4.0, 0.0))
+    assert res.mode == PlannerMode.ESCAPE and "backing off" in res.reason
+    xy = res.reference.poses_xyyaw
+    assert xy[-1, 0] < -0.3 and np.allclose(xy[:, 1], 0.0) and np.allclose(xy[:, 2], 0.0)
+
+
+def test_escape_with_no_path_keeps_turning() -> None:
+    """Boxed in with no way out: ESCAPE turns in place to scan, cycle after cycle (never a
+    silent stall: the heading keeps changing and the reason says why)."""
+    world = box_world(wall(-1.0, -1.0, 1.0, -1.0), wall(-1.0, 1.0, 1.0, 1.0), wall(-1.0, -1.0, -1.0, 1.0),
+                      wall(1.0, -1.0, 1.0, 1.0))
+    occ = build_map(world, [(0.0, 0.0), (0.2, 0.1)])
+    planner = Planner.from_config(CFG, occ)
+    yaw = 0.0
+    for k in range(5):
+        res = planner.plan(pose_at(0.0, 0.0, yaw, 0.1 * k), target_at(5.0, 0.0, t=0.1 * k))
+        assert res.mode == PlannerMode.ESCAPE and "turning" in res.reason
+        poses = res.reference.poses_xyyaw
+        np.testing.assert_allclose(poses[:, :2], 0.0, atol=1e-12)
+        assert abs(poses[-1, 2] - yaw) > 0.5
+        yaw = float(poses[3, 2])  # the robot follows the first steps
 
 
 def test_dynamic_window_excludes_unreachable_speeds() -> None:

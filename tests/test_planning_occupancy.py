@@ -155,13 +155,18 @@ def test_update_rejects_bad_input() -> None:
 
 def test_peacock_library_within_limits_and_consistent() -> None:
     lib = PeacockLibrary.from_config(CFG.peacock, CFG.mpc)
-    assert lib.shape == (3, 37) and lib.valid.all()
+    n_rows = len(CFG.peacock.speed_classes_mps) + len(CFG.peacock.lateral_rows_mps)
+    assert lib.shape == (n_rows, 37) and lib.valid.all()
     v, s, w = lib.inputs[..., 0], lib.inputs[..., 1], lib.inputs[..., 2]
     m = CFG.mpc
     assert v.min() >= m.v_bounds_mps[0] and v.max() <= m.v_bounds_mps[1] + 1e-9
     assert np.abs(s).max() <= m.s_bounds_mps[1] and np.abs(w).max() <= m.omega_bounds_radps[1] + 1e-9
-    # Mirror symmetry: column c and its mirror differ only in the sign of y and yaw.
-    np.testing.assert_allclose(lib.poses_body[:, 0, :, 1], -lib.poses_body[:, -1, :, 1], atol=1e-9)
+    # Mirror symmetry: column c and its mirror differ only in the sign of y and yaw (the
+    # lateral rows s and -s mirror into each other).
+    fwd = np.nonzero(lib.lateral_mps == 0)[0]
+    np.testing.assert_allclose(lib.poses_body[fwd, 0, :, 1], -lib.poses_body[fwd, -1, :, 1], atol=1e-9)
+    left, right = np.argmax(lib.lateral_mps), np.argmin(lib.lateral_mps)
+    np.testing.assert_allclose(lib.poses_body[left, ::-1, :, 1], -lib.poses_body[right, :, :, 1], atol=1e-9)
     # End headings span −90°…+90°.
     np.testing.assert_allclose(lib.poses_body[1, [0, 18, 36], -1, 2], np.deg2rad([-90, 0, 90]), atol=1e-9)
     # The inputs drive the MPC's model along the poses (forward Euler on the sampled inputs:

@@ -27,8 +27,11 @@ class OccupancyConfig(Section):
 
 
 class PeacockConfig(Section):
-    # Rows: speed classes; columns: end headings from -max to +max in heading_step steps.
-    speed_classes_mps: tuple[float, ...] = (0.3, 0.5, 0.8)
+    # Rows: speed classes (s = 0) up to the A1's 1.0 m/s, then lateral rows given as body
+    # (v, s) (side-stepping while facing the path's heading less atan2(s, v)); columns: end
+    # headings from -max to +max in heading_step steps.
+    speed_classes_mps: tuple[float, ...] = (0.3, 0.5, 0.8, 1.0)
+    lateral_rows_mps: tuple[tuple[float, float], ...] = ((0.5, 0.25), (0.5, -0.25))
     max_heading_deg: float = Field(90.0, gt=0.0, le=180.0)
     heading_step_deg: float = Field(5.0, gt=0.0)  # TROT-Q: 37 columns at 5 degrees
     duration_s: float = Field(3.5, gt=0.0)  # TROT-Q: v 0.5 m/s over 3.5 s
@@ -40,6 +43,21 @@ class ScoringConfig(Section):
     clearance_good_m: float = Field(0.6, gt=0.0)  # clearance beyond this scores fully
     check_from_fraction: float = Field(0.0, ge=0.0, lt=1.0)  # TROT-Q checks 0.4T..T; we check all
     unknown_sample_weight: float = Field(0.09 / 0.11, ge=0.0, le=1.0)  # TROT-Q 0.09 vs 0.11
+    # Unknown space with caution (TROT-Q counts an unknown end point as occupied, which kept
+    # the fast rows, whose ends lie where the LiDAR has not seen the floor yet, from ever
+    # being chosen): an unknown end point scales M by this instead.
+    unknown_end_weight: float = Field(0.8, ge=0.0, le=1.0)
+    # A sample whose body band has not been seen free, farther than the sensor's blind
+    # radius, must lie beyond the stopping distance at the trajectory's speed v (v times the
+    # reaction time, the trot's 0.5-1 s rise time, plus v^2 / 2a at max_accel_mps2, plus a
+    # margin); nearer, the trajectory is invalid: fast rows into unseen space are cut first.
+    unknown_stop_margin_m: float = Field(0.3, ge=0.0)
+    reaction_time_s: float = Field(0.5, ge=0.0)
+    sensor_blind_radius_m: float = Field(0.6, ge=0.0)  # the LiDAR cannot see the body band this close
+    # D aims at where the target will be when a trajectory ends (its tracked velocity, for
+    # at most this long), not where it is now: a target driving away is followed at speed.
+    target_prediction_s: float = Field(3.5, ge=0.0)
+    target_speed_cap_mps: float = Field(2.0, ge=0.0)  # a tracker velocity above this is not trusted
     # Dynamic window: the velocities reachable within window_s from the current ones.
     window_s: float = Field(0.5, gt=0.0)
     max_accel_mps2: float = Field(1.0, gt=0.0)
@@ -49,6 +67,17 @@ class ScoringConfig(Section):
     following_distance_m: float = Field(1.5, gt=0.0)  # stop within this (TROT-Q 1.5 m)
     tie_tolerance: float = Field(0.01, ge=0.0)  # relative to max S
     known_fraction_min: float = Field(0.2, ge=0.0, le=1.0)  # below: the map counts as empty
+
+
+class EscapeConfig(Section):
+    """ESCAPE: every peacock trajectory is invalid (a dead end, a wall across the fan, the
+    robot too close to an obstacle): back off, follow the A* path, or turn in place."""
+
+    back_off_speed_mps: float = Field(0.2, gt=0.0)  # straight back while inside the footprint margin
+    back_off_distance_m: float = Field(0.5, gt=0.0)
+    path_speed_mps: float = Field(0.3, gt=0.0)  # along the A* path to the goal
+    turn_first_rad: float = Field(1.0, gt=0.0)  # turn in place first when the path is this far off the heading
+    yaw_rate_radps: float = Field(1.0, gt=0.0)
 
 
 class RecoveryConfig(Section):
@@ -109,4 +138,5 @@ class PlanningConfig(Section):
     peacock: PeacockConfig = PeacockConfig()
     scoring: ScoringConfig = ScoringConfig()
     recovery: RecoveryConfig = RecoveryConfig()
+    escape: EscapeConfig = EscapeConfig()
     mpc: MpcConfig = MpcConfig()

@@ -54,6 +54,9 @@ class TraversabilityGrid:
     clearance_m: np.ndarray  # (nx, ny) float32: distance from the cell centre to a blocked cell
     origin_xy_m: np.ndarray  # (2,)
     resolution_m: float
+    # (nx, ny) bool: the body band seen free (an unknown column with it is only missing its
+    # floor return); None: not known, every unknown column counts as unseen.
+    body_free: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -73,6 +76,13 @@ class TraversabilityGrid:
         clr = np.where(inside, self.clearance_m[i, j], 0.0)
         return cls, clr
 
+    def body_free_at(self, xy: np.ndarray) -> np.ndarray:
+        """Whether the body band was seen free at points (..., 2); outside the grid: False."""
+        if self.body_free is None:
+            return np.zeros(np.shape(xy)[:-1], dtype=bool)
+        i, j, inside = self.cell_of(xy)
+        return inside & self.body_free[i, j]
+
     def cell_centre(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         return self.origin_xy_m + (np.stack([i, j], axis=-1) + 0.5) * self.resolution_m
 
@@ -82,6 +92,11 @@ class TraversabilityGrid:
         r = int(np.ceil(radius_m / self.resolution_m))
         sub = self.classes[max(0, i0 - r): i0 + r + 1, max(0, j0 - r): j0 + r + 1]
         return float(np.mean(sub != TRAV_UNKNOWN)) if sub.size else 0.0
+
+
+def body_band(z_centres_m: np.ndarray, ground_z_m: float, step_height_m: float, body_height_m: float) -> np.ndarray:
+    """The z cells the robot's body sweeps: above a step, up to the body height."""
+    return (z_centres_m > ground_z_m + step_height_m) & (z_centres_m <= ground_z_m + body_height_m)
 
 
 def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: float, step_height_m: float,
@@ -94,7 +109,7 @@ def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: flo
     columns (a drop). Otherwise unknown.
     """
     ground = (z_centres_m >= ground_z_m - step_height_m) & (z_centres_m <= ground_z_m + step_height_m)
-    body = (z_centres_m > ground_z_m + step_height_m) & (z_centres_m <= ground_z_m + body_height_m)
+    body = body_band(z_centres_m, ground_z_m, step_height_m, body_height_m)
     g, b = cells[:, :, ground], cells[:, :, body]
     # A 16-beam LiDAR hits the floor in rings with gaps between them; the floor is
     # continuous, so a ground return in a neighbouring column counts as ground here too.
@@ -280,10 +295,12 @@ class OccupancyMap:
         self.grid = self._project()
 
     def _project(self) -> TraversabilityGrid:
-        classes = classify_columns(self.cells, self.z_centres_m, self.cfg.ground_z_m, self.cfg.step_height_m,
-                                   self.cfg.body_height_m)
-        return TraversabilityGrid(classes, clearance_field(classes, self.cfg.resolution_m), self._lo[:2].copy(),
-                                  self.cfg.resolution_m)
+        c = self.cfg
+        classes = classify_columns(self.cells, self.z_centres_m, c.ground_z_m, c.step_height_m, c.body_height_m)
+        body_free = np.all(self.cells[:, :, body_band(self.z_centres_m, c.ground_z_m, c.step_height_m,
+                                                      c.body_height_m)] == FREE, axis=2)
+        return TraversabilityGrid(classes, clearance_field(classes, c.resolution_m), self._lo[:2].copy(),
+                                  c.resolution_m, body_free)
 
     def occupancy_at(self, points_world: np.ndarray) -> np.ndarray:
         """UNKNOWN / FREE / OCCUPIED for points (M, 3), from the cache."""

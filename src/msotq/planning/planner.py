@@ -1,11 +1,17 @@
-"""The local planner and its explicit state machine: TRACK / RECOVER / SEARCH / STOP.
+"""The local planner and its explicit state machine: TRACK / ESCAPE / RECOVER / SEARCH / STOP.
 
-TRACK   target visible or predicted: score the peacock library on the map (S = M ∘ D),
-        take argmax S and hand its poses to the MPC as the reference; replanned every cycle
-        (≥ 10 Hz), so only the first step of each is ever followed. When the straight line
-        to the target crosses an obstacle, D is taken toward a carrot on the A* path instead.
-STOP    target within the following distance, no target ever seen after a search, no
-        valid pose estimate, or no collision-free trajectory and no turn that helps.
+TRACK   target visible or predicted: score the peacock library on the map (S = M ∘ D, D
+        toward where the target will be when each trajectory ends), take argmax S and hand
+        its poses to the MPC as the reference; replanned every cycle (≥ 10 Hz), so only the
+        first step of each is ever followed. When the straight line to the target crosses
+        an obstacle, D is taken toward a carrot on the A* path instead.
+ESCAPE  tracking, but every peacock trajectory is invalid (a dead end, a wall across the
+        fan, the robot too close to an obstacle): back off straight back when the robot is
+        inside its footprint margin; else follow the A* path to the target slowly, turning
+        in place first when the path leaves far off the current heading; with no path,
+        turn in place to scan. Never a silent stall: the reason says which.
+STOP    target within the following distance, no target ever seen after a search, or no
+        valid pose estimate.
 RECOVER tracker says LOST (or the target position is not finite): A* on the traversability
         projection to the predicted / last seen target position.
 SEARCH  arrived there (or no path / no goal): rotate in place to scan; a reacquisition
@@ -42,6 +48,7 @@ class PlannerMode(str, Enum):
     RECOVER = "recover"
     SEARCH = "search"
     STOP = "stop"
+    ESCAPE = "escape"  # tracking with no valid peacock trajectory
 
 
 @dataclass(frozen=True)
@@ -70,6 +77,8 @@ class Planner:
         self._path: np.ndarray | None = None
         self._path_goal: np.ndarray | None = None
         self._path_stamp = -np.inf
+        self._escape_scanning = False  # ESCAPE is turning in place with no path
+        self._escape_dir = 1.0
 
     @classmethod
     def from_config(cls, cfg: PlanningConfig, occupancy: OccupancyMap | None = None) -> "Planner":
@@ -93,7 +102,7 @@ class Planner:
         if tracked and position_ok:
             self._searched_rad = 0.0
             self._search_exhausted = False
-            return self._track(t, x, u_now, target.position_world_m[:2])
+            return self._track(t, x, u_now, target.position_world_m[:2], target.velocity_world_mps[:2])
         if self._search_exhausted:  # stays stopped until the target is reacquired
             return self._stop(t, x, "search finished without reacquiring the target")
 
@@ -105,30 +114,71 @@ class Planner:
         return self._recover(t, x, dt, goal)
 
     # --- modes -------------------------------------------------------------------------
-    def _track(self, t: float, x: np.ndarray, u_now: np.ndarray, target_xy: np.ndarray) -> PlanResult:
+    def _track(self, t: float, x: np.ndarray, u_now: np.ndarray, target_xy: np.ndarray,
+               target_velocity_xy: np.ndarray | None = None) -> PlanResult:
         sc = self.cfg.scoring
         if np.linalg.norm(target_xy - x[:2]) <= sc.following_distance_m:
             return self._stop(t, x, "target within the following distance")
-        goal_xy, cfg_d = target_xy, sc
+        goal_xy, cfg_d, goal_velocity = target_xy, sc, target_velocity_xy
         if line_blocked(self.occupancy.grid, x[:2], target_xy):
             # The target is behind an obstacle: M ∘ D alone would push into the wall (a
             # local minimum), so D pulls toward a carrot on the A* path to the target.
             carrot = self._carrot(t, x, target_xy)
             if carrot is not None:
-                goal_xy, cfg_d = carrot, sc.model_copy(update={"following_distance_m": 0.0})
-        scores = score(self.library, self.occupancy.grid, x, u_now, goal_xy, cfg_d)
+                goal_xy, cfg_d, goal_velocity = carrot, sc.model_copy(update={"following_distance_m": 0.0}), None
+        scores = score(self.library, self.occupancy.grid, x, u_now, goal_xy, cfg_d, goal_velocity)
         if scores.best is None:
-            # Nothing collision-free ahead (a dead end, or a wall across the whole fan):
-            # turn in place toward the goal; the next cycles score the new heading.
-            bearing = np.arctan2(goal_xy[1] - x[1], goal_xy[0] - x[0])
-            self.mode = PlannerMode.TRACK
-            return PlanResult(PlannerMode.TRACK, self._rotate_reference(t, x, bearing),
-                              "no valid trajectory: turning toward the target", scores)
+            return self._escape(t, x, target_xy, scores)
         r, c = scores.best
         poses = to_world(self.library.poses_body[r, c], x)
         self.mode = PlannerMode.TRACK
         why = "conservative: map nearly empty, slowest row" if scores.conservative else f"best trajectory {r},{c}"
         return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + self.library.t_s[r, c], poses), why, scores)
+
+    def _escape(self, t: float, x: np.ndarray, target_xy: np.ndarray, scores: Scores) -> PlanResult:
+        """Every peacock trajectory is invalid: an explicit way out, never a stall."""
+        ec, grid = self.cfg.escape, self.occupancy.grid
+        scanning, self._escape_scanning = self._escape_scanning, False
+        radius = self.cfg.scoring.robot_radius_m
+        dt = self.cfg.peacock.sample_dt_s
+        n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
+        stamps = t + dt * np.arange(n)
+        self.mode = PlannerMode.ESCAPE
+        heading = np.array([np.cos(x[2]), np.sin(x[2])])
+        _, clr_here = grid.lookup(x[:2])
+        if float(clr_here) < radius:
+            # Inside the footprint margin of an obstacle: every trajectory touches it, so
+            # step straight back (v < 0 is within the A1's limits) if that gains clearance.
+            back_m = ec.back_off_distance_m
+            back_xy = x[:2] - back_m * heading
+            _, clr_back = grid.lookup(back_xy)
+            if float(clr_back) > float(clr_here) and not line_blocked(grid, x[:2], back_xy):
+                s_m = np.minimum(ec.back_off_speed_mps * dt * np.arange(n), back_m)
+                poses = np.column_stack([x[0] - s_m * heading[0], x[1] - s_m * heading[1], np.full(n, x[2])])
+                return PlanResult(PlannerMode.ESCAPE, ReferenceTrajectory(stamps, poses),
+                                  "no valid trajectory: too close to an obstacle, backing off", scores)
+        self._update_path(t, x, target_xy)
+        if self._path is not None and len(self._path) >= 2:
+            k = int(np.argmin(np.linalg.norm(self._path - x[:2], axis=1)))
+            path = np.vstack([x[:2], self._path[k + 1:]]) if k + 1 < len(self._path) else np.vstack([x[:2], self._path[-1:]])
+            ahead = path_reference_poses(path, x[2], ec.path_speed_mps, dt, n)
+            # The path's direction a little way along it (the first cell centres zig-zag).
+            probe = ahead[min(n - 1, int(np.ceil(0.6 / (ec.path_speed_mps * dt))))]
+            bearing = float(np.arctan2(probe[1] - x[1], probe[0] - x[0])) if np.linalg.norm(probe[:2] - x[:2]) > 1e-6 else x[2]
+            if abs(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2]))) > ec.turn_first_rad:
+                return PlanResult(PlannerMode.ESCAPE, self._rotate_reference(t, x, bearing, None, ec.yaw_rate_radps),
+                                  "no valid trajectory: turning toward the A* path", scores, path_xy=self._path)
+            return PlanResult(PlannerMode.ESCAPE, ReferenceTrajectory(stamps, ahead),
+                              "no valid trajectory: following the A* path slowly", scores, path_xy=self._path)
+        # No path known: turn in place to see more of the map, starting toward the target's
+        # side and then on in the same direction (turning back and forth would stall).
+        if not scanning:
+            off = float(np.arctan2(target_xy[1] - x[1], target_xy[0] - x[0])) - x[2]
+            self._escape_dir = 1.0 if np.sin(off) >= 0 else -1.0
+        self._escape_scanning = True
+        return PlanResult(PlannerMode.ESCAPE, self._rotate_reference(t, x, x[2] + self._escape_dir * np.pi / 2, None,
+                                                                     ec.yaw_rate_radps),
+                          "no valid trajectory and no path: turning in place to scan", scores)
 
     def _recover(self, t: float, x: np.ndarray, dt: float, goal: np.ndarray) -> PlanResult:
         rc = self.cfg.recovery
@@ -197,9 +247,14 @@ class Planner:
                 return np.asarray(p[:2], dtype=np.float64)
         return None
 
-    def _rotate_reference(self, t: float, x: np.ndarray, yaw_goal: float, rate_radps: float | None = None) -> ReferenceTrajectory:
-        """Turn in place toward yaw_goal at a bounded yaw rate."""
-        rate = rate_radps if rate_radps is not None else 0.8 * self.cfg.mpc.omega_bounds_radps[1]
+    def _rotate_reference(self, t: float, x: np.ndarray, yaw_goal: float, rate_radps: float | None = None,
+                          toward_rate_radps: float | None = None) -> ReferenceTrajectory:
+        """Turn in place toward yaw_goal at a bounded yaw rate. With `rate_radps` the turn is
+        by yaw_goal − yaw as given (a scan); otherwise the shortest way, at toward_rate_radps."""
+        if rate_radps is not None:
+            rate = rate_radps
+        else:
+            rate = toward_rate_radps if toward_rate_radps is not None else 0.8 * self.cfg.mpc.omega_bounds_radps[1]
         dyaw = float(np.arctan2(np.sin(yaw_goal - x[2]), np.cos(yaw_goal - x[2]))) if rate_radps is None else yaw_goal - x[2]
         dt = self.cfg.peacock.sample_dt_s
         n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1

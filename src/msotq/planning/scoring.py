@@ -2,14 +2,21 @@
 
 M (rows × columns of the peacock library) in [0, 1]:
 - 0 for an invalid trajectory: any sample whose footprint (a disc of the robot radius)
-  touches a blocked column, or an end point in unknown space (TROT-Q counts it occupied);
+  touches a blocked column (occupied space), or, with caution about unknown space, a
+  sample whose body band nobody has seen free, farther than the sensor's blind radius but
+  nearer than the stopping distance at the trajectory's speed (v·t_react + v²/2a + a margin): the
+  robot must be able to stop before space it knows nothing about; replanning at 10 Hz sees
+  it before it gets there;
 - otherwise the traversability along it (a seen free sample counts 1, an unknown one
-  `unknown_sample_weight`, as TROT-Q's 0.11 vs 0.09), times a clearance factor in
-  [0.5, 1] and a dynamic-window factor: 0 if the velocity at the window time is not
-  reachable from the current velocity within the acceleration limits, else in [0.5, 1],
-  higher for smaller changes (DWA's kinodynamic term).
-D = gain / max(e, floor) with e the end point's distance to the target beyond the
-following distance (twice its shortfall when the end point is nearer than that).
+  `unknown_sample_weight`, as TROT-Q's 0.11 vs 0.09), times `unknown_end_weight` when the
+  end point is unknown (TROT-Q counts that occupied, which in our closed loop ruled out
+  every fast row: their ends lie where the LiDAR has not yet seen the floor), a clearance
+  factor in [0.5, 1] and a dynamic-window factor: 0 if the velocity (v, s, ω) at the
+  window time is not reachable from the current one within the acceleration limits, else
+  in [0.5, 1], higher for smaller changes (DWA's kinodynamic term).
+D = gain / max(e, floor) with e the end point's distance beyond the following distance
+(twice its shortfall when nearer) to where the target will be at the trajectory's end
+time, predicted from its tracked velocity (capped in time and speed).
 """
 
 from __future__ import annotations
@@ -45,34 +52,67 @@ def score_matrix(lib: PeacockLibrary, grid: TraversabilityGrid, pose_xyyaw: np.n
     K = lib.poses_body.shape[2]
     k0 = int(np.floor(cfg.check_from_fraction * (K - 1)))
     safe = footprint_ok(clr[..., k0:], cls[..., k0:], cfg.robot_radius_m).all(axis=2)
-    end_known = cls[..., -1] == TRAVERSABLE
+    M = lib.valid & safe & (conservative | unknown_stop_ok(lib, grid, world, cls, cfg))
     per_sample = np.where(cls == TRAVERSABLE, 1.0, np.where(cls == TRAV_UNKNOWN, cfg.unknown_sample_weight, 0.0))
     trav = per_sample.mean(axis=2)
+    end_factor = np.where(cls[..., -1] == TRAVERSABLE, 1.0, cfg.unknown_end_weight)
     min_clr = np.min(clr, axis=2)
     span = max(cfg.clearance_good_m - cfg.robot_radius_m, 1e-6)
     clearance = 0.5 + 0.5 * np.clip((min_clr - cfg.robot_radius_m) / span, 0.0, 1.0)
-    M = lib.valid & safe & (end_known | conservative)
-    M = M * trav * clearance * dynamic_window_factor(lib, velocity_now, cfg)
+    M = M * trav * end_factor * clearance * dynamic_window_factor(lib, velocity_now, cfg)
     if conservative:
         slowest = np.argmin(lib.speeds_mps)
         M[np.arange(M.shape[0]) != slowest] = 0.0
     return M
 
 
+def unknown_stop_ok(lib: PeacockLibrary, grid: TraversabilityGrid, world: np.ndarray, cls: np.ndarray,
+                    cfg: ScoringConfig) -> np.ndarray:
+    """(R, C): can the robot stop before the first sample whose body band is unseen?
+
+    Samples within the sensor's blind radius do not count (the LiDAR cannot see the body
+    band there, and the robot stands in it); unknown columns whose body band was seen
+    free are only missing their floor return and do not count either."""
+    unseen = (cls == TRAV_UNKNOWN) & ~grid.body_free_at(world[..., :2])
+    if lib.arc_m is None:
+        return ~unseen.any(axis=2)
+    unseen &= lib.arc_m > cfg.sensor_blind_radius_m
+    first_unseen_m = np.where(unseen, lib.arc_m, np.inf).min(axis=2)
+    speed = np.max(np.hypot(lib.inputs[..., 0], lib.inputs[..., 1]), axis=2)
+    stop_m = speed * cfg.reaction_time_s + speed**2 / (2.0 * cfg.max_accel_mps2) + cfg.unknown_stop_margin_m
+    return first_unseen_m >= stop_m
+
+
 def dynamic_window_factor(lib: PeacockLibrary, velocity_now: np.ndarray, cfg: ScoringConfig) -> np.ndarray:
-    """DWA: is each trajectory's (v, ω) at the window time reachable from the current one?"""
+    """DWA: is each trajectory's (v, s, ω) at the window time reachable from the current one?"""
     t = lib.t_s
     k = np.clip(np.argmin(np.abs(t - cfg.window_s), axis=2), 0, t.shape[2] - 1)
     u_w = np.take_along_axis(lib.inputs, k[..., None, None], axis=2)[..., 0, :]  # (R, C, 3)
     dv = np.abs(u_w[..., 0] - velocity_now[0]) / (cfg.max_accel_mps2 * cfg.window_s)
+    ds = np.abs(u_w[..., 1] - velocity_now[1]) / (cfg.max_accel_mps2 * cfg.window_s)
     dw = np.abs(u_w[..., 2] - velocity_now[2]) / (cfg.max_yaw_accel_radps2 * cfg.window_s)
-    change = np.maximum(dv, dw)
+    change = np.maximum(np.maximum(dv, ds), dw)
     return np.where(change <= 1.0, 1.0 - 0.5 * change, 0.0)
 
 
-def distance_matrix(lib: PeacockLibrary, pose_xyyaw: np.ndarray, target_xy: np.ndarray, cfg: ScoringConfig) -> np.ndarray:
+def predicted_target(lib: PeacockLibrary, target_xy: np.ndarray, target_velocity_xy: np.ndarray | None,
+                     cfg: ScoringConfig) -> np.ndarray:
+    """(R, C, 2): where the target will be when each trajectory ends (constant velocity,
+    at most target_prediction_s ahead; a velocity above the cap is not trusted)."""
+    goal = np.broadcast_to(np.asarray(target_xy, dtype=np.float64)[:2], lib.shape + (2,))
+    if target_velocity_xy is None:
+        return goal
+    vel = np.asarray(target_velocity_xy, dtype=np.float64)[:2]
+    if not np.all(np.isfinite(vel)) or np.linalg.norm(vel) > cfg.target_speed_cap_mps:
+        return goal
+    t_end = np.minimum(lib.t_s[..., -1], cfg.target_prediction_s)
+    return goal + t_end[..., None] * vel
+
+
+def distance_matrix(lib: PeacockLibrary, pose_xyyaw: np.ndarray, target_xy: np.ndarray, cfg: ScoringConfig,
+                    target_velocity_xy: np.ndarray | None = None) -> np.ndarray:
     ends = to_world(lib.poses_body[:, :, -1], pose_xyyaw)[..., :2]
-    d = np.linalg.norm(ends - np.asarray(target_xy)[None, None], axis=2)
+    d = np.linalg.norm(ends - predicted_target(lib, target_xy, target_velocity_xy, cfg), axis=2)
     excess = d - cfg.following_distance_m
     e = np.where(excess >= 0, excess, -2.0 * excess)
     return cfg.distance_gain / np.maximum(e, cfg.distance_floor_m)
@@ -91,10 +131,10 @@ def select(S: np.ndarray, tie_tolerance: float, middle: tuple[int, int]) -> tupl
 
 
 def score(lib: PeacockLibrary, grid: TraversabilityGrid, pose_xyyaw: np.ndarray, velocity_now: np.ndarray,
-          target_xy: np.ndarray, cfg: ScoringConfig) -> Scores:
+          target_xy: np.ndarray, cfg: ScoringConfig, target_velocity_xy: np.ndarray | None = None) -> Scores:
     reach = float(np.max(np.linalg.norm(lib.poses_body[:, :, -1, :2], axis=2)))
     conservative = grid.known_fraction(pose_xyyaw[:2], reach) < cfg.known_fraction_min
     M = score_matrix(lib, grid, pose_xyyaw, velocity_now, cfg, conservative)
-    D = distance_matrix(lib, pose_xyyaw, target_xy, cfg)
+    D = distance_matrix(lib, pose_xyyaw, target_xy, cfg, target_velocity_xy)
     S = M * D
     return Scores(M, D, S, conservative, select(S, cfg.tie_tolerance, lib.middle))
