@@ -17,7 +17,7 @@ from bench._common import save_results
 
 def main() -> None:
     from msotq.config import load_config
-    from msotq.eval.slam_bench import MODES, bench_dataset, markdown
+    from msotq.eval.slam_bench import MODES, bench_dataset, markdown, ratios
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", type=Path, required=True, help="recordings with ground truth")
@@ -29,7 +29,7 @@ def main() -> None:
     for path in args.data:
         rows += bench_dataset(path, cfg, args.out, tuple(args.modes.split(",")))
     print(markdown(rows))
-    print(f"saved {save_results('slam_table1', [r.to_dict() for r in rows])}")
+    print(f"saved {save_results('slam_table1', {'rows': [r.to_dict() for r in rows], 'ratios': ratios(rows)})}")
 
 
 if __name__ == "__main__":

@@ -70,6 +70,24 @@ def drifting_odometry(poses: np.ndarray, sigma_rot_rad: float, sigma_trans_m: fl
     return np.stack(out)
 
 
+def anchored_odometry(poses: np.ndarray, jitter_rot_rad: float, jitter_trans_m: float, slow_trans_m: float,
+                      seed: int, corr_steps: float = 50.0) -> np.ndarray:
+    """An odometry that registers against its own map (an LIO): its error is bounded, a white
+    per-pose jitter on top of a slowly varying offset (AR(1), std `slow_trans_m`, correlation
+    `corr_steps` poses), as measured for our LIO on the sim recordings."""
+    from msotq.geometry import exp_so3
+
+    rng = np.random.default_rng(seed)
+    a = np.exp(-1.0 / corr_steps)
+    slow = rng.normal(0, slow_trans_m, 3)
+    out = []
+    for T in poses:
+        slow = a * slow + np.sqrt(1 - a * a) * rng.normal(0, slow_trans_m, 3)
+        noise = make_T(exp_so3(rng.normal(0, jitter_rot_rad, 3)), slow + rng.normal(0, jitter_trans_m, 3))
+        out.append(T @ noise)
+    return np.stack(out)
+
+
 def aligned_rmse(gt_xyz: np.ndarray, est_xyz: np.ndarray) -> float:
     """Translation RMSE after rigid (Umeyama, no scale) alignment of est onto gt."""
     mu_g, mu_e = gt_xyz.mean(0), est_xyz.mean(0)

@@ -61,6 +61,9 @@ def _register_subcommands() -> None:
     from msotq.cli import bench as bench_cli
 
     app.add_typer(bench_cli.app, name="bench")
+    from msotq.cli import bag as bag_cli
+
+    app.add_typer(bag_cli.app, name="bag")
 
 
 _register_subcommands()

@@ -23,7 +23,7 @@ def bench_slam(
     """APE MEAN/MEDIAN/MIN/RMSE per mode and recording (the paper's Table 1), as markdown and JSON."""
     from msotq.config import load_config, save_config
     from msotq.errors import InputError
-    from msotq.eval.slam_bench import MODES, bench_dataset, markdown
+    from msotq.eval.slam_bench import MODES, bench_dataset, markdown, ratios
 
     chosen = tuple(m.strip() for m in modes.split(",") if m.strip())
     unknown = [m for m in chosen if m not in MODES]
@@ -38,7 +38,8 @@ def bench_slam(
         rows += bench_dataset(path, cfg, out_dir, chosen)
     table = markdown(rows)
     (out_dir / "table1.md").write_text(table + "\n")
-    (out_dir / "table1.json").write_text(json.dumps([r.to_dict() for r in rows], indent=1, default=str))
+    (out_dir / "table1.json").write_text(json.dumps({"rows": [r.to_dict() for r in rows], "ratios": ratios(rows)},
+                                                    indent=1, default=str))
     typer.echo(table)
 
 

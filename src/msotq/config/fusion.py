@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from msotq.config.base import Section
@@ -10,17 +12,34 @@ from msotq.config.base import Section
 class FusionConfig(Section):
     keyframe_period_s: float = Field(0.1, gt=0)  # one keyframe per LiDAR scan at 10 Hz
     smoother_lag_s: float = Field(3.0, gt=0)  # fixed lag keeps the cost per keyframe bounded
-    # Per-keyframe between-factor sigmas: [rot rad, trans m]. They are floors; an odometry's
-    # own covariance is used when it is larger.
+    # How the LIO enters: "absolute" (a pose factor through the LIO's world frame, for an LIO
+    # that registers against its own map, so its error is bounded) or "between" (its steps,
+    # for a drifting odometry). See msotq.slam.fusion.
+    lio_factor: Literal["absolute", "between"] = "absolute"
+    # Sigma floors [rot rad, trans m]; an odometry's own covariance is used when larger.
+    # Absolute LIO: its measured per-scan error on the sim recordings is 1-3 mm and about
+    # 1e-3 rad (roll/pitch); its IEKF posterior is about 2x optimistic in rotation.
+    lio_abs_sigma_rot_rad: float = Field(1.5e-3, gt=0)
+    lio_abs_sigma_trans_m: float = Field(3.0e-3, gt=0)
+    # Between factors per keyframe step (LIO in "between" mode, and the VO).
     lio_sigma_rot_rad: float = Field(0.003, gt=0)
     lio_sigma_trans_m: float = Field(0.01, gt=0)
-    vo_sigma_rot_rad: float = Field(0.006, gt=0)
-    vo_sigma_trans_m: float = Field(0.03, gt=0)
+    # VO: its measured step error between keyframes is ~2e-4 rad and ~1 mm per axis on the sim
+    # recordings; its own covariance (from the PnP Hessian) is of that order and used when larger.
+    vo_sigma_rot_rad: float = Field(3.0e-4, gt=0)
+    vo_sigma_trans_m: float = Field(1.5e-3, gt=0)
+    # The VO's own covariance is that of its pose against its window's landmarks, not of its
+    # step (consecutive errors are correlated); weighting the steps by it lost 0.2-0.3 mm of
+    # fused RMSE on rec_s1, so by default the steps get the calibrated sigmas above.
+    vo_use_own_covariance: bool = False
     huber_k: float = Field(1.345, gt=0)  # Huber threshold in whitened units (95 % efficiency)
-    # IMU noise (continuous-time densities) for preintegration: BMI088-class, inflated for
-    # gait vibration, which a white-noise model does not capture.
-    gyro_noise_density: float = Field(2.0e-3, gt=0)
-    accel_noise_density: float = Field(2.0e-2, gt=0)
+    # IMU noise (continuous-time densities) for preintegration. The sensor's own (BMI088-class,
+    # sim.imu: 2.4e-4, 1.9e-3) plus what gait vibration adds: a keyframe time splits an IMU
+    # sample, whose value is the mean over its period. Measured as the 0.1 s preintegration
+    # error from the true state on rec_s1 (calibration, not part of the pipeline): 0.15-0.23
+    # mrad roll/pitch, 0.3 mm vertical, i.e. ~5e-4 rad/s/sqrt(Hz) and ~1e-2 m/s^2/sqrt(Hz).
+    gyro_noise_density: float = Field(5.0e-4, gt=0)
+    accel_noise_density: float = Field(1.0e-2, gt=0)
     gyro_bias_random_walk: float = Field(2.0e-5, gt=0)
     accel_bias_random_walk: float = Field(3.0e-4, gt=0)
     gravity_mps2: float = Field(9.81, gt=0)
@@ -29,6 +48,11 @@ class FusionConfig(Section):
     prior_sigma_vel_mps: float = Field(0.1, gt=0)
     prior_sigma_accel_bias: float = Field(0.1, gt=0)
     prior_sigma_gyro_bias: float = Field(0.01, gt=0)
-    # An odometry step that disagrees with the IMU-predicted step by more than this many
-    # whitened units is reported unhealthy (its factor is still added, Huber-weighted).
+    # An odometry pose or step that disagrees with the IMU prediction by more than this many
+    # whitened units is reported unhealthy and left out (unless every odometry disagrees).
     health_chi_threshold: float = Field(6.0, gt=0)
+    # No gating for this long after the start, while velocity and biases are still unobserved.
+    gate_after_s: float = Field(2.0, ge=0)
+    # The LIO's poses disagreeing this many keyframes in a row while its steps agree means its
+    # world frame moved (it re-initialised): the fusion re-anchors it.
+    lio_reanchor_keyframes: int = Field(5, ge=1)

@@ -4,10 +4,20 @@ Runs fused, LIO and VIO (our own) and KISS-ICP (the LiDAR peer) on the same data
 each estimate to the ground truth with SE(3) Umeyama (as `evo_ape -a`) and reports the
 statistics, the per-frame compute and the real-time factor. Ground truth is read here for
 evaluation only.
+
+Fused gives two rows: `fused` is the keyframe trajectory as the fixed-lag smoother left it
+(the optimised keyframe poses LIO-SAM writes), `fused-online` the filtered pose output at
+each keyframe, which is what a closed loop can use at the time. Every row is evaluated over
+the same time span (the one all the recording's trajectories cover), so that no method is
+scored on a start or an end the others leave out.
+
+The real-time factor is recorded seconds per CPU second of this process (`time.process_time`),
+since wall time on a shared machine measures the neighbours; the wall figure is kept in JSON.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,60 +36,118 @@ class SlamBenchRow:
     path_length_m: float
     wall_s: float
     duration_s: float
+    cpu_s: float = float("nan")
     error: str | None = None
     extra: dict = field(default_factory=dict)
 
     @property
     def real_time_factor(self) -> float:
-        """Simulated (recorded) seconds per wall second: > 1 is faster than real time."""
+        """Recorded seconds per CPU second: > 1 is faster than real time."""
+        return self.duration_s / self.cpu_s if self.cpu_s > 0 else float("nan")
+
+    @property
+    def real_time_factor_wall(self) -> float:
         return self.duration_s / self.wall_s if self.wall_s > 0 else float("nan")
 
     def to_dict(self) -> dict:
         return {"dataset": self.dataset, "mode": self.mode, "ape": self.ape, "n_poses": self.n_poses,
-                "path_length_m": self.path_length_m, "wall_s": self.wall_s, "duration_s": self.duration_s,
-                "real_time_factor": self.real_time_factor, "error": self.error, **self.extra}
+                "path_length_m": self.path_length_m, "wall_s": self.wall_s, "cpu_s": self.cpu_s,
+                "duration_s": self.duration_s, "real_time_factor_cpu": self.real_time_factor,
+                "real_time_factor_wall": self.real_time_factor_wall, "error": self.error, **self.extra}
+
+
+def common_span(trajectories) -> tuple[float, float]:
+    """[latest start, earliest end] over the non-empty trajectories."""
+    nonempty = [t for t in trajectories if len(t)]
+    if not nonempty:
+        return 0.0, -1.0
+    return max(float(t.stamps_s[0]) for t in nonempty), min(float(t.stamps_s[-1]) for t in nonempty)
+
+
+def clip_to_span(traj, t0: float, t1: float, tol_s: float = 0.01):
+    """The poses of `traj` whose stamps lie in [t0 - tol, t1 + tol]."""
+    from msotq.eval.trajectory import Trajectory
+
+    keep = (traj.stamps_s >= t0 - tol_s) & (traj.stamps_s <= t1 + tol_s)
+    return Trajectory(traj.stamps_s[keep], traj.poses[keep])
+
+
+def _run_mode(ds, path: Path, mode: str, cfg, out_dir: Path, progress: bool) -> dict[str, tuple]:
+    """{row name: (trajectory, extra)} for one mode."""
+    from msotq.slam.runner import RunOptions, run_odometry
+
+    if mode == "kiss-icp":
+        from msotq.eval.kiss_peer import run_kiss_icp
+
+        traj, times_ms = run_kiss_icp(list(ds.lidar_scans()), ds.calibration.T_base_lidar)
+        return {mode: (traj, {"median_frame_ms": float(np.median(times_ms))})}
+    res = run_odometry(ds, mode, cfg, out_dir / Path(path).name / mode, RunOptions(), progress=progress)
+    tot = [t.get("wall", np.nan) for t in res.timing]
+    extra = {"median_frame_ms": float(np.nanmedian(tot)) if tot else float("nan"), "stats": res.stats}
+    fusion_cpu = [t["fusion_cpu"] for t in res.timing if "fusion_cpu" in t]
+    if fusion_cpu:
+        extra["fusion_update_cpu_ms_median"] = float(np.median(fusion_cpu))
+        extra["fusion_update_wall_ms_median"] = float(np.median([t["fusion"] for t in res.timing if "fusion" in t]))
+    if res.smoothed is not None:
+        return {mode: (res.smoothed, extra), f"{mode}-online": (res.trajectory(), extra)}
+    return {mode: (res.trajectory(), extra)}
 
 
 def bench_dataset(path: Path, cfg, out_dir: Path, modes=MODES, progress: bool = False) -> list[SlamBenchRow]:
+    from msotq.errors import DataError
     from msotq.eval.ape import ape
     from msotq.io import open_dataset
-    from msotq.slam.runner import RunOptions, run_odometry
 
     ds = open_dataset(path)
     gt = ds.ground_truth()
     if gt is None:
-        from msotq.errors import DataError
-
         raise DataError(f"{path}: no ground truth in the data; the SLAM benchmark needs it")
     imu = ds.imu() if "imu" in ds.sensors else None
     stamps = [imu.stamp_s[[0, -1]]] if imu is not None and len(imu) else []
     duration = float(np.ptp(np.concatenate(stamps))) if stamps else float(np.ptp(gt.stamps_s))
+    name = Path(path).name
+    runs: list[tuple[str, object, dict, float, float]] = []  # (row, trajectory, extra, wall, cpu)
     rows: list[SlamBenchRow] = []
     for mode in modes:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
-            if mode == "kiss-icp":
-                from msotq.eval.kiss_peer import run_kiss_icp
-
-                traj, times_ms = run_kiss_icp(list(ds.lidar_scans()), ds.calibration.T_base_lidar)
-                extra = {"median_frame_ms": float(np.median(times_ms))}
-            else:
-                res = run_odometry(ds, mode, cfg, out_dir / Path(path).name / mode, RunOptions(), progress=progress)
-                traj = res.trajectory()
-                tot = [t.get("wall", np.nan) for t in res.timing]
-                extra = {"median_frame_ms": float(np.nanmedian(tot)) if tot else float("nan"), "stats": res.stats}
-            wall = time.perf_counter() - t0
-            stats = ape(gt, traj, align=True).to_dict() if len(traj) >= 3 else None
-            rows.append(SlamBenchRow(Path(path).name, mode, stats, len(traj), gt.path_length_m(), wall, duration,
-                                     extra=extra))
+            got = _run_mode(ds, path, mode, cfg, out_dir, progress)
         except Exception as e:  # noqa: BLE001 - one failing mode must not hide the others' numbers
-            rows.append(SlamBenchRow(Path(path).name, mode, None, 0, gt.path_length_m(), time.perf_counter() - t0,
-                                     duration, error=f"{type(e).__name__}: {e}"))
+            rows.append(SlamBenchRow(name, mode, None, 0, gt.path_length_m(), time.perf_counter() - t0, duration,
+                                     time.process_time() - c0, error=f"{type(e).__name__}: {e}"))
+            continue
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        runs += [(row, traj, extra, wall, cpu) for row, (traj, extra) in got.items()]
+    t_lo, t_hi = common_span([r[1] for r in runs])
+    for row, traj, extra, wall, cpu in runs:
+        clipped = clip_to_span(traj, t_lo, t_hi)
+        try:
+            stats = ape(gt, clipped, align=True).to_dict() if len(clipped) >= 3 else None
+            err = None if stats is not None else f"only {len(clipped)} poses in the common span"
+        except Exception as e:  # noqa: BLE001
+            stats, err = None, f"{type(e).__name__}: {e}"
+        rows.append(SlamBenchRow(name, row, stats, len(clipped), gt.path_length_m(), wall, duration, cpu, error=err,
+                                 extra={**extra, "span_s": [t_lo, t_hi], "load_avg_1min": os.getloadavg()[0]}))
     return rows
 
 
+def ratios(rows: list[SlamBenchRow]) -> list[dict]:
+    """Per recording: fused RMSE over the better of LIO and VIO, and over KISS-ICP."""
+    out = []
+    for ds in dict.fromkeys(r.dataset for r in rows):
+        rmse = {r.mode: r.ape["rmse"] for r in rows if r.dataset == ds and r.ape is not None}
+        own = [rmse[m] for m in ("lio", "vio") if m in rmse]
+        for fused in ("fused", "fused-online"):
+            if fused in rmse and own:
+                d = {"dataset": ds, "mode": fused, "over_best_of_lio_vio": rmse[fused] / min(own)}
+                if "kiss-icp" in rmse:
+                    d["over_kiss_icp"] = rmse[fused] / rmse["kiss-icp"]
+                out.append(d)
+    return out
+
+
 def markdown(rows: list[SlamBenchRow]) -> str:
-    head = "| dataset | mode | MEAN [m] | MEDIAN [m] | MIN [m] | RMSE [m] | RMSE % path | real-time factor |"
+    head = "| dataset | mode | MEAN [m] | MEDIAN [m] | MIN [m] | RMSE [m] | RMSE % path | real-time factor (CPU) |"
     lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.ape is None:
@@ -87,6 +155,17 @@ def markdown(rows: list[SlamBenchRow]) -> str:
             continue
         a = r.ape
         pct = 100 * a["rmse"] / r.path_length_m if r.path_length_m > 0 else float("nan")
-        lines.append(f"| {r.dataset} | {r.mode} | {a['mean']:.3f} | {a['median']:.3f} | {a['min']:.3f} | "
-                     f"{a['rmse']:.3f} | {pct:.2f} | {r.real_time_factor:.2f} |")
+        lines.append(f"| {r.dataset} | {r.mode} | {a['mean']:.4f} | {a['median']:.4f} | {a['min']:.4f} | "
+                     f"{a['rmse']:.4f} | {pct:.3f} | {r.real_time_factor:.2f} |")
+    rat = ratios(rows)
+    if rat:
+        lines += ["", "| dataset | fused row | RMSE / best of LIO, VIO | RMSE / KISS-ICP |", "|---|---|---|---|"]
+        lines += [f"| {d['dataset']} | {d['mode']} | {d['over_best_of_lio_vio']:.2f} | "
+                  f"{d.get('over_kiss_icp', float('nan')):.2f} |" for d in rat]
+    fus = [r for r in rows if r.mode == "fused" and "fusion_update_cpu_ms_median" in r.extra]
+    if fus:
+        lines += ["", "| dataset | fusion update per keyframe, median CPU [ms] | fused SLAM real-time factor (CPU) |",
+                  "|---|---|---|"]
+        lines += [f"| {r.dataset} | {r.extra['fusion_update_cpu_ms_median']:.2f} | {r.real_time_factor:.2f} |"
+                  for r in fus]
     return "\n".join(lines)

@@ -2,12 +2,19 @@
 
 One keyframe per LiDAR sweep, at the sweep's end time. The VO's poses come at their own
 stamps; each keyframe waits until the VO has a pose at or after it, and the VO pose at the
-keyframe time is interpolated on SE(3) between the two that bracket it. A keyframe that
-the VO does not reach within `_VO_WAIT_S` (the VO is lost, black frames, no stereo) goes
-in with the LIO and the IMU alone. A coasted VO pose (tracking lost) is not a measurement.
+keyframe time is interpolated on SE(3) between the two that bracket it (with the later
+one's covariance). A keyframe that the VO does not reach within `_VO_WAIT_S` (the VO is
+lost, black frames, no stereo) goes in with the LIO and the IMU alone. While no sweep comes
+(a LiDAR dropout) the camera frames with a VO pose are the keyframes instead. A coasted VO pose
+(tracking lost) is not a measurement. Each keyframe's IMU batch also carries the first
+sample after the keyframe, since that sample's period covers the end of the interval.
 
-The global map is built from the fused keyframe poses: each sweep, downsampled, is kept in
-the LiDAR frame and placed with its keyframe's fused pose.
+`feed` returns the filtered fused pose at each keyframe (what a closed loop can use);
+`smoothed_trajectory` the keyframe poses as the fixed-lag smoother left them; `finish` adds
+the keyframes still waiting at the end of the data.
+
+The global map is built from the smoothed keyframe poses: each sweep, downsampled, is kept
+in the LiDAR frame and placed with its keyframe's pose.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from msotq.slam.fusion import FusionGraph
 from msotq.types import ImuBatch, ImuSample, LidarScan, PoseEstimate, StereoPair
 
 _VO_WAIT_S = 0.25  # how long past a keyframe to wait for the VO before going without it
+_LIDAR_MISSING_S = 0.25  # no sweep for this long: keyframes at the camera frames instead
 _MAP_SCAN_VOXEL_M = 0.2
 _MAP_VOXEL_M = 0.1
 
@@ -43,9 +51,10 @@ class FusedDriver:
         self.has_stereo = has_stereo
         self._imu: list[ImuSample] = []
         self._last_kf_s = -np.inf
+        self._last_lidar_s = -np.inf
         self._pending: deque[tuple[float, PoseEstimate | None, np.ndarray]] = deque()
-        self._vo_hist: deque[tuple[float, np.ndarray | None]] = deque(maxlen=64)
-        self._keyframe_scans: list[tuple[np.ndarray, np.ndarray]] = []  # (T_world_base, points_lidar)
+        self._vo_hist: deque[tuple[float, np.ndarray | None, np.ndarray | None]] = deque(maxlen=64)
+        self._keyframe_scans: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, T_world_base, points_lidar)
         self._newest_event_s = -np.inf
         self.stats: dict = {"keyframes": 0, "keyframes_without_lio": 0, "keyframes_without_vo": 0}
         self.last_timing_ms: dict = {}
@@ -67,11 +76,19 @@ class FusedDriver:
             est = self.vo.feed(event)
             status = getattr(self.vo.odometry, "status", None)
             good = est is not None and est.valid and not (status is not None and status.tracking_lost)
-            self._vo_hist.append((event.stamp_s, np.array(est.T_world_base) if good else None))
+            self._vo_hist.append((event.stamp_s, np.array(est.T_world_base) if good else None,
+                                  np.array(est.covariance) if good else None))
             self._newest_event_s = max(self._newest_event_s, event.stamp_s)
+            # No LiDAR sweep for a while (dropout): the camera frames become the keyframes, so
+            # that the fused state keeps coming at the camera rate and the VO keeps it up.
+            last = max(self._last_lidar_s, self._pending[-1][0] if self._pending else -np.inf)
+            if good and np.isfinite(last) and event.stamp_s - self._last_lidar_s > _LIDAR_MISSING_S \
+                    and event.stamp_s > last:
+                self._pending.append((float(event.stamp_s), None, np.zeros((0, 3))))
         elif isinstance(event, LidarScan):
             est = self.lio.feed(event)
             t_kf = float(event.end_stamp_s)
+            self._last_lidar_s = max(self._last_lidar_s, t_kf)
             pts = voxel_downsample(event.points_m, _MAP_SCAN_VOXEL_M) if len(event) else np.zeros((0, 3))
             self._pending.append((t_kf, est, pts))
             self._newest_event_s = max(self._newest_event_s, t_kf)
@@ -79,48 +96,65 @@ class FusedDriver:
             self._newest_event_s = max(self._newest_event_s, float(stamp))
         return self._flush_one()
 
-    def _vo_at(self, t: float) -> tuple[bool, np.ndarray | None]:
-        """(decided, T_vo): decided is False while the VO may still deliver a pose at t."""
+    def _vo_at(self, t: float, final: bool = False) -> tuple[bool, PoseEstimate | None]:
+        """(decided, VO pose at t): decided is False while the VO may still deliver a pose at t."""
         if not self.has_stereo:
             return True, None
-        before = [(s, T) for s, T in self._vo_hist if s <= t]
-        after = [(s, T) for s, T in self._vo_hist if s >= t]
+        before = [h for h in self._vo_hist if h[0] <= t]
+        after = [h for h in self._vo_hist if h[0] >= t]
         if after:
             if not before:
                 return True, None
-            (s0, T0), (s1, T1) = before[-1], after[0]
+            (s0, T0, _), (s1, T1, cov1) = before[-1], after[0]
             if T0 is None or T1 is None or s1 - s0 > 2 * _VO_WAIT_S:
                 return True, None
-            return True, interpolate_pose(t, s0, T0, s1, T1)
-        return (self._newest_event_s - t > _VO_WAIT_S), None
+            return True, PoseEstimate(t, interpolate_pose(t, s0, T0, s1, T1), cov1)
+        return (final or self._newest_event_s - t > _VO_WAIT_S), None
 
-    def _flush_one(self) -> PoseEstimate | None:
+    def finish(self) -> list[PoseEstimate]:
+        """The keyframes still waiting for the VO at the end of the data, fused without waiting."""
+        out = []
+        while self._pending:
+            est = self._flush_one(final=True)
+            if est is not None:
+                out.append(est)
+        return out
+
+    def _flush_one(self, final: bool = False) -> PoseEstimate | None:
         if not self._pending:
             return None
         t_kf, lio_est, pts = self._pending[0]
-        decided, T_vo = self._vo_at(t_kf)
+        decided, vo_est = self._vo_at(t_kf, final)
         if not decided:
             return None
         self._pending.popleft()
         if t_kf <= self._last_kf_s:
             return None
-        batch = ImuBatch.from_samples([s for s in self._imu if s.stamp_s <= t_kf])
+        # The first sample after the keyframe too: its period covers the interval's end.
+        n_in = sum(1 for s in self._imu if s.stamp_s <= t_kf)
+        batch = ImuBatch.from_samples(self._imu[: n_in + 1])
         self._imu = [s for s in self._imu if s.stamp_s > t_kf] or self._imu[-1:]
-        vo_est = PoseEstimate(t_kf, T_vo) if T_vo is not None else None
         lio_ok = lio_est is not None and lio_est.valid
         self.stats["keyframes"] += 1
         self.stats["keyframes_without_lio"] += int(not lio_ok)
         self.stats["keyframes_without_vo"] += int(vo_est is None)
         fused = self.graph.process(t_kf, batch, lio_est if lio_ok else None, vo_est)
         self._last_kf_s = t_kf
-        self.last_timing_ms = {"fusion": self.graph.stats.update_ms[-1], **{f"lio_{k}": v for k, v in self.lio.last_timing_ms.items()}}
-        self._keyframe_scans.append((np.array(fused.T_world_base), pts))
+        self.last_timing_ms = {"fusion": self.graph.stats.update_ms[-1], "fusion_cpu": self.graph.stats.update_cpu_ms[-1], **{f"lio_{k}": v for k, v in self.lio.last_timing_ms.items()}}
+        self._keyframe_scans.append((t_kf, np.array(fused.T_world_base), pts))
         return fused
+
+    def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps, poses) of the keyframes as the fixed-lag smoother left them."""
+        return self.graph.smoothed_trajectory()
 
     def map_points(self) -> np.ndarray | None:
         if not self._keyframe_scans:
             return np.zeros((0, 3))
-        clouds = [transform_points(T @ self.T_base_lidar, p) for T, p in self._keyframe_scans if len(p)]
+        stamps, poses = self.smoothed_trajectory()
+        smoothed = dict(zip(stamps.tolist(), poses))
+        clouds = [transform_points(smoothed.get(t, T) @ self.T_base_lidar, p) for t, T, p in self._keyframe_scans
+                  if len(p)]
         return voxel_downsample(np.concatenate(clouds), _MAP_VOXEL_M) if clouds else np.zeros((0, 3))
 
 

@@ -1,6 +1,7 @@
 """Run an odometry mode over a Dataset and write what a user expects from it.
 
-Outputs in the run folder: `trajectory.tum` (T_world_base per estimate), `trajectory.kitti`
+Outputs in the run folder: `trajectory.tum` (T_world_base per estimate, as output online),
+`trajectory_smoothed.tum` (fused mode: the keyframe poses after smoothing), `trajectory.kitti`
 (KITTI data only: the left camera's poses in its first frame, through the calibration's
 T_base_cam_left, one per scan), `map.pcd` (the downsampled global map, where the mode keeps
 one), `timing.json` (per-scan breakdown in ms), `stats.json` and `config.yaml`. A run that
@@ -108,6 +109,7 @@ class RunResult:
     warnings: list[str] = field(default_factory=list)
     error: str | None = None
     files: dict[str, Path] = field(default_factory=dict)
+    smoothed: object | None = None  # Trajectory of a smoothing mode's keyframes (fused), else None
 
     def trajectory(self):
         from msotq.eval.trajectory import Trajectory
@@ -170,6 +172,9 @@ def run_odometry(dataset, mode: str, cfg: MsotqConfig, out_dir: str | Path, opts
                     timing = {"stamp_s": float(est.stamp_s), **driver.last_timing_ms,
                               "wall": (time.perf_counter() - t0) * 1e3}
                     result.timing.append(timing)
+            for est in getattr(driver, "finish", list)():  # poses still buffered at the end of the data
+                result.stamps_s.append(float(est.stamp_s))
+                result.poses.append(np.array(est.T_world_base))
     except BaseException as e:
         result.error = f"{type(e).__name__}: {e}"
         raise
@@ -186,6 +191,12 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
     out = result.out_dir
     traj = result.trajectory()
     result.files["trajectory.tum"] = write_tum(out / "trajectory.tum", traj)
+    smoothed = getattr(driver, "smoothed_trajectory", None)
+    if smoothed is not None:  # fused: the keyframe poses as the smoother left them
+        from msotq.eval.trajectory import Trajectory
+
+        result.smoothed = Trajectory(*smoothed())
+        result.files["trajectory_smoothed.tum"] = write_tum(out / "trajectory_smoothed.tum", result.smoothed)
     if str(getattr(dataset, "format_name", "")).startswith("kitti") and len(traj):
         to_cam = getattr(dataset, "to_camera_frame", None)  # the loader knows KITTI's Tr
         cam = to_cam(traj) if to_cam is not None else kitti_camera_trajectory(traj, dataset.calibration)
@@ -195,7 +206,7 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
         from msotq.io.pcd import write_pcd
 
         result.files["map.pcd"] = write_pcd(out / "map.pcd", np.asarray(pts, dtype=np.float64).reshape(-1, 3))
-    keys = ("propagate", "deskew", "update", "map", "fusion", "total", "wall")
+    keys = ("propagate", "deskew", "update", "map", "fusion", "fusion_cpu", "total", "wall")
     summary = {k: float(np.median([t[k] for t in result.timing if k in t])) for k in keys
                if any(k in t for t in result.timing)}
     (out / "timing.json").write_text(json.dumps({"unit": "ms", "median": summary, "per_scan": result.timing}, indent=1))
