@@ -1,7 +1,8 @@
 """Locomotion benchmark: velocity tracking, push recovery, rough floor, IMU vibration, compute.
 
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion                  # all but endurance
-    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --endurance-s 600 --only endurance
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --endurance-s 600 --only endurance  # arena floor
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only turnlimit  # is the |v|·|ω| cap needed?
 
 Ground truth (pybullet base pose and velocity) is read here only to score the controller,
 which itself sees encoders and the (noisy, 200 Hz) IMU. Writes bench/results/locomotion.json
@@ -178,38 +179,178 @@ def imu_spectrum(v_mps: float, seed: int, duration_s: float) -> dict[str, Any]:
             "rms_mps2_xyz": x.std(axis=0).tolist()}
 
 
+class ArenaRun:
+    """The A1 walking in the arena world of `msotq.sim` (its floor, friction, walls and
+    textures; the IMU of the simulator), commanded at 20 Hz by `policy(t, pose_estimate)`.
+
+    The pose estimate is the robot's own leg-inertial dead reckoning (`LegInertialOdometry`),
+    started at the known start pose. Ground truth judges: falls (as in `Run`), contacts with
+    the walls or blocks, the drift of the estimate. The Husky passes through the A1
+    (`ghost_pair`): its scripted route is no part of this test.
+    """
+
+    def __init__(self, seed: int, policy, scenario: str = "open", n_blocks: int = 0,
+                 loco_overrides: dict | None = None) -> None:
+        from msotq.config import load_config
+        from msotq.locomotion import Locomotion
+        from msotq.locomotion.odometry import LegInertialOdometry
+        from msotq.sim.a1_motion import WalkingMotion, ghost_pair, place_on_feet
+        from msotq.sim.world_sim import Simulation
+
+        self.cfg = load_config(overrides={"sim": {"world": {"scenario": scenario, "n_blocks": n_blocks}},
+                                          "locomotion": loco_overrides or {}})
+        self.loco = Locomotion.from_config(self.cfg.locomotion)
+        self.sim = Simulation(self.cfg, seed, horizon_s=10.0, base_motion=WalkingMotion(self.loco),
+                              sensors=frozenset({"imu"}))
+        sim = self.sim
+        place_on_feet(sim.client, sim.a1.body_id, sim.a1.foot_link_ids)
+        ghost_pair(sim.client, sim.a1.body_id, sim.husky.body_id)
+        self.odometry = LegInertialOdometry(sim.spec.a1_start_xyyaw)
+        self.policy = policy
+        self.obstacles = frozenset(sim.bodies.wall_ids + sim.bodies.block_ids)
+        self.floor_friction = float(pb.getDynamicsInfo(sim.bodies.floor_id, -1, physicsClientId=sim.client)[1])
+        self.foot_friction = float(pb.getDynamicsInfo(sim.a1.body_id, sim.a1.foot_link_ids[0],
+                                                      physicsClientId=sim.client)[1])
+        self.falls = 0
+        self.fell = False
+        self._down = False
+        self.collisions = 0
+        self._touching = False
+        self.min_z_m = 1.0
+        self.max_tilt_rad = 0.0
+        self.path_m = 0.0
+        self._xy_prev = np.array(sim.spec.a1_start_xyyaw[:2])
+        self._every = int(round(COMMAND_PERIOD_S / sim.dt_s))
+        self.drift_m: list[float] = []
+
+    def step(self) -> None:
+        sim = self.sim
+        if sim.tick % self._every == 0:
+            self.loco.set_command(self.policy(sim.t_s, self.odometry.pose))
+        st = sim.step()
+        if self.loco.state is not None:
+            self.odometry.update(sim.dt_s, self.loco.state)
+        # Ground truth, to judge only.
+        T = st.gt.T_world_base
+        pos = T[:3, 3]
+        r = math.atan2(T[2, 1], T[2, 2])
+        p = -math.asin(max(-1.0, min(1.0, T[2, 0])))
+        self.min_z_m = min(self.min_z_m, float(pos[2]))
+        self.max_tilt_rad = max(self.max_tilt_rad, abs(r), abs(p))
+        down = pos[2] < 0.15 or abs(r) > 1.05 or abs(p) > 1.05
+        if down and not self._down:
+            self.falls += 1
+            self.fell = True
+        self._down = down or (self._down and (pos[2] < 0.25 or abs(r) > 0.3 or abs(p) > 0.3))
+        if sim.tick % 5 == 0:
+            contacts = pb.getContactPoints(bodyA=sim.a1.body_id, physicsClientId=sim.client)
+            hit = any(c[2] in self.obstacles for c in contacts)
+            self.collisions += int(hit and not self._touching)
+            self._touching = hit
+        if sim.tick % 50 == 0:
+            self.path_m += float(np.linalg.norm(pos[:2] - self._xy_prev))
+            self._xy_prev = pos[:2].copy()
+            x, y, _ = self.odometry.pose
+            self.drift_m.append(float(math.hypot(x - pos[0], y - pos[1])))
+
+    def run(self, duration_s: float) -> None:
+        for _ in range(int(round(duration_s / self.sim.dt_s))):
+            self.step()
+
+    def true_xy(self) -> np.ndarray:
+        return np.array(pb.getBasePositionAndOrientation(self.sim.a1.body_id, physicsClientId=self.sim.client)[0][:2])
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+class RandomInArena:
+    """Random commands within the limits, a new one every 2-5 s; beyond `return_radius_m` from
+    the arena centre (by the robot's own estimate) it walks back toward the centre until it is
+    within `resume_radius_m`, then draws random commands again."""
+
+    def __init__(self, rng: np.random.Generator, return_radius_m: float = 5.0, resume_radius_m: float = 2.5) -> None:
+        self.rng = rng
+        self.return_radius_m = return_radius_m
+        self.resume_radius_m = resume_radius_m
+        self.returning = False
+        self.commands = 0
+        self.returns = 0
+        self._cmd = VelocityCommand(0.0, 0.0, 0.0)
+        self._next_s = 0.0
+
+    def __call__(self, t_s: float, pose: tuple[float, float, float]) -> VelocityCommand:
+        x, y, yaw = pose
+        r = math.hypot(x, y)
+        if not self.returning and r > self.return_radius_m:
+            self.returning = True
+            self.returns += 1
+        elif self.returning and r < self.resume_radius_m:
+            self.returning = False
+            self._next_s = t_s
+        if self.returning:
+            err = math.atan2(-y, -x) - yaw
+            err = (err + math.pi) % (2 * math.pi) - math.pi
+            # Turn on the spot when facing away, walk while turning when roughly facing home.
+            v = 0.5 if abs(err) < 0.8 else 0.0
+            return VelocityCommand(v, 0.0, float(np.clip(2.0 * err, -1.0, 1.0)), t_s)
+        if t_s >= self._next_s:
+            rng = self.rng
+            self._cmd = VelocityCommand(float(rng.uniform(-0.5, 1.0)), float(rng.uniform(-0.3, 0.3)),
+                                        float(rng.uniform(-1.5, 1.5)), t_s)
+            self._next_s = t_s + float(rng.uniform(2.0, 5.0))
+            self.commands += 1
+        return self._cmd
+
+
 def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
-    rng = np.random.default_rng(seed)
-    w = make_walk_world(seed=seed)
-    run = Run(w)
+    """`duration_s` of random commands on the arena floor (scenario open, no blocks: walls only)."""
+    policy = RandomInArena(np.random.default_rng(seed))
+    run = ArenaRun(seed, policy)
     run.run(SETTLE_S)
-    t_end = w.t_s + duration_s
-    n_cmds = 0
-    wall0 = time.time()
-    path_m = 0.0
-    p_prev = w.base_pose()[0]
-    # The run goes on after a fall: the controller's recovery is part of what is measured.
-    while t_end - w.t_s > 0.5 * PHYSICS_DT_S:  # float clock: stop within half a tick
-        # A new random command every 2-5 s, anywhere within the limits.
-        run.cmd = VelocityCommand(float(rng.uniform(-0.5, 1.0)), float(rng.uniform(-0.3, 0.3)),
-                                  float(rng.uniform(-1.5, 1.5)))
-        n_cmds += 1
-        run.run(min(float(rng.uniform(2.0, 5.0)), t_end - w.t_s))
-        p = w.base_pose()[0]
-        path_m += float(np.linalg.norm((p - p_prev)[:2]))
-        p_prev = p
-        # Progress so far, in case the run is stopped before the end.
-        save_results(name, {"endurance_partial": {"simulated_s": w.t_s - SETTLE_S, "commands": n_cmds,
-                                                  "falls": run.falls, "path_m": path_m,
-                                                  "wall_s": time.time() - wall0}})
-    ev = [e.kind for e in w.controller.events]
-    out = {"requested_s": duration_s, "simulated_s": w.t_s - SETTLE_S, "commands": n_cmds,
-           "falls_ground_truth": run.falls, "controller_fall_events": ev.count("fall"),
-           "recovered_events": ev.count("recovered"), "turn_limited_commands": w.controller.stats.turn_limited,
-           "min_trunk_z_m": run.min_z_m, "max_tilt_rad": run.max_tilt_rad, "path_m": path_m,
-           "wall_s": time.time() - wall0, "tick_median_ms": 1e3 * float(np.median(run.tick_s)),
-           "tick_cpu_median_ms": 1e3 * float(np.median(run.tick_cpu_s))}
-    w.close()
+    wall0, cpu0 = time.time(), time.process_time()
+    n_chunks = int(math.ceil(duration_s / 10.0))
+    for k in range(n_chunks):
+        run.run(min(10.0, duration_s - 10.0 * k))
+        if k % 6 == 5:  # progress, in case the run is stopped before the end
+            save_results(name, {"endurance_partial": {"simulated_s": run.sim.t_s - SETTLE_S, "falls": run.falls,
+                                                      "collisions": run.collisions, "path_m": run.path_m,
+                                                      "wall_s": time.time() - wall0}})
+    ev = [e.kind for e in run.loco.events]
+    xy = run.true_xy()
+    out = {"world": "arena (scenario open, walls only)", "floor_friction": run.floor_friction,
+           "foot_friction": run.foot_friction, "combined_friction": run.floor_friction * run.foot_friction,
+           "requested_s": duration_s, "simulated_s": run.sim.t_s - SETTLE_S, "commands": policy.commands,
+           "returns_to_centre": policy.returns, "falls_ground_truth": run.falls,
+           "controller_fall_events": ev.count("fall"), "recovered_events": ev.count("recovered"),
+           "wall_collisions": run.collisions, "turn_limited_commands": run.loco.stats.turn_limited,
+           "max_turn_accel_mps2": run.cfg.locomotion.limits.max_turn_accel_mps2,
+           "min_trunk_z_m": run.min_z_m, "max_tilt_rad": run.max_tilt_rad, "path_m": run.path_m,
+           "final_distance_from_centre_m": float(np.linalg.norm(xy)),
+           "dead_reckoning_drift_final_m": run.drift_m[-1] if run.drift_m else float("nan"),
+           "dead_reckoning_drift_max_m": max(run.drift_m) if run.drift_m else float("nan"),
+           "wall_s": time.time() - wall0, "cpu_s": time.process_time() - cpu0,
+           "load_average_1min": os.getloadavg()[0]}
+    run.close()
+    return out
+
+
+def turn_limit_case(max_turn_accel_mps2: float, seed: int, turn_s: float = 15.0) -> dict[str, Any]:
+    """Full speed and full turn rate at once (v = 1 m/s, ω = 1.5 rad/s) on the arena floor,
+    with the |v|·|ω| cap at `max_turn_accel_mps2`: does the trot stay up? It walks 4 m out
+    from the start first, so that the circle stays clear of the walls."""
+    cmd = {"c": VelocityCommand(0.8, 0.0, 0.0)}
+    run = ArenaRun(seed, lambda t, pose: cmd["c"],
+                   loco_overrides={"limits": {"max_turn_accel_mps2": max_turn_accel_mps2}})
+    run.run(SETTLE_S + 5.0)
+    cmd["c"] = VelocityCommand(1.0, 0.0, -1.5)
+    run.max_tilt_rad = 0.0
+    run.run(turn_s)
+    out = {"max_turn_accel_mps2": max_turn_accel_mps2, "command": [1.0, 0.0, -1.5],
+           "followed_omega_radps": float(run.loco.command[2]), "seconds": turn_s, "falls": run.falls,
+           "max_tilt_rad": run.max_tilt_rad, "wall_collisions": run.collisions,
+           "events": [e.kind for e in run.loco.events]}
+    run.close()
     return out
 
 
@@ -221,7 +362,8 @@ def main() -> None:
     args = ap.parse_args()
     parts = set(args.only.split(","))
     res: dict[str, Any] = {}
-    name = "locomotion_endurance" if parts == {"endurance"} else "locomotion"
+    name = ("locomotion_endurance" if parts == {"endurance"}
+            else "locomotion_turn_limit" if parts == {"turnlimit"} else "locomotion")
     ticks: list[float] = []
     ticks_cpu: list[float] = []
     if "tracking" in parts:
@@ -274,14 +416,28 @@ def main() -> None:
             [[ax, s["amplitude_at_gait_f_mps2_xyz"][i], s["amplitude_at_2x_gait_f_mps2_xyz"][i],
               s["peak_frequency_hz_xyz"][i], s["median_spectrum_floor_mps2_xyz"][i], s["rms_mps2_xyz"][i]]
              for i, ax in enumerate("xyz")]) + "\n")
+    if "turnlimit" in parts:
+        res["turn_limit"] = []
+        for a in (0.5, 0.75, 1.0, 1.5):
+            res["turn_limit"].append(turn_limit_case(a, args.seed + 50))
+            save_results(name, res)
+        print(markdown_table(["|v|·|ω| cap (m/s²)", "command (v, s, ω)", "ω followed (rad/s)", "seconds",
+                              "falls (ground truth)", "max tilt (rad)"],
+                             [[r["max_turn_accel_mps2"], str(r["command"]), r["followed_omega_radps"], r["seconds"],
+                               r["falls"], r["max_tilt_rad"]] for r in res["turn_limit"]]) + "\n")
     if "endurance" in parts:
         res["endurance"] = endurance(args.endurance_s, args.seed + 40, name)
         e = res["endurance"]
-        print(markdown_table(["simulated (s)", "commands", "falls (ground truth)", "fall events",
-                              "recovered events", "min trunk z (m)", "max tilt (rad)", "path (m)", "wall (s)"],
-                             [[e["simulated_s"], e["commands"], e["falls_ground_truth"],
-                               e["controller_fall_events"], e["recovered_events"], e["min_trunk_z_m"],
-                               e["max_tilt_rad"], e["path_m"], e["wall_s"]]]))
+        print(markdown_table(["world", "friction (floor × foot)", "simulated (s)", "commands", "returns to centre",
+                              "falls (ground truth)", "fall events", "wall contacts", "turn-limited commands",
+                              "min trunk z (m)", "max tilt (rad)", "path (m)", "dead-reckoning drift at end (m)",
+                              "CPU (s)"],
+                             [[e["world"], f"{e['floor_friction']:.2g} × {e['foot_friction']:.2g}", e["simulated_s"],
+                               e["commands"], e["returns_to_centre"], e["falls_ground_truth"],
+                               e["controller_fall_events"], e["wall_collisions"], e["turn_limited_commands"],
+                               e["min_trunk_z_m"], e["max_tilt_rad"], e["path_m"],
+                               e["dead_reckoning_drift_final_m"], e["cpu_s"]]]))
+        print(f"(1-min load average {e['load_average_1min']:.1f} on {os.cpu_count()} cores)")
     p = save_results(name, res)
     print(f"\nsaved {p}")
 

@@ -53,8 +53,12 @@ class CommandLimits(Section):
     v_max_mps: float = 1.0
     s_max_mps: float = Field(0.3, ge=0)
     omega_max_radps: float = Field(1.5, ge=0)
-    # Fast and turning hard at once tips the trot over (centripetal load on a 0.26 m wide
-    # stance): |v|·|ω| is capped by lowering |ω|.
+    # |v|·|ω| is the centripetal acceleration of the turn; it is capped by lowering |ω|. This
+    # is a limit of THIS trot (Raibert placement + stance PD, no whole-body MPC), not of the
+    # A1's physics: friction allows μg ≈ 2.5 m/s² on the arena floor (0.5 × 0.5) and static
+    # tipping of the 0.26 m wide stance ≈ 4.5 m/s². `bench.locomotion --only turnlimit` (v = 1,
+    # ω = 1.5 on the arena floor): no fall with the cap at 0.5 or 0.75, repeated falls at 1.0
+    # and 1.5; 0.5 keeps a 1.5× margin.
     max_turn_accel_mps2: float = Field(0.5, gt=0)
     accel_v_mps2: float = Field(1.0, gt=0)
     accel_s_mps2: float = Field(1.0, gt=0)
