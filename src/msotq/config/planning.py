@@ -62,7 +62,9 @@ class ScoringConfig(Section):
     window_s: float = Field(0.5, gt=0.0)
     max_accel_mps2: float = Field(1.0, gt=0.0)
     max_yaw_accel_radps2: float = Field(2.0, gt=0.0)
+    window_change_penalty: float = Field(0.5, ge=0.0, le=1.0)  # the window factor is 1 - this x the change
     distance_gain: float = Field(10.0, gt=0.0)  # TROT-Q D = 10 / distance
+    distance_exponent: float = Field(1.0, gt=0.0)  # D = gain / distance^this (TROT-Q: 1)
     distance_floor_m: float = Field(0.1, gt=0.0)  # caps D where an end point meets the goal
     following_distance_m: float = Field(1.5, gt=0.0)  # stop within this (TROT-Q 1.5 m)
     tie_tolerance: float = Field(0.01, ge=0.0)  # relative to max S

@@ -92,7 +92,7 @@ def dynamic_window_factor(lib: PeacockLibrary, velocity_now: np.ndarray, cfg: Sc
     ds = np.abs(u_w[..., 1] - velocity_now[1]) / (cfg.max_accel_mps2 * cfg.window_s)
     dw = np.abs(u_w[..., 2] - velocity_now[2]) / (cfg.max_yaw_accel_radps2 * cfg.window_s)
     change = np.maximum(np.maximum(dv, ds), dw)
-    return np.where(change <= 1.0, 1.0 - 0.5 * change, 0.0)
+    return np.where(change <= 1.0, 1.0 - cfg.window_change_penalty * change, 0.0)
 
 
 def predicted_target(lib: PeacockLibrary, target_xy: np.ndarray, target_velocity_xy: np.ndarray | None,
@@ -115,7 +115,7 @@ def distance_matrix(lib: PeacockLibrary, pose_xyyaw: np.ndarray, target_xy: np.n
     d = np.linalg.norm(ends - predicted_target(lib, target_xy, target_velocity_xy, cfg), axis=2)
     excess = d - cfg.following_distance_m
     e = np.where(excess >= 0, excess, -2.0 * excess)
-    return cfg.distance_gain / np.maximum(e, cfg.distance_floor_m)
+    return cfg.distance_gain / np.maximum(e, cfg.distance_floor_m) ** cfg.distance_exponent
 
 
 def select(S: np.ndarray, tie_tolerance: float, middle: tuple[int, int]) -> tuple[int, int] | None:
