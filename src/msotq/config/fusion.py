@@ -24,9 +24,10 @@ class FusionConfig(Section):
     # Between factors per keyframe step (LIO in "between" mode, and the VO).
     lio_sigma_rot_rad: float = Field(0.003, gt=0)
     lio_sigma_trans_m: float = Field(0.01, gt=0)
-    # VO: its measured step error between keyframes is ~2e-4 rad and ~1 mm per axis on the sim
-    # recordings; its own covariance (from the PnP Hessian) is of that order and used when larger.
-    vo_sigma_rot_rad: float = Field(3.0e-4, gt=0)
+    # VO: its measured step error between keyframes on the sim recordings is ~1 mm per axis and
+    # 0.9-1.4e-3 rad in roll/pitch (3e-4 in yaw): its pose is interpolated from the 10 Hz frames
+    # to the keyframe time, 2 ms away, which misses the gait vibration's roll/pitch there.
+    vo_sigma_rot_rad: float = Field(1.0e-3, gt=0)
     vo_sigma_trans_m: float = Field(1.5e-3, gt=0)
     # The VO's own covariance is that of its pose against its window's landmarks, not of its
     # step (consecutive errors are correlated); weighting the steps by it lost 0.2-0.3 mm of

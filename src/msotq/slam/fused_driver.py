@@ -125,7 +125,9 @@ class FusedDriver:
             return None
         t_kf, lio_est, pts = self._pending[0]
         decided, vo_est = self._vo_at(t_kf, final)
-        if not decided:
+        # Wait for the first IMU sample after the keyframe too (unless the IMU has a gap).
+        imu_after = bool(self._imu) and self._imu[-1].stamp_s > t_kf
+        if not decided or not (imu_after or final or self._newest_event_s - t_kf > _VO_WAIT_S):
             return None
         self._pending.popleft()
         if t_kf <= self._last_kf_s:
