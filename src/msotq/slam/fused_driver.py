@@ -52,6 +52,7 @@ class FusedDriver:
         self._imu: list[ImuSample] = []
         self._last_kf_s = -np.inf
         self._last_lidar_s = -np.inf
+        self._health_seen = 0
         self._pending: deque[tuple[float, PoseEstimate | None, np.ndarray]] = deque()
         self._vo_hist: deque[tuple[float, np.ndarray | None, np.ndarray | None]] = deque(maxlen=64)
         self._keyframe_scans: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, T_world_base, points_lidar)
@@ -141,10 +142,26 @@ class FusedDriver:
         self.stats["keyframes_without_lio"] += int(not lio_ok)
         self.stats["keyframes_without_vo"] += int(vo_est is None)
         fused = self.graph.process(t_kf, batch, lio_est if lio_ok else None, vo_est)
+        for h in self.graph.stats.health[self._health_seen:]:
+            if not h.ok:
+                key = f"{h.source}_unhealthy_keyframes"
+                self.stats[key] = self.stats.get(key, 0) + 1
+        self._health_seen = len(self.graph.stats.health)
+        self.stats["lio_reanchors"] = self.graph.stats.lio_reanchors
         self._last_kf_s = t_kf
         self.last_timing_ms = {"fusion": self.graph.stats.update_ms[-1], "fusion_cpu": self.graph.stats.update_cpu_ms[-1], **{f"lio_{k}": v for k, v in self.lio.last_timing_ms.items()}}
         self._keyframe_scans.append((t_kf, np.array(fused.T_world_base), pts))
         return fused
+
+    def write_outputs(self, out_dir) -> dict:
+        """`health.csv`: each odometry's health per keyframe (stamp, source, ok, chi, reason)."""
+        from pathlib import Path
+
+        path = Path(out_dir) / "health.csv"
+        lines = ["stamp_s,source,ok,chi,reason"]
+        lines += [f"{h.stamp_s:.6f},{h.source},{int(h.ok)},{h.chi:.3f},{h.reason}" for h in self.health]
+        path.write_text("\n".join(lines) + "\n")
+        return {"health.csv": path}
 
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """(stamps, poses) of the keyframes as the fixed-lag smoother left them."""

@@ -1,7 +1,8 @@
 """Run an odometry mode over a Dataset and write what a user expects from it.
 
 Outputs in the run folder: `trajectory.tum` (T_world_base per estimate, as output online),
-`trajectory_smoothed.tum` (fused mode: the keyframe poses after smoothing), `trajectory.kitti`
+`trajectory_smoothed.tum` and `health.csv` (fused mode: the keyframe poses after smoothing; each
+odometry's health per keyframe), `trajectory.kitti`
 (KITTI data only: the left camera's poses in its first frame, through the calibration's
 T_base_cam_left, one per scan), `map.pcd` (the downsampled global map, where the mode keeps
 one), `timing.json` (per-scan breakdown in ms), `stats.json` and `config.yaml`. A run that
@@ -206,6 +207,9 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
         from msotq.io.pcd import write_pcd
 
         result.files["map.pcd"] = write_pcd(out / "map.pcd", np.asarray(pts, dtype=np.float64).reshape(-1, 3))
+    extra = getattr(driver, "write_outputs", None)  # a mode's own files (fused: health.csv)
+    if extra is not None:
+        result.files.update(extra(out))
     keys = ("propagate", "deskew", "update", "map", "fusion", "fusion_cpu", "total", "wall")
     summary = {k: float(np.median([t[k] for t in result.timing if k in t])) for k in keys
                if any(k in t for t in result.timing)}
