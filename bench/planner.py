@@ -81,6 +81,9 @@ def main() -> None:
             with rebuild_t:
                 occ.rebuild()  # the full leaf walk, for comparison
             assert np.array_equal(incremental, occ.cells), "incremental cache differs from the leaf walk"
+    prune_t = Timer()
+    with prune_t:
+        n_pruned = occ.prune()
     grid = occ.grid
     free = np.argwhere((grid.classes == TRAVERSABLE) & (grid.clearance_m > 0.6))
     planner = Planner.from_config(cfg, occ)
@@ -133,6 +136,7 @@ def main() -> None:
         refresh_t.row(f"map: incremental cache refresh (median {int(np.median(refresh_cells))} cells read back "
                       "+ 2.5D projection + clearance)"),
         rebuild_t.row("map: full cache rebuild (walk every leaf + projection): the previous refresh"),
+        prune_t.row(f"map: prune pass over the whole tree ({n_pruned} nodes left to prune)"),
         per_cell_t.row(f"pyoctomap per-cell queries of the same {len(pts)} samples (no cache)"),
     ]
     headers = ["operation", "runs", "median CPU ms", "p95 CPU ms", "max CPU ms", "median wall ms", "p95 wall ms",
@@ -143,7 +147,7 @@ def main() -> None:
           f"A* found {found}/{len(astar_t.wall)} paths; grid {grid.shape} at {grid.resolution_m} m; "
           f"load average {os.getloadavg()}")
     save_results("planner", {"rows": [dict(zip(headers, r)) for r in rows], "grid_shape": grid.shape,
-                             "track_cycles": n_track, "escape_cycles": n_escape, "astar_cycles": astar_cycles, "astar_found": found, "load_average": os.getloadavg(),
+                             "nodes_pruned": n_pruned, "track_cycles": n_track, "escape_cycles": n_escape, "astar_cycles": astar_cycles, "astar_found": found, "load_average": os.getloadavg(),
                              "library_shape": planner.library.shape, "samples_per_trajectory":
                              int(planner.library.poses_body.shape[2])})
 

@@ -130,6 +130,29 @@ def test_incremental_cache_equals_a_full_leaf_walk() -> None:
             assert np.count_nonzero(occ.cells != UNKNOWN) > 1000
             np.testing.assert_array_equal(occ.cells, ref.cells)
             np.testing.assert_array_equal(occ.grid.classes, ref.grid.classes)
+            from msotq.planning.occupancy import clearance_field
+
+            np.testing.assert_array_equal(occ.grid.clearance_m,
+                                          clearance_field(occ.grid.classes, cfg.resolution_m, cfg.clearance_cap_m))
+
+
+def test_incremental_clearance_equals_the_full_field() -> None:
+    """The capped clearance recomputed around changed blocked cells equals the full EDT
+    capped the same way, after random changes (some near the grid's edges)."""
+    from msotq.planning.occupancy import clearance_field, update_clearance
+
+    rng = np.random.default_rng(4)
+    classes = np.where(rng.random((90, 70)) < 0.02, BLOCKED, TRAVERSABLE).astype(np.int8)
+    clr = clearance_field(classes, 0.2, 1.0)
+    for _ in range(6):
+        before = classes == BLOCKED
+        new = classes.copy()
+        i, j = rng.integers(0, 90), rng.integers(0, 70)
+        new[max(0, i - 2): i + 3, max(0, j - 1): j + 2] = BLOCKED if rng.random() < 0.6 else TRAVERSABLE
+        clr = update_clearance(clr, before, new, 0.2, 1.0)
+        classes = new
+        np.testing.assert_array_equal(clr, clearance_field(classes, 0.2, 1.0))
+    assert clr.max() == pytest.approx(1.0)
 
 
 def test_ray_cells_rejects_bad_input() -> None:

@@ -23,7 +23,13 @@ class OccupancyConfig(Section):
     ground_z_m: float = 0.0  # nominal floor height in the world frame
     step_height_m: float = Field(0.15, gt=0.0)  # A1 can step about this much
     body_height_m: float = Field(0.45, gt=0.0)  # the volume above the floor that must be free
-    prune_every_updates: int = Field(20, ge=1)
+    # The clearance field is capped here (the planner scores clearance up to 0.6 m), so that
+    # a refresh recomputes it only near changed obstacles.
+    clearance_cap_m: float = Field(2.0, gt=0.0)
+    # OctoMap's (non-lazy) insertion already prunes along every ray: a full pass over the
+    # tree found nothing left to prune on bench/planner.py's arena and costs ~0.15 s of
+    # Python, so it runs rarely.
+    prune_every_updates: int = Field(200, ge=1)
 
 
 class PeacockConfig(Section):

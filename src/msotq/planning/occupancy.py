@@ -125,14 +125,36 @@ def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: flo
     return out
 
 
-def clearance_field(classes: np.ndarray, resolution_m: float) -> np.ndarray:
-    """Distance from each cell centre to the nearest blocked cell's edge (metres)."""
+def clearance_field(classes: np.ndarray, resolution_m: float, cap_m: float | None = None) -> np.ndarray:
+    """Distance from each cell centre to the nearest blocked cell's edge (metres), at most
+    cap_m when given (inf without a cap and without a blocked cell)."""
     blocked = classes == BLOCKED
     if not blocked.any():
-        return np.full(classes.shape, np.inf, dtype=np.float32)
+        return np.full(classes.shape, np.inf if cap_m is None else cap_m, dtype=np.float32)
     d = distance_transform_edt(~blocked) * resolution_m
     # The EDT measures centre to centre; the obstacle's edge is half a cell nearer.
-    return np.maximum(d - 0.5 * resolution_m, 0.0).astype(np.float32)
+    d = np.maximum(d - 0.5 * resolution_m, 0.0)
+    return (d if cap_m is None else np.minimum(d, cap_m)).astype(np.float32)
+
+
+def update_clearance(clearance_m: np.ndarray, blocked_before: np.ndarray, classes: np.ndarray, resolution_m: float,
+                     cap_m: float) -> np.ndarray:
+    """The capped clearance field after the blocked cells changed from blocked_before:
+    recomputed only around the change (a cell's capped clearance depends on blocked cells
+    within cap_m alone), equal to clearance_field(classes, resolution_m, cap_m)."""
+    blocked = classes == BLOCKED
+    ii, jj = np.nonzero(blocked != blocked_before)
+    if ii.size == 0:
+        return clearance_m
+    m = int(np.ceil(cap_m / resolution_m)) + 2
+    nx, ny = classes.shape
+    a0, a1 = max(0, int(ii.min()) - m), min(nx, int(ii.max()) + m + 1)  # cells whose value may change
+    b0, b1 = max(0, int(jj.min()) - m), min(ny, int(jj.max()) + m + 1)
+    s0, s1, t0, t1 = max(0, a0 - m), min(nx, a1 + m), max(0, b0 - m), min(ny, b1 + m)  # their sources
+    sub = clearance_field(classes[s0:s1, t0:t1], resolution_m, cap_m)
+    out = clearance_m.copy()
+    out[a0:a1, b0:b1] = sub[a0 - s0: a1 - s0, b0 - t0: b1 - t0]
+    return out
 
 
 def depth_to_points(depth: DepthImage, info: CameraInfo, stride: int = 4) -> np.ndarray:
@@ -299,8 +321,13 @@ class OccupancyMap:
         classes = classify_columns(self.cells, self.z_centres_m, c.ground_z_m, c.step_height_m, c.body_height_m)
         body_free = np.all(self.cells[:, :, body_band(self.z_centres_m, c.ground_z_m, c.step_height_m,
                                                       c.body_height_m)] == FREE, axis=2)
-        return TraversabilityGrid(classes, clearance_field(classes, c.resolution_m), self._lo[:2].copy(),
-                                  c.resolution_m, body_free)
+        previous = getattr(self, "grid", None)
+        if previous is None or previous.classes.shape != classes.shape:
+            clearance = clearance_field(classes, c.resolution_m, c.clearance_cap_m)
+        else:  # the EDT is most of a projection: redo it only around changed blocked cells
+            clearance = update_clearance(previous.clearance_m, previous.classes == BLOCKED, classes, c.resolution_m,
+                                         c.clearance_cap_m)
+        return TraversabilityGrid(classes, clearance, self._lo[:2].copy(), c.resolution_m, body_free)
 
     def occupancy_at(self, points_world: np.ndarray) -> np.ndarray:
         """UNKNOWN / FREE / OCCUPIED for points (M, 3), from the cache."""
