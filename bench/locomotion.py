@@ -78,8 +78,8 @@ class Run:
             self.step(force_n)
 
 
-def tracking_case(name: str, cmd: VelocityCommand, seed: int) -> tuple[dict[str, Any], Run]:
-    w = make_walk_world(seed=seed)
+def tracking_case(name: str, cmd: VelocityCommand, seed: int, controller=None) -> tuple[dict[str, Any], Run]:
+    w = make_walk_world(controller, seed=seed)
     run = Run(w)
     run.run(SETTLE_S)
     run.cmd = cmd
@@ -109,8 +109,15 @@ def tracking_case(name: str, cmd: VelocityCommand, seed: int) -> tuple[dict[str,
     }, run
 
 
-def push_case(force_n: float, v_mps: float, direction: int, seed: int) -> dict[str, Any]:
-    w = make_walk_world(seed=seed)
+def push_case(force_n: float, v_mps: float, direction: int, seed: int,
+              foot_lateral_offset_m: float | None = None) -> dict[str, Any]:
+    controller = None
+    if foot_lateral_offset_m is not None:  # a wider stance than the default
+        from msotq.config.locomotion import GaitConfig, LocomotionConfig
+        from msotq.locomotion.controller import Locomotion
+
+        controller = Locomotion(LocomotionConfig(gait=GaitConfig(foot_lateral_offset_m=foot_lateral_offset_m)))
+    w = make_walk_world(controller, seed=seed)
     run = Run(w)
     run.run(SETTLE_S)
     run.cmd = VelocityCommand(v_mps, 0.0, 0.0)
@@ -122,13 +129,16 @@ def push_case(force_n: float, v_mps: float, direction: int, seed: int) -> dict[s
     run.run(0.1, f)
     run.run(3.0)
     w.close()
+    stance = w.controller.cfg.gait.foot_lateral_offset_m
     return {"force_n": force_n, "duration_s": 0.1, "v_mps": v_mps, "side": "left" if direction > 0 else "right",
+            "foot_lateral_offset_m": stance,
             "survived": not run.fell, "max_tilt_rad": run.max_tilt_rad,
             "events": [e.kind for e in w.controller.events]}
 
 
-def rough_case(bumps_m: tuple[float, float], v_mps: float, seed: int, duration_s: float) -> dict[str, Any]:
-    w = make_walk_world(seed=seed, bumps_m=bumps_m)
+def rough_case(bumps_m: tuple[float, float], v_mps: float, seed: int, duration_s: float,
+               controller=None) -> dict[str, Any]:
+    w = make_walk_world(controller, seed=seed, bumps_m=bumps_m)
     run = Run(w)
     run.run(SETTLE_S)
     p0 = w.base_pose()[0]
@@ -356,7 +366,7 @@ def turn_limit_case(max_turn_accel_mps2: float, seed: int, turn_s: float = 15.0)
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--only", default="tracking,push,rough,imu")
+    ap.add_argument("--only", default="tracking,push,rough,imu,wide")
     ap.add_argument("--endurance-s", type=float, default=600.0)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -396,10 +406,36 @@ def main() -> None:
     if "push" in parts:
         res["push"] = [push_case(f, v, d, args.seed + 10) for f in (100.0, 150.0) for v in (0.0, 0.5)
                        for d in (1, -1)]
+        # Beyond the issue: 150 N with the stance feet 3 cm further out (gait.foot_lateral_offset_m).
+        res["push"] += [push_case(150.0, v, d, args.seed + 10, foot_lateral_offset_m=0.03)
+                        for v in (0.0, 0.5) for d in (1, -1)]
         save_results(name, res)
-        print(markdown_table(["force (N) × 0.1 s", "walking at (m/s)", "side", "survived", "max tilt (rad)"],
-                             [[r["force_n"], r["v_mps"], r["side"], r["survived"], r["max_tilt_rad"]]
-                              for r in res["push"]]) + "\n")
+        print(markdown_table(["force (N) × 0.1 s", "walking at (m/s)", "side", "stance offset (m)", "survived",
+                              "max tilt (rad)"],
+                             [[r["force_n"], r["v_mps"], r["side"], r["foot_lateral_offset_m"], r["survived"],
+                               r["max_tilt_rad"]] for r in res["push"]]) + "\n")
+    if "wide" in parts:
+        # What the wider stance costs: tracking at the fastest step and on the rough floor.
+        from msotq.config.locomotion import GaitConfig, LocomotionConfig
+        from msotq.locomotion.controller import Locomotion
+
+        def wide() -> Locomotion:
+            return Locomotion(LocomotionConfig(gait=GaitConfig(foot_lateral_offset_m=0.03)))
+
+        rows = []
+        for i, (n, c) in enumerate([("v=0.8", VelocityCommand(0.8, 0, 0)), ("s=+0.2", VelocityCommand(0, 0.2, 0))]):
+            for label, ctrl in (("0.0 (default)", None), ("0.03", wide())):
+                r, _ = tracking_case(n, c, args.seed + 2 + i, ctrl)
+                rows.append([n, label, r["steady_error_pct"], r["rise_time_90_s"], r["fell"]])
+        res["wide_stance"] = rows
+        rough = [rough_case((0.02, 0.03), v, args.seed + 20, 12.0, wide()) for v in (0.3, 0.5)]
+        res["wide_stance_rough"] = rough
+        save_results(name, res)
+        print(markdown_table(["case", "stance offset (m)", "error %", "rise 90 % (s)", "fell"], rows) + "\n")
+        print(markdown_table(["bumps (m), stance offset 0.03 m", "command (m/s)", "distance (m) in 12 s", "fell",
+                              "max tilt (rad)"],
+                             [[str(r["bumps_m"]), r["v_mps"], r["distance_m"], r["fell"], r["max_tilt_rad"]]
+                              for r in rough]) + "\n")
     if "rough" in parts:
         res["rough"] = [rough_case((0.02, 0.03), v, args.seed + 20, 12.0) for v in (0.3, 0.5)]
         save_results(name, res)
