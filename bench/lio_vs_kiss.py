@@ -73,7 +73,7 @@ class _Ours:
             self.poses.append(est.T_world_base)
 
     def breakdown(self) -> dict[str, float]:
-        keys = ("propagate", "deskew", "update", "map", "iterations", "n_valid")
+        keys = ("propagate", "deskew", "update", "map", "iterations", "n_valid", "n_points", "n_searched")
         return {k: float(np.median([p[k] for p in self.parts if k in p])) for k in keys}
 
 

@@ -1,3 +1,5 @@
+#include <limits>
+
 #include "bind_common.hpp"
 #include "ikdtree.hpp"
 
@@ -45,7 +47,7 @@ void register_ikdtree(py::module_& m) {
           py::arg("min_xyz"), py::arg("max_xyz"))
       .def(
           "knn",
-          [](const IkdTree& t, const ArrayD& queries, int k) {
+          [](const IkdTree& t, const ArrayD& queries, int k, double max_dist_sq) {
             require_cols(queries, 3, "IkdTree.knn queries");
             if (k < 1) throw std::invalid_argument("IkdTree.knn: k must be >= 1");
             const py::ssize_t m = queries.shape(0);
@@ -55,11 +57,20 @@ void register_ikdtree(py::module_& m) {
             double* p = pts.mutable_data();
             {
               py::gil_scoped_release release;
-              t.knn_batch(queries.data(), m, k, d, p);
+              t.knn_batch(queries.data(), m, k, d, p, max_dist_sq);
             }
             return py::make_tuple(dist, pts);
           },
-          py::arg("queries"), py::arg("k") = 5)
+          py::arg("queries"), py::arg("k") = 5,
+          py::arg("max_dist_sq") = std::numeric_limits<double>::infinity())
+      .def(
+          "add_points_to_empty_voxels",
+          [](IkdTree& t, const ArrayD& points) {
+            require_cols(points, 3, "IkdTree.add_points_to_empty_voxels points");
+            py::gil_scoped_release release;
+            return t.add_points_to_empty_voxels(points.data(), points.shape(0));
+          },
+          py::arg("points"))
       .def(
           "radius_search",
           [](const IkdTree& t, const ArrayD& q, double radius_m) {

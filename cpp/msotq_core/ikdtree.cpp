@@ -334,6 +334,109 @@ void IkdTree::insert(Node*& slot, const Point3& p, int axis) {
 void IkdTree::insert_one(const Point3& p) {
   insert(root_, p, 0);
   run_rebuilds(root_);
+  std::uint64_t code;
+  if (!occupied_valid_) return;
+  if (voxel_code(p, &code))
+    occupied_.insert(code);
+  else
+    occupied_valid_ = false;
+}
+
+bool IkdTree::voxel_code(const Point3& p, std::uint64_t* code) const {
+  constexpr std::int64_t half = std::int64_t{1} << 20;
+  std::uint64_t c = 0;
+  for (int a = 0; a < 3; ++a) {
+    const std::int64_t k = voxel_index(p[a], resolution_m_) + half;
+    if (k < 0 || k >= 2 * half) return false;
+    c = (c << 21) | static_cast<std::uint64_t>(k);
+  }
+  *code = c;
+  return true;
+}
+
+namespace {
+void throw_out_of_range() {
+  throw std::invalid_argument(
+      "IkdTree.add_points_to_empty_voxels: a point lies over 2^20 voxels from the origin");
+}
+}  // namespace
+
+void IkdTree::rebuild_occupancy() {
+  occupied_.clear();
+  if (root_) {
+    occupied_.reserve(static_cast<std::size_t>(root_->size - root_->invalid));
+    std::vector<const Node*> stack{root_};
+    while (!stack.empty()) {
+      const Node* n = stack.back();
+      stack.pop_back();
+      if (n->tree_deleted) continue;
+      std::uint64_t code;
+      if (!n->deleted) {
+        if (!voxel_code(n->p, &code)) {
+          occupied_.clear();
+          throw_out_of_range();
+        }
+        occupied_.insert(code);
+      }
+      if (n->left) stack.push_back(n->left);
+      if (n->right) stack.push_back(n->right);
+    }
+  }
+  occupied_valid_ = true;
+}
+
+std::int64_t IkdTree::add_points_to_empty_voxels(const double* points, std::int64_t n) {
+  if (n < 0) throw std::invalid_argument("IkdTree.add_points_to_empty_voxels: negative point count");
+  for (std::int64_t i = 0; i < n; ++i) {
+    const Point3 p = row(points, i);
+    if (!std::isfinite(p[0]) || !std::isfinite(p[1]) || !std::isfinite(p[2]))
+      throw std::invalid_argument("IkdTree.add_points_to_empty_voxels: non-finite point at row " + std::to_string(i));
+  }
+  std::unique_lock lock(mutex_);
+  if (!occupied_valid_) rebuild_occupancy();
+  const double res = resolution_m_;
+  // Per new voxel, the batch's point nearest the centre (the first on ties).
+  std::unordered_map<std::uint64_t, std::size_t> slot_of;
+  struct Best { std::uint64_t code; Point3 p; double d; };
+  std::vector<Best> best;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const Point3 p = row(points, i);
+    std::uint64_t code;
+    if (!voxel_code(p, &code)) throw_out_of_range();
+    if (occupied_.count(code)) continue;
+    Point3 c;
+    for (int a = 0; a < 3; ++a) c[a] = (static_cast<double>(voxel_index(p[a], res)) + 0.5) * res;
+    const double d = dist_sq(p, c);
+    auto [it, inserted] = slot_of.try_emplace(code, best.size());
+    if (inserted) {
+      best.push_back({code, p, d});
+    } else if (d < best[it->second].d) {
+      best[it->second].p = p;
+      best[it->second].d = d;
+    }
+  }
+  if (best.empty()) return 0;
+  if (!root_) {
+    std::vector<Point3> pts;
+    pts.reserve(best.size());
+    for (const Best& b : best) pts.push_back(b.p);
+    root_ = build(pts, 0, pts.size());
+    for (const Best& b : best) occupied_.insert(b.code);
+    return static_cast<std::int64_t>(best.size());
+  }
+  // Inserting in Morton order keeps consecutive inserts on the same tree paths (cache).
+  const double cell = kOrderCellVoxels * res;
+  std::vector<std::pair<std::uint64_t, std::size_t>> order(best.size());
+  for (std::size_t i = 0; i < best.size(); ++i) {
+    const Point3& p = best[i].p;
+    order[i] = {morton(static_cast<std::int64_t>(std::floor(p[0] / cell)),
+                       static_cast<std::int64_t>(std::floor(p[1] / cell)),
+                       static_cast<std::int64_t>(std::floor(p[2] / cell))),
+                i};
+  }
+  std::sort(order.begin(), order.end());
+  for (const auto& [c, i] : order) insert_one(best[i].p);
+  return static_cast<std::int64_t>(best.size());
 }
 
 template <class Region>
@@ -366,6 +469,7 @@ std::int64_t IkdTree::remove(Node*& slot, const Region& region) {
 template <class Region>
 std::int64_t IkdTree::remove_region(const Region& region) {
   const std::int64_t removed = remove(root_, region);
+  if (removed > 0) occupied_valid_ = false;  // rebuilt on the next use
   run_rebuilds(root_);
   // A fully deleted root would otherwise stay as garbage below kMinCheckedSize.
   if (root_ && root_->invalid == root_->size) {
@@ -492,6 +596,7 @@ std::int64_t IkdTree::add_points(const double* points, std::int64_t n, bool down
       std::vector<Point3> pts(static_cast<std::size_t>(n));
       for (std::int64_t i = 0; i < n; ++i) pts[static_cast<std::size_t>(i)] = row(points, i);
       root_ = build(pts, 0, pts.size());
+      occupied_valid_ = false;  // built without insert_one
     } else {
       for (std::int64_t i = 0; i < n; ++i) insert_one(row(points, i));
     }
@@ -520,7 +625,8 @@ struct KBest {
   int count = 0;
   double* d;
   const IkdTree::Node** nodes;
-  double worst() const { return count < k ? kInf : d[count - 1]; }
+  double bound = kInf;  // just above the largest squared distance accepted
+  double worst() const { return count < k ? bound : d[count - 1]; }
   void offer(double dd, const IkdTree::Node* n) {
     if (dd >= worst()) return;
     int i = count < k ? count++ : k - 1;
@@ -570,8 +676,10 @@ void radius_rec(const IkdTree::Node* n, const Point3& q, double r2,
 }  // namespace
 
 void IkdTree::knn_batch(const double* queries, std::int64_t m, int k, double* dist_sq_out,
-                        double* out_points) const {
+                        double* out_points, double max_dist_sq, const double* max_dist_sq_each) const {
   if (k < 1) throw std::invalid_argument("IkdTree.knn: k must be >= 1");
+  if (!(max_dist_sq >= 0.0)) throw std::invalid_argument("IkdTree.knn: max_dist_sq must be >= 0");
+  const double bound = std::nextafter(max_dist_sq, kInf);
   if (m < 0) throw std::invalid_argument("IkdTree.knn: negative query count");
   for (std::int64_t i = 0; i < m; ++i) check_finite_point(row(queries, i), "IkdTree.knn queries");
   std::shared_lock lock(mutex_);
@@ -589,7 +697,10 @@ void IkdTree::knn_batch(const double* queries, std::int64_t m, int k, double* di
   }
   std::sort(order.begin(), order.end());
   for (const auto& [code, i] : order) {
-    KBest best{k, 0, d.data(), nodes.data()};
+    const double b = max_dist_sq_each && max_dist_sq_each[i] < max_dist_sq
+                         ? std::nextafter(std::max(max_dist_sq_each[i], 0.0), kInf)
+                         : bound;
+    KBest best{k, 0, d.data(), nodes.data(), b};
     knn_root(root_, row(queries, i), best);
     for (int j = 0; j < k; ++j) {
       const std::int64_t o = i * k + j;

@@ -21,7 +21,9 @@
 #include <array>
 #include <cstdint>
 #include <deque>
+#include <limits>
 #include <shared_mutex>
+#include <unordered_set>
 #include <vector>
 
 namespace msotq {
@@ -48,10 +50,22 @@ class IkdTree {
   // Deletes every point outside the closed box [lo, hi].
   std::int64_t delete_outside_box(const Point3& lo, const Point3& hi);
 
+  // Inserts the points whose voxel holds no map point yet, one per voxel (the one nearest the
+  // voxel centre); points in occupied voxels are skipped, as FAST-LIO2's map_incremental skips
+  // them. A hash lookup per point instead of downsampled add_points' tree search: the set of
+  // occupied voxels is kept beside the tree (built on first use, rebuilt after a delete).
+  // Voxel indices must fit in 21 bits each (|coordinate| < 2^20 resolutions). Returns the
+  // number inserted.
+  std::int64_t add_points_to_empty_voxels(const double* points, std::int64_t n);
+
   // k nearest valid points of each of m queries, ascending. Missing neighbours (fewer than k
-  // valid points) get dist_sq = +inf and NaN coordinates. dist_sq: m*k, out_points: m*k*3.
+  // valid points within max_dist_sq, inclusive) get dist_sq = +inf and NaN coordinates.
+  // max_dist_sq_each, if given, bounds each query on its own (m values; the smaller of the two
+  // applies). dist_sq: m*k, out_points: m*k*3.
   void knn_batch(const double* queries, std::int64_t m, int k, double* dist_sq,
-                 double* out_points) const;
+                 double* out_points,
+                 double max_dist_sq = std::numeric_limits<double>::infinity(),
+                 const double* max_dist_sq_each = nullptr) const;
   // Valid points within radius_m of q (dist_sq <= radius^2), ascending by distance.
   void radius_search(const Point3& q, double radius_m, std::vector<double>& dist_sq,
                      std::vector<double>& points) const;
@@ -105,6 +119,8 @@ class IkdTree {
   template <class Region>
   void search(const Node* n, const Region& region, std::vector<const Node*>& out) const;
   std::int64_t add_downsampled(const double* points, std::int64_t n);
+  bool voxel_code(const Point3& p, std::uint64_t* code) const;  // false: out of the 21-bit range
+  void rebuild_occupancy();
 
   double resolution_m_;
   double alpha_bal_;
@@ -114,6 +130,8 @@ class IkdTree {
   std::vector<Node*> free_;
   std::int64_t rebuild_count_ = 0;
   std::int64_t rebuilt_points_ = 0;
+  std::unordered_set<std::uint64_t> occupied_;  // voxel codes holding a valid point, if valid
+  bool occupied_valid_ = false;
   mutable std::shared_mutex mutex_;
 };
 

@@ -28,6 +28,11 @@ class LioConfig(Section):
     # Iterated update
     max_iterations: int = Field(4, ge=1)
     convergence_threshold: float = Field(0.001, gt=0)  # on each pose component of the correction, rad / m
+    # Core backend, LIO mode: a point that moved less than this since its last kNN search in the
+    # update keeps its neighbours (0: only where they provably stay the nearest; LO mode uses 0,
+    # as its constant-velocity prior is off by centimetres). 0.02 m gave the same
+    # APE as 0 on the three 60 s sim runs, with one kNN search per point and scan instead of ~1.6.
+    reuse_neighbours_m: float = Field(0.02, ge=0)
     # IMU noise (FAST-LIO's convention: per-sample variances, scaled by dt^2 in Q)
     acc_cov: float = Field(0.1, gt=0)
     gyr_cov: float = Field(0.1, gt=0)

@@ -53,6 +53,14 @@ class IkdTree:
         """
         return int(self._tree.add_points(_points(points_m, "add_points"), bool(downsample)))
 
+    def add_points_to_empty_voxels(self, points_m: np.ndarray) -> int:
+        """Insert the N x 3 world points whose voxel holds no map point yet, one per voxel (the
+        one nearest its centre); points in occupied voxels are skipped, as FAST-LIO2's map
+        update skips them. A hash lookup per point (the tree keeps the set of occupied voxels),
+        so much cheaper than `add_points`. Returns how many were inserted.
+        """
+        return int(self._tree.add_points_to_empty_voxels(_points(points_m, "add_points_to_empty_voxels")))
+
     def delete_box(self, min_xyz: object, max_xyz: object) -> int:
         """Delete the points in the closed box; returns how many were deleted."""
         return int(self._tree.delete_box(_vec3(min_xyz, "delete_box"), _vec3(max_xyz, "delete_box")))
@@ -69,16 +77,16 @@ class IkdTree:
             raise ValueError(f"IkdTree.crop_outside: half_size_m must be finite and > 0, got {h}")
         return int(self._tree.delete_outside_box(c - h, c + h))
 
-    def knn(self, queries_m: np.ndarray, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    def knn(self, queries_m: np.ndarray, k: int = 5, max_dist_sq: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
         """k nearest map points of each query: (dist_sq M x k, points M x k x 3), ascending.
 
-        Where the map holds fewer than k points the missing entries are inf and NaN.
-        The search runs without the GIL.
+        Where the map holds fewer than k points within `max_dist_sq` (inclusive) the missing
+        entries are inf and NaN. The search runs without the GIL.
         """
         q = _points(queries_m, "knn")
         if int(k) < 1:
             raise ValueError(f"IkdTree.knn: k must be >= 1, got {k}")
-        return self._tree.knn(q, int(k))
+        return self._tree.knn(q, int(k), float(max_dist_sq))
 
     def radius_search(self, q_xyz: object, radius_m: float) -> np.ndarray:
         """Map points within `radius_m` of `q_xyz` (K x 3), nearest first."""

@@ -3,9 +3,11 @@
 Per scan: IMU forward propagation with covariance up to the sweep's end; backward
 propagation that de-skews each point to the end time from its own timestamp; an iterated
 update on frame-to-map point-to-plane residuals (5 neighbours, plane threshold 0.1 m, far
-neighbours rejected); and a map update from the posterior pose. The hot path (kNN, plane fit,
-residual and Jacobian sums) is the C++ core's `msotq.slam.lio_kernel`, or its NumPy
-reference `msotq.slam.lio_reference` where the core is missing.
+neighbours rejected); and a map update from the posterior pose. With the C++ core
+(`msotq.slam.lio_kernel`) every step of that runs there: preprocessing, propagation, de-skew,
+the whole iterated update (one call per scan) and the map insert. Without it the same filter
+runs on the NumPy references (`imu_propagation`, `iterated_update` below and
+`msotq.slam.lio_reference`), which the core is tested against.
 
 Without an IMU (KITTI odometry) the same update runs on a 6-dof pose with a constant-velocity
 prior: the LiDAR-only mode ("lo").
@@ -54,6 +56,7 @@ class UpdateInfo:
     n_valid: int = 0
     converged: bool = False
     degenerate: bool = False
+    n_searched: int = 0  # kNN queries over all iterations (core: later iterations reuse neighbours)
 
 
 def _voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -69,19 +72,19 @@ def _voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
         return sums / np.bincount(inv)[:, None]
 
 
-def _make_backend(name: str, resolution_m: float) -> tuple[object, Callable]:
-    """(map, point_to_plane_terms) from the C++ core, or the NumPy reference."""
+def _make_backend(name: str, resolution_m: float) -> tuple[object, Callable, object | None]:
+    """(map, point_to_plane_terms, core module or None) from the C++ core, or the NumPy reference."""
     if name in ("auto", "core"):
         try:
+            from msotq.slam import lio_kernel
             from msotq.slam.ikdtree import IkdTree
-            from msotq.slam.lio_kernel import point_to_plane_terms
-            return IkdTree(resolution_m), point_to_plane_terms
+            return IkdTree(resolution_m), lio_kernel.point_to_plane_terms, lio_kernel
         except (ImportError, AttributeError) as e:
             if name == "core":
                 raise SlamError(f"LIO backend 'core': the C++ ikd-tree/kernel is not available ({e})") from e
             log.warning("LIO: C++ ikd-tree/kernel not available (%s); using the slow NumPy reference", e)
     from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
-    return ReferenceMap(resolution_m), point_to_plane_terms
+    return ReferenceMap(resolution_m), point_to_plane_terms, None
 
 
 def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callable, boxplus: Callable,
@@ -141,8 +144,9 @@ class LioOdometry:
         T_body_lidar = calibration.T_sensor(body, "lidar")
         self._R_body_lidar, self._p_body_lidar = T_body_lidar[:3, :3].copy(), T_body_lidar[:3, 3].copy()
         self._T_body_base = calibration.T_sensor(body, "base")
-        self.map, self._kernel = _make_backend(backend, cfg.map_downsample_m)
-        self._occupied: set[int] = set()  # map voxels holding a point
+        self.map, self._kernel, self._core = _make_backend(backend, cfg.map_downsample_m)
+        self._propagate = self._core.propagate if self._core else ip.propagate
+        self._deskew = self._core.deskew_to_end if self._core else ip.deskew_to_end
         self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
                             "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0}
         self.last_timing_ms: dict[str, float] = {}
@@ -174,6 +178,13 @@ class LioOdometry:
         offsets that are all zero here come from clouds already motion-compensated (KITTI
         odometry), for which de-skew changes nothing.
         """
+        c = self.cfg
+        if self._core is not None:
+            pts, times, n_bad = self._core.preprocess_scan(scan.points_m, scan.time_offset_s, scan.stamp_s,
+                                                           c.point_decimation, c.min_range_m, c.max_range_m,
+                                                           self._R_body_lidar, self._p_body_lidar)
+            self.stats["nan_points_dropped"] += int(n_bad)
+            return pts, times
         pts, off = scan.points_m, scan.time_offset_s
         finite = np.isfinite(pts).all(axis=1) & np.isfinite(off)
         idx = np.flatnonzero(finite)
@@ -210,6 +221,8 @@ class LioOdometry:
 
     def _new_imu(self, imu: ImuBatch) -> ImuBatch:
         # Samples already consumed (a caller may pass an overlapping batch) are not new.
+        if not len(imu) or imu.stamp_s[0] > self._t_imu_last:  # the usual case: no copy
+            return imu
         m = imu.stamp_s > self._t_imu_last
         return ImuBatch(imu.stamp_s[m], imu.gyro_radps[m], imu.accel_mps2[m])
 
@@ -254,8 +267,8 @@ class LioOdometry:
             # The first scan taken at rest: no motion to remove; it seeds the map.
             x, P = self._x, self._P
             if t_end > self._t_s:
-                x, P, _, _ = ip.propagate(x, P, self._t_s, t_end, self._last_gyro, self._last_acc,
-                                          ImuBatch.empty(), self.noise, self.cfg.max_imu_gap_s)
+                x, P, _, _ = self._propagate(x, P, self._t_s, t_end, self._last_gyro, self._last_acc,
+                                             ImuBatch.empty(), self.noise, self.cfg.max_imu_gap_s)
             self._x, self._P, self._t_s = x, P, t_end
             t1 = time.perf_counter()
             self._update_map(pts, x.R, x.p)
@@ -264,8 +277,8 @@ class LioOdometry:
             return self._estimate_lio(t_end)
 
         # Forward propagation to the sweep end.
-        x_pred, P_pred, trace, n_gaps = ip.propagate(self._x, self._P, self._t_s, t_end, self._last_gyro,
-                                                     self._last_acc, imu, self.noise, self.cfg.max_imu_gap_s)
+        x_pred, P_pred, trace, n_gaps = self._propagate(self._x, self._P, self._t_s, t_end, self._last_gyro,
+                                                        self._last_acc, imu, self.noise, self.cfg.max_imu_gap_s)
         if n_gaps:
             self.stats["imu_gaps"] += n_gaps
             log.warning("LIO: IMU gap over %.1f s before %.3f s; coasting on constant velocity",
@@ -275,11 +288,16 @@ class LioOdometry:
         t1 = time.perf_counter()
         # Backward propagation: each point to the end pose, from its own time.
         if self.cfg.deskew:
-            pts = ip.deskew_to_end(pts, times, trace, x_pred.R, x_pred.p)
+            pts = self._deskew(pts, times, trace, x_pred.R, x_pred.p)
         scan_ds = _voxel_downsample(pts, self.cfg.scan_downsample_m)
         t2 = time.perf_counter()
-        x_post, P_post, info = iterated_update(
-            x_pred, P_pred, scan_ds, lambda s: (s.R, s.p), ip.boxplus, ip.boxminus, self._terms, self.cfg)
+        if self._core is not None:
+            extra = np.concatenate([x_pred.v, x_pred.bg, x_pred.ba, x_pred.g])
+            R, p, e, P_post, info = self._core_update(scan_ds, x_pred.R, x_pred.p, extra, P_pred)
+            x_post = ip.NavState(R, p, e[0:3], e[3:6], e[6:9], e[9:12])
+        else:
+            x_post, P_post, info = iterated_update(
+                x_pred, P_pred, scan_ds, lambda s: (s.R, s.p), ip.boxplus, ip.boxminus, self._terms, self.cfg)
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         t3 = time.perf_counter()
@@ -288,7 +306,8 @@ class LioOdometry:
         self._x, self._P, self._t_s = x_post, P_post, t_end
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
                                "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
-                               "iterations": float(info.iterations), "n_valid": float(info.n_valid)}
+                               "iterations": float(info.iterations), "n_valid": float(info.n_valid),
+                               "n_searched": float(info.n_searched), "n_points": float(scan_ds.shape[0])}
         return self._estimate_lio(t_end)
 
     def _process_lo(self, pts: np.ndarray, times: np.ndarray, t_end: float, t0: float) -> PoseEstimate:
@@ -309,8 +328,12 @@ class LioOdometry:
         scan_ds = _voxel_downsample(pts, self.cfg.scan_downsample_m)
         t2 = time.perf_counter()
         P0 = np.diag(np.concatenate([np.full(3, self.cfg.lo_rot_std_rad**2), np.full(3, self.cfg.lo_trans_std_m**2)]))
-        post, P, info = iterated_update(pred, P0, scan_ds, lambda s: (s.R, s.p), _pose_boxplus, _pose_boxminus,
-                                        self._terms, self.cfg)
+        if self._core is not None:
+            R, p, _, P, info = self._core_update(scan_ds, pred.R, pred.p, np.zeros(0), P0)
+            post = _Pose(R, p)
+        else:
+            post, P, info = iterated_update(pred, P0, scan_ds, lambda s: (s.R, s.p), _pose_boxplus,
+                                            _pose_boxminus, self._terms, self.cfg)
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         t3 = time.perf_counter()
@@ -322,7 +345,8 @@ class LioOdometry:
         self._pose, self._t_s = post, t_end
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
                                "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
-                               "iterations": float(info.iterations), "n_valid": float(info.n_valid)}
+                               "iterations": float(info.iterations), "n_valid": float(info.n_valid),
+                               "n_searched": float(info.n_searched), "n_points": float(scan_ds.shape[0])}
         return self._estimate_lo(t_end, P)
 
     # ---- shared pieces ----------------------------------------------------------------------
@@ -332,24 +356,33 @@ class LioOdometry:
                             max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
                             plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2)
 
+    def _core_update(self, points_body: np.ndarray, R0: np.ndarray, p0: np.ndarray, extra0: np.ndarray,
+                     P0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, UpdateInfo]:
+        """The whole iterated update in the core: one call per scan. Approximate neighbour reuse
+        only behind the IMU's prior: the constant-velocity one is off by centimetres."""
+        c = self.cfg
+        reuse_m = c.reuse_neighbours_m if self.mode == "lio" else 0.0
+        out = self._core.iekf_update(self.map, points_body, R0, p0, extra0, P0, n_neighbours=c.n_neighbours,
+                                     max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
+                                     plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2,
+                                     max_iterations=c.max_iterations, convergence_threshold=c.convergence_threshold,
+                                     min_points=c.min_points_for_update, reuse_radius_m=reuse_m)
+        info = UpdateInfo(int(out["iterations"]), int(out["n_valid"]), bool(out["converged"]), bool(out["degenerate"]),
+                          int(out["n_searched"]))
+        return out["R"], out["p"], out["extra"], out["P"], info
+
     def _update_map(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray) -> None:
         """Insert the de-skewed scan at the map resolution (not the coarser registration
         downsampling: sparse map points make 5-neighbour planes straddle edges and bias r).
 
-        Points whose map voxel is already occupied are not offered to the tree (as FAST-LIO2's
-        map_incremental skips them): after the first scans most are, and the tree's own
-        on-insert downsampling search is the costly part of an insert.
+        Points whose map voxel is already occupied are skipped (as FAST-LIO2's map_incremental
+        skips them): after the first scans most are, and the tree's own on-insert downsampling
+        search is the costly part of an insert. The tree keeps the set of occupied voxels.
         """
-        res = self.cfg.map_downsample_m
-        world = _voxel_downsample(points_body, res) @ R.T + p
-        keys = _voxel_keys(world, res)
-        occupied = self._occupied
-        new = ~np.fromiter(map(occupied.__contains__, keys.tolist()), dtype=bool, count=keys.shape[0])
-        if new.any():
-            self.map.add_points(world[new])
-            occupied.update(keys[new].tolist())
-        if self.stats["scans"] % 20 == 0 and self.map.crop_outside(p, self.cfg.map_radius_m):
-            self._occupied = set(_voxel_keys(self.map_points(), res).tolist())
+        world = _voxel_downsample(points_body, self.cfg.map_downsample_m) @ R.T + p
+        self.map.add_points_to_empty_voxels(world)
+        if self.stats["scans"] % 20 == 0:
+            self.map.crop_outside(p, self.cfg.map_radius_m)
 
     def _estimate_lio(self, stamp_s: float) -> PoseEstimate:
         x = self._x
@@ -365,12 +398,6 @@ class LioOdometry:
     def map_points(self) -> np.ndarray:
         """The downsampled global map in the world frame (N, 3)."""
         return np.asarray(self.map.points(), dtype=np.float64).reshape(-1, 3)
-
-
-def _voxel_keys(points_m: np.ndarray, voxel_m: float) -> np.ndarray:
-    """One int64 per voxel (21 bits per axis, ±1e6 voxels): a cheap hashable key."""
-    ijk = np.floor(points_m / voxel_m).astype(np.int64) + (1 << 20)
-    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
 
 
 def _base_covariance(P_pose: np.ndarray, R_world_body: np.ndarray, T_body_base: np.ndarray) -> np.ndarray:

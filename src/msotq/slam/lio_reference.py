@@ -43,6 +43,21 @@ class ReferenceMap:
         self._tree = cKDTree(self._points) if len(self._points) else None
         return len(self) - n_before
 
+    def add_points_to_empty_voxels(self, points_m: np.ndarray) -> int:
+        """Insert the points whose voxel is empty, one per voxel (nearest its centre)."""
+        pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+        if not len(pts):
+            return 0
+        occupied = {tuple(k) for k in np.floor(self._points / self.resolution_m).astype(np.int64).tolist()}
+        keys = np.floor(pts / self.resolution_m).astype(np.int64)
+        new = np.array([tuple(k) not in occupied for k in keys.tolist()], dtype=bool)
+        if not new.any():
+            return 0
+        fresh = self._keep_nearest_centre(pts[new])
+        self._points = np.vstack([self._points, fresh])
+        self._tree = cKDTree(self._points)
+        return int(len(fresh))
+
     def crop_outside(self, center_xyz: np.ndarray, half_size_m: float) -> int:
         """Delete the points outside the axis-aligned cube of half side `half_size_m`."""
         c = np.asarray(center_xyz, dtype=np.float64)
