@@ -36,7 +36,7 @@ def test_walking_recording_follows_the_route_without_falling(walking_recording) 
     from msotq.io.tum import read_tum
     from msotq.sim.a1_motion import cross_track_m
 
-    out, summary, motion = walking_recording
+    out, _, motion = walking_recording
     saved = json.loads((out / "summary.json").read_text())
     assert saved["a1_motion"] == "walking" and saved["falls"] == 0 and saved["collisions"] == 0
     assert not motion.locomotion.events
@@ -62,7 +62,7 @@ def test_walking_recording_follows_the_route_without_falling(walking_recording) 
 def test_walking_recording_imu_shows_the_gait(walking_recording) -> None:
     from msotq.io import open_dataset
 
-    out, summary, motion = walking_recording
+    out = walking_recording[0]
     with open_dataset(out) as ds:
         imu = ds.imu()
     t = imu.stamp_s

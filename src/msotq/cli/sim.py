@@ -41,7 +41,6 @@ def record(
     save_config(cfg, out_dir)
 
     from msotq.sim.recorder import record_run
-
     from msotq.sim.world_sim import ALL_SENSORS
 
     chosen = frozenset(x.strip() for x in sensors.split(",") if x.strip())

@@ -38,6 +38,8 @@ from msotq.sim.target import TimedPath
 
 if TYPE_CHECKING:
     from msotq.config import MsotqConfig
+    from msotq.config.locomotion import LocomotionConfig
+    from msotq.locomotion.odometry import LegInertialOdometry
     from msotq.sim.world_sim import Simulation
     from msotq.types import VelocityCommand
 
@@ -320,14 +322,14 @@ class WalkingFollower:
 
     name = "walking"
 
-    def __init__(self, cfg: A1MotionConfig, locomotion_cfg: object | None = None) -> None:
+    def __init__(self, cfg: A1MotionConfig, locomotion_cfg: "LocomotionConfig | None" = None) -> None:
         from msotq.locomotion import Locomotion
 
         self.cfg = cfg
-        self.locomotion = Locomotion(locomotion_cfg)  # type: ignore[arg-type]
+        self.locomotion = Locomotion(locomotion_cfg)
         self.walking = WalkingMotion(self.locomotion)
         self.follower: PathFollower | None = None
-        self.odometry: object | None = None
+        self.odometry: "LegInertialOdometry | None" = None
         self.log = MotionLog()
         self._every = 1
         self._n = 0
@@ -356,16 +358,16 @@ class WalkingFollower:
     def before_step(self, sim: "Simulation", t_s: float) -> None:
         assert self.follower is not None and self.odometry is not None
         if self._n % self._every == 0:
-            cmd = self.follower.command(t_s, self.odometry.pose)  # type: ignore[attr-defined]
+            cmd = self.follower.command(t_s, self.odometry.pose)
             self.locomotion.set_command(cmd)
             self._cmd = (cmd.v_mps, cmd.s_mps, cmd.omega_radps)
         self._n += 1
         self.walking.before_step(sim, t_s)
         state = self.locomotion.state
         if state is not None:
-            self.odometry.update(self._dt_s, state)  # type: ignore[attr-defined]
+            self.odometry.update(self._dt_s, state)
         self.log.t_s.append(t_s + self._dt_s)
-        self.log.est_xyyaw.append(self.odometry.pose)  # type: ignore[attr-defined]
+        self.log.est_xyyaw.append(self.odometry.pose)
         self.log.command.append(self._cmd)
 
     def after_step(self, sim: "Simulation", t_s: float) -> None:
