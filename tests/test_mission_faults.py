@@ -52,15 +52,31 @@ def test_fault_report_measures_the_reacquisition() -> None:
     tracked = ~((t >= 5.5) & (t < 9.2))
     status = np.where(tracked, "visible", np.where(t < 6.0, "predicted", "lost")).tolist()
     modes = np.where(t < 6.0, "track", np.where(t < 9.2, "recover", "track")).tolist()
-    kf = np.arange(len(t))  # one keyframe per sample: SLAM unaffected
+    kf = np.arange(len(t))  # one LiDAR keyframe per sample: SLAM unaffected
     r = fault_report(FaultWindow("target", 5.0, 3.0), t, tracked, tracked, status, modes, np.full(len(t), 0.02),
                      kf, np.zeros(len(t), int), np.full(len(t), 0.05))
     assert r["tracked_again_after_end_s"] == pytest.approx(1.2, abs=1e-6)
     assert r["target_lost_during"] and r["recovered"]
     assert r["tracker_states_during"] == ["visible", "predicted", "lost"]
     assert r["planner_modes_during"] == ["track", "recover"]
-    assert r["slam"]["keyframes_during"] == 30
+    assert r["slam"]["keyframes_during"] == 30 and r["slam"]["keyframes_without_lidar_during"] == 0
+    assert r["slam"]["lidar_keyframe_after_end_s"] == pytest.approx(0.0, abs=1e-9)
     assert "tracked again 1.2 s" in r["what_the_stack_did"]
+
+
+def test_fault_report_sees_the_lidar_come_back() -> None:
+    """A synthetic log of a LiDAR dropout 2-4 s: camera keyframes meanwhile, LiDAR again at 4.3 s."""
+    t = np.arange(0.0, 8.0, 0.1)
+    kf = np.arange(len(t))
+    nolio = np.cumsum((t >= 2.0) & (t < 4.3))  # keyframes without LiDAR up to 4.3 s
+    err = np.where(t < 2.0, 0.02, np.where(t < 4.3, 0.02 + 0.05 * (t - 2.0), 0.06))
+    tracked = np.ones(len(t), bool)
+    r = fault_report(FaultWindow("lidar", 2.0, 2.0), t, tracked, tracked, ["visible"] * len(t), ["track"] * len(t),
+                     err, kf, nolio, np.full(len(t), 0.05))
+    assert r["slam"]["keyframes_without_lidar_during"] == r["slam"]["keyframes_during"] == 20
+    assert r["slam"]["lidar_keyframe_after_end_s"] == pytest.approx(0.3, abs=1e-6)
+    assert r["slam"]["position_error_max_during_m"] == pytest.approx(0.02 + 0.05 * 1.9, abs=1e-6)
+    assert r["recovered"] and not r["target_lost_during"]
 
 
 @pytest.fixture(scope="module")
@@ -75,14 +91,14 @@ def test_loop_survives_a_two_second_lidar_dropout(lidar_dropout_run) -> None:
     assert r["safety"]["falls"] == 0 and r["safety"]["collisions"] == 0
     (f,) = r["faults"]
     assert f["fault"] == "lidar dropout" and f["completed"]
-    # No sweep, no keyframe: the fused pose is the last keyframe propagated with the IMU for
-    # the whole dropout (the 2 s, less one sweep period of slack at either end).
-    assert f["slam"]["keyframes_during"] <= 1
-    assert f["slam"]["max_dead_reckoning_s"] >= 1.8
-    # Then LiDAR keyframes resume within a few sweeps and the pose is back within the
-    # tracker's gate; 0.3 m leaves room for two seconds of IMU-only drift on a trotting A1.
-    assert f["slam"]["fresh_keyframe_after_end_s"] <= 0.5
-    assert f["slam"]["position_error_max_after_m"] <= 0.3
+    # No sweep reaches SLAM meanwhile: whatever keyframes come are without LiDAR (the fused
+    # driver keys on the camera instead), 2 s less a sweep period of slack at either end.
+    sl = f["slam"]
+    assert sl["keyframes_during"] == sl["keyframes_without_lidar_during"]
+    # Then LiDAR keyframes resume within a few sweeps and the pose stays within the tracker's
+    # gate; 0.3 m leaves room for two seconds without LiDAR on a trotting A1.
+    assert sl["lidar_keyframe_after_end_s"] <= 0.5
+    assert sl["position_error_max_during_m"] <= 0.3 and sl["position_error_max_after_m"] <= 0.3
     assert f["recovered"]
     events = [e["event"] for e in r["events"]]
     assert "lidar dropout start" in events and "lidar dropout end" in events
@@ -97,7 +113,7 @@ def test_loop_survives_the_three_faults(tmp_path: Path) -> None:
     assert [f["fault"] for f in r["faults"]] == ["lidar dropout", "camera blackout", "target hidden"]
     for f in r["faults"]:
         assert f["recovered"], f
-        assert f["slam"]["position_error_max_after_m"] <= 0.3, f
+        assert f["slam"]["position_error_max_after_m"] <= 0.3, f  # within the tracker's gate
     hidden = r["faults"][2]
     assert hidden["target_lost_during"]  # hidden for 10 s, it cannot be held throughout
     # The issue's sweep asks for a median reacquisition within 5 s: this one reacquisition too.

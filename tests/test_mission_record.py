@@ -12,6 +12,7 @@ from msotq.config import load_config
 from msotq.io import open_dataset
 from msotq.io.tum import read_tum
 from msotq.mission import run_mission
+from msotq.planning.planner import PlannerMode
 
 DURATION_S = 3.0
 
@@ -67,7 +68,7 @@ def test_bag_holds_the_estimates(recorded) -> None:
     # The planner runs at 10 Hz once the start-up stand is over.
     cfg = load_config().mission
     assert abs(len(modes) - (DURATION_S - cfg.startup_s) * cfg.plan_rate_hz) <= 2
-    assert set(modes) <= {"track", "recover", "search", "stop"}
+    assert set(modes) <= {m.value for m in PlannerMode}
     # The recorded pose is the estimate: its displacement matches the truth's within the
     # in-loop SLAM accuracy (test_mission: 5 cm RMSE), over the same stretch of time.
     gt = read_tum(out / "robot_gt.tum")

@@ -520,6 +520,8 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     from msotq.eval.faults import configured_faults, fault_report
 
     position_error = np.where(have, np.linalg.norm(est_in_sim[:, :3, 3] - gt_T[:, :3, 3], axis=1), np.nan)
+    est_xyz_sim = np.where(have[:, None], est_in_sim[:, :3, 3], np.nan)
+    files["timeline.csv"] = write_timeline(out / "timeline.csv", g, est_xyz_sim, tgt_est_sim, tracked, position_error)
     report["faults"] = [fault_report(w, t, tracked, np.asarray(g.detected), g.track_status, g.planner_mode, position_error,
                                      np.asarray(g.keyframes), np.asarray(g.keyframes_without_lio), np.asarray(g.pose_age_s))
                         for w in configured_faults(mission.cfg)]
@@ -551,6 +553,30 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     (out / "report.md").write_text(report_markdown(report))
     files["report.md"] = out / "report.md"
     return MissionResult(out, report, files, interrupted)
+
+
+def write_timeline(path: Path, g: MissionLog, est_xyz_sim: np.ndarray, tgt_est_sim: np.ndarray, tracked: np.ndarray,
+                   position_error_m: np.ndarray) -> Path:
+    """The logged time series, one row per log tick, estimates in the simulator's world
+    (the evaluation frame): what the report's figures and fault entries were computed from."""
+    import csv
+
+    gt = np.stack(g.gt_T_world_base)[:, :3, 3]
+    tgt_gt = np.stack(g.gt_target_xyz)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "est_x_m", "est_y_m", "est_z_m", "gt_x_m", "gt_y_m", "gt_z_m", "pose_error_m",
+                    "target_est_x_m", "target_est_y_m", "target_gt_x_m", "target_gt_y_m", "track_status", "tracked",
+                    "detected", "visible_gt", "planner_mode", "v_mps", "s_mps", "omega_radps", "in_collision",
+                    "keyframes", "keyframes_without_lio", "keyframes_without_vo", "pose_age_s"])
+        for i, t in enumerate(g.t_s):
+            w.writerow([f"{t:.3f}", *(f"{x:.4f}" for x in est_xyz_sim[i]), *(f"{x:.4f}" for x in gt[i]),
+                        f"{position_error_m[i]:.4f}", *(f"{x:.4f}" for x in tgt_est_sim[i, :2]),
+                        *(f"{x:.4f}" for x in tgt_gt[i, :2]), g.track_status[i], int(tracked[i]), int(g.detected[i]),
+                        int(g.visible_gt[i]), g.planner_mode[i], *(f"{x:.3f}" for x in g.command[i]),
+                        int(g.in_collision[i]), g.keyframes[i], g.keyframes_without_lio[i], g.keyframes_without_vo[i],
+                        f"{g.pose_age_s[i]:.3f}"])
+    return path
 
 
 def _positions_to_poses(xyz: np.ndarray) -> np.ndarray:

@@ -150,21 +150,20 @@ def fault_report(w: FaultWindow, t: np.ndarray, tracked: np.ndarray, detected: n
     # Reacquisition: from the end of the fault to the first tracked sample, if tracking was
     # lost meanwhile; a target tracked straight through the fault was never lost.
     rep["target_lost_during"] = bool((~tracked[during]).any())
-    i_kf = np.flatnonzero(during)
-    kf = np.asarray(keyframes)
-    nolio = np.asarray(keyframes_without_lio)
+    kf = np.asarray(keyframes, np.int64)
+    nolio = np.asarray(keyframes_without_lio, np.int64)
+    new_kf = np.diff(kf, prepend=kf[:1])
+    new_lidar_kf = new_kf - np.diff(nolio, prepend=nolio[:1])  # keyframes with a LiDAR measurement
+    t_lidar = _first_true_at_or_after(t, new_lidar_kf > 0, w.end_s)
     rep["slam"] = {
-        "keyframes_during": int(kf[i_kf[-1]] - kf[max(i_kf[0] - 1, 0)]),
-        "keyframes_without_lidar_during_and_after": int(nolio[min(i_kf[-1] + int(after.sum()), len(nolio) - 1)]
-                                                        - nolio[max(i_kf[0] - 1, 0)]),
+        "keyframes_during": int(new_kf[during].sum()),
+        "keyframes_without_lidar_during": int((new_kf - new_lidar_kf)[during].sum()),
+        "lidar_keyframe_after_end_s": t_lidar - w.end_s if np.isfinite(t_lidar) else float("nan"),
         "max_dead_reckoning_s": nanmax(np.asarray(pose_age_s, float)[during | after]),
         "position_error_before_m": nanmax(err[before]) if before.any() else float("nan"),
         "position_error_max_during_m": nanmax(err[during]),
         "position_error_max_after_m": nanmax(err[after]) if after.any() else float("nan"),
     }
-    if after.any():
-        lio_back = np.flatnonzero(after & (np.asarray(pose_age_s, float) < 0.2 + 1e-9))
-        rep["slam"]["fresh_keyframe_after_end_s"] = float(t[lio_back[0]] - w.end_s) if len(lio_back) else float("nan")
     rep["recovered"] = _recovered(w, rep)
     rep["what_the_stack_did"] = _in_words(w, rep)
     return rep
@@ -173,8 +172,9 @@ def fault_report(w: FaultWindow, t: np.ndarray, tracked: np.ndarray, detected: n
 def _recovered(w: FaultWindow, r: dict) -> bool:
     if not r["completed"]:
         return False
-    slam_ok = np.isfinite(r["slam"].get("fresh_keyframe_after_end_s", float("nan"))) and \
-        r["slam"]["position_error_max_after_m"] <= 0.5  # the tracker's gate: a pose within half a metre
+    # SLAM is back when LiDAR keyframes come again and the pose lies within half a metre of the
+    # truth (about the tracker's association gate).
+    slam_ok = np.isfinite(r["slam"]["lidar_keyframe_after_end_s"]) and r["slam"]["position_error_max_after_m"] <= 0.5
     if w.name == "lidar":
         return bool(slam_ok)
     return bool(slam_ok and np.isfinite(r["tracked_again_after_end_s"]))
@@ -182,7 +182,9 @@ def _recovered(w: FaultWindow, r: dict) -> bool:
 
 def _in_words(w: FaultWindow, r: dict) -> str:
     s = r["slam"]
-    parts = [f"SLAM: {s['keyframes_during']} keyframes during, dead reckoning up to {s['max_dead_reckoning_s']:.1f} s, "
+    parts = [f"SLAM: {s['keyframes_during']} keyframes during ({s['keyframes_without_lidar_during']} without LiDAR), "
+             f"LiDAR keyframes again {s['lidar_keyframe_after_end_s']:.1f} s after the end, "
+             f"IMU-only prediction up to {s['max_dead_reckoning_s']:.1f} s, "
              f"position error {s['position_error_before_m']:.2f} m before, {s['position_error_max_during_m']:.2f} m max "
              f"during, {s['position_error_max_after_m']:.2f} m max after"]
     parts.append(f"tracker: {' -> '.join(r['tracker_states_during'])} (tracked {100 * r['tracked_during_fraction']:.0f}% "
