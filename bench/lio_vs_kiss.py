@@ -19,6 +19,7 @@ at voxel 0.5 m (REFERENCES.md's setting on our scans) for a second, tuned compar
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -199,7 +200,9 @@ def main() -> None:
     for r in rows:
         print(f"{r['dataset']}: ours median breakdown (ms; iterations, points used): "
               f"{r['ours']['stats']['median_breakdown_ms']}")
-    print(f"saved {save_results(args.name, {'rows': rows, 'config': cfg.lio.model_dump()})}")
+    load = os.getloadavg()
+    print(f"load average at the end (1/5/15 min): {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}")
+    print(f"saved {save_results(args.name, {'rows': rows, 'config': cfg.lio.model_dump(), 'loadavg': load})}")
 
 
 if __name__ == "__main__":

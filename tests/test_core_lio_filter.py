@@ -16,7 +16,8 @@ from msotq.slam import imu_propagation as ip
 from msotq.slam import lio_kernel as lk
 from msotq.slam.ikdtree import IkdTree
 from msotq.slam.lio import LioOdometry, iterated_update
-from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms as numpy_terms
+from msotq.slam.lio_reference import ReferenceMap
+from msotq.slam.lio_reference import point_to_plane_terms as numpy_terms
 from msotq.types import ImuBatch, LidarScan
 from tests.lio_synth import Motion, make_imu, make_scan, room_boxes, sample_box_surfaces
 

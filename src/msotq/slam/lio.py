@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -163,7 +163,7 @@ class LioOdometry:
         self._last_estimate: PoseEstimate | None = None
 
     @classmethod
-    def from_config(cls, cfg, calibration: Calibration, mode: str = "lio", backend: str = "auto") -> "LioOdometry":
+    def from_config(cls, cfg, calibration: Calibration, mode: str = "lio", backend: str = "auto") -> LioOdometry:
         """`cfg` is the root `MsotqConfig` or its `LioConfig` section."""
         lio_cfg = getattr(cfg, "lio", cfg)
         if not isinstance(lio_cfg, LioConfig):
@@ -415,4 +415,4 @@ def _base_covariance(P_pose: np.ndarray, R_world_body: np.ndarray, T_body_base: 
     return 0.5 * (C + C.T)
 
 
-__all__ = ["LioOdometry", "iterated_update", "UpdateInfo"]
+__all__ = ["LioOdometry", "UpdateInfo", "iterated_update"]

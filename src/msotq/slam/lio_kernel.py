@@ -140,7 +140,7 @@ def iekf_update(tree: IkdTree, points_body: np.ndarray, R0: np.ndarray, p0: np.n
     iterations that have not converged).
     """
     if not isinstance(tree, IkdTree):
-        raise ValueError(f"iekf_update: tree must be an IkdTree, got {type(tree).__name__}")
+        raise TypeError(f"iekf_update: tree must be an IkdTree, got {type(tree).__name__}")
     pts = np.ascontiguousarray(points_body, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"iekf_update: points_body must be N x 3, got shape {pts.shape}")

@@ -56,7 +56,7 @@ class ReferenceMap:
         fresh = self._keep_nearest_centre(pts[new])
         self._points = np.vstack([self._points, fresh])
         self._tree = cKDTree(self._points)
-        return int(len(fresh))
+        return len(fresh)
 
     def crop_outside(self, center_xyz: np.ndarray, half_size_m: float) -> int:
         """Delete the points outside the axis-aligned cube of half side `half_size_m`."""
