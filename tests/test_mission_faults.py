@@ -105,6 +105,7 @@ def test_loop_survives_a_two_second_lidar_dropout(lidar_dropout_run) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)  # 45 simulated seconds of the whole stack: minutes on 2 cores
 def test_loop_survives_the_three_faults(tmp_path: Path) -> None:
     """LiDAR 2 s, camera 5 s, target hidden 10 s, one after another in a 45 s run."""
     cfg = load_config(overrides=fault_overrides(parse_faults("standard", 45.0)))
