@@ -60,9 +60,11 @@ class CommandLimits(Section):
     # ω = 1.5 on the arena floor): no fall with the cap at 0.5 or 0.75, repeated falls at 1.0
     # and 1.5; 0.5 keeps a 1.5× margin.
     max_turn_accel_mps2: float = Field(0.5, gt=0)
-    accel_v_mps2: float = Field(1.0, gt=0)
-    accel_s_mps2: float = Field(1.0, gt=0)
-    accel_omega_radps2: float = Field(3.0, gt=0)
+    # On the arena floor (friction 0.5 × 0.5) abrupt reversals at 1 m/s² and 3 rad/s² tipped the
+    # trot over (bench.locomotion endurance, a fall after 149 s); at half that they do not.
+    accel_v_mps2: float = Field(0.5, gt=0)
+    accel_s_mps2: float = Field(0.5, gt=0)
+    accel_omega_radps2: float = Field(1.5, gt=0)
 
 
 class FallConfig(Section):
