@@ -38,6 +38,13 @@ from msotq.types import Detection, PoseEstimate, TargetState, TrackStatus
 BAG_DIR = "bag"
 _CANDIDATE_SAMPLE_STRIDE = 3  # the viewer needs the fan's shape, not every sample
 RRD_FILE = "run.rrd"
+# The message type of each of `msotq.sim.recorder.TOPICS`, by its key.
+SENSOR_MSGTYPES = {
+    "lidar": "sensor_msgs/msg/PointCloud2", "imu": "sensor_msgs/msg/Imu", "color": "sensor_msgs/msg/Image",
+    "depth": "sensor_msgs/msg/Image", "color_info": "sensor_msgs/msg/CameraInfo", "left": "sensor_msgs/msg/Image",
+    "right": "sensor_msgs/msg/Image", "left_info": "sensor_msgs/msg/CameraInfo",
+    "right_info": "sensor_msgs/msg/CameraInfo", "tf_static": "tf2_msgs/msg/TFMessage",
+}
 ESTIMATE_TOPICS = {
     "odometry": ("/msotq/odometry", "nav_msgs/msg/Odometry"),
     "target": ("/msotq/target", "geometry_msgs/msg/PointStamped"),
@@ -62,13 +69,13 @@ class McapRunWriter:
     def __init__(self, path: Path, cfg: MsotqConfig, calibration: Calibration, camera_rate_hz: float) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        from msotq.sim.recorder import _MSGTYPES, TOPICS, RosMessages
+        from msotq.sim.recorder import TOPICS, RosMessages
 
         self.msgs = RosMessages()
         self.T = self.msgs.store.types
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
-        self.types = {**{TOPICS[k]: _MSGTYPES[k] for k in TOPICS}, **dict(ESTIMATE_TOPICS.values())}
+        self.types = {**{TOPICS[k]: SENSOR_MSGTYPES[k] for k in TOPICS}, **dict(ESTIMATE_TOPICS.values())}
         self.conns = {topic: self.writer.add_connection(topic, msgtype, typestore=self.msgs.store)
                       for topic, msgtype in self.types.items()}
         self.count = {topic: 0 for topic in self.types}
