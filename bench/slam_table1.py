@@ -23,13 +23,14 @@ def main() -> None:
     ap.add_argument("--data", nargs="+", type=Path, required=True, help="recordings with ground truth")
     ap.add_argument("--out", type=Path, default=Path("out/bench_slam"))
     ap.add_argument("--modes", default=",".join(MODES))
+    ap.add_argument("--name", default="slam_table1", help="results file bench/results/<name>.json")
     args = ap.parse_args()
     cfg = load_config()
     rows = []
     for path in args.data:
         rows += bench_dataset(path, cfg, args.out, tuple(args.modes.split(",")))
     print(markdown(rows))
-    print(f"saved {save_results('slam_table1', {'rows': [r.to_dict() for r in rows], 'ratios': ratios(rows)})}")
+    print(f"saved {save_results(args.name, {'rows': [r.to_dict() for r in rows], 'ratios': ratios(rows)})}")
 
 
 if __name__ == "__main__":

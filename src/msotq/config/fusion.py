@@ -42,9 +42,12 @@ class FusionConfig(Section):
     gyro_noise_density: float = Field(5.0e-4, gt=0)
     accel_noise_density: float = Field(1.0e-2, gt=0)
     gyro_bias_random_walk: float = Field(2.0e-5, gt=0)
-    accel_bias_random_walk: float = Field(3.0e-4, gt=0)
+    # 30x the sensor's 3e-4: the gait adds a slowly varying specific-force error (on walk_s1 a
+    # 0.017 m/s^2 mean vertical offset over 0.1 s intervals) that the bias state has to track.
+    # Fused RMSE on rec_s1 / walk_s1 went 0.77 / 0.84 -> 0.70 / 0.68 of the LIO's with it.
+    accel_bias_random_walk: float = Field(1.0e-2, gt=0)
     gravity_mps2: float = Field(9.81, gt=0)
-    prior_sigma_rot_rad: float = Field(1e-3, gt=0)
+    prior_sigma_rot_rad: float = Field(1e-3, gt=0)  # roll/pitch: at least the init batch's tilt spread
     prior_sigma_trans_m: float = Field(1e-3, gt=0)
     prior_sigma_vel_mps: float = Field(0.1, gt=0)
     prior_sigma_accel_bias: float = Field(0.1, gt=0)

@@ -218,8 +218,15 @@ class FusionGraph:
         c = self.cfg
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
+        # Roll and pitch come from the mean specific force; while the robot moves (a trot from
+        # the start) that mean is off by about the accel's spread over sqrt(n), over g. Yaw and
+        # position only fix the gauge.
+        tilt = c.prior_sigma_rot_rad
+        if len(imu) > 1:
+            spread = float(np.linalg.norm(imu.accel_mps2.std(axis=0)))
+            tilt = max(tilt, spread / np.sqrt(len(imu)) / c.gravity_mps2)
         graph.add(gtsam.PriorFactorPose3(X(0), pose0, gtsam.noiseModel.Diagonal.Sigmas(
-            np.array([c.prior_sigma_rot_rad] * 3 + [c.prior_sigma_trans_m] * 3))))
+            np.array([tilt, tilt, c.prior_sigma_rot_rad] + [c.prior_sigma_trans_m] * 3))))
         graph.add(gtsam.PriorFactorVector(V(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, c.prior_sigma_vel_mps)))
         graph.add(gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(
             np.array([c.prior_sigma_accel_bias] * 3 + [c.prior_sigma_gyro_bias] * 3))))
