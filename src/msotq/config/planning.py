@@ -69,6 +69,9 @@ class ScoringConfig(Section):
     max_accel_mps2: float = Field(1.0, gt=0.0)
     max_yaw_accel_radps2: float = Field(2.0, gt=0.0)
     window_change_penalty: float = Field(0.5, ge=0.0, le=1.0)  # the window factor is 1 - this x the change
+    # M of the side-stepping rows is scaled by this (bench.locomotion: 6 % tracking error
+    # sideways against 1-2.5 % forward), so they win where they help, not by default.
+    lateral_row_weight: float = Field(1.0, ge=0.0, le=1.0)
     distance_gain: float = Field(10.0, gt=0.0)  # TROT-Q D = 10 / distance
     distance_exponent: float = Field(1.0, gt=0.0)  # D = gain / distance^this (TROT-Q: 1)
     distance_floor_m: float = Field(0.1, gt=0.0)  # caps D where an end point meets the goal

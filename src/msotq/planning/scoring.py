@@ -60,6 +60,8 @@ def score_matrix(lib: PeacockLibrary, grid: TraversabilityGrid, pose_xyyaw: np.n
     span = max(cfg.clearance_good_m - cfg.robot_radius_m, 1e-6)
     clearance = 0.5 + 0.5 * np.clip((min_clr - cfg.robot_radius_m) / span, 0.0, 1.0)
     M = M * trav * end_factor * clearance * dynamic_window_factor(lib, velocity_now, cfg)
+    if lib.lateral_mps is not None:  # the trot side-steps less precisely than it walks forward
+        M = M * np.where(lib.lateral_mps != 0.0, cfg.lateral_row_weight, 1.0)[:, None]
     if conservative:
         slowest = np.argmin(lib.speeds_mps)
         M[np.arange(M.shape[0]) != slowest] = 0.0
