@@ -6,12 +6,14 @@ Each duration is one `run_mission` on the default scenario (what `msotq track` r
 outputs under out/bench_closed_loop/. Compute is seconds per simulated second with the
 simulator's physics and rendering excluded, per stage: CPU (process time, which a machine
 shared with other jobs does not inflate, the figure to quote) and wall clock (which it
-does). `--faults` injects faults as `msotq track --faults` does.
+does). `--faults` injects faults as `msotq track --faults` does. `--report` tabulates runs
+made elsewhere (`msotq track`, the slow fault test) from their report.json instead of running.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 
@@ -28,18 +30,17 @@ def main() -> None:
     ap.add_argument("--duration", type=float, nargs="+", default=[14.0])
     ap.add_argument("--faults", default="none", help="none | standard | NAME@START[:DURATION],...")
     ap.add_argument("--out", type=Path, default=Path("out/bench_closed_loop"))
+    ap.add_argument("--report", type=Path, nargs="*", default=[], help="report.json files to tabulate instead")
     args = ap.parse_args()
     results = []
-    for duration in args.duration:
+    for path in args.report:
+        r = json.loads(path.read_text())
+        results.append(_row(r, "from report", [float("nan"), float("nan")], str(path)))
+    for duration in [] if args.report else args.duration:
         cfg = load_config(overrides=fault_overrides(parse_faults(args.faults, duration)))
         load_before = os.getloadavg()[0]
         r = run_mission(cfg, args.seed, duration, args.out / f"seed{args.seed}_{duration:g}s", progress=False).report
-        results.append({"seed": args.seed, "duration_s": duration, "faults": args.faults, "tracking": r["tracking"],
-                        "safety": r["safety"], "slam_ape_m": r.get("slam_ape_m"),
-                        "compute_cpu_s_per_sim_s": r["compute_cpu_s_per_sim_s"],
-                        "compute_s_per_sim_s": r["compute_s_per_sim_s"], "sim_cpu_s_per_sim_s": r["sim_cpu_s_per_sim_s"],
-                        "fault_reports": r.get("faults", []), "wall_s": r["wall_s"],
-                        "load_average_1min": [load_before, os.getloadavg()[0]]})
+        results.append(_row(r, args.faults, [load_before, os.getloadavg()[0]]))
     print(markdown_table(
         ["duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
          "collisions", "falls", "APE RMSE [m]", "stack CPU s/s", "wall [s]", "load avg"],
@@ -47,6 +48,7 @@ def main() -> None:
           x["tracking"]["losses"], x["tracking"]["median_reacquire_s"], x["tracking"]["mean_following_distance_m"],
           x["safety"]["collisions"], x["safety"]["falls"], (x["slam_ape_m"] or {}).get("rmse", float("nan")),
           x["compute_cpu_s_per_sim_s"]["stack_total"], x["wall_s"],
+          "–" if x["load_average_1min"][0] != x["load_average_1min"][0] else
           f"{x['load_average_1min'][0]:.1f}-{x['load_average_1min'][1]:.1f}"] for x in results]))
     print()
     stages = list(results[0]["compute_cpu_s_per_sim_s"])
@@ -65,7 +67,18 @@ def main() -> None:
               f"{f.get('slam', {}).get('position_error_max_during_m', float('nan')):.2f} / "
               f"{f.get('slam', {}).get('position_error_max_after_m', float('nan')):.2f}", f.get("recovered", False)]
              for d, f in faults]))
-    print(f"saved {save_results('closed_loop' if args.faults == 'none' else 'closed_loop_faults', results)}")
+    name = "closed_loop" if args.faults == "none" else "closed_loop_faults"
+    if args.report:
+        name = "closed_loop_faults" if faults else "closed_loop_reports"
+    print(f"saved {save_results(name, results)}")
+
+
+def _row(r: dict, faults: str, load_average: list[float], source: str = "") -> dict:
+    return {"seed": r["seed"], "duration_s": r["duration_s"], "faults": faults, "tracking": r["tracking"],
+            "safety": r["safety"], "slam_ape_m": r.get("slam_ape_m"),
+            "compute_cpu_s_per_sim_s": r["compute_cpu_s_per_sim_s"], "compute_s_per_sim_s": r["compute_s_per_sim_s"],
+            "sim_cpu_s_per_sim_s": r["sim_cpu_s_per_sim_s"], "fault_reports": r.get("faults", []),
+            "wall_s": r["wall_s"], "load_average_1min": load_average, "source": source}
 
 
 if __name__ == "__main__":
