@@ -84,6 +84,9 @@ def test_fine_tune_starts_from_the_checkpoint_with_its_anchors_and_width(tiny_da
     assert np.allclose(second["anchors_px"], first["anchors_px"])
     saved = torch.load(tmp_path / "b_train" / "last.pt", map_location="cpu")
     assert saved["options"]["width"] == 0.25
+    # `msotq detector export` writes the checkpoint's EMA as the same ONNX that train writes.
+    assert main(["detector", "export", str(ckpt), "--out", str(tmp_path / "e.onnx")]) == 0
+    assert Detector.from_onnx(tmp_path / "e.onnx").input_hw == (256, 320)
     with pytest.raises(DataError, match="bad.pt"):
         bad = tmp_path / "bad.pt"
         bad.write_bytes(b"not a checkpoint")

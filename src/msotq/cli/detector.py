@@ -100,6 +100,21 @@ def train(
     typer.echo(json.dumps({k: summary[k] for k in ("onnx", "iters", "seconds", "best_val_ap50")}))
 
 
+@app.command("export")
+def export(
+    checkpoint: Path = typer.Argument(..., help="best.pt or last.pt from a `msotq detector train` run."),
+    out: Path = typer.Option(..., "--out", "-o", help="ONNX file to write."),
+) -> None:
+    """Export a training checkpoint's EMA weights to ONNX (as `train` does with best.pt)."""
+    try:
+        from msotq.perception.yolo.train import export_checkpoint
+    except ImportError as e:
+        raise InputError(f"export needs the `train` extra (pip install 'msotq[train]'): {e}") from e
+    prepare_out_dir(out.parent if str(out.parent) else Path("."))
+    meta = export_checkpoint(checkpoint, out)
+    typer.echo(json.dumps({"onnx": str(out), **{k: meta[k] for k in ("checkpoint", "val_ap50", "width", "input_hw")}}))
+
+
 @app.command("eval")
 def evaluate(
     data: Path = typer.Argument(..., help="Dataset folder (its `val` split, else `train`)."),

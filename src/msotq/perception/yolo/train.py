@@ -120,6 +120,21 @@ def export_onnx(model: YoloV4Tiny, input_hw: tuple[int, int], out: Path, meta: d
     return out
 
 
+def export_checkpoint(ckpt_path: Path, out: Path) -> dict:
+    """The EMA weights of a training checkpoint (best.pt or last.pt) as the ONNX that `train` writes."""
+    ckpt = _load_init(Path(ckpt_path), None)
+    opts = ckpt["options"]
+    input_hw = input_hw_for(int(opts["imgsz"]))
+    model = YoloV4Tiny([tuple(a) for a in ckpt["anchors"]], float(opts["width"]))
+    model.load_state_dict(ckpt["ema"])
+    meta = {"anchors_px": ckpt["anchors"], "input_hw": list(input_hw), "width": float(opts["width"]),
+            "classes": ["husky"], "decode": "in-graph: cx cy w h (input px), score",
+            "val_ap50": ckpt.get("val_ap50"), "checkpoint": {"path": str(ckpt_path), "epoch": ckpt.get("epoch"),
+                                                             "iter": ckpt.get("iter")}, "options": opts}
+    export_onnx(model, input_hw, Path(out), meta)
+    return meta
+
+
 def _read_dirs(data_dirs: list[Path], split: str, required: bool, repeat: tuple[int, ...] = ()
                ) -> tuple[list[Path], list[np.ndarray]]:
     images: list[Path] = []
@@ -155,9 +170,9 @@ def _pick_val(data_dirs: list[Path], max_images: int) -> tuple[list[Path], list[
     return images, boxes
 
 
-def _load_init(path: Path, input_hw: tuple[int, int]) -> dict:
+def _load_init(path: Path, input_hw: tuple[int, int] | None) -> dict:
     if not path.is_file():
-        raise InputError(f"--init: checkpoint {path} not found")
+        raise InputError(f"{path}: checkpoint not found")
     try:
         ckpt = torch.load(path, map_location="cpu")
     except Exception as e:  # torch raises several types for a damaged file
@@ -165,7 +180,7 @@ def _load_init(path: Path, input_hw: tuple[int, int]) -> dict:
     if not isinstance(ckpt, dict) or not {"ema", "anchors", "options"} <= set(ckpt):
         raise DataError(f"{path}: expected a checkpoint from `msotq detector train` (keys ema, anchors, options)")
     ck_hw = input_hw_for(int(ckpt["options"]["imgsz"]))
-    if tuple(ck_hw) != tuple(input_hw):
+    if input_hw is not None and tuple(ck_hw) != tuple(input_hw):
         raise InputError(f"--init {path}: trained at input {ck_hw}, this run asks for {input_hw}; use its --imgsz")
     return ckpt
 
