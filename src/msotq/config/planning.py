@@ -68,10 +68,12 @@ class ScoringConfig(Section):
     window_s: float = Field(0.5, gt=0.0)
     max_accel_mps2: float = Field(1.0, gt=0.0)
     max_yaw_accel_radps2: float = Field(2.0, gt=0.0)
-    window_change_penalty: float = Field(0.5, ge=0.0, le=1.0)  # the window factor is 1 - this x the change
+    # The window factor is 1 - this x the change (session 1: 0.5, which held the A1 at its
+    # current speed class in the closed loop; 0.2 tracked better in `msotq track --seed 1`).
+    window_change_penalty: float = Field(0.2, ge=0.0, le=1.0)
     # M of the side-stepping rows is scaled by this (bench.locomotion: 6 % tracking error
     # sideways against 1-2.5 % forward), so they win where they help, not by default.
-    lateral_row_weight: float = Field(1.0, ge=0.0, le=1.0)
+    lateral_row_weight: float = Field(0.85, ge=0.0, le=1.0)
     distance_gain: float = Field(10.0, gt=0.0)  # TROT-Q D = 10 / distance
     distance_exponent: float = Field(1.0, gt=0.0)  # D = gain / distance^this (TROT-Q: 1)
     distance_floor_m: float = Field(0.1, gt=0.0)  # caps D where an end point meets the goal
