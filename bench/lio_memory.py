@@ -153,10 +153,11 @@ def main() -> None:
             rss, _, wall = run_child([msotq, "slam", str(path), "--mode", "lio",
                                       "--out", str(Path(tmp) / "out"), "--no-progress"])
             timing = json.loads((Path(tmp) / "out" / "timing.json").read_text())
+            stats = json.loads((Path(tmp) / "out" / "stats.json").read_text())
         summary = json.loads((path / "summary.json").read_text()) if (path / "summary.json").exists() else {}
         rows.append({"run": f"msotq slam {path.name}", "sim_s": summary.get("recorded_s"),
                      "path_m": summary.get("a1_path_length_m"), "peak_rss_mb": rss, "wall_s": wall,
-                     "scans": timing.get("n_scans", timing.get("scans"))})
+                     "scans": len(timing["per_scan"]), "map_points_end": stats.get("map_points", "-")})
         print(f"{path.name}: peak RSS {rss:.1f} MB", flush=True)
     for minutes in args.synthetic_min:
         rss, out, wall = run_child([sys.executable, "-m", "bench.lio_memory", "--child-synthetic", str(minutes)])
