@@ -191,6 +191,8 @@ def _in_words(w: FaultWindow, r: dict) -> str:
                  f"of the fault)")
     parts.append(f"planner: {' -> '.join(r['planner_modes_during'])}")
     back = r["tracked_again_after_end_s"]
+    if r["tracked_before_fraction"] == 0.0:
+        parts.append("the target was already lost when the fault began")
     if not r["target_lost_during"]:
         parts.append("target held throughout")
     elif np.isfinite(back):
