@@ -60,9 +60,10 @@ def main() -> None:
     if faults:
         print()
         print(markdown_table(
-            ["run [s]", "fault", "start [s]", "tracked during %", "tracked again after [s]", "max dead reckoning [s]",
+            ["run [s]", "fault", "start [s]", "tracked 2 s before %", "tracked during %", "tracked again after [s]", "max dead reckoning [s]",
              "pose error max during / after [m]", "recovered"],
-            [[d, f["fault"], f["start_s"], 100 * f.get("tracked_during_fraction", float("nan")),
+            [[d, f["fault"], f["start_s"], 100 * f.get("tracked_before_fraction", float("nan")),
+              100 * f.get("tracked_during_fraction", float("nan")),
               f.get("tracked_again_after_end_s", float("nan")), f.get("slam", {}).get("max_dead_reckoning_s", float("nan")),
               f"{f.get('slam', {}).get('position_error_max_during_m', float('nan')):.2f} / "
               f"{f.get('slam', {}).get('position_error_max_after_m', float('nan')):.2f}", f.get("recovered", False)]
