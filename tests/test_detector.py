@@ -94,9 +94,10 @@ def test_shipped_model_finds_nothing_in_an_empty_scene(detector, sim_scene):
         f = sim_scene.render(True)
         assert f.box_xyxy is None
         with_detection += int(len(detector.detect(Image(0.0, f.rgb))) > 0)
-    # Measured on the held-out sim worlds (docs/detector.md): 1 of 19 Husky-free frames gets a
-    # box at the 0.25 threshold (none at 0.5). So at most one of six frames here; this world
-    # does have one such frame (a 14-px-wide box at the left border, score 0.58).
+    # Measured on the held-out sets (docs/detector.md): 24 of 257 Husky-free frames (9 %) get a
+    # box at the 0.25 threshold, so at most one of six here. This world does have one such
+    # frame (a 14-px-wide box at the left border, score 0.58); a strict "none" would need a
+    # model that is clean on it (the session-2 candidate still scores it 0.48).
     assert with_detection <= 1
 
 
