@@ -91,10 +91,12 @@ def test_loop_survives_a_two_second_lidar_dropout(lidar_dropout_run) -> None:
     assert r["safety"]["falls"] == 0 and r["safety"]["collisions"] == 0
     (f,) = r["faults"]
     assert f["fault"] == "lidar dropout" and f["completed"]
-    # No sweep reaches SLAM meanwhile: whatever keyframes come are without LiDAR (the fused
-    # driver keys on the camera instead), 2 s less a sweep period of slack at either end.
+    # No sweep reaches SLAM meanwhile: the keyframes are without LiDAR (the fused driver keys
+    # on the camera instead), but one: the sweep that ended as the dropout began is fused a
+    # little later (the keyframe waits for the VO), so it is logged inside the window.
     sl = f["slam"]
-    assert sl["keyframes_during"] == sl["keyframes_without_lidar_during"]
+    assert sl["keyframes_without_lidar_during"] >= 10  # the camera's 10 Hz over most of the 2 s
+    assert sl["keyframes_during"] - sl["keyframes_without_lidar_during"] <= 1
     # Then LiDAR keyframes resume within a few sweeps and the pose stays within the tracker's
     # gate; 0.3 m leaves room for two seconds without LiDAR on a trotting A1.
     assert sl["lidar_keyframe_after_end_s"] <= 0.5
