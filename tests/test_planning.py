@@ -328,3 +328,26 @@ def test_empty_map_gives_conservative_speed() -> None:
     r, _ = res.scores.best
     planner = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy))
     assert planner.library.speeds_mps[r] == planner.library.speeds_mps.min()
+
+
+def test_search_beside_a_block_steps_clear_before_turning() -> None:
+    """Target never seen, robot 0.35 m from a wall: a turn in place there would sweep the
+    footprint into it (the trot also drifts while turning), so SEARCH first steps away from
+    the true wall, heading kept, and turns only once it has room."""
+    world = box_world(wall(0.45, -2.0, 0.45, 2.0))
+    occ = build_map(world, [(-1.0, 0.0), (-1.5, 1.0)])
+    planner = Planner.from_config(CFG, occ)
+    nan = np.full(3, np.nan)
+    never_seen = TargetState(0.0, TrackStatus.LOST, nan, np.zeros(3), np.eye(6), -np.inf, nan)
+    res = planner.plan(pose_at(0.0, 0.0, 0.0), never_seen)
+    assert res.mode == PlannerMode.SEARCH and "stepping away" in res.reason
+    poses = res.reference.poses_xyyaw
+    assert poses[-1, 0] < -0.3 and np.allclose(poses[:, 2], 0.0)
+    assert clear_of_boxes(poses[:, :2], world, RADIUS)
+    # Half a metre back there is room: the same search now turns in place.
+    res = planner.plan(pose_at(-0.5, 0.0, 0.0, 0.1), TargetState(0.1, TrackStatus.LOST, nan, np.zeros(3), np.eye(6),
+                                                                 -np.inf, nan))
+    assert res.mode == PlannerMode.SEARCH and "stepping" not in res.reason
+    poses = res.reference.poses_xyyaw
+    np.testing.assert_allclose(poses[:, :2], [[-0.5, 0.0]] * len(poses), atol=1e-12)
+    assert abs(poses[-1, 2]) > 0.5

@@ -156,3 +156,18 @@ def test_a_fresh_track_takes_a_single_fix_in_its_gate():
 def test_bad_confirmation_settings_raise():
     with pytest.raises(InputError, match="confirm_fixes"):
         TargetTracker(confirm_fixes=0)
+
+
+def test_a_lost_target_stays_where_it_was_lost():
+    """After T s without a fix the constant-velocity guess stops: twenty more seconds of
+    coasting at 0.85 m/s would put the recovery goal ~17 m further on (out of any arena)."""
+    rng = np.random.default_rng(1)
+    tr = TargetTracker(lost_after_s=3.0, accel_noise_mps2=0.3)
+    s = run_track(tr, 4.0, rng)
+    t_seen = s.stamp_s
+    at_loss = tr.update(t_seen + 3.0, None).position_world_m.copy()
+    s = tr.update(t_seen + 23.0, None)
+    assert s.status == TrackStatus.LOST
+    np.testing.assert_allclose(s.position_world_m, at_loss, atol=1e-9)
+    # ...and it was still extrapolated until then: ~3 s × 0.85 m/s from the last fix.
+    assert 1.5 < np.linalg.norm(at_loss - s.last_seen_position_world_m) < 4.0

@@ -91,6 +91,9 @@ class EscapeConfig(Section):
     path_speed_mps: float = Field(0.3, gt=0.0)  # along the A* path to the goal
     turn_first_rad: float = Field(1.0, gt=0.0)  # turn in place first when the path is this far off the heading
     yaw_rate_radps: float = Field(1.0, gt=0.0)
+    # Turning in place sweeps the footprint and the trot drifts while it turns: below this
+    # clearance beyond the footprint, step away from the obstacle before any scan turn.
+    turn_clearance_margin_m: float = Field(0.15, ge=0.0)
 
 
 class RecoveryConfig(Section):

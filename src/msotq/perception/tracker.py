@@ -114,7 +114,11 @@ class TargetTracker:
         self._stamp_s = stamp_s
         self._visible_now = False
         if self._track is not None:
-            self._track.predict(stamp_s, self.accel_noise_mps2)
+            # Extrapolate only while PREDICTED: a LOST target stays where the guess was when
+            # it was lost (a straight line on for ever walked the recovery goal out of the arena).
+            horizon_s = min(stamp_s, self._track.last_fix_s + self.lost_after_s)
+            if horizon_s > self._track.stamp_s:
+                self._track.predict(horizon_s, self.accel_noise_mps2)
         if measurement is not None:
             z = np.asarray(measurement.position_world_m, float)
             R = self._measurement_cov(measurement)

@@ -78,6 +78,7 @@ class Planner:
         self._path_goal: np.ndarray | None = None
         self._path_stamp = -np.inf
         self._escape_scanning = False  # ESCAPE is turning in place with no path
+        self._search_stepping = False  # SEARCH is stepping clear before it turns
         self._escape_dir = 1.0
 
     @classmethod
@@ -176,6 +177,9 @@ class Planner:
             off = float(np.arctan2(target_xy[1] - x[1], target_xy[0] - x[0])) - x[2]
             self._escape_dir = 1.0 if np.sin(off) >= 0 else -1.0
         self._escape_scanning = True
+        step = self._step_clear(t, x, "no valid trajectory and no path: stepping away from the obstacle to turn")
+        if step is not None:
+            return PlanResult(PlannerMode.ESCAPE, step[0], step[1], scores)
         return PlanResult(PlannerMode.ESCAPE, self._rotate_reference(t, x, x[2] + self._escape_dir * np.pi / 2, None,
                                                                      ec.yaw_rate_radps),
                           "no valid trajectory and no path: turning in place to scan", scores)
@@ -202,14 +206,44 @@ class Planner:
             if goal is not None:  # start turning toward where the target was heading
                 bearing = np.arctan2(goal[1] - x[1], goal[0] - x[0])
                 self._search_dir = 1.0 if np.sin(bearing - x[2]) >= 0 else -1.0
-        else:
+        elif not self._search_stepping:  # only the time spent turning counts toward the scan
             self._searched_rad += rc.search_yaw_rate_radps * dt
         if self._searched_rad >= rc.search_turn_rad:
             self._search_exhausted = True
             return self._stop(t, x, "search finished without reacquiring the target")
         self.mode = PlannerMode.SEARCH
+        step = self._step_clear(t, x, "scanning needs room to turn: stepping away from the obstacle first")
+        self._search_stepping = step is not None
+        if step is not None:
+            return PlanResult(PlannerMode.SEARCH, step[0], step[1])
         yaw_goal = x[2] + self._search_dir * rc.search_yaw_rate_radps * self.library.t_s[0, 0, -1]
         return PlanResult(PlannerMode.SEARCH, self._rotate_reference(t, x, yaw_goal, rc.search_yaw_rate_radps), why)
+
+    def _step_clear(self, t: float, x: np.ndarray, why: str) -> tuple[ReferenceTrajectory, str] | None:
+        """A short straight step, heading kept, to where a turn in place has room; None when
+        there is room here or no step gains clearance. (A closed-loop run on 2026-12-13 hit a
+        block five times while scanning in place beside it.)"""
+        ec, grid = self.cfg.escape, self.occupancy.grid
+        need_m = self.cfg.scoring.robot_radius_m + ec.turn_clearance_margin_m
+        _, clr_here = grid.lookup(x[:2])
+        if float(clr_here) >= need_m:
+            return None
+        # Eight directions, straight back first: ties go to the way the robot came from.
+        angles = x[2] + np.pi + np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
+        ends = x[:2] + ec.back_off_distance_m * np.column_stack([np.cos(angles), np.sin(angles)])
+        cls, clr = grid.lookup(ends)
+        best, best_clr = None, float(clr_here)
+        for k in range(len(angles)):
+            if cls[k] != BLOCKED and float(clr[k]) > best_clr + 1e-6 and not line_blocked(grid, x[:2], ends[k]):
+                best, best_clr = k, float(clr[k])
+        if best is None:
+            return None
+        dt = self.cfg.peacock.sample_dt_s
+        n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
+        s_m = np.minimum(ec.back_off_speed_mps * dt * np.arange(n), ec.back_off_distance_m)
+        d = np.array([np.cos(angles[best]), np.sin(angles[best])])
+        poses = np.column_stack([x[0] + s_m * d[0], x[1] + s_m * d[1], np.full(n, x[2])])
+        return ReferenceTrajectory(t + dt * np.arange(n), poses), why
 
     def _stop(self, t: float, x: np.ndarray, why: str) -> PlanResult:
         self.mode = PlannerMode.STOP
