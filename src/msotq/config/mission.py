@@ -19,7 +19,7 @@ class MissionConfig(Section):
     detect_rate_hz: float = Field(10.0, gt=0)  # detector runs on every k-th RGB-D frame
     plan_rate_hz: float = Field(10.0, gt=0)  # planner + MPC; the paper's ≥ 10 Hz
     occupancy_rate_hz: float = Field(5.0, gt=0)  # OctoMap insertions (TROT-Q: 5 Hz)
-    occupancy_refresh_period_s: float = Field(1.0, gt=0)  # the planner's dense cache of it
+    occupancy_refresh_period_s: float = Field(0.1, gt=0)  # the dense cache: incremental, cheap at the planner rate
     depth_to_occupancy: bool = True  # also insert depth points (below the LiDAR's lowest ring)
     depth_stride_px: int = Field(6, ge=1)  # subsample depth pixels for the OctoMap
     depth_occupancy_rate_hz: float = Field(5.0, gt=0)  # depth insertions (at most the detection rate)
