@@ -30,19 +30,36 @@ TRANSIENT_S = 3.0
 WINDOW_S = 5.0
 
 
-class Run:
+class FallCounter:
+    """Ground-truth falls (evaluation only): trunk on the floor or tipped past 60 degrees;
+    up again only once clearly standing, so one fall is counted once."""
+
+    def __init__(self) -> None:
+        self.falls = 0
+        self.fell = False
+        self.min_z_m = 1.0
+        self.max_tilt_rad = 0.0
+        self._down = False
+
+    def watch_fall(self, z_m: float, roll_rad: float, pitch_rad: float) -> None:
+        self.min_z_m = min(self.min_z_m, z_m)
+        self.max_tilt_rad = max(self.max_tilt_rad, abs(roll_rad), abs(pitch_rad))
+        down = z_m < 0.15 or abs(roll_rad) > 1.05 or abs(pitch_rad) > 1.05
+        if down and not self._down:
+            self.falls += 1
+            self.fell = True
+        self._down = down or (self._down and (z_m < 0.25 or abs(roll_rad) > 0.3 or abs(pitch_rad) > 0.3))
+
+
+class Run(FallCounter):
     """Steps a world, re-sends the command at 20 Hz, times the controller, watches for falls."""
 
     def __init__(self, world: WalkWorld) -> None:
+        super().__init__()
         self.w = world
         self.cmd = VelocityCommand(0.0, 0.0, 0.0)
         self.tick_s: list[float] = []  # wall clock per controller tick
         self.tick_cpu_s: list[float] = []  # this thread's CPU time: what 8 busy neighbours don't inflate
-        self.fell = False
-        self.falls = 0  # separate times the trunk went down (ground truth)
-        self._down = False
-        self.min_z_m = 1.0
-        self.max_tilt_rad = 0.0
         self._next_cmd_s = 0.0
 
     def step(self, force_n: tuple[float, float, float] | None = None) -> None:
@@ -63,15 +80,7 @@ class Run:
         pb.stepSimulation(physicsClientId=w.client)
         w.t_s += PHYSICS_DT_S
         pos, r, p, _ = w.base_pose()
-        self.min_z_m = min(self.min_z_m, float(pos[2]))
-        self.max_tilt_rad = max(self.max_tilt_rad, abs(r), abs(p))
-        # Ground-truth fall: trunk on the floor or tipped past 60 degrees.
-        down = pos[2] < 0.15 or abs(r) > 1.05 or abs(p) > 1.05
-        if down and not self._down:
-            self.falls += 1
-            self.fell = True
-        # Up again only once clearly standing: no double counting of one fall.
-        self._down = down or (self._down and (pos[2] < 0.25 or abs(r) > 0.3 or abs(p) > 0.3))
+        self.watch_fall(float(pos[2]), r, p)
 
     def run(self, duration_s: float, force_n=None) -> None:
         for _ in range(int(round(duration_s / PHYSICS_DT_S))):
@@ -189,7 +198,7 @@ def imu_spectrum(v_mps: float, seed: int, duration_s: float) -> dict[str, Any]:
             "rms_mps2_xyz": x.std(axis=0).tolist()}
 
 
-class ArenaRun:
+class ArenaRun(FallCounter):
     """The A1 walking in the arena world of `msotq.sim` (its floor, friction, walls and
     textures; the IMU of the simulator), commanded at 20 Hz by `policy(t, pose_estimate)`.
 
@@ -201,6 +210,7 @@ class ArenaRun:
 
     def __init__(self, seed: int, policy, scenario: str = "open", n_blocks: int = 0,
                  loco_overrides: dict | None = None) -> None:
+        super().__init__()
         from msotq.config import load_config
         from msotq.locomotion import Locomotion
         from msotq.locomotion.odometry import LegInertialOdometry
@@ -221,13 +231,8 @@ class ArenaRun:
         self.floor_friction = float(pb.getDynamicsInfo(sim.bodies.floor_id, -1, physicsClientId=sim.client)[1])
         self.foot_friction = float(pb.getDynamicsInfo(sim.a1.body_id, sim.a1.foot_link_ids[0],
                                                       physicsClientId=sim.client)[1])
-        self.falls = 0
-        self.fell = False
-        self._down = False
         self.collisions = 0
         self._touching = False
-        self.min_z_m = 1.0
-        self.max_tilt_rad = 0.0
         self.path_m = 0.0
         self._xy_prev = np.array(sim.spec.a1_start_xyyaw[:2])
         self._every = int(round(COMMAND_PERIOD_S / sim.dt_s))
@@ -245,13 +250,7 @@ class ArenaRun:
         pos = T[:3, 3]
         r = math.atan2(T[2, 1], T[2, 2])
         p = -math.asin(max(-1.0, min(1.0, T[2, 0])))
-        self.min_z_m = min(self.min_z_m, float(pos[2]))
-        self.max_tilt_rad = max(self.max_tilt_rad, abs(r), abs(p))
-        down = pos[2] < 0.15 or abs(r) > 1.05 or abs(p) > 1.05
-        if down and not self._down:
-            self.falls += 1
-            self.fell = True
-        self._down = down or (self._down and (pos[2] < 0.25 or abs(r) > 0.3 or abs(p) > 0.3))
+        self.watch_fall(float(pos[2]), r, p)
         if sim.tick % 5 == 0:
             contacts = pb.getContactPoints(bodyA=sim.a1.body_id, physicsClientId=sim.client)
             hit = any(c[2] in self.obstacles for c in contacts)
