@@ -27,6 +27,23 @@ def waypoint_path(s_m: float) -> np.ndarray:
     return np.array([np.interp(s_m, s_along, WAYPOINTS[:, 0]), np.interp(s_m, s_along, WAYPOINTS[:, 1])])
 
 
+def loop_step(planner: Planner, mpc: VelocityMpc, world: BoxWorld, x: np.ndarray, u: np.ndarray, t: float,
+              tgt: np.ndarray, vel: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+    """Plan, solve and move the robot one 0.1 s step; returns (x, u, least clearance to a box)."""
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(x[2]), -np.sin(x[2])], [np.sin(x[2]), np.cos(x[2])]]
+    T[:2, 3] = x[:2]
+    res = planner.plan(PoseEstimate(t, T), TargetState(t, TrackStatus.VISIBLE, tgt, vel, np.eye(6), t, tgt),
+                       VelocityCommand(*u))
+    cmd = mpc.solve(res.reference, x, u, t)
+    u = np.array([cmd.v_mps, cmd.s_mps, cmd.omega_radps])
+    x = rollout(x, (u + rng.normal(0, [0.02, 0.01, 0.02]))[None], 0.1)[0]
+    b = world.boxes_m
+    dx = np.maximum(0, np.maximum(b[:, 0] - x[0], x[0] - b[:, 3]))
+    dy = np.maximum(0, np.maximum(b[:, 1] - x[1], x[1] - b[:, 4]))
+    return x, u, float(np.min(np.hypot(dx, dy)))
+
+
 @pytest.mark.slow
 def test_follows_a_target_around_a_wall_without_collision() -> None:
     cfg = PlanningConfig()
@@ -44,18 +61,8 @@ def test_follows_a_target_around_a_wall_without_collision() -> None:
         t = 0.1 * k
         # The target walks around the wall's end to behind it, then stops there.
         tgt = np.array([*waypoint_path(min(0.4 * t, 13.0)), 0.3])
-        T = np.eye(4)
-        T[:2, :2] = [[np.cos(x[2]), -np.sin(x[2])], [np.sin(x[2]), np.cos(x[2])]]
-        T[:2, 3] = x[:2]
-        res = planner.plan(PoseEstimate(t, T), TargetState(t, TrackStatus.VISIBLE, tgt, np.zeros(3), np.eye(6), t, tgt),
-                           VelocityCommand(*u))
-        cmd = mpc.solve(res.reference, x, u, t)
-        u = np.array([cmd.v_mps, cmd.s_mps, cmd.omega_radps])
-        x = rollout(x, (u + rng.normal(0, [0.02, 0.01, 0.02]))[None], 0.1)[0]
-        b = world.boxes_m
-        dx = np.maximum(0, np.maximum(b[:, 0] - x[0], x[0] - b[:, 3]))
-        dy = np.maximum(0, np.maximum(b[:, 1] - x[1], x[1] - b[:, 4]))
-        min_clear = min(min_clear, float(np.min(np.hypot(dx, dy))))
+        x, u, clear_now = loop_step(planner, mpc, world, x, u, t, tgt, np.zeros(3), rng)
+        min_clear = min(min_clear, clear_now)
         dists.append(np.linalg.norm(tgt[:2] - x[:2]))
     # No contact: the A1's trunk is about 0.2 m wide, so 0.1 m from the centre is a touch.
     assert min_clear > 0.15
@@ -85,18 +92,8 @@ def _chase(cfg: PlanningConfig, speed_mps: float, steps: int = 300) -> tuple[np.
         if k % 2 == 0:
             o = np.array([x[0], x[1], 0.35])
             occ.update(cast_rays(world, o, dirs, 12.0), o)
-        T = np.eye(4)
-        T[:2, :2] = [[np.cos(x[2]), -np.sin(x[2])], [np.sin(x[2]), np.cos(x[2])]]
-        T[:2, 3] = x[:2]
-        res = planner.plan(PoseEstimate(t, T), TargetState(t, TrackStatus.VISIBLE, tgt, vel, np.eye(6), t, tgt),
-                           VelocityCommand(*u))
-        cmd = mpc.solve(res.reference, x, u, t)
-        u = np.array([cmd.v_mps, cmd.s_mps, cmd.omega_radps])
-        x = rollout(x, (u + rng.normal(0, [0.02, 0.01, 0.02]))[None], 0.1)[0]
-        b = world.boxes_m
-        dx = np.maximum(0, np.maximum(b[:, 0] - x[0], x[0] - b[:, 3]))
-        dy = np.maximum(0, np.maximum(b[:, 1] - x[1], x[1] - b[:, 4]))
-        clear = min(clear, float(np.min(np.hypot(dx, dy))))
+        x, u, clear_now = loop_step(planner, mpc, world, x, u, t, tgt, vel, rng)
+        clear = min(clear, clear_now)
         dists.append(np.linalg.norm(tgt[:2] - x[:2]))
     return np.asarray(dists), clear
 

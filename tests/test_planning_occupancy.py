@@ -83,6 +83,20 @@ def test_rays_clear_a_removed_obstacle_and_respect_max_range() -> None:
     assert short.occupancy_at(np.array([[2.0, 0.0, 0.4]]))[0] == FREE  # but the ray clears up to it
 
 
+
+def test_tracked_target_points_stay_out_of_the_map() -> None:
+    """The points around the tracked target are left out, so a moving target leaves no
+    trail of occupied cells; every other hit of the same cloud goes in."""
+    occ = small_map()
+    o = np.array([0.0, 0.0, 0.4])
+    target = np.array([[2.0, 0.0, 0.3], [2.3, 0.2, 0.4], [1.85, -0.25, 0.35]])
+    wall_pt = np.array([[4.0, 3.0, 0.4]])
+    occ.update(np.vstack([target, wall_pt]), o, exclude_xy_m=np.array([2.05, 0.0]), exclude_radius_m=0.75)
+    assert np.all(occ.occupancy_at(target) != OCCUPIED)
+    assert occ.occupancy_at(wall_pt)[0] == OCCUPIED
+    occ.update(target, o)  # no exclusion: the same points are hits
+    assert np.all(occ.occupancy_at(target) == OCCUPIED)
+
 def test_prune_and_bt_export_keep_the_map(tmp_path) -> None:
     world = BoxWorld(np.array([wall(2.0, -1.0, 2.0, 1.0), wall(-3.0, -2.0, 3.0, -2.0)]))
     occ = small_map()

@@ -312,7 +312,16 @@ class Mission:
             pts = voxel_downsample(scan.points_m, 0.5 * self.cfg.planning.occupancy.resolution_m)
             n = len(pts)
             sparse = LidarScan(scan.stamp_s, pts, np.zeros(n), np.zeros(n), np.zeros(n))
-            self.planner.occupancy.update_from_scan(sparse, est, self.calibration.T_base_lidar, refresh=False)
+            self.planner.occupancy.update_from_scan(sparse, est, self.calibration.T_base_lidar, refresh=False,
+                                                    **self._target_exclusion())
+
+    def _target_exclusion(self) -> dict:
+        """Keep the tracked target's own points out of the map (see `OccupancyMap.update`)."""
+        tgt = self.target
+        if tgt is None or tgt.status not in (TrackStatus.VISIBLE, TrackStatus.PREDICTED):
+            return {}
+        return {"exclude_xy_m": tgt.position_world_m[:2],
+                "exclude_radius_m": self.cfg.mission.target_map_exclusion_radius_m}
 
     def _detect(self, s) -> None:
         clock = self.clock
@@ -336,7 +345,7 @@ class Mission:
             with clock("occupancy"):
                 self.planner.occupancy.update_from_depth(s.rgbd.depth, self.sim.rgbd.info, pose,
                                                          self.calibration.T_base_cam_rgbd, m.depth_stride_px,
-                                                         refresh=False)
+                                                         refresh=False, **self._target_exclusion())
 
     def _plan(self, t: float) -> None:
         from msotq.planning.planner import pose_xyyaw

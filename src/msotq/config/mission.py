@@ -23,6 +23,9 @@ class MissionConfig(Section):
     depth_to_occupancy: bool = True  # also insert depth points (below the LiDAR's lowest ring)
     depth_stride_px: int = Field(6, ge=1)  # subsample depth pixels for the OctoMap
     depth_occupancy_rate_hz: float = Field(5.0, gt=0)  # depth insertions (at most the detection rate)
+    # Points this close (in the plane) to the tracked target stay out of the OctoMap: the
+    # Husky is 0.99 x 0.67 m (half-diagonal 0.6 m) and the track is good to ~0.15 m.
+    target_map_exclusion_radius_m: float = Field(0.75, ge=0)
     log_rate_hz: float = Field(10.0, gt=0)
     tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
     slam_start_s: float = Field(0.3, ge=0)  # the A1 lands after ~0.2 s; the IMU initialises at rest

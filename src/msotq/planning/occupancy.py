@@ -196,10 +196,14 @@ class OccupancyMap:
     def from_config(cls, cfg: OccupancyConfig) -> "OccupancyMap":
         return cls(cfg)
 
-    def update(self, points_world: np.ndarray, origin_world: np.ndarray, refresh: bool = True) -> None:
+    def update(self, points_world: np.ndarray, origin_world: np.ndarray, refresh: bool = True,
+               exclude_xy_m: np.ndarray | None = None, exclude_radius_m: float = 0.0) -> None:
         """Insert one cloud by ray casting from the sensor origin and note the cache cells it
         can change; then refresh the cache (`refresh=False` defers that, so that several
-        insertions share one refresh)."""
+        insertions share one refresh). Points within `exclude_radius_m` of `exclude_xy_m` (in
+        the plane) are left out: a moving object's own hits, the tracked target's, would leave
+        a trail of occupied cells across the path that follows it, and misses clear an
+        occupied cell only slowly."""
         pts = np.ascontiguousarray(points_world, dtype=np.float64)
         origin = np.ascontiguousarray(origin_world, dtype=np.float64).reshape(-1)
         if pts.ndim != 2 or pts.shape[1] != 3:
@@ -207,6 +211,9 @@ class OccupancyMap:
         if origin.shape != (3,) or not np.all(np.isfinite(origin)):
             raise InputError(f"OccupancyMap.update: field 'origin_world': expected finite (3,), got {origin}")
         pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if exclude_xy_m is not None and exclude_radius_m > 0 and np.all(np.isfinite(exclude_xy_m)):
+            c = np.asarray(exclude_xy_m, dtype=np.float64)[:2]
+            pts = pts[np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) > exclude_radius_m]
         if pts.shape[0]:
             self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m)
             self._note_insertion(pts, origin)
@@ -250,21 +257,23 @@ class OccupancyMap:
         return n
 
     def update_from_scan(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray,
-                         refresh: bool = True) -> None:
-        """A LiDAR scan through the SLAM pose estimate (the scan is assumed deskewed)."""
+                         refresh: bool = True, **exclude) -> None:
+        """A LiDAR scan through the SLAM pose estimate (the scan is assumed deskewed);
+        `exclude` as in `update`."""
         T_world_lidar = pose.T_world_base @ np.asarray(T_base_lidar, dtype=np.float64)
-        self.update(transform_points(T_world_lidar, scan.points_m), T_world_lidar[:3, 3], refresh)
+        self.update(transform_points(T_world_lidar, scan.points_m), T_world_lidar[:3, 3], refresh, **exclude)
 
-    def update_from_points(self, points_sensor: np.ndarray, T_world_sensor: np.ndarray, refresh: bool = True) -> None:
+    def update_from_points(self, points_sensor: np.ndarray, T_world_sensor: np.ndarray, refresh: bool = True,
+                           **exclude) -> None:
         """Depth-camera (or any sensor) points through the estimated sensor pose."""
         T = np.asarray(T_world_sensor, dtype=np.float64)
-        self.update(transform_points(T, np.asarray(points_sensor, dtype=np.float64)), T[:3, 3], refresh)
+        self.update(transform_points(T, np.asarray(points_sensor, dtype=np.float64)), T[:3, 3], refresh, **exclude)
 
     def update_from_depth(self, depth: DepthImage, info: CameraInfo, pose: PoseEstimate, T_base_cam: np.ndarray,
-                          stride: int = 4, refresh: bool = True) -> None:
+                          stride: int = 4, refresh: bool = True, **exclude) -> None:
         """A depth image (every `stride`-th pixel) through the SLAM pose estimate."""
         pts = depth_to_points(depth, info, stride)
-        self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64), refresh)
+        self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64), refresh, **exclude)
 
     def refresh(self) -> int:
         """Read the uncertain cells of the insertions since the last refresh back from the
