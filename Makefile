@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml CMakeLists.txt
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q "scikit-build-core>=0.10" "pybind11>=2.12"
 	# torch==2.13.0 is the CPU build that lies on this machine's disk (train extra only).
-	$(PIP) install -q --no-build-isolation -e ".[test,train]"
+	$(PIP) install -q --no-build-isolation -e ".[test,train,viz]"
 	touch $(STAMP)
 
 venv: $(STAMP)

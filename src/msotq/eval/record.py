@@ -33,6 +33,7 @@ import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.config import MsotqConfig
+from msotq.errors import ConfigError
 from msotq.types import Detection, PoseEstimate, TargetState, TrackStatus
 
 BAG_DIR = "bag"
@@ -162,7 +163,11 @@ class RerunRunWriter:
 
     def __init__(self, path: Path, calibration: Calibration, lidar_voxel_m: float, jpeg_quality: int,
                  application_id: str = "msotq_track") -> None:
-        import rerun as rr
+        try:
+            import rerun as rr
+        except ImportError as e:  # an optional extra: say which, not a traceback
+            raise ConfigError(f"--record: writing {path} needs rerun-sdk; install it with "
+                              "pip install 'msotq[viz]'") from e
 
         self.rr = rr
         self.rec = rr.RecordingStream(application_id, send_properties=False)
