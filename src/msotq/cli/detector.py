@@ -124,18 +124,13 @@ def evaluate(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
 ) -> None:
     """AP50, AP50:95, precision, recall and FPS of a model on a rendered split, as JSON and a table."""
-    from msotq.config import load_config, save_config
+    from msotq.config import load_config
     from msotq.perception.evaluation import evaluate_detector, metrics_table
 
     cfg = load_config(config, overrides={"perception": {"detector": {"model_path": str(model)}}} if model else None)
     result = evaluate_detector(cfg, data, split)
     typer.echo(metrics_table(result))
-    text = json.dumps(result, indent=1)
-    if out is not None:
-        out_dir = prepare_out_dir(out)
-        save_config(cfg, out_dir)
-        (out_dir / "eval.json").write_text(text)
-    typer.echo(text)
+    _echo_and_save(result, cfg, out, "eval.json")
 
 
 @app.command("eval-target")
@@ -150,7 +145,7 @@ def evaluate_target(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
 ) -> None:
     """Target position error (detector + depth centroid) against the simulator's Husky centre."""
-    from msotq.config import load_config, save_config
+    from msotq.config import load_config
     from msotq.perception.evaluation import evaluate_target_position
 
     if source not in ("sim", "boxes"):
@@ -160,9 +155,16 @@ def evaluate_target(
     with prog:
         result = evaluate_target_position(cfg, n, seed, max_distance, source, frames_per_world,
                                           truth_boxes, progress=advance)
+    _echo_and_save(result, cfg, out, "eval_target.json")
+
+
+def _echo_and_save(result: dict, cfg, out: Path | None, name: str) -> None:
+    """Print the result as JSON; with --out, also write it there beside the run's config."""
+    from msotq.config import save_config
+
     text = json.dumps(result, indent=1)
     if out is not None:
         out_dir = prepare_out_dir(out)
         save_config(cfg, out_dir)
-        (out_dir / "eval_target.json").write_text(text)
+        (out_dir / name).write_text(text)
     typer.echo(text)
