@@ -1,5 +1,7 @@
 #include "de.hpp"
 
+#include "cholesky.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -146,31 +148,11 @@ double mpc_cost(const MpcProblem& p, const double* u) {
 
 namespace {
 
-// Cholesky solve of the n x n SPD system A x = b (A row-major, overwritten). False when A
-// is not positive definite to working precision.
+// Solve the n x n SPD system A x = b (A overwritten by its factor). False when A is not
+// positive definite to working precision.
 bool cholesky_solve(double* a, double* b, int n) {
-  for (int j = 0; j < n; ++j) {
-    double d = a[j * n + j];
-    for (int k = 0; k < j; ++k) d -= a[j * n + k] * a[j * n + k];
-    if (!(d > 0.0)) return false;
-    d = std::sqrt(d);
-    a[j * n + j] = d;
-    for (int i = j + 1; i < n; ++i) {
-      double v = a[i * n + j];
-      for (int k = 0; k < j; ++k) v -= a[i * n + k] * a[j * n + k];
-      a[i * n + j] = v / d;
-    }
-  }
-  for (int i = 0; i < n; ++i) {  // L y = b
-    double v = b[i];
-    for (int k = 0; k < i; ++k) v -= a[i * n + k] * b[k];
-    b[i] = v / a[i * n + i];
-  }
-  for (int i = n - 1; i >= 0; --i) {  // L^T x = y
-    double v = b[i];
-    for (int k = i + 1; k < n; ++k) v -= a[k * n + i] * b[k];
-    b[i] = v / a[i * n + i];
-  }
+  if (!cholesky(n, a)) return false;
+  chol_solve(n, a, b);
   return true;
 }
 

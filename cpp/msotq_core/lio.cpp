@@ -1,5 +1,7 @@
 #include "lio.hpp"
 
+#include "cholesky.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -455,36 +457,6 @@ inline void mat_mul3(const double* A, const double* B, double* C) {  // C = A B
 inline void mat_t_mul3(const double* A, const double* B, double* C) {  // C = Aᵀ B
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j) C[3 * i + j] = A[i] * B[j] + A[3 + i] * B[3 + j] + A[6 + i] * B[6 + j];
-}
-
-// In-place Cholesky A = L Lᵀ (lower triangle of A, row-major n x n); false unless positive definite.
-bool cholesky(int n, double* A) {
-  for (int j = 0; j < n; ++j) {
-    double d = A[j * n + j];
-    for (int k = 0; k < j; ++k) d -= A[j * n + k] * A[j * n + k];
-    if (!(d > 0.0) || !std::isfinite(d)) return false;
-    d = std::sqrt(d);
-    A[j * n + j] = d;
-    for (int i = j + 1; i < n; ++i) {
-      double s = A[i * n + j];
-      for (int k = 0; k < j; ++k) s -= A[i * n + k] * A[j * n + k];
-      A[i * n + j] = s / d;
-    }
-  }
-  return true;
-}
-
-void chol_solve(int n, const double* L, double* b) {  // b <- A⁻¹ b
-  for (int i = 0; i < n; ++i) {
-    double s = b[i];
-    for (int k = 0; k < i; ++k) s -= L[i * n + k] * b[k];
-    b[i] = s / L[i * n + i];
-  }
-  for (int i = n - 1; i >= 0; --i) {
-    double s = b[i];
-    for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * b[k];
-    b[i] = s / L[i * n + i];
-  }
 }
 
 // Inverse of a symmetric positive-definite matrix, symmetrised; throws unless it is one.
