@@ -24,32 +24,50 @@ def small_map() -> OccupancyMap:
 
 
 def test_classify_columns() -> None:
-    z = np.array([-0.1, 0.1, 0.3, 0.5])  # floor band: -0.1 and 0.1; body: 0.3 (and 0.5 above it)
+    # Below the floor: -0.3; floor band: -0.1 and 0.1; body: 0.3 (and 0.5 above it).
+    z = np.array([-0.3, -0.1, 0.1, 0.3, 0.5])
     cols = np.array([
-        [[OCCUPIED, FREE, FREE, FREE]],  # floor seen, body free
-        [[OCCUPIED, FREE, OCCUPIED, FREE]],  # obstacle in the body volume
-        [[FREE, FREE, FREE, FREE]],  # floor band seen empty: a hole three columns wide
-        [[FREE, FREE, FREE, FREE]],
-        [[FREE, FREE, FREE, FREE]],
-        [[UNKNOWN, UNKNOWN, UNKNOWN, UNKNOWN]],
-    ]).reshape(6, 1, 4)
+        [[UNKNOWN, OCCUPIED, FREE, FREE, FREE]],  # floor seen, body free
+        [[UNKNOWN, OCCUPIED, FREE, OCCUPIED, FREE]],  # obstacle in the body volume
+        [[FREE, FREE, FREE, FREE, FREE]],  # rays went on below the floor: a hole three columns wide
+        [[FREE, FREE, FREE, FREE, FREE]],
+        [[FREE, FREE, FREE, FREE, FREE]],
+        [[UNKNOWN, UNKNOWN, UNKNOWN, UNKNOWN, UNKNOWN]],
+    ]).reshape(6, 1, 5)
     out = classify_columns(cols, z, 0.0, 0.15, 0.45)
     assert out[0, 0] == TRAVERSABLE and out[1, 0] == BLOCKED
-    # A hole's edge column borrows ground from its neighbour (rays grazing the floor between
-    # LiDAR rings free the floor band too, and must not read as drops); beyond it, blocked.
+    # A hole's edge column borrows ground from its neighbour; beyond it, blocked.
+    assert out[2, 0] == TRAVERSABLE
     assert out[3, 0] == BLOCKED and out[4, 0] == BLOCKED
     alone = classify_columns(cols[5:], z, 0.0, 0.15, 0.45)
     assert alone[0, 0] == TRAV_UNKNOWN
 
 
-def test_floor_band_freed_between_lidar_rings_is_not_a_drop() -> None:
-    """Columns between two rings of floor returns, whose floor band grazing rays freed."""
-    z = np.array([-0.1, 0.1, 0.3, 0.5])
-    ring = [[OCCUPIED, FREE, FREE, FREE]]
-    between = [[FREE, FREE, FREE, FREE]]
-    cols = np.array([ring, between, ring]).reshape(3, 1, 4)
+def test_floor_band_freed_by_grazing_rays_is_not_a_drop() -> None:
+    """A floor band seen free, nothing below it seen: rays that end on the floor cross the
+    band at a grazing angle over their last metre, wider than the gap a ring's neighbours
+    cover beyond 3 m. Not a drop (a closed loop blocked most of the floor that way)."""
+    z = np.array([-0.3, -0.1, 0.1, 0.3, 0.5])
+    ring = [[UNKNOWN, OCCUPIED, FREE, FREE, FREE]]
+    between = [[UNKNOWN, FREE, FREE, FREE, FREE]]
+    cols = np.array([ring, between, between, between, ring]).reshape(5, 1, 5)
     out = classify_columns(cols, z, 0.0, 0.15, 0.45)
-    assert (out[:, 0] == TRAVERSABLE).all()
+    assert out[0, 0] == out[1, 0] == out[3, 0] == out[4, 0] == TRAVERSABLE
+    assert out[2, 0] == TRAV_UNKNOWN  # no ground seen near it, but no drop either
+
+
+def test_lidar_rings_on_a_flat_floor_leave_no_drops() -> None:
+    """A 16-beam LiDAR 0.43 m above a flat floor, scanned through the OctoMap: no column is
+    blocked (there is nothing but floor), and the floor near the robot is traversable."""
+    occ = small_map()
+    world = BoxWorld(np.array([wall(30.0, 30.0, 30.1, 30.1)]))  # out of range: the floor alone
+    origin = np.array([0.0, 0.0, 0.43])
+    pts = cast_rays(world, origin, lidar_directions(azimuth_steps=360), 10.0)
+    occ.update(pts, origin)
+    cls, _ = occ.grid.lookup(np.array([[x, 0.0] for x in np.arange(-5.0, 5.01, 0.1)]))
+    assert not np.any(cls == BLOCKED)
+    near, _ = occ.grid.lookup(np.array([[1.6, 0.0], [0.0, 2.0], [-2.2, 0.0]]))
+    assert np.all(near == TRAVERSABLE)
 
 
 def test_scan_through_pose_lands_in_world() -> None:

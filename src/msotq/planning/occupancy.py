@@ -104,19 +104,25 @@ def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: flo
     """Traversability of each column of a dense (nx, ny, nz) grid of UNKNOWN/FREE/OCCUPIED.
 
     Traversable: the body volume (a step above the floor up to the body height) is free and
-    ground is seen within a step height of the floor (in this or a neighbouring column). Blocked: anything occupied in the body
-    volume, or a floor band seen entirely free with no floor return in the neighbouring
-    columns (a drop). Otherwise unknown.
+    ground is seen within a step height of the floor (in this or a neighbouring column).
+    Blocked: anything occupied in the body volume, or a drop: space below the floor band
+    seen free (rays went on through where the floor should be), with no floor return in the
+    column or its neighbours. Otherwise unknown.
     """
     ground = (z_centres_m >= ground_z_m - step_height_m) & (z_centres_m <= ground_z_m + step_height_m)
+    below = z_centres_m < ground_z_m - step_height_m
     body = body_band(z_centres_m, ground_z_m, step_height_m, body_height_m)
     g, b = cells[:, :, ground], cells[:, :, body]
     # A 16-beam LiDAR hits the floor in rings with gaps between them; the floor is
     # continuous, so a ground return in a neighbouring column counts as ground here too.
     ground_seen = maximum_filter(np.any(g == OCCUPIED, axis=2), size=3)
-    # A drop is a floor band seen free with no floor return nearby either: rays that graze
-    # the floor between two LiDAR rings free the band of columns they pass over.
-    drop = np.all(g == FREE, axis=2) & ~ground_seen
+    # A floor band seen free is no evidence of a drop: every ray that ends on the floor
+    # crosses it at a grazing angle over its last metre, and beyond 3 m the gaps between
+    # rings are wider than the neighbourhood above. Treating that as a drop blocked most
+    # of the floor ahead in the closed loop (2026-12-13, seed 1: 2,895 phantom drop columns
+    # against 730 real obstacle columns at t = 6.5 s). Only rays that pass below the floor
+    # show that there is none.
+    drop = np.any(cells[:, :, below] == FREE, axis=2) & ~ground_seen if below.any() else np.zeros(cells.shape[:2], bool)
     body_occupied = np.any(b == OCCUPIED, axis=2)
     body_free = np.all(b == FREE, axis=2)
     out = np.full(cells.shape[:2], TRAV_UNKNOWN, dtype=np.int8)
