@@ -15,7 +15,7 @@ from msotq.calibration import Calibration
 from msotq.config.fusion import FusionConfig
 from msotq.geometry import R_from_rpy, make_T
 from msotq.slam.fusion import FusionGraph, gravity_aligned_rotation
-from msotq.types import PoseEstimate
+from msotq.types import ImuBatch, PoseEstimate
 from tests.synthetic_motion import aligned_rmse, anchored_odometry, drifting_odometry, imu_from_poses, trajectory
 
 DURATION_S = 20.0
@@ -159,3 +159,28 @@ def test_non_increasing_stamp_raises(motion) -> None:
     graph.process(kf_t[0], imu.between(-1, kf_t[0]), PoseEstimate(kf_t[0], lio[0]))
     with pytest.raises(ValueError, match="not after"):
         graph.process(kf_t[0], imu.between(0, 0), PoseEstimate(kf_t[0], lio[0]))
+
+
+def test_lio_world_frame_held_under_a_wandering_accel_error() -> None:
+    """A trot adds a slowly wandering specific-force error that the accel bias tracks; the LIO's
+    world frame W (whose tilt trades off against that bias) is then held after its warm-up,
+    instead of wandering with the bias and taking every far LIO position with it."""
+    imu_t, imu_poses = trajectory(40.0, IMU_HZ)
+    imu = imu_from_poses(imu_t, imu_poses, gyro_sigma=2e-3, accel_sigma=2e-2, seed=3)
+    # 0.03 m/s^2 (3 mrad of tilt) in the body's x and y, varying over 13-17 s.
+    error = 0.03 * np.stack([np.sin(2 * np.pi * imu_t / 13.0), np.cos(2 * np.pi * imu_t / 17.0 + 1.0),
+                             np.zeros_like(imu_t)], axis=1)
+    imu = ImuBatch(imu.stamp_s, imu.gyro_radps, imu.accel_mps2 + error)
+    step = int(IMU_HZ / KF_HZ)
+    kf_t, gt = imu_t[::step], imu_poses[::step]
+    lio = anchored_odometry(gt, 1.5e-3, 0.003, 0.002, seed=1)
+    vo = drifting_odometry(gt, 3e-4, 0.0015, seed=2)
+    motion = (imu, kf_t, gt, lio, vo)
+    e_lio = rmse(gt, lio)
+    _, held = run_fusion(motion)
+    _, free = run_fusion(motion, cfg=FusionConfig(lio_world_freeze_after_s=None))
+    e_held, e_free = rmse(gt, held.smoothed_trajectory()[1]), rmse(gt, free.smoothed_trajectory()[1])
+    # Measured: held 2.5 mm, free 16 mm, LIO 5.7 mm (the walk is 10 x 14 m). The issue's bound
+    # is 0.8x the LIO; the free W misses it by far.
+    assert e_held < 0.8 * e_lio, (e_held, e_lio)
+    assert e_free > e_held, (e_free, e_held)

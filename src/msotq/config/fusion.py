@@ -18,9 +18,14 @@ class FusionConfig(Section):
     lio_factor: Literal["absolute", "between"] = "absolute"
     # Sigma floors [rot rad, trans m]; an odometry's own covariance is used when larger.
     # Absolute LIO: its measured per-scan error on the sim recordings is 1-3 mm and about
-    # 1e-3 rad (roll/pitch); its IEKF posterior is about 2x optimistic in rotation.
+    # 1e-3 rad (roll/pitch); its IEKF posterior is about 2x optimistic in rotation. Its
+    # position error is mostly a slow offset, correlated over many keyframes, so each pose
+    # factor carries less than its 1-3 mm suggests: with W frozen, 3 / 4.5 / 6 / 8 / 11 mm gave
+    # a worst smoothed fused/LIO RMSE over rec_s1..3 and walk_s1..3 of 0.77 / 0.75 / 0.73 /
+    # 0.72 / 0.72 (rec_s1: 0.74 / 0.72 / 0.70 / 0.69 / 0.69; the online output 1.05 / 0.96 /
+    # 0.89 / 0.88 / 0.90 at worst).
     lio_abs_sigma_rot_rad: float = Field(1.5e-3, gt=0)
-    lio_abs_sigma_trans_m: float = Field(3.0e-3, gt=0)
+    lio_abs_sigma_trans_m: float = Field(8.0e-3, gt=0)
     # Between factors per keyframe step (LIO in "between" mode, and the VO).
     lio_sigma_rot_rad: float = Field(0.003, gt=0)
     lio_sigma_trans_m: float = Field(0.01, gt=0)
@@ -60,3 +65,9 @@ class FusionConfig(Section):
     # The LIO's poses disagreeing this many keyframes in a row while its steps agree means its
     # world frame moved (it re-initialised): the fusion re-anchors it.
     lio_reanchor_keyframes: int = Field(5, ge=1)
+    # W (the LIO's world frame in the fused one) is held fixed this long after it is anchored
+    # (None: estimated throughout). Its tilt trades off against the accelerometer bias, which
+    # tracks the trot's specific-force error, so a free W wandered 1-2 mrad and took every far
+    # LIO position with it: walk_s2 fused/LIO RMSE 1.21 free, 0.65 / 0.65 / 0.66 frozen after
+    # 3 / 6 / 10 s (msotq.slam.fusion).
+    lio_world_freeze_after_s: float | None = Field(6.0, ge=0)

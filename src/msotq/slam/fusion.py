@@ -52,6 +52,7 @@ from msotq.geometry import exp_so3, inv_se3, log_so3
 from msotq.types import ImuBatch, PoseEstimate
 
 SOURCES = ("lio", "vo")
+_FROZEN_SIGMA = 1e-6  # a frozen W's prior: it no longer moves
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,8 @@ class FusionGraph:
         self._w_index = -1
         self._T_fused_lio: np.ndarray | None = None
         self._lio_disagree_run = 0
+        self._w_since_s: float | None = None  # when the current W was anchored
+        self._w_frozen = False
         self._lio_sigmas_now: np.ndarray | None = None  # sigmas of the LIO pose factor at this keyframe
         self._estimate_values: gtsam.Values | None = None
         self._window: deque[tuple[int, float]] = deque()  # keyframes in the smoother's window
@@ -265,6 +268,7 @@ class FusionGraph:
         T_fused_lio = T_world_base @ inv_se3(np.asarray(lio.T_world_base))
         values.insert(W(self._w_index), _pose3(T_fused_lio))
         self._T_fused_lio = T_fused_lio
+        self._w_since_s, self._w_frozen = None, False
         sig, noise = self._lio_noise(lio)
         graph.add(gtsam.BetweenFactorPose3(W(self._w_index), X(self._k), _pose3(np.asarray(lio.T_world_base)), noise))
         self._lio_sigmas_now = sig
@@ -321,10 +325,31 @@ class FusionGraph:
         values.insert(B(k1), self._bias)
         if anchor_lio is not None:
             self._anchor_lio(graph, values, T_pred, anchor_lio)
+        self._freeze_lio_world(graph, stamp_s)
         self._update(graph, values, stamp_s)
         self._stamp_s = stamp_s
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._params, self._bias)
         return self._estimate(stamp_s)
+
+    def _freeze_lio_world(self, graph: gtsam.NonlinearFactorGraph, stamp_s: float) -> None:
+        """Hold W fixed once it has been estimated for `lio_world_freeze_after_s`.
+
+        W is constant (the LIO's map does not move), but its tilt is observed only against the
+        accelerometer, through the bias: a 1 mrad tilt is a 0.01 m/s^2 horizontal bias, and the
+        trot's specific-force error that the bias state tracks is of that size. Left free, W's
+        estimate kept wandering by 1-2 mrad as the bias did (walk_s2: roll -3.4 -> -4.9 mrad
+        at 36-39 s), which moves every LIO position 10 m from the LIO's origin by 10-20 mm; the
+        fused height went 7-10 mm off the LIO. After the freeze a tight prior holds W and the LIO
+        enters as a unary pose prior `X_k ~ W Z_k` (the same error), so W leaves the window."""
+        freeze_s = self.cfg.lio_world_freeze_after_s
+        if freeze_s is None or self._w_index < 0 or self._w_frozen or self._T_fused_lio is None:
+            return
+        if self._w_since_s is None:
+            self._w_since_s = stamp_s
+        if stamp_s - self._w_since_s >= freeze_s:
+            graph.add(gtsam.PriorFactorPose3(W(self._w_index), _pose3(self._T_fused_lio),
+                                             gtsam.noiseModel.Isotropic.Sigma(6, _FROZEN_SIGMA)))
+            self._w_frozen = True
 
     def _lio_absolute(self, est: PoseEstimate, T_pred: np.ndarray, pim_pose_cov: np.ndarray, mem: _SourceMemory,
                       T_pred_step: np.ndarray) -> _Candidate | None:
@@ -343,7 +368,11 @@ class FusionGraph:
                 return None
         elif chi <= self.cfg.health_chi_threshold:
             self._lio_disagree_run = 0
-        return _Candidate(chi, "lio", gtsam.BetweenFactorPose3(W(self._w_index), X(self._k), _pose3(Z), noise), sig)
+        if self._w_frozen:
+            factor = gtsam.PriorFactorPose3(X(self._k), _pose3(self._T_fused_lio @ Z), noise)
+        else:
+            factor = gtsam.BetweenFactorPose3(W(self._w_index), X(self._k), _pose3(Z), noise)
+        return _Candidate(chi, "lio", factor, sig)
 
     def _add_consistent(self, graph: gtsam.NonlinearFactorGraph, candidates: list[_Candidate], stamp_s: float) -> None:
         """Add the odometry factors that agree with the IMU; if none does, the least inconsistent."""
@@ -368,8 +397,8 @@ class FusionGraph:
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
         for key in (X(self._k), V(self._k), B(self._k)):
             stamps.insert((key, stamp_s))
-        if self._w_index >= 0:
-            stamps.insert((W(self._w_index), stamp_s))  # W stays in the window: every LIO factor uses it
+        if self._w_index >= 0 and not self._w_frozen:
+            stamps.insert((W(self._w_index), stamp_s))  # W stays in the window while LIO factors use it
         self._smoother.update(graph, values, stamps)
         est = self._smoother.calculateEstimate()
         # Keyframes the smoother has just marginalised keep their last smoothed estimate.
@@ -382,7 +411,7 @@ class FusionGraph:
         self._estimate_values = est
         self._state = gtsam.NavState(est.atPose3(X(self._k)), est.atVector(V(self._k)))
         self._bias = est.atConstantBias(B(self._k))
-        if self._w_index >= 0:
+        if self._w_index >= 0 and not self._w_frozen:
             self._T_fused_lio = est.atPose3(W(self._w_index)).matrix()
 
     def _estimate(self, stamp_s: float) -> PoseEstimate:
