@@ -79,3 +79,28 @@ def test_interrupted_run_still_writes_its_report(tmp_path: Path, monkeypatch) ->
     assert report["interrupted"] is True
     assert report["duration_s"] == pytest.approx(1.0, abs=0.01)
     assert "robot_gt.tum" in res.files
+
+
+def test_evaluation_frame_keeps_a_level_estimate_level() -> None:
+    """The estimate's world and the simulator's are both gravity-aligned: mapping one into the
+    other through the first pose must not pass on that pose's roll/pitch error as a tilt."""
+    from scipy.spatial.transform import Rotation
+
+    from msotq.mission import anchor_yaw_translation
+
+    def pose(xyz, rpy_deg) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix()
+        T[:3, 3] = xyz
+        return T
+
+    T_sim0 = pose((-8.0, 0.0, 0.30), (0.0, 1.6, 30.0))
+    T_est0 = pose((0.0, 0.0, 0.0), (0.0, 3.5, 0.0))  # 1.9° pitch error, its world level
+    T_sim_est = anchor_yaw_translation(T_sim0, T_est0)
+    far_est = np.array([12.0, 0.0, 0.0, 1.0])  # 12 m ahead at the same height in the estimate
+    far_sim = T_sim_est @ far_est
+    assert far_sim[2] == pytest.approx(0.30, abs=1e-9)  # level stays level
+    assert np.hypot(*(far_sim[:2] - T_sim0[:2, 3])) == pytest.approx(12.0)
+    heading = np.degrees(np.arctan2(far_sim[1] - T_sim0[1, 3], far_sim[0] - T_sim0[0, 3]))
+    assert heading == pytest.approx(30.0)
+    np.testing.assert_allclose((T_sim_est @ T_est0)[:3, 3], T_sim0[:3, 3])

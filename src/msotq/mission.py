@@ -476,12 +476,12 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     gt_T = np.stack(g.gt_T_world_base)
     est_T = np.stack(g.est_T_world_base)
     have = np.isfinite(est_T[:, 0, 0])
-    # Evaluation frame: estimates mapped into the simulator's world through the first pose.
-    if have.any():
-        i0 = int(np.argmax(have))
-        T_sim_est = gt_T[i0] @ np.linalg.inv(est_T[i0])
-    else:
-        T_sim_est = np.eye(4)
+    # Evaluation frame: estimates mapped into the simulator's world through the first pose's
+    # position and yaw. Both worlds are gravity-aligned, so only those four degrees of freedom
+    # differ (as in 4-DoF VIO evaluation); anchoring the full first pose also carried its
+    # roll/pitch error (1.9° on seed 1) into a tilt of the whole run: 0.45 m of apparent
+    # height error 12 m from the start, where the estimate itself stayed level.
+    T_sim_est = anchor_yaw_translation(gt_T[int(np.argmax(have))], est_T[int(np.argmax(have))]) if have.any() else np.eye(4)
     est_in_sim = np.einsum("ij,njk->nik", T_sim_est, np.where(have[:, None, None], est_T, np.eye(4)))
     tgt_est = np.stack(g.est_target_xyz)
     tgt_est_sim = tgt_est @ T_sim_est[:3, :3].T + T_sim_est[:3, 3]
@@ -562,6 +562,20 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     (out / "report.md").write_text(report_markdown(report))
     files["report.md"] = out / "report.md"
     return MissionResult(out, report, files, interrupted)
+
+
+def anchor_yaw_translation(T_sim_base: np.ndarray, T_est_base: np.ndarray) -> np.ndarray:
+    """T_sim_est that maps the estimate's gravity-aligned world into the simulator's: the yaw
+    and position of one pose pair, no roll or pitch."""
+    def yaw(T: np.ndarray) -> float:
+        return float(np.arctan2(T[1, 0], T[0, 0]))
+
+    dyaw = yaw(T_sim_base) - yaw(T_est_base)
+    c, s = np.cos(dyaw), np.sin(dyaw)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = T_sim_base[:3, 3] - T[:3, :3] @ T_est_base[:3, 3]
+    return T
 
 
 def write_timeline(path: Path, g: MissionLog, est_xyz_sim: np.ndarray, tgt_est_sim: np.ndarray, tracked: np.ndarray,
