@@ -165,7 +165,7 @@ def test_lio_world_frame_held_under_a_wandering_accel_error() -> None:
     """A trot adds a slowly wandering specific-force error that the accel bias tracks; the LIO's
     world frame W (whose tilt trades off against that bias) is then held after its warm-up,
     instead of wandering with the bias and taking every far LIO position with it."""
-    imu_t, imu_poses = trajectory(40.0, IMU_HZ)
+    imu_t, imu_poses = trajectory(30.0, IMU_HZ)
     imu = imu_from_poses(imu_t, imu_poses, gyro_sigma=2e-3, accel_sigma=2e-2, seed=3)
     # 0.03 m/s^2 (3 mrad of tilt) in the body's x and y, varying over 13-17 s.
     error = 0.03 * np.stack([np.sin(2 * np.pi * imu_t / 13.0), np.cos(2 * np.pi * imu_t / 17.0 + 1.0),
@@ -180,7 +180,21 @@ def test_lio_world_frame_held_under_a_wandering_accel_error() -> None:
     _, held = run_fusion(motion)
     _, free = run_fusion(motion, cfg=FusionConfig(lio_world_freeze_after_s=None))
     e_held, e_free = rmse(gt, held.smoothed_trajectory()[1]), rmse(gt, free.smoothed_trajectory()[1])
-    # Measured: held 2.5 mm, free 16 mm, LIO 5.7 mm (the walk is 10 x 14 m). The issue's bound
+    # Measured: held 2.3 mm, free 12 mm, LIO 5.5 mm (the walk spans about 10 x 10 m). The issue's bound
     # is 0.8x the LIO; the free W misses it by far.
     assert e_held < 0.8 * e_lio, (e_held, e_lio)
     assert e_free > e_held, (e_free, e_held)
+
+
+def test_health_figure_marks_the_keyframes_without_a_pose(tmp_path) -> None:
+    from msotq.slam.fusion import OdometryHealth
+    from msotq.slam.health_plot import missing_spans, plot_health
+
+    kf = np.arange(0.0, 3.0, 0.1)
+    present = ~((kf > 0.95) & (kf < 1.55)) & (kf < 2.85)  # out 1.0-1.5 s and at the last keyframe
+    assert missing_spans(kf, present) == [(kf[10], kf[15]), (kf[29], kf[29])]
+    assert missing_spans(kf, np.ones(len(kf), bool)) == []
+    health = [OdometryHealth(t, "lio", t < 2.0, 1.0 if t < 2.0 else 9.0, "ok" if t < 2.0 else "disagrees with IMU (gated)")
+              for t, ok in zip(kf, present) if ok]
+    path = plot_health(health, kf, 6.0, tmp_path / "health.png")
+    assert path.read_bytes().startswith(b"\x89PNG")

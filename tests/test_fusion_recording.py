@@ -91,6 +91,11 @@ def test_filter_drops_lidar_and_blacks_camera_and_fusion_rides_through(short_rec
     res = run_odometry(ds, "fused", load_config(), tmp_path / "run", RunOptions(), progress=False)
     assert ape(ds.ground_truth(), res.trajectory()).rmse < 0.03
     assert res.stats["odometry_keyframes_without_lio"] >= 3  # camera keyframes during the dropout
+    # The health log and its figure are written next to the trajectory.
+    csv = (tmp_path / "run" / "health.csv").read_text().splitlines()
+    assert csv[0] == "stamp_s,source,ok,chi,reason" and {r.split(",")[1] for r in csv[1:]} == {"lio", "vo"}
+    png = (tmp_path / "run" / "health.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and res.files["health.png"] == tmp_path / "run" / "health.png"
 
 
 @pytest.mark.slow

@@ -154,14 +154,19 @@ class FusedDriver:
         return fused
 
     def write_outputs(self, out_dir) -> dict:
-        """`health.csv`: each odometry's health per keyframe (stamp, source, ok, chi, reason)."""
+        """`health.csv`: each odometry's health per keyframe (stamp, source, ok, chi, reason);
+        `health.png`: the same over time (msotq.slam.health_plot)."""
         from pathlib import Path
+
+        from msotq.slam.health_plot import plot_health
 
         path = Path(out_dir) / "health.csv"
         lines = ["stamp_s,source,ok,chi,reason"]
         lines += [f"{h.stamp_s:.6f},{h.source},{int(h.ok)},{h.chi:.3f},{h.reason}" for h in self.health]
         path.write_text("\n".join(lines) + "\n")
-        return {"health.csv": path}
+        stamps = np.array([t for t, _, _ in self._keyframe_scans])
+        png = plot_health(self.health, stamps, self.graph.cfg.health_chi_threshold, Path(out_dir) / "health.png")
+        return {"health.csv": path, "health.png": png}
 
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """(stamps, poses) of the keyframes as the fixed-lag smoother left them."""

@@ -16,7 +16,12 @@ How each odometry enters, and why:
   enters as an absolute factor `X_k = W Z_k` through one extra variable W = T_fused_lioworld
   (the LIO's world frame in the fused one, estimated with the rest), in the style of
   LIO-SAM's scan-to-map pose factors. `lio_factor: between` keeps the old form, for an LIO
-  that drifts (no revisits, an odometry without a map).
+  that drifts (no revisits, an odometry without a map). W is estimated for
+  `lio_world_freeze_after_s` after it is anchored and then held: its tilt is observed only
+  against the accelerometer bias, which under a trot tracks a wandering specific-force error,
+  and a free W wandered with it (walk_s2: 1.5 mrad of roll, 10-20 mm in the height of LIO
+  positions 10 m from the LIO's origin). Held, the LIO enters as a unary prior `X_k ~ W Z_k`
+  and W leaves the smoother's window, which also keeps the graph a chain (faster).
 - The VO drifts (its map is a sliding window), so it enters as between factors on the
   steps between keyframes where it tracked at both ends.
 - The IMU is precise over a keyframe interval; its noise is the sensor's, so the smoother can

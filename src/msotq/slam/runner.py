@@ -1,7 +1,7 @@
 """Run an odometry mode over a Dataset and write what a user expects from it.
 
 Outputs in the run folder: `trajectory.tum` (T_world_base per estimate, as output online),
-`trajectory_smoothed.tum` and `health.csv` (fused mode: the keyframe poses after smoothing; each
+`trajectory_smoothed.tum`, `health.csv` and `health.png` (fused mode: the keyframe poses after smoothing; each
 odometry's health per keyframe), `trajectory.kitti`
 (KITTI data only: the left camera's poses in its first frame, through the calibration's
 T_base_cam_left, one per scan), `map.pcd` (the downsampled global map, where the mode keeps
