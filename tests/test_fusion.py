@@ -16,7 +16,13 @@ from msotq.config.fusion import FusionConfig
 from msotq.geometry import R_from_rpy, make_T
 from msotq.slam.fusion import FusionGraph, gravity_aligned_rotation
 from msotq.types import ImuBatch, PoseEstimate
-from tests.synthetic_motion import aligned_rmse, anchored_odometry, drifting_odometry, imu_from_poses, trajectory
+from tests.synthetic_motion import (
+    aligned_rmse,
+    anchored_odometry,
+    drifting_odometry,
+    imu_from_poses,
+    trajectory,
+)
 
 DURATION_S = 20.0
 IMU_HZ = 200.0

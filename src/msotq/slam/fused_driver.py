@@ -23,7 +23,14 @@ from collections import deque
 
 import numpy as np
 
-from msotq.geometry import exp_so3, inv_se3, log_so3, make_T, transform_points, voxel_downsample
+from msotq.geometry import (
+    exp_so3,
+    inv_se3,
+    log_so3,
+    make_T,
+    transform_points,
+    voxel_downsample,
+)
 from msotq.slam.fusion import FusionGraph
 from msotq.types import ImuBatch, ImuSample, LidarScan, PoseEstimate, StereoPair
 
@@ -195,4 +202,4 @@ def make_fused_driver(cfg, dataset, opts) -> FusedDriver:
     return FusedDriver(lio, vo, graph, dataset.calibration.T_base_lidar, has_stereo)
 
 
-__all__ = ["FusedDriver", "interpolate_pose", "make_fused_driver", "inv_se3"]
+__all__ = ["FusedDriver", "interpolate_pose", "inv_se3", "make_fused_driver"]

@@ -53,7 +53,7 @@ from gtsam.symbol_shorthand import B, V, W, X
 
 from msotq.calibration import Calibration
 from msotq.config.fusion import FusionConfig
-from msotq.geometry import exp_so3, inv_se3, log_so3
+from msotq.geometry import exp_so3, inv_se3
 from msotq.types import ImuBatch, PoseEstimate
 
 SOURCES = ("lio", "vo")
@@ -120,7 +120,8 @@ def _sigmas(est: PoseEstimate, rot_floor: float, trans_floor: float) -> np.ndarr
 def whitened_error(T_meas: np.ndarray, T_pred: np.ndarray, cov: np.ndarray) -> float:
     """sqrt(e' C^-1 e) for e = Log(T_pred^-1 T_meas) as [rot, trans]."""
     E = inv_se3(T_pred) @ T_meas
-    err = np.concatenate([log_so3(E[:3, :3]), E[:3, 3]])
+    # gtsam's Logmap: msotq.geometry.log_so3 (scipy) took ~0.4 ms a call, twice per keyframe.
+    err = np.concatenate([gtsam.Rot3.Logmap(gtsam.Rot3(E[:3, :3])), E[:3, 3]])
     return float(np.sqrt(err @ np.linalg.solve(cov, err)))
 
 
@@ -164,7 +165,7 @@ class FusionGraph:
         self.stats = FusionStats()
 
     @staticmethod
-    def from_config(cfg: FusionConfig, calibration: Calibration) -> "FusionGraph":
+    def from_config(cfg: FusionConfig, calibration: Calibration) -> FusionGraph:
         return FusionGraph(cfg, calibration)
 
     @property
