@@ -316,6 +316,19 @@ def test_within_following_distance_stops(wall_ahead) -> None:
     np.testing.assert_allclose(res.reference.poses_xyyaw, 0.0, atol=1e-12)
 
 
+def test_within_following_distance_turns_to_face_the_target(wall_ahead) -> None:
+    """Stopped beside a target 40° off the heading, the robot turns in place toward it (so
+    that it stays in the camera's ±43° view) and does not move."""
+    _, occ = wall_ahead
+    bearing = np.deg2rad(40.0)
+    res = Planner.from_config(CFG, occ).plan(pose_at(0, 0, 0), target_at(1.2 * np.cos(bearing), 1.2 * np.sin(bearing)))
+    assert res.mode == PlannerMode.STOP and "face" in res.reason
+    poses = res.reference.poses_xyyaw
+    np.testing.assert_allclose(poses[:, :2], 0.0, atol=1e-12)
+    assert poses[-1, 2] == pytest.approx(bearing)  # turns all the way, then holds
+    assert np.all(np.diff(poses[:, 2]) >= 0)
+
+
 def test_invalid_pose_stops(wall_ahead) -> None:
     _, occ = wall_ahead
     pose = PoseEstimate(0.0, np.eye(4), valid=False)
@@ -351,3 +364,46 @@ def test_search_beside_a_block_steps_clear_before_turning() -> None:
     poses = res.reference.poses_xyyaw
     np.testing.assert_allclose(poses[:, :2], [[-0.5, 0.0]] * len(poses), atol=1e-12)
     assert abs(poses[-1, 2]) > 0.5
+
+
+def test_view_factor_prefers_ends_that_face_the_target() -> None:
+    """D's view factor: 1 with the target ahead of an end pose, the floor at 90° and behind,
+    linear between; so of two ends at the same distance, the one facing the target wins."""
+    from msotq.planning.scoring import view_factor
+
+    sc = CFG.scoring
+    goal = np.array([[0.0, 0.0]])
+    ends = np.array([[-1.5, 0.0, 0.0], [-1.5, 0.0, np.deg2rad(sc.view_half_angle_deg)], [-1.5, 0.0, np.pi / 2],
+                     [-1.5, 0.0, np.pi], [-1.5, 0.0, np.deg2rad(0.5 * (sc.view_half_angle_deg + 90.0))]])
+    f = view_factor(ends, np.repeat(goal, len(ends), axis=0), sc)
+    np.testing.assert_allclose(f, [1.0, 1.0, sc.view_min_factor, sc.view_min_factor,
+                                   0.5 * (1.0 + sc.view_min_factor)], atol=1e-9)
+
+
+def test_search_moves_on_along_the_lost_targets_heading() -> None:
+    """A target lost while driving +x at 0.5 m/s: after a full scan where it was, the search
+    goes on pursue_step_m that way and scans again; after max_search_rounds scans, STOP."""
+    occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
+    planner = Planner.from_config(CFG, occ)
+    rc = CFG.recovery
+    p = np.array([-2.0, 0.0, 0.3])
+    lost = TargetState(0.0, TrackStatus.LOST, p, np.array([0.5, 0.0, 0.0]), np.eye(6), -5.0, p)
+    here, t, goals = np.array([-2.0, 0.0]), 0.0, []
+    modes = []
+    while t < 120.0:
+        res = planner.plan(pose_at(here[0], here[1], 0.0, t), lost)
+        modes.append(res.mode)
+        if res.mode == PlannerMode.RECOVER:  # the robot "walks" its A* path to the goal at once
+            goals.append(res.path_xy[-1].copy())
+            here = res.path_xy[-1].copy()
+        if res.mode == PlannerMode.STOP:
+            break
+        t += 0.1
+    assert res.mode == PlannerMode.STOP and "search finished" in res.reason
+    assert modes.count(PlannerMode.RECOVER) == rc.max_search_rounds - 1
+    # Each round's goal lies pursue_step_m further along +x (within an A* cell).
+    np.testing.assert_allclose([g[0] for g in goals], -2.0 + rc.pursue_step_m * np.arange(1, rc.max_search_rounds),
+                               atol=CFG.occupancy.resolution_m)
+    # Seen again: tracking resumes and a later loss starts its search afresh.
+    assert planner.plan(pose_at(*here, 0.0, t + 0.1), target_at(here[0] + 3.0, 0.0, t=t + 0.1)).mode == PlannerMode.TRACK
+    assert planner.plan(pose_at(*here, 0.0, t + 0.2), lost).mode in (PlannerMode.RECOVER, PlannerMode.SEARCH)

@@ -78,6 +78,10 @@ class ScoringConfig(Section):
     distance_exponent: float = Field(1.0, gt=0.0)  # D = gain / distance^this (TROT-Q: 1)
     distance_floor_m: float = Field(0.1, gt=0.0)  # caps D where an end point meets the goal
     following_distance_m: float = Field(1.5, gt=0.0)  # stop within this (TROT-Q 1.5 m)
+    face_target_deg: float = Field(15.0, ge=0.0)  # stopped there, turn in place to face a target this far off
+    # D's view factor (ours): full within this of the end heading, view_min_factor at 90°+.
+    view_half_angle_deg: float = Field(30.0, ge=0.0, lt=90.0)  # inside the camera's ±43°
+    view_min_factor: float = Field(0.5, ge=0.0, le=1.0)
     tie_tolerance: float = Field(0.01, ge=0.0)  # relative to max S
     known_fraction_min: float = Field(0.2, ge=0.0, le=1.0)  # below: the map counts as empty
 
@@ -103,6 +107,12 @@ class RecoveryConfig(Section):
     search_turn_rad: float = Field(6.3, gt=0.0)  # a full turn, then stop
     path_speed_mps: float = Field(0.5, gt=0.0)
     replan_period_s: float = Field(1.0, gt=0.0)
+    # After a full scan without the target, go on pursue_step_m along its last velocity and
+    # scan again; max_search_rounds scans in all, then stop. A target stopped when lost
+    # (slower than pursue_min_speed_mps) is searched for where it was only.
+    max_search_rounds: int = Field(3, ge=1)
+    pursue_step_m: float = Field(3.0, gt=0.0)
+    pursue_min_speed_mps: float = Field(0.1, ge=0.0)
 
 
 class MpcConfig(Section):

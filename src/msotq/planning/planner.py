@@ -73,6 +73,10 @@ class Planner:
         self._searched_rad = 0.0
         self._search_exhausted = False
         self._search_dir = 1.0
+        self._search_rounds = 0  # scans done since the target was lost
+        self._pursuit_offset_xy = np.zeros(2)  # how far past the recovery goal the search has moved on
+        self._lost_velocity_xy = np.zeros(2)  # the track's velocity when it was lost
+        self._last_pursuit_step = np.zeros(2)
         self._last_stamp: float | None = None
         self._path: np.ndarray | None = None
         self._path_goal: np.ndarray | None = None
@@ -103,11 +107,17 @@ class Planner:
         if tracked and position_ok:
             self._searched_rad = 0.0
             self._search_exhausted = False
+            self._search_rounds = 0
+            self._pursuit_offset_xy = np.zeros(2)
             return self._track(t, x, u_now, target.position_world_m[:2], target.velocity_world_mps[:2])
         if self._search_exhausted:  # stays stopped until the target is reacquired
             return self._stop(t, x, "search finished without reacquiring the target")
 
         goal = self._recovery_goal(target)
+        if goal is not None:
+            v = np.asarray(target.velocity_world_mps[:2], dtype=np.float64)
+            self._lost_velocity_xy = v if np.all(np.isfinite(v)) else np.zeros(2)
+            goal = goal + self._pursuit_offset_xy
         if self.mode == PlannerMode.SEARCH or goal is None:
             return self._search(t, x, dt, goal, "no target position to go to" if goal is None else "scanning")
         if np.linalg.norm(goal - x[:2]) <= self.cfg.recovery.arrival_radius_m:
@@ -119,6 +129,14 @@ class Planner:
                target_velocity_xy: np.ndarray | None = None) -> PlanResult:
         sc = self.cfg.scoring
         if np.linalg.norm(target_xy - x[:2]) <= sc.following_distance_m:
+            # Hold the distance but keep facing the target: a target that turns off beside a
+            # stopped robot leaves the camera's view (seed 1, 2026-12-13: lost at 1.9 m, 30-45°
+            # off the heading, then 5 s to find it again).
+            bearing = float(np.arctan2(target_xy[1] - x[1], target_xy[0] - x[0]))
+            if abs(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2]))) > np.deg2rad(sc.face_target_deg):
+                self.mode = PlannerMode.STOP
+                return PlanResult(PlannerMode.STOP, self._rotate_reference(t, x, bearing, None, self.cfg.escape.yaw_rate_radps),
+                                  "target within the following distance: turning to face it")
             return self._stop(t, x, "target within the following distance")
         goal_xy, cfg_d, goal_velocity = target_xy, sc, target_velocity_xy
         if line_blocked(self.occupancy.grid, x[:2], target_xy):
@@ -209,6 +227,8 @@ class Planner:
         elif not self._search_stepping:  # only the time spent turning counts toward the scan
             self._searched_rad += rc.search_yaw_rate_radps * dt
         if self._searched_rad >= rc.search_turn_rad:
+            if self._pursue(goal):  # on along the target's last heading, then scan again
+                return self._recover(t, x, dt, goal + self._last_pursuit_step)
             self._search_exhausted = True
             return self._stop(t, x, "search finished without reacquiring the target")
         self.mode = PlannerMode.SEARCH
@@ -218,6 +238,21 @@ class Planner:
             return PlanResult(PlannerMode.SEARCH, step[0], step[1])
         yaw_goal = x[2] + self._search_dir * rc.search_yaw_rate_radps * self.library.t_s[0, 0, -1]
         return PlanResult(PlannerMode.SEARCH, self._rotate_reference(t, x, yaw_goal, rc.search_yaw_rate_radps), why)
+
+    def _pursue(self, goal: np.ndarray | None) -> bool:
+        """After a full scan without the target: move the recovery goal on by pursue_step_m
+        along the velocity the track had when it was lost (a target that drove out of view
+        behind an obstacle went on that way), at most max_search_rounds times."""
+        rc = self.cfg.recovery
+        speed = float(np.linalg.norm(self._lost_velocity_xy))
+        if goal is None or self._search_rounds + 1 >= rc.max_search_rounds or speed < rc.pursue_min_speed_mps:
+            return False
+        self._search_rounds += 1
+        self._last_pursuit_step = rc.pursue_step_m * self._lost_velocity_xy / speed
+        self._pursuit_offset_xy = self._pursuit_offset_xy + self._last_pursuit_step
+        self._searched_rad = 0.0
+        self._path = None  # a new goal: plan a new path
+        return True
 
     def _step_clear(self, t: float, x: np.ndarray, why: str) -> tuple[ReferenceTrajectory, str] | None:
         """A short straight step, heading kept, to where a turn in place has room; None when

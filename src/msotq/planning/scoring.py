@@ -16,7 +16,8 @@ M (rows × columns of the peacock library) in [0, 1]:
   in [0.5, 1], higher for smaller changes (DWA's kinodynamic term).
 D = gain / max(e, floor) with e the end point's distance beyond the following distance
 (twice its shortfall when nearer) to where the target will be at the trajectory's end
-time, predicted from its tracked velocity (capped in time and speed).
+time, predicted from its tracked velocity (capped in time and speed); our addition, a view
+factor in [view_min_factor, 1], prefers ends that face the target (`view_factor`).
 """
 
 from __future__ import annotations
@@ -113,11 +114,24 @@ def predicted_target(lib: PeacockLibrary, target_xy: np.ndarray, target_velocity
 
 def distance_matrix(lib: PeacockLibrary, pose_xyyaw: np.ndarray, target_xy: np.ndarray, cfg: ScoringConfig,
                     target_velocity_xy: np.ndarray | None = None) -> np.ndarray:
-    ends = to_world(lib.poses_body[:, :, -1], pose_xyyaw)[..., :2]
-    d = np.linalg.norm(ends - predicted_target(lib, target_xy, target_velocity_xy, cfg), axis=2)
+    ends = to_world(lib.poses_body[:, :, -1], pose_xyyaw)
+    goal = predicted_target(lib, target_xy, target_velocity_xy, cfg)
+    d = np.linalg.norm(ends[..., :2] - goal, axis=2)
     excess = d - cfg.following_distance_m
     e = np.where(excess >= 0, excess, -2.0 * excess)
-    return cfg.distance_gain / np.maximum(e, cfg.distance_floor_m) ** cfg.distance_exponent
+    return cfg.distance_gain / np.maximum(e, cfg.distance_floor_m) ** cfg.distance_exponent * view_factor(ends, goal, cfg)
+
+
+def view_factor(ends_xyyaw: np.ndarray, goal_xy: np.ndarray, cfg: ScoringConfig) -> np.ndarray:
+    """Our addition to D: 1 where the target would lie within view_half_angle_deg of the end
+    pose's heading, falling linearly to view_min_factor at 90° and beyond. The camera sees
+    ±43°: an end beside the target that faces past it loses it (the detector is the only way
+    to keep the track), and a lost target costs seconds to find again."""
+    bearing = np.arctan2(goal_xy[..., 1] - ends_xyyaw[..., 1], goal_xy[..., 0] - ends_xyyaw[..., 0])
+    off = np.abs(np.arctan2(np.sin(bearing - ends_xyyaw[..., 2]), np.cos(bearing - ends_xyyaw[..., 2])))
+    a0, a1 = np.deg2rad(cfg.view_half_angle_deg), 0.5 * np.pi
+    frac = np.clip((off - a0) / max(a1 - a0, 1e-9), 0.0, 1.0)
+    return 1.0 - (1.0 - cfg.view_min_factor) * frac
 
 
 def select(S: np.ndarray, tie_tolerance: float, middle: tuple[int, int]) -> tuple[int, int] | None:
