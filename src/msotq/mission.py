@@ -245,9 +245,12 @@ class Mission:
                 for sample in s.imu:
                     self._imu_recent.append(sample)
                     self._on_keyframe(self.slam.feed(sample))
-                if s.stereo is not None:
+                # The first sweep and stereo pair wait imu_init_s: the LIO and the fusion level
+                # their worlds from the mean specific force before their first keyframe.
+                camera_lidar = t >= m.slam_start_s + m.imu_init_s
+                if s.stereo is not None and camera_lidar:
                     self._on_keyframe(self.slam.feed(s.stereo))
-                if s.lidar is not None:
+                if s.lidar is not None and camera_lidar:
                     self._recent_scans.append(s.lidar)
                     self._on_keyframe(self.slam.feed(s.lidar))
         self._pose_stamp_s = None  # the IMU-propagated pose is computed when a stage asks

@@ -29,6 +29,10 @@ class MissionConfig(Section):
     log_rate_hz: float = Field(10.0, gt=0)
     tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
     slam_start_s: float = Field(0.3, ge=0)  # the A1 lands after ~0.2 s; the IMU initialises at rest
+    # IMU only, this long, before the first sweep and stereo pair. The standing A1 vibrates
+    # (accel std ~1.5 m/s²): levelling from 0.1 s of it (20 samples) left the world tilted
+    # ~2° on seed 1, which a long run turns into tens of cm of height error far from the start.
+    imu_init_s: float = Field(1.0, ge=0)
     startup_s: float = Field(1.5, ge=0)  # stand still while the gait settles and the IMU initialises
     # Fault: the target disappears from every sensor for a while (it "hides").
     target_hidden_start_s: float = -1.0
