@@ -89,16 +89,18 @@ def test_shipped_model_finds_the_husky(detector, sim_scene):
 
 
 def test_shipped_model_finds_nothing_in_an_empty_scene(detector, sim_scene):
-    with_detection = 0
-    for _ in range(6):
+    # Strict: no box at all, in any of six Husky-free frames, at the configured operating
+    # threshold (0.55). Why zero is the right tolerance: that threshold was chosen on the
+    # validation splits as the lowest at which no Husky-free mission-world frame gets a box, and
+    # on the held-out sets the shipped model boxes 0 of 63 Husky-free mission-world frames (3 of
+    # 91 in the box arenas, a different world type; docs/detector.md). The frames are seeded,
+    # so the test is deterministic; the highest score in them is 0.42 (the second frame), so a
+    # box here means the model or the threshold regressed.
+    for k in range(6):
         f = sim_scene.render(True)
         assert f.box_xyxy is None
-        with_detection += int(len(detector.detect(Image(0.0, f.rgb))) > 0)
-    # Measured on the held-out sets (docs/detector.md): 24 of 257 Husky-free frames (9 %) get a
-    # box at the 0.25 threshold, so at most one of six here. This world does have one such
-    # frame (a 14-px-wide box at the left border, score 0.58); a strict "none" would need a
-    # model that is clean on it (the session-2 candidate still scores it 0.48).
-    assert with_detection <= 1
+        dets = detector.detect(Image(0.0, f.rgb))
+        assert dets == [], f"empty frame {k}: {[(d.box_xyxy.round(1).tolist(), round(d.score, 3)) for d in dets]}"
 
 
 def test_bad_image_names_the_model(detector):

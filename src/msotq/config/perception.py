@@ -14,7 +14,10 @@ class DetectorConfig(Section):
     darknet_cfg: Optional[str] = None  # a user's darknet model, loaded through OpenCV dnn
     darknet_weights: Optional[str] = None
     imgsz: int = Field(320, ge=32)  # darknet models without width/height in [net] only
-    score_threshold: float = Field(0.25, ge=0, le=1)
+    # The operating threshold: the lowest on a 0.05 grid at which no Husky-free validation frame
+    # of the mission worlds (137, the val splits of the training folders) gets a box with the
+    # shipped model; it costs recall mainly at 8-12 m (docs/detector.md). AP is computed at 0.001.
+    score_threshold: float = Field(0.55, ge=0, le=1)
     nms_iou: float = Field(0.45, gt=0, le=1)
     max_detections: int = Field(20, ge=1)
     num_threads: int = Field(2, ge=1)
