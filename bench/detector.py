@@ -87,6 +87,11 @@ def main() -> None:
     rows.append(["OpenCV dnn (same ONNX), 2 threads, forward only", *_cols(results["opencv_dnn_2t_forward"])])
     ratio = results["opencv_dnn_2t_forward"]["median_ms"] / results["onnxruntime_2t"]["median_ms"]
     results["opencv_over_onnxruntime_2t"] = ratio
+    # The configured default is one thread; its ratio is the one a user of the default sees.
+    ratio_1t = results["opencv_dnn_2t_forward"]["median_ms"] / results["onnxruntime_1t"]["median_ms"]
+    results["opencv_over_onnxruntime_1t"] = ratio_1t
+    results["onnxruntime_2t_over_1t_cpu_ms"] = (results["onnxruntime_2t"]["cpu_ms_median"]
+                                                / results["onnxruntime_1t"]["cpu_ms_median"])
     results["input_hw"] = list(det.input_hw)
     results["model"] = str(model)
     results["load_average_before_after"] = [list(load_before), list(os.getloadavg())]
@@ -96,8 +101,10 @@ def main() -> None:
     results["onnxruntime"] = onnxruntime.__version__
     print(markdown_table(["backend", "wall median ms", "wall p95 ms", "FPS (wall median)", "CPU ms / frame",
                           "1000 / CPU ms"], rows))
-    print(f"\ninput {det.input_hw[1]}x{det.input_hw[0]}; OpenCV dnn / onnxruntime (2 threads) time ratio "
-          f"{ratio:.2f}; load average before {load_before[0]:.1f}, after {os.getloadavg()[0]:.1f}")
+    print(f"\ninput {det.input_hw[1]}x{det.input_hw[0]}; OpenCV dnn / onnxruntime time ratio {ratio_1t:.2f} "
+          f"(1 thread), {ratio:.2f} (2 threads); onnxruntime CPU per frame 2 threads / 1 thread "
+          f"{results['onnxruntime_2t_over_1t_cpu_ms']:.2f}; load average before {load_before[0]:.1f}, "
+          f"after {os.getloadavg()[0]:.1f}")
     print(save_results("detector", results))
 
 

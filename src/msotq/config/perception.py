@@ -20,7 +20,10 @@ class DetectorConfig(Section):
     score_threshold: float = Field(0.55, ge=0, le=1)
     nms_iou: float = Field(0.45, gt=0, le=1)
     max_detections: int = Field(20, ge=1)
-    num_threads: int = Field(2, ge=1)
+    # onnxruntime intra-op threads. One: bench.detector measured 4.4 ms wall / 4.4 ms CPU per
+    # frame on one thread against 3.3 ms wall / 7.3 ms CPU on two (load 2.1), and two were
+    # twice as slow as one on a loaded machine; the mission shares two cores with SLAM and sim.
+    num_threads: int = Field(1, ge=1)
 
 
 class TargetLocatorConfig(Section):

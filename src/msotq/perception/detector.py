@@ -133,7 +133,7 @@ class Detector:
         return Detector.from_onnx(path, num_threads=d.num_threads, **kw)
 
     @staticmethod
-    def from_onnx(path: Path, num_threads: int = 2, **kw: Any) -> "Detector":
+    def from_onnx(path: Path, num_threads: int = 1, **kw: Any) -> "Detector":
         import onnxruntime as ort
 
         path = Path(path)
