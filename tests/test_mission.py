@@ -13,7 +13,7 @@ from msotq.config import load_config
 from msotq.io.tum import read_tum
 from msotq.mission import Mission, run_mission, write_outputs
 
-DURATION_S = 12.0
+DURATION_S = 20.0  # the issue: a short closed loop of about 20 simulated seconds
 
 
 @pytest.fixture(scope="module")
@@ -33,15 +33,20 @@ def test_walks_after_the_target_and_keeps_it_tracked(run) -> None:
     report, out = run
     robot = read_tum(out / "robot_gt.tum")
     target = read_tum(out / "target_gt.tum")
-    # The A1 must really walk after the target, not trot on the spot: at least 2 m of path.
-    assert robot.path_length_m() >= 2.0
-    # The target starts 3 m ahead in view and drives off at up to 1 m/s; the tracker must hold
-    # it (estimate within 1 m of the truth) for most of the run.
-    assert report["tracking"]["tracked_fraction"] >= 0.6
-    # Following distance: the planner stops at 1.5 m, but the Husky outruns the A1's fastest
-    # peacock row (0.8 m/s) on its straights, so the tolerance is loose: 4.5 m on average.
+    # The A1 must really walk after the target, not trot on the spot.
+    assert robot.path_length_m() >= 5.0
+    # The target starts 3 m ahead in view and drives off at 0.3-1 m/s; the tracker must hold
+    # it (estimate within 1 m of the truth) for most of the run: seed 1 tracks 97 % of 60 s
+    # (docs/benchmarks.md), so 80 % leaves room for a lost second or two.
+    assert report["tracking"]["tracked_fraction"] >= 0.8
     d = np.linalg.norm(robot.positions[:, :2] - target.positions[:, :2], axis=1)
-    assert d.mean() <= 4.5, d.mean()
+    t = robot.stamps_s
+    # It approaches and then holds the following distance (1.5 m): over the last 5 s within
+    # 1 m of it on average, and never further than 3.5 m then (the Husky's 1 m/s straights
+    # open gaps the A1 closes within a few seconds).
+    late = t >= t[-1] - 5.0
+    assert abs(d[late].mean() - 1.5) <= 1.0, d[late].mean()
+    assert d[late].max() <= 3.5, d[late].max()
     assert d.min() >= 0.5  # and it never runs into the Husky
 
 
