@@ -78,7 +78,10 @@ class ScoringConfig(Section):
     distance_exponent: float = Field(1.0, gt=0.0)  # D = gain / distance^this (TROT-Q: 1)
     distance_floor_m: float = Field(0.1, gt=0.0)  # caps D where an end point meets the goal
     following_distance_m: float = Field(1.5, gt=0.0)  # stop within this (TROT-Q 1.5 m)
-    face_target_deg: float = Field(15.0, ge=0.0)  # stopped there, turn in place to face a target this far off
+    face_target_deg: float = Field(20.0, ge=0.0)  # stopped there, turn in place to face a target this far off
+    # ... at the scan's rate: a 4-seed sweep had two falls, each as such a turn from standstill
+    # reached 0.8 rad/s (at escape's 1 rad/s); the 0.6 rad/s scans had none.
+    face_target_yaw_rate_radps: float = Field(0.6, gt=0.0)
     # D's view factor (ours): full within this of the end heading, view_min_factor at 90°+.
     view_half_angle_deg: float = Field(30.0, ge=0.0, lt=90.0)  # inside the camera's ±43°
     view_min_factor: float = Field(0.5, ge=0.0, le=1.0)

@@ -135,7 +135,7 @@ class Planner:
             bearing = float(np.arctan2(target_xy[1] - x[1], target_xy[0] - x[0]))
             if abs(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2]))) > np.deg2rad(sc.face_target_deg):
                 self.mode = PlannerMode.STOP
-                return PlanResult(PlannerMode.STOP, self._rotate_reference(t, x, bearing, None, self.cfg.escape.yaw_rate_radps),
+                return PlanResult(PlannerMode.STOP, self._rotate_reference(t, x, bearing, None, sc.face_target_yaw_rate_radps),
                                   "target within the following distance: turning to face it")
             return self._stop(t, x, "target within the following distance")
         goal_xy, cfg_d, goal_velocity = target_xy, sc, target_velocity_xy
