@@ -62,8 +62,11 @@ def test_bag_holds_the_estimates(recorded) -> None:
     assert {k: v for k, v in counts.items() if v} == report["record"]["bag_messages"]
     log_ticks = int(DURATION_S * load_config().mission.log_rate_hz)
     assert counts["/msotq/target/status"] == log_ticks
-    # Odometry from the first fused pose (SLAM starts once the A1 stands) to the end.
-    assert log_ticks - 6 <= counts["/msotq/odometry"] <= log_ticks
+    # Odometry from the first fused pose to the end: SLAM takes the IMU once the A1 stands and
+    # its first sweep imu_init_s later; a tick or two of slack for the first keyframe's wait.
+    m = load_config().mission
+    first_pose_ticks = int(np.ceil((m.slam_start_s + m.imu_init_s) * m.log_rate_hz))
+    assert log_ticks - first_pose_ticks - 2 <= counts["/msotq/odometry"] <= log_ticks - first_pose_ticks + 1
     assert counts["/msotq/target"] > 0
     # The planner runs at 10 Hz once the start-up stand is over.
     cfg = load_config().mission
