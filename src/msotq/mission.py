@@ -484,7 +484,8 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     # differ (as in 4-DoF VIO evaluation); anchoring the full first pose also carried its
     # roll/pitch error (1.9° on seed 1) into a tilt of the whole run: 0.45 m of apparent
     # height error 12 m from the start, where the estimate itself stayed level.
-    T_sim_est = anchor_yaw_translation(gt_T[int(np.argmax(have))], est_T[int(np.argmax(have))]) if have.any() else np.eye(4)
+    i0 = int(np.argmax(have))
+    T_sim_est = anchor_yaw_translation(gt_T[i0], est_T[i0]) if have.any() else np.eye(4)
     est_in_sim = np.einsum("ij,njk->nik", T_sim_est, np.where(have[:, None, None], est_T, np.eye(4)))
     tgt_est = np.stack(g.est_target_xyz)
     tgt_est_sim = tgt_est @ T_sim_est[:3, :3].T + T_sim_est[:3, 3]
