@@ -294,14 +294,16 @@ def test_nan_or_unknown_target_switches_explicitly(wall_ahead) -> None:
     never_seen = TargetState(0.0, TrackStatus.LOST, nan, np.zeros(3), np.eye(6), -np.inf, nan)
     res = planner.plan(pose_at(0, 0, 0), never_seen)
     assert res.mode == PlannerMode.SEARCH
-    # Scanning a full turn without a target ends in STOP.
+    # A full turn without a target (there is no track to pursue) ends the search: it says so,
+    # and watches, turning in place on, until the target is seen again.
     t = 0.0
-    while res.mode == PlannerMode.SEARCH and t < 30:
+    while "search finished" not in res.reason and t < 30:
         t += 0.1
         res = planner.plan(pose_at(0, 0, 0, t), never_seen)
-    assert res.mode == PlannerMode.STOP
-    # and stays stopped (no endless re-search) until the target is seen again
-    assert planner.plan(pose_at(0, 0, 0, t + 0.1), never_seen).mode == PlannerMode.STOP
+    rc = CFG.recovery
+    assert t == pytest.approx(rc.search_turn_rad / rc.search_yaw_rate_radps, abs=0.15)
+    assert res.mode == PlannerMode.SEARCH and "watching" in res.reason
+    assert planner.plan(pose_at(0, 0, 0, t + 0.1), never_seen).mode == PlannerMode.SEARCH
     assert planner.plan(pose_at(0, 0, 0, t + 0.2), target_at(5.0, 0.0, t=t + 0.2)).mode == PlannerMode.TRACK
     # "Visible" with a NaN position is not trusted: it goes to the last seen position.
     planner2 = Planner.from_config(CFG, occ)
@@ -380,11 +382,14 @@ def test_view_factor_prefers_ends_that_face_the_target() -> None:
                                    0.5 * (1.0 + sc.view_min_factor)], atol=1e-9)
 
 
-def test_search_moves_on_along_the_lost_targets_heading() -> None:
+@pytest.mark.parametrize("after_search", ["stop", "watch"])
+def test_search_moves_on_along_the_lost_targets_heading(after_search: str) -> None:
     """A target lost while driving +x at 0.5 m/s: after a full scan where it was, the search
-    goes on pursue_step_m that way and scans again; after max_search_rounds scans, STOP."""
+    goes on pursue_step_m that way and scans again; after max_search_rounds scans it stops,
+    or ("watch", the default) turns in place on, without end."""
     occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
-    planner = Planner.from_config(CFG, occ)
+    cfg = CFG.model_copy(update={"recovery": CFG.recovery.model_copy(update={"after_search": after_search})})
+    planner = Planner.from_config(cfg, occ)
     rc = CFG.recovery
     p = np.array([-2.0, 0.0, 0.3])
     lost = TargetState(0.0, TrackStatus.LOST, p, np.array([0.5, 0.0, 0.0]), np.eye(6), -5.0, p)
@@ -396,10 +401,19 @@ def test_search_moves_on_along_the_lost_targets_heading() -> None:
         if res.mode == PlannerMode.RECOVER:  # the robot "walks" its A* path to the goal at once
             goals.append(res.path_xy[-1].copy())
             here = res.path_xy[-1].copy()
-        if res.mode == PlannerMode.STOP:
+        if "search finished" in res.reason:
             break
         t += 0.1
-    assert res.mode == PlannerMode.STOP and "search finished" in res.reason
+    assert "search finished" in res.reason
+    if after_search == "stop":
+        assert res.mode == PlannerMode.STOP
+    else:  # still turning in place, a minute later, in the same direction
+        yaw0 = res.reference.poses_xyyaw[-1, 2] - res.reference.poses_xyyaw[0, 2]
+        for k in range(600):
+            res = planner.plan(pose_at(here[0], here[1], 0.0, t + 0.1 * (k + 1)), lost)
+            assert res.mode == PlannerMode.SEARCH and "watching" in res.reason
+        assert np.sign(res.reference.poses_xyyaw[-1, 2] - res.reference.poses_xyyaw[0, 2]) == np.sign(yaw0) != 0
+        t += 60.0
     assert modes.count(PlannerMode.RECOVER) == rc.max_search_rounds - 1
     # Each round's goal lies pursue_step_m further along +x (within an A* cell).
     np.testing.assert_allclose([g[0] for g in goals], -2.0 + rc.pursue_step_m * np.arange(1, rc.max_search_rounds),
@@ -407,3 +421,24 @@ def test_search_moves_on_along_the_lost_targets_heading() -> None:
     # Seen again: tracking resumes and a later loss starts its search afresh.
     assert planner.plan(pose_at(*here, 0.0, t + 0.1), target_at(here[0] + 3.0, 0.0, t=t + 0.1)).mode == PlannerMode.TRACK
     assert planner.plan(pose_at(*here, 0.0, t + 0.2), lost).mode in (PlannerMode.RECOVER, PlannerMode.SEARCH)
+
+
+def test_give_way_backs_away_from_a_target_that_came_too_close() -> None:
+    """The target 0.9 m ahead (inside give_way_distance_m): the reference walks straight back,
+    away from it, with the heading kept on it; with a wall right behind, it goes off to a side."""
+    occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
+    planner = Planner.from_config(CFG, occ)
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.0), target_at(0.9, 0.0, t=1.0))
+    assert res.mode == PlannerMode.GIVE_WAY and "backing away" in res.reason
+    poses = res.reference.poses_xyyaw
+    assert poses[-1, 0] < -0.3 and abs(poses[-1, 1]) < 1e-9  # straight back
+    assert np.allclose(poses[:, 2], 0.0)  # still facing the target
+    # At 1.3 m (beyond the give-way distance, within the following distance) it holds still.
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.1), target_at(1.3, 0.0, t=1.1))
+    assert res.mode == PlannerMode.STOP
+    # Backed up against the west wall: straight back and 45° off it cross the wall; 90° off is free.
+    x0 = -A + 0.5
+    res = planner.plan(pose_at(x0, 0.0, 0.0, 1.2), target_at(x0 + 0.9, 0.0, t=1.2))
+    assert res.mode == PlannerMode.GIVE_WAY and "backing away" in res.reason
+    end = res.reference.poses_xyyaw[-1]
+    assert end[0] == pytest.approx(x0, abs=1e-9) and abs(end[1]) > 0.3

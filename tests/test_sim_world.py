@@ -123,3 +123,38 @@ def test_drive_polyline_reaches_corners_and_limits_accel() -> None:
     # overshoots a by a few per cent, and the last step onto a corner stops outright.
     assert np.all(acc <= cfg.max_accel_mps2 + 1e-6)
     assert np.percentile(-acc, 99.5) <= 1.1 * cfg.max_accel_mps2
+
+
+def test_target_waits_for_an_a1_in_its_way() -> None:
+    """The Husky drives +x at 0.3-1 m/s toward an A1 standing at x = 4: it stops with its
+    base `yield_distance_m` from the A1's (within one 2 ms step of travel), waits there, and
+    drives on once the A1 has stepped aside. It also does not turn beside a near A1."""
+    from msotq.sim.target import TargetMotion
+
+    cfg = load_config().sim.target.model_copy(update={"stop_probability": 0.0})
+    route = np.array([[0.0, 0.0], [8.0, 0.0], [8.0, 4.0]])
+    path = drive_polyline(route, 0.0, cfg, np.random.default_rng(0), 40.0)
+    tm = TargetMotion(path, route, 0.2, yield_distance_m=1.0)
+    a1 = np.array([4.0, 0.0])
+    dt = 0.002
+    for _ in range(int(15.0 / dt)):
+        tm.advance(dt, a1)
+    x = tm.pose()[0, 3]
+    assert 4.0 - x == pytest.approx(1.0, abs=0.01)
+    assert tm.yielded_s > 5.0
+    for _ in range(int(30.0 / dt)):  # the A1 has moved 2 m aside: on to the corner
+        tm.advance(dt, np.array([4.0, 2.0]))
+    assert tm.pose()[0, 3] > 7.9
+    # At the corner (8, 0) the Husky turns in place to +y: not while an A1 is 0.8 m off.
+    tm2 = TargetMotion(path, route, 0.2, yield_distance_m=1.0)
+    corner_t = float(path.t_s[np.argmax(path.xy_m[:, 0] > 7.999)])
+    tm2.clock_s = corner_t
+    yaw0 = float(path.at(corner_t)[2])
+    for _ in range(int(3.0 / dt)):
+        tm2.advance(dt, np.array([8.0, -0.8]))
+    assert float(path.at(tm2.clock_s)[2]) == pytest.approx(yaw0, abs=1e-6)
+    # Without a yield distance it drives through.
+    tm3 = TargetMotion(path, route, 0.2)
+    for _ in range(int(30.0 / dt)):
+        tm3.advance(dt, a1)
+    assert tm3.pose()[0, 3] > 7.9

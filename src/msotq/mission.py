@@ -221,6 +221,8 @@ class Mission:
         self._last_detected = False
         self._collision_prev = False
         self.collisions = 0
+        self._target_contact_prev = False
+        self.target_contacts = 0  # the A1 touching the Husky: not an obstacle, but unsafe
         self._hidden_prev = False
         self._faults_prev = {"lidar dropout": False, "camera blackout": False}
         self._last_plan = None
@@ -393,6 +395,11 @@ class Mission:
             self.collisions += 1
             self.events.append({"t_s": s.t_s, "event": "collision"})
         self._collision_prev = hit
+        touch = any(c[2] == self.sim.husky.body_id for c in contacts)
+        if touch and not self._target_contact_prev:
+            self.target_contacts += 1
+            self.events.append({"t_s": s.t_s, "event": "target contact"})
+        self._target_contact_prev = touch
         g.in_collision.append(hit)
         st = self.slam.stats
         g.keyframes.append(int(st["keyframes"]))
@@ -497,7 +504,9 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     report["detected_fraction"] = float(np.mean(g.detected))
     falls = [e for e in mission.locomotion.events if e.kind == "fall"]
     report["safety"] = {"collisions": mission.collisions, "falls": len(falls),
-                        "time_in_collision_s": float(np.sum(g.in_collision) / mission.cfg.mission.log_rate_hz)}
+                        "time_in_collision_s": float(np.sum(g.in_collision) / mission.cfg.mission.log_rate_hz),
+                        "target_contacts": mission.target_contacts,
+                        "target_yielded_s": float(mission.sim.target.yielded_s)}
     kf = mission.keyframes
     files_traj = {}
     if kf:
@@ -629,7 +638,10 @@ def report_markdown(r: dict) -> str:
         lines += [f"| {k} | {v:.3f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in tr.items()]
         lines += [f"| detected_fraction | {r.get('detected_fraction', float('nan')):.3f} |", ""]
     if "safety" in r:
-        lines += ["## Safety", "", f"collisions: {r['safety']['collisions']}, falls: {r['safety']['falls']}", ""]
+        sf = r["safety"]
+        lines += ["## Safety", "", f"collisions: {sf['collisions']}, falls: {sf['falls']}, "
+                  f"contacts with the target: {sf.get('target_contacts', 'n/a')}, "
+                  f"the target waited for the A1: {sf.get('target_yielded_s', float('nan')):.1f} s", ""]
     ape = r.get("slam_ape_m", {})
     if "rmse" in ape:
         lines += ["## SLAM APE (fused, aligned) [m]", "", "| MEAN | MEDIAN | MIN | RMSE | MAX |", "|---|---|---|---|---|",

@@ -79,14 +79,24 @@ class ScoringConfig(Section):
     distance_floor_m: float = Field(0.1, gt=0.0)  # caps D where an end point meets the goal
     following_distance_m: float = Field(1.5, gt=0.0)  # stop within this (TROT-Q 1.5 m)
     face_target_deg: float = Field(20.0, ge=0.0)  # stopped there, turn in place to face a target this far off
-    # ... at the scan's rate: a 4-seed sweep had two falls, each as such a turn from standstill
-    # reached 0.8 rad/s (at escape's 1 rad/s); the 0.6 rad/s scans had none.
+    # ... at the scan's rate. (The two falls of a 4-seed sweep during such turns were the Husky
+    # driving into the A1, not the turn: `sim.target.yield_distance_m` and give_way fix that.)
     face_target_yaw_rate_radps: float = Field(0.6, gt=0.0)
+    # Nearer than this the target is driving at the robot: back away (GIVE_WAY). Above the
+    # Husky's own yield distance (1 m base to base), so that the two never wait on each other.
+    give_way_distance_m: float = Field(1.2, gt=0.0)
     # D's view factor (ours): full within this of the end heading, view_min_factor at 90°+.
     view_half_angle_deg: float = Field(30.0, ge=0.0, lt=90.0)  # inside the camera's ±43°
     view_min_factor: float = Field(0.5, ge=0.0, le=1.0)
     tie_tolerance: float = Field(0.01, ge=0.0)  # relative to max S
     known_fraction_min: float = Field(0.2, ge=0.0, le=1.0)  # below: the map counts as empty
+
+    @model_validator(mode="after")
+    def _give_way_inside_following(self) -> "ScoringConfig":
+        if not self.give_way_distance_m < self.following_distance_m:
+            raise ValueError(f"give_way_distance_m: expected less than following_distance_m "
+                             f"({self.following_distance_m}), got {self.give_way_distance_m}")
+        return self
 
 
 class EscapeConfig(Section):
@@ -107,7 +117,7 @@ class RecoveryConfig(Section):
     unknown_cell_cost: float = Field(3.0, ge=1.0)  # A* prefers seen free space
     arrival_radius_m: float = Field(0.6, gt=0.0)
     search_yaw_rate_radps: float = Field(0.6, gt=0.0)
-    search_turn_rad: float = Field(6.3, gt=0.0)  # a full turn, then stop
+    search_turn_rad: float = Field(6.3, gt=0.0)  # a full turn per scan
     path_speed_mps: float = Field(0.5, gt=0.0)
     replan_period_s: float = Field(1.0, gt=0.0)
     # After a full scan without the target, go on pursue_step_m along its last velocity and
@@ -116,6 +126,11 @@ class RecoveryConfig(Section):
     max_search_rounds: int = Field(3, ge=1)
     pursue_step_m: float = Field(3.0, gt=0.0)
     pursue_min_speed_mps: float = Field(0.1, ge=0.0)
+    # Once the rounds are used up: `watch` turns in place on at the scan's rate until the
+    # target is seen again (a target that doubled back past the robot comes back into view:
+    # sweep seed 4, 2026-12-13, had stopped for good after its 3 rounds went the wrong way);
+    # `stop` stands still.
+    after_search: Literal["watch", "stop"] = "watch"
 
 
 class MpcConfig(Section):

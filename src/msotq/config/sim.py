@@ -78,6 +78,9 @@ class TargetConfig(Section):
     max_yaw_rate_radps: float = Field(2.5, gt=0)  # abrupt turns: the Husky turns in place
     grid_resolution_m: float = Field(0.1, gt=0)
     inflation_m: float = Field(0.55, ge=0)  # Husky half diagonal plus a margin
+    # The Husky waits rather than close in on (or turn beside) the A1 nearer than this, base
+    # to base: its 0.6 m half diagonal plus the A1's 0.35 m half length. 0 drives through.
+    yield_distance_m: float = Field(1.0, ge=0)
     # Scripted route: world (x, y) waypoints; empty = a seeded random route.
     scripted_waypoints_m: tuple[tuple[float, float], ...] = ()
 

@@ -12,10 +12,14 @@ ESCAPE  tracking, but every peacock trajectory is invalid (a dead end, a wall ac
         turn in place to scan. Never a silent stall: the reason says which.
 STOP    target within the following distance, no target ever seen after a search, or no
         valid pose estimate.
+GIVE_WAY the target is nearer than the give-way distance (it drove toward the robot): step
+        back away from it, still facing it, where the map has room; else hold still.
 RECOVER tracker says LOST (or the target position is not finite): A* on the traversability
         projection to the predicted / last seen target position.
 SEARCH  arrived there (or no path / no goal): rotate in place to scan; a reacquisition
-        returns to TRACK; after a full turn without one, STOP.
+        returns to TRACK; after a full turn without one, move the goal on along the lost
+        track's heading and scan again; when those rounds are used up, go on turning in
+        place ("watching") until the target is seen (or STOP, if so configured).
 
 Inputs are estimates only: the SLAM pose (`PoseEstimate`) and the tracker (`TargetState`).
 """
@@ -49,6 +53,7 @@ class PlannerMode(str, Enum):
     SEARCH = "search"
     STOP = "stop"
     ESCAPE = "escape"  # tracking with no valid peacock trajectory
+    GIVE_WAY = "give_way"  # the target came too close: back away from it
 
 
 @dataclass(frozen=True)
@@ -110,8 +115,10 @@ class Planner:
             self._search_rounds = 0
             self._pursuit_offset_xy = np.zeros(2)
             return self._track(t, x, u_now, target.position_world_m[:2], target.velocity_world_mps[:2])
-        if self._search_exhausted:  # stays stopped until the target is reacquired
-            return self._stop(t, x, "search finished without reacquiring the target")
+        if self._search_exhausted:  # until the target is reacquired
+            if self.cfg.recovery.after_search == "stop":
+                return self._stop(t, x, "search finished without reacquiring the target")
+            return self._watch(t, x)
 
         goal = self._recovery_goal(target)
         if goal is not None:
@@ -128,6 +135,8 @@ class Planner:
     def _track(self, t: float, x: np.ndarray, u_now: np.ndarray, target_xy: np.ndarray,
                target_velocity_xy: np.ndarray | None = None) -> PlanResult:
         sc = self.cfg.scoring
+        if np.linalg.norm(target_xy - x[:2]) < sc.give_way_distance_m:
+            return self._give_way(t, x, target_xy)
         if np.linalg.norm(target_xy - x[:2]) <= sc.following_distance_m:
             # Hold the distance but keep facing the target: a target that turns off beside a
             # stopped robot leaves the camera's view (seed 1, 2026-12-13: lost at 1.9 m, 30-45°
@@ -153,6 +162,34 @@ class Planner:
         self.mode = PlannerMode.TRACK
         why = "conservative: map nearly empty, slowest row" if scores.conservative else f"best trajectory {r},{c}"
         return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + self.library.t_s[r, c], poses), why, scores)
+
+    def _give_way(self, t: float, x: np.ndarray, target_xy: np.ndarray) -> PlanResult:
+        """The target is too close (it drove at the robot): walk backward away from it while
+        facing it, or off at up to 90° to that where the way back is blocked."""
+        ec, sc, grid = self.cfg.escape, self.cfg.scoring, self.occupancy.grid
+        away = x[:2] - target_xy
+        gap = float(np.linalg.norm(away))
+        away_yaw = float(np.arctan2(away[1], away[0])) if gap > 1e-6 else x[2] + np.pi
+        bearing = away_yaw + np.pi  # toward the target
+        need_m = sc.following_distance_m - gap + 0.2
+        dt = self.cfg.peacock.sample_dt_s
+        n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
+        self.mode = PlannerMode.GIVE_WAY
+        for off in (0.0, np.pi / 4, -np.pi / 4, np.pi / 2, -np.pi / 2):
+            d = np.array([np.cos(away_yaw + off), np.sin(away_yaw + off)])
+            end = x[:2] + need_m * d
+            cls, clr = grid.lookup(end[None])
+            if cls[0] == BLOCKED or float(clr[0]) < sc.robot_radius_m or line_blocked(grid, x[:2], end):
+                continue
+            s_m = np.minimum(ec.back_off_speed_mps * dt * np.arange(n), need_m)
+            poses = np.column_stack([x[0] + s_m * d[0], x[1] + s_m * d[1], np.full(n, x[2])])
+            dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
+            poses[:, 2] = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
+            return PlanResult(PlannerMode.GIVE_WAY, ReferenceTrajectory(t + dt * np.arange(n), poses),
+                              f"target {gap:.2f} m away, inside the give-way distance: backing away from it")
+        poses = np.repeat(np.nan_to_num(x)[None], n, axis=0)
+        return PlanResult(PlannerMode.GIVE_WAY, ReferenceTrajectory(t + dt * np.arange(n), poses),
+                          f"target {gap:.2f} m away, inside the give-way distance, no room to back away: holding still")
 
     def _escape(self, t: float, x: np.ndarray, target_xy: np.ndarray, scores: Scores) -> PlanResult:
         """Every peacock trajectory is invalid: an explicit way out, never a stall."""
@@ -230,7 +267,9 @@ class Planner:
             if self._pursue(goal):  # on along the target's last heading, then scan again
                 return self._recover(t, x, dt, goal + self._last_pursuit_step)
             self._search_exhausted = True
-            return self._stop(t, x, "search finished without reacquiring the target")
+            if self.cfg.recovery.after_search == "stop":
+                return self._stop(t, x, "search finished without reacquiring the target")
+            return self._watch(t, x)
         self.mode = PlannerMode.SEARCH
         step = self._step_clear(t, x, "scanning needs room to turn: stepping away from the obstacle first")
         self._search_stepping = step is not None
@@ -238,6 +277,18 @@ class Planner:
             return PlanResult(PlannerMode.SEARCH, step[0], step[1])
         yaw_goal = x[2] + self._search_dir * rc.search_yaw_rate_radps * self.library.t_s[0, 0, -1]
         return PlanResult(PlannerMode.SEARCH, self._rotate_reference(t, x, yaw_goal, rc.search_yaw_rate_radps), why)
+
+    def _watch(self, t: float, x: np.ndarray) -> PlanResult:
+        """The search rounds are used up: turn in place on, so that the camera sweeps all
+        round, until the tracker has the target again."""
+        rc = self.cfg.recovery
+        self.mode = PlannerMode.SEARCH
+        step = self._step_clear(t, x, "search finished, watching: stepping away from the obstacle to turn")
+        if step is not None:
+            return PlanResult(PlannerMode.SEARCH, step[0], step[1])
+        yaw_goal = x[2] + self._search_dir * rc.search_yaw_rate_radps * self.library.t_s[0, 0, -1]
+        return PlanResult(PlannerMode.SEARCH, self._rotate_reference(t, x, yaw_goal, rc.search_yaw_rate_radps),
+                          "search finished without the target: watching, turning in place until it is seen")
 
     def _pursue(self, goal: np.ndarray | None) -> bool:
         """After a full scan without the target: move the recovery goal on by pursue_step_m

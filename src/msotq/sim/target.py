@@ -223,26 +223,57 @@ def target_path(spec: WorldSpec, cfg: TargetConfig, rng: np.random.Generator, ho
 
 
 class TargetMotion:
-    """Sets the Husky's base pose (and wheel angles, for looks) from its timed trajectory."""
+    """Sets the Husky's base pose (and wheel angles, for looks) from its timed trajectory.
 
-    def __init__(self, path: TimedPath, route: np.ndarray, base_height_m: float, wheel_radius_m: float = 0.165) -> None:
+    The trajectory is followed on its own clock, `clock_s`, which `advance` moves on with the
+    simulation unless the next step would take the Husky nearer than `yield_distance_m` (base
+    to base) to the A1, or turn it while the A1 is that near. A real Husky stops at its safety
+    field; without it the kinematic Husky drove through the standing A1 and threw it over
+    (sweep seeds 3 and 5, 2026-12-13: base to base 0.75 m, the A1 shoved at 1 m/s, then a fall).
+    This is the target's own behaviour, part of the world; the stack never reads it."""
+
+    def __init__(self, path: TimedPath, route: np.ndarray, base_height_m: float, wheel_radius_m: float = 0.165,
+                 yield_distance_m: float = 0.0) -> None:
         self.path = path
         self.route = route
         self.base_height_m = base_height_m
         self.wheel_radius_m = wheel_radius_m
+        self.yield_distance_m = yield_distance_m
+        self.clock_s = 0.0
+        self.yielded_s = 0.0  # simulated time spent waiting for the A1
 
-    def pose(self, t_s: float) -> np.ndarray:
-        """T_world_target (4x4) at `t_s`."""
-        x, y, yaw = self.path.at(t_s)
+    def advance(self, dt_s: float, a1_xy_m: np.ndarray | None = None) -> None:
+        """Move the route clock on by `dt_s`, unless that step closes in on (or turns beside)
+        an A1 within the yield distance."""
+        nxt = self.clock_s + dt_s
+        if a1_xy_m is not None and self.yield_distance_m > 0.0:
+            x0, y0, yaw0 = self.path.at(self.clock_s)
+            x1, y1, yaw1 = self.path.at(nxt)
+            d0 = float(np.hypot(x0 - a1_xy_m[0], y0 - a1_xy_m[1]))
+            d1 = float(np.hypot(x1 - a1_xy_m[0], y1 - a1_xy_m[1]))
+            # A turn in place keeps d constant but sweeps the Husky's corners (0.6 m from its
+            # centre): inside the yield distance only a step that opens the gap is taken.
+            near = min(d0, d1) < self.yield_distance_m
+            moving = abs(x1 - x0) + abs(y1 - y0) > 1e-9 or abs(yaw1 - yaw0) > 1e-9
+            if near and moving and d1 <= d0 + 1e-6:
+                self.yielded_s += dt_s
+                return
+        self.clock_s = nxt
+
+    def pose(self, t_s: float | None = None) -> np.ndarray:
+        """T_world_target (4x4) at route time `t_s` (default: now, `clock_s`)."""
+        x, y, yaw = self.path.at(self.clock_s if t_s is None else t_s)
         c, s = np.cos(yaw), np.sin(yaw)
         T = np.eye(4)
         T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
         T[:3, 3] = [x, y, self.base_height_m]
         return T
 
-    def apply(self, client: int, body_id: int, wheel_ids: tuple[int, ...], t_s: float) -> None:
+    def apply(self, client: int, body_id: int, wheel_ids: tuple[int, ...], t_s: float | None = None) -> None:
+        """Put the Husky where it is at route time `t_s` (default: now, `clock_s`)."""
         import pybullet as pb
 
+        t_s = self.clock_s if t_s is None else t_s
         x, y, yaw = self.path.at(t_s)
         pb.resetBasePositionAndOrientation(body_id, [x, y, self.base_height_m],
                                            pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=client)

@@ -127,7 +127,7 @@ class Simulation:
         self.bodies.reflectivity[self.a1.body_id] = 0.5
 
         path, route = target_path(self.spec, c.target, r_target, horizon_s)
-        self.target = TargetMotion(path, route, husky_height_m)
+        self.target = TargetMotion(path, route, husky_height_m, yield_distance_m=c.target.yield_distance_m)
         self.base_motion: BaseMotion = base_motion or KinematicFollower(
             c.a1_motion, self.spec.a1_start_xyyaw, path, c.physics_rate_hz, horizon_s)
 
@@ -148,7 +148,7 @@ class Simulation:
         self.timing_cpu_s: dict[str, float] = dict(self.timing_s)
         self._lap_wall = self._lap_cpu = 0.0
 
-        self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids, 0.0)
+        self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids)
         self.base_motion.after_step(self, 0.0)
 
     @property
@@ -174,7 +174,7 @@ class Simulation:
         v_base = np.array(pb.getBaseVelocity(body, physicsClientId=cl)[0])
         ls = pb.getLinkState(body, A1_IMU_LINK_ID, computeLinkVelocity=1, computeForwardKinematics=1, physicsClientId=cl)
         return GroundTruth(self.t_s, T_wb, T_wb @ cal.T_base_imu, T_wb @ cal.T_base_lidar, T_wb @ cal.T_base_cam_left,
-                           T_wb @ cal.T_base_cam_right, T_wb @ cal.T_base_cam_rgbd, self.target.pose(self.t_s),
+                           T_wb @ cal.T_base_cam_right, T_wb @ cal.T_base_cam_rgbd, self.target.pose(),
                            v_base, np.array(ls[6]))
 
     @staticmethod
@@ -221,7 +221,9 @@ class Simulation:
         pb.stepSimulation(physicsClientId=self.client)
         lap("physics")
         self.tick += 1
-        self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids, self.t_s)
+        a1_xy = pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)[0][:2]
+        self.target.advance(self.dt_s, np.asarray(a1_xy))
+        self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids)
         self.base_motion.after_step(self, self.t_s)
         lap("motion")
         return SimStep(n, t, imu, scan, rgbd, stereo, gt)
