@@ -423,22 +423,26 @@ def test_search_moves_on_along_the_lost_targets_heading(after_search: str) -> No
     assert planner.plan(pose_at(*here, 0.0, t + 0.2), lost).mode in (PlannerMode.RECOVER, PlannerMode.SEARCH)
 
 
-def test_give_way_backs_away_from_a_target_that_came_too_close() -> None:
-    """The target 0.9 m ahead (inside give_way_distance_m): the reference walks straight back,
-    away from it, with the heading kept on it; with a wall right behind, it goes off to a side."""
+def test_give_way_steps_back_and_aside_from_a_target_that_came_too_close() -> None:
+    """The target 0.9 m ahead (inside give_way_distance_m): the reference steps back and 60°
+    aside, out of its way, with the heading kept on it, and keeps to the side it chose; beside
+    a wall it takes the other side."""
     occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
     planner = Planner.from_config(CFG, occ)
     res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.0), target_at(0.9, 0.0, t=1.0))
-    assert res.mode == PlannerMode.GIVE_WAY and "backing away" in res.reason
-    poses = res.reference.poses_xyyaw
-    assert poses[-1, 0] < -0.3 and abs(poses[-1, 1]) < 1e-9  # straight back
-    assert np.allclose(poses[:, 2], 0.0)  # still facing the target
-    # At 1.3 m (beyond the give-way distance, within the following distance) it holds still.
-    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.1), target_at(1.3, 0.0, t=1.1))
-    assert res.mode == PlannerMode.STOP
-    # Backed up against the west wall: straight back and 45° off it cross the wall; 90° off is free.
-    x0 = -A + 0.5
-    res = planner.plan(pose_at(x0, 0.0, 0.0, 1.2), target_at(x0 + 0.9, 0.0, t=1.2))
-    assert res.mode == PlannerMode.GIVE_WAY and "backing away" in res.reason
+    assert res.mode == PlannerMode.GIVE_WAY and "aside" in res.reason
     end = res.reference.poses_xyyaw[-1]
-    assert end[0] == pytest.approx(x0, abs=1e-9) and abs(end[1]) > 0.3
+    assert end[0] < -0.2 and abs(end[1]) > 0.4  # back and aside
+    assert np.hypot(end[0] - 0.9, end[1]) > CFG.scoring.give_way_distance_m
+    assert np.allclose(res.reference.poses_xyyaw[:, 2], 0.0)  # still facing the target
+    side = np.sign(end[1])
+    res = planner.plan(pose_at(-0.1, 0.05 * side, 0.0, 1.1), target_at(0.9, 0.0, t=1.1))
+    assert np.sign(res.reference.poses_xyyaw[-1, 1] - 0.05 * side) == side  # the same side
+    # At 1.3 m (beyond the give-way distance, within the following distance) it holds still.
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.2), target_at(1.3, 0.0, t=1.2))
+    assert res.mode == PlannerMode.STOP
+    # A wall 0.6 m to the left (+y): the step goes right.
+    y0 = A - 0.6
+    res = planner.plan(pose_at(0.0, y0, 0.0, 1.3), target_at(0.9, y0, t=1.3))
+    assert res.mode == PlannerMode.GIVE_WAY
+    assert res.reference.poses_xyyaw[-1, 1] < y0 - 0.3

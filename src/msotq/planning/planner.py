@@ -13,7 +13,7 @@ ESCAPE  tracking, but every peacock trajectory is invalid (a dead end, a wall ac
 STOP    target within the following distance, no target ever seen after a search, or no
         valid pose estimate.
 GIVE_WAY the target is nearer than the give-way distance (it drove toward the robot): step
-        back away from it, still facing it, where the map has room; else hold still.
+        back and aside out of its way, still facing it, where the map has room; else hold still.
 RECOVER tracker says LOST (or the target position is not finite): A* on the traversability
         projection to the predicted / last seen target position.
 SEARCH  arrived there (or no path / no goal): rotate in place to scan; a reacquisition
@@ -89,6 +89,7 @@ class Planner:
         self._escape_scanning = False  # ESCAPE is turning in place with no path
         self._search_stepping = False  # SEARCH is stepping clear before it turns
         self._escape_dir = 1.0
+        self._give_way_side = 1.0  # GIVE_WAY steps aside to this side (+1: left of straight back)
 
     @classmethod
     def from_config(cls, cfg: PlanningConfig, occupancy: OccupancyMap | None = None) -> "Planner":
@@ -164,32 +165,46 @@ class Planner:
         return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + self.library.t_s[r, c], poses), why, scores)
 
     def _give_way(self, t: float, x: np.ndarray, target_xy: np.ndarray) -> PlanResult:
-        """The target is too close (it drove at the robot): walk backward away from it while
-        facing it, or off at up to 90° to that where the way back is blocked."""
+        """The target is too close: it is driving at the robot, which stands in its way. Step
+        back and aside, 60° off straight back, still facing it, so that it can pass. (Straight
+        back only led it on: the Husky followed the backing A1 until the A1 met a wall, and
+        both waited there for a minute.) The side is chosen once, where the map has more room,
+        and kept; where that way is blocked, other ways are tried, else the robot holds still."""
         ec, sc, grid = self.cfg.escape, self.cfg.scoring, self.occupancy.grid
         away = x[:2] - target_xy
         gap = float(np.linalg.norm(away))
         away_yaw = float(np.arctan2(away[1], away[0])) if gap > 1e-6 else x[2] + np.pi
         bearing = away_yaw + np.pi  # toward the target
-        need_m = sc.following_distance_m - gap + 0.2
+        need_m = max(0.3, sc.following_distance_m - gap + 0.2)
         dt = self.cfg.peacock.sample_dt_s
         n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
-        self.mode = PlannerMode.GIVE_WAY
-        for off in (0.0, np.pi / 4, -np.pi / 4, np.pi / 2, -np.pi / 2):
+
+        def end_of(off: float) -> tuple[np.ndarray, np.ndarray, bool]:
             d = np.array([np.cos(away_yaw + off), np.sin(away_yaw + off)])
             end = x[:2] + need_m * d
             cls, clr = grid.lookup(end[None])
-            if cls[0] == BLOCKED or float(clr[0]) < sc.robot_radius_m or line_blocked(grid, x[:2], end):
+            ok = cls[0] != BLOCKED and float(clr[0]) >= sc.robot_radius_m and not line_blocked(grid, x[:2], end)
+            return d, clr, ok
+
+        side_off = np.deg2rad(60.0)
+        if self.mode != PlannerMode.GIVE_WAY:
+            clr_pos, clr_neg = float(end_of(side_off)[1][0]), float(end_of(-side_off)[1][0])
+            self._give_way_side = 1.0 if clr_pos >= clr_neg else -1.0
+        side = self._give_way_side
+        self.mode = PlannerMode.GIVE_WAY
+        for off in (side * side_off, side * np.pi / 2, 0.0, -side * side_off, -side * np.pi / 2):
+            d, _, ok = end_of(off)
+            if not ok:
                 continue
             s_m = np.minimum(ec.back_off_speed_mps * dt * np.arange(n), need_m)
             poses = np.column_stack([x[0] + s_m * d[0], x[1] + s_m * d[1], np.full(n, x[2])])
             dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
             poses[:, 2] = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
             return PlanResult(PlannerMode.GIVE_WAY, ReferenceTrajectory(t + dt * np.arange(n), poses),
-                              f"target {gap:.2f} m away, inside the give-way distance: backing away from it")
+                              f"target {gap:.2f} m away, inside the give-way distance: stepping back and aside")
         poses = np.repeat(np.nan_to_num(x)[None], n, axis=0)
         return PlanResult(PlannerMode.GIVE_WAY, ReferenceTrajectory(t + dt * np.arange(n), poses),
-                          f"target {gap:.2f} m away, inside the give-way distance, no room to back away: holding still")
+                          f"target {gap:.2f} m away, inside the give-way distance, no room to step aside: holding still")
 
     def _escape(self, t: float, x: np.ndarray, target_xy: np.ndarray, scores: Scores) -> PlanResult:
         """Every peacock trajectory is invalid: an explicit way out, never a stall."""
