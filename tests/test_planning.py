@@ -424,25 +424,33 @@ def test_search_moves_on_along_the_lost_targets_heading(after_search: str) -> No
 
 
 def test_give_way_steps_back_and_aside_from_a_target_that_came_too_close() -> None:
-    """The target 0.9 m ahead (inside give_way_distance_m): the reference steps back and 60°
-    aside, out of its way, with the heading kept on it, and keeps to the side it chose; beside
-    a wall it takes the other side."""
+    """The target 0.9 m ahead (inside give_way_distance_m): the reference walks to a point
+    give_way_step_m back and 60° aside, out of its way, with the heading kept on it. The point
+    stays fixed in the world as the robot goes, and the mode lasts until the target is beyond
+    give_way_release_m (hysteresis); a fresh robot 1.3 m off just stops. Beside a wall it
+    takes the other side."""
     occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
+    sc = CFG.scoring
     planner = Planner.from_config(CFG, occ)
     res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.0), target_at(0.9, 0.0, t=1.0))
     assert res.mode == PlannerMode.GIVE_WAY and "aside" in res.reason
-    end = res.reference.poses_xyyaw[-1]
-    assert end[0] < -0.2 and abs(end[1]) > 0.4  # back and aside
-    assert np.hypot(end[0] - 0.9, end[1]) > CFG.scoring.give_way_distance_m
+    goal = res.reference.poses_xyyaw[-1, :2]
+    assert np.linalg.norm(goal) == pytest.approx(sc.give_way_step_m)
+    assert goal[0] == pytest.approx(-0.5 * sc.give_way_step_m) and abs(goal[1]) == pytest.approx(np.sqrt(0.75) * sc.give_way_step_m)
     assert np.allclose(res.reference.poses_xyyaw[:, 2], 0.0)  # still facing the target
-    side = np.sign(end[1])
-    res = planner.plan(pose_at(-0.1, 0.05 * side, 0.0, 1.1), target_at(0.9, 0.0, t=1.1))
-    assert np.sign(res.reference.poses_xyyaw[-1, 1] - 0.05 * side) == side  # the same side
-    # At 1.3 m (beyond the give-way distance, within the following distance) it holds still.
-    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.2), target_at(1.3, 0.0, t=1.2))
+    # Part way there, the target now 1.3 m off: still giving way, to the same point.
+    here = 0.5 * goal
+    res = planner.plan(pose_at(here[0], here[1], 0.0, 1.1), target_at(0.9, 0.0, t=1.1))
+    assert res.mode == PlannerMode.GIVE_WAY
+    np.testing.assert_allclose(res.reference.poses_xyyaw[-1, :2], goal, atol=1e-9)
+    # Beyond the release distance: tracking again.
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.2), target_at(sc.give_way_release_m + 0.1, 0.0, t=1.2))
+    assert res.mode == PlannerMode.TRACK
+    # A fresh planner 1.3 m off (beyond the give-way distance, within the following distance) stops.
+    res = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, 0.0, 1.3), target_at(1.3, 0.0, t=1.3))
     assert res.mode == PlannerMode.STOP
     # A wall 0.6 m to the left (+y): the step goes right.
     y0 = A - 0.6
-    res = planner.plan(pose_at(0.0, y0, 0.0, 1.3), target_at(0.9, y0, t=1.3))
+    res = Planner.from_config(CFG, occ).plan(pose_at(0.0, y0, 0.0, 1.4), target_at(0.9, y0, t=1.4))
     assert res.mode == PlannerMode.GIVE_WAY
     assert res.reference.poses_xyyaw[-1, 1] < y0 - 0.3

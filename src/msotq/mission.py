@@ -89,6 +89,7 @@ class TimedMotion:
     def __init__(self, inner, clock: StageClock) -> None:
         self.inner = inner
         self.clock = clock
+        self.target_waits_for_a1 = getattr(inner, "target_waits_for_a1", False)
 
     def before_step(self, sim, t_s: float) -> None:
         with self.clock("locomotion"):

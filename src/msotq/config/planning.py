@@ -16,7 +16,11 @@ class OccupancyConfig(Section):
     resolution_m: float = Field(0.2, ge=0.05, le=0.5)  # TROT-Q 0.2 m
     prob_hit: float = Field(0.9, gt=0.5, lt=1.0)  # TROT-Q hit 0.9 / miss 0.4
     prob_miss: float = Field(0.4, gt=0.0, lt=0.5)
-    max_range_m: float = Field(12.0, gt=0.5)  # rays are cut here: far returns are noisy and slow
+    # Rays are cut here. `bench.occupancy_range` (16 × 1024 rays, 20 scans along a walk): 8 m
+    # costs 0.75 × the CPU of 12 m per insertion and knows as much of the floor within 4 m of
+    # the path (91 % against 87 %) and more within 8 m (67 % against 59 %): grazing rays from far
+    # off clear floor cells that nearer scans had hit.
+    max_range_m: float = Field(8.0, gt=0.5)
     # The query cache covers this box in the world frame (the arena plus a margin).
     bounds_min_m: tuple[float, float, float] = (-12.0, -12.0, -0.4)
     bounds_max_m: tuple[float, float, float] = (12.0, 12.0, 1.2)
@@ -85,6 +89,9 @@ class ScoringConfig(Section):
     # Nearer than this the target is driving at the robot: back away (GIVE_WAY). Above the
     # Husky's own yield distance (1 m base to base), so that the two never wait on each other.
     give_way_distance_m: float = Field(1.2, gt=0.0)
+    give_way_release_m: float = Field(1.7, gt=0.0)  # GIVE_WAY goes on until the target is this far
+    give_way_step_m: float = Field(1.0, gt=0.0)  # each step back and aside
+    give_way_speed_mps: float = Field(0.3, gt=0.0)  # within the A1's 0.3 m/s sideways
     # D's view factor (ours): full within this of the end heading, view_min_factor at 90°+.
     view_half_angle_deg: float = Field(30.0, ge=0.0, lt=90.0)  # inside the camera's ±43°
     view_min_factor: float = Field(0.5, ge=0.0, le=1.0)
@@ -96,6 +103,9 @@ class ScoringConfig(Section):
         if not self.give_way_distance_m < self.following_distance_m:
             raise ValueError(f"give_way_distance_m: expected less than following_distance_m "
                              f"({self.following_distance_m}), got {self.give_way_distance_m}")
+        if not self.give_way_release_m > self.give_way_distance_m:
+            raise ValueError(f"give_way_release_m: expected more than give_way_distance_m "
+                             f"({self.give_way_distance_m}), got {self.give_way_release_m}")
         return self
 
 

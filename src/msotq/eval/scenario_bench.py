@@ -78,6 +78,8 @@ def summarise(report: dict) -> dict:
         "mean_following_distance_m": tr.get("mean_following_distance_m"),
         "collisions": sf.get("collisions"),
         "falls": sf.get("falls"),
+        "target_contacts": sf.get("target_contacts"),
+        "target_yielded_s": sf.get("target_yielded_s"),
         "ape_rmse_m": report.get("slam_ape_m", {}).get("rmse"),
         "stack_compute_s_per_sim_s": report.get("compute_s_per_sim_s", {}).get("stack_total"),
         "stack_cpu_s_per_sim_s": report.get("compute_cpu_s_per_sim_s", {}).get("stack_total"),
@@ -137,7 +139,7 @@ def aggregate(rows: list[dict]) -> dict:
 
 def markdown(rows: list[dict], agg: dict) -> str:
     head = ["scenario", "seed", "tracked %", "longest [s]", "losses", "reacquire [s]", "distance [m]",
-            "collisions", "falls", "APE RMSE [m]"]
+            "collisions", "falls", "target contacts", "target waited [s]", "APE RMSE [m]", "stack CPU [s/s]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def f(v, fmt="{:.2f}"):
@@ -149,7 +151,9 @@ def markdown(rows: list[dict], agg: dict) -> str:
             continue
         lines.append(f"| {r['scenario']} | {r['seed']} | {f(100 * r['tracked_fraction'], '{:.0f}')} | "
                      f"{f(r['longest_tracked_s'], '{:.1f}')} | {r['losses']} | {f(r['median_reacquire_s'], '{:.1f}')} | "
-                     f"{f(r['mean_following_distance_m'])} | {r['collisions']} | {r['falls']} | {f(r['ape_rmse_m'], '{:.3f}')} |")
+                     f"{f(r['mean_following_distance_m'])} | {r['collisions']} | {r['falls']} | "
+                     f"{f(r.get('target_contacts'), '{}')} | {f(r.get('target_yielded_s'), '{:.1f}')} | "
+                     f"{f(r['ape_rmse_m'], '{:.3f}')} | {f(r.get('stack_cpu_s_per_sim_s'))} |")
     lines += ["", "| aggregate | value |", "|---|---|"] + [f"| {k} | {f(v) if isinstance(v, float) else v} |"
                                                           for k, v in agg.items()]
     return "\n".join(lines)

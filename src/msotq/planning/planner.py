@@ -12,8 +12,9 @@ ESCAPE  tracking, but every peacock trajectory is invalid (a dead end, a wall ac
         turn in place to scan. Never a silent stall: the reason says which.
 STOP    target within the following distance, no target ever seen after a search, or no
         valid pose estimate.
-GIVE_WAY the target is nearer than the give-way distance (it drove toward the robot): step
-        back and aside out of its way, still facing it, where the map has room; else hold still.
+GIVE_WAY the target is nearer than the give-way distance (it drove toward the robot): walk
+        to a point back and aside out of its way, still facing it, where the map has room,
+        until it is beyond the release distance; else hold still.
 RECOVER tracker says LOST (or the target position is not finite): A* on the traversability
         projection to the predicted / last seen target position.
 SEARCH  arrived there (or no path / no goal): rotate in place to scan; a reacquisition
@@ -90,6 +91,7 @@ class Planner:
         self._search_stepping = False  # SEARCH is stepping clear before it turns
         self._escape_dir = 1.0
         self._give_way_side = 1.0  # GIVE_WAY steps aside to this side (+1: left of straight back)
+        self._give_way_goal: np.ndarray | None = None  # where GIVE_WAY is walking to (world xy)
 
     @classmethod
     def from_config(cls, cfg: PlanningConfig, occupancy: OccupancyMap | None = None) -> "Planner":
@@ -136,7 +138,10 @@ class Planner:
     def _track(self, t: float, x: np.ndarray, u_now: np.ndarray, target_xy: np.ndarray,
                target_velocity_xy: np.ndarray | None = None) -> PlanResult:
         sc = self.cfg.scoring
-        if np.linalg.norm(target_xy - x[:2]) < sc.give_way_distance_m:
+        gap = float(np.linalg.norm(target_xy - x[:2]))
+        # Hysteresis: once giving way, go on until clear of the following distance, so that a
+        # target estimate a few decimetres off does not stop the robot still in the way.
+        if gap < sc.give_way_distance_m or (self.mode == PlannerMode.GIVE_WAY and gap < sc.give_way_release_m):
             return self._give_way(t, x, target_xy)
         if np.linalg.norm(target_xy - x[:2]) <= sc.following_distance_m:
             # Hold the distance but keep facing the target: a target that turns off beside a
@@ -165,46 +170,55 @@ class Planner:
         return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + self.library.t_s[r, c], poses), why, scores)
 
     def _give_way(self, t: float, x: np.ndarray, target_xy: np.ndarray) -> PlanResult:
-        """The target is too close: it is driving at the robot, which stands in its way. Step
-        back and aside, 60° off straight back, still facing it, so that it can pass. (Straight
-        back only led it on: the Husky followed the backing A1 until the A1 met a wall, and
-        both waited there for a minute.) The side is chosen once, where the map has more room,
-        and kept; where that way is blocked, other ways are tried, else the robot holds still."""
+        """The target is too close: it is driving at the robot, which stands in its way. Walk
+        to a point `give_way_step_m` back and 60° aside, fixed in the world when the mode
+        starts, still facing the target, so that it can pass; a new point once there, while
+        the target is still near. The side is chosen once, where the map has more room, and
+        kept; blocked ways give way to others, else the robot holds still. (Straight back
+        only led the Husky on until the A1 met a wall; a way re-aimed every cycle circled the
+        waiting Husky at 1 m for 20 s: sweep seeds 3 and 5, 2026-12-13.)"""
         ec, sc, grid = self.cfg.escape, self.cfg.scoring, self.occupancy.grid
         away = x[:2] - target_xy
         gap = float(np.linalg.norm(away))
         away_yaw = float(np.arctan2(away[1], away[0])) if gap > 1e-6 else x[2] + np.pi
         bearing = away_yaw + np.pi  # toward the target
-        need_m = max(0.3, sc.following_distance_m - gap + 0.2)
         dt = self.cfg.peacock.sample_dt_s
         n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
+        step_m = sc.give_way_step_m
 
-        def end_of(off: float) -> tuple[np.ndarray, np.ndarray, bool]:
-            d = np.array([np.cos(away_yaw + off), np.sin(away_yaw + off)])
-            end = x[:2] + need_m * d
+        def way(off: float) -> tuple[np.ndarray, float, bool]:
+            end = x[:2] + step_m * np.array([np.cos(away_yaw + off), np.sin(away_yaw + off)])
             cls, clr = grid.lookup(end[None])
             ok = cls[0] != BLOCKED and float(clr[0]) >= sc.robot_radius_m and not line_blocked(grid, x[:2], end)
-            return d, clr, ok
+            return end, float(clr[0]), ok
 
         side_off = np.deg2rad(60.0)
-        if self.mode != PlannerMode.GIVE_WAY:
-            clr_pos, clr_neg = float(end_of(side_off)[1][0]), float(end_of(-side_off)[1][0])
-            self._give_way_side = 1.0 if clr_pos >= clr_neg else -1.0
-        side = self._give_way_side
+        fresh = self.mode != PlannerMode.GIVE_WAY
+        if fresh:
+            self._give_way_side = 1.0 if way(side_off)[1] >= way(-side_off)[1] else -1.0
+        goal = self._give_way_goal
+        if fresh or goal is None or np.linalg.norm(goal - x[:2]) < 0.15:
+            side, goal = self._give_way_side, None
+            for off in (side * side_off, side * np.pi / 2, 0.0, -side * side_off, -side * np.pi / 2):
+                end, _, ok = way(off)
+                if ok:
+                    goal = end
+                    break
+            self._give_way_goal = goal
         self.mode = PlannerMode.GIVE_WAY
-        for off in (side * side_off, side * np.pi / 2, 0.0, -side * side_off, -side * np.pi / 2):
-            d, _, ok = end_of(off)
-            if not ok:
-                continue
-            s_m = np.minimum(ec.back_off_speed_mps * dt * np.arange(n), need_m)
-            poses = np.column_stack([x[0] + s_m * d[0], x[1] + s_m * d[1], np.full(n, x[2])])
-            dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
-            poses[:, 2] = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
+        if goal is None:
+            poses = np.repeat(np.nan_to_num(x)[None], n, axis=0)
             return PlanResult(PlannerMode.GIVE_WAY, ReferenceTrajectory(t + dt * np.arange(n), poses),
-                              f"target {gap:.2f} m away, inside the give-way distance: stepping back and aside")
-        poses = np.repeat(np.nan_to_num(x)[None], n, axis=0)
+                              f"target {gap:.2f} m away, inside the give-way distance, no room to step aside: holding still")
+        d = goal - x[:2]
+        dist = float(np.linalg.norm(d))
+        u = d / dist if dist > 1e-9 else np.zeros(2)
+        s_m = np.minimum(sc.give_way_speed_mps * dt * np.arange(n), dist)
+        poses = np.column_stack([x[0] + s_m * u[0], x[1] + s_m * u[1], np.full(n, x[2])])
+        dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
+        poses[:, 2] = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
         return PlanResult(PlannerMode.GIVE_WAY, ReferenceTrajectory(t + dt * np.arange(n), poses),
-                          f"target {gap:.2f} m away, inside the give-way distance, no room to step aside: holding still")
+                          f"target {gap:.2f} m away, inside the give-way distance: stepping back and aside")
 
     def _escape(self, t: float, x: np.ndarray, target_xy: np.ndarray, scores: Scores) -> PlanResult:
         """Every peacock trajectory is invalid: an explicit way out, never a stall."""

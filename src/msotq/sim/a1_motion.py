@@ -57,6 +57,11 @@ class WalkingMotion:
     its driver reads the encoders and the newest simulated IMU sample and sends joint torques.
     Whoever owns the mission sets the velocity command on `locomotion` (`set_command`)."""
 
+    # The A1 goes where its owner sends it, so the Husky waits rather than run into it
+    # (`sim.target.yield_distance_m`). The followers below keep their gap by the route's own
+    # timing, and the recordings' walking one passes through the Husky: no waiting there.
+    target_waits_for_a1 = True
+
     def __init__(self, locomotion: object) -> None:
         self.locomotion = locomotion
         self.driver: object | None = None

@@ -127,9 +127,10 @@ class Simulation:
         self.bodies.reflectivity[self.a1.body_id] = 0.5
 
         path, route = target_path(self.spec, c.target, r_target, horizon_s)
-        self.target = TargetMotion(path, route, husky_height_m, yield_distance_m=c.target.yield_distance_m)
         self.base_motion: BaseMotion = base_motion or KinematicFollower(
             c.a1_motion, self.spec.a1_start_xyyaw, path, c.physics_rate_hz, horizon_s)
+        yield_m = c.target.yield_distance_m if getattr(self.base_motion, "target_waits_for_a1", False) else 0.0
+        self.target = TargetMotion(path, route, husky_height_m, yield_distance_m=yield_m)
 
         # IMU frame: the A1's imu_link, fixed to the trunk; read off the model once.
         base_pos, base_q = pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)

@@ -1,0 +1,85 @@
+"""OctoMap insertion cost against the ray cut-off (`planning.occupancy.max_range_m`).
+
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.occupancy_range
+
+The mission inserts a LiDAR scan into the OctoMap at 5 Hz (voxel-downsampled at half the map
+resolution, as `Mission._on_keyframe` does) and a depth image at the same rate. Each ray is
+traced to its end or to the cut-off, so the cost grows with the cut-off. This bench casts
+16 × 1024 rays (the simulated LiDAR's pattern) from 20 positions along a walk through the
+synthetic arena of `bench.planner`, inserts each scan at each cut-off into its own map, and
+reports the CPU time per insertion and how much of the floor around the path the map knows
+(traversable or blocked columns within 4 m and 8 m of the path: what the planner's 3 m
+trajectories and the recovery A* read). Times are thread CPU time: the machine is shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from bench._common import markdown_table, save_results
+from msotq.config.planning import PlanningConfig
+from msotq.geometry import voxel_downsample
+from msotq.planning.occupancy import TRAV_UNKNOWN, OccupancyMap
+from msotq.planning.synthetic import arena, cast_rays, lidar_directions
+
+
+def known_within(occ: OccupancyMap, path_xy: np.ndarray, radius_m: float) -> float:
+    """Fraction of the grid columns within radius_m of the path that are not unknown."""
+    g = occ.grid
+    nx, ny = g.shape
+    centres = g.cell_centre(*np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij"))
+    d = np.min(np.linalg.norm(centres[:, :, None, :] - path_xy[None, None], axis=-1), axis=2)
+    near = d <= radius_m
+    return float(np.mean(g.classes[near] != TRAV_UNKNOWN))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ranges", type=float, nargs="+", default=[6.0, 8.0, 10.0, 12.0])
+    ap.add_argument("--scans", type=int, default=20)
+    args = ap.parse_args(argv)
+    cfg = PlanningConfig()
+    world = arena(20.0, blocks=14, seed=0)
+    dirs = lidar_directions(azimuth_steps=1024)
+    # A walk from the south-west to the north-east corner region, through the blocks.
+    s = np.linspace(0.0, 1.0, args.scans)
+    path = np.column_stack([-7.0 + 14.0 * s, -6.0 + 12.0 * s + 1.5 * np.sin(6.0 * s)])
+    clouds = []
+    for xy in path:
+        o = np.array([xy[0], xy[1], 0.35])
+        pts = cast_rays(world, o, dirs, 30.0)  # the full cloud; each map cuts it at its own range
+        pts = voxel_downsample(pts[np.all(np.isfinite(pts), axis=1)], 0.5 * cfg.occupancy.resolution_m)
+        clouds.append((o, pts))
+    rows, results = [], []
+    for r in args.ranges:
+        occ = OccupancyMap.from_config(cfg.occupancy.model_copy(update={"max_range_m": r}))
+        cpu = []
+        for o, pts in clouds:
+            c0 = time.thread_time()
+            occ.update(pts, o, refresh=False)
+            cpu.append(time.thread_time() - c0)
+        occ.refresh()
+        k4, k8 = known_within(occ, path, 4.0), known_within(occ, path, 8.0)
+        res = {"max_range_m": r, "insertions": len(cpu), "points_per_scan": float(np.mean([len(p) for _, p in clouds])),
+               "cpu_ms_median": 1e3 * float(np.median(cpu)), "cpu_ms_mean": 1e3 * float(np.mean(cpu)),
+               "known_within_4m": k4, "known_within_8m": k8}
+        results.append(res)
+        rows.append([r, res["insertions"], round(res["points_per_scan"]), res["cpu_ms_median"], res["cpu_ms_mean"],
+                     f"{100 * k4:.1f} %", f"{100 * k8:.1f} %"])
+    base = results[-1]["cpu_ms_mean"]
+    for row, res in zip(rows, results):
+        res["cpu_ratio_to_longest"] = res["cpu_ms_mean"] / base
+        row.append(res["cpu_ratio_to_longest"])
+    print(markdown_table(["max range [m]", "insertions", "points per scan", "median CPU ms", "mean CPU ms",
+                          "known ≤ 4 m of the path", "known ≤ 8 m of the path", "CPU / longest range"], rows))
+    p = save_results("occupancy_range", {"world": "bench.planner's synthetic 20 m arena, 14 blocks",
+                                         "rays_per_scan": int(len(dirs)), "results": results})
+    print(f"saved {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
