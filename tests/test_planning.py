@@ -423,34 +423,60 @@ def test_search_moves_on_along_the_lost_targets_heading(after_search: str) -> No
     assert planner.plan(pose_at(*here, 0.0, t + 0.2), lost).mode in (PlannerMode.RECOVER, PlannerMode.SEARCH)
 
 
-def test_give_way_steps_back_and_aside_from_a_target_that_came_too_close() -> None:
-    """The target 0.9 m ahead (inside give_way_distance_m): the reference walks to a point
-    give_way_step_m back and 60° aside, out of its way, with the heading kept on it. The point
-    stays fixed in the world as the robot goes, and the mode lasts until the target is beyond
-    give_way_release_m (hysteresis); a fresh robot 1.3 m off just stops. Beside a wall it
-    takes the other side."""
+def test_give_way_steps_out_of_the_targets_path() -> None:
+    """A target inside give_way_distance_m is driving at the robot: the reference walks
+    give_way_step_m square to its path, to the side the robot is already on, with the heading
+    kept on it. The point stays fixed in the world as the robot goes, and the mode lasts until
+    the target is beyond give_way_release_m (hysteresis); a fresh robot 1.3 m off just stops.
+    Beside a wall it takes the roomier side."""
     occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
     sc = CFG.scoring
+    # The target 0.9 m ahead, 0.3 m to the left, driving at the robot's side (-x): step right.
     planner = Planner.from_config(CFG, occ)
-    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.0), target_at(0.9, 0.0, t=1.0))
-    assert res.mode == PlannerMode.GIVE_WAY and "aside" in res.reason
+    coming = TargetState(1.0, TrackStatus.VISIBLE, np.array([0.9, 0.3, 0.3]), np.array([-0.5, 0.0, 0.0]),
+                         np.eye(6), 1.0, np.array([0.9, 0.3, 0.3]))
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.0), coming)
+    assert res.mode == PlannerMode.GIVE_WAY and "out of its way" in res.reason
     goal = res.reference.poses_xyyaw[-1, :2]
-    assert np.linalg.norm(goal) == pytest.approx(sc.give_way_step_m)
-    assert goal[0] == pytest.approx(-0.5 * sc.give_way_step_m) and abs(goal[1]) == pytest.approx(np.sqrt(0.75) * sc.give_way_step_m)
-    assert np.allclose(res.reference.poses_xyyaw[:, 2], 0.0)  # still facing the target
+    np.testing.assert_allclose(goal, [0.0, -sc.give_way_step_m], atol=1e-9)
+    yaw_to_target = np.arctan2(0.3, 0.9)
+    assert np.all(np.diff(res.reference.poses_xyyaw[:, 2]) >= 0) and res.reference.poses_xyyaw[-1, 2] <= yaw_to_target + 1e-9
     # Part way there, the target now 1.3 m off: still giving way, to the same point.
     here = 0.5 * goal
-    res = planner.plan(pose_at(here[0], here[1], 0.0, 1.1), target_at(0.9, 0.0, t=1.1))
+    res = planner.plan(pose_at(here[0], here[1], 0.0, 1.1), target_at(0.9, 0.3, t=1.1))
     assert res.mode == PlannerMode.GIVE_WAY
     np.testing.assert_allclose(res.reference.poses_xyyaw[-1, :2], goal, atol=1e-9)
     # Beyond the release distance: tracking again.
-    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.2), target_at(sc.give_way_release_m + 0.1, 0.0, t=1.2))
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.2), target_at(sc.give_way_release_m + 0.5, 0.0, t=1.2))
     assert res.mode == PlannerMode.TRACK
     # A fresh planner 1.3 m off (beyond the give-way distance, within the following distance) stops.
     res = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, 0.0, 1.3), target_at(1.3, 0.0, t=1.3))
     assert res.mode == PlannerMode.STOP
-    # A wall 0.6 m to the left (+y): the step goes right.
+    # A stopped target straight ahead, a wall 0.6 m to the left (+y): the step goes right.
     y0 = A - 0.6
     res = Planner.from_config(CFG, occ).plan(pose_at(0.0, y0, 0.0, 1.4), target_at(0.9, y0, t=1.4))
     assert res.mode == PlannerMode.GIVE_WAY
     assert res.reference.poses_xyyaw[-1, 1] < y0 - 0.3
+
+
+def test_approach_slows_to_stop_at_the_following_distance() -> None:
+    """Closing on a stopped target, no row faster than can still stop at the following
+    distance (c·t + c²/2a) is taken; within a few centimetres of it the planner brakes (STOP).
+    A target driving away at 0.6 m/s allows that much more."""
+    occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
+    sc = CFG.scoring
+    planner = Planner.from_config(CFG, occ)
+    a, tr = sc.approach_decel_mps2, sc.approach_reaction_s
+    for gap in (2.0, 2.5, 3.5):
+        margin = gap - sc.following_distance_m
+        cap = -a * tr + np.sqrt((a * tr) ** 2 + 2 * a * margin)
+        res = planner.plan(pose_at(0.0, 0.0, 0.0, gap), target_at(gap, 0.0, t=gap))
+        assert res.mode == PlannerMode.TRACK
+        r, _ = res.scores.best
+        assert planner.library.speeds_mps[r] <= cap + 1e-9
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 5.0), target_at(sc.following_distance_m + 0.05, 0.0, t=5.0))
+    assert res.mode == PlannerMode.STOP and "braking" in res.reason
+    away = TargetState(6.0, TrackStatus.VISIBLE, np.array([2.0, 0.0, 0.3]), np.array([0.6, 0.0, 0.0]),
+                       np.eye(6), 6.0, np.array([2.0, 0.0, 0.3]))
+    cap_still = -a * tr + np.sqrt((a * tr) ** 2 + 2 * a * (2.0 - sc.following_distance_m))
+    assert planner._approach_speed_cap(np.zeros(3), away.position_world_m, away.velocity_world_mps) == pytest.approx(cap_still + 0.6)

@@ -92,6 +92,10 @@ class ScoringConfig(Section):
     give_way_release_m: float = Field(1.7, gt=0.0)  # GIVE_WAY goes on until the target is this far
     give_way_step_m: float = Field(1.0, gt=0.0)  # each step back and aside
     give_way_speed_mps: float = Field(0.3, gt=0.0)  # within the A1's 0.3 m/s sideways
+    # Approaching the target, rows faster than can stop at the following distance are out:
+    # the trot's command ramp (locomotion.limits.accel_v_mps2) and the replanning delay.
+    approach_decel_mps2: float = Field(0.5, gt=0.0)
+    approach_reaction_s: float = Field(0.3, ge=0.0)
     # D's view factor (ours): full within this of the end heading, view_min_factor at 90°+.
     view_half_angle_deg: float = Field(30.0, ge=0.0, lt=90.0)  # inside the camera's ±43°
     view_min_factor: float = Field(0.5, ge=0.0, le=1.0)

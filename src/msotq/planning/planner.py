@@ -13,8 +13,8 @@ ESCAPE  tracking, but every peacock trajectory is invalid (a dead end, a wall ac
 STOP    target within the following distance, no target ever seen after a search, or no
         valid pose estimate.
 GIVE_WAY the target is nearer than the give-way distance (it drove toward the robot): walk
-        to a point back and aside out of its way, still facing it, where the map has room,
-        until it is beyond the release distance; else hold still.
+        sideways out of its path, still facing it, where the map has room, until it is beyond
+        the release distance; else hold still.
 RECOVER tracker says LOST (or the target position is not finite): A* on the traversability
         projection to the predicted / last seen target position.
 SEARCH  arrived there (or no path / no goal): rotate in place to scan; a reacquisition
@@ -90,7 +90,7 @@ class Planner:
         self._escape_scanning = False  # ESCAPE is turning in place with no path
         self._search_stepping = False  # SEARCH is stepping clear before it turns
         self._escape_dir = 1.0
-        self._give_way_side = 1.0  # GIVE_WAY steps aside to this side (+1: left of straight back)
+        self._give_way_side = 1.0  # GIVE_WAY steps to this side of the target's path (+1: its left)
         self._give_way_goal: np.ndarray | None = None  # where GIVE_WAY is walking to (world xy)
 
     @classmethod
@@ -142,7 +142,7 @@ class Planner:
         # Hysteresis: once giving way, go on until clear of the following distance, so that a
         # target estimate a few decimetres off does not stop the robot still in the way.
         if gap < sc.give_way_distance_m or (self.mode == PlannerMode.GIVE_WAY and gap < sc.give_way_release_m):
-            return self._give_way(t, x, target_xy)
+            return self._give_way(t, x, target_xy, target_velocity_xy)
         if np.linalg.norm(target_xy - x[:2]) <= sc.following_distance_m:
             # Hold the distance but keep facing the target: a target that turns off beside a
             # stopped robot leaves the camera's view (seed 1, 2026-12-13: lost at 1.9 m, 30-45°
@@ -160,7 +160,12 @@ class Planner:
             carrot = self._carrot(t, x, target_xy)
             if carrot is not None:
                 goal_xy, cfg_d, goal_velocity = carrot, sc.model_copy(update={"following_distance_m": 0.0}), None
-        scores = score(self.library, self.occupancy.grid, x, u_now, goal_xy, cfg_d, goal_velocity)
+        row_cap = None
+        if cfg_d is sc:  # heading for the target itself (not a carrot): come to rest at the following distance
+            row_cap = self._approach_speed_cap(x, target_xy, target_velocity_xy)
+            if row_cap < float(np.min(self.library.speeds_mps)):
+                return self._stop(t, x, "closing on the target: braking to stop at the following distance")
+        scores = score(self.library, self.occupancy.grid, x, u_now, goal_xy, cfg_d, goal_velocity, row_cap)
         if scores.best is None:
             return self._escape(t, x, target_xy, scores)
         r, c = scores.best
@@ -169,38 +174,66 @@ class Planner:
         why = "conservative: map nearly empty, slowest row" if scores.conservative else f"best trajectory {r},{c}"
         return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + self.library.t_s[r, c], poses), why, scores)
 
-    def _give_way(self, t: float, x: np.ndarray, target_xy: np.ndarray) -> PlanResult:
+    def _approach_speed_cap(self, x: np.ndarray, target_xy: np.ndarray, target_velocity_xy: np.ndarray | None) -> float:
+        """The fastest row that can still stop at the following distance: a closing speed c
+        needs c·t_react + c²/2a, a the trot's command ramp, and the target's own speed away
+        from the robot adds to c. (Seed 1, 2026-12-13: at 1 m/s 1.8 m from a stopped Husky,
+        the A1 stopped 0.8 m from it and touched it; the ramp needs 1 m to stop from 1 m/s.)"""
+        sc = self.cfg.scoring
+        rel = np.asarray(target_xy, dtype=np.float64)[:2] - x[:2]
+        gap = float(np.linalg.norm(rel))
+        v_away = 0.0
+        if target_velocity_xy is not None and gap > 1e-6 and np.all(np.isfinite(target_velocity_xy[:2])):
+            v_away = float(np.dot(np.asarray(target_velocity_xy, dtype=np.float64)[:2], rel / gap))
+            v_away = min(v_away, sc.target_speed_cap_mps)
+        margin = max(0.0, gap - sc.following_distance_m)
+        a, tr = sc.approach_decel_mps2, sc.approach_reaction_s
+        closing = -a * tr + np.sqrt((a * tr) ** 2 + 2.0 * a * margin)
+        return float(max(0.0, closing + v_away))
+
+    def _give_way(self, t: float, x: np.ndarray, target_xy: np.ndarray,
+                  target_velocity_xy: np.ndarray | None = None) -> PlanResult:
         """The target is too close: it is driving at the robot, which stands in its way. Walk
-        to a point `give_way_step_m` back and 60° aside, fixed in the world when the mode
-        starts, still facing the target, so that it can pass; a new point once there, while
-        the target is still near. The side is chosen once, where the map has more room, and
-        kept; blocked ways give way to others, else the robot holds still. (Straight back
-        only led the Husky on until the A1 met a wall; a way re-aimed every cycle circled the
-        waiting Husky at 1 m for 20 s: sweep seeds 3 and 5, 2026-12-13.)"""
-        ec, sc, grid = self.cfg.escape, self.cfg.scoring, self.occupancy.grid
+        `give_way_step_m` sideways out of its path (square to its tracked velocity; to the
+        line between the two when it is not moving, since then it is waiting to come on),
+        to the side of that path the robot is already on, still facing the target; a new
+        point, fixed in the world, once there. Blocked ways give way to others, else the
+        robot holds still. (Straight back, and 60° off it, only led the Husky on along its
+        path: closed-loop seeds 1, 3 and 5, 2026-12-13.)"""
+        sc, grid = self.cfg.scoring, self.occupancy.grid
         away = x[:2] - target_xy
         gap = float(np.linalg.norm(away))
         away_yaw = float(np.arctan2(away[1], away[0])) if gap > 1e-6 else x[2] + np.pi
         bearing = away_yaw + np.pi  # toward the target
+        v = np.zeros(2) if target_velocity_xy is None else np.asarray(target_velocity_xy, dtype=np.float64)[:2]
+        moving = bool(np.all(np.isfinite(v)) and np.linalg.norm(v) > 0.15)
+        path_yaw = float(np.arctan2(v[1], v[0])) if moving else away_yaw  # where the target is heading
         dt = self.cfg.peacock.sample_dt_s
         n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
         step_m = sc.give_way_step_m
 
-        def way(off: float) -> tuple[np.ndarray, float, bool]:
-            end = x[:2] + step_m * np.array([np.cos(away_yaw + off), np.sin(away_yaw + off)])
+        def way(yaw: float) -> tuple[np.ndarray, float, bool]:
+            end = x[:2] + step_m * np.array([np.cos(yaw), np.sin(yaw)])
             cls, clr = grid.lookup(end[None])
             ok = cls[0] != BLOCKED and float(clr[0]) >= sc.robot_radius_m and not line_blocked(grid, x[:2], end)
             return end, float(clr[0]), ok
 
-        side_off = np.deg2rad(60.0)
         fresh = self.mode != PlannerMode.GIVE_WAY
         if fresh:
-            self._give_way_side = 1.0 if way(side_off)[1] >= way(-side_off)[1] else -1.0
+            # The side of the target's path the robot is on; on the path itself, the roomier side.
+            h = np.array([np.cos(path_yaw), np.sin(path_yaw)])
+            lateral = float(h[0] * away[1] - h[1] * away[0])
+            if abs(lateral) > 0.1:
+                self._give_way_side = float(np.sign(lateral))
+            else:
+                left, right = way(path_yaw + np.pi / 2)[1], way(path_yaw - np.pi / 2)[1]
+                self._give_way_side = 1.0 if left >= right else -1.0
         goal = self._give_way_goal
         if fresh or goal is None or np.linalg.norm(goal - x[:2]) < 0.15:
             side, goal = self._give_way_side, None
-            for off in (side * side_off, side * np.pi / 2, 0.0, -side * side_off, -side * np.pi / 2):
-                end, _, ok = way(off)
+            aside = path_yaw + side * np.pi / 2
+            for yaw in (aside, aside + side * np.pi / 6, aside - side * np.pi / 6, away_yaw, path_yaw - side * np.pi / 2):
+                end, _, ok = way(yaw)
                 if ok:
                     goal = end
                     break
@@ -218,7 +251,7 @@ class Planner:
         dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
         poses[:, 2] = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
         return PlanResult(PlannerMode.GIVE_WAY, ReferenceTrajectory(t + dt * np.arange(n), poses),
-                          f"target {gap:.2f} m away, inside the give-way distance: stepping back and aside")
+                          f"target {gap:.2f} m away, inside the give-way distance: stepping out of its way")
 
     def _escape(self, t: float, x: np.ndarray, target_xy: np.ndarray, scores: Scores) -> PlanResult:
         """Every peacock trajectory is invalid: an explicit way out, never a stall."""

@@ -147,10 +147,14 @@ def select(S: np.ndarray, tie_tolerance: float, middle: tuple[int, int]) -> tupl
 
 
 def score(lib: PeacockLibrary, grid: TraversabilityGrid, pose_xyyaw: np.ndarray, velocity_now: np.ndarray,
-          target_xy: np.ndarray, cfg: ScoringConfig, target_velocity_xy: np.ndarray | None = None) -> Scores:
+          target_xy: np.ndarray, cfg: ScoringConfig, target_velocity_xy: np.ndarray | None = None,
+          max_row_speed_mps: float | None = None) -> Scores:
+    """S = M ∘ D and its argmax; rows faster than `max_row_speed_mps` (if given) get M = 0."""
     reach = float(np.max(np.linalg.norm(lib.poses_body[:, :, -1, :2], axis=2)))
     conservative = grid.known_fraction(pose_xyyaw[:2], reach) < cfg.known_fraction_min
     M = score_matrix(lib, grid, pose_xyyaw, velocity_now, cfg, conservative)
+    if max_row_speed_mps is not None:
+        M = np.where((lib.speeds_mps <= max_row_speed_mps + 1e-9)[:, None], M, 0.0)
     D = distance_matrix(lib, pose_xyyaw, target_xy, cfg, target_velocity_xy)
     S = M * D
     return Scores(M, D, S, conservative, select(S, cfg.tie_tolerance, lib.middle))
