@@ -462,7 +462,7 @@ def test_give_way_steps_out_of_the_targets_path() -> None:
 def test_approach_slows_to_stop_at_the_following_distance() -> None:
     """Closing on a stopped target, no row faster than can still stop at the following
     distance (c·t + c²/2a) is taken; within a few centimetres of it the planner brakes (STOP).
-    A target driving away at 0.6 m/s allows that much more."""
+    A target driving away at 0.6 m/s adds its own braking distance (u²/2b) to the gap."""
     occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
     sc = CFG.scoring
     planner = Planner.from_config(CFG, occ)
@@ -478,5 +478,10 @@ def test_approach_slows_to_stop_at_the_following_distance() -> None:
     assert res.mode == PlannerMode.STOP and "braking" in res.reason
     away = TargetState(6.0, TrackStatus.VISIBLE, np.array([2.0, 0.0, 0.3]), np.array([0.6, 0.0, 0.0]),
                        np.eye(6), 6.0, np.array([2.0, 0.0, 0.3]))
+    margin = 2.0 - sc.following_distance_m + 0.6**2 / (2 * sc.target_decel_mps2)
+    cap_moving = -a * tr + np.sqrt((a * tr) ** 2 + 2 * a * margin)
+    assert planner._approach_speed_cap(np.zeros(3), away.position_world_m, away.velocity_world_mps) == pytest.approx(cap_moving)
+    # One driving toward the robot gives no credit.
+    toward = np.array([-0.6, 0.0, 0.0])
     cap_still = -a * tr + np.sqrt((a * tr) ** 2 + 2 * a * (2.0 - sc.following_distance_m))
-    assert planner._approach_speed_cap(np.zeros(3), away.position_world_m, away.velocity_world_mps) == pytest.approx(cap_still + 0.6)
+    assert planner._approach_speed_cap(np.zeros(3), away.position_world_m, toward) == pytest.approx(cap_still)

@@ -96,6 +96,7 @@ class ScoringConfig(Section):
     # the trot's command ramp (locomotion.limits.accel_v_mps2) and the replanning delay.
     approach_decel_mps2: float = Field(0.5, gt=0.0)
     approach_reaction_s: float = Field(0.3, ge=0.0)
+    target_decel_mps2: float = Field(1.5, gt=0.0)  # how hard the target may brake (the Husky route's 1.5 m/s²)
     # D's view factor (ours): full within this of the end heading, view_min_factor at 90°+.
     view_half_angle_deg: float = Field(30.0, ge=0.0, lt=90.0)  # inside the camera's ±43°
     view_min_factor: float = Field(0.5, ge=0.0, le=1.0)

@@ -175,21 +175,22 @@ class Planner:
         return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + self.library.t_s[r, c], poses), why, scores)
 
     def _approach_speed_cap(self, x: np.ndarray, target_xy: np.ndarray, target_velocity_xy: np.ndarray | None) -> float:
-        """The fastest row that can still stop at the following distance: a closing speed c
-        needs c·t_react + c²/2a, a the trot's command ramp, and the target's own speed away
-        from the robot adds to c. (Seed 1, 2026-12-13: at 1 m/s 1.8 m from a stopped Husky,
-        the A1 stopped 0.8 m from it and touched it; the ramp needs 1 m to stop from 1 m/s.)"""
+        """The fastest row that can still stop at the following distance should the target
+        brake now: the robot's speed c needs c·t_react + c²/2a (a: the trot's command ramp),
+        and a target driving away at u adds its own braking distance u²/2b to the gap (b:
+        `target_decel_mps2`, a prudent guess, since a target may stop much faster than the
+        trot). (Seed 1, 2026-12-13: at 1 m/s 1.8 m behind a Husky that then stopped at a
+        corner, the A1 stopped 0.67 m from it and touched it; the ramp needs 1 m to stop.)"""
         sc = self.cfg.scoring
         rel = np.asarray(target_xy, dtype=np.float64)[:2] - x[:2]
         gap = float(np.linalg.norm(rel))
-        v_away = 0.0
+        u_away = 0.0
         if target_velocity_xy is not None and gap > 1e-6 and np.all(np.isfinite(target_velocity_xy[:2])):
-            v_away = float(np.dot(np.asarray(target_velocity_xy, dtype=np.float64)[:2], rel / gap))
-            v_away = min(v_away, sc.target_speed_cap_mps)
-        margin = max(0.0, gap - sc.following_distance_m)
+            u_away = float(np.dot(np.asarray(target_velocity_xy, dtype=np.float64)[:2], rel / gap))
+            u_away = float(np.clip(u_away, 0.0, sc.target_speed_cap_mps))
+        margin = max(0.0, gap - sc.following_distance_m) + u_away**2 / (2.0 * sc.target_decel_mps2)
         a, tr = sc.approach_decel_mps2, sc.approach_reaction_s
-        closing = -a * tr + np.sqrt((a * tr) ** 2 + 2.0 * a * margin)
-        return float(max(0.0, closing + v_away))
+        return float(-a * tr + np.sqrt((a * tr) ** 2 + 2.0 * a * margin))
 
     def _give_way(self, t: float, x: np.ndarray, target_xy: np.ndarray,
                   target_velocity_xy: np.ndarray | None = None) -> PlanResult:
