@@ -10,8 +10,9 @@ ESCAPE  tracking, but every peacock trajectory is invalid (a dead end, a wall ac
         inside its footprint margin; else follow the A* path to the target slowly, turning
         in place first when the path leaves far off the current heading; with no path,
         turn in place to scan. Never a silent stall: the reason says which.
-STOP    target within the following distance, no target ever seen after a search, or no
-        valid pose estimate.
+STOP    target within the following distance (or so near it that the approach must brake
+        now), no valid pose estimate, or (with `recovery.after_search: stop`) a search
+        that ended without the target.
 GIVE_WAY the target is nearer than the give-way distance (it drove toward the robot): walk
         sideways out of its path, still facing it, where the map has room, until it is beyond
         the release distance; else hold still.
@@ -54,7 +55,7 @@ class PlannerMode(str, Enum):
     SEARCH = "search"
     STOP = "stop"
     ESCAPE = "escape"  # tracking with no valid peacock trajectory
-    GIVE_WAY = "give_way"  # the target came too close: back away from it
+    GIVE_WAY = "give_way"  # the target came too close: step out of its way
 
 
 @dataclass(frozen=True)
@@ -139,11 +140,11 @@ class Planner:
                target_velocity_xy: np.ndarray | None = None) -> PlanResult:
         sc = self.cfg.scoring
         gap = float(np.linalg.norm(target_xy - x[:2]))
-        # Hysteresis: once giving way, go on until clear of the following distance, so that a
-        # target estimate a few decimetres off does not stop the robot still in the way.
+        # Hysteresis: once giving way, go on until beyond give_way_release_m, so that a target
+        # estimate a few decimetres off does not stop the robot while still in the way.
         if gap < sc.give_way_distance_m or (self.mode == PlannerMode.GIVE_WAY and gap < sc.give_way_release_m):
             return self._give_way(t, x, target_xy, target_velocity_xy)
-        if np.linalg.norm(target_xy - x[:2]) <= sc.following_distance_m:
+        if gap <= sc.following_distance_m:
             # Hold the distance but keep facing the target: a target that turns off beside a
             # stopped robot leaves the camera's view (seed 1, 2026-12-13: lost at 1.9 m, 30-45°
             # off the heading, then 5 s to find it again).
