@@ -31,6 +31,8 @@ def main() -> None:
     ap.add_argument("--faults", default="none", help="none | standard | NAME@START[:DURATION],...")
     ap.add_argument("--out", type=Path, default=Path("out/bench_closed_loop"))
     ap.add_argument("--report", type=Path, nargs="*", default=[], help="report.json files to tabulate instead")
+    ap.add_argument("--name", default=None, help="results file name (default: closed_loop, closed_loop_faults "
+                                                 "or closed_loop_reports)")
     args = ap.parse_args()
     results = []
     for path in args.report:
@@ -71,7 +73,7 @@ def main() -> None:
     name = "closed_loop" if args.faults == "none" else "closed_loop_faults"
     if args.report:
         name = "closed_loop_faults" if faults else "closed_loop_reports"
-    print(f"saved {save_results(name, results)}")
+    print(f"saved {save_results(args.name or name, results)}")
 
 
 def _row(r: dict, faults: str, load_average: list[float], source: str = "") -> dict:

@@ -27,6 +27,7 @@ def test_no_collision_and_no_fall(run) -> None:
     report, _ = run
     assert report["safety"]["collisions"] == 0
     assert report["safety"]["falls"] == 0
+    assert report["safety"]["target_contacts"] == 0  # the A1 never touches the Husky
 
 
 def test_walks_after_the_target_and_keeps_it_tracked(run) -> None:
