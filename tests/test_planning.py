@@ -485,3 +485,27 @@ def test_approach_slows_to_stop_at_the_following_distance() -> None:
     toward = np.array([-0.6, 0.0, 0.0])
     cap_still = -a * tr + np.sqrt((a * tr) ** 2 + 2 * a * (2.0 - sc.following_distance_m))
     assert planner._approach_speed_cap(np.zeros(3), away.position_world_m, toward) == pytest.approx(cap_still)
+
+
+def test_give_way_never_steps_toward_the_target() -> None:
+    """The point a give-way walks to is fixed when chosen; if the robot has not got there in
+    the time the step should take (blocked, or the target estimate has moved round to that
+    side), a new one is chosen, and every point chosen opens the gap to the target as it is
+    estimated then. (Endurance run, 2026-12-13: the A1 pushed for two minutes against the
+    waiting Husky, toward a point chosen once.)"""
+    occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
+    sc = CFG.scoring
+    planner = Planner.from_config(CFG, occ)
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 1.0), target_at(0.9, 0.0, t=1.0))
+    first = res.reference.poses_xyyaw[-1, :2].copy()
+    assert np.linalg.norm(first - [0.9, 0.0]) >= 0.9 + 0.3
+    # The robot has not moved; the target is now estimated beyond that point, 1.5 m off.
+    moved = 1.5 * first / np.linalg.norm(first)
+    soon = 2.0
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, soon), target_at(*moved, t=soon))
+    np.testing.assert_allclose(res.reference.poses_xyyaw[-1, :2], first)  # not yet overdue: kept
+    late = 1.0 + sc.give_way_step_m / sc.give_way_speed_mps + 2.5
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, late), target_at(*moved, t=late))
+    assert res.mode == PlannerMode.GIVE_WAY
+    goal = res.reference.poses_xyyaw[-1, :2]
+    assert np.linalg.norm(goal - moved) >= 1.5 + 0.3

@@ -93,6 +93,7 @@ class Planner:
         self._escape_dir = 1.0
         self._give_way_side = 1.0  # GIVE_WAY steps to this side of the target's path (+1: its left)
         self._give_way_goal: np.ndarray | None = None  # where GIVE_WAY is walking to (world xy)
+        self._give_way_goal_t = -np.inf  # when that point was chosen
 
     @classmethod
     def from_config(cls, cfg: PlanningConfig, occupancy: OccupancyMap | None = None) -> "Planner":
@@ -217,7 +218,12 @@ class Planner:
         def way(yaw: float) -> tuple[np.ndarray, float, bool]:
             end = x[:2] + step_m * np.array([np.cos(yaw), np.sin(yaw)])
             cls, clr = grid.lookup(end[None])
-            ok = cls[0] != BLOCKED and float(clr[0]) >= sc.robot_radius_m and not line_blocked(grid, x[:2], end)
+            # A step must open the gap: square to a velocity that points off the line between
+            # the two, it can lead into the target (endurance run, 2026-12-13: the A1 pushed
+            # against the waiting Husky for two minutes, its goal on the far side).
+            opens = float(np.linalg.norm(end - target_xy)) >= gap + 0.3
+            ok = (opens and cls[0] != BLOCKED and float(clr[0]) >= sc.robot_radius_m
+                  and not line_blocked(grid, x[:2], end))
             return end, float(clr[0]), ok
 
         fresh = self.mode != PlannerMode.GIVE_WAY
@@ -231,7 +237,10 @@ class Planner:
                 left, right = way(path_yaw + np.pi / 2)[1], way(path_yaw - np.pi / 2)[1]
                 self._give_way_side = 1.0 if left >= right else -1.0
         goal = self._give_way_goal
-        if fresh or goal is None or np.linalg.norm(goal - x[:2]) < 0.15:
+        # A new point once there, or when it has taken longer than it should (blocked).
+        overdue = t - self._give_way_goal_t > step_m / sc.give_way_speed_mps + 2.0
+        if fresh or goal is None or overdue or np.linalg.norm(goal - x[:2]) < 0.15:
+            self._give_way_goal_t = t
             side, goal = self._give_way_side, None
             aside = path_yaw + side * np.pi / 2
             for yaw in (aside, aside + side * np.pi / 6, aside - side * np.pi / 6, away_yaw, path_yaw - side * np.pi / 2):
