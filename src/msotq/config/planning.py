@@ -136,7 +136,7 @@ class RecoveryConfig(Section):
     path_speed_mps: float = Field(0.5, gt=0.0)
     replan_period_s: float = Field(1.0, gt=0.0)
     # After a full scan without the target, go on pursue_step_m along its last velocity and
-    # scan again; max_search_rounds scans in all, then stop. A target stopped when lost
+    # scan again; max_search_rounds scans in all, then `after_search`. A target stopped when lost
     # (slower than pursue_min_speed_mps) is searched for where it was only.
     max_search_rounds: int = Field(3, ge=1)
     pursue_step_m: float = Field(3.0, gt=0.0)
