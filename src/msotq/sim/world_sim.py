@@ -222,8 +222,10 @@ class Simulation:
         pb.stepSimulation(physicsClientId=self.client)
         lap("physics")
         self.tick += 1
-        a1_xy = pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)[0][:2]
-        self.target.advance(self.dt_s, np.asarray(a1_xy))
+        a1_xy = None  # only a Husky that waits for the A1 needs to know where it is
+        if self.target.yield_distance_m > 0.0:
+            a1_xy = np.asarray(pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)[0][:2])
+        self.target.advance(self.dt_s, a1_xy)
         self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids)
         self.base_motion.after_step(self, self.t_s)
         lap("motion")
