@@ -144,15 +144,24 @@ class Lidar:
             results += pb.rayTestBatch(start[i:i + RAY_BATCH_MAX], end[i:i + RAY_BATCH_MAX],
                                        numThreads=c.ray_threads, collisionFilterMask=self.ray_mask,
                                        physicsClientId=client)
-        uid = np.fromiter((r[0] for r in results), np.int64, len(results))
-        frac = np.fromiter((r[2] for r in results), np.float64, len(results))
+        if results:
+            # One transpose in C (zip) instead of a Python loop per field: a sweep is 16k rays.
+            uid_t, _, frac_t, _, normal_t = zip(*results)
+            uid = np.array(uid_t, dtype=np.int64)
+            frac = np.array(frac_t, dtype=np.float64)
+            normal = np.array(normal_t, dtype=np.float64)
+        else:
+            uid, frac, normal = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3))
         hit = uid >= 0
-        normal = np.array([r[4] for r in results]) if len(results) else np.zeros((0, 3))
         rng_m = c.min_range_m + frac * (c.max_range_m - c.min_range_m)
         rng_m = rng_m + self.rng.normal(0.0, c.range_noise_m, rng_m.shape)
         keep = hit & (rng_m >= c.min_range_m) & (rng_m <= c.max_range_m)
         # Intensity: the body's reflectivity times the cosine of the incidence angle, in 0..255.
-        refl = np.array([reflectivity.get(int(u), 0.6) for u in uid[keep]])
+        hit_uid = uid[keep]
+        lut = np.full(int(max(hit_uid.max(initial=0), max(reflectivity, default=0))) + 1, 0.6)
+        for body, r in reflectivity.items():
+            lut[body] = r
+        refl = lut[hit_uid]
         cos_inc = np.abs(np.einsum("ij,ij->i", normal[keep], d_w[keep])) if keep.any() else np.zeros(0)
         return (d_l[keep] * rng_m[keep, None], (255.0 * refl * cos_inc).astype(np.float32),
                 np.full(int(keep.sum()), t_offset_s), ring[keep])
