@@ -10,6 +10,12 @@ synthetic arena of `bench.planner`, inserts each scan at each cut-off into its o
 reports the CPU time per insertion and how much of the floor around the path the map knows
 (traversable or blocked columns within 4 m and 8 m of the path: what the planner's 3 m
 trajectories and the recovery A* read). Times are thread CPU time: the machine is shared.
+
+A second table, at the default cut-off, compares the two ways of thinning a scan: a voxel
+grid of half the map resolution in the sensor frame (what the mission did up to 2026-12-13)
+against merging the ray ends per map cell in the world frame (`occupancy.merge_endpoints`,
+the default since), each inserted into its own map; it also says how many map cells the two
+maps hold in different states.
 """
 
 from __future__ import annotations
@@ -36,6 +42,40 @@ def known_within(occ: OccupancyMap, path_xy: np.ndarray, radius_m: float) -> flo
     return float(np.mean(g.classes[near] != TRAV_UNKNOWN))
 
 
+def merge_table(cfg: PlanningConfig, clouds: list, path: np.ndarray) -> list[dict]:
+    """Half-resolution sensor-frame voxels against ray ends merged per map cell, at the
+    default cut-off; prints the table and returns its rows."""
+    maps, out, rows = {}, [], []
+    for name, merge in (("sensor-frame voxels of half the resolution", False), ("ends merged per map cell", True)):
+        occ = OccupancyMap.from_config(cfg.occupancy.model_copy(update={"merge_endpoints": merge}))
+        cpu, n_in = [], []
+        for o, half, raw in clouds:
+            pts = raw if merge else half
+            c0 = time.thread_time()
+            occ.update(pts, o, refresh=False)
+            cpu.append(time.thread_time() - c0)
+            n_in.append(len(voxel_downsample(pts, cfg.occupancy.resolution_m)) if merge else len(pts))
+        occ.refresh()
+        maps[name] = occ
+        res = {"mode": name, "merge_endpoints": merge, "rays_per_scan": float(np.mean(n_in)),
+               "cpu_ms_median": 1e3 * float(np.median(cpu)), "cpu_ms_mean": 1e3 * float(np.mean(cpu)),
+               "known_within_4m": known_within(occ, path, 4.0), "known_within_8m": known_within(occ, path, 8.0),
+               "occupied_cells": int(np.sum(occ.cells == 1))}
+        out.append(res)
+    a, b = (m.cells for m in maps.values())
+    differ = int(np.sum(a != b))
+    for res in out:
+        res["cells_differing_between_modes"] = differ
+        res["cpu_ratio_to_sensor_voxels"] = res["cpu_ms_mean"] / out[0]["cpu_ms_mean"]
+        rows.append([res["mode"], round(res["rays_per_scan"]), res["cpu_ms_median"], res["cpu_ms_mean"],
+                     res["cpu_ratio_to_sensor_voxels"], f"{100 * res['known_within_4m']:.1f} %",
+                     f"{100 * res['known_within_8m']:.1f} %", res["occupied_cells"]])
+    print(markdown_table(["thinning", "rays per scan", "median CPU ms", "mean CPU ms", "CPU ratio",
+                          "known ≤ 4 m of the path", "known ≤ 8 m of the path", "occupied cells"], rows))
+    print(f"cells in different states between the two maps: {differ} of {a.size}")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ranges", type=float, nargs="+", default=[6.0, 8.0, 10.0, 12.0])
@@ -51,19 +91,21 @@ def main(argv: list[str] | None = None) -> int:
     for xy in path:
         o = np.array([xy[0], xy[1], 0.35])
         pts = cast_rays(world, o, dirs, 30.0)  # the full cloud; each map cuts it at its own range
-        pts = voxel_downsample(pts[np.all(np.isfinite(pts), axis=1)], 0.5 * cfg.occupancy.resolution_m)
-        clouds.append((o, pts))
+        raw = pts[np.all(np.isfinite(pts), axis=1)]
+        # The bench's sensor frame is the world frame shifted to o (the arena's walk is level).
+        half = voxel_downsample(raw - o, 0.5 * cfg.occupancy.resolution_m) + o
+        clouds.append((o, half, raw))
     rows, results = [], []
     for r in args.ranges:
-        occ = OccupancyMap.from_config(cfg.occupancy.model_copy(update={"max_range_m": r}))
+        occ = OccupancyMap.from_config(cfg.occupancy.model_copy(update={"max_range_m": r, "merge_endpoints": False}))
         cpu = []
-        for o, pts in clouds:
+        for o, pts, _ in clouds:
             c0 = time.thread_time()
             occ.update(pts, o, refresh=False)
             cpu.append(time.thread_time() - c0)
         occ.refresh()
         k4, k8 = known_within(occ, path, 4.0), known_within(occ, path, 8.0)
-        res = {"max_range_m": r, "insertions": len(cpu), "points_per_scan": float(np.mean([len(p) for _, p in clouds])),
+        res = {"max_range_m": r, "insertions": len(cpu), "points_per_scan": float(np.mean([len(p) for _, p, _ in clouds])),
                "cpu_ms_median": 1e3 * float(np.median(cpu)), "cpu_ms_mean": 1e3 * float(np.mean(cpu)),
                "known_within_4m": k4, "known_within_8m": k8}
         results.append(res)
@@ -75,8 +117,9 @@ def main(argv: list[str] | None = None) -> int:
         row.append(res["cpu_ratio_to_longest"])
     print(markdown_table(["max range [m]", "insertions", "points per scan", "median CPU ms", "mean CPU ms",
                           "known ≤ 4 m of the path", "known ≤ 8 m of the path", "CPU / longest range"], rows))
+    merge = merge_table(cfg, clouds, path)
     p = save_results("occupancy_range", {"world": "bench.planner's synthetic 20 m arena, 14 blocks",
-                                         "rays_per_scan": int(len(dirs)), "results": results})
+                                         "rays_per_scan": int(len(dirs)), "results": results, "merge": merge})
     print(f"saved {p}")
     return 0
 

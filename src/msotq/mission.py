@@ -309,17 +309,17 @@ class Mission:
         scan = next((sc for sc in reversed(self._recent_scans) if abs(sc.end_stamp_s - est.stamp_s) < 1e-6), None)
         if scan is None:
             return
-        from msotq.geometry import voxel_downsample
-        from msotq.types import LidarScan
-
         self._last_occ_s = est.stamp_s
         with self.clock("occupancy"):
-            # Half-resolution voxels keep every cell the scan touches and cut the rays ~4x.
-            pts = voxel_downsample(scan.points_m, 0.5 * self.cfg.planning.occupancy.resolution_m)
-            n = len(pts)
-            sparse = LidarScan(scan.stamp_s, pts, np.zeros(n), np.zeros(n), np.zeros(n))
-            self.planner.occupancy.update_from_scan(sparse, est, self.calibration.T_base_lidar, refresh=False,
+            # The map merges the ray ends per cell (`occupancy.merge_endpoints`).
+            self.planner.occupancy.update_from_scan(scan, est, self.calibration.T_base_lidar, refresh=False,
                                                     **self._target_exclusion())
+
+    def _static_cells(self, points_world: np.ndarray) -> np.ndarray:
+        """Points in cells the OctoMap holds occupied: the static world, for the LiDAR follower."""
+        from msotq.planning.occupancy import OCCUPIED
+
+        return self.planner.occupancy.occupancy_at(points_world) == OCCUPIED
 
     def _target_exclusion(self) -> dict:
         """Keep the tracked target's own points out of the map (see `OccupancyMap.update`)."""

@@ -21,6 +21,10 @@ class OccupancyConfig(Section):
     # the path (91 % against 87 %) and more within 8 m (67 % against 59 %): grazing rays from far
     # off clear floor cells that nearer scans had hit.
     max_range_m: float = Field(8.0, gt=0.5)
+    # Ray ends in one map cell are merged into their centroid before insertion. The centroid
+    # stays in the cell, so every hit lands where it would have, and only the rays are fewer:
+    # `bench.occupancy_range` measures the saving and how much of the map changes.
+    merge_endpoints: bool = True
     # The query cache covers this box in the world frame (the arena plus a margin).
     bounds_min_m: tuple[float, float, float] = (-12.0, -12.0, -0.4)
     bounds_max_m: tuple[float, float, float] = (12.0, 12.0, 1.2)

@@ -35,6 +35,7 @@ from scipy.ndimage import distance_transform_edt, maximum_filter
 from msotq import _core
 from msotq.config.planning import OccupancyConfig
 from msotq.errors import InputError
+from msotq.geometry.voxel import voxel_downsample
 from msotq.geometry.se3 import transform_points
 from msotq.types import CameraInfo, DepthImage, LidarScan, PoseEstimate
 
@@ -220,6 +221,9 @@ class OccupancyMap:
         if exclude_xy_m is not None and exclude_radius_m > 0 and np.all(np.isfinite(exclude_xy_m)):
             c = np.asarray(exclude_xy_m, dtype=np.float64)[:2]
             pts = pts[np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) > exclude_radius_m]
+        if self.cfg.merge_endpoints and pts.shape[0]:
+            # World-frame voxels of the map's own size are its cells (keys are floor(x / res)).
+            pts = voxel_downsample(pts, self.cfg.resolution_m)
         if pts.shape[0]:
             self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m)
             self._note_insertion(pts, origin)
