@@ -61,6 +61,16 @@ class Run(FallCounter):
         self.tick_s: list[float] = []  # wall clock per controller tick
         self.tick_cpu_s: list[float] = []  # this thread's CPU time: what 8 busy neighbours don't inflate
         self._next_cmd_s = 0.0
+        step = world.controller.step
+
+        def timed_step(*args):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            out = step(*args)
+            self.tick_cpu_s.append(time.thread_time() - c0)
+            self.tick_s.append(time.perf_counter() - t0)
+            return out
+
+        world.controller.step = timed_step  # type: ignore[method-assign]
 
     def step(self, force_n: tuple[float, float, float] | None = None) -> None:
         w = self.w
@@ -70,13 +80,8 @@ class Run(FallCounter):
         imu = w.imu.sample(w.t_s)
         if force_n is not None:
             w.push(force_n)
-        q, qd = w.driver.read_encoders()
-        t0, c0 = time.perf_counter(), time.thread_time()
-        cmd = w.controller.step(w.t_s, q, qd, imu)
-        self.tick_cpu_s.append(time.thread_time() - c0)
-        self.tick_s.append(time.perf_counter() - t0)
-        pb.setJointMotorControlArray(w.robot.body_id, list(w.robot.joint_ids), pb.TORQUE_CONTROL,
-                                     forces=cmd.torque_nm.tolist(), physicsClientId=w.client)
+        # The driver runs the controller at its control rate and the motor PD in between.
+        w.driver.apply(w.t_s, imu)
         pb.stepSimulation(physicsClientId=w.client)
         w.t_s += PHYSICS_DT_S
         pos, r, p, _ = w.base_pose()

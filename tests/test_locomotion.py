@@ -7,6 +7,7 @@ walked, heading turned, trunk height); the controller itself sees encoders and t
 import math
 
 import numpy as np
+import pybullet as pb
 import pytest
 
 from msotq.config.locomotion import CommandLimits, LocomotionConfig
@@ -201,19 +202,50 @@ def test_raibert_foothold_terms() -> None:
     assert turn[0] == pytest.approx(0.18 + 0.13 * 0.15) and turn[1] == pytest.approx(-0.13 + 0.18 * 0.15)
 
 
-def test_driver_runs_the_controller_at_its_rate_and_holds_torques_between() -> None:
+def test_driver_runs_the_controller_at_its_rate_and_the_motor_pd_between() -> None:
     from msotq.locomotion.harness import make_walk_world
 
-    calls = []
+    calls, sent = [], []
     world = make_walk_world(Locomotion(LocomotionConfig(control_rate_hz=250.0)))
     try:
         real_step = world.controller.step
         world.controller.step = lambda *a: calls.append(a[0]) or real_step(*a)
-        world.run(1.0)
+        real_send = pb.setJointMotorControlArray
+
+        def spy(*a, **kw):
+            sent.append((world.driver.read_encoders(), np.array(kw["forces"]), world.driver.last_command))
+            return real_send(*a, **kw)
+
+        pb.setJointMotorControlArray = spy
+        try:
+            world.run(1.0)
+        finally:
+            pb.setJointMotorControlArray = real_send
     finally:
         world.close()
     assert len(calls) == pytest.approx(250, abs=1)  # 500 Hz physics, every other tick
     assert np.allclose(np.diff(calls), 0.004)
+    # Between the controller's ticks the torque follows the encoders through the last
+    # command's PD (the motor drivers' part); it is not the torque of the tick before.
+    off_ticks = sent[1::2]
+    for (q, qd), tau, cmd in off_ticks:
+        np.testing.assert_allclose(tau, cmd.torques_at(q, qd), atol=1e-9)
+        assert np.all(np.abs(tau) <= TORQUE_LIMIT_NM + 1e-9)
+    assert sum(not np.allclose(tau, cmd.torque_nm) for _, tau, cmd in off_ticks) > 0.9 * len(off_ticks)
+
+
+def test_motor_pd_at_the_controllers_own_reading_gives_its_torque() -> None:
+    """`JointCommand.torques_at` is the controller's own torque law, so the motor drivers
+    and the controller agree at the controller's tick (standing and trotting)."""
+    loco = Locomotion()
+    rng = np.random.default_rng(0)
+    for k in range(400):
+        t = 0.002 * k
+        q = STAND_POSE_RAD + rng.normal(0.0, 0.02, 12)
+        qd = rng.normal(0.0, 0.5, 12)
+        cmd = loco.step(t, q, qd, ImuSample(t, np.zeros(3), LEVEL_IMU_ACCEL))
+        np.testing.assert_allclose(cmd.torques_at(q, qd), cmd.torque_nm, atol=1e-9)
+    assert loco.mode.value == "trot"
 
 
 def test_broken_encoder_reading_sends_no_nan_torque() -> None:

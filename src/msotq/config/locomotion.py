@@ -74,7 +74,10 @@ class FallConfig(Section):
 
 
 class LocomotionConfig(Section):
-    control_rate_hz: float = Field(500.0, ge=200)
+    # The gait, the stance forces and the leg IK run at this rate; the motor drivers close the
+    # joint PD on every physics tick in between (`JointCommand.torques_at`), as the A1's do.
+    # `bench.locomotion` tracks as well at 250 Hz as at 500 Hz, for half the controller's CPU.
+    control_rate_hz: float = Field(250.0, ge=200)
     gait: GaitConfig = GaitConfig()
     pd: PdConfig = PdConfig()
     estimator: EstimatorConfig = EstimatorConfig()

@@ -1,7 +1,8 @@
 """The A1's locomotion layer: velocity commands in, joint torques out, every control tick.
 
 `Locomotion.set_command` takes (v, s, ω) from the MPC at 10-50 Hz; `Locomotion.step` runs at
-the control rate (≥ 200 Hz; every physics tick at 500 Hz) on encoder and IMU readings only.
+the control rate (≥ 200 Hz; 250 Hz by default, every other 500 Hz physics tick, with the motor
+drivers' PD in between) on encoder and IMU readings only.
 It trots (diagonal pairs), places feet by Raibert's rule, holds body height and attitude
 through the stance legs (level-frame foot targets plus a weight-carrying feed-forward
 J^T f), and detects falls, after which it runs a stand-up and resumes.
@@ -52,12 +53,27 @@ class Mode(str, Enum):
 
 @dataclass(frozen=True)
 class JointCommand:
-    """What goes to the 12 motors (order FR, FL, RR, RL × hip, thigh, calf)."""
+    """What goes to the 12 motors (order FR, FL, RR, RL × hip, thigh, calf): the A1's
+    low-level command, τ = kp (q* − q) − kd q̇ + τ_ff, clipped to the motor limits. The A1's
+    motor drivers close that PD themselves, faster than the controller runs; `torque_nm` is
+    the torque at the controller's own tick."""
 
     stamp_s: float
     torque_nm: np.ndarray  # (12,) within the motor limits
-    q_des_rad: np.ndarray  # (12,) the PD's position targets (for logging)
+    q_des_rad: np.ndarray  # (12,) the PD's position targets
     mode: Mode
+    kp_nm_per_rad: np.ndarray | None = None  # (12,); None: the driver holds torque_nm
+    kd_nms_per_rad: np.ndarray | None = None
+    tau_ff_nm: np.ndarray | None = None
+
+    def torques_at(self, q_rad: np.ndarray, qd_radps: np.ndarray) -> np.ndarray:
+        """The motor driver's PD on fresh encoder readings (torque_nm if it has no gains)."""
+        if self.kp_nm_per_rad is None or self.kd_nms_per_rad is None or self.tau_ff_nm is None:
+            return self.torque_nm
+        tau = joint_pd_torques(self.q_des_rad, np.zeros(12), q_rad, qd_radps, self.kp_nm_per_rad,
+                               self.kd_nms_per_rad, self.tau_ff_nm, TORQUE_LIMIT_NM)
+        # A broken encoder reading: no torque rather than NaN (as `Locomotion.step` does).
+        return tau if np.all(np.isfinite(tau)) else np.zeros(12)
 
 
 @dataclass(frozen=True)
@@ -297,6 +313,9 @@ class Locomotion:
         q_lo, q_hi, lim = _Q_LO, _Q_HI, _TAU_LIM
         tau = [0.0] * 12
         q_des = [0.0] * 12
+        kp_all = [0.0] * 12
+        kd_all = [0.0] * 12
+        ff = [0.0] * 12
         for leg in range(4):
             k = 3 * leg
             # The level-frame targets are used as base-frame targets: the legs then hold the
@@ -311,6 +330,8 @@ class Locomotion:
                 kp, kd = pd.kp_stance_nm_per_rad, pd.kd_stance_nms_per_rad
             else:
                 kp, kd = pd.kp_swing_nm_per_rad, pd.kd_swing_nms_per_rad
+            kp_all[k] = kp_all[k + 1] = kp_all[k + 2] = kp
+            kd_all[k] = kd_all[k + 1] = kd_all[k + 2] = kd
             t0 = kp * (a0 - q[k]) - kd * qd[k]
             t1 = kp * (a1 - q[k + 1]) - kd * qd[k + 1]
             t2 = kp * (a2 - q[k + 2]) - kd * qd[k + 2]
@@ -322,16 +343,21 @@ class Locomotion:
                 b1 = r01 * fx + r11 * fy + r21 * fz
                 b2 = r02 * fx + r12 * fy + r22 * fz
                 j0, j1, j2 = state.jacobians[leg]
-                t0 -= j0[0] * b0 + j1[0] * b1 + j2[0] * b2
-                t1 -= j0[1] * b0 + j1[1] * b1 + j2[1] * b2
-                t2 -= j0[2] * b0 + j1[2] * b1 + j2[2] * b2
+                f0 = -(j0[0] * b0 + j1[0] * b1 + j2[0] * b2)
+                f1 = -(j0[1] * b0 + j1[1] * b1 + j2[1] * b2)
+                f2 = -(j0[2] * b0 + j1[2] * b1 + j2[2] * b2)
+                ff[k], ff[k + 1], ff[k + 2] = f0, f1, f2
+                t0 += f0
+                t1 += f1
+                t2 += f2
             m = lim[k]
             tau[k] = m if t0 > m else (-m if t0 < -m else t0)
             m = lim[k + 1]
             tau[k + 1] = m if t1 > m else (-m if t1 < -m else t1)
             m = lim[k + 2]
             tau[k + 2] = m if t2 > m else (-m if t2 < -m else t2)
-        return JointCommand(t_s, np.array(tau), np.array(q_des), self.mode)
+        return JointCommand(t_s, np.array(tau), np.array(q_des), self.mode, np.array(kp_all), np.array(kd_all),
+                            np.array(ff))
 
     def _stance_forces(self, state: BodyState, stance: list[bool],
                        p_level: list[list[float]]) -> list[tuple[float, float, float] | None]:
@@ -399,7 +425,7 @@ class Locomotion:
                     self._recovery_failed_reported = True
                 self._mode_start_s = t_s
                 self._recover_from_q = q.copy()
-        return JointCommand(t_s, tau, q_des, self.mode)
+        return JointCommand(t_s, tau, q_des, self.mode, self._kp_stance, self._kd_stance, np.zeros(12))
 
     def _enter_stand(self, t_s: float, state: BodyState, after_fall: bool) -> None:
         """Stand from wherever the feet are now: the targets start at the measured feet."""

@@ -11,7 +11,8 @@ from msotq.types import ImuSample
 
 
 class A1Driver:
-    """Reads the 12 joint encoders, runs the controller, sends torques (TORQUE_CONTROL).
+    """Reads the 12 joint encoders, runs the controller, sends torques (TORQUE_CONTROL); between
+    controller ticks it plays the motor drivers' part (`JointCommand.torques_at`).
 
     `load_a1` has already switched off pybullet's default velocity motors, so the torques
     sent here are all that moves the legs.
@@ -24,7 +25,8 @@ class A1Driver:
         self._joint_ids = list(handle.joint_ids)
         self.last_command: JointCommand | None = None
         # The controller runs at its own rate (≤ the physics rate); between its ticks the
-        # last torques are held, as a motor driver would.
+        # motors close the last command's PD on fresh encoder readings, as the A1's motor
+        # drivers do with its low-level command (q*, kp, kd, τ_ff).
         self._period_s = 1.0 / controller.cfg.control_rate_hz
         self._next_tick_s = -np.inf
         self._pending_imu: ImuSample | None = None
@@ -46,9 +48,11 @@ class A1Driver:
             q, qd = self.read_encoders()
             cmd = self.controller.step(t_s, q, qd, self._pending_imu)
             self._pending_imu = None
+            tau = cmd.torque_nm
         else:
             cmd = self.last_command
+            tau = cmd.torques_at(*self.read_encoders())
         pb.setJointMotorControlArray(self.handle.body_id, self._joint_ids, pb.TORQUE_CONTROL,
-                                     forces=cmd.torque_nm.tolist(), physicsClientId=self.client)
+                                     forces=tau.tolist(), physicsClientId=self.client)
         self.last_command = cmd
         return cmd
