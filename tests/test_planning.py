@@ -110,6 +110,26 @@ def test_target_behind_wall_recovery_goes_around(wall_ahead) -> None:
     assert res3.mode == PlannerMode.TRACK  # reacquired
 
 
+def test_a_prediction_without_a_path_sends_the_recovery_to_the_last_seen_position() -> None:
+    """LOST with its prediction beyond the map (a track carried off by bad fixes): A* has no
+    way there, so the recovery goes to where the target was last seen, and stays with it."""
+    world = box_world(wall(2.0, -1.5, 2.0, 1.5))
+    occ = build_map(world, [(0, 0), (0.5, 1.0), (0.5, -1.0)])
+    planner = Planner.from_config(CFG, occ)
+    seen = np.array([4.0, 0.0, 0.3])
+    off_map = np.array([40.0, 30.0, 0.3])  # outside the occupancy box
+    tgt = TargetState(0.0, TrackStatus.LOST, off_map, np.array([1.5, 0.0, 0.0]), np.eye(6), -3.0, seen)
+    res = planner.plan(pose_at(0, 0, 0), tgt)
+    assert res.mode == PlannerMode.RECOVER
+    assert np.linalg.norm(res.path_xy[-1] - seen[:2]) <= 1.0
+    res = planner.plan(pose_at(0.2, 0, 0, t=0.1), tgt)
+    assert res.mode == PlannerMode.RECOVER and np.linalg.norm(res.path_xy[-1] - seen[:2]) <= 1.0
+    # Without a last seen position there is nothing reachable to go to: it scans.
+    planner = Planner.from_config(CFG, occ)
+    blind = TargetState(0.0, TrackStatus.LOST, off_map, np.zeros(3), np.eye(6), -3.0, np.full(3, np.nan))
+    assert planner.plan(pose_at(0, 0, 0), blind).mode == PlannerMode.SEARCH
+
+
 def test_dead_end_turns_then_leaves() -> None:
     """Facing the end of a dead end with the target behind: no forward trajectory is free,
     so the planner says ESCAPE and turns in place toward the A* path out (behind it); once

@@ -171,3 +171,22 @@ def test_a_lost_target_stays_where_it_was_lost():
     np.testing.assert_allclose(s.position_world_m, at_loss, atol=1e-9)
     # ...and it was still extrapolated until then: ~3 s × 0.85 m/s from the last fix.
     assert 1.5 < np.linalg.norm(at_loss - s.last_seen_position_world_m) < 4.0
+
+
+def test_the_track_is_never_faster_than_the_target_can_go():
+    """Fixes that walk off at 3 m/s (biased ones, as from a box cut by the image edge) give a
+    track at the 1.5 m/s cap, and the prediction through the following gap moves no faster."""
+    tr = TargetTracker(max_speed_mps=1.5)
+    for t in np.arange(0.0, 2.0, 0.1):
+        s = tr.update(float(t), fix(t, [3.0 * t, 0.0, 0.2], sigma=0.05))
+        assert np.linalg.norm(s.velocity_world_mps) <= 1.5 + 1e-9
+    assert np.linalg.norm(s.velocity_world_mps) == pytest.approx(1.5)
+    p_seen = s.position_world_m.copy()
+    s = tr.update(s.stamp_s + 2.0, None)
+    assert s.status == TrackStatus.PREDICTED
+    assert np.linalg.norm(s.position_world_m - p_seen) <= 1.5 * 2.0 + 1e-9
+    # Uncapped (the default of the bare class), the same fixes give the full 3 m/s.
+    free = TargetTracker()
+    for t in np.arange(0.0, 2.0, 0.1):
+        s = free.update(float(t), fix(t, [3.0 * t, 0.0, 0.2], sigma=0.05))
+    assert np.linalg.norm(s.velocity_world_mps) > 2.5

@@ -58,6 +58,11 @@ class TrackerConfig(Section):
     confirm_fixes: int = Field(3, ge=1)
     confirm_max_gap_s: float = Field(0.5, gt=0)
     confirm_after_s: float = Field(1.0, ge=0)  # a track unseen this long needs confirming again
+    # The target is a ground robot (the Husky drives at up to 1 m/s). A faster track comes
+    # from biased fixes, such as a box cut by the image edge whose depth points fall on the
+    # wall behind, and carries the prediction off: a closed-loop run (2026-12-13, seed 10)
+    # predicted its lost target 2 m on in 1 s, through the arena's wall.
+    max_speed_mps: float = Field(1.5, gt=0)
 
 
 class PerceptionConfig(Section):

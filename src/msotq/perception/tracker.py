@@ -10,6 +10,8 @@ previous one) make it the track. One false detection therefore never moves the t
 after a loss the covariance has grown so far that the main gate would take almost any
 fix, and a single false box could put the target inside the following distance.
 
+The track's speed is capped at the target's top speed after every accepted fix.
+
 Status: VISIBLE on an accepted fix, PREDICTED for less than `lost_after_s` since the last
 one, LOST after that. The last-seen position and time are kept for the planner's recovery.
 """
@@ -79,7 +81,8 @@ class _Track:
 class TargetTracker:
     def __init__(self, lost_after_s: float = 3.0, gate_chi2: float = 11.34, accel_noise_mps2: float = 1.0,
                  measurement_noise_m: float = 0.15, init_velocity_std_mps: float = 1.0,
-                 confirm_fixes: int = 3, confirm_max_gap_s: float = 0.5, confirm_after_s: float = 1.0) -> None:
+                 confirm_fixes: int = 3, confirm_max_gap_s: float = 0.5, confirm_after_s: float = 1.0,
+                 max_speed_mps: float = np.inf) -> None:
         if confirm_fixes < 1 or confirm_max_gap_s <= 0 or confirm_after_s < 0:
             raise InputError("TargetTracker: confirm_fixes >= 1, confirm_max_gap_s > 0 and confirm_after_s >= 0 "
                              f"expected, got {confirm_fixes}, {confirm_max_gap_s}, {confirm_after_s}")
@@ -91,6 +94,7 @@ class TargetTracker:
         self.confirm_fixes = confirm_fixes
         self.confirm_max_gap_s = confirm_max_gap_s
         self.confirm_after_s = confirm_after_s
+        self.max_speed_mps = max_speed_mps
         self._track: _Track | None = None
         self._tentative: _Track | None = None
         self._stamp_s: float | None = None
@@ -101,7 +105,8 @@ class TargetTracker:
     def from_config(cfg: Any) -> "TargetTracker":
         t = cfg.perception.tracker
         return TargetTracker(t.lost_after_s, t.gate_chi2, t.accel_noise_mps2, t.measurement_noise_m,
-                             t.init_velocity_std_mps, t.confirm_fixes, t.confirm_max_gap_s, t.confirm_after_s)
+                             t.init_velocity_std_mps, t.confirm_fixes, t.confirm_max_gap_s, t.confirm_after_s,
+                             t.max_speed_mps)
 
     @property
     def tentative_fixes(self) -> int:
@@ -165,6 +170,10 @@ class TargetTracker:
         return R + np.eye(3) * max(0.0, floor - float(np.min(np.linalg.eigvalsh(R))))
 
     def _seen(self) -> None:
+        v = self._track.x[3:]
+        speed = float(np.linalg.norm(v))
+        if speed > self.max_speed_mps:  # no faster than the target can go (TrackerConfig.max_speed_mps)
+            self._track.x = np.r_[self._track.x[:3], v * (self.max_speed_mps / speed)]
         self._last_seen_p = self._track.x[:3].copy()
         self._visible_now = True
 

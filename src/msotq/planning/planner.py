@@ -83,6 +83,10 @@ class Planner:
         self._search_rounds = 0  # scans done since the target was lost
         self._pursuit_offset_xy = np.zeros(2)  # how far past the recovery goal the search has moved on
         self._lost_velocity_xy = np.zeros(2)  # the track's velocity when it was lost
+        # The prediction had no A* path (behind a wall, off the map): the recovery goes to
+        # the last seen position instead, until the target is tracked again.
+        self._prediction_unreachable = False
+        self._last_seen_xy: np.ndarray | None = None
         self._last_pursuit_step = np.zeros(2)
         self._last_stamp: float | None = None
         self._path: np.ndarray | None = None
@@ -119,12 +123,15 @@ class Planner:
             self._search_exhausted = False
             self._search_rounds = 0
             self._pursuit_offset_xy = np.zeros(2)
+            self._prediction_unreachable = False
             return self._track(t, x, u_now, target.position_world_m[:2], target.velocity_world_mps[:2])
         if self._search_exhausted:  # until the target is reacquired
             if self.cfg.recovery.after_search == "stop":
                 return self._stop(t, x, "search finished without reacquiring the target")
             return self._watch(t, x)
 
+        seen = np.asarray(target.last_seen_position_world_m[:2], dtype=np.float64)
+        self._last_seen_xy = seen if np.all(np.isfinite(seen)) else None
         goal = self._recovery_goal(target)
         if goal is not None:
             v = np.asarray(target.velocity_world_mps[:2], dtype=np.float64)
@@ -315,6 +322,14 @@ class Planner:
     def _recover(self, t: float, x: np.ndarray, dt: float, goal: np.ndarray) -> PlanResult:
         rc = self.cfg.recovery
         self._update_path(t, x, goal)
+        if self._path is None and not self._prediction_unreachable and self._last_seen_xy is not None:
+            # A prediction can run on through a wall or off the map (a track's velocity from
+            # its last, worst fixes); where the target was last seen is known to be reachable
+            # ground. 2026-12-13, seed 10: the A1 scanned in place for 30 s instead.
+            self._prediction_unreachable = True
+            goal = self._last_seen_xy + self._pursuit_offset_xy
+            self._path = None
+            self._update_path(t, x, goal)
         if self._path is None:
             return self._search(t, x, dt, goal, "no path to the last known target position")
         # Follow the path from the point nearest the robot.
@@ -434,8 +449,10 @@ class Planner:
         return self._path[k + far[0]] if far.size else self._path[-1]
 
     def _recovery_goal(self, target: TargetState) -> np.ndarray | None:
-        """The tracker's prediction while it has one, else the last seen position."""
-        for p in (target.position_world_m, target.last_seen_position_world_m):
+        """The tracker's prediction while it has one (and A* found a way to it), else the
+        last seen position."""
+        candidates = (target.position_world_m, target.last_seen_position_world_m)
+        for p in candidates[1:] if self._prediction_unreachable else candidates:
             if np.all(np.isfinite(p)):
                 return np.asarray(p[:2], dtype=np.float64)
         return None
