@@ -167,6 +167,7 @@ class Mission:
         from msotq.control.mpc import VelocityMpc
         from msotq.locomotion.controller import Locomotion
         from msotq.perception.detector import Detector
+        from msotq.perception.lidar_follow import LidarTargetFollower
         from msotq.perception.target import TargetLocator
         from msotq.perception.tracker import TargetTracker
         from msotq.planning.planner import Planner
@@ -193,6 +194,8 @@ class Mission:
         self.detector = Detector.from_config(cfg)
         self.locator = TargetLocator.from_config(cfg)
         self.tracker = TargetTracker.from_config(cfg)
+        self.lidar_follower = LidarTargetFollower.from_config(cfg) if cfg.perception.lidar_follow.enabled else None
+        self.lidar_fixes = 0  # tracker updates that came from the LiDAR follower
         self.planner = Planner.from_config(mission_planning_config(cfg))
         self.mpc = VelocityMpc.from_config(cfg.planning.mpc)
         self.hider = TargetHider(self.sim.client, self.sim.husky.body_id)
@@ -343,8 +346,15 @@ class Mission:
                 last_scan = self._recent_scans[-1] if self._recent_scans else None
                 meas = self.locator.process(dets, s.rgbd.depth, self.sim.rgbd.info, self.calibration.T_base_cam_rgbd,
                                             pose, lidar=last_scan, T_base_lidar=self.calibration.T_base_lidar)
-            self.target = self.tracker.update(s.t_s, meas)
             self._last_detected = meas is not None
+            prev = self.target
+            if (meas is None and self.lidar_follower is not None and last_scan is not None and prev is not None
+                    and prev.status in (TrackStatus.VISIBLE, TrackStatus.PREDICTED)):
+                # Out of the camera's view but maybe not out of the LiDAR's: carry the track.
+                meas = self.lidar_follower.process(last_scan, pose, self.calibration.T_base_lidar, prev, s.t_s,
+                                                   self._static_cells)
+                self.lidar_fixes += meas is not None
+            self.target = self.tracker.update(s.t_s, meas)
         m = self.cfg.mission
         if m.depth_to_occupancy and pose is not None and s.t_s - self._last_depth_occ_s >= self._depth_occ_period_s - 1e-9:
             self._last_depth_occ_s = s.t_s
@@ -503,6 +513,8 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     metrics = tracking_metrics(t, tracked, np.asarray(g.visible_gt), gt_T[:, :2, 3], tgt_gt[:, :2])
     report["tracking"] = metrics.to_dict()
     report["detected_fraction"] = float(np.mean(g.detected))
+    # Tracker updates the LiDAR follower gave while the camera had no fix (at the detection rate).
+    report["lidar_follow_fixes"] = int(mission.lidar_fixes)
     falls = [e for e in mission.locomotion.events if e.kind == "fall"]
     report["safety"] = {"collisions": mission.collisions, "falls": len(falls),
                         "time_in_collision_s": float(np.sum(g.in_collision) / mission.cfg.mission.log_rate_hz),

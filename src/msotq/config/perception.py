@@ -65,7 +65,21 @@ class TrackerConfig(Section):
     max_speed_mps: float = Field(1.5, gt=0)
 
 
+class LidarFollowConfig(Section):
+    """`msotq.perception.lidar_follow`: the track carried on LiDAR while the camera misses it."""
+
+    enabled: bool = True
+    # Candidates lie this near the track's prediction (the Husky's 0.6 m half diagonal plus
+    # a prediction error of 0.3 m: 10 Hz fixes of a target at under 1.5 m/s).
+    gate_radius_m: float = Field(0.9, gt=0)
+    min_points: int = Field(8, ge=1)
+    min_height_m: float = Field(0.10, ge=0)  # above the floor: below is floor returns
+    height_margin_m: float = Field(0.10, ge=0)  # above the target's height
+    sigma_m: float = Field(0.20, gt=0)  # per axis: the visible-surface offset varies with heading
+
+
 class PerceptionConfig(Section):
     detector: DetectorConfig = DetectorConfig()
     target: TargetLocatorConfig = TargetLocatorConfig()
     tracker: TrackerConfig = TrackerConfig()
+    lidar_follow: LidarFollowConfig = LidarFollowConfig()

@@ -1,0 +1,91 @@
+"""Keeps a fresh target track on LiDAR alone while the camera does not see the target.
+
+The RGB-D camera sees 87° ahead; the LiDAR sees all round. A target that drives past the
+robot's side, or that the robot turns away from while giving way, leaves the camera's view
+while it is still a few metres off and in plain sight of the LiDAR. So, whenever the
+detector gives no fix and the track is fresh, this stage looks for the target's points in
+the last sweep, around the track's prediction:
+
+- the sweep goes to the world frame through the SLAM pose estimate;
+- points in the body band above the floor (`min_height_m` up to the target's height plus a
+  margin) within `gate_radius_m` of the prediction are candidates;
+- candidates in cells the OctoMap holds occupied are the static world (walls, blocks) and
+  are dropped: the tracked target's own points never enter the map (`Mission` keeps them
+  out), so what is left near the prediction is something that moves;
+- enough points left, spread no wider than the target's diagonal, give a fix: their median
+  moved by the visible-surface offset along the ray (as `TargetLocator`).
+
+It never starts a track: a fix only continues the one the camera confirmed, through the
+tracker's gate. Ground truth plays no part.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from msotq.perception.target import TargetMeasurement
+from msotq.types import LidarScan, PoseEstimate, TargetState
+
+
+class LidarTargetFollower:
+    """`process(scan, pose, T_base_lidar, target, stamp_s, is_static)` → a fix or None."""
+
+    def __init__(self, gate_radius_m: float = 0.9, min_points: int = 8, min_height_m: float = 0.10,
+                 height_margin_m: float = 0.10, sigma_m: float = 0.20, base_height_m: float = 0.30,
+                 target_height_m: float = 0.41, target_half_diagonal_m: float = 0.61,
+                 surface_to_centre_m: float = 0.31) -> None:
+        self.gate_radius_m = gate_radius_m
+        self.min_points = min_points
+        self.min_height_m = min_height_m
+        self.height_margin_m = height_margin_m
+        self.sigma_m = sigma_m
+        self.base_height_m = base_height_m
+        self.target_height_m = target_height_m
+        self.target_half_diagonal_m = target_half_diagonal_m
+        self.surface_to_centre_m = surface_to_centre_m
+
+    @staticmethod
+    def from_config(cfg: Any) -> "LidarTargetFollower":
+        f, t = cfg.perception.lidar_follow, cfg.perception.target
+        return LidarTargetFollower(f.gate_radius_m, f.min_points, f.min_height_m, f.height_margin_m, f.sigma_m,
+                                   t.base_height_m, t.target_height_m,
+                                   0.5 * float(np.hypot(t.target_length_m, t.target_width_m)), t.surface_to_centre_m)
+
+    def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
+                stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
+                ) -> TargetMeasurement | None:
+        if not pose.valid or len(scan.points_m) == 0 or not np.all(np.isfinite(target.position_world_m)):
+            return None
+        # Where the track says the target is now (the state may be a cycle old).
+        dt = max(0.0, stamp_s - target.stamp_s)
+        guess = target.position_world_m + np.nan_to_num(target.velocity_world_mps) * dt
+        T_world_lidar = pose.T_world_base @ np.asarray(T_base_lidar, dtype=np.float64)
+        pts = scan.points_m @ T_world_lidar[:3, :3].T + T_world_lidar[:3, 3]
+        floor_z = float(pose.T_world_base[2, 3] - self.base_height_m)
+        h = pts[:, 2] - floor_z
+        near = np.hypot(pts[:, 0] - guess[0], pts[:, 1] - guess[1]) <= self.gate_radius_m
+        pts = pts[near & (h >= self.min_height_m) & (h <= self.target_height_m + self.height_margin_m)]
+        if len(pts) and is_static is not None:
+            pts = pts[~np.asarray(is_static(pts), dtype=bool)]
+        if len(pts) < self.min_points:
+            return None
+        centroid = np.median(pts, axis=0)
+        # One object of about the target's size, not a stretch of something larger (an
+        # unmapped wall through the gate): the points' extent along their main axis.
+        xy = pts[:, :2] - pts[:, :2].mean(axis=0)
+        axis = np.linalg.eigh(xy.T @ xy)[1][:, -1]
+        if np.ptp(xy @ axis) > 2.0 * self.target_half_diagonal_m + 0.1:
+            return None
+        sensor_xy = T_world_lidar[:2, 3]
+        ray = centroid[:2] - sensor_xy
+        dist = float(np.linalg.norm(ray))
+        centre = centroid.copy()
+        if dist > 1e-6:
+            centre[:2] += ray / dist * self.surface_to_centre_m
+        centre[2] = floor_z + self.target_height_m / 2
+        cov = np.diag([self.sigma_m**2, self.sigma_m**2, 0.05**2]) + pose.covariance[3:6, 3:6] \
+            + np.eye(3) * pose.covariance[2, 2] * dist**2
+        return TargetMeasurement(stamp_s, centre, cov, centroid, len(pts), "lidar track", 1.0, np.full(4, np.nan))

@@ -1,0 +1,85 @@
+"""The LiDAR follower against synthetic sweeps: it finds a box-sized object near the track's
+prediction, ignores the mapped static world and objects outside its gate, and never
+answers without a prediction."""
+
+import numpy as np
+import pytest
+
+from msotq.config import MsotqConfig
+from msotq.perception.lidar_follow import LidarTargetFollower
+from msotq.types import LidarScan, PoseEstimate, TargetState, TrackStatus
+
+CFG = MsotqConfig()
+BASE_Z = 0.30  # the base above the floor; the world's floor is at 0 here
+
+
+def pose() -> PoseEstimate:
+    T = np.eye(4)
+    T[2, 3] = BASE_Z
+    return PoseEstimate(0.0, T, np.eye(6) * 1e-6)
+
+
+def box_faces(cx: float, cy: float, length: float = 1.01, width: float = 0.69, height: float = 0.39,
+              step: float = 0.05) -> np.ndarray:
+    """Points on the side faces of an axis-aligned box standing on the floor that a sensor at
+    the origin sees (those facing it)."""
+    z = np.arange(0.02, height, step)
+    xs = np.arange(cx - length / 2, cx + length / 2, step)
+    ys = np.arange(cy - width / 2, cy + width / 2, step)
+    faces = []
+    if abs(cy) > width / 2:  # the face nearer the sensor across y
+        faces.append(np.c_[xs, np.full_like(xs, cy - np.sign(cy) * width / 2)])
+    if abs(cx) > length / 2:
+        faces.append(np.c_[np.full_like(ys, cx - np.sign(cx) * length / 2), ys])
+    xy = np.vstack(faces)
+    return np.vstack([np.c_[xy, np.full(len(xy), zz)] for zz in z])
+
+
+def scan_of(points_world: np.ndarray) -> LidarScan:
+    """A sweep with the LiDAR at the base (T_base_lidar = I) and the floor hits around."""
+    rng = np.random.default_rng(0)
+    floor = np.c_[rng.uniform(-5, 5, (400, 2)), np.zeros(400)]
+    pts = np.vstack([points_world, floor]) - [0.0, 0.0, BASE_Z]
+    n = len(pts)
+    return LidarScan(0.0, pts, np.zeros(n), np.zeros(n), np.zeros(n))
+
+
+def track_at(x: float, y: float, vx: float = 0.0) -> TargetState:
+    p = np.array([x, y, 0.2])
+    return TargetState(0.0, TrackStatus.PREDICTED, p, np.array([vx, 0.0, 0.0]), np.eye(6) * 0.01, -0.5, p)
+
+
+def test_finds_the_target_beside_the_robot_near_the_prediction() -> None:
+    f = LidarTargetFollower.from_config(CFG)
+    # The Husky 2.5 m to the robot's left (out of the camera's view), the track 0.3 m off.
+    m = f.process(scan_of(box_faces(0.0, 2.5)), pose(), np.eye(4), track_at(0.3, 2.4), 0.0)
+    assert m is not None and m.source == "lidar track"
+    # The LiDAR sees the near face (y = 2.155); the surface offset puts the centre back
+    # within 0.15 m of the true one (the offset is a median over headings).
+    assert np.hypot(m.position_world_m[0] - 0.0, m.position_world_m[1] - 2.5) < 0.15
+    assert m.position_world_m[2] == pytest.approx(CFG.perception.target.target_height_m / 2)
+
+
+def test_static_and_far_objects_are_not_the_target() -> None:
+    f = LidarTargetFollower.from_config(CFG)
+    block = box_faces(0.0, 2.5, 0.8, 0.8, 0.8)
+    # The same object, but the map holds it occupied: nothing moving there.
+    assert f.process(scan_of(block), pose(), np.eye(4), track_at(0.0, 2.5), 0.0,
+                     is_static=lambda p: np.ones(len(p), bool)) is None
+    # An object 1.5 m from the prediction is outside the gate.
+    assert f.process(scan_of(box_faces(0.0, 2.5)), pose(), np.eye(4), track_at(1.6, 2.5), 0.0) is None
+    # A wall across the gate is larger than the target: no fix (and a mapped one would be dropped anyway).
+    xs = np.arange(-3.0, 3.0, 0.05)
+    wall = np.vstack([np.c_[xs, np.full_like(xs, 2.5), np.full_like(xs, z)] for z in np.arange(0.1, 0.6, 0.05)])
+    assert f.process(scan_of(wall), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) is None
+
+
+def test_the_prediction_is_carried_to_the_scan_time_and_needs_a_position() -> None:
+    f = LidarTargetFollower.from_config(CFG)
+    # The state is 1 s old and moving +x at 2 m/s: the gate is around x = 1, where the box is,
+    # and the state's own position is 1.5 m from the box's nearest point.
+    old = track_at(-1.0, 2.5, vx=2.0)
+    assert f.process(scan_of(box_faces(1.0, 2.5)), pose(), np.eye(4), old, 1.0) is not None
+    assert f.process(scan_of(box_faces(1.0, 2.5)), pose(), np.eye(4), old, 0.0) is None
+    never = TargetState(0.0, TrackStatus.LOST, np.full(3, np.nan), np.zeros(3), np.eye(6), np.nan, np.full(3, np.nan))
+    assert f.process(scan_of(box_faces(0.0, 2.5)), pose(), np.eye(4), never, 0.0) is None
