@@ -342,14 +342,14 @@ class Mission:
         pose = self.pose
         with clock("target"):
             meas = None
+            last_scan = self._recent_scans[-1] if self._recent_scans else None
             if pose is not None and pose.valid:
-                last_scan = self._recent_scans[-1] if self._recent_scans else None
                 meas = self.locator.process(dets, s.rgbd.depth, self.sim.rgbd.info, self.calibration.T_base_cam_rgbd,
                                             pose, lidar=last_scan, T_base_lidar=self.calibration.T_base_lidar)
             self._last_detected = meas is not None
             prev = self.target
             if (meas is None and self.lidar_follower is not None and last_scan is not None and prev is not None
-                    and prev.status in (TrackStatus.VISIBLE, TrackStatus.PREDICTED)):
+                    and pose is not None and prev.status in (TrackStatus.VISIBLE, TrackStatus.PREDICTED)):
                 # Out of the camera's view but maybe not out of the LiDAR's: carry the track.
                 meas = self.lidar_follower.process(last_scan, pose, self.calibration.T_base_lidar, prev, s.t_s,
                                                    self._static_cells)
