@@ -529,3 +529,21 @@ def test_give_way_never_steps_toward_the_target() -> None:
     assert res.mode == PlannerMode.GIVE_WAY
     goal = res.reference.poses_xyyaw[-1, :2]
     assert np.linalg.norm(goal - moved) >= 1.5 + 0.3
+
+
+def test_give_way_tries_another_direction_when_a_point_is_not_reached() -> None:
+    """The map can miss an obstacle beside the target (its points stay out of the map with the
+    target's own): a point not reached in the time the step should take counts as blocked,
+    and the next one lies in another direction, at least 45° off."""
+    occ = build_map(box_world(), [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
+    sc = CFG.scoring
+    planner = Planner.from_config(CFG, occ)
+    tgt = lambda t: target_at(0.9, 0.3, t=t)  # noqa: E731 - waiting, 0.95 m off
+    first = planner.plan(pose_at(0.0, 0.0, 0.0, 1.0), tgt(1.0)).reference.poses_xyyaw[-1, :2].copy()
+    late = 1.0 + sc.give_way_step_m / sc.give_way_speed_mps + 2.5
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, late), tgt(late))  # not moved: blocked
+    assert res.mode == PlannerMode.GIVE_WAY
+    second = res.reference.poses_xyyaw[-1, :2]
+    angle = np.arccos(np.clip(np.dot(first, second) / (np.linalg.norm(first) * np.linalg.norm(second)), -1, 1))
+    assert angle >= np.pi / 4 - 1e-6
+    assert np.linalg.norm(second - [0.9, 0.3]) >= np.hypot(0.9, 0.3) + 0.3  # it still opens the gap

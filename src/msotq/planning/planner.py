@@ -98,6 +98,7 @@ class Planner:
         self._give_way_side = 1.0  # GIVE_WAY steps to this side of the target's path (+1: its left)
         self._give_way_goal: np.ndarray | None = None  # where GIVE_WAY is walking to (world xy)
         self._give_way_goal_t = -np.inf  # when that point was chosen
+        self._give_way_blocked: list[float] = []  # directions (yaw) of points not reached in time
 
     @classmethod
     def from_config(cls, cfg: PlanningConfig, occupancy: OccupancyMap | None = None) -> "Planner":
@@ -235,6 +236,7 @@ class Planner:
 
         fresh = self.mode != PlannerMode.GIVE_WAY
         if fresh:
+            self._give_way_blocked = []
             # The side of the target's path the robot is on; on the path itself, the roomier side.
             h = np.array([np.cos(path_yaw), np.sin(path_yaw)])
             lateral = float(h[0] * away[1] - h[1] * away[0])
@@ -247,10 +249,19 @@ class Planner:
         # A new point once there, or when it has taken longer than it should (blocked).
         overdue = t - self._give_way_goal_t > step_m / sc.give_way_speed_mps + 2.0
         if fresh or goal is None or overdue or np.linalg.norm(goal - x[:2]) < 0.15:
+            if overdue and goal is not None and not fresh and np.linalg.norm(goal - x[:2]) >= 0.15:
+                # Not reached in time: something the map does not hold is in the way (an
+                # obstacle beside the target, whose points stay out of the map with the
+                # target's own). Another direction, then. (Endurance run, 2026-12-13: pinched
+                # for 8 s between a block and the Husky, stepping toward the block.)
+                d = goal - x[:2]
+                self._give_way_blocked.append(float(np.arctan2(d[1], d[0])))
             self._give_way_goal_t = t
             side, goal = self._give_way_side, None
             aside = path_yaw + side * np.pi / 2
             for yaw in (aside, aside + side * np.pi / 6, aside - side * np.pi / 6, away_yaw, path_yaw - side * np.pi / 2):
+                if any(abs(np.arctan2(np.sin(yaw - b), np.cos(yaw - b))) < np.pi / 4 for b in self._give_way_blocked):
+                    continue
                 end, _, ok = way(yaw)
                 if ok:
                     goal = end
