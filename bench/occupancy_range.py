@@ -11,11 +11,11 @@ reports the CPU time per insertion and how much of the floor around the path the
 (traversable or blocked columns within 4 m and 8 m of the path: what the planner's 3 m
 trajectories and the recovery A* read). Times are thread CPU time: the machine is shared.
 
-A second table, at the default cut-off, compares the two ways of thinning a scan: a voxel
-grid of half the map resolution in the sensor frame (what the mission did up to 2026-12-13)
-against merging the ray ends per map cell in the world frame (`occupancy.merge_endpoints`,
-the default since), each inserted into its own map; it also says how many map cells the two
-maps hold in different states.
+A second table, at the default cut-off, compares two ways of thinning a scan with inserting
+every ray: a voxel grid of half the map resolution in the sensor frame (what the mission did
+up to 2026-12-13) and merging the ray ends per map cell in the world frame
+(`occupancy.merge_endpoints`, the default since), each inserted into its own map, and counts
+the cells whose state differs from the every-ray map's.
 """
 
 from __future__ import annotations
@@ -43,36 +43,41 @@ def known_within(occ: OccupancyMap, path_xy: np.ndarray, radius_m: float) -> flo
 
 
 def merge_table(cfg: PlanningConfig, clouds: list, path: np.ndarray) -> list[dict]:
-    """Half-resolution sensor-frame voxels against ray ends merged per map cell, at the
-    default cut-off; prints the table and returns its rows."""
-    maps, out, rows = {}, [], []
-    for name, merge in (("sensor-frame voxels of half the resolution", False), ("ends merged per map cell", True)):
+    """Every ray, sensor-frame voxels of half the map resolution, and ray ends merged per map
+    cell, at the default cut-off, each into its own map; prints the table and returns its rows.
+    The map from every ray is the reference the other two are compared with, cell by cell."""
+    res_m = cfg.occupancy.resolution_m
+    modes = (("every ray", False, 0), ("sensor-frame voxels of half the resolution", False, 1),
+             ("ends merged per map cell", True, 0))
+    out, rows, reference = [], [], None
+    for name, merge, which in modes:
         occ = OccupancyMap.from_config(cfg.occupancy.model_copy(update={"merge_endpoints": merge}))
         cpu, n_in = [], []
         for o, half, raw in clouds:
-            pts = raw if merge else half
+            pts = half if which else raw
             c0 = time.thread_time()
             occ.update(pts, o, refresh=False)
             cpu.append(time.thread_time() - c0)
-            n_in.append(len(voxel_downsample(pts, cfg.occupancy.resolution_m)) if merge else len(pts))
+            n_in.append(len(voxel_downsample(pts, res_m)) if merge else len(pts))
         occ.refresh()
-        maps[name] = occ
-        res = {"mode": name, "merge_endpoints": merge, "rays_per_scan": float(np.mean(n_in)),
-               "cpu_ms_median": 1e3 * float(np.median(cpu)), "cpu_ms_mean": 1e3 * float(np.mean(cpu)),
-               "known_within_4m": known_within(occ, path, 4.0), "known_within_8m": known_within(occ, path, 8.0),
-               "occupied_cells": int(np.sum(occ.cells == 1))}
-        out.append(res)
-    a, b = (m.cells for m in maps.values())
-    differ = int(np.sum(a != b))
-    for res in out:
-        res["cells_differing_between_modes"] = differ
-        res["cpu_ratio_to_sensor_voxels"] = res["cpu_ms_mean"] / out[0]["cpu_ms_mean"]
-        rows.append([res["mode"], round(res["rays_per_scan"]), res["cpu_ms_median"], res["cpu_ms_mean"],
-                     res["cpu_ratio_to_sensor_voxels"], f"{100 * res['known_within_4m']:.1f} %",
-                     f"{100 * res['known_within_8m']:.1f} %", res["occupied_cells"]])
-    print(markdown_table(["thinning", "rays per scan", "median CPU ms", "mean CPU ms", "CPU ratio",
-                          "known ≤ 4 m of the path", "known ≤ 8 m of the path", "occupied cells"], rows))
-    print(f"cells in different states between the two maps: {differ} of {a.size}")
+        if reference is None:
+            reference = occ.cells.copy()
+        r = {"mode": name, "merge_endpoints": merge, "rays_per_scan": float(np.mean(n_in)),
+             "cpu_ms_median": 1e3 * float(np.median(cpu)), "cpu_ms_mean": 1e3 * float(np.mean(cpu)),
+             "known_within_4m": known_within(occ, path, 4.0), "known_within_8m": known_within(occ, path, 8.0),
+             "occupied_cells": int(np.sum(occ.cells == 1)),
+             "cells_differing_from_every_ray": int(np.sum(occ.cells != reference)),
+             "occupied_differing_from_every_ray": int(np.sum((occ.cells == 1) != (reference == 1)))}
+        out.append(r)
+    for r in out:
+        r["cpu_ratio_to_every_ray"] = r["cpu_ms_mean"] / out[0]["cpu_ms_mean"]
+        rows.append([r["mode"], round(r["rays_per_scan"]), r["cpu_ms_median"], r["cpu_ms_mean"],
+                     r["cpu_ratio_to_every_ray"], f"{100 * r['known_within_4m']:.1f} %",
+                     f"{100 * r['known_within_8m']:.1f} %", r["occupied_cells"], r["cells_differing_from_every_ray"],
+                     r["occupied_differing_from_every_ray"]])
+    print(markdown_table(["thinning", "rays per scan", "median CPU ms", "mean CPU ms", "CPU / every ray",
+                          "known ≤ 4 m of the path", "known ≤ 8 m of the path", "occupied cells",
+                          f"cells ≠ every ray (of {reference.size})", "occupied ≠ every ray"], rows))
     return out
 
 
