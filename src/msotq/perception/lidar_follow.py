@@ -15,8 +15,10 @@ the last sweep, around the track's prediction:
 - enough points left, spread no wider than the target's diagonal, give a fix: their median
   moved by the visible-surface offset along the ray (as `TargetLocator`).
 
-It never starts a track: a fix only continues the one the camera confirmed, through the
-tracker's gate. Ground truth plays no part.
+It never starts a track of its own: it runs only while the camera's track is VISIBLE or
+PREDICTED and looks only near that track's prediction; its fixes go through the tracker like
+any other (the gate while the track is fresh, the three-fix confirmation after a second
+without fixes). Ground truth plays no part.
 """
 
 from __future__ import annotations
