@@ -143,3 +143,25 @@ def test_nearest_dominant_cluster_prefers_the_near_big_group():
     r = np.r_[np.full(5, 2.0), np.full(50, 5.0) + np.linspace(0, 0.3, 50), np.full(40, 11.0)]
     keep = nearest_dominant_cluster(r, 0.35, 0.25)
     assert set(keep) == set(range(5, 55))
+
+
+@pytest.mark.parametrize("dist", [2.0, 5.0, 7.5])
+def test_a_box_on_something_taller_than_the_target_gives_none(dist):
+    # Blocks are 0.5-1.4 m tall; the Husky 0.41 m. A steady false box on a 0.69 m block
+    # (closed-loop seed 7) must not become a fix, while the Husky itself (above) still is one.
+    depth, box = ray_depth(dist, 0.6, 0.69)
+    assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
+    # The check can be switched off.
+    assert TargetLocator(max_height_margin_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
+                                                           T_base_cam(), pose()) is not None
+
+
+def test_the_husky_passes_the_height_check_with_depth_noise():
+    # The simulator's depth noise (sigma 0.01 m at 1 m, growing with depth squared: 0.56 m at
+    # 7.5 m) scatters the face's points along their rays; the rays are nearly level, so their
+    # heights above the fitted floor move by millimetres and the Husky still passes.
+    rng = np.random.default_rng(3)
+    depth, box, centre = husky_face_on(7.5)
+    noisy = (depth * (1.0 + 0.01 * depth * rng.standard_normal(depth.shape))).astype(np.float32)
+    m = TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, noisy), INFO, T_base_cam(), pose())
+    assert m is not None

@@ -130,7 +130,8 @@ class TargetLocator:
                  ground_clearance_m: float = 0.06,
                  cluster_gap_m: float = 0.35, dominant_fraction: float = 0.25, min_points: int = 8,
                  surface_to_centre_m: float = 0.31, target_height_m: float = 0.41,
-                 max_range_m: float = 15.0, target_length_m: float = 1.01, target_width_m: float = 0.69) -> None:
+                 max_range_m: float = 15.0, target_length_m: float = 1.01, target_width_m: float = 0.69,
+                 max_height_margin_m: float | None = 0.10) -> None:
         self.min_score = min_score
         self.box_shrink = box_shrink
         self.base_height_m = base_height_m
@@ -143,13 +144,14 @@ class TargetLocator:
         self.target_length_m = target_length_m
         self.target_width_m = target_width_m
         self.max_range_m = max_range_m
+        self.max_height_margin_m = max_height_margin_m
 
     @staticmethod
     def from_config(cfg: Any) -> "TargetLocator":
         t = cfg.perception.target
         return TargetLocator(t.min_score, t.box_shrink, t.base_height_m, t.ground_clearance_m, t.cluster_gap_m,
                              t.dominant_fraction, t.min_points, t.surface_to_centre_m, t.target_height_m,
-                             t.max_range_m, t.target_length_m, t.target_width_m)
+                             t.max_range_m, t.target_length_m, t.target_width_m, t.max_height_margin_m)
 
     def process(self, detections: list[Detection], depth: DepthImage | None, info: CameraInfo,
                 T_base_cam: np.ndarray, pose: PoseEstimate, lidar: LidarScan | None = None,
@@ -201,6 +203,14 @@ class TargetLocator:
         pts = pts[keep]
         if len(pts) < self.min_points:
             return None
+        if self.max_height_margin_m is not None:
+            # Something clearly taller than the target is not the target: a box on a block
+            # (0.5-1.4 m tall here), or a block in front of the target in the same depth
+            # cluster. Sweep seed 7, 2026-12-13: a steady false box on a 0.69 m block became a
+            # confirmed track and the A1 "followed" the block for 82 s.
+            top_m = float(np.quantile(pts[:, 2] - ground_z, 0.95))
+            if top_m > self.target_height_m + self.max_height_margin_m:
+                return None
         centroid = np.median(pts, axis=0)  # robust to the depth noise tails (sigma grows with z²)
         ray = centroid[:2] - cam_w[:2]
         dist = float(np.linalg.norm(ray))
