@@ -547,3 +547,47 @@ def test_give_way_tries_another_direction_when_a_point_is_not_reached() -> None:
     angle = np.arccos(np.clip(np.dot(first, second) / (np.linalg.norm(first) * np.linalg.norm(second)), -1, 1))
     assert angle >= np.pi / 4 - 1e-6
     assert np.linalg.norm(second - [0.9, 0.3]) >= np.hypot(0.9, 0.3) + 0.3  # it still opens the gap
+
+
+def test_give_way_needs_room_to_turn_at_its_end_point() -> None:
+    """The give-way step turns the robot toward the target as it goes, and a turning trot's
+    feet reach past the 0.3 m footprint circle: the end point needs the footprint plus
+    SEARCH's turning margin (0.45 m). Here the first choice, square to the target's path,
+    ends 0.36 m from a block: the footprint alone would pass it (the map's cells quantise
+    its clearance to 0.3 m), the turning margin sends the step another way."""
+    sc = CFG.scoring
+    need = RADIUS + CFG.escape.turn_clearance_margin_m
+    y_block = -sc.give_way_step_m - 0.36
+    world = box_world(np.array([-0.6, y_block - 0.6, 0.0, 0.6, y_block, 0.8]))
+    occ = build_map(world, [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0), (0.0, -1.0)])
+    _, clr_first = occ.grid.lookup(np.array([[0.0, -sc.give_way_step_m]]))
+    assert RADIUS <= clr_first[0] < need  # the case the margin is for
+    coming = TargetState(1.0, TrackStatus.VISIBLE, np.array([0.9, 0.3, 0.3]), np.array([-0.5, 0.0, 0.0]),
+                         np.eye(6), 1.0, np.array([0.9, 0.3, 0.3]))
+    res = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, 0.0, 1.0), coming)
+    assert res.mode == PlannerMode.GIVE_WAY
+    goal = res.reference.poses_xyyaw[-1, :2]
+    assert occ.grid.lookup(goal[None])[1][0] >= need
+    # Against the true block, with one map cell of quantisation allowed.
+    assert clear_of_boxes(res.reference.poses_xyyaw[:, :2], world, need - CFG.occupancy.resolution_m)
+    assert np.linalg.norm(goal - [0.9, 0.3]) >= np.hypot(0.9, 0.3) + 0.3  # it still opens the gap
+
+
+def test_astar_keeps_off_obstacles_where_there_is_room() -> None:
+    """Passing a block with open floor beside it, the recovery path keeps the turning margin
+    (0.45 m) from it; with the preference off, A* hugs the footprint limit (0.3 m)."""
+    from msotq.planning.recovery import plan_path
+
+    world = box_world(np.array([-0.5, -0.5, 0.0, 0.5, 0.5, 0.8]))
+    occ = build_map(world, [(-3.0, 0.0), (3.0, 0.0), (0.0, 2.0), (0.0, -2.0)])
+    rc = CFG.recovery
+    start, goal = np.array([-3.0, 0.3]), np.array([3.0, 0.3])
+    hug = plan_path(occ.grid, start, goal, RADIUS, rc.unknown_cell_cost)
+    keep = plan_path(occ.grid, start, goal, RADIUS, rc.unknown_cell_cost,
+                     comfort_clearance_m=rc.comfort_clearance_m, near_obstacle_cost=rc.near_obstacle_cost)
+    assert occ.grid.lookup(hug)[1].min() < rc.comfort_clearance_m
+    assert occ.grid.lookup(keep)[1].min() >= rc.comfort_clearance_m
+    assert clear_of_boxes(keep, world, rc.comfort_clearance_m - CFG.occupancy.resolution_m)
+    # The detour is short: a few cells, not a way round the arena.
+    length = lambda p: float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))  # noqa: E731
+    assert length(keep) < length(hug) + 0.5

@@ -134,6 +134,10 @@ class EscapeConfig(Section):
 
 class RecoveryConfig(Section):
     unknown_cell_cost: float = Field(3.0, ge=1.0)  # A* prefers seen free space
+    # A* also prefers cells with room to turn: up to near_obstacle_cost more per cell below
+    # comfort_clearance_m (the footprint plus SEARCH's turning margin). None: no preference.
+    comfort_clearance_m: float | None = Field(0.45, gt=0.0)
+    near_obstacle_cost: float = Field(2.0, ge=0.0)
     arrival_radius_m: float = Field(0.6, gt=0.0)
     search_yaw_rate_radps: float = Field(0.6, gt=0.0)
     search_turn_rad: float = Field(6.3, gt=0.0)  # a full turn per scan

@@ -49,6 +49,14 @@ def line_blocked(grid: TraversabilityGrid, a_xy: np.ndarray, b_xy: np.ndarray) -
     return bool(np.any(cls == BLOCKED))
 
 
+def line_min_clearance(grid: TraversabilityGrid, a_xy: np.ndarray, b_xy: np.ndarray) -> float:
+    """The least clearance along the segment a→b, a itself left out."""
+    n = max(2, int(np.ceil(np.linalg.norm(b_xy - a_xy) / (0.5 * grid.resolution_m))))
+    pts = a_xy[None] + np.linspace(0.0, 1.0, n)[1:, None] * (b_xy - a_xy)[None]
+    _, clr = grid.lookup(pts)
+    return float(np.min(clr))
+
+
 class PlannerMode(str, Enum):
     TRACK = "track"
     RECOVER = "recover"
@@ -222,6 +230,13 @@ class Planner:
         dt = self.cfg.peacock.sample_dt_s
         n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
         step_m = sc.give_way_step_m
+        # The step turns the robot toward the target as it goes, and a turning trot sweeps
+        # its feet past the footprint circle: the end needs SEARCH's turning margin, and no
+        # point on the way may come closer to an obstacle than the start is. (Sweep seeds 4
+        # and 6, 2026-12-13: stepping aside into a block 0.4 m from the A1's centre.)
+        need_m = sc.robot_radius_m + self.cfg.escape.turn_clearance_margin_m
+        _, clr_start = grid.lookup(x[:2][None])
+        along_m = min(need_m, float(clr_start[0]))
 
         def way(yaw: float) -> tuple[np.ndarray, float, bool]:
             end = x[:2] + step_m * np.array([np.cos(yaw), np.sin(yaw)])
@@ -230,8 +245,8 @@ class Planner:
             # the two, it can lead into the target (endurance run, 2026-12-13: the A1 pushed
             # against the waiting Husky for two minutes, its goal on the far side).
             opens = float(np.linalg.norm(end - target_xy)) >= gap + 0.3
-            ok = (opens and cls[0] != BLOCKED and float(clr[0]) >= sc.robot_radius_m
-                  and not line_blocked(grid, x[:2], end))
+            ok = (opens and cls[0] != BLOCKED and float(clr[0]) >= need_m
+                  and not line_blocked(grid, x[:2], end) and line_min_clearance(grid, x[:2], end) >= along_m)
             return end, float(clr[0]), ok
 
         fresh = self.mode != PlannerMode.GIVE_WAY
@@ -313,6 +328,11 @@ class Planner:
             probe = ahead[min(n - 1, int(np.ceil(0.6 / (ec.path_speed_mps * dt))))]
             bearing = float(np.arctan2(probe[1] - x[1], probe[0] - x[0])) if np.linalg.norm(probe[:2] - x[:2]) > 1e-6 else x[2]
             if abs(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2]))) > ec.turn_first_rad:
+                # A turn in place beside an obstacle sweeps the feet into it (sweep seed 5,
+                # 2026-12-13): room to turn first.
+                step = self._step_clear(t, x, "no valid trajectory: stepping away from the obstacle to turn to the path")
+                if step is not None:
+                    return PlanResult(PlannerMode.ESCAPE, step[0], step[1], scores, path_xy=self._path)
                 return PlanResult(PlannerMode.ESCAPE, self._rotate_reference(t, x, bearing, None, ec.yaw_rate_radps),
                                   "no valid trajectory: turning toward the A* path", scores, path_xy=self._path)
             return PlanResult(PlannerMode.ESCAPE, ReferenceTrajectory(stamps, ahead),
@@ -445,7 +465,8 @@ class Planner:
         stale = self._path is None or self._path_goal is None or np.linalg.norm(goal - self._path_goal) > 1.0
         if stale or t - self._path_stamp >= rc.replan_period_s:
             self._path = plan_path(self.occupancy.grid, x[:2], goal, self.cfg.scoring.robot_radius_m,
-                                   rc.unknown_cell_cost)
+                                   rc.unknown_cell_cost, comfort_clearance_m=rc.comfort_clearance_m,
+                                   near_obstacle_cost=rc.near_obstacle_cost)
             self._path_goal, self._path_stamp = goal.copy(), t
 
     def _carrot(self, t: float, x: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
