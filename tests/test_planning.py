@@ -591,3 +591,20 @@ def test_astar_keeps_off_obstacles_where_there_is_room() -> None:
     # The detour is short: a few cells, not a way round the arena.
     length = lambda p: float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))  # noqa: E731
     assert length(keep) < length(hug) + 0.5
+
+
+def test_escape_steps_clear_of_the_dead_end_before_turning() -> None:
+    """As above, but 0.4 m from the dead end's wall (sweep seed 5, 2026-12-13: turning in
+    place toward the A* path beside a block): ESCAPE first steps back to where a turn has
+    room (the footprint plus the turning margin), then turns."""
+    world = box_world(wall(1.0, -0.9, 1.0, 0.9), wall(-3.0, 0.9, 1.0, 0.9), wall(-3.0, -0.9, 1.0, -0.9))
+    occ = build_map(world, [(0.0, 0.0), (-2.0, 0.0)])
+    planner = Planner.from_config(CFG, occ)
+    tgt = target_at(-5.0, 0.0)
+    res = planner.plan(pose_at(0.5, 0.0, 0.0), tgt)
+    assert res.mode == PlannerMode.ESCAPE and "stepping away" in res.reason
+    poses = res.reference.poses_xyyaw
+    assert poses[-1, 0] < 0.5 - 0.3 and np.allclose(poses[:, 2], 0.0)  # straight back, heading kept
+    assert clear_of_boxes(poses[:, :2], world, RADIUS)
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 0.1), target_at(-5.0, 0.0, t=0.1))
+    assert res.mode == PlannerMode.ESCAPE and "turning" in res.reason
