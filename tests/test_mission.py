@@ -61,6 +61,13 @@ def test_report_and_outputs(run) -> None:
     # over ~5 m of walking (the LIO alone reaches ~1 cm on recordings; see docs/benchmarks.md).
     assert report["slam_ape_m"]["rmse"] <= 0.05
     assert load_config(out / "config.yaml") == load_config()
+    # Compute: every stage of the stack charged; the motors' PD between the trot controller's
+    # ticks (250 Hz against 500 Hz physics) is the motor drivers' on the A1, reported with
+    # the simulator and not in the stack's total.
+    cpu = report["compute_cpu_s_per_sim_s"]
+    assert all(cpu[k] > 0 for k in ("slam", "detector", "target", "occupancy", "planner", "mpc", "locomotion"))
+    assert "motor_drivers" not in cpu and report["sim_cpu_s_per_sim_s"]["motor_drivers"] > 0
+    assert cpu["stack_total"] == pytest.approx(sum(v for k, v in cpu.items() if k != "stack_total"))
 
 
 def test_interrupted_run_still_writes_its_report(tmp_path: Path, monkeypatch) -> None:

@@ -28,6 +28,10 @@ log = logging.getLogger(__name__)
 
 STAGES = ("slam", "detector", "target", "occupancy", "planner", "mpc", "locomotion")
 RECORD_STAGE = "record"  # `--record`'s writers: timed, but not part of the stack
+# Between the trot controller's ticks the motors close its last command's PD on fresh
+# encoder readings: on the A1 that is its motor drivers' firmware, not the robot's computer,
+# so it is timed with the simulator (`sim_cpu_s_per_sim_s`), not the stack.
+MOTOR_STAGE = "motor_drivers"
 
 
 def mission_planning_config(cfg: MsotqConfig):
@@ -84,7 +88,8 @@ class StageClock:
 
 class TimedMotion:
     """Wraps the A1's motion source to account its compute (the trot controller) apart from
-    the simulator's physics, for the per-stage compute report."""
+    the simulator's physics, for the per-stage compute report. The ticks between the
+    controller's, where only the motors' PD runs, go to MOTOR_STAGE."""
 
     def __init__(self, inner, clock: StageClock) -> None:
         self.inner = inner
@@ -92,7 +97,9 @@ class TimedMotion:
         self.target_waits_for_a1 = getattr(inner, "target_waits_for_a1", False)
 
     def before_step(self, sim, t_s: float) -> None:
-        with self.clock("locomotion"):
+        driver = getattr(self.inner, "driver", None)
+        stage = MOTOR_STAGE if driver is not None and not driver.controller_due(t_s) else "locomotion"
+        with self.clock(stage):
             self.inner.before_step(sim, t_s)
 
     def after_step(self, sim, t_s: float) -> None:
@@ -183,7 +190,7 @@ class Mission:
         self.cfg = cfg
         self.duration_s = duration_s
         self.locomotion = Locomotion.from_config(cfg.locomotion)
-        self.clock = StageClock(STAGES + (RECORD_STAGE,))
+        self.clock = StageClock(STAGES + (RECORD_STAGE, MOTOR_STAGE))
         self.motion = TimedMotion(WalkingMotion(self.locomotion), self.clock)
         self.sim = Simulation(cfg, seed, horizon_s=duration_s + 10.0, base_motion=self.motion)
         cal = self.sim.calibration
@@ -546,6 +553,8 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
         report[key] = {k: spent[k] / sim_t for k in STAGES}
         report[key]["stack_total"] = sum(spent[k] for k in STAGES) / sim_t
     report["sim_cpu_s_per_sim_s"] = {k: v / sim_t for k, v in mission.sim.timing_cpu_s.items()}
+    # Part of the simulator's "motion" (which times all of the A1's before-step hook).
+    report["sim_cpu_s_per_sim_s"][MOTOR_STAGE] = mission.clock.cpu_s[MOTOR_STAGE] / sim_t
     report["sim_s_per_sim_s"] = {k: v / sim_t for k, v in mission.sim.timing_s.items()}
     if mission.recorder is not None:
         report["record"] = {"cpu_s_per_sim_s": mission.clock.cpu_s[RECORD_STAGE] / sim_t, **mission.recorder.summary()}

@@ -37,11 +37,15 @@ class A1Driver:
         qd = np.fromiter((s[1] for s in states), float, 12)
         return q, qd
 
+    def controller_due(self, t_s: float) -> bool:
+        """Does the controller run at this tick (else the motors' PD holds its last command)?"""
+        return t_s + 1e-9 >= self._next_tick_s or self.last_command is None
+
     def apply(self, t_s: float, imu: ImuSample | None) -> JointCommand:
         """Call once per physics tick, before stepSimulation."""
         if imu is not None:
             self._pending_imu = imu
-        if t_s + 1e-9 >= self._next_tick_s or self.last_command is None:
+        if self.controller_due(t_s):
             # Drift-free schedule; after a gap (or at start) it restarts from now.
             nxt = self._next_tick_s + self._period_s
             self._next_tick_s = nxt if nxt > t_s else t_s + self._period_s
