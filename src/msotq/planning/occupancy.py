@@ -1,7 +1,7 @@
 """The OctoMap (pyoctomap) and a dense query cache refreshed incrementally.
 
 The OcTree is the map: scans go in by ray insertion (`insertPointCloud` with a maximum
-range), it is pruned every few updates and exported as `.bt`. Per-cell pyoctomap queries
+range, inner nodes updated lazily), it is pruned every few updates and exported as `.bt`. Per-cell pyoctomap queries
 cost about a microsecond each in Python, too slow for scoring thousands of trajectory
 samples in a 20 ms planner cycle, so the planner reads a dense cache instead: a 3D grid
 (unknown / free / occupied) of the OctoMap's own cells (the box is snapped to its keys)
@@ -225,7 +225,10 @@ class OccupancyMap:
             # World-frame voxels of the map's own size are its cells (keys are floor(x / res)).
             pts = voxel_downsample(pts, self.cfg.resolution_m)
         if pts.shape[0]:
-            self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m)
+            # lazy_eval: the inner nodes' summaries are left stale here (a third of the
+            # insertion's cost); every query reads leaves, and `prune` and `write_bt` bring
+            # the inner nodes up to date first.
+            self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m, lazy_eval=True)
             self._note_insertion(pts, origin)
         self.n_updates += 1
         if self.n_updates % self.cfg.prune_every_updates == 0:
@@ -252,6 +255,7 @@ class OccupancyMap:
         """Collapse inner nodes whose eight children agree, deepest first (pyoctomap exposes
         only the per-node `pruneNode`). Returns the number of nodes pruned. Ray insertion
         already prunes along the rays it touches; this pass catches the rest."""
+        self.tree.updateInnerOccupancy()
         inner: list[tuple[int, np.ndarray]] = []
         depth_max = self.tree.getTreeDepth()
         for node in self.tree.begin_tree():
@@ -362,6 +366,7 @@ class OccupancyMap:
         p.parent.mkdir(parents=True, exist_ok=True)
         # OcTree::writeBinary converts the tree to maximum likelihood in place, which would
         # make every later update slower to change a cell; so write a copy (via .ot).
+        self.tree.updateInnerOccupancy()  # insertions leave them stale (lazy_eval)
         with tempfile.TemporaryDirectory() as tmp:
             ot = str(Path(tmp) / "map.ot")
             self.tree.write(ot)
