@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from msotq.config.base import Section
@@ -72,6 +74,8 @@ class WindowConfig(Section):
     n_keyframes: int = Field(5, ge=2)  # the local bundle adjustment's window
     max_iterations: int = Field(5, ge=1)
     huber_px: float = Field(1.5, gt=0)
+    # "core": the C++ solver (~1 ms/window); "gtsam": the same graph in GTSAM, its reference.
+    backend: Literal["core", "gtsam"] = "core"
 
 
 class VoConfig(Section):

@@ -422,7 +422,7 @@ class StereoVO:
         poses, points = optimise_window(
             kfs, self._landmarks, K[0, 0], K[1, 1], K[0, 2], K[1, 2], self.baseline_m,
             self.cfg.pose.pixel_sigma_px, w.huber_px, w.max_iterations,
-            self.cfg.pose.gyro_prior_sigma_radps if self.use_imu else None)
+            self.cfg.pose.gyro_prior_sigma_radps if self.use_imu else None, backend=w.backend)
         if not points:
             return
         for kf, T in zip(kfs, poses):
