@@ -15,7 +15,8 @@ A second table, at the default cut-off, compares two ways of thinning a scan wit
 every ray: a voxel grid of half the map resolution in the sensor frame (what the mission did
 up to 2026-12-13) and merging the ray ends per map cell in the world frame
 (`occupancy.merge_endpoints`, the default since), each inserted into its own map, and counts
-the cells whose state differs from the every-ray map's.
+the cells whose state differs from the every-ray map's. A third table times insertion with
+OctoMap's inner nodes updated at once against lazily (`occupancy.lazy_inner_updates`).
 """
 
 from __future__ import annotations
@@ -81,6 +82,33 @@ def merge_table(cfg: PlanningConfig, clouds: list, path: np.ndarray) -> list[dic
     return out
 
 
+def lazy_table(cfg: PlanningConfig, clouds: list, path: np.ndarray) -> list[dict]:
+    """Insertion with the inner nodes updated at once against lazily (`lazy_inner_updates`),
+    default cut-off and merging, the two maps taking turns on each scan so that machine load
+    falls on both alike; the two caches must agree cell for cell."""
+    maps = {lazy: OccupancyMap.from_config(cfg.occupancy.model_copy(update={"lazy_inner_updates": lazy}))
+            for lazy in (False, True)}
+    cpu: dict[bool, list[float]] = {False: [], True: []}
+    for o, _, raw in clouds:
+        for lazy, occ in maps.items():
+            c0 = time.thread_time()
+            occ.update(raw, o, refresh=False)
+            cpu[lazy].append(time.thread_time() - c0)
+    for occ in maps.values():
+        occ.refresh()
+    differ = int(np.sum(maps[True].cells != maps[False].cells))
+    out, rows = [], []
+    for lazy in (False, True):
+        r = {"lazy_inner_updates": lazy, "cpu_ms_median": 1e3 * float(np.median(cpu[lazy])),
+             "cpu_ms_mean": 1e3 * float(np.mean(cpu[lazy])), "cells_differing": differ}
+        r["cpu_ratio_to_eager"] = r["cpu_ms_mean"] / (1e3 * float(np.mean(cpu[False])))
+        out.append(r)
+        rows.append(["lazy" if lazy else "at once", r["cpu_ms_median"], r["cpu_ms_mean"], r["cpu_ratio_to_eager"], differ])
+    print(markdown_table(["inner nodes", "median CPU ms", "mean CPU ms", "CPU / at once",
+                          f"cells ≠ (of {maps[True].cells.size})"], rows))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ranges", type=float, nargs="+", default=[6.0, 8.0, 10.0, 12.0])
@@ -123,8 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown_table(["max range [m]", "insertions", "points per scan", "median CPU ms", "mean CPU ms",
                           "known ≤ 4 m of the path", "known ≤ 8 m of the path", "CPU / longest range"], rows))
     merge = merge_table(cfg, clouds, path)
+    lazy = lazy_table(cfg, clouds, path)
     p = save_results("occupancy_range", {"world": "bench.planner's synthetic 20 m arena, 14 blocks",
-                                         "rays_per_scan": int(len(dirs)), "results": results, "merge": merge})
+                                         "rays_per_scan": int(len(dirs)), "results": results, "merge": merge,
+                                         "lazy": lazy})
     print(f"saved {p}")
     return 0
 

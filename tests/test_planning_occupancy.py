@@ -135,6 +135,27 @@ def test_prune_and_bt_export_keep_the_map(tmp_path) -> None:
     assert free is not None and not loaded.isNodeOccupied(free)
 
 
+def test_lazy_inner_updates_give_the_same_map(tmp_path) -> None:
+    """Insertion with OctoMap's lazy_eval (the default) against inner nodes updated at once:
+    the same scans, including an obstacle taken away and scanned again, give the same cache
+    cell for cell, and the lazy tree's .bt export reads back with the same leaves' states."""
+    world = BoxWorld(np.array([wall(2.0, -1.0, 2.0, 1.0), wall(-3.0, -2.0, 3.0, -2.0)]))
+    moved = BoxWorld(world.boxes_m[1:])
+    maps = {lazy: OccupancyMap.from_config(small_map().cfg.model_copy(update={"lazy_inner_updates": lazy}))
+            for lazy in (False, True)}
+    for n, o in enumerate(([0.0, 0.0, 0.35], [0.5, 0.5, 0.35], [0.0, -0.5, 0.35])):
+        w = world if n < 2 else moved
+        for occ in maps.values():
+            occ.update(cast_rays(w, np.array(o), lidar_directions(azimuth_steps=360), 8.0), np.array(o))
+    np.testing.assert_array_equal(maps[True].cells, maps[False].cells)
+    assert np.count_nonzero(maps[True].cells == OCCUPIED) > 50
+    loaded = pyoctomap.OcTree(str(maps[True].write_bt(tmp_path / "lazy.bt")).encode())
+    check = OccupancyMap.from_config(maps[True].cfg)
+    check.tree = loaded
+    check.rebuild()
+    np.testing.assert_array_equal(check.cells, maps[False].cells)
+
+
 def test_incremental_cache_equals_a_full_leaf_walk() -> None:
     """The incremental cache against the reference (every leaf of the tree read back):
     scans from several places, two insertions per refresh, an obstacle that is removed and

@@ -34,9 +34,13 @@ class OccupancyConfig(Section):
     # The clearance field is capped here (the planner scores clearance up to 0.6 m), so that
     # a refresh recomputes it only near changed obstacles.
     clearance_cap_m: float = Field(2.0, gt=0.0)
-    # OctoMap's (non-lazy) insertion already prunes along every ray: a full pass over the
-    # tree found nothing left to prune on bench/planner.py's arena and costs ~0.15 s of
-    # Python, so it runs rarely.
+    # Insert with OctoMap's lazy_eval: the inner nodes' summaries (and pruning along the
+    # rays) wait for `prune` / `write_bt`; every query reads leaves. `bench.occupancy_range`
+    # times both ways in one run.
+    lazy_inner_updates: bool = True
+    # A full pass over the tree (pyoctomap exposes only the per-node `pruneNode`) costs
+    # ~0.15 s of Python, so it runs rarely; with lazy insertion it is also what collapses
+    # uniform subtrees.
     prune_every_updates: int = Field(200, ge=1)
 
 

@@ -225,10 +225,11 @@ class OccupancyMap:
             # World-frame voxels of the map's own size are its cells (keys are floor(x / res)).
             pts = voxel_downsample(pts, self.cfg.resolution_m)
         if pts.shape[0]:
-            # lazy_eval: the inner nodes' summaries are left stale here (a third of the
-            # insertion's cost); every query reads leaves, and `prune` and `write_bt` bring
-            # the inner nodes up to date first.
-            self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m, lazy_eval=True)
+            # lazy_eval (`lazy_inner_updates`): the inner nodes' summaries are left stale
+            # here; every query reads leaves, and `prune` and `write_bt` bring the inner
+            # nodes up to date first.
+            self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m,
+                                       lazy_eval=self.cfg.lazy_inner_updates)
             self._note_insertion(pts, origin)
         self.n_updates += 1
         if self.n_updates % self.cfg.prune_every_updates == 0:
