@@ -1,6 +1,7 @@
 #include "lio.hpp"
 
 #include "cholesky.hpp"
+#include "mat3.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -90,40 +91,6 @@ bool least_eigenvector_closed_form(const double A[3][3], double v[3]) {
 }
 
 constexpr double kInfD = std::numeric_limits<double>::infinity();
-
-void check_finite(const double* v, int n, const char* what) {
-  for (int i = 0; i < n; ++i)
-    if (!std::isfinite(v[i])) throw std::invalid_argument(std::string(what) + " must be finite");
-}
-
-void check_rotation(const double* R, const char* what) {
-  check_finite(R, 9, what);
-  double worst = 0.0;
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) {
-      double dot = 0.0;
-      for (int k = 0; k < 3; ++k) dot += R[3 * k + i] * R[3 * k + j];
-      worst = std::max(worst, std::fabs(dot - (i == j ? 1.0 : 0.0)));
-    }
-  const double det = R[0] * (R[4] * R[8] - R[5] * R[7]) - R[1] * (R[3] * R[8] - R[5] * R[6]) +
-                     R[2] * (R[3] * R[7] - R[4] * R[6]);
-  if (worst > 1e-6 || det < 0)
-    throw std::invalid_argument(std::string(what) + " must be a rotation matrix (orthonormal, det +1)");
-}
-
-inline void mat_vec(const double* R, const double* v, double* out) {
-  for (int i = 0; i < 3; ++i) out[i] = R[3 * i] * v[0] + R[3 * i + 1] * v[1] + R[3 * i + 2] * v[2];
-}
-
-inline void mat_t_vec(const double* R, const double* v, double* out) {
-  for (int i = 0; i < 3; ++i) out[i] = R[i] * v[0] + R[3 + i] * v[1] + R[6 + i] * v[2];
-}
-
-inline void cross(const double* a, const double* b, double* out) {
-  out[0] = a[1] * b[2] - a[2] * b[1];
-  out[1] = a[2] * b[0] - a[0] * b[2];
-  out[2] = a[0] * b[1] - a[1] * b[0];
-}
 
 }  // namespace
 
@@ -447,17 +414,6 @@ void log_so3(const double R[9], double w[3]) {
 }
 
 namespace {
-
-inline void mat_mul3(const double* A, const double* B, double* C) {  // C = A B
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j)
-      C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
-}
-
-inline void mat_t_mul3(const double* A, const double* B, double* C) {  // C = Aᵀ B
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) C[3 * i + j] = A[i] * B[j] + A[3 + i] * B[3 + j] + A[6 + i] * B[6 + j];
-}
 
 // Inverse of a symmetric positive-definite matrix, symmetrised; throws unless it is one.
 std::vector<double> spd_inverse(int n, const double* A, const char* what) {

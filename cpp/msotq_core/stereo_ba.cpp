@@ -2,6 +2,7 @@
 
 #include "cholesky.hpp"
 #include "lio.hpp"  // exp_so3, log_so3
+#include "mat3.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -39,30 +40,6 @@ struct Problem {
   // couples exactly these.
   std::vector<std::int64_t> start, obs;
 };
-
-inline void mat_mul3(const double* A, const double* B, double* C) {
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
-}
-
-inline void mat_t_mul3(const double* A, const double* B, double* C) {  // C = Aᵀ B
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) C[3 * i + j] = A[i] * B[j] + A[3 + i] * B[3 + j] + A[6 + i] * B[6 + j];
-}
-
-inline void mat_vec(const double* R, const double* v, double* out) {
-  for (int i = 0; i < 3; ++i) out[i] = R[3 * i] * v[0] + R[3 * i + 1] * v[1] + R[3 * i + 2] * v[2];
-}
-
-inline void mat_t_vec(const double* R, const double* v, double* out) {
-  for (int i = 0; i < 3; ++i) out[i] = R[i] * v[0] + R[3 + i] * v[1] + R[6 + i] * v[2];
-}
-
-inline void cross(const double* a, const double* b, double* out) {
-  out[0] = a[1] * b[2] - a[2] * b[1];
-  out[1] = a[2] * b[0] - a[0] * b[2];
-  out[2] = a[0] * b[1] - a[1] * b[0];
-}
 
 // GTSAM's Huber on the norm of a factor's whole whitened residual (noiseModel::Robust).
 inline double huber_loss(double r, double k) { return r <= k ? 0.5 * r * r : k * r - 0.5 * k * k; }
@@ -305,19 +282,6 @@ void retract(const std::vector<Pose>& T, const std::vector<double>& X, const std
   for (std::size_t i = 0; i < X.size(); ++i) X_out[i] = X[i] + dp[i];
 }
 
-void check_rotation(const double* R, const std::string& what) {
-  double worst = 0.0;
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) {
-      const double dot = R[i] * R[j] + R[3 + i] * R[3 + j] + R[6 + i] * R[6 + j];
-      worst = std::max(worst, std::fabs(dot - (i == j ? 1.0 : 0.0)));
-    }
-  double C[3];
-  cross(R, R + 3, C);
-  if (!(worst <= 1e-6) || C[0] * R[6] + C[1] * R[7] + C[2] * R[8] < 0.0)
-    throw std::invalid_argument("stereo_window_ba: " + what + " is not a rotation (orthonormal, det +1)");
-}
-
 void check_positive(double v, const char* what) {
   if (!(v > 0.0) || !std::isfinite(v))
     throw std::invalid_argument(std::string("stereo_window_ba: ") + what + " must be finite and > 0");
@@ -358,7 +322,7 @@ StereoBaResult stereo_window_ba(const double* poses, std::int64_t n_kf, const do
       for (int j = 0; j < 3; ++j) T[k].R[3 * i + j] = P[4 * i + j];
       T[k].t[i] = P[4 * i + 3];
     }
-    check_rotation(T[k].R, "poses[" + std::to_string(k) + "]");
+    check_rotation(T[k].R, fn + "poses[" + std::to_string(k) + "]");
   }
   std::vector<double> X(points, points + 3 * n_points);
   for (std::int64_t i = 0; i < 3 * n_points; ++i)
@@ -389,7 +353,7 @@ StereoBaResult stereo_window_ba(const double* poses, std::int64_t n_kf, const do
       const std::string what = "gyro_R_prev_cur[" + std::to_string(k - 1) + "]";
       for (int i = 0; i < 9; ++i)
         if (!std::isfinite(Rm[i])) throw std::invalid_argument(fn + what + " must be finite");
-      check_rotation(Rm, what);
+      check_rotation(Rm, fn + what);
       Tie tie;
       tie.k = k;
       tie.inv_sigma = 1.0 / s;
