@@ -608,3 +608,25 @@ def test_escape_steps_clear_of_the_dead_end_before_turning() -> None:
     assert clear_of_boxes(poses[:, :2], world, RADIUS)
     res = planner.plan(pose_at(0.0, 0.0, 0.0, 0.1), target_at(-5.0, 0.0, t=0.1))
     assert res.mode == PlannerMode.ESCAPE and "turning" in res.reason
+
+
+def test_give_way_steps_through_a_pinch_rather_than_hold_still() -> None:
+    """The A1 0.35 m from obstacles, the waiting target 0.8 m south: the only way that opens
+    the gap runs west through a pinch of 0.3 m clearance (the footprint, less than where the
+    robot stands) to an end point with 0.35 m (the footprint, short of the turning margin).
+    The step is taken: holding still there deadlocked sweep seed 1 for 100 s, the Husky
+    waiting for the A1 to move. (A hand-made clearance field: these exact values do not come
+    out of a scanned map's 0.2 m cells.)"""
+    g = open_grid()
+    g.clearance_m[:] = 0.1  # everywhere else too close to step to
+    cell = lambda x, y: tuple(int(v) for v in g.cell_of(np.array([x, y]))[:2])  # noqa: E731
+    g.clearance_m[cell(0.1, 0.1)] = 0.35
+    for x in (-0.1, -0.3, -0.5, -0.7):
+        g.clearance_m[cell(x, 0.1)] = 0.30
+    g.clearance_m[cell(-0.9, 0.1)] = 0.35
+    occ = OccupancyMap.from_config(CFG.occupancy)
+    occ.grid = g
+    res = Planner.from_config(CFG, occ).plan(pose_at(0.1, 0.1, np.pi / 2, 1.0), target_at(0.1, -0.7, t=1.0))
+    assert res.mode == PlannerMode.GIVE_WAY and "stepping out of its way" in res.reason
+    end = res.reference.poses_xyyaw[-1, :2]
+    assert end[0] < 0.1 - 0.5 and abs(end[1] - 0.1) < 1e-6  # west, through the pinch

@@ -231,21 +231,24 @@ class Planner:
         n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
         step_m = sc.give_way_step_m
         # The step turns the robot toward the target as it goes, and a turning trot sweeps
-        # its feet past the footprint circle: the end needs SEARCH's turning margin, and no
-        # point on the way may come closer to an obstacle than the start is. (Sweep seeds 4
-        # and 6, 2026-12-13: stepping aside into a block 0.4 m from the A1's centre.)
+        # its feet past the footprint circle: an end point with SEARCH's turning margin is
+        # preferred, one with the footprint alone taken only when no way has the margin, and
+        # no point on the way may come inside the footprint unless the start already is.
+        # (Sweep seeds 4 and 6, 2026-12-13: stepping aside into a block 0.4 m from the A1's
+        # centre. Requiring the margin everywhere on the way instead left the A1 of seed 1
+        # holding still for 100 s in a pinch 0.35 m wide, the Husky waiting for it.)
         need_m = sc.robot_radius_m + self.cfg.escape.turn_clearance_margin_m
         _, clr_start = grid.lookup(x[:2][None])
-        along_m = min(need_m, float(clr_start[0]))
+        along_m = min(sc.robot_radius_m, float(clr_start[0])) - 1e-6
 
-        def way(yaw: float) -> tuple[np.ndarray, float, bool]:
+        def way(yaw: float, end_clearance_m: float = sc.robot_radius_m) -> tuple[np.ndarray, float, bool]:
             end = x[:2] + step_m * np.array([np.cos(yaw), np.sin(yaw)])
             cls, clr = grid.lookup(end[None])
             # A step must open the gap: square to a velocity that points off the line between
             # the two, it can lead into the target (endurance run, 2026-12-13: the A1 pushed
             # against the waiting Husky for two minutes, its goal on the far side).
             opens = float(np.linalg.norm(end - target_xy)) >= gap + 0.3
-            ok = (opens and cls[0] != BLOCKED and float(clr[0]) >= need_m
+            ok = (opens and cls[0] != BLOCKED and float(clr[0]) >= end_clearance_m
                   and not line_blocked(grid, x[:2], end) and line_min_clearance(grid, x[:2], end) >= along_m)
             return end, float(clr[0]), ok
 
@@ -274,12 +277,17 @@ class Planner:
             self._give_way_goal_t = t
             side, goal = self._give_way_side, None
             aside = path_yaw + side * np.pi / 2
-            for yaw in (aside, aside + side * np.pi / 6, aside - side * np.pi / 6, away_yaw, path_yaw - side * np.pi / 2):
-                if any(abs(np.arctan2(np.sin(yaw - b), np.cos(yaw - b))) < np.pi / 4 for b in self._give_way_blocked):
-                    continue
-                end, _, ok = way(yaw)
-                if ok:
-                    goal = end
+            ways = [yaw for yaw in (aside, aside + side * np.pi / 6, aside - side * np.pi / 6, away_yaw,
+                                    path_yaw - side * np.pi / 2)
+                    if not any(abs(np.arctan2(np.sin(yaw - b), np.cos(yaw - b))) < np.pi / 4
+                               for b in self._give_way_blocked)]
+            for end_clearance_m in (need_m, sc.robot_radius_m):
+                for yaw in ways:
+                    end, _, ok = way(yaw, end_clearance_m)
+                    if ok:
+                        goal = end
+                        break
+                if goal is not None:
                     break
             self._give_way_goal = goal
         self.mode = PlannerMode.GIVE_WAY
