@@ -83,3 +83,18 @@ def test_the_prediction_is_carried_to_the_scan_time_and_needs_a_position() -> No
     assert f.process(scan_of(box_faces(1.0, 2.5)), pose(), np.eye(4), old, 0.0) is None
     never = TargetState(0.0, TrackStatus.LOST, np.full(3, np.nan), np.zeros(3), np.eye(6), np.nan, np.full(3, np.nan))
     assert f.process(scan_of(box_faces(0.0, 2.5)), pose(), np.eye(4), never, 0.0) is None
+
+
+def test_an_unmapped_object_taller_than_the_target_is_not_the_target() -> None:
+    """A 0.69 m block near the prediction that the map does not hold (the map keeps points near
+    the track out, so a track that has slid onto a block leaves it unmapped): no fix, or the
+    track would feed on the block (closed-loop seed 7). The Husky-sized box is still found."""
+    f = LidarTargetFollower.from_config(CFG)
+    block = box_faces(0.0, 2.5, 0.88, 1.44, 0.69)
+    assert f.process(scan_of(block), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) is None
+    assert f.process(scan_of(box_faces(0.0, 2.5)), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) is not None
+    # The check can be switched off (`perception.target.max_height_margin_m: null`).
+    cfg = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
+        "target": CFG.perception.target.model_copy(update={"max_height_margin_m": None})})})
+    assert LidarTargetFollower.from_config(cfg).process(scan_of(block), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) \
+        is not None

@@ -12,6 +12,8 @@ the last sweep, around the track's prediction:
 - candidates in cells the OctoMap holds occupied are the static world (walls, blocks) and
   are dropped: the tracked target's own points never enter the map (`Mission` keeps them
   out), so what is left near the prediction is something that moves;
+- if what is left stands clearly taller than the target (95th percentile of its heights
+  above the target's height plus `target.max_height_margin_m`), it is not the target: no fix;
 - enough points left, spread no wider than the target's diagonal, give a fix: their median
   moved by the visible-surface offset along the ray (as `TargetLocator`).
 
@@ -38,7 +40,7 @@ class LidarTargetFollower:
     def __init__(self, gate_radius_m: float = 0.9, min_points: int = 8, min_height_m: float = 0.10,
                  height_margin_m: float = 0.10, sigma_m: float = 0.20, base_height_m: float = 0.30,
                  target_height_m: float = 0.41, target_half_diagonal_m: float = 0.61,
-                 surface_to_centre_m: float = 0.31) -> None:
+                 surface_to_centre_m: float = 0.31, max_height_margin_m: float | None = 0.10) -> None:
         self.gate_radius_m = gate_radius_m
         self.min_points = min_points
         self.min_height_m = min_height_m
@@ -48,13 +50,15 @@ class LidarTargetFollower:
         self.target_height_m = target_height_m
         self.target_half_diagonal_m = target_half_diagonal_m
         self.surface_to_centre_m = surface_to_centre_m
+        self.max_height_margin_m = max_height_margin_m
 
     @staticmethod
     def from_config(cfg: Any) -> "LidarTargetFollower":
         f, t = cfg.perception.lidar_follow, cfg.perception.target
         return LidarTargetFollower(f.gate_radius_m, f.min_points, f.min_height_m, f.height_margin_m, f.sigma_m,
                                    t.base_height_m, t.target_height_m,
-                                   0.5 * float(np.hypot(t.target_length_m, t.target_width_m)), t.surface_to_centre_m)
+                                   0.5 * float(np.hypot(t.target_length_m, t.target_width_m)), t.surface_to_centre_m,
+                                   t.max_height_margin_m)
 
     def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                 stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
@@ -69,9 +73,19 @@ class LidarTargetFollower:
         floor_z = float(pose.T_world_base[2, 3] - self.base_height_m)
         h = pts[:, 2] - floor_z
         near = np.hypot(pts[:, 0] - guess[0], pts[:, 1] - guess[1]) <= self.gate_radius_m
-        pts = pts[near & (h >= self.min_height_m) & (h <= self.target_height_m + self.height_margin_m)]
+        keep = near & (h >= self.min_height_m)
+        pts, h = pts[keep], h[keep]
         if len(pts) and is_static is not None:
-            pts = pts[~np.asarray(is_static(pts), dtype=bool)]
+            moving = ~np.asarray(is_static(pts), dtype=bool)
+            pts, h = pts[moving], h[moving]
+        if self.max_height_margin_m is not None and len(pts) >= self.min_points \
+                and float(np.quantile(h, 0.95)) > self.target_height_m + self.max_height_margin_m:
+            # Something taller than the target stands in the gate and is not in the map: not
+            # the target. The map keeps points near the track out (`Mission`), so a track
+            # that has slid onto a block would otherwise feed itself on the block's own points
+            # (sweep seed 7, 2026-12-13: "followed" a 0.69 m block for 100 s).
+            return None
+        pts = pts[h <= self.target_height_m + self.height_margin_m]
         if len(pts) < self.min_points:
             return None
         centroid = np.median(pts, axis=0)
