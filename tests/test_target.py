@@ -156,12 +156,29 @@ def test_a_box_on_something_taller_than_the_target_gives_none(dist):
                                                            T_base_cam(), pose()) is not None
 
 
-def test_the_husky_passes_the_height_check_with_depth_noise():
+@pytest.mark.parametrize("dist", [2.0, 5.0, 7.5])
+def test_the_husky_passes_the_height_check_with_depth_noise(dist):
     # The simulator's depth noise (sigma 0.01 m at 1 m, growing with depth squared: 0.56 m at
     # 7.5 m) scatters the face's points along their rays; the rays are nearly level, so their
     # heights above the fitted floor move by millimetres and the Husky still passes.
     rng = np.random.default_rng(3)
-    depth, box, centre = husky_face_on(7.5)
+    depth, box, centre = husky_face_on(dist)
     noisy = (depth * (1.0 + 0.01 * depth * rng.standard_normal(depth.shape))).astype(np.float32)
     m = TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, noisy), INFO, T_base_cam(), pose())
     assert m is not None
+
+
+def test_a_box_on_the_low_part_of_a_wall_gives_none() -> None:
+    """A false box on the bottom 0.35 m of a 1.5 m wall 1.2 m away (closed-loop seed 8): its
+    own points are no taller than the Husky, but the wall goes on above the box at the same
+    depth, so it is not the target. The Husky with the far wall behind it still is."""
+    depth, _ = ray_depth(1.2, 3.0, 1.5)
+    v = np.arange(INFO.height)
+    z_row = CAM_HEIGHT_M - (v - INFO.cy) / INFO.fy * 1.2  # height of each image row on the wall
+    rows = np.nonzero((z_row >= 0.05) & (z_row <= 0.35))[0]
+    box = np.array([120.0, rows.min(), 200.0, rows.max() + 1])
+    assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
+    assert TargetLocator(max_height_margin_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
+                                                           T_base_cam(), pose()) is not None
+    depth, box, _ = husky_face_on(2.0)
+    assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is not None

@@ -208,8 +208,14 @@ class TargetLocator:
             # (0.5-1.4 m tall here), or a block in front of the target in the same depth
             # cluster. Sweep seed 7, 2026-12-13: a steady false box on a 0.69 m block became a
             # confirmed track and the A1 "followed" the block for 82 s.
-            top_m = float(np.quantile(pts[:, 2] - ground_z, 0.95))
-            if top_m > self.target_height_m + self.max_height_margin_m:
+            top_m = self.target_height_m + self.max_height_margin_m
+            if float(np.quantile(pts[:, 2] - ground_z, 0.95)) > top_m:
+                return None
+            # A box on the low part of something taller (a wall, 1.5 m: seed 8, the same
+            # sweep): the same surface goes on above the box. The rows above it, at the
+            # cluster's depth, must not hold points higher than the target.
+            if source == "depth" and self._taller_above(det.box_xyxy, depth, info, T_world_cam, cam_w, pts,
+                                                       ground_z, top_m):
                 return None
         centroid = np.median(pts, axis=0)  # robust to the depth noise tails (sigma grows with z²)
         ray = centroid[:2] - cam_w[:2]
@@ -226,6 +232,24 @@ class TargetLocator:
         cov = self._covariance(ray / max(dist, 1e-6), dist, pose)
         return TargetMeasurement(pose.stamp_s if depth is None else depth.stamp_s, centre, cov, centroid,
                                  len(pts), source, det.score, det.box_xyxy)
+
+    def _taller_above(self, box_xyxy: np.ndarray, depth: DepthImage, info: CameraInfo, T_world_cam: np.ndarray,
+                      cam_w: np.ndarray, pts: np.ndarray, ground_z: float, top_m: float) -> bool:
+        """Do the image rows above the box (as many as the box is tall, shrunk at the sides
+        like the box) mostly hold points at the object's depth (its 10-90 % range, widened
+        by the cluster gap) higher than top_m above the floor? "Mostly": a third of the
+        band, so that depth noise scattering the background into that range (sigma 1.4 m at
+        12 m) does not count."""
+        x0, y0, x1, y1 = box_xyxy
+        band = box_depth_points(np.array([x0, max(0.0, y0 - (y1 - y0)), x1, y0]), depth.depth_m, info,
+                                self.box_shrink, self.max_range_m)
+        if len(band) < self.min_points:
+            return False
+        band = band @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+        lo, hi = np.quantile(np.linalg.norm(pts - cam_w, axis=1), [0.1, 0.9])
+        rb = np.linalg.norm(band - cam_w, axis=1)
+        same = (rb >= lo - self.cluster_gap_m) & (rb <= hi + self.cluster_gap_m) & (band[:, 2] - ground_z > top_m)
+        return int(np.count_nonzero(same)) >= max(self.min_points, len(band) / 3)
 
     def _covariance(self, ray_xy: np.ndarray, dist_m: float, pose: PoseEstimate) -> np.ndarray:
         """Along the ray: the heading-dependent surface offset (±0.1 m) and depth noise; across: small.
