@@ -44,7 +44,8 @@ class TargetLocatorConfig(Section):
     target_width_m: float = Field(0.69, gt=0)
     target_height_m: float = Field(0.41, gt=0)
     # No fix when the object's points (95th percentile) stand higher than the target's height
-    # plus this: a false box on a block. None: no height check.
+    # plus this, or the same surface goes on above the box that high (a false box on a block
+    # or a wall); the LiDAR follower refuses unmapped points that tall too. None: no checks.
     max_height_margin_m: float | None = Field(0.10, ge=0)
     max_range_m: float = Field(15.0, gt=0)
 
