@@ -182,3 +182,30 @@ def test_a_box_on_the_low_part_of_a_wall_gives_none() -> None:
                                                            T_base_cam(), pose()) is not None
     depth, box, _ = husky_face_on(2.0)
     assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is not None
+
+
+@pytest.mark.parametrize("dist", [0.7, 1.5, 4.0])
+def test_a_small_box_in_the_middle_of_a_block_face_gives_none(dist: float) -> None:
+    """Closed-loop seed 7 (2026-12-13): the detector boxed a dark patch of a 0.69 m block's
+    texture, 0.13 x 0.07 m at 0.7 m, 0.35-0.40 m above the floor. The height checks pass such
+    a box (its points and the rows above it are lower than the Husky plus 0.1 m); its size at
+    that depth does not, while the Husky partly hidden behind a block's edge (0.25 m of it
+    showing, full height) still gives a fix."""
+    depth, _ = ray_depth(dist, 0.6, 0.69)
+    v, u = np.arange(INFO.height), np.arange(INFO.width)
+    z_row = CAM_HEIGHT_M - (v - INFO.cy) / INFO.fy * dist
+    y_col = -(u - INFO.cx) / INFO.fx * dist
+    rows, cols = np.nonzero((z_row >= 0.33) & (z_row <= 0.40))[0], np.nonzero(np.abs(y_col) <= 0.065)[0]
+    box = np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], float)
+    assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
+    assert TargetLocator(min_box_extent_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
+                                                        T_base_cam(), pose()) is not None
+    # The Husky 1 m further on, all but its left 0.25 m hidden behind a block (0.6 m tall),
+    # boxed tightly on what shows: narrow but full height, so it still gives a fix.
+    edge_m = (0.505 - 0.25) * dist / (dist + 1.0)  # the block's edge on the ray to y = 0.255 m
+    depth, box, _ = husky_face_on(dist + 1.0, occluder=(dist, -1.5, edge_m, 0.6))
+    rows = slice(int(box[1]) + 4, int(box[3]) - 4)
+    cols = np.nonzero((np.abs(depth[rows] - (dist + 1.0)) < 0.01).any(axis=0))[0]
+    narrow = np.array([cols.min(), box[1], cols.max() + 1, box[3]], float)
+    m = TargetLocator().process([Detection(narrow, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose())
+    assert m is not None and abs(m.surface_centroid_world_m[0] - (0.2 + dist + 1.0)) < 0.05

@@ -47,6 +47,12 @@ class TargetLocatorConfig(Section):
     # plus this, or the same surface goes on above the box that high (a false box on a block
     # or a wall); the LiDAR follower refuses unmapped points that tall too. None: no checks.
     max_height_margin_m: float | None = Field(0.10, ge=0)
+    # No fix from a box whose width and height, at the object's depth, are both under this: a
+    # Husky-like patch in a block's texture (sweep seed 7, 2026-12-13: a 0.13 x 0.07 m box in
+    # the middle of a 0.69 m block's face). The Husky's box is 0.69-1.2 x 0.41 m; hidden in
+    # part, it keeps one of them unless a block covers all but a corner. Boxes touching the
+    # image border are exempt (their extent is cut). None: no check.
+    min_box_extent_m: float | None = Field(0.3, gt=0)
     max_range_m: float = Field(15.0, gt=0)
 
 

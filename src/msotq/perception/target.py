@@ -123,6 +123,11 @@ def nearest_dominant_cluster(ranges_m: np.ndarray, gap_m: float, dominant_fracti
     return max(groups, key=len)
 
 
+def _touches_border(box_xyxy: np.ndarray, info: CameraInfo, margin_px: float = 1.0) -> bool:
+    x0, y0, x1, y1 = box_xyxy
+    return bool(x0 <= margin_px or y0 <= margin_px or x1 >= info.width - margin_px or y1 >= info.height - margin_px)
+
+
 class TargetLocator:
     """`process(detections, depth, info, T_base_cam, pose)` → the target's world position, or None."""
 
@@ -131,7 +136,7 @@ class TargetLocator:
                  cluster_gap_m: float = 0.35, dominant_fraction: float = 0.25, min_points: int = 8,
                  surface_to_centre_m: float = 0.31, target_height_m: float = 0.41,
                  max_range_m: float = 15.0, target_length_m: float = 1.01, target_width_m: float = 0.69,
-                 max_height_margin_m: float | None = 0.10) -> None:
+                 max_height_margin_m: float | None = 0.10, min_box_extent_m: float | None = 0.3) -> None:
         self.min_score = min_score
         self.box_shrink = box_shrink
         self.base_height_m = base_height_m
@@ -145,13 +150,15 @@ class TargetLocator:
         self.target_width_m = target_width_m
         self.max_range_m = max_range_m
         self.max_height_margin_m = max_height_margin_m
+        self.min_box_extent_m = min_box_extent_m
 
     @staticmethod
     def from_config(cfg: Any) -> "TargetLocator":
         t = cfg.perception.target
         return TargetLocator(t.min_score, t.box_shrink, t.base_height_m, t.ground_clearance_m, t.cluster_gap_m,
                              t.dominant_fraction, t.min_points, t.surface_to_centre_m, t.target_height_m,
-                             t.max_range_m, t.target_length_m, t.target_width_m, t.max_height_margin_m)
+                             t.max_range_m, t.target_length_m, t.target_width_m, t.max_height_margin_m,
+                             t.min_box_extent_m)
 
     def process(self, detections: list[Detection], depth: DepthImage | None, info: CameraInfo,
                 T_base_cam: np.ndarray, pose: PoseEstimate, lidar: LidarScan | None = None,
@@ -203,6 +210,12 @@ class TargetLocator:
         pts = pts[keep]
         if len(pts) < self.min_points:
             return None
+        T_cam_world = np.linalg.inv(T_world_cam)
+        z_cam = float(np.median(pts @ T_cam_world[2, :3] + T_cam_world[2, 3]))
+        if self.min_box_extent_m is not None and not _touches_border(det.box_xyxy, info):
+            x0, y0, x1, y1 = det.box_xyxy
+            if max((x1 - x0) * z_cam / info.fx, (y1 - y0) * z_cam / info.fy) < self.min_box_extent_m:
+                return None
         if self.max_height_margin_m is not None:
             # Something clearly taller than the target is not the target: a box on a block
             # (0.5-1.4 m tall here), or a block in front of the target in the same depth
@@ -224,7 +237,7 @@ class TargetLocator:
         offset = self.surface_to_centre_m
         x0, _, x1, _ = det.box_xyxy
         if x0 > 1 and x1 < info.width - 1:  # a box cut by the image border under-states the width
-            z_cam = float(np.linalg.inv(T_world_cam)[2, :3] @ centroid + np.linalg.inv(T_world_cam)[2, 3])
+            z_cam = float(T_cam_world[2, :3] @ centroid + T_cam_world[2, 3])
             offset = surface_offset_m((x1 - x0) * z_cam / info.fx, self.target_length_m, self.target_width_m)
         if dist > 1e-6:
             centre[:2] += ray / dist * offset
