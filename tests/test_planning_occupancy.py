@@ -99,6 +99,14 @@ def test_rays_clear_a_removed_obstacle_and_respect_max_range() -> None:
     short.update(np.array([[5.0, 0.0, 0.4]]), o)
     assert short.occupancy_at(np.array([[5.0, 0.0, 0.4]]))[0] == UNKNOWN  # beyond max range: not a hit
     assert short.occupancy_at(np.array([[2.0, 0.0, 0.4]]))[0] == FREE  # but the ray clears up to it
+    # A noisier sensor's cloud (the depth camera) can stop its rays shorter than the map's
+    # cut-off, and the cache (`_core.ray_cells`) follows the tree.
+    occ = small_map()
+    occ.update(np.array([[5.0, 0.0, 0.4], [0.0, 3.0, 0.4]]), o, max_range_m=4.0)
+    occ.refresh()
+    probe = np.array([[5.0, 0.0, 0.4], [3.5, 0.0, 0.4], [4.5, 0.0, 0.4], [0.0, 3.0, 0.4]])
+    assert occ.occupancy_at(probe).tolist() == [UNKNOWN, FREE, UNKNOWN, OCCUPIED]
+    assert [occ.tree.getLabels(probe[i:i + 1])[0] for i in range(4)] == occ.occupancy_at(probe).tolist()
 
 
 

@@ -368,7 +368,8 @@ class Mission:
             with clock("occupancy"):
                 self.planner.occupancy.update_from_depth(s.rgbd.depth, self.sim.rgbd.info, pose,
                                                          self.calibration.T_base_cam_rgbd, m.depth_stride_px,
-                                                         refresh=False, **self._target_exclusion())
+                                                         refresh=False, max_range_m=m.depth_occupancy_max_range_m,
+                                                         **self._target_exclusion())
 
     def _plan(self, t: float) -> None:
         from msotq.planning.planner import pose_xyyaw

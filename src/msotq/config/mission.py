@@ -23,6 +23,11 @@ class MissionConfig(Section):
     depth_to_occupancy: bool = True  # also insert depth points (below the LiDAR's lowest ring)
     depth_stride_px: int = Field(6, ge=1)  # subsample depth pixels for the OctoMap
     depth_occupancy_rate_hz: float = Field(5.0, gt=0)  # depth insertions (at most the detection rate)
+    # The depth's rays stop here in the OctoMap (the LiDAR's go on to occupancy.max_range_m).
+    # Its noise grows with depth squared (sim.rgbd.depth_noise_m, 1 cm at 1 m): 0.16 m at 4 m,
+    # 0.64 m at 8 m, so far hits land several 0.1 m cells off; the LiDAR (2 cm) maps that far
+    # anyway, and the depth is for what lies below its lowest ring, within ~2 m.
+    depth_occupancy_max_range_m: float = Field(4.0, gt=0)
     # Points this close (in the plane) to the tracked target stay out of the OctoMap: the
     # Husky is 0.99 x 0.67 m (half-diagonal 0.6 m) and the track is good to ~0.15 m.
     target_map_exclusion_radius_m: float = Field(0.75, ge=0)

@@ -204,13 +204,16 @@ class OccupancyMap:
         return cls(cfg)
 
     def update(self, points_world: np.ndarray, origin_world: np.ndarray, refresh: bool = True,
-               exclude_xy_m: np.ndarray | None = None, exclude_radius_m: float = 0.0) -> None:
+               exclude_xy_m: np.ndarray | None = None, exclude_radius_m: float = 0.0,
+               max_range_m: float | None = None) -> None:
         """Insert one cloud by ray casting from the sensor origin and note the cache cells it
         can change; then refresh the cache (`refresh=False` defers that, so that several
         insertions share one refresh). Points within `exclude_radius_m` of `exclude_xy_m` (in
         the plane) are left out: a moving object's own hits, the tracked target's, would leave
         a trail of occupied cells across the path that follows it, and misses clear an
-        occupied cell only slowly."""
+        occupied cell only slowly. `max_range_m` cuts this cloud's rays shorter than the
+        map's `max_range_m` (a noisier sensor)."""
+        max_range = self.cfg.max_range_m if max_range_m is None else min(float(max_range_m), self.cfg.max_range_m)
         pts = np.ascontiguousarray(points_world, dtype=np.float64)
         origin = np.ascontiguousarray(origin_world, dtype=np.float64).reshape(-1)
         if pts.ndim != 2 or pts.shape[1] != 3:
@@ -228,18 +231,17 @@ class OccupancyMap:
             # lazy_eval (`lazy_inner_updates`): the inner nodes' summaries are left stale
             # here; every query reads leaves, and `prune` and `write_bt` bring the inner
             # nodes up to date first.
-            self.tree.insertPointCloud(pts, origin, max_range=self.cfg.max_range_m,
-                                       lazy_eval=self.cfg.lazy_inner_updates)
-            self._note_insertion(pts, origin)
+            self.tree.insertPointCloud(pts, origin, max_range=max_range, lazy_eval=self.cfg.lazy_inner_updates)
+            self._note_insertion(pts, origin, max_range)
         self.n_updates += 1
         if self.n_updates % self.cfg.prune_every_updates == 0:
             self.prune()
         if refresh:
             self.refresh()
 
-    def _note_insertion(self, pts: np.ndarray, origin: np.ndarray) -> None:
+    def _note_insertion(self, pts: np.ndarray, origin: np.ndarray, max_range_m: float) -> None:
         """Write the certain outcomes of one insertion into the cache; mark the rest to read back."""
-        miss, hit, query = _core.ray_cells(pts, origin, float(self.cfg.max_range_m), float(self.cfg.resolution_m),
+        miss, hit, query = _core.ray_cells(pts, origin, float(max_range_m), float(self.cfg.resolution_m),
                                            [int(k) for k in self._key_lo], list(self._shape), RAY_TIE_TOLERANCE_M)
         flat = self.cells.reshape(-1)
         pending = self._pending
@@ -286,7 +288,8 @@ class OccupancyMap:
 
     def update_from_depth(self, depth: DepthImage, info: CameraInfo, pose: PoseEstimate, T_base_cam: np.ndarray,
                           stride: int = 4, refresh: bool = True, **exclude) -> None:
-        """A depth image (every `stride`-th pixel) through the SLAM pose estimate."""
+        """A depth image (every `stride`-th pixel) through the SLAM pose estimate; `exclude`
+        as in `update`, and its `max_range_m`."""
         pts = depth_to_points(depth, info, stride)
         self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64), refresh, **exclude)
 
