@@ -81,7 +81,8 @@ def _row(r: dict, faults: str, load_average: list[float], source: str = "") -> d
             "safety": r["safety"], "slam_ape_m": r.get("slam_ape_m"),
             "compute_cpu_s_per_sim_s": r["compute_cpu_s_per_sim_s"], "compute_s_per_sim_s": r["compute_s_per_sim_s"],
             "sim_cpu_s_per_sim_s": r["sim_cpu_s_per_sim_s"], "fault_reports": r.get("faults", []),
-            "wall_s": r["wall_s"], "load_average_1min": load_average, "source": source}
+            "wall_s": r["wall_s"], "load_average_1min": load_average, "source": source,
+            "code": r.get("code")}  # the code that made the run (reports before 2026-12-14 lack it)
 
 
 if __name__ == "__main__":

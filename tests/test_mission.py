@@ -91,6 +91,9 @@ def test_interrupted_run_still_writes_its_report(tmp_path: Path, monkeypatch) ->
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["interrupted"] is True
     assert report["duration_s"] == pytest.approx(1.0, abs=0.01)
+    import msotq  # the report says which code made it
+
+    assert report["code"]["msotq"] == msotq.__version__
     assert "robot_gt.tum" in res.files
 
 

@@ -480,6 +480,28 @@ class Mission:
         self.sim.close()
 
 
+def code_version() -> dict:
+    """The package version and, from a git checkout, its commit (with "+dirty" for uncommitted
+    changes), so that a report says which code made it: a sweep runs for hours while the code
+    moves on."""
+    import subprocess
+
+    import msotq
+
+    out = {"msotq": msotq.__version__, "git_commit": None}
+    here = Path(msotq.__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=here,
+                                timeout=5, check=False)
+        if commit.returncode == 0 and commit.stdout.strip():
+            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
+                                   capture_output=True, text=True, cwd=here, timeout=5, check=False)
+            out["git_commit"] = commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass  # not a checkout (an installed wheel), or no git: the version alone
+    return out
+
+
 def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) -> MissionResult:
     """Report, figures, trajectories, maps and config of a (possibly interrupted) run."""
     from msotq.eval import figures
@@ -495,7 +517,7 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     g = mission.log
     t = np.asarray(g.t_s)
     report: dict = {"scenario": mission.cfg.sim.world.scenario, "seed": mission.sim.seed,
-                    "duration_s": float(mission.sim.t_s), "interrupted": interrupted}
+                    "duration_s": float(mission.sim.t_s), "interrupted": interrupted, "code": code_version()}
     if len(t) < 2:
         report["error"] = "run too short to evaluate"
         (out / "report.json").write_text(json.dumps(report, indent=1))
