@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 
 from msotq.errors import InputError
-from msotq.eval.scenario_bench import aggregate, parse_seeds, run_sweep, success
+from msotq.errors import DataError
+from msotq.eval.scenario_bench import aggregate, merge_sweeps, parse_seeds, run_sweep, success, write_sweep
 
 
 def square_job(x: int) -> dict:
@@ -49,3 +50,28 @@ def test_ray_local_instance_matches_pool() -> None:
     pytest.importorskip("ray")
     jobs = [4, 2, 5]
     assert run_sweep(jobs, ray_address="local", fn=square_job) == run_sweep(jobs, workers=1, fn=square_job)
+
+
+def test_merge_sweeps_tabulates_halves_as_one(tmp_path) -> None:
+    """Two halves of a sweep (seeds 1-2 and 3) give the rows and aggregate of the whole; the
+    same seed in both halves, or a folder without sweep.json, is an error naming it."""
+    row = {"falls": 0, "collisions": 0, "losses": 0, "longest_tracked_s": 10.0, "median_reacquire_s": 2.0,
+           "mean_following_distance_m": 1.6, "ape_rmse_m": 0.05, "stack_cpu_s_per_sim_s": 0.4}
+    halves = {"a": [(2, 0.5), (1, 0.95)], "b": [(3, 0.97)]}
+    for name, runs in halves.items():
+        (tmp_path / name).mkdir()
+        rows = [{"scenario": "default", "seed": sd, "tracked_fraction": f, **row} for sd, f in runs]
+        write_sweep(tmp_path / name, rows, aggregate(rows))
+    merged = merge_sweeps([tmp_path / "b", tmp_path / "a"])
+    assert [r["seed"] for r in merged] == [1, 2, 3]
+    agg = aggregate(merged)
+    assert agg["runs"] == 3 and agg["success_rate"] == pytest.approx(2 / 3)
+    assert agg["median_tracked_fraction"] == pytest.approx(0.95)
+    with pytest.raises(DataError, match="seed 3: in more than one"):
+        merge_sweeps([tmp_path / "b", tmp_path / "b"])
+    with pytest.raises(DataError, match="sweep.json"):
+        merge_sweeps([tmp_path / "a", tmp_path / "missing"])
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "sweep.json").write_text('{"aggregate": {}}')
+    with pytest.raises(DataError, match="field 'runs'"):
+        merge_sweeps([tmp_path / "c"])

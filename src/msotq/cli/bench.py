@@ -76,3 +76,18 @@ def bench_track(
     agg = aggregate(rows)
     write_sweep(out_dir, rows, agg)
     typer.echo(markdown(rows, agg))
+
+
+@app.command("merge")
+def bench_merge(
+    sweeps: List[Path] = typer.Argument(..., help="Folders of `msotq bench track` runs (each with sweep.json)."),
+    out: Path = typer.Option(Path("out/bench_merge"), "--out", "-o", help="Output folder for the merged table."),
+) -> None:
+    """One table from several sweeps: halves run at different times or on different machines."""
+    from msotq.eval.scenario_bench import aggregate, markdown, merge_sweeps, write_sweep
+
+    rows = merge_sweeps(sweeps)
+    out_dir = prepare_out_dir(out)
+    agg = aggregate(rows)
+    write_sweep(out_dir, rows, agg)
+    typer.echo(markdown(rows, agg))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msotq.errors import InputError
+from msotq.errors import DataError, InputError
 
 
 @dataclass(frozen=True)
@@ -157,6 +157,31 @@ def markdown(rows: list[dict], agg: dict) -> str:
     lines += ["", "| aggregate | value |", "|---|---|"] + [f"| {k} | {f(v) if isinstance(v, float) else v} |"
                                                           for k, v in agg.items()]
     return "\n".join(lines)
+
+
+def merge_sweeps(dirs: list[Path]) -> list[dict]:
+    """The runs of several sweeps (each folder's `sweep.json`), sorted by scenario and seed:
+    halves of one sweep run at different times or on different machines, tabulated as one.
+    The same scenario and seed twice is an error (which run would count?)."""
+    rows: list[dict] = []
+    for d in dirs:
+        path = Path(d) / "sweep.json"
+        try:
+            runs = json.loads(path.read_text())["runs"]
+        except OSError as e:
+            raise DataError(f"{path}: cannot read it ({e.strerror}); expected the sweep.json of `msotq bench track`") from e
+        except (ValueError, KeyError, TypeError) as e:
+            raise DataError(f"{path}: field 'runs': expected a JSON object with a list of runs") from e
+        if not isinstance(runs, list) or not all(isinstance(r, dict) and "scenario" in r and "seed" in r for r in runs):
+            raise DataError(f"{path}: field 'runs': expected a list of runs, each with 'scenario' and 'seed'")
+        rows += runs
+    seen: set[tuple[str, int]] = set()
+    for r in rows:
+        key = (str(r["scenario"]), int(r["seed"]))
+        if key in seen:
+            raise DataError(f"scenario {key[0]!r} seed {key[1]}: in more than one of {[str(d) for d in dirs]}")
+        seen.add(key)
+    return sorted(rows, key=lambda r: (str(r["scenario"]), int(r["seed"])))
 
 
 def write_sweep(out_dir: Path, rows: list[dict], agg: dict) -> None:
