@@ -120,3 +120,31 @@ def test_evaluation_frame_keeps_a_level_estimate_level() -> None:
     heading = np.degrees(np.arctan2(far_sim[1] - T_sim0[1, 3], far_sim[0] - T_sim0[0, 3]))
     assert heading == pytest.approx(30.0)
     np.testing.assert_allclose((T_sim_est @ T_est0)[:3, 3], T_sim0[:3, 3])
+
+
+def test_code_version_names_only_our_own_checkout(tmp_path, monkeypatch) -> None:
+    """From this checkout the report names its commit; a copy of the package inside some other
+    git repository (a venv in a user's project) must not report that repository's commit."""
+    import shutil
+    import subprocess
+
+    import msotq
+    from msotq.mission import code_version
+
+    v = code_version()
+    assert v["msotq"] == msotq.__version__
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                          cwd=Path(msotq.__file__).parent, check=False).stdout.strip()
+    if head:  # a git checkout (CI clones one); an installed wheel has no commit to name
+        assert v["git_commit"] in (head, head + "+dirty")
+    if shutil.which("git") is None:
+        return
+    other = tmp_path / "project"
+    pkg = other / ".venv" / "lib" / "msotq"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    subprocess.run(["git", "init", "-q", str(other)], check=True)
+    subprocess.run(["git", "-c", "user.name=u", "-c", "user.email=u@x", "commit", "-q", "--allow-empty", "-m", "x"],
+                   cwd=other, check=True)
+    monkeypatch.setattr(msotq, "__file__", str(pkg / "__init__.py"))
+    assert code_version() == {"msotq": msotq.__version__, "git_commit": None}

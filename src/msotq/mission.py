@@ -491,6 +491,12 @@ def code_version() -> dict:
     out = {"msotq": msotq.__version__, "git_commit": None}
     here = Path(msotq.__file__).resolve().parent
     try:
+        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True, cwd=here,
+                             timeout=5, check=False).stdout.strip()
+        # Only our own checkout: an installed copy inside some other repository (a venv in a
+        # user's project) must not report that repository's commit.
+        if not top or (Path(top) / "src" / "msotq").resolve() != here:
+            return out
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=here,
                                 timeout=5, check=False)
         if commit.returncode == 0 and commit.stdout.strip():
