@@ -209,3 +209,22 @@ def test_a_small_box_in_the_middle_of_a_block_face_gives_none(dist: float) -> No
     narrow = np.array([cols.min(), box[1], cols.max() + 1, box[3]], float)
     m = TargetLocator().process([Detection(narrow, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose())
     assert m is not None and abs(m.surface_centroid_world_m[0] - (0.2 + dist + 1.0)) < 0.05
+
+
+def test_a_box_whose_points_all_lie_low_gives_none() -> None:
+    """Closed-loop seed 8 (2026-12-14): a box on the bottom 0.21 m of the arena's 1.5 m wall,
+    0.9 m away, seen obliquely. Its size is the Husky's and the rows above it reach only
+    0.56 m, so the height checks pass it; but nothing hides the Husky's top (0.41 m) from a
+    camera at 0.34 m, and these points reach 0.21 m. The Husky itself still gives a fix."""
+    depth, _ = ray_depth(0.9, 3.0, 1.5)
+    v = np.arange(INFO.height)
+    z_row = CAM_HEIGHT_M - (v - INFO.cy) / INFO.fy * 0.9
+    rows = np.nonzero((z_row >= 0.0) & (z_row <= 0.21))[0]
+    box = np.array([60.0, rows.min(), 160.0, rows.max() + 1])
+    assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
+    assert TargetLocator(min_top_fraction=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
+                                                        T_base_cam(), pose()) is not None
+    for dist in (0.9, 3.0, 7.5):
+        depth, box, _ = husky_face_on(dist)
+        assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(),
+                                       pose()) is not None

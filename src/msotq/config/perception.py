@@ -53,6 +53,12 @@ class TargetLocatorConfig(Section):
     # part, it keeps one of them unless a block covers all but a corner. Boxes touching the
     # image border are exempt (their extent is cut). None: no check.
     min_box_extent_m: float | None = Field(0.3, gt=0)
+    # No fix when the object's points (95th percentile of their heights) do not reach this
+    # share of the target's height: nothing hides the Husky's top from a camera at 0.34 m, so a
+    # box whose points all lie low is something else (sweep seed 8, 2026-12-14: a box on the
+    # bottom 0.21 m of the arena's wall, 0.9 m away). Boxes touching the image's top border are
+    # exempt. None: no check.
+    min_top_fraction: float | None = Field(0.6, gt=0, le=1)
     max_range_m: float = Field(15.0, gt=0)
 
 

@@ -136,7 +136,8 @@ class TargetLocator:
                  cluster_gap_m: float = 0.35, dominant_fraction: float = 0.25, min_points: int = 8,
                  surface_to_centre_m: float = 0.31, target_height_m: float = 0.41,
                  max_range_m: float = 15.0, target_length_m: float = 1.01, target_width_m: float = 0.69,
-                 max_height_margin_m: float | None = 0.10, min_box_extent_m: float | None = 0.3) -> None:
+                 max_height_margin_m: float | None = 0.10, min_box_extent_m: float | None = 0.3,
+                 min_top_fraction: float | None = 0.6) -> None:
         self.min_score = min_score
         self.box_shrink = box_shrink
         self.base_height_m = base_height_m
@@ -151,6 +152,7 @@ class TargetLocator:
         self.max_range_m = max_range_m
         self.max_height_margin_m = max_height_margin_m
         self.min_box_extent_m = min_box_extent_m
+        self.min_top_fraction = min_top_fraction
 
     @staticmethod
     def from_config(cfg: Any) -> "TargetLocator":
@@ -158,7 +160,7 @@ class TargetLocator:
         return TargetLocator(t.min_score, t.box_shrink, t.base_height_m, t.ground_clearance_m, t.cluster_gap_m,
                              t.dominant_fraction, t.min_points, t.surface_to_centre_m, t.target_height_m,
                              t.max_range_m, t.target_length_m, t.target_width_m, t.max_height_margin_m,
-                             t.min_box_extent_m)
+                             t.min_box_extent_m, t.min_top_fraction)
 
     def process(self, detections: list[Detection], depth: DepthImage | None, info: CameraInfo,
                 T_base_cam: np.ndarray, pose: PoseEstimate, lidar: LidarScan | None = None,
@@ -216,6 +218,9 @@ class TargetLocator:
             x0, y0, x1, y1 = det.box_xyxy
             if max((x1 - x0) * z_cam / info.fx, (y1 - y0) * z_cam / info.fy) < self.min_box_extent_m:
                 return None
+        if self.min_top_fraction is not None and det.box_xyxy[1] > 1.0 and \
+                float(np.quantile(pts[:, 2] - ground_z, 0.95)) < self.min_top_fraction * self.target_height_m:
+            return None
         if self.max_height_margin_m is not None:
             # Something clearly taller than the target is not the target: a box on a block
             # (0.5-1.4 m tall here), or a block in front of the target in the same depth
