@@ -218,8 +218,9 @@ class TargetLocator:
             x0, y0, x1, y1 = det.box_xyxy
             if max((x1 - x0) * z_cam / info.fx, (y1 - y0) * z_cam / info.fy) < self.min_box_extent_m:
                 return None
+        top_of_points_m = float(np.quantile(pts[:, 2] - ground_z, 0.95))
         if self.min_top_fraction is not None and det.box_xyxy[1] > 1.0 and \
-                float(np.quantile(pts[:, 2] - ground_z, 0.95)) < self.min_top_fraction * self.target_height_m:
+                top_of_points_m < self.min_top_fraction * self.target_height_m:
             return None
         if self.max_height_margin_m is not None:
             # Something clearly taller than the target is not the target: a box on a block
@@ -227,7 +228,7 @@ class TargetLocator:
             # cluster. Sweep seed 7, 2026-12-13: a steady false box on a 0.69 m block became a
             # confirmed track and the A1 "followed" the block for 82 s.
             top_m = self.target_height_m + self.max_height_margin_m
-            if float(np.quantile(pts[:, 2] - ground_z, 0.95)) > top_m:
+            if top_of_points_m > top_m:
                 return None
             # A box on the low part of something taller (a wall, 1.5 m: seed 8, the same
             # sweep): the same surface goes on above the box. The rows above it, at the
