@@ -130,6 +130,63 @@ def test_a_prediction_without_a_path_sends_the_recovery_to_the_last_seen_positio
     assert planner.plan(pose_at(0, 0, 0), blind).mode == PlannerMode.SEARCH
 
 
+def test_recovery_walks_fast_on_open_floor_slow_near_obstacles_and_turns_before_it_walks() -> None:
+    """The A* path's reference runs at path_speed_mps where the floor is open, at
+    path_speed_near_obstacle_mps beside a wall, and barely moves while the robot faces away
+    from the path (it must turn first, in its footprint)."""
+    rc = CFG.recovery
+    # A corridor 1 m wide along y = 0 (clearance 0.3 m at its axis, in 0.2 m cells), open
+    # floor south of it.
+    world = box_world(wall(-4.0, 0.5, 6.0, 0.5), wall(-4.0, -0.5, 6.0, -0.5))
+    occ = build_map(world, [(0, 0), (3.0, 0), (-3.0, 0), (0, -3.0), (3.0, -3.0)])
+    dt = CFG.peacock.sample_dt_s
+
+    def first_second_m(x0: float, y0: float, yaw: float, goal_xy: tuple[float, float]) -> float:
+        planner = Planner.from_config(CFG, occ)
+        tgt = TargetState(0.0, TrackStatus.LOST, np.array([*goal_xy, 0.3]), np.zeros(3), np.eye(6), -3.0,
+                          np.array([*goal_xy, 0.3]))
+        res = planner.plan(pose_at(x0, y0, yaw), tgt)
+        assert res.mode == PlannerMode.RECOVER
+        xy = res.reference.poses_xyyaw[:, :2]
+        k = int(round(1.0 / dt))
+        return float(np.sum(np.linalg.norm(np.diff(xy[:k + 1], axis=0), axis=1)))
+
+    # Open floor 3-4 m from the wall, facing the goal: the full speed (to a map cell).
+    assert first_second_m(-2.0, -3.0, 0.0, (4.0, -3.0)) == pytest.approx(rc.path_speed_mps, abs=0.05)
+    # Along the corridor (clearance under comfort_clearance_m): the slow speed.
+    assert first_second_m(-2.0, 0.0, 0.0, (4.0, 0.0)) == pytest.approx(rc.path_speed_near_obstacle_mps, abs=0.05)
+    # Facing away from the goal on open floor: the least factor of the full speed.
+    assert first_second_m(-2.0, -3.0, np.pi, (4.0, -3.0)) == pytest.approx(
+        rc.min_heading_speed_factor * rc.path_speed_mps, abs=0.05)
+
+
+def test_path_reference_poses_with_vertex_speeds_integrates_them() -> None:
+    from msotq.planning.recovery import path_reference_poses
+
+    path = np.column_stack([np.linspace(0.0, 4.0, 41), np.zeros(41)])
+    speed = np.where(path[:, 0] < 1.0, 0.5, 1.0)  # 0.5 m/s for the first metre, then 1 m/s
+    poses = path_reference_poses(path, 0.0, 9.9, 0.1, 31, vertex_speed_mps=speed)
+    # 1 m at 0.5 m/s takes 2 s; the next second adds 1 m (to a sample of interpolation).
+    assert poses[20, 0] == pytest.approx(1.0, abs=0.06)
+    assert poses[30, 0] == pytest.approx(2.0, abs=0.1)
+    assert np.all(np.diff(poses[:, 0]) >= 0) and np.allclose(poses[:, 2], 0.0)
+    with pytest.raises(ValueError, match="vertex_speed_mps"):
+        path_reference_poses(path, 0.0, 1.0, 0.1, 5, vertex_speed_mps=speed[:-1])
+
+
+def test_search_turns_first_toward_where_the_lost_target_was_heading() -> None:
+    """Arrived where the target was lost, the scan turns first toward the side it was
+    driving to: left for a target heading to the robot's left, right for its right."""
+    occ = build_map(box_world(), [(0, 0)])
+    for vy, sign in ((1.0, 1.0), (-1.0, -1.0)):
+        planner = Planner.from_config(CFG, occ)
+        tgt = TargetState(0.0, TrackStatus.LOST, np.array([0.2, 0.0, 0.3]), np.array([0.0, vy, 0.0]), np.eye(6),
+                          -3.0, np.array([0.2, 0.0, 0.3]))
+        res = planner.plan(pose_at(0, 0, 0), tgt)
+        assert res.mode == PlannerMode.SEARCH
+        assert np.sign(res.reference.poses_xyyaw[-1, 2]) == sign
+
+
 def test_dead_end_turns_then_leaves() -> None:
     """Facing the end of a dead end with the target behind: no forward trajectory is free,
     so the planner says ESCAPE and turns in place toward the A* path out (behind it); once

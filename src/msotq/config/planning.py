@@ -143,9 +143,20 @@ class RecoveryConfig(Section):
     comfort_clearance_m: float | None = Field(0.45, gt=0.0)
     near_obstacle_cost: float = Field(2.0, ge=0.0)
     arrival_radius_m: float = Field(0.6, gt=0.0)
-    search_yaw_rate_radps: float = Field(0.6, gt=0.0)
+    # A full scan takes 2π / this: 7.9 s at 0.8 rad/s (10.5 s at 0.6, the sweep at 55713a3).
+    # TRACK turns at up to 1.2 rad/s; SEARCH steps clear of obstacles before it turns.
+    search_yaw_rate_radps: float = Field(0.8, gt=0.0)
     search_turn_rad: float = Field(6.3, gt=0.0)  # a full turn per scan
-    path_speed_mps: float = Field(0.5, gt=0.0)
+    # Along the A* path: path_speed_mps on open floor (clearance ≥ open_clearance_m), down to
+    # path_speed_near_obstacle_mps at comfort_clearance_m and below, and slower still while the
+    # robot faces away from the path (× cos of the heading error, at least
+    # min_heading_speed_factor), so that it turns before it walks. The Husky drives at up to
+    # 1 m/s: at a flat 0.5 m/s a robot left 5 m behind took 13-15 s to see it again (sweep
+    # seeds 9 and 10 at 55713a3).
+    path_speed_mps: float = Field(0.8, gt=0.0)
+    path_speed_near_obstacle_mps: float = Field(0.4, gt=0.0)
+    open_clearance_m: float = Field(1.0, gt=0.0)
+    min_heading_speed_factor: float = Field(0.25, gt=0.0, le=1.0)
     replan_period_s: float = Field(1.0, gt=0.0)
     # After a full scan without the target, go on pursue_step_m along its last velocity and
     # scan again; max_search_rounds scans in all, then `after_search`. A target stopped when lost

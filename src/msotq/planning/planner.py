@@ -132,6 +132,7 @@ class Planner:
             self._search_exhausted = False
             self._search_rounds = 0
             self._pursuit_offset_xy = np.zeros(2)
+            self._lost_velocity_xy = np.zeros(2)
             self._prediction_unreachable = False
             return self._track(t, x, u_now, target.position_world_m[:2], target.velocity_world_mps[:2])
         if self._search_exhausted:  # until the target is reacquired
@@ -375,17 +376,42 @@ class Planner:
         k = int(np.argmin(np.linalg.norm(self._path - x[:2], axis=1)))
         path = np.vstack([x[:2], self._path[k + 1:]]) if k + 1 < len(self._path) else np.vstack([x[:2], self._path[-1:]])
         n = int(round(self.library.t_s[0, 0, -1] / self.cfg.peacock.sample_dt_s)) + 1
-        poses = path_reference_poses(path, x[2], rc.path_speed_mps, self.cfg.peacock.sample_dt_s, n)
+        poses = path_reference_poses(path, x[2], rc.path_speed_mps, self.cfg.peacock.sample_dt_s, n,
+                                     vertex_speed_mps=self._path_speeds(path, x[2]))
         self.mode = PlannerMode.RECOVER
         stamps = t + self.cfg.peacock.sample_dt_s * np.arange(n)
         return PlanResult(PlannerMode.RECOVER, ReferenceTrajectory(stamps, poses),
                           "target lost: A* to its last known position", path_xy=self._path)
 
+    def _path_speeds(self, path: np.ndarray, yaw: float) -> np.ndarray:
+        """Speed (m/s) at each path vertex: fast on open floor, slow near obstacles and while
+        the robot still faces away from the path."""
+        rc = self.cfg.recovery
+        near_m = rc.comfort_clearance_m if rc.comfort_clearance_m is not None else (
+            self.cfg.scoring.robot_radius_m + self.cfg.escape.turn_clearance_margin_m)
+        _, clr = self.occupancy.grid.lookup(path)
+        speed = np.interp(clr, [near_m, max(rc.open_clearance_m, near_m + 1e-3)],
+                          [rc.path_speed_near_obstacle_mps, rc.path_speed_mps])
+        s_along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        if s_along[-1] > 1e-6:
+            # the path's direction 0.4 m on (as path_reference_poses faces), against the heading
+            ahead = min(0.4, float(s_along[-1]))
+            d = np.array([np.interp(ahead, s_along, path[:, 0]), np.interp(ahead, s_along, path[:, 1])]) - path[0]
+            err = float(np.arctan2(d[1], d[0])) - yaw
+            speed = speed * max(rc.min_heading_speed_factor, float(np.cos(err)))
+        return speed
+
     def _search(self, t: float, x: np.ndarray, dt: float, goal: np.ndarray | None, why: str) -> PlanResult:
         rc = self.cfg.recovery
         if self.mode != PlannerMode.SEARCH:
             self._searched_rad = 0.0
-            if goal is not None:  # start turning toward where the target was heading
+            # Start turning toward where the target was heading: along the track's velocity
+            # when it was lost (at the goal itself the bearing to it is noise), else toward
+            # the goal.
+            v = self._lost_velocity_xy
+            if float(np.linalg.norm(v)) >= rc.pursue_min_speed_mps:
+                self._search_dir = 1.0 if np.sin(np.arctan2(v[1], v[0]) - x[2]) >= 0 else -1.0
+            elif goal is not None:
                 bearing = np.arctan2(goal[1] - x[1], goal[0] - x[0])
                 self._search_dir = 1.0 if np.sin(bearing - x[2]) >= 0 else -1.0
         elif not self._search_stepping:  # only the time spent turning counts toward the scan

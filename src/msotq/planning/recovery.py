@@ -110,11 +110,21 @@ def plan_path(grid: TraversabilityGrid, start_xy: np.ndarray, goal_xy: np.ndarra
 
 
 def path_reference_poses(path_xy: np.ndarray, yaw0: float, speed_mps: float, dt_s: float,
-                         n_samples: int) -> np.ndarray:
-    """Poses (n, 3) moving along the path at constant speed, facing along it."""
+                         n_samples: int, vertex_speed_mps: np.ndarray | None = None) -> np.ndarray:
+    """Poses (n, 3) moving along the path, facing along it: at speed_mps, or at the speed
+    given per path vertex (interpolated along the path) with `vertex_speed_mps`."""
     seg = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
     s_along = np.concatenate([[0.0], np.cumsum(seg)])
-    s = np.minimum(speed_mps * dt_s * np.arange(n_samples), s_along[-1])
+    if vertex_speed_mps is None:
+        s = np.minimum(speed_mps * dt_s * np.arange(n_samples), s_along[-1])
+    else:
+        v = np.asarray(vertex_speed_mps, dtype=np.float64)
+        if v.shape != (len(path_xy),) or not np.all(v > 0):
+            raise ValueError(f"path_reference_poses: vertex_speed_mps must be ({len(path_xy)},) and > 0, "
+                             f"got shape {v.shape}")
+        s = np.zeros(n_samples)
+        for k in range(1, n_samples):  # explicit Euler along the path: speed where the sample is
+            s[k] = min(s[k - 1] + float(np.interp(s[k - 1], s_along, v)) * dt_s, s_along[-1])
     x = np.interp(s, s_along, path_xy[:, 0])
     y = np.interp(s, s_along, path_xy[:, 1])
     if path_xy.shape[0] >= 2:
