@@ -207,6 +207,7 @@ class Mission:
         self.mpc = VelocityMpc.from_config(cfg.planning.mpc)
         self.hider = TargetHider(self.sim.client, self.sim.husky.body_id)
         self.obstacle_ids = frozenset(self.sim.bodies.wall_ids + self.sim.bodies.block_ids)
+        self._wall_ids = frozenset(self.sim.bodies.wall_ids)
 
         m = cfg.mission
         phys = cfg.sim.physics_rate_hz
@@ -409,10 +410,16 @@ class Mission:
         g.planner_mode.append(self._last_plan.mode.value if self._last_plan is not None else "stop")
         g.command.append(tuple(float(x) for x in self._u_prev))
         contacts = pb.getContactPoints(bodyA=self.sim.a1.body_id, physicsClientId=self.sim.client)
-        hit = any(c[2] in self.obstacle_ids for c in contacts)
+        hits = [c for c in contacts if c[2] in self.obstacle_ids]
+        hit = bool(hits)
         if hit and not self._collision_prev:
             self.collisions += 1
-            self.events.append({"t_s": s.t_s, "event": "collision"})
+            # Which part of the A1 touched what, and in which planner mode: what a user needs
+            # to tell a foot clipping a wall in a turn from the body walking into it.
+            links = sorted({self._a1_link_name(c[3]) for c in hits})
+            kinds = sorted({"wall" if c[2] in self._wall_ids else "block" for c in hits})
+            self.events.append({"t_s": s.t_s, "event": "collision", "a1_links": links, "obstacles": kinds,
+                                "planner_mode": g.planner_mode[-1]})
         self._collision_prev = hit
         touch = any(c[2] == self.sim.husky.body_id for c in contacts)
         if touch and not self._target_contact_prev:
@@ -429,6 +436,13 @@ class Mission:
             pose = self.pose
             with self.clock(RECORD_STAGE):
                 self.recorder.state(s.t_s, pose, self.target, s.gt)
+
+    def _a1_link_name(self, link_index: int) -> str:
+        import pybullet as pb
+
+        if link_index < 0:
+            return "trunk"
+        return pb.getJointInfo(self.sim.a1.body_id, link_index, physicsClientId=self.sim.client)[12].decode()
 
     def _target_visible_gt(self) -> bool:
         """Ground truth for evaluation: the target is in the camera's view and not occluded
