@@ -28,8 +28,11 @@ demo: build
 test: build
 	$(PY) -m pytest -q
 
+# The benchmarks that need no recorded data, one after another (each prints its table and
+# writes bench/results/NAME.json); the others take recordings: docs/benchmarks.md says how.
+BENCHES ?= ikd_scaling mpc planner occupancy_range sim_rates detector locomotion
 bench: build
-	$(PY) bench/run_all.py
+	for b in $(BENCHES); do OMP_NUM_THREADS=1 $(PY) -m bench.$$b || exit $$?; done
 
 clean:
 	rm -rf build $(VENV) out
