@@ -687,3 +687,51 @@ def test_give_way_steps_through_a_pinch_rather_than_hold_still() -> None:
     assert res.mode == PlannerMode.GIVE_WAY and "stepping out of its way" in res.reason
     end = res.reference.poses_xyyaw[-1, :2]
     assert end[0] < 0.1 - 0.5 and abs(end[1] - 0.1) < 1e-6  # west, through the pinch
+
+
+# The A1's outline standing (its links' bounding boxes): x -0.35..+0.23 m, y ±0.15 m.
+A1_OUTLINE_BODY = np.array([(x, y) for x in np.linspace(-0.35, 0.23, 13) for y in np.linspace(-0.15, 0.15, 7)])
+
+
+def outline_clearance(world: BoxWorld, poses_xyyaw: np.ndarray) -> float:
+    """The least distance (m) from the A1's outline at these poses to the true boxes."""
+    c, s = np.cos(poses_xyyaw[:, 2]), np.sin(poses_xyyaw[:, 2])
+    b = world.boxes_m
+    least = np.inf
+    for ox, oy in A1_OUTLINE_BODY:
+        p = poses_xyyaw[:, :2] + np.column_stack([c * ox - s * oy, s * ox + c * oy])
+        dx = np.maximum(0.0, np.maximum(b[None, :, 0] - p[:, None, 0], p[:, None, 0] - b[None, :, 3]))
+        dy = np.maximum(0.0, np.maximum(b[None, :, 1] - p[:, None, 1], p[:, None, 1] - b[None, :, 4]))
+        least = min(least, float(np.hypot(dx, dy).min()))
+    return least
+
+
+def test_body_discs_keep_the_a1_outline_off_a_corner_it_turns_round() -> None:
+    """Turning left round a wall's end: with the base disc alone, valid trajectories bring the
+    A1's rear within 0.1 m of the true wall (the rear cuts inside the base's path); with the
+    discs along the body every valid one keeps the whole outline 0.15 m off it. (0.15 m: the
+    discs' margin round the outline is 0.15 m, the map's 0.2 m cells take up to a cell of that
+    back, and this scene measures 0.21 m.)"""
+    world = box_world(wall(1.0, 0.45, 1.0, 4.0))
+    occ = build_map(world, [(0, 0), (0.5, -1.0), (2.0, -0.5)])
+    lib = Planner.from_config(CFG, occ).library
+    pose = np.array([0.6, 0.0, 0.0])
+    least = {}
+    for offsets in ((), CFG.scoring.footprint_offsets_m):
+        M = score_matrix(lib, occ.grid, pose, np.zeros(3), CFG.scoring.model_copy(update={"footprint_offsets_m": offsets}))
+        rows, cols = np.nonzero(M > 0)
+        assert rows.size > 0  # the robot can still go on
+        least[offsets] = min(outline_clearance(world, to_world(lib.poses_body[r, c], pose)) for r, c in zip(rows, cols))
+    assert least[()] < 0.1
+    assert least[CFG.scoring.footprint_offsets_m] >= 0.15
+
+
+def test_a_robot_backed_up_to_a_wall_can_still_walk_away() -> None:
+    """The rear disc already inside the footprint at the start (a wall 0.35 m behind the
+    base, at the rear knees): trajectories that do not bring it nearer stay valid, so the
+    planner tracks instead of escaping."""
+    world = box_world(wall(-0.45, -3.0, -0.45, 3.0))
+    occ = build_map(world, [(0, 0), (1.0, 1.0), (1.0, -1.0)])
+    res = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, 0.0), target_at(4.0, 1.0))
+    assert res.mode == PlannerMode.TRACK
+    assert res.reference.poses_xyyaw[-1, 0] > 1.0  # walking away from the wall

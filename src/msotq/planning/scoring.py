@@ -1,8 +1,9 @@
 """Score matrix M, distance matrix D and the selection argmax S = M ∘ D (paper eqs. 12–13).
 
 M (rows × columns of the peacock library) in [0, 1]:
-- 0 for an invalid trajectory: any sample whose footprint (a disc of the robot radius)
-  touches a blocked column (occupied space), or, with caution about unknown space, a
+- 0 for an invalid trajectory: any sample whose footprint (discs of the robot radius at the
+  base and along the body axis, at the sample's heading) touches a blocked column (occupied
+  space), or, with caution about unknown space, a
   sample whose body band nobody has seen free, farther than the sensor's blind radius but
   nearer than the stopping distance at the trajectory's speed (v·t_react + v²/2a + a margin): the
   robot must be able to stop before space it knows nothing about; replanning at 10 Hz sees
@@ -53,11 +54,12 @@ def score_matrix(lib: PeacockLibrary, grid: TraversabilityGrid, pose_xyyaw: np.n
     K = lib.poses_body.shape[2]
     k0 = int(np.floor(cfg.check_from_fraction * (K - 1)))
     safe = footprint_ok(clr[..., k0:], cls[..., k0:], cfg.robot_radius_m).all(axis=2)
-    M = lib.valid & safe & (conservative | unknown_stop_ok(lib, grid, world, cls, cfg))
+    body_safe, body_min_clr = body_discs_ok(grid, world, pose_xyyaw, cfg, k0)
+    M = lib.valid & safe & body_safe & (conservative | unknown_stop_ok(lib, grid, world, cls, cfg))
     per_sample = np.where(cls == TRAVERSABLE, 1.0, np.where(cls == TRAV_UNKNOWN, cfg.unknown_sample_weight, 0.0))
     trav = per_sample.mean(axis=2)
     end_factor = np.where(cls[..., -1] == TRAVERSABLE, 1.0, cfg.unknown_end_weight)
-    min_clr = np.min(clr, axis=2)
+    min_clr = np.minimum(np.min(clr, axis=2), body_min_clr)
     span = max(cfg.clearance_good_m - cfg.robot_radius_m, 1e-6)
     clearance = 0.5 + 0.5 * np.clip((min_clr - cfg.robot_radius_m) / span, 0.0, 1.0)
     M = M * trav * end_factor * clearance * dynamic_window_factor(lib, velocity_now, cfg)
@@ -67,6 +69,24 @@ def score_matrix(lib: PeacockLibrary, grid: TraversabilityGrid, pose_xyyaw: np.n
         slowest = np.argmin(lib.speeds_mps)
         M[np.arange(M.shape[0]) != slowest] = 0.0
     return M
+
+
+def body_discs_ok(grid: TraversabilityGrid, world: np.ndarray, pose_xyyaw: np.ndarray, cfg: ScoringConfig,
+                  k0: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(R, C) whether the discs at `footprint_offsets_m` along each sample's body axis keep
+    robot_radius_m (or, for a disc nearer than that at the current pose, its clearance now)
+    from blocked columns, and (R, C) the least clearance of those discs."""
+    ok = np.ones(world.shape[:2], dtype=bool)
+    least = np.full(world.shape[:2], np.inf)
+    yaw0 = float(pose_xyyaw[2])
+    for off in cfg.footprint_offsets_m:
+        disc = world[..., :2] + off * np.stack([np.cos(world[..., 2]), np.sin(world[..., 2])], axis=-1)
+        _, clr = grid.lookup(disc)
+        _, clr_now = grid.lookup(np.asarray(pose_xyyaw[:2]) + off * np.array([np.cos(yaw0), np.sin(yaw0)]))
+        need = min(cfg.robot_radius_m, float(clr_now) - 1e-6)
+        ok &= (clr[..., k0:] >= need).all(axis=2)
+        least = np.minimum(least, clr.min(axis=2))
+    return ok, least
 
 
 def unknown_stop_ok(lib: PeacockLibrary, grid: TraversabilityGrid, world: np.ndarray, cls: np.ndarray,
