@@ -228,3 +228,26 @@ def test_a_box_whose_points_all_lie_low_gives_none() -> None:
         depth, box, _ = husky_face_on(dist)
         assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(),
                                        pose()) is not None
+
+
+def test_a_box_cut_by_the_side_border_is_trusted_little_across_the_ray() -> None:
+    """The same Husky, its box once inside the image and once reaching the left border (the
+    target leaving the view): the cut fix's std across the ray is at least the configured
+    0.8 m (its points may be the near part of the target only), along the ray it is as
+    before, and the uncut fix keeps its small across-ray std (0.04 m + 0.5 % of range)."""
+    depth, box, _ = husky_face_on(3.0)
+    p = pose()
+    whole = TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), p)
+    cut_box = box.copy()
+    cut_box[0] = 0.0
+    cut = TargetLocator().process([Detection(cut_box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), p)
+    assert whole is not None and cut is not None
+
+    def stds(m):  # along (world x: the camera looks along x) and across (world y) the ray
+        return np.sqrt(m.covariance[0, 0]), np.sqrt(m.covariance[1, 1])
+
+    along_whole, across_whole = stds(whole)
+    along_cut, across_cut = stds(cut)
+    assert across_whole < 0.1
+    assert across_cut >= 0.79  # the ray is a few degrees off world x, so a little less than 0.8 on y
+    assert along_cut == pytest.approx(along_whole, abs=0.02)

@@ -190,3 +190,26 @@ def test_the_track_is_never_faster_than_the_target_can_go():
     for t in np.arange(0.0, 2.0, 0.1):
         s = free.update(float(t), fix(t, [3.0 * t, 0.0, 0.2], sigma=0.05))
     assert np.linalg.norm(s.velocity_world_mps) > 2.5
+
+
+def test_biased_fixes_with_a_wide_across_std_slow_the_track_less() -> None:
+    """A target driving along +x at 1 m/s, 4 m in front of a camera that looks along +y, then
+    leaving the view: over its last 0.5 s the boxes are cut by the image border and their
+    points, the part still in view, stay at the border ray (x = 2.5 m) while the target drives
+    on. With those fixes' across-ray std at 0.8 m (`perception.target.border_cut_sigma_m`) the
+    track still drives on at >= 0.7 m/s when they end; trusted at 0.05 m it slows to under
+    0.3 m/s, and the recovery's prediction and the search's first turn come from noise."""
+    def velocity_x_at_loss(across_sigma_m: float) -> float:
+        tr = TargetTracker(max_speed_mps=1.5)
+        for t in np.arange(0.0, 3.0, 0.1):
+            p = np.array([t, 4.0, 0.2])
+            cov = np.diag([0.05**2, 0.14**2, 0.05**2])
+            if t >= 2.5:  # cut by the border: pinned at the border ray, trusted as given across it
+                p[0] = 2.5
+                cov[0, 0] = across_sigma_m**2
+            s = tr.update(float(t), TargetMeasurement(t, p, cov, p, 100, "depth", 0.9, np.zeros(4)))
+        return float(s.velocity_world_mps[0])
+
+    wide, narrow = velocity_x_at_loss(0.8), velocity_x_at_loss(0.05)
+    assert wide >= 0.7
+    assert narrow < 0.3

@@ -60,6 +60,16 @@ class TargetLocatorConfig(Section):
     # exempt. None: no check.
     min_top_fraction: float | None = Field(0.6, gt=0, le=1)
     max_range_m: float = Field(15.0, gt=0)
+    # A box cut by the image's left or right border holds only part of the target, and the
+    # visible points' median lies off its centre across the ray, toward the image's middle:
+    # by (1 - f) W / 2 for a visible share f of the apparent width W (0.69-1.2 m), so up to
+    # 0.6 m, RMS 0.35 m for f uniform. The error persists: while the target drives out of
+    # the view its visible part stays at the border ray, so the fixes of one exit (about 5 at
+    # 10 Hz) share it, and the filter, which takes them as independent, needs 0.35 * sqrt(5)
+    # = 0.8 m. Such a fix's across-ray std is at least this, so that a target leaving the
+    # view does not stall or bend the track's velocity (sweep seed 7, 2026-12-13: the last
+    # fixes turned it 60° off and the search went the wrong way). None: no floor.
+    border_cut_sigma_m: float | None = Field(0.8, gt=0)
 
 
 class TrackerConfig(Section):

@@ -137,7 +137,7 @@ class TargetLocator:
                  surface_to_centre_m: float = 0.31, target_height_m: float = 0.41,
                  max_range_m: float = 15.0, target_length_m: float = 1.01, target_width_m: float = 0.69,
                  max_height_margin_m: float | None = 0.10, min_box_extent_m: float | None = 0.3,
-                 min_top_fraction: float | None = 0.6) -> None:
+                 min_top_fraction: float | None = 0.6, border_cut_sigma_m: float | None = 0.8) -> None:
         self.min_score = min_score
         self.box_shrink = box_shrink
         self.base_height_m = base_height_m
@@ -153,6 +153,7 @@ class TargetLocator:
         self.max_height_margin_m = max_height_margin_m
         self.min_box_extent_m = min_box_extent_m
         self.min_top_fraction = min_top_fraction
+        self.border_cut_sigma_m = border_cut_sigma_m
 
     @staticmethod
     def from_config(cfg: Any) -> "TargetLocator":
@@ -160,7 +161,7 @@ class TargetLocator:
         return TargetLocator(t.min_score, t.box_shrink, t.base_height_m, t.ground_clearance_m, t.cluster_gap_m,
                              t.dominant_fraction, t.min_points, t.surface_to_centre_m, t.target_height_m,
                              t.max_range_m, t.target_length_m, t.target_width_m, t.max_height_margin_m,
-                             t.min_box_extent_m, t.min_top_fraction)
+                             t.min_box_extent_m, t.min_top_fraction, t.border_cut_sigma_m)
 
     def process(self, detections: list[Detection], depth: DepthImage | None, info: CameraInfo,
                 T_base_cam: np.ndarray, pose: PoseEstimate, lidar: LidarScan | None = None,
@@ -242,13 +243,15 @@ class TargetLocator:
         centre = centroid.copy()
         offset = self.surface_to_centre_m
         x0, _, x1, _ = det.box_xyxy
-        if x0 > 1 and x1 < info.width - 1:  # a box cut by the image border under-states the width
+        side_cut = not (x0 > 1 and x1 < info.width - 1)
+        if not side_cut:  # a box cut by the image border under-states the width
             z_cam = float(T_cam_world[2, :3] @ centroid + T_cam_world[2, 3])
             offset = surface_offset_m((x1 - x0) * z_cam / info.fx, self.target_length_m, self.target_width_m)
         if dist > 1e-6:
             centre[:2] += ray / dist * offset
         centre[2] = ground_z + self.target_height_m / 2
-        cov = self._covariance(ray / max(dist, 1e-6), dist, pose)
+        across_floor_m = self.border_cut_sigma_m if side_cut and self.border_cut_sigma_m is not None else 0.0
+        cov = self._covariance(ray / max(dist, 1e-6), dist, pose, across_floor_m)
         return TargetMeasurement(pose.stamp_s if depth is None else depth.stamp_s, centre, cov, centroid,
                                  len(pts), source, det.score, det.box_xyxy)
 
@@ -270,12 +273,14 @@ class TargetLocator:
         same = (rb >= lo - self.cluster_gap_m) & (rb <= hi + self.cluster_gap_m) & (band[:, 2] - ground_z > top_m)
         return int(np.count_nonzero(same)) >= max(self.min_points, len(band) / 3)
 
-    def _covariance(self, ray_xy: np.ndarray, dist_m: float, pose: PoseEstimate) -> np.ndarray:
-        """Along the ray: the heading-dependent surface offset (±0.1 m) and depth noise; across: small.
+    def _covariance(self, ray_xy: np.ndarray, dist_m: float, pose: PoseEstimate,
+                    across_floor_m: float = 0.0) -> np.ndarray:
+        """Along the ray: the heading-dependent surface offset (±0.1 m) and depth noise; across:
+        small, or at least `across_floor_m` (a box cut by the image's side border).
 
         The pose's translation covariance adds, and its yaw uncertainty spreads the point across."""
         sigma_along = 0.10 + 0.01 * dist_m
-        sigma_across = 0.04 + 0.005 * dist_m
+        sigma_across = max(0.04 + 0.005 * dist_m, across_floor_m)
         R = np.array([[ray_xy[0], -ray_xy[1], 0], [ray_xy[1], ray_xy[0], 0], [0, 0, 1]])
         cov = R @ np.diag([sigma_along**2, sigma_across**2, 0.05**2]) @ R.T
         cov = cov + pose.covariance[3:6, 3:6] + np.eye(3) * pose.covariance[2, 2] * dist_m**2
