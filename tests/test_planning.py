@@ -190,13 +190,18 @@ def test_search_turns_first_toward_where_the_lost_target_was_heading() -> None:
 def test_dead_end_turns_then_leaves() -> None:
     """Facing the end of a dead end with the target behind: no forward trajectory is free,
     so the planner says ESCAPE and turns in place toward the A* path out (behind it); once
-    turned, it drives out."""
+    turned, it drives out. (With the default settings TRACK's turn toward a goal behind comes
+    first and turns the same way: it is switched off here, to test ESCAPE.)"""
     world = box_world(wall(1.0, -0.9, 1.0, 0.9), wall(-3.0, 0.9, 1.0, 0.9), wall(-3.0, -0.9, 1.0, -0.9))
     occ = build_map(world, [(0.0, 0.0), (-2.0, 0.0)])
-    planner = Planner.from_config(CFG, occ)
     tgt = target_at(-5.0, 0.0)
+    default = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, 0.0), tgt)
+    assert default.mode == PlannerMode.TRACK and "turning" in default.reason
+    planner = Planner.from_config(CFG.model_copy(update={"scoring": CFG.scoring.model_copy(
+        update={"turn_in_place_beyond_deg": 180.0})}), occ)
     res = planner.plan(pose_at(0.0, 0.0, 0.0), tgt)
     assert res.mode == PlannerMode.ESCAPE and res.scores.best is None and "turning" in res.reason
+    np.testing.assert_allclose(res.reference.poses_xyyaw[-1, 2], default.reference.poses_xyyaw[-1, 2], atol=0.5)
     xy = res.reference.poses_xyyaw
     np.testing.assert_allclose(xy[:, :2], 0.0, atol=1e-12)  # in place
     assert abs(xy[-1, 2]) > 1.0  # turning (toward ±π)
@@ -653,18 +658,19 @@ def test_astar_keeps_off_obstacles_where_there_is_room() -> None:
 def test_escape_steps_clear_of_the_dead_end_before_turning() -> None:
     """As above, but 0.4 m from the dead end's wall (sweep seed 5, 2026-12-13: turning in
     place toward the A* path beside a block): ESCAPE first steps back to where a turn has
-    room (the footprint plus the turning margin), then turns."""
+    room (the footprint plus the turning margin), then turns. (TRACK's turn toward a goal
+    behind steps clear the same way, and comes first here.)"""
     world = box_world(wall(1.0, -0.9, 1.0, 0.9), wall(-3.0, 0.9, 1.0, 0.9), wall(-3.0, -0.9, 1.0, -0.9))
     occ = build_map(world, [(0.0, 0.0), (-2.0, 0.0)])
     planner = Planner.from_config(CFG, occ)
     tgt = target_at(-5.0, 0.0)
     res = planner.plan(pose_at(0.5, 0.0, 0.0), tgt)
-    assert res.mode == PlannerMode.ESCAPE and "stepping away" in res.reason
+    assert res.mode in (PlannerMode.TRACK, PlannerMode.ESCAPE) and "stepping away" in res.reason
     poses = res.reference.poses_xyyaw
     assert poses[-1, 0] < 0.5 - 0.3 and np.allclose(poses[:, 2], 0.0)  # straight back, heading kept
     assert clear_of_boxes(poses[:, :2], world, RADIUS)
     res = planner.plan(pose_at(0.0, 0.0, 0.0, 0.1), target_at(-5.0, 0.0, t=0.1))
-    assert res.mode == PlannerMode.ESCAPE and "turning" in res.reason
+    assert res.mode in (PlannerMode.TRACK, PlannerMode.ESCAPE) and "turning" in res.reason
 
 
 def test_give_way_steps_through_a_pinch_rather_than_hold_still() -> None:
@@ -735,3 +741,22 @@ def test_a_robot_backed_up_to_a_wall_can_still_walk_away() -> None:
     res = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, 0.0), target_at(4.0, 1.0))
     assert res.mode == PlannerMode.TRACK
     assert res.reference.poses_xyyaw[-1, 0] > 1.0  # walking away from the wall
+
+
+def test_a_target_behind_is_turned_to_in_place_not_looped_round_to() -> None:
+    """The target 3 m straight behind on open floor: every trajectory of the fan ends within
+    90° of the heading and would carry the robot away on a wide arc, so TRACK turns in place
+    toward it (the position held, the yaw going its shorter way round); at 100° off, a
+    trajectory of the fan can end facing it, and TRACK scores the library as usual."""
+    world = box_world()
+    occ = build_map(world, [(0, 0), (-2.0, 0.0), (2.0, 0.0)])
+    planner = Planner.from_config(CFG, occ)
+    res = planner.plan(pose_at(0.0, 0.0, 0.0), target_at(-3.0, 0.3))
+    assert res.mode == PlannerMode.TRACK and res.scores is None
+    poses = res.reference.poses_xyyaw
+    assert np.allclose(poses[:, :2], 0.0)
+    assert poses[-1, 2] == pytest.approx(np.arctan2(0.3, -3.0), abs=1e-6)  # +174°: turning left
+    assert np.all(np.diff(poses[:, 2]) >= 0.0)
+    off = np.deg2rad(100.0)
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, t=0.1), target_at(3.0 * np.cos(off), 3.0 * np.sin(off), t=0.1))
+    assert res.mode == PlannerMode.TRACK and res.scores is not None

@@ -103,6 +103,13 @@ class ScoringConfig(Section):
     # ... at the scan's rate. (The two falls of a 4-seed sweep during such turns were the Husky
     # driving into the A1, not the turn: `sim.target.yield_distance_m` and give_way fix that.)
     face_target_yaw_rate_radps: float = Field(0.6, gt=0.0)
+    # Farther off the heading than this, the goal (the target, or the A* carrot) lies where no
+    # trajectory of the library (end headings within ±90°) can end facing it within the view
+    # factor's 30°: TRACK turns in place toward it first, at this rate. (Seed 9, 2026-12-20:
+    # the Husky drove back past the A1, and the fan's widest arc took the A1 on a 2 m-radius
+    # loop away from it for 14 s, until the LiDAR follower lost it 7 m off.)
+    turn_in_place_beyond_deg: float = Field(120.0, gt=0.0, le=180.0)
+    turn_in_place_yaw_rate_radps: float = Field(1.0, gt=0.0)
     # Nearer than this the target is driving at the robot: back away (GIVE_WAY). Above the
     # Husky's own yield distance (1 m base to base), so that the two never wait on each other.
     give_way_distance_m: float = Field(1.2, gt=0.0)

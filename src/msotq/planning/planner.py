@@ -4,7 +4,8 @@ TRACK   target visible or predicted: score the peacock library on the map (S = M
         toward where the target will be when each trajectory ends), take argmax S and hand
         its poses to the MPC as the reference; replanned every cycle (≥ 10 Hz), so only the
         first step of each is ever followed. When the straight line to the target crosses
-        an obstacle, D is taken toward a carrot on the A* path instead.
+        an obstacle, D is taken toward a carrot on the A* path instead. A goal more than
+        120° off the heading (no trajectory can end facing it) is turned to in place first.
 ESCAPE  tracking, but every peacock trajectory is invalid (a dead end, a wall across the
         fan, the robot too close to an obstacle): back off straight back when the robot is
         inside its footprint margin; else follow the A* path to the target slowly, turning
@@ -179,6 +180,14 @@ class Planner:
             carrot = self._carrot(t, x, target_xy)
             if carrot is not None:
                 goal_xy, cfg_d, goal_velocity = carrot, sc.model_copy(update={"following_distance_m": 0.0}), None
+        to_goal = float(np.arctan2(goal_xy[1] - x[1], goal_xy[0] - x[0]))
+        if abs(np.arctan2(np.sin(to_goal - x[2]), np.cos(to_goal - x[2]))) > np.deg2rad(sc.turn_in_place_beyond_deg):
+            self.mode = PlannerMode.TRACK
+            step = self._step_clear(t, x, "target behind: stepping away from the obstacle to turn to it")
+            if step is not None:
+                return PlanResult(PlannerMode.TRACK, step[0], step[1])
+            return PlanResult(PlannerMode.TRACK, self._rotate_reference(t, x, to_goal, None, sc.turn_in_place_yaw_rate_radps),
+                              "target behind: turning in place to face it")
         row_cap = None
         if cfg_d is sc:  # heading for the target itself (not a carrot): come to rest at the following distance
             row_cap = self._approach_speed_cap(x, target_xy, target_velocity_xy)
