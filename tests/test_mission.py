@@ -148,3 +148,16 @@ def test_code_version_names_only_our_own_checkout(tmp_path, monkeypatch) -> None
                    cwd=other, check=True)
     monkeypatch.setattr(msotq, "__file__", str(pkg / "__init__.py"))
     assert code_version() == {"msotq": msotq.__version__, "git_commit": None}
+
+
+def test_the_same_seed_gives_the_same_run(run, tmp_path) -> None:
+    """Every figure a run prints must be reproducible: a second run of the same seed gives
+    the same time series to the last digit written (poses, target estimates, modes,
+    commands, contacts), whatever else the machine is doing."""
+    _, out = run
+    run_mission(load_config(), seed=1, duration_s=DURATION_S, out_dir=tmp_path, progress=False)
+    first = (out / "timeline.csv").read_text().splitlines()
+    again = (tmp_path / "timeline.csv").read_text().splitlines()
+    assert len(first) == len(again) > 100
+    diff = [i for i, (a, b) in enumerate(zip(first, again)) if a != b]
+    assert not diff, f"first difference at row {diff[0]}: {first[diff[0]]!r} vs {again[diff[0]]!r}"
