@@ -12,6 +12,7 @@ import pytest
 from msotq.config import load_config
 from msotq.io.tum import read_tum
 from msotq.mission import Mission, run_mission, write_outputs
+from msotq.planning.planner import PlannerMode
 
 DURATION_S = 20.0  # the issue: a short closed loop of about 20 simulated seconds
 
@@ -161,3 +162,29 @@ def test_the_same_seed_gives_the_same_run(run, tmp_path) -> None:
     assert len(first) == len(again) > 100
     diff = [i for i, (a, b) in enumerate(zip(first, again)) if a != b]
     assert not diff, f"first difference at row {diff[0]}: {first[diff[0]]!r} vs {again[diff[0]]!r}"
+
+
+def test_a_collision_event_names_the_a1_link_the_obstacle_and_the_mode() -> None:
+    """A block moved (a test fixture's hand, not the planner's) so that it stands in the A1's
+    front-right leg: the next logged tick counts a collision, and its event says which links
+    touched, that the obstacle was a block, and in which planner mode."""
+    import pybullet as pb
+
+    m = Mission(load_config(), seed=1, duration_s=5.0)
+    sim = m.sim
+    block = sim.bodies.block_ids[0]
+    pb.resetBasePositionAndOrientation(block, (0.0, 0.0, 5.0), (0, 0, 0, 1), physicsClientId=sim.client)  # unrotated
+    lo, hi = pb.getAABB(block, -1, physicsClientId=sim.client)
+    half_x, half_z = 0.5 * (hi[0] - lo[0]), 0.5 * (hi[2] - lo[2])
+    a1_xyz, _ = pb.getBasePositionAndOrientation(sim.a1.body_id, physicsClientId=sim.client)
+    # The block's near face 0.2 m ahead of the base, 0.1 m to its right: across the FR hip.
+    centre = (a1_xyz[0] + 0.2 + half_x, a1_xyz[1] - 0.1, half_z)
+    pb.resetBasePositionAndOrientation(block, centre, (0, 0, 0, 1), physicsClientId=sim.client)
+    while m.collisions == 0 and sim.t_s < 1.0:
+        m.step()
+    events = [e for e in m.events if e["event"] == "collision"]
+    assert m.collisions == 1 and len(events) == 1
+    assert events[0]["obstacles"] == ["block"]
+    assert events[0]["a1_links"] and all(isinstance(n, str) and n for n in events[0]["a1_links"])
+    assert any(n.startswith("FR_") or n == "trunk" for n in events[0]["a1_links"])
+    assert events[0]["planner_mode"] in {mode.value for mode in PlannerMode}

@@ -732,8 +732,15 @@ def report_markdown(r: dict) -> str:
         lines += [""] + [f"- {f['fault']}: {f['what_the_stack_did']}" for f in faults if "what_the_stack_did" in f] + [""]
     ev = r.get("events", [])
     if ev:
-        lines += ["## Events", ""] + [f"- {e.get('t_s', float('nan')):.2f} s: {e.get('event')}" for e in ev[:100]]
+        lines += ["## Events", ""] + [f"- {e.get('t_s', float('nan')):.2f} s: {e.get('event')}{_event_detail(e)}"
+                                      for e in ev[:100]]
     return "\n".join(lines) + "\n"
+
+
+def _event_detail(e: dict) -> str:
+    if e.get("event") == "collision" and "a1_links" in e:
+        return f" ({', '.join(e['a1_links'])} on a {'/'.join(e['obstacles'])}, in {e['planner_mode']})"
+    return ""
 
 
 def run_mission(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Path, progress: bool = True,
