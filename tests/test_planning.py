@@ -760,3 +760,19 @@ def test_a_target_behind_is_turned_to_in_place_not_looped_round_to() -> None:
     off = np.deg2rad(100.0)
     res = planner.plan(pose_at(0.0, 0.0, 0.0, t=0.1), target_at(3.0 * np.cos(off), 3.0 * np.sin(off), t=0.1))
     assert res.mode == PlannerMode.TRACK and res.scores is not None
+
+
+@pytest.mark.parametrize("goal", ["prediction", "last_seen"])
+def test_recovery_goes_to_the_prediction_or_to_the_last_seen_position(goal: str) -> None:
+    """LOST on open floor, last seen 3 m ahead and predicted 3 m on from there: RECOVER's A*
+    path ends at the prediction by default and at the last seen position with
+    `recovery.goal: last_seen`."""
+    world = box_world()
+    occ = build_map(world, [(0, 0), (3.0, 0.0), (5.0, 0.0)])
+    cfg = CFG.model_copy(update={"recovery": CFG.recovery.model_copy(update={"goal": goal})})
+    seen, predicted = np.array([3.0, 0.0, 0.3]), np.array([6.0, 0.0, 0.3])
+    tgt = TargetState(0.0, TrackStatus.LOST, predicted, np.array([1.0, 0.0, 0.0]), np.eye(6), -3.0, seen)
+    res = Planner.from_config(cfg, occ).plan(pose_at(0, 0, 0), tgt)
+    assert res.mode == PlannerMode.RECOVER
+    want = predicted if goal == "prediction" else seen
+    assert np.linalg.norm(res.path_xy[-1] - want[:2]) <= 0.3

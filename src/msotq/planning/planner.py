@@ -525,9 +525,10 @@ class Planner:
 
     def _recovery_goal(self, target: TargetState) -> np.ndarray | None:
         """The tracker's prediction while it has one (and A* found a way to it), else the
-        last seen position."""
+        last seen position; the last seen position alone with `recovery.goal: last_seen`."""
         candidates = (target.position_world_m, target.last_seen_position_world_m)
-        for p in candidates[1:] if self._prediction_unreachable else candidates:
+        last_seen_only = self._prediction_unreachable or self.cfg.recovery.goal == "last_seen"
+        for p in candidates[1:] if last_seen_only else candidates:
             if np.all(np.isfinite(p)):
                 return np.asarray(p[:2], dtype=np.float64)
         return None
