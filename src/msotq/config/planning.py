@@ -62,10 +62,10 @@ class ScoringConfig(Section):
     # back), y ±0.15 m, so a 0.3 m disc at the base leaves the rear 5 cm outside it and its
     # corners 8 cm; in a turn round a corner the rear cuts inside the centre's path. Trajectory
     # samples are therefore checked with discs of robot_radius_m at these body-frame x offsets
-    # too (±0.15 m clear of the outline all round), each needing robot_radius_m or, where that
-    # disc already stands nearer now, no less than now (so that a robot backed up to a wall can
-    # still leave it forward). A* and the mode logic keep the single disc: their poses have no
-    # heading.
+    # too (0.15 m clear of the outline's sides and ends, 0.09 m of its corners), each needing
+    # robot_radius_m or, where that disc already stands nearer now, no less than now (so that a
+    # robot backed up to a wall can still leave it forward). A* and the mode logic keep the
+    # single disc: their poses have no heading.
     footprint_offsets_m: tuple[float, ...] = (-0.2, 0.1)
     clearance_good_m: float = Field(0.6, gt=0.0)  # clearance beyond this scores fully
     check_from_fraction: float = Field(0.0, ge=0.0, lt=1.0)  # TROT-Q checks 0.4T..T; we check all
