@@ -659,18 +659,22 @@ def test_escape_steps_clear_of_the_dead_end_before_turning() -> None:
     """As above, but 0.4 m from the dead end's wall (sweep seed 5, 2026-12-13: turning in
     place toward the A* path beside a block): ESCAPE first steps back to where a turn has
     room (the footprint plus the turning margin), then turns. (TRACK's turn toward a goal
-    behind steps clear the same way, and comes first here.)"""
+    behind steps clear the same way and comes first with the defaults: switched off here, to
+    test ESCAPE.)"""
     world = box_world(wall(1.0, -0.9, 1.0, 0.9), wall(-3.0, 0.9, 1.0, 0.9), wall(-3.0, -0.9, 1.0, -0.9))
     occ = build_map(world, [(0.0, 0.0), (-2.0, 0.0)])
-    planner = Planner.from_config(CFG, occ)
+    default = Planner.from_config(CFG, occ).plan(pose_at(0.5, 0.0, 0.0), target_at(-5.0, 0.0))
+    assert default.mode == PlannerMode.TRACK and "stepping away" in default.reason
+    planner = Planner.from_config(CFG.model_copy(update={"scoring": CFG.scoring.model_copy(
+        update={"turn_in_place_beyond_deg": 180.0})}), occ)
     tgt = target_at(-5.0, 0.0)
     res = planner.plan(pose_at(0.5, 0.0, 0.0), tgt)
-    assert res.mode in (PlannerMode.TRACK, PlannerMode.ESCAPE) and "stepping away" in res.reason
+    assert res.mode == PlannerMode.ESCAPE and "stepping away" in res.reason
     poses = res.reference.poses_xyyaw
     assert poses[-1, 0] < 0.5 - 0.3 and np.allclose(poses[:, 2], 0.0)  # straight back, heading kept
     assert clear_of_boxes(poses[:, :2], world, RADIUS)
     res = planner.plan(pose_at(0.0, 0.0, 0.0, 0.1), target_at(-5.0, 0.0, t=0.1))
-    assert res.mode in (PlannerMode.TRACK, PlannerMode.ESCAPE) and "turning" in res.reason
+    assert res.mode == PlannerMode.ESCAPE and "turning" in res.reason
 
 
 def test_give_way_steps_through_a_pinch_rather_than_hold_still() -> None:
