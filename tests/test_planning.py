@@ -780,3 +780,66 @@ def test_recovery_goes_to_the_prediction_or_to_the_last_seen_position(goal: str)
     assert res.mode == PlannerMode.RECOVER
     want = predicted if goal == "prediction" else seen
     assert np.linalg.norm(res.path_xy[-1] - want[:2]) <= 0.3
+
+
+def _search_until_finished(planner: Planner, lost: TargetState, here: np.ndarray, t_max_s: float = 120.0):
+    """Plan on from `here`; the robot "walks" each RECOVER path to its end at once. Returns the
+    last result, the RECOVER goals in order, the robot's position and the time."""
+    t, goals = 0.0, []
+    while t < t_max_s:
+        res = planner.plan(pose_at(here[0], here[1], 0.0, t), lost)
+        if res.mode == PlannerMode.RECOVER:
+            goals.append(res.path_xy[-1].copy())
+            here = res.path_xy[-1].copy()
+        if "search finished" in res.reason:
+            break
+        t += 0.1
+    return res, goals, here, t
+
+
+def test_the_pursuit_turns_along_a_wall_it_would_cross() -> None:
+    """Lost 2 m short of the arena's east wall, driving at it: each pursuit round's goal turns
+    aside along the wall (the target did), inside the arena and off the wall by the footprint,
+    rather than beyond the wall, where there is no path and the search would end."""
+    world = box_world()
+    occ = build_map(world, [(0.0, 0.0), (4.0, 0.0), (6.0, 3.0), (6.0, -3.0)])
+    planner = Planner.from_config(CFG, occ)
+    p = np.array([A - 2.0, 0.0, 0.3])
+    lost = TargetState(0.0, TrackStatus.LOST, p, np.array([0.5, 0.0, 0.0]), np.eye(6), -5.0, p)
+    res, goals, _, _ = _search_until_finished(planner, lost, p[:2].copy())
+    assert "search finished" in res.reason
+    assert len(goals) == CFG.recovery.max_search_rounds - 1  # every round went on
+    prev = p[:2]
+    for g in goals:
+        assert clear_of_boxes(g[None], world, RADIUS - CFG.occupancy.resolution_m)
+        # a step of pursue_step_m from the last goal (within an A* cell), not back the way it came
+        assert abs(np.linalg.norm(g - prev) - CFG.recovery.pursue_step_m) <= 2 * CFG.occupancy.resolution_m
+        assert float(np.dot(g - prev, [1.0, 0.0])) >= -CFG.occupancy.resolution_m
+        prev = g
+    assert abs(goals[-1][1]) > 2.0  # along the wall
+
+
+def test_watching_starts_on_open_ground_not_in_a_corner() -> None:
+    """A stopped target lost in a corner: after the scan there, the robot walks to open ground
+    (clearance ≥ watch_clearance_m) before it watches, turning in place; with
+    `watch_clearance_m: None` it watches from the corner."""
+    world = box_world()
+    occ = build_map(world, [(-6.0, -6.0), (-4.0, -4.0), (-2.0, -6.0), (-6.0, -2.0)])
+    rc = CFG.recovery
+    corner = np.array([-A + 0.9, -A + 0.9, 0.3])  # room to scan, little to see
+    lost = TargetState(0.0, TrackStatus.LOST, corner, np.zeros(3), np.eye(6), -5.0, corner)
+    planner = Planner.from_config(CFG, occ)
+    res, _, _, t = _search_until_finished(planner, lost, corner[:2].copy())
+    assert res.mode == PlannerMode.SEARCH and "open ground" in res.reason
+    end = res.path_xy[-1]
+    assert np.linalg.norm(end - corner[:2]) <= rc.watch_radius_m + CFG.occupancy.resolution_m
+    assert clear_of_boxes(end[None], world, rc.watch_clearance_m - CFG.occupancy.resolution_m)
+    assert clear_of_boxes(res.path_xy, world, RADIUS - CFG.occupancy.resolution_m)
+    res = planner.plan(pose_at(end[0], end[1], 0.0, t + 0.1), lost)  # there: watch, turning in place
+    assert res.mode == PlannerMode.SEARCH and "watching" in res.reason
+    assert np.allclose(res.reference.poses_xyyaw[:, :2], end[None], atol=1e-9)
+    assert abs(res.reference.poses_xyyaw[-1, 2]) > 0.1
+    cfg = CFG.model_copy(update={"recovery": rc.model_copy(update={"watch_clearance_m": None})})
+    res, _, _, _ = _search_until_finished(Planner.from_config(cfg, occ), lost, corner[:2].copy())
+    assert "watching" in res.reason
+    assert np.allclose(res.reference.poses_xyyaw[:, :2], corner[None, :2], atol=1e-9)

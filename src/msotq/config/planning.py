@@ -192,6 +192,11 @@ class RecoveryConfig(Section):
     # sweep seed 4, 2026-12-13, had stopped for good after its 3 rounds went the wrong way);
     # `stop` stands still.
     after_search: Literal["watch", "stop"] = "watch"
+    # Before it watches, a robot with less room than watch_clearance_m about it (a corner, a
+    # passage: the camera sees little from there) walks to the roomiest free cell within
+    # watch_radius_m. None: watch from where the search ended.
+    watch_clearance_m: float | None = Field(1.5, gt=0.0)
+    watch_radius_m: float = Field(4.0, gt=0.0)
 
 
 class MpcConfig(Section):

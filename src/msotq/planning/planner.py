@@ -35,7 +35,7 @@ from enum import Enum
 import numpy as np
 
 from msotq.config.planning import PlanningConfig
-from msotq.planning.occupancy import BLOCKED, OccupancyMap, TraversabilityGrid
+from msotq.planning.occupancy import BLOCKED, TRAVERSABLE, OccupancyMap, TraversabilityGrid
 from msotq.planning.peacock import PeacockLibrary, to_world
 from msotq.planning.recovery import path_reference_poses, plan_path
 from msotq.planning.scoring import Scores, score
@@ -88,6 +88,8 @@ class Planner:
         self.mode = PlannerMode.STOP
         self._searched_rad = 0.0
         self._search_exhausted = False
+        self._watch_xy: np.ndarray | None = None  # open ground to watch from, once the search is used up
+        self._watch_chosen = False  # that point has been chosen (None: watch where the robot is)
         self._search_dir = 1.0
         self._search_rounds = 0  # scans done since the target was lost
         self._pursuit_offset_xy = np.zeros(2)  # how far past the recovery goal the search has moved on
@@ -131,6 +133,7 @@ class Planner:
         if tracked and position_ok:
             self._searched_rad = 0.0
             self._search_exhausted = False
+            self._watch_chosen = False
             self._search_rounds = 0
             self._pursuit_offset_xy = np.zeros(2)
             self._lost_velocity_xy = np.zeros(2)
@@ -381,16 +384,19 @@ class Planner:
             self._update_path(t, x, goal)
         if self._path is None:
             return self._search(t, x, dt, goal, "no path to the last known target position")
-        # Follow the path from the point nearest the robot.
+        self.mode = PlannerMode.RECOVER
+        return PlanResult(PlannerMode.RECOVER, self._path_reference(t, x), "target lost: A* to its last known position",
+                          path_xy=self._path)
+
+    def _path_reference(self, t: float, x: np.ndarray) -> ReferenceTrajectory:
+        """Poses along the cached A* path, from the point on it nearest the robot."""
+        rc = self.cfg.recovery
         k = int(np.argmin(np.linalg.norm(self._path - x[:2], axis=1)))
         path = np.vstack([x[:2], self._path[k + 1:]]) if k + 1 < len(self._path) else np.vstack([x[:2], self._path[-1:]])
         n = int(round(self.library.t_s[0, 0, -1] / self.cfg.peacock.sample_dt_s)) + 1
         poses = path_reference_poses(path, x[2], rc.path_speed_mps, self.cfg.peacock.sample_dt_s, n,
                                      vertex_speed_mps=self._path_speeds(path, x[2]))
-        self.mode = PlannerMode.RECOVER
-        stamps = t + self.cfg.peacock.sample_dt_s * np.arange(n)
-        return PlanResult(PlannerMode.RECOVER, ReferenceTrajectory(stamps, poses),
-                          "target lost: A* to its last known position", path_xy=self._path)
+        return ReferenceTrajectory(t + self.cfg.peacock.sample_dt_s * np.arange(n), poses)
 
     def _path_speeds(self, path: np.ndarray, yaw: float) -> np.ndarray:
         """Speed (m/s) at each path vertex: fast on open floor, slow near obstacles and while
@@ -442,15 +448,52 @@ class Planner:
 
     def _watch(self, t: float, x: np.ndarray) -> PlanResult:
         """The search rounds are used up: turn in place on, so that the camera sweeps all
-        round, until the tracker has the target again."""
+        round, until the tracker has the target again; first, from a corner or a passage,
+        walk to the open ground nearby, where the camera sees far (`recovery.watch_clearance_m`).
+        (Sweep seed 9 at 184ec5f, 2026-12-20: 43.5 s turning in place in a corner by the
+        arena wall while the Husky drove about the arena's middle.)"""
         rc = self.cfg.recovery
         self.mode = PlannerMode.SEARCH
+        if not self._watch_chosen:
+            self._watch_chosen = True
+            self._watch_xy = self._open_ground(x)
+            self._path = None
+        if self._watch_xy is not None and np.linalg.norm(self._watch_xy - x[:2]) > rc.arrival_radius_m:
+            self._update_path(t, x, self._watch_xy)
+            if self._path is not None:
+                return PlanResult(PlannerMode.SEARCH, self._path_reference(t, x),
+                                  "search finished without the target: walking to open ground to watch from",
+                                  path_xy=self._path)
+        self._watch_xy = None  # there, or no way there: watch from here
         step = self._step_clear(t, x, "search finished, watching: stepping away from the obstacle to turn")
         if step is not None:
             return PlanResult(PlannerMode.SEARCH, step[0], step[1])
         yaw_goal = x[2] + self._search_dir * rc.search_yaw_rate_radps * self.library.t_s[0, 0, -1]
         return PlanResult(PlannerMode.SEARCH, self._rotate_reference(t, x, yaw_goal, rc.search_yaw_rate_radps),
                           "search finished without the target: watching, turning in place until it is seen")
+
+    def _open_ground(self, x: np.ndarray) -> np.ndarray | None:
+        """The free cell within watch_radius_m with the most clearance (counted up to
+        watch_clearance_m; ties to the nearest), or None when the robot stands on such
+        ground already, or none has more room by a map cell."""
+        rc, grid = self.cfg.recovery, self.occupancy.grid
+        if rc.watch_clearance_m is None:
+            return None
+        _, clr_here = grid.lookup(x[:2][None])
+        here_m = min(float(clr_here[0]), rc.watch_clearance_m)
+        r = int(np.ceil(rc.watch_radius_m / grid.resolution_m))
+        ci, cj, _ = grid.cell_of(x[:2])
+        i0, j0 = max(0, int(ci) - r), max(0, int(cj) - r)
+        cls = grid.classes[i0: int(ci) + r + 1, j0: int(cj) + r + 1]
+        clr = np.minimum(grid.clearance_m[i0: int(ci) + r + 1, j0: int(cj) + r + 1], rc.watch_clearance_m)
+        ii, jj = np.meshgrid(np.arange(cls.shape[0]) + i0, np.arange(cls.shape[1]) + j0, indexing="ij")
+        centres = grid.cell_centre(ii.ravel(), jj.ravel())
+        d = np.linalg.norm(centres - x[:2], axis=1)
+        ok = (cls.ravel() == TRAVERSABLE) & (d <= rc.watch_radius_m) & (clr.ravel() >= here_m + grid.resolution_m)
+        if not np.any(ok):
+            return None
+        k = np.flatnonzero(ok)[np.lexsort((d[ok], -clr.ravel()[ok]))[0]]
+        return centres[k]
 
     def _pursue(self, goal: np.ndarray | None) -> bool:
         """After a full scan without the target: move the recovery goal on by pursue_step_m
@@ -460,12 +503,42 @@ class Planner:
         speed = float(np.linalg.norm(self._lost_velocity_xy))
         if goal is None or self._search_rounds + 1 >= rc.max_search_rounds or speed < rc.pursue_min_speed_mps:
             return False
+        step = self._pursuit_step(goal, self._lost_velocity_xy / speed)
+        if step is None:
+            return False
         self._search_rounds += 1
-        self._last_pursuit_step = rc.pursue_step_m * self._lost_velocity_xy / speed
+        self._last_pursuit_step = step
+        # A step turned aside by a wall: the target went along it, and so do later rounds.
+        self._lost_velocity_xy = speed * step / rc.pursue_step_m
         self._pursuit_offset_xy = self._pursuit_offset_xy + self._last_pursuit_step
         self._searched_rad = 0.0
         self._path = None  # a new goal: plan a new path
         return True
+
+    def _pursuit_step(self, goal: np.ndarray, heading_xy: np.ndarray) -> np.ndarray | None:
+        """pursue_step_m along the lost heading, or turned from it by up to 90° where a mapped
+        wall or block stands in the way (a target that drove at a wall turned along it), to an
+        end with room to scan, the roomier side first; None when every way is blocked. (Sweep seed 9 at 184ec5f,
+        2026-12-20: the pursuit went on through the arena's south wall, and its goal, off
+        the map, had no path.)"""
+        rc, grid = self.cfg.recovery, self.occupancy.grid
+        need_m = self.cfg.scoring.robot_radius_m + self.cfg.escape.turn_clearance_margin_m  # room to scan there
+        best: tuple[float, np.ndarray] | None = None
+        for turn_deg in (0.0, 30.0, 60.0, 90.0):
+            for side in ((1.0,) if turn_deg == 0.0 else (1.0, -1.0)):
+                a = side * np.deg2rad(turn_deg)
+                c, s = np.cos(a), np.sin(a)
+                step = rc.pursue_step_m * np.array([c * heading_xy[0] - s * heading_xy[1],
+                                                    s * heading_xy[0] + c * heading_xy[1]])
+                end = goal + step
+                _, _, inside = grid.cell_of(end)
+                cls, clr = grid.lookup(end[None])
+                if (bool(inside) and cls[0] != BLOCKED and float(clr[0]) >= need_m
+                        and not line_blocked(grid, goal, end)) and (best is None or float(clr[0]) > best[0]):
+                    best = (float(clr[0]), step)
+            if best is not None:
+                return best[1]
+        return None
 
     def _step_clear(self, t: float, x: np.ndarray, why: str) -> tuple[ReferenceTrajectory, str] | None:
         """A short straight step, heading kept, to where a turn in place has room; None when
