@@ -372,7 +372,6 @@ class Planner:
                           "no valid trajectory and no path: turning in place to scan", scores)
 
     def _recover(self, t: float, x: np.ndarray, dt: float, goal: np.ndarray) -> PlanResult:
-        rc = self.cfg.recovery
         self._update_path(t, x, goal)
         if self._path is None and not self._prediction_unreachable and self._last_seen_xy is not None:
             # A prediction can run on through a wall or off the map (a track's velocity from
