@@ -38,7 +38,7 @@ from msotq.config.planning import PlanningConfig
 from msotq.planning.occupancy import BLOCKED, TRAVERSABLE, OccupancyMap, TraversabilityGrid
 from msotq.planning.peacock import PeacockLibrary, to_world
 from msotq.planning.recovery import path_reference_poses, plan_path
-from msotq.planning.scoring import Scores, score
+from msotq.planning.scoring import Scores, body_discs_ok, score
 from msotq.types import PoseEstimate, ReferenceTrajectory, TargetState, TrackStatus, VelocityCommand
 
 
@@ -254,6 +254,9 @@ class Planner:
         _, clr_start = grid.lookup(x[:2][None])
         along_m = min(sc.robot_radius_m, float(clr_start[0])) - 1e-6
 
+        dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
+        yaw_k = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
+
         def way(yaw: float, end_clearance_m: float = sc.robot_radius_m) -> tuple[np.ndarray, float, bool]:
             end = x[:2] + step_m * np.array([np.cos(yaw), np.sin(yaw)])
             cls, clr = grid.lookup(end[None])
@@ -263,6 +266,15 @@ class Planner:
             opens = float(np.linalg.norm(end - target_xy)) >= gap + 0.3
             ok = (opens and cls[0] != BLOCKED and float(clr[0]) >= end_clearance_m
                   and not line_blocked(grid, x[:2], end) and line_min_clearance(grid, x[:2], end) >= along_m)
+            if ok:
+                # The body's discs too, as the step turns it toward the target: a step
+                # backwards leads with the rear, 0.35 m behind the centre (sweep seed 9,
+                # 2026-12-21: the rear left thigh hit a block the A1 was backing toward).
+                s_m = np.linspace(0.0, step_m, int(np.ceil(step_m / 0.05)) + 1)
+                turned = np.clip(sc.face_target_yaw_rate_radps * s_m / sc.give_way_speed_mps, 0.0, abs(dyaw))
+                poses = np.column_stack([x[0] + s_m * np.cos(yaw), x[1] + s_m * np.sin(yaw),
+                                         x[2] + turned * np.sign(dyaw)])
+                ok = bool(body_discs_ok(grid, poses[None, None], x, sc)[0][0, 0])
             return end, float(clr[0]), ok
 
         fresh = self.mode != PlannerMode.GIVE_WAY
@@ -313,8 +325,7 @@ class Planner:
         u = d / dist if dist > 1e-9 else np.zeros(2)
         s_m = np.minimum(sc.give_way_speed_mps * dt * np.arange(n), dist)
         poses = np.column_stack([x[0] + s_m * u[0], x[1] + s_m * u[1], np.full(n, x[2])])
-        dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
-        poses[:, 2] = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
+        poses[:, 2] = yaw_k
         return PlanResult(PlannerMode.GIVE_WAY, ReferenceTrajectory(t + dt * np.arange(n), poses),
                           f"target {gap:.2f} m away, inside the give-way distance: stepping out of its way")
 
