@@ -112,10 +112,12 @@ def test_target_behind_wall_recovery_goes_around(wall_ahead) -> None:
 
 def test_a_prediction_without_a_path_sends_the_recovery_to_the_last_seen_position() -> None:
     """LOST with its prediction beyond the map (a track carried off by bad fixes): A* has no
-    way there, so the recovery goes to where the target was last seen, and stays with it."""
+    way there, so the recovery (`recovery.goal: prediction`) goes to where the target was last
+    seen, and stays with it."""
     world = box_world(wall(2.0, -1.5, 2.0, 1.5))
     occ = build_map(world, [(0, 0), (0.5, 1.0), (0.5, -1.0)])
-    planner = Planner.from_config(CFG, occ)
+    cfg = CFG.model_copy(update={"recovery": CFG.recovery.model_copy(update={"goal": "prediction"})})
+    planner = Planner.from_config(cfg, occ)
     seen = np.array([4.0, 0.0, 0.3])
     off_map = np.array([40.0, 30.0, 0.3])  # outside the occupancy box
     tgt = TargetState(0.0, TrackStatus.LOST, off_map, np.array([1.5, 0.0, 0.0]), np.eye(6), -3.0, seen)
@@ -125,7 +127,7 @@ def test_a_prediction_without_a_path_sends_the_recovery_to_the_last_seen_positio
     res = planner.plan(pose_at(0.2, 0, 0, t=0.1), tgt)
     assert res.mode == PlannerMode.RECOVER and np.linalg.norm(res.path_xy[-1] - seen[:2]) <= 1.0
     # Without a last seen position there is nothing reachable to go to: it scans.
-    planner = Planner.from_config(CFG, occ)
+    planner = Planner.from_config(cfg, occ)
     blind = TargetState(0.0, TrackStatus.LOST, off_map, np.zeros(3), np.eye(6), -3.0, np.full(3, np.nan))
     assert planner.plan(pose_at(0, 0, 0), blind).mode == PlannerMode.SEARCH
 
@@ -769,8 +771,8 @@ def test_a_target_behind_is_turned_to_in_place_not_looped_round_to() -> None:
 @pytest.mark.parametrize("goal", ["prediction", "last_seen"])
 def test_recovery_goes_to_the_prediction_or_to_the_last_seen_position(goal: str) -> None:
     """LOST on open floor, last seen 3 m ahead and predicted 3 m on from there: RECOVER's A*
-    path ends at the prediction by default and at the last seen position with
-    `recovery.goal: last_seen`."""
+    path ends at the last seen position by default (`recovery.goal: last_seen`) and at the
+    prediction with `recovery.goal: prediction`."""
     world = box_world()
     occ = build_map(world, [(0, 0), (3.0, 0.0), (5.0, 0.0)])
     cfg = CFG.model_copy(update={"recovery": CFG.recovery.model_copy(update={"goal": goal})})
@@ -843,3 +845,22 @@ def test_watching_starts_on_open_ground_not_in_a_corner() -> None:
     res, _, _, _ = _search_until_finished(Planner.from_config(cfg, occ), lost, corner[:2].copy())
     assert "watching" in res.reason
     assert np.allclose(res.reference.poses_xyyaw[:, :2], corner[None, :2], atol=1e-9)
+
+
+def test_give_way_never_backs_the_a1s_rear_into_a_block() -> None:
+    """In a corridor too narrow to step aside, a target 1 m ahead: GIVE_WAY may only back off
+    as far as the A1's rear (0.35 m behind its centre) stays off the block behind it. The old
+    check kept the centre 0.3 m off it, and backed the rear 0.1 m into the block (sweep seed 9,
+    2026-12-21); a block 0.25 m further back leaves room to back off the whole step."""
+    rear_m = 0.35  # the A1's outline reaches x -0.35 m in the body frame
+    for face_x, room in ((-1.25, False), (-1.5, True)):
+        world = box_world(wall(-3.0, -0.75, 3.0, -0.75), wall(-3.0, 0.75, 3.0, 0.75),
+                          wall(face_x - 0.1, -0.75, face_x - 0.1, 0.75))
+        occ = build_map(world, [(0, 0), (-0.5, 0), (1.0, 0)])
+        res = Planner.from_config(CFG, occ).plan(pose_at(0, 0, 0), target_at(1.0, 0.0))
+        assert res.mode == PlannerMode.GIVE_WAY
+        P = res.reference.poses_xyyaw
+        rear = P[:, :2] - rear_m * np.column_stack([np.cos(P[:, 2]), np.sin(P[:, 2])])
+        # 0.05 m: the outline off the block, with the leg swing's few centimetres to spare
+        assert clear_of_boxes(rear, world, 0.05)
+        assert ("stepping out of its way" in res.reason) == room

@@ -164,8 +164,11 @@ class RecoveryConfig(Section):
     # track's position at its last fix. A target that turned or doubled back just before it was
     # lost is nearer the last seen position: sweep seeds 4 and 9 at 184ec5f (2026-12-20) lost
     # a Husky that made a U-turn, or turned at a wall, and went 3 m the wrong way to the
-    # prediction. `last_seen` is not yet the default: five seeds were rerun with it, not a sweep.
-    goal: Literal["prediction", "last_seen"] = "prediction"
+    # prediction. Rerun with `last_seen`, seeds 4, 5 and 9 tracked more (85 → 96 %, 95.0 → 95.3 %,
+    # 80 → 82 %) and seeds 3 and 10 the same (the Husky had not turned); seeds 7 and 9 on
+    # 2026-12-21 (another CPU) tracked 99.5 % and 97.7 % with it. The search still goes on along
+    # the track's heading after its first scan.
+    goal: Literal["prediction", "last_seen"] = "last_seen"
     # A full scan takes 2π / this: 7.9 s at 0.8 rad/s (10.5 s at 0.6, the sweep at 55713a3).
     # TRACK turns at up to 1.2 rad/s; SEARCH steps clear of obstacles before it turns.
     search_yaw_rate_radps: float = Field(0.8, gt=0.0)
