@@ -18,11 +18,13 @@ GIVE_WAY the target is nearer than the give-way distance (it drove toward the ro
         sideways out of its path, still facing it, where the map has room, until it is beyond
         the release distance; else hold still.
 RECOVER tracker says LOST (or the target position is not finite): A* on the traversability
-        projection to the predicted / last seen target position.
+        projection to the last seen (or, if so configured, the predicted) target position.
 SEARCH  arrived there (or no path / no goal): rotate in place to scan; a reacquisition
         returns to TRACK; after a full turn without one, move the goal on along the lost
-        track's heading and scan again; when those rounds are used up, go on turning in
-        place ("watching") until the target is seen (or STOP, if so configured).
+        track's heading (turned aside along a mapped wall in the way) and scan again; when
+        those rounds are used up, walk out of a corner to open ground nearby and go on
+        turning in place there ("watching") until the target is seen (or STOP, if so
+        configured).
 
 Inputs are estimates only: the SLAM pose (`PoseEstimate`) and the tracker (`TargetState`).
 """
@@ -528,9 +530,9 @@ class Planner:
     def _pursuit_step(self, goal: np.ndarray, heading_xy: np.ndarray) -> np.ndarray | None:
         """pursue_step_m along the lost heading, or turned from it by up to 90° where a mapped
         wall or block stands in the way (a target that drove at a wall turned along it), to an
-        end with room to scan, the roomier side first; None when every way is blocked. (Sweep seed 9 at 184ec5f,
-        2026-12-20: the pursuit went on through the arena's south wall, and its goal, off
-        the map, had no path.)"""
+        end with room to scan, the roomier side first; None when every way is blocked.
+        (Sweep seed 9 at 184ec5f, 2026-12-20: the pursuit went on through the arena's south
+        wall, and its goal, off the map, had no path.)"""
         rc, grid = self.cfg.recovery, self.occupancy.grid
         need_m = self.cfg.scoring.robot_radius_m + self.cfg.escape.turn_clearance_margin_m  # room to scan there
         best: tuple[float, np.ndarray] | None = None
