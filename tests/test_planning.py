@@ -477,17 +477,7 @@ def test_search_moves_on_along_the_lost_targets_heading(after_search: str) -> No
     rc = CFG.recovery
     p = np.array([-2.0, 0.0, 0.3])
     lost = TargetState(0.0, TrackStatus.LOST, p, np.array([0.5, 0.0, 0.0]), np.eye(6), -5.0, p)
-    here, t, goals = np.array([-2.0, 0.0]), 0.0, []
-    modes = []
-    while t < 120.0:
-        res = planner.plan(pose_at(here[0], here[1], 0.0, t), lost)
-        modes.append(res.mode)
-        if res.mode == PlannerMode.RECOVER:  # the robot "walks" its A* path to the goal at once
-            goals.append(res.path_xy[-1].copy())
-            here = res.path_xy[-1].copy()
-        if "search finished" in res.reason:
-            break
-        t += 0.1
+    res, goals, here, t = _search_until_finished(planner, lost, np.array([-2.0, 0.0]))
     assert "search finished" in res.reason
     if after_search == "stop":
         assert res.mode == PlannerMode.STOP
@@ -498,7 +488,7 @@ def test_search_moves_on_along_the_lost_targets_heading(after_search: str) -> No
             assert res.mode == PlannerMode.SEARCH and "watching" in res.reason
         assert np.sign(res.reference.poses_xyyaw[-1, 2] - res.reference.poses_xyyaw[0, 2]) == np.sign(yaw0) != 0
         t += 60.0
-    assert modes.count(PlannerMode.RECOVER) == rc.max_search_rounds - 1
+    assert len(goals) == rc.max_search_rounds - 1  # one RECOVER tick per round: the robot is there at once
     # Each round's goal lies pursue_step_m further along +x (within an A* cell).
     np.testing.assert_allclose([g[0] for g in goals], -2.0 + rc.pursue_step_m * np.arange(1, rc.max_search_rounds),
                                atol=CFG.occupancy.resolution_m)
@@ -850,8 +840,8 @@ def test_watching_starts_on_open_ground_not_in_a_corner() -> None:
 def test_give_way_never_backs_the_a1s_rear_into_a_block() -> None:
     """In a corridor too narrow to step aside, a target 1 m ahead: GIVE_WAY may only back off
     as far as the A1's rear (0.35 m behind its centre) stays off the block behind it. The old
-    check kept the centre 0.3 m off it, and backed the rear 0.1 m into the block (sweep seed 9,
-    2026-12-21); a block 0.25 m further back leaves room to back off the whole step."""
+    check kept the centre 0.3 m off it, and backed the rear 0.1 m into the block (seed 9 at
+    e951eb4, 2026-12-21); a block 0.25 m further back leaves room to back off the whole step."""
     rear_m = 0.35  # the A1's outline reaches x -0.35 m in the body frame
     for face_x, room in ((-1.25, False), (-1.5, True)):
         world = box_world(wall(-3.0, -0.75, 3.0, -0.75), wall(-3.0, 0.75, 3.0, 0.75),
