@@ -3,10 +3,13 @@
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion                  # all but endurance
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --endurance-s 600 --only endurance  # arena floor
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only turnlimit  # is the |v|·|ω| cap needed?
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only replay --timeline RUN/timeline.csv \
+        --replay-starts 165,168 --replay-end 176            # a closed-loop run's commands, replayed
 
 Ground truth (pybullet base pose and velocity) is read here only to score the controller,
 which itself sees encoders and the (noisy, 200 Hz) IMU. Writes bench/results/locomotion.json
-(or locomotion_endurance.json) and prints markdown tables.
+(or locomotion_endurance.json, locomotion_turn_limit.json, locomotion_replay.json) and prints
+markdown tables.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import argparse
 import math
 import os
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -368,16 +372,75 @@ def turn_limit_case(max_turn_accel_mps2: float, seed: int, turn_s: float = 15.0)
     return out
 
 
+REPLAY_VARIANTS = ("as logged", "s = 0", "ω = 0", "v ≤ 0.7")
+
+
+def read_timeline_commands(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(t_s, [v, s, ω]) from a closed-loop run's timeline.csv (`msotq track`); ValueError naming
+    the file and the field when it is not one."""
+    import csv
+
+    need = ("t_s", "v_mps", "s_mps", "omega_radps")
+    try:
+        with path.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read it ({e.strerror}); expected the timeline.csv of `msotq track`") from e
+    missing = [k for k in need if not rows or k not in rows[0]]
+    if missing:
+        raise ValueError(f"{path}: field(s) {missing}: expected the columns {list(need)} of `msotq track`'s timeline.csv")
+    try:
+        t = np.array([float(r["t_s"]) for r in rows])
+        cmd = np.array([[float(r["v_mps"]), float(r["s_mps"]), float(r["omega_radps"])] for r in rows])
+    except ValueError as e:
+        raise ValueError(f"{path}: a command field is not a number ({e})") from e
+    return t, cmd
+
+
+def replay_case(t_log: np.ndarray, cmd_log: np.ndarray, start_s: float, end_s: float, variant: str,
+                accel_s_mps2: float | None, seed: int) -> dict[str, Any]:
+    """A closed-loop run's logged (v, s, ω) from `start_s` to `end_s`, sent at 20 Hz to the A1
+    standing at the open arena's start (the gait's phase and the state differ from the run's:
+    this asks whether the command sequence itself tips the trot). `variant` changes one input;
+    `accel_s_mps2` overrides the lateral command ramp (`locomotion.limits.accel_s_mps2`)."""
+    def policy(t_s: float, pose) -> VelocityCommand:
+        i = min(max(int(np.searchsorted(t_log, start_s + t_s, side="right")) - 1, 0), len(t_log) - 1)
+        v, s, w = cmd_log[i]
+        if variant == "s = 0":
+            s = 0.0
+        elif variant == "ω = 0":
+            w = 0.0
+        elif variant == "v ≤ 0.7":
+            v = min(v, 0.7)
+        return VelocityCommand(float(v), float(s), float(w))
+
+    over = {} if accel_s_mps2 is None else {"limits": {"accel_s_mps2": accel_s_mps2}}
+    run = ArenaRun(seed, policy, scenario="open", loco_overrides=over)
+    try:
+        run.run(end_s - start_s)
+    finally:
+        run.close()
+    return {"start_s": start_s, "end_s": end_s, "variant": variant,
+            "accel_s_mps2": accel_s_mps2 if accel_s_mps2 is not None else run.cfg.locomotion.limits.accel_s_mps2,
+            "falls": run.falls, "max_tilt_rad": run.max_tilt_rad, "min_trunk_z_m": run.min_z_m,
+            "collisions": run.collisions}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", default="tracking,push,rough,imu,wide")
     ap.add_argument("--endurance-s", type=float, default=600.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--timeline", type=Path, help="replay: a closed-loop run's timeline.csv")
+    ap.add_argument("--replay-starts", default="165,168", help="replay: start times in the run (s), comma-separated")
+    ap.add_argument("--replay-end", type=float, default=176.0, help="replay: end time in the run (s)")
+    ap.add_argument("--replay-accel-s", default="0.25", help="replay: lateral ramps (m/s²) to try beside the default")
     args = ap.parse_args()
     parts = set(args.only.split(","))
     res: dict[str, Any] = {}
     name = ("locomotion_endurance" if parts == {"endurance"}
-            else "locomotion_turn_limit" if parts == {"turnlimit"} else "locomotion")
+            else "locomotion_turn_limit" if parts == {"turnlimit"}
+            else "locomotion_replay" if parts == {"replay"} else "locomotion")
     ticks: list[float] = []
     ticks_cpu: list[float] = []
     if "tracking" in parts:
@@ -465,6 +528,28 @@ def main() -> None:
                               "falls (ground truth)", "max tilt (rad)"],
                              [[r["max_turn_accel_mps2"], str(r["command"]), r["followed_omega_radps"], r["seconds"],
                                r["falls"], r["max_tilt_rad"]] for r in res["turn_limit"]]) + "\n")
+    if "replay" in parts:
+        if args.timeline is None:
+            ap.error("--only replay: --timeline: expected a closed-loop run's timeline.csv")
+        try:
+            t_log, cmd_log = read_timeline_commands(args.timeline)
+        except ValueError as e:
+            ap.error(str(e))  # exit code 2
+        starts = [float(x) for x in args.replay_starts.split(",")]
+        res["replay"] = {"timeline": str(args.timeline), "cases": []}
+        for start in starts:
+            for variant in REPLAY_VARIANTS:
+                res["replay"]["cases"].append(replay_case(t_log, cmd_log, start, args.replay_end, variant, None,
+                                                          args.seed + 60))
+            for a in (float(x) for x in args.replay_accel_s.split(",") if x):
+                res["replay"]["cases"].append(replay_case(t_log, cmd_log, start, args.replay_end, "as logged", a,
+                                                          args.seed + 60))
+            save_results(name, res)
+        print(markdown_table(["from (s)", "to (s)", "commands", "lateral ramp (m/s²)", "falls (ground truth)",
+                              "max tilt (rad)", "min trunk z (m)", "contacts"],
+                             [[r["start_s"], r["end_s"], r["variant"], r["accel_s_mps2"], r["falls"],
+                               r["max_tilt_rad"], r["min_trunk_z_m"], r["collisions"]]
+                              for r in res["replay"]["cases"]]) + "\n")
     if "endurance" in parts:
         res["endurance"] = endurance(args.endurance_s, args.seed + 40, name)
         e = res["endurance"]
