@@ -63,7 +63,12 @@ class CommandLimits(Section):
     # On the arena floor (friction 0.5 × 0.5) abrupt reversals at 1 m/s² and 3 rad/s² tipped the
     # trot over (bench.locomotion endurance, a fall after 149 s); at half that they do not.
     accel_v_mps2: float = Field(0.5, gt=0)
-    accel_s_mps2: float = Field(0.5, gt=0)
+    # Sideways the trot is weaker still: in the closed loop (seed 6 × 300 s at 51b27ae) the
+    # planner's lateral rows made s swing -0.25…+0.11 m/s under 0.9 m/s forward, and at
+    # 0.5 m/s² the roll grew every gait cycle until the A1 rolled over. Replaying the logged
+    # commands (`bench.locomotion --only replay`): max tilt 0.36-0.38 rad at 0.5, 0.08-0.12 at
+    # 0.25; the same seed closed-loop at 0.25 tracked 98 % with roll < 0.11 rad.
+    accel_s_mps2: float = Field(0.25, gt=0)
     accel_omega_radps2: float = Field(1.5, gt=0)
 
 
