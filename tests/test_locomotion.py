@@ -52,6 +52,19 @@ def test_acceleration_limit_ramps_the_command() -> None:
     assert loco.command[0] == pytest.approx(0.5 * 0.2, abs=1e-9)
 
 
+def test_each_axis_ramps_at_its_own_limit() -> None:
+    # Sideways ramps slower than forward by default: the trot rolls soonest under lateral
+    # command swings (the seed-6 fall, docs/benchmarks.md).
+    lim = CommandLimits()
+    assert lim.accel_s_mps2 < lim.accel_v_mps2
+    loco = Locomotion(LocomotionConfig(limits=lim))
+    loco.set_command(VelocityCommand(1.0, -0.3, 1.0))
+    for k in range(101):  # 0.2 s at 500 Hz
+        _tick(loco, k * 0.002)
+    np.testing.assert_allclose(loco.command, [lim.accel_v_mps2 * 0.2, -lim.accel_s_mps2 * 0.2,
+                                              lim.accel_omega_radps2 * 0.2], atol=1e-9)
+
+
 def test_mahony_recovers_tilt_and_gyro_bias() -> None:
     roll, pitch = 0.2, -0.1
     # Specific force at rest points up: world z seen in the tilted base frame.
