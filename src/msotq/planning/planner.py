@@ -39,7 +39,7 @@ import numpy as np
 from msotq.config.planning import PlanningConfig
 from msotq.planning.occupancy import BLOCKED, TRAVERSABLE, OccupancyMap, TraversabilityGrid
 from msotq.planning.peacock import PeacockLibrary, to_world
-from msotq.planning.recovery import path_reference_poses, plan_path
+from msotq.planning.recovery import path_arc_length_m, path_heading_vector, path_reference_poses, plan_path
 from msotq.planning.scoring import Scores, body_discs_ok, score
 from msotq.types import PoseEstimate, ReferenceTrajectory, TargetState, TrackStatus, VelocityCommand
 
@@ -419,12 +419,11 @@ class Planner:
         _, clr = self.occupancy.grid.lookup(path)
         speed = np.interp(clr, [near_m, max(rc.open_clearance_m, near_m + 1e-3)],
                           [rc.path_speed_near_obstacle_mps, rc.path_speed_mps])
-        s_along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        s_along = path_arc_length_m(path)
         if s_along[-1] > 1e-6:
-            # the path's direction 0.4 m on (as path_reference_poses faces), against the heading
-            ahead = min(0.4, float(s_along[-1]))
-            d = np.array([np.interp(ahead, s_along, path[:, 0]), np.interp(ahead, s_along, path[:, 1])]) - path[0]
-            err = float(np.arctan2(d[1], d[0])) - yaw
+            # the heading error to the direction the reference will face at the start
+            dx, dy = path_heading_vector(path, s_along, np.zeros(1))
+            err = float(np.arctan2(dy[0], dx[0])) - yaw
             speed = speed * max(rc.min_heading_speed_factor, float(np.cos(err)))
         return speed
 

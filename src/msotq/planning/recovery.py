@@ -109,12 +109,29 @@ def plan_path(grid: TraversabilityGrid, start_xy: np.ndarray, goal_xy: np.ndarra
     return path
 
 
+# The reference faces a point this far ahead along the path: that smooths the staircase of
+# A* cell centres into a heading the robot can follow.
+HEADING_LOOKAHEAD_M = 0.4
+
+
+def path_arc_length_m(path_xy: np.ndarray) -> np.ndarray:
+    """Distance along the path at each vertex (n,), starting at 0."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path_xy, axis=0), axis=1))])
+
+
+def path_heading_vector(path_xy: np.ndarray, s_along: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(dx, dy) from the path's point at arc length s to the point HEADING_LOOKAHEAD_M on
+    (clamped to the end): the direction a robot at s should face."""
+    ahead = np.minimum(s + HEADING_LOOKAHEAD_M, s_along[-1])
+    return (np.interp(ahead, s_along, path_xy[:, 0]) - np.interp(s, s_along, path_xy[:, 0]),
+            np.interp(ahead, s_along, path_xy[:, 1]) - np.interp(s, s_along, path_xy[:, 1]))
+
+
 def path_reference_poses(path_xy: np.ndarray, yaw0: float, speed_mps: float, dt_s: float,
                          n_samples: int, vertex_speed_mps: np.ndarray | None = None) -> np.ndarray:
     """Poses (n, 3) moving along the path, facing along it: at speed_mps, or at the speed
     given per path vertex (interpolated along the path) with `vertex_speed_mps`."""
-    seg = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
-    s_along = np.concatenate([[0.0], np.cumsum(seg)])
+    s_along = path_arc_length_m(path_xy)
     if vertex_speed_mps is None:
         s = np.minimum(speed_mps * dt_s * np.arange(n_samples), s_along[-1])
     else:
@@ -128,9 +145,7 @@ def path_reference_poses(path_xy: np.ndarray, yaw0: float, speed_mps: float, dt_
     x = np.interp(s, s_along, path_xy[:, 0])
     y = np.interp(s, s_along, path_xy[:, 1])
     if path_xy.shape[0] >= 2:
-        # heading toward a point a little ahead smooths the staircase of cell centres
-        ahead = np.minimum(s + 0.4, s_along[-1])
-        hx, hy = np.interp(ahead, s_along, path_xy[:, 0]) - x, np.interp(ahead, s_along, path_xy[:, 1]) - y
+        hx, hy = path_heading_vector(path_xy, s_along, s)
         yaw = np.where(np.hypot(hx, hy) > 1e-6, np.arctan2(hy, hx), np.nan)
         yaw = np.where(np.isnan(yaw), yaw0, yaw)
         for k in range(1, n_samples):
