@@ -39,7 +39,7 @@ import numpy as np
 from msotq.config.planning import PlanningConfig
 from msotq.planning.occupancy import BLOCKED, TRAVERSABLE, OccupancyMap, TraversabilityGrid
 from msotq.planning.peacock import PeacockLibrary, to_world
-from msotq.planning.recovery import path_arc_length_m, path_heading_vector, path_reference_poses, plan_path
+from msotq.planning.recovery import path_arc_length_m, path_point_ahead, path_reference_poses, plan_path
 from msotq.planning.scoring import Scores, body_discs_ok, score
 from msotq.types import PoseEstimate, ReferenceTrajectory, TargetState, TrackStatus, VelocityCommand
 
@@ -422,8 +422,8 @@ class Planner:
         s_along = path_arc_length_m(path)
         if s_along[-1] > 1e-6:
             # the heading error to the direction the reference will face at the start
-            dx, dy = path_heading_vector(path, s_along, np.zeros(1))
-            err = float(np.arctan2(dy[0], dx[0])) - yaw
+            ax, ay = path_point_ahead(path, s_along, 0.0)
+            err = float(np.arctan2(ay - path[0, 1], ax - path[0, 0])) - yaw
             speed = speed * max(rc.min_heading_speed_factor, float(np.cos(err)))
         return speed
 

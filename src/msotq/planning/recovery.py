@@ -119,12 +119,11 @@ def path_arc_length_m(path_xy: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path_xy, axis=0), axis=1))])
 
 
-def path_heading_vector(path_xy: np.ndarray, s_along: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(dx, dy) from the path's point at arc length s to the point HEADING_LOOKAHEAD_M on
-    (clamped to the end): the direction a robot at s should face."""
-    ahead = np.minimum(s + HEADING_LOOKAHEAD_M, s_along[-1])
-    return (np.interp(ahead, s_along, path_xy[:, 0]) - np.interp(s, s_along, path_xy[:, 0]),
-            np.interp(ahead, s_along, path_xy[:, 1]) - np.interp(s, s_along, path_xy[:, 1]))
+def path_point_ahead(path_xy: np.ndarray, s_along: np.ndarray, s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """The path's point HEADING_LOOKAHEAD_M on from arc length s (clamped to the end): where a
+    robot at s should face."""
+    ahead = np.minimum(np.asarray(s) + HEADING_LOOKAHEAD_M, s_along[-1])
+    return np.interp(ahead, s_along, path_xy[:, 0]), np.interp(ahead, s_along, path_xy[:, 1])
 
 
 def path_reference_poses(path_xy: np.ndarray, yaw0: float, speed_mps: float, dt_s: float,
@@ -145,7 +144,8 @@ def path_reference_poses(path_xy: np.ndarray, yaw0: float, speed_mps: float, dt_
     x = np.interp(s, s_along, path_xy[:, 0])
     y = np.interp(s, s_along, path_xy[:, 1])
     if path_xy.shape[0] >= 2:
-        hx, hy = path_heading_vector(path_xy, s_along, s)
+        ax, ay = path_point_ahead(path_xy, s_along, s)
+        hx, hy = ax - x, ay - y
         yaw = np.where(np.hypot(hx, hy) > 1e-6, np.arctan2(hy, hx), np.nan)
         yaw = np.where(np.isnan(yaw), yaw0, yaw)
         for k in range(1, n_samples):
