@@ -5,10 +5,15 @@
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only turnlimit  # is the |v|·|ω| cap needed?
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only replay --timeline RUN/timeline.csv \
         --replay-starts 165,168 --replay-end 176            # a closed-loop run's commands, replayed
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only switch --switch-accel-s 0.125,0.5
+        # side step, then ahead: the switch at 10 phases of the gait
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only envelope  # steady (v, s, ω) grid
+    # switch, envelope: --set SECTION.FIELD=X,... tries locomotion settings (a candidate fix)
 
 Ground truth (pybullet base pose and velocity) is read here only to score the controller,
 which itself sees encoders and the (noisy, 200 Hz) IMU. Writes bench/results/locomotion.json
-(or locomotion_endurance.json, locomotion_turn_limit.json, locomotion_replay.json) and prints
+(or locomotion_endurance.json, locomotion_turn_limit.json, locomotion_replay.json,
+locomotion_switch.json, locomotion_envelope.json) and prints
 markdown tables.
 """
 
@@ -426,6 +431,77 @@ def replay_case(t_log: np.ndarray, cmd_log: np.ndarray, start_s: float, end_s: f
             "collisions": run.collisions}
 
 
+SWITCH_VARIANTS = ("v, s and ω", "v only", "s only", "ω only")
+
+
+def envelope_case(command: tuple[float, float, float], seed: int, loco_overrides: dict | None = None,
+                  settle_s: float = 3.0, hold_s: float = 5.0) -> dict[str, Any]:
+    """One steady (v, s, ω) from standing: the max tilt (ground truth, evaluation only) once
+    the ramps are done (`settle_s`) over the next `hold_s`. A tilt that grows while the command
+    holds still is the trot's own instability, not a transition's."""
+    run = ArenaRun(seed, lambda t, pose: VelocityCommand(*command), loco_overrides=loco_overrides or {})
+    try:
+        run.run(settle_s)
+        tilt_ramp = run.max_tilt_rad
+        run.max_tilt_rad = 0.0
+        run.run(hold_s)
+    finally:
+        run.close()
+    return {"command": list(command), "locomotion_overrides": loco_overrides or {}, "max_tilt_ramp_rad": tilt_ramp,
+            "max_tilt_steady_rad": run.max_tilt_rad, "falls": run.falls, "collisions": run.collisions}
+
+
+def parse_settings(text: str) -> dict[str, dict[str, float]]:
+    """"pd.attitude_kd_nms_per_rad=8,gait.raibert_gain_s=0.05" as nested locomotion overrides."""
+    out: dict[str, dict[str, float]] = {}
+    for item in (x.strip() for x in text.split(",") if x.strip()):
+        key, eq, value = item.partition("=")
+        section, dot, field = key.strip().partition(".")
+        if not eq or not dot or not section or not field:
+            raise ValueError(f"{item!r}: expected SECTION.FIELD=NUMBER")
+        try:
+            out.setdefault(section, {})[field] = float(value)
+        except ValueError:
+            raise ValueError(f"{item!r}: expected a number after '='") from None
+    return out
+
+
+def switch_case(lateral_sign: float, switch_delay_s: float, accel_s_mps2: float | None, seed: int,
+                variant: str = "v, s and ω", loco_overrides: dict | None = None, side_s: float = 3.0,
+                after_s: float = 3.0) -> dict[str, Any]:
+    """The transition the largest in-loop roll peaks came on (seeds 3 and 1 at f70666e): a
+    side-stepping peacock row, (0.5, ±0.25, ∓0.25) as the A1 orbits the target, then straight
+    ahead at (0.9, 0, ∓0.12). The switch comes `side_s + switch_delay_s` after the start;
+    sweeping the delay over one 0.5 s gait cycle asks whether the gait's phase at the switch
+    decides the roll, which a replay from standing cannot (its phase is not the run's).
+    `variant` switches one component only, the others held at the side step's;
+    `loco_overrides` are locomotion settings to try (a candidate fix). Max tilt (ground truth,
+    evaluation only) is taken after the switch."""
+    side = (0.5, 0.25 * lateral_sign, -0.25 * lateral_sign)
+    full = (0.9, 0.0, -0.12 * lateral_sign)
+    keep = {"v, s and ω": (), "v only": (1, 2), "s only": (0, 2), "ω only": (0, 1)}[variant]
+    ahead = tuple(side[i] if i in keep else full[i] for i in range(3))
+    cmd = {"c": VelocityCommand(*side)}
+    over = {k: dict(v) for k, v in (loco_overrides or {}).items()}
+    if accel_s_mps2 is not None:
+        over.setdefault("limits", {})["accel_s_mps2"] = accel_s_mps2
+    run = ArenaRun(seed, lambda t, pose: cmd["c"], loco_overrides=over)
+    try:
+        run.run(side_s + switch_delay_s)
+        tilt_before = run.max_tilt_rad
+        cmd["c"] = VelocityCommand(*ahead)
+        run.max_tilt_rad = 0.0
+        run.run(after_s)
+    finally:
+        run.close()
+    return {"lateral_sign": lateral_sign, "switch_delay_s": switch_delay_s, "variant": variant,
+            "locomotion_overrides": loco_overrides or {},
+            "accel_s_mps2": accel_s_mps2 if accel_s_mps2 is not None else run.cfg.locomotion.limits.accel_s_mps2,
+            "side_command": list(side), "ahead_command": list(ahead),
+            "max_tilt_before_rad": tilt_before, "max_tilt_after_rad": run.max_tilt_rad, "falls": run.falls,
+            "collisions": run.collisions}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", default="tracking,push,rough,imu,wide")
@@ -435,12 +511,20 @@ def main() -> None:
     ap.add_argument("--replay-starts", default="165,168", help="replay: start times in the run (s), comma-separated")
     ap.add_argument("--replay-end", type=float, default=176.0, help="replay: end time in the run (s)")
     ap.add_argument("--replay-accel-s", default="0.25", help="replay: lateral ramps (m/s²) to try beside the default")
+    ap.add_argument("--switch-accel-s", default="", help="switch: lateral ramps (m/s²) to try beside the default")
+    ap.add_argument("--switch-phases", type=int, default=10, help="switch: switch times over one 0.5 s gait cycle")
+    ap.add_argument("--set", default="", help="switch, envelope: locomotion settings to try, e.g. "
+                                              "pd.attitude_kd_nms_per_rad=8,gait.raibert_gain_s=0.05")
+    ap.add_argument("--switch-variants", default=",".join(SWITCH_VARIANTS),
+                    help=f"switch: which of {SWITCH_VARIANTS} at the default ramp")
     args = ap.parse_args()
     parts = set(args.only.split(","))
     res: dict[str, Any] = {}
     name = ("locomotion_endurance" if parts == {"endurance"}
             else "locomotion_turn_limit" if parts == {"turnlimit"}
-            else "locomotion_replay" if parts == {"replay"} else "locomotion")
+            else "locomotion_replay" if parts == {"replay"}
+            else "locomotion_switch" if parts == {"switch"}
+            else "locomotion_envelope" if parts == {"envelope"} else "locomotion")
     ticks: list[float] = []
     ticks_cpu: list[float] = []
     if "tracking" in parts:
@@ -550,6 +634,57 @@ def main() -> None:
                              [[r["start_s"], r["end_s"], r["variant"], r["accel_s_mps2"], r["falls"],
                                r["max_tilt_rad"], r["min_trunk_z_m"], r["collisions"]]
                               for r in res["replay"]["cases"]]) + "\n")
+    if parts & {"switch", "envelope"}:
+        from msotq.config import load_config
+        from msotq.errors import ConfigError
+
+        try:
+            over = parse_settings(args.set)
+            load_config(overrides={"locomotion": over})
+        except (ValueError, ConfigError) as e:
+            ap.error(f"--set: {e}")  # exit code 2
+        res["locomotion_overrides"] = over
+    if "switch" in parts:
+        variants = [v for v in args.switch_variants.split(",") if v]
+        if not set(variants) <= set(SWITCH_VARIANTS):
+            ap.error(f"--switch-variants: expected some of {SWITCH_VARIANTS}, got {variants}")
+        # The variants at the default ramp; the other ramps with the whole switch only.
+        groups = [(None, v) for v in variants] + [(float(x), SWITCH_VARIANTS[0])
+                                                  for x in args.switch_accel_s.split(",") if x]
+        res["switch"] = []
+        rows = []
+        for a, variant in groups:
+            for sign in (1.0, -1.0):
+                sel = [switch_case(sign, 0.5 * k / args.switch_phases, a, args.seed + 70, variant, over)
+                       for k in range(args.switch_phases)]
+                res["switch"] += sel
+                save_results(name, res)
+                after = [r["max_tilt_after_rad"] for r in sel]
+                rows.append([sel[0]["accel_s_mps2"], "left" if sign > 0 else "right", variant,
+                             str(sel[0]["side_command"]), str(sel[0]["ahead_command"]),
+                             max(r["max_tilt_before_rad"] for r in sel), min(after), float(np.median(after)),
+                             max(after), sum(x > 0.3 for x in after), sum(r["falls"] for r in sel)])
+        print(markdown_table(["lateral ramp (m/s²)", "side step", "switched", "side (v, s, ω)", "then (v, s, ω)",
+                              "max tilt before (rad)", f"after: min over {args.switch_phases} phases",
+                              "median", "max", "phases > 0.3 rad", "falls (ground truth)"], rows))
+        print(f"locomotion settings tried: {over or 'the defaults'}\n")
+    if "envelope" in parts:
+        # Forward speed × sideways speed, each turning either way or not: where does the trot
+        # hold a steady command?
+        res["envelope"] = []
+        for v in (0.5, 0.7, 0.9):
+            for s_ in (-0.3, -0.2, -0.1, 0.1, 0.2, 0.3):
+                for w in (-0.25, 0.0, 0.25):
+                    res["envelope"].append(envelope_case((v, s_, w), args.seed + 80, over))
+            save_results(name, res)
+        rows = []
+        for v in (0.5, 0.7, 0.9):
+            for s_ in (-0.3, -0.2, -0.1, 0.1, 0.2, 0.3):
+                cells = [next(r for r in res["envelope"] if r["command"] == [v, s_, w]) for w in (-0.25, 0.0, 0.25)]
+                rows.append([v, s_] + [f"{r['max_tilt_steady_rad']:.3f}" + (" fell" if r["falls"] else "")
+                                       for r in cells])
+        print(markdown_table(["v (m/s)", "s (m/s)", "max tilt, ω = -0.25 (rad)", "ω = 0", "ω = +0.25"], rows))
+        print(f"locomotion settings tried: {over or 'the defaults'}\n")
     if "endurance" in parts:
         res["endurance"] = endurance(args.endurance_s, args.seed + 40, name)
         e = res["endurance"]
