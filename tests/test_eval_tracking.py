@@ -22,6 +22,8 @@ def test_longest_total_and_losses() -> None:
     assert m.total_tracked_s == pytest.approx(3.8)
     assert m.losses == 1
     assert m.median_reacquire_s == pytest.approx(1.0)
+    assert m.reacquire_s == pytest.approx((1.0,))  # the blip is no loss, so not listed
+    assert m.to_dict()["reacquire_s"] == pytest.approx([1.0])  # a list, as JSON keeps it
     assert m.mean_following_distance_m == pytest.approx(1.5)
 
 
@@ -31,6 +33,7 @@ def test_initial_search_is_not_a_loss_and_open_gap_counts() -> None:
     m = tracking_metrics(t, tr, tr, zeros, zeros)
     assert m.losses == 1  # the gap at the end
     assert np.isnan(m.median_reacquire_s)  # never reacquired
+    assert m.reacquire_s == ()
 
 
 def test_wrong_confident_track_is_not_tracked() -> None:

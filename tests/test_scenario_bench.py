@@ -3,6 +3,7 @@ local process pool and a local Ray instance."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from msotq.errors import InputError
@@ -39,6 +40,22 @@ def test_aggregate_counts_and_medians() -> None:
     assert agg["runs"] == 4 and agg["failed_runs"] == 1
     assert agg["success_rate"] == pytest.approx(0.5)
     assert agg["median_tracked_fraction"] == pytest.approx(0.92)
+
+
+def test_aggregate_pools_every_reacquisition() -> None:
+    """The pooled median is over the reacquisitions, not the runs' medians: runs with 1, 3 and
+    0 reacquisitions give a pooled median (3.0) unlike the median of medians (5.5). A row from a
+    report without the list makes the pooled figure unknown rather than partial."""
+    base = {"falls": 0, "collisions": 0, "tracked_fraction": 0.95}
+    rows = [{**base, "median_reacquire_s": 9.0, "reacquire_s": [9.0]},
+            {**base, "median_reacquire_s": 2.0, "reacquire_s": [1.0, 2.0, 4.0]},
+            {**base, "median_reacquire_s": float("nan"), "reacquire_s": []}]
+    agg = aggregate(rows)
+    assert agg["median_median_reacquire_s"] == pytest.approx(5.5)
+    assert agg["reacquisitions"] == 4
+    assert agg["pooled_median_reacquire_s"] == pytest.approx(3.0)
+    old = aggregate(rows + [{**base, "median_reacquire_s": 1.0, "reacquire_s": None}])
+    assert old["reacquisitions"] is None and np.isnan(old["pooled_median_reacquire_s"])
 
 
 def test_local_pool_keeps_job_order() -> None:

@@ -694,13 +694,21 @@ def _jsonable(o: object) -> object:
     return str(o)
 
 
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    if isinstance(v, (list, tuple)):  # e.g. each reacquisition's time
+        return ", ".join(f"{x:.1f}" for x in v) or "–"
+    return str(v)
+
+
 def report_markdown(r: dict) -> str:
     lines = [f"# MSOT-Q run: scenario `{r['scenario']}`, seed {r['seed']}", "",
              f"Simulated {r['duration_s']:.1f} s" + (" (interrupted)" if r.get("interrupted") else "") + ".", ""]
     tr = r.get("tracking", {})
     if tr:
         lines += ["## Tracking", "", "| metric | value |", "|---|---|"]
-        lines += [f"| {k} | {v:.3f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in tr.items()]
+        lines += [f"| {k} | {_cell(v)} |" for k, v in tr.items()]
         lines += [f"| detected_fraction | {r.get('detected_fraction', float('nan')):.3f} |", ""]
     if "safety" in r:
         sf = r["safety"]

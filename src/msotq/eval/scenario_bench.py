@@ -75,6 +75,7 @@ def summarise(report: dict) -> dict:
         "longest_tracked_s": tr.get("longest_tracked_s"),
         "losses": tr.get("losses"),
         "median_reacquire_s": tr.get("median_reacquire_s"),
+        "reacquire_s": tr.get("reacquire_s"),  # None in reports written before it was kept
         "mean_following_distance_m": tr.get("mean_following_distance_m"),
         "collisions": sf.get("collisions"),
         "falls": sf.get("falls"),
@@ -125,6 +126,10 @@ def aggregate(rows: list[dict]) -> dict:
         vals = [r[key] for r in ok if r.get(key) is not None and np.isfinite(r[key])]
         return float(np.median(vals)) if vals else float("nan")
 
+    # Pooled over every reacquisition of the sweep; unknown if any run's report lacks the list.
+    lists = [r.get("reacquire_s") for r in ok]
+    known = all(xs is not None for xs in lists)
+    pooled = [x for xs in lists for x in xs] if known else []
     return {
         "runs": len(rows),
         "failed_runs": len(rows) - len(ok),
@@ -134,6 +139,8 @@ def aggregate(rows: list[dict]) -> dict:
         **{f"median_{k}": med(k) for k in ("tracked_fraction", "longest_tracked_s", "median_reacquire_s",
                                            "mean_following_distance_m", "ape_rmse_m", "stack_compute_s_per_sim_s",
                                            "stack_cpu_s_per_sim_s")},
+        "reacquisitions": len(pooled) if known else None,
+        "pooled_median_reacquire_s": float(np.median(pooled)) if pooled else float("nan"),
     }
 
 

@@ -24,9 +24,14 @@ class TrackingMetrics:
     losses: int
     median_reacquire_s: float  # nan when the target was never lost
     max_reacquire_s: float
+    # Each reacquisition's time, in order: a sweep pools these (the median over every
+    # reacquisition is not the median of the runs' medians).
+    reacquire_s: tuple[float, ...] = ()
 
-    def to_dict(self) -> dict[str, float]:
-        return asdict(self)
+    def to_dict(self) -> dict[str, float | list[float]]:
+        d = asdict(self)
+        d["reacquire_s"] = list(self.reacquire_s)
+        return d
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -82,4 +87,5 @@ def tracking_metrics(stamps_s: np.ndarray, tracked: np.ndarray, visible: np.ndar
         losses=losses,
         median_reacquire_s=float(np.median(reacquire)) if reacquire else float("nan"),
         max_reacquire_s=float(max(reacquire)) if reacquire else float("nan"),
+        reacquire_s=tuple(reacquire),
     )
