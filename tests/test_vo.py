@@ -224,6 +224,23 @@ def test_short_sequence_tracked_within_ape(seq, use_imu):
         assert np.allclose(e.covariance, e.covariance.T) and np.all(np.linalg.eigvalsh(e.covariance) > 0)
 
 
+def test_opencv_threads_set_the_pool_and_leave_the_poses_unchanged(seq):
+    # `vo.opencv_threads` is a CPU saving only (OpenCV's KLT splits its points over the
+    # pool): one thread or two must give the same poses, bit for bit.
+    before = cv2.getNumThreads()
+    try:
+        poses = {}
+        for n in (2, 1):
+            ests, _ = _run(seq, use_imu=True, cfg=VoConfig(opencv_threads=n))
+            assert cv2.getNumThreads() == n
+            poses[n] = np.stack([e.T_world_base for e in ests])
+        assert np.array_equal(poses[1], poses[2])
+        StereoVO.from_config(VoConfig(opencv_threads=0), seq.calibration, use_imu=True)
+        assert cv2.getNumThreads() == 1  # 0 leaves the pool as it is
+    finally:
+        cv2.setNumThreads(before)
+
+
 def test_black_frames_are_reported_lost_then_reinitialised(seq_black):
     ests, states = _run(seq_black, use_imu=True)
     assert states[:12].count(VoState.LOST) == 0

@@ -103,6 +103,8 @@ class StereoVO:
                              f"got {calibration.stereo_baseline_m}")
         self.cfg = cfg
         self.use_imu = use_imu
+        if cfg.opencv_threads:
+            cv2.setNumThreads(cfg.opencv_threads)
         self.K = cam.K.copy()
         self._hw = (int(cam.height), int(cam.width))
         self.baseline_m = float(calibration.stereo_baseline_m)
