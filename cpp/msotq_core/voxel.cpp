@@ -2,22 +2,82 @@
 
 #include <cmath>
 #include <stdexcept>
-#include <unordered_map>
+#include <algorithm>
+#include <cstdint>
+#include <vector>
 
 namespace msotq {
 namespace {
 
-struct VoxelKey {
-  std::int64_t x, y, z;
-  bool operator==(const VoxelKey& o) const { return x == o.x && y == o.y && z == o.z; }
+// An open-addressing table (linear probing) from voxel key to the index of its accumulator.
+// std::unordered_map allocated a node per voxel and cost ~110 ns a point on LiDAR scans
+// (13k points, 2k voxels), the most of what the closed loop spends here.
+class VoxelIndex {
+ public:
+  explicit VoxelIndex(std::size_t expected) {
+    std::size_t cap = 64;
+    while (cap < 2 * expected) cap <<= 1;
+    resize(cap);
+  }
+
+  // The accumulator index of key (x, y, z), or `next` after storing it there when new.
+  std::size_t find_or_insert(std::int64_t x, std::int64_t y, std::int64_t z, std::size_t next) {
+    if (2 * (size_ + 1) > slots_.size()) grow();
+    std::size_t i = hash(x, y, z) & mask_;
+    while (true) {
+      Slot& s = slots_[i];
+      if (s.index == kEmpty) {
+        s = {x, y, z, next};
+        ++size_;
+        return next;
+      }
+      if (s.x == x && s.y == y && s.z == z) return s.index;
+      i = (i + 1) & mask_;
+    }
+  }
+
+ private:
+  static constexpr std::size_t kEmpty = ~std::size_t{0};
+  struct Slot { std::int64_t x, y, z; std::size_t index; };
+
+  static std::size_t hash(std::int64_t x, std::int64_t y, std::int64_t z) {
+    // Mix the three lattice coordinates (splitmix64's finaliser) so that neighbouring
+    // voxels spread over the table instead of filling runs of it.
+    std::uint64_t h = static_cast<std::uint64_t>(x) * 0x9E3779B97F4A7C15ULL;
+    h ^= static_cast<std::uint64_t>(y) + 0x7F4A7C159E3779B9ULL + (h << 6) + (h >> 2);
+    h ^= static_cast<std::uint64_t>(z) + 0x94D049BB133111EBULL + (h << 6) + (h >> 2);
+    h ^= h >> 30; h *= 0xBF58476D1CE4E5B9ULL;
+    h ^= h >> 27; h *= 0x94D049BB133111EBULL;
+    h ^= h >> 31;
+    return static_cast<std::size_t>(h);
+  }
+
+  void resize(std::size_t cap) {
+    slots_.assign(cap, Slot{0, 0, 0, kEmpty});
+    mask_ = cap - 1;
+  }
+
+  void grow() {
+    std::vector<Slot> old;
+    old.swap(slots_);
+    resize(2 * old.size());
+    size_ = 0;
+    for (const Slot& s : old) {
+      if (s.index != kEmpty) find_or_insert(s.x, s.y, s.z, s.index);
+    }
+  }
+
+  std::vector<Slot> slots_;
+  std::size_t mask_ = 0;
+  std::size_t size_ = 0;
 };
 
-struct VoxelKeyHash {
-  std::size_t operator()(const VoxelKey& k) const {
-    // Teschner et al. spatial hash primes; good spread for integer lattices.
-    return static_cast<std::size_t>(k.x * 73856093LL ^ k.y * 19349669LL ^ k.z * 83492791LL);
-  }
-};
+// floor(v) as an integer for finite v within the int64 range. Without SSE4.1 (the baseline
+// x86-64 build) std::floor is a libm call, three of them a point.
+inline std::int64_t floor_to_int(double v) {
+  const auto k = static_cast<std::int64_t>(v);  // truncates toward zero
+  return k - static_cast<std::int64_t>(v < static_cast<double>(k));
+}
 
 }  // namespace
 
@@ -27,8 +87,10 @@ std::vector<double> voxel_downsample(const double* points, std::int64_t n, doubl
   }
   if (n < 0) throw std::invalid_argument("voxel_downsample: negative point count");
   struct Acc { double sx, sy, sz; std::int64_t count; };
-  std::unordered_map<VoxelKey, std::size_t, VoxelKeyHash> index;
-  index.reserve(static_cast<std::size_t>(n));
+  // Start small and grow: a table that fits the cache is what makes the lookups cheap (a
+  // LiDAR scan has 13k points in ~2k voxels), and a whole map's cloud (millions of points)
+  // must not reserve a slot per point.
+  VoxelIndex index(std::min<std::size_t>(static_cast<std::size_t>(n), 1024));
   std::vector<Acc> acc;
   const double inv = 1.0 / voxel_m;
   for (std::int64_t i = 0; i < n; ++i) {
@@ -36,12 +98,10 @@ std::vector<double> voxel_downsample(const double* points, std::int64_t n, doubl
     if (!std::isfinite(x) || !std::isfinite(y) || !std::isfinite(z)) {
       throw std::invalid_argument("voxel_downsample: non-finite point at row " + std::to_string(i));
     }
-    const VoxelKey key{static_cast<std::int64_t>(std::floor(x * inv)),
-                       static_cast<std::int64_t>(std::floor(y * inv)),
-                       static_cast<std::int64_t>(std::floor(z * inv))};
-    auto [it, inserted] = index.try_emplace(key, acc.size());
-    if (inserted) acc.push_back({0.0, 0.0, 0.0, 0});
-    Acc& a = acc[it->second];
+    const std::size_t k = index.find_or_insert(floor_to_int(x * inv), floor_to_int(y * inv), floor_to_int(z * inv),
+                                               acc.size());
+    if (k == acc.size()) acc.push_back({0.0, 0.0, 0.0, 0});
+    Acc& a = acc[k];
     a.sx += x; a.sy += y; a.sz += z; ++a.count;
   }
   std::vector<double> out;
