@@ -44,9 +44,9 @@ def main() -> None:
         r = run_mission(cfg, args.seed, duration, args.out / f"seed{args.seed}_{duration:g}s", progress=False).report
         results.append(_row(r, args.faults, [load_before, os.getloadavg()[0]]))
     print(markdown_table(
-        ["duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
+        ["code", "duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
          "collisions", "falls", "APE RMSE [m]", "stack CPU s/s", "wall [s]", "load avg"],
-        [[x["duration_s"], 100 * x["tracking"]["tracked_fraction"], x["tracking"]["longest_tracked_s"],
+        [[_code(x), x["duration_s"], 100 * x["tracking"]["tracked_fraction"], x["tracking"]["longest_tracked_s"],
           x["tracking"]["losses"], x["tracking"]["median_reacquire_s"], x["tracking"]["mean_following_distance_m"],
           x["safety"]["collisions"], x["safety"]["falls"], (x["slam_ape_m"] or {}).get("rmse", float("nan")),
           x["compute_cpu_s_per_sim_s"]["stack_total"], x["wall_s"],
@@ -54,8 +54,9 @@ def main() -> None:
           f"{x['load_average_1min'][0]:.1f}-{x['load_average_1min'][1]:.1f}"] for x in results]))
     print()
     stages = list(results[0]["compute_cpu_s_per_sim_s"])
-    print(markdown_table(["stage"] + [f"{x['duration_s']:g} s: CPU s/s" for x in results]
-                         + [f"{x['duration_s']:g} s: wall s/s" for x in results],
+    # Runs of several versions of the code (an A/B) are told apart by their commit.
+    print(markdown_table(["stage"] + [f"{_code(x)} {x['duration_s']:g} s: CPU s/s" for x in results]
+                         + [f"{_code(x)} {x['duration_s']:g} s: wall s/s" for x in results],
                          [[k] + [x["compute_cpu_s_per_sim_s"][k] for x in results]
                           + [x["compute_s_per_sim_s"][k] for x in results] for k in stages]))
     faults = [(x["duration_s"], f) for x in results for f in x["fault_reports"]]
@@ -74,6 +75,11 @@ def main() -> None:
     if args.report:
         name = "closed_loop_faults" if faults else "closed_loop_reports"
     print(f"saved {save_results(args.name or name, results)}")
+
+
+def _code(row: dict) -> str:
+    """The commit that made the run, or "?" (reports before 2026-12-14 lack it)."""
+    return str((row.get("code") or {}).get("git_commit") or "?")
 
 
 def _row(r: dict, faults: str, load_average: list[float], source: str = "") -> dict:
