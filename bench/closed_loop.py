@@ -58,7 +58,9 @@ def main() -> None:
     print(markdown_table(["stage"] + [f"{_code(x)} {x['duration_s']:g} s: CPU s/s" for x in results]
                          + [f"{_code(x)} {x['duration_s']:g} s: wall s/s" for x in results],
                          [[k] + [x["compute_cpu_s_per_sim_s"][k] for x in results]
-                          + [x["compute_s_per_sim_s"][k] for x in results] for k in stages]))
+                          + [x["compute_s_per_sim_s"][k] for x in results] for k in stages]
+                         + [[f"slam: {k}"] + [(x.get("slam_cpu_s_per_sim_s") or {}).get(k, float("nan")) for x in results]
+                            + [float("nan")] * len(results) for k in ("lio", "vo", "fusion", "map")]))
     faults = [(x["duration_s"], f) for x in results for f in x["fault_reports"]]
     if faults:
         print()
@@ -86,6 +88,7 @@ def _row(r: dict, faults: str, load_average: list[float], source: str = "") -> d
     return {"seed": r["seed"], "duration_s": r["duration_s"], "faults": faults, "tracking": r["tracking"],
             "safety": r["safety"], "slam_ape_m": r.get("slam_ape_m"),
             "compute_cpu_s_per_sim_s": r["compute_cpu_s_per_sim_s"], "compute_s_per_sim_s": r["compute_s_per_sim_s"],
+            "slam_cpu_s_per_sim_s": r.get("slam_cpu_s_per_sim_s"),  # its parts (reports since 2026-12-21)
             "sim_cpu_s_per_sim_s": r["sim_cpu_s_per_sim_s"], "fault_reports": r.get("faults", []),
             "wall_s": r["wall_s"], "load_average_1min": load_average, "source": source,
             "code": r.get("code")}  # the code that made the run (reports before 2026-12-14 lack it)

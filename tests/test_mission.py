@@ -69,6 +69,10 @@ def test_report_and_outputs(run) -> None:
     assert all(cpu[k] > 0 for k in ("slam", "detector", "target", "occupancy", "planner", "mpc", "locomotion"))
     assert "motor_drivers" not in cpu and report["sim_cpu_s_per_sim_s"]["motor_drivers"] > 0
     assert cpu["stack_total"] == pytest.approx(sum(v for k, v in cpu.items() if k != "stack_total"))
+    # The slam stage's parts are inside it: each charged, together not more than the stage.
+    parts = report["slam_cpu_s_per_sim_s"]
+    assert set(parts) == {"lio", "vo", "fusion", "map"} and all(v > 0 for v in parts.values())
+    assert sum(parts.values()) <= cpu["slam"] * (1 + 1e-9)
 
 
 def test_interrupted_run_still_writes_its_report(tmp_path: Path, monkeypatch) -> None:

@@ -595,6 +595,10 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     for key, spent in (("compute_s_per_sim_s", mission.clock.wall_s), ("compute_cpu_s_per_sim_s", mission.clock.cpu_s)):
         report[key] = {k: spent[k] / sim_t for k in STAGES}
         report[key]["stack_total"] = sum(spent[k] for k in STAGES) / sim_t
+    # The slam stage's parts (`FusedDriver.cpu_s`): the LIO, the VO, the GTSAM graph and the
+    # map's scan downsampling; the stage's remainder is the driver's buffering and the IMU
+    # propagation of the pose that the other stages ask for.
+    report["slam_cpu_s_per_sim_s"] = {k: v / sim_t for k, v in mission.slam.cpu_s.items()}
     report["sim_cpu_s_per_sim_s"] = {k: v / sim_t for k, v in mission.sim.timing_cpu_s.items()}
     # Part of the simulator's "motion" (which times all of the A1's before-step hook).
     report["sim_cpu_s_per_sim_s"][MOTOR_STAGE] = mission.clock.cpu_s[MOTOR_STAGE] / sim_t
@@ -721,8 +725,10 @@ def report_markdown(r: dict) -> str:
                   f"| {ape['mean']:.3f} | {ape['median']:.3f} | {ape['min']:.3f} | {ape['rmse']:.3f} | {ape['max']:.3f} |", ""]
     comp = r.get("compute_s_per_sim_s", {})
     if comp:
-        lines += ["## Compute (s per simulated s)", "", "| stage | s/s |", "|---|---|"]
-        lines += [f"| {k} | {v:.3f} |" for k, v in comp.items()]
+        cpu = r.get("compute_cpu_s_per_sim_s", {})
+        lines += ["## Compute (s per simulated s)", "", "| stage | CPU s/s | wall s/s |", "|---|---|---|"]
+        lines += [f"| {k} | {cpu.get(k, float('nan')):.3f} | {v:.3f} |" for k, v in comp.items()]
+        lines += [f"| slam: {k} | {v:.3f} | |" for k, v in r.get("slam_cpu_s_per_sim_s", {}).items()]
         lines += ["", f"Real-time factor (whole run incl. simulator): {r.get('real_time_factor', float('nan')):.2f}", ""]
     faults = r.get("faults", [])
     if faults:

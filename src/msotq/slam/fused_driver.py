@@ -19,6 +19,7 @@ in the LiDAR frame and placed with its keyframe's pose.
 
 from __future__ import annotations
 
+import time
 from collections import deque
 
 import numpy as np
@@ -66,6 +67,9 @@ class FusedDriver:
         self._newest_event_s = -np.inf
         self.stats: dict = {"keyframes": 0, "keyframes_without_lio": 0, "keyframes_without_vo": 0}
         self.last_timing_ms: dict = {}
+        # CPU seconds (process time) per part, so that a user can see which odometry costs
+        # what; the rest of `feed` (buffers, interpolation) is the difference to its total.
+        self.cpu_s: dict[str, float] = {"lio": 0.0, "vo": 0.0, "fusion": 0.0, "map": 0.0}
 
     @property
     def health(self):
@@ -73,15 +77,22 @@ class FusedDriver:
 
     def feed(self, event: object) -> PoseEstimate | None:
         stamp = getattr(event, "stamp_s", None)
+        cpu = self.cpu_s
         if isinstance(event, ImuSample):
             if not self._imu or event.stamp_s >= self._imu[-1].stamp_s:
                 self._imu.append(event)
+            c0 = time.process_time()
             self.lio.feed(event)
+            c1 = time.process_time()
+            cpu["lio"] += c1 - c0
             if self.vo is not None:
                 self.vo.feed(event)
+                cpu["vo"] += time.process_time() - c1
             self._newest_event_s = max(self._newest_event_s, event.stamp_s)
         elif isinstance(event, StereoPair) and self.vo is not None:
+            c0 = time.process_time()
             est = self.vo.feed(event)
+            cpu["vo"] += time.process_time() - c0
             status = getattr(self.vo.odometry, "status", None)
             good = est is not None and est.valid and not (status is not None and status.tracking_lost)
             self._vo_hist.append((event.stamp_s, np.array(est.T_world_base) if good else None,
@@ -94,10 +105,14 @@ class FusedDriver:
                     and event.stamp_s > last:
                 self._pending.append((float(event.stamp_s), None, np.zeros((0, 3))))
         elif isinstance(event, LidarScan):
+            c0 = time.process_time()
             est = self.lio.feed(event)
+            c1 = time.process_time()
+            cpu["lio"] += c1 - c0
             t_kf = float(event.end_stamp_s)
             self._last_lidar_s = max(self._last_lidar_s, t_kf)
             pts = voxel_downsample(event.points_m, _MAP_SCAN_VOXEL_M) if len(event) else np.zeros((0, 3))
+            cpu["map"] += time.process_time() - c1
             self._pending.append((t_kf, est, pts))
             self._newest_event_s = max(self._newest_event_s, t_kf)
         elif stamp is not None:
@@ -148,7 +163,9 @@ class FusedDriver:
         self.stats["keyframes"] += 1
         self.stats["keyframes_without_lio"] += int(not lio_ok)
         self.stats["keyframes_without_vo"] += int(vo_est is None)
+        c0 = time.process_time()
         fused = self.graph.process(t_kf, batch, lio_est if lio_ok else None, vo_est)
+        self.cpu_s["fusion"] += time.process_time() - c0
         for h in self.graph.stats.health[self._health_seen:]:
             if not h.ok:
                 key = f"{h.source}_unhealthy_keyframes"
