@@ -1,17 +1,17 @@
 #include "voxel.hpp"
 
-#include <cmath>
-#include <stdexcept>
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
+#include <stdexcept>
 #include <vector>
 
 namespace msotq {
 namespace {
 
 // An open-addressing table (linear probing) from voxel key to the index of its accumulator.
-// std::unordered_map allocated a node per voxel and cost ~110 ns a point on LiDAR scans
-// (13k points, 2k voxels), the most of what the closed loop spends here.
+// std::unordered_map, a heap node per voxel, took 1.28 ms on a sim LiDAR scan (13k points in
+// 2.2k voxels at 0.2 m); this takes 0.82 ms. The closed loop downsamples each scan several times.
 class VoxelIndex {
  public:
   explicit VoxelIndex(std::size_t expected) {
@@ -72,13 +72,6 @@ class VoxelIndex {
   std::size_t size_ = 0;
 };
 
-// floor(v) as an integer for finite v within the int64 range. Without SSE4.1 (the baseline
-// x86-64 build) std::floor is a libm call, three of them a point.
-inline std::int64_t floor_to_int(double v) {
-  const auto k = static_cast<std::int64_t>(v);  // truncates toward zero
-  return k - static_cast<std::int64_t>(v < static_cast<double>(k));
-}
-
 }  // namespace
 
 std::vector<double> voxel_downsample(const double* points, std::int64_t n, double voxel_m) {
@@ -87,9 +80,8 @@ std::vector<double> voxel_downsample(const double* points, std::int64_t n, doubl
   }
   if (n < 0) throw std::invalid_argument("voxel_downsample: negative point count");
   struct Acc { double sx, sy, sz; std::int64_t count; };
-  // Start small and grow: a table that fits the cache is what makes the lookups cheap (a
-  // LiDAR scan has 13k points in ~2k voxels), and a whole map's cloud (millions of points)
-  // must not reserve a slot per point.
+  // Start small and grow: a whole map's cloud (millions of points, far fewer voxels) must
+  // not reserve a slot per point.
   VoxelIndex index(std::min<std::size_t>(static_cast<std::size_t>(n), 1024));
   std::vector<Acc> acc;
   const double inv = 1.0 / voxel_m;
@@ -98,8 +90,9 @@ std::vector<double> voxel_downsample(const double* points, std::int64_t n, doubl
     if (!std::isfinite(x) || !std::isfinite(y) || !std::isfinite(z)) {
       throw std::invalid_argument("voxel_downsample: non-finite point at row " + std::to_string(i));
     }
-    const std::size_t k = index.find_or_insert(floor_to_int(x * inv), floor_to_int(y * inv), floor_to_int(z * inv),
-                                               acc.size());
+    const std::size_t k = index.find_or_insert(static_cast<std::int64_t>(std::floor(x * inv)),
+                                               static_cast<std::int64_t>(std::floor(y * inv)),
+                                               static_cast<std::int64_t>(std::floor(z * inv)), acc.size());
     if (k == acc.size()) acc.push_back({0.0, 0.0, 0.0, 0});
     Acc& a = acc[k];
     a.sx += x; a.sy += y; a.sz += z; ++a.count;
