@@ -73,6 +73,10 @@ def test_report_and_outputs(run) -> None:
     parts = report["slam_cpu_s_per_sim_s"]
     assert set(parts) == {"lio", "vo", "fusion", "map"} and all(v > 0 for v in parts.values())
     assert sum(parts.values()) <= cpu["slam"] * (1 + 1e-9)
+    # `msotq track`'s last line carries the real-time figure, as the report has it.
+    from msotq.cli.track import summary_line
+
+    assert f"stack {cpu['stack_total']:.2f} CPU s per simulated s" in summary_line(report)
 
 
 def test_interrupted_run_still_writes_its_report(tmp_path: Path, monkeypatch) -> None:

@@ -56,6 +56,9 @@ def summary_line(r: dict) -> str:
         parts.append(f"collisions {sf['collisions']}, falls {sf['falls']}")
     if "rmse" in ape:
         parts.append(f"APE RMSE {ape['rmse']:.3f} m")
+    stack = r.get("compute_cpu_s_per_sim_s", {}).get("stack_total")
+    if stack is not None:  # the real-time figure (#9's bar is 0.5), simulator excluded
+        parts.append(f"stack {stack:.2f} CPU s per simulated s")
     for f in r.get("faults", []):
         parts.append(f"{f['fault']} at {f['start_s']:.1f} s: " + ("recovered" if f.get("recovered") else "NOT recovered"))
     return "; ".join(parts)
