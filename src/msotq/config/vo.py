@@ -88,7 +88,8 @@ class VoConfig(Section):
     min_init_points: int = Field(30, ge=6)  # stereo points needed to (re)start tracking
     min_texture_std: float = Field(3.0, ge=0)  # grey-level spread below which a view is blank
     # OpenCV's thread pool for the process (cv2.setNumThreads; 0 leaves OpenCV's default).
-    # Its KLT splits the points over the pool, and on 2 cores that cost 1.5x the CPU of one
-    # thread (13 vs 20 ms per 1,200 points) while the other core is busy with the rest of
-    # the stack anyway; the results are the same either way.
+    # On 2 cores a pool of two cost the closed loop's slam stage CPU time (0.41 against 0.33 s
+    # per simulated s, seed 3) and saved it no wall time, while the other core is busy with
+    # the rest of the stack anyway; a KLT alone costs 1.1-1.3x the CPU on two threads
+    # (`bench.stack_parts`). The results are the same either way.
     opencv_threads: int = Field(1, ge=0)
