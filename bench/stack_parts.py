@@ -10,7 +10,8 @@ and its last stereo pair, then times, in CPU time (`process_time`, all threads):
 - the core's `voxel_downsample` on a sweep against a NumPy reference (`np.unique`);
 - one OctoMap LiDAR insertion (`OccupancyMap.update`) and its parts: pyoctomap's
   `insertPointCloud` alone, the same with the points past `max_range_m` left out (a peer
-  that clears less free space), and the cache bookkeeping (`_core.ray_cells`).
+  that clears less free space), and the cache bookkeeping (`OccupancyMap._note_insertion`:
+  the core's ray tracing through the cache box and the cell updates).
 Peers run in the same process on the same data, alternating with ours over `--rounds`
 rounds: the table gives the median of each and the median of the rounds' ratios, which is
 what holds on this shared, drifting machine (one call's time varies by 2x between runs).
@@ -26,11 +27,10 @@ import cv2
 import numpy as np
 
 from bench._common import markdown_table, save_results
-from msotq import _core
 from msotq.config import load_config
 from msotq.geometry.se3 import transform_points
 from msotq.geometry.voxel import voxel_downsample
-from msotq.planning.occupancy import RAY_TIE_TOLERANCE_M, OccupancyMap
+from msotq.planning.occupancy import OccupancyMap
 from msotq.sim.world_sim import Simulation
 from msotq.slam.vo_features import OrbDetector
 
@@ -146,14 +146,15 @@ def main() -> None:
             return per_sweep(lambda q, o: tree.insertPointCloud(q, o, max_range=max_range, lazy_eval=True), data)
         return run
 
-    om = OccupancyMap(occ_cfg)
-    key_lo, shape = [int(k) for k in om._key_lo], list(om._shape)
     n_pts = int(np.mean([len(q) for q, _ in merged]))
     row(f"OccupancyMap.update per sweep ({len(sweeps)} sweeps into a fresh map, ~{n_pts} merged points)", update)
     row("  its pyoctomap insertPointCloud (all rays)", insert(merged), f"points past {max_range:g} m left out",
         insert(near))
-    row("  its cache bookkeeping, _core.ray_cells", lambda _: per_sweep(
-        lambda q, o: _core.ray_cells(q, o, float(max_range), float(res), key_lo, shape, RAY_TIE_TOLERANCE_M), merged))
+    def bookkeeping(_: int) -> float:
+        om = OccupancyMap(occ_cfg)
+        return per_sweep(lambda q, o: om._note_insertion(q, o, max_range), merged)
+
+    row("  its cache bookkeeping, OccupancyMap._note_insertion", bookkeeping)
 
     print(markdown_table(["part", "CPU ms (median)", "peer", "peer CPU ms (median)", "peer / ours (median of rounds)"],
                          [[r["part"], r["cpu_ms"], r["peer"] or "–", r["peer_cpu_ms"], r["peer_over_ours"]]
