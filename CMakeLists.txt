@@ -13,4 +13,6 @@ file(GLOB MSOTQ_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/m
 pybind11_add_module(_core ${MSOTQ_CORE_SOURCES})
 target_include_directories(_core PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cpp/msotq_core)
 target_compile_options(_core PRIVATE -O3 -Wall -Wextra)
+# The trot controller must give the Python reference's bits: no fused multiply-adds.
+set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/cpp/msotq_core/trot.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 install(TARGETS _core DESTINATION msotq)

@@ -6,6 +6,8 @@ gain 0.03, joint PD kp 100, and the issue's command limits.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from msotq.config.base import Section
@@ -79,6 +81,9 @@ class FallConfig(Section):
 
 
 class LocomotionConfig(Section):
+    # "core": the STAND and TROT ticks run in C++ (`CoreLocomotion`), bit for bit as the Python
+    # reference "python" (`Locomotion`), at a fraction of its CPU (`bench.locomotion --only core`).
+    backend: Literal["core", "python"] = "core"
     # The gait, the stance forces and the leg IK run at this rate; the motor drivers close the
     # joint PD on every physics tick in between (`JointCommand.torques_at`), as the A1's do.
     # `bench.locomotion` tracks as well at 250 Hz as at 500 Hz, for half the controller's CPU.

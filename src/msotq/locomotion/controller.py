@@ -162,6 +162,11 @@ class Locomotion:
 
     @classmethod
     def from_config(cls, cfg: LocomotionConfig) -> "Locomotion":
+        """The controller `cfg.backend` names: the C++ core's ticks or this reference."""
+        if cls is Locomotion and cfg.backend == "core":
+            from msotq.locomotion.core_controller import CoreLocomotion
+
+            return CoreLocomotion(cfg)
         return cls(cfg)
 
     # -- interface --------------------------------------------------------------------------
@@ -444,6 +449,18 @@ class Locomotion:
 
 LocomotionController = Locomotion
 
+_RIDGE = 1e-9 * np.eye(3)  # keeps A Aᵀ invertible: never singular, so no LinAlgError to check for
+try:
+    # np.linalg.solve's own kernel without its per-call checks, which cost 15 µs of a stance
+    # tick (the ridge makes the matrix positive definite, so the checks never fire). Same bits:
+    # `np.linalg.solve(a, b)` with a 1-D b is `solve1(a, b, signature="dd->d")`.
+    from numpy.linalg import _umath_linalg
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _umath_linalg.solve1(a, b, signature="dd->d")
+except ImportError:  # a NumPy that moved it
+    _solve = np.linalg.solve
+
 
 def distribute_vertical_forces(columns: list[tuple[float, float, float]],
                                wrench: tuple[float, float, float]) -> list[float]:
@@ -467,5 +484,5 @@ def distribute_vertical_forces(columns: list[tuple[float, float, float]],
             return [wrench[0] / 2.0] * 2
         return [(m11 * r0 - m01 * r1) / det, (m00 * r1 - m01 * r0) / det]
     A = np.array(columns).T
-    lam = np.linalg.solve(A @ A.T + 1e-9 * np.eye(3), np.array(wrench))
-    return [float(v) for v in A.T @ lam]
+    lam = _solve(A @ A.T + _RIDGE, np.array(wrench))
+    return (A.T @ lam).tolist()

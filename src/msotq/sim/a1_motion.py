@@ -328,10 +328,11 @@ class WalkingFollower:
     name = "walking"
 
     def __init__(self, cfg: A1MotionConfig, locomotion_cfg: "LocomotionConfig | None" = None) -> None:
+        from msotq.config.locomotion import LocomotionConfig
         from msotq.locomotion import Locomotion
 
         self.cfg = cfg
-        self.locomotion = Locomotion(locomotion_cfg)
+        self.locomotion = Locomotion.from_config(locomotion_cfg or LocomotionConfig())
         self.walking = WalkingMotion(self.locomotion)
         self.follower: PathFollower | None = None
         self.odometry: "LegInertialOdometry | None" = None
