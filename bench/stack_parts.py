@@ -11,7 +11,9 @@ and its last stereo pair, then times, in CPU time (`process_time`, all threads):
 - one OctoMap LiDAR insertion (`OccupancyMap.update`) and its parts: pyoctomap's
   `insertPointCloud` alone, the same with the points past `max_range_m` left out (a peer
   that clears less free space), and the cache bookkeeping (`OccupancyMap._note_insertion`:
-  the core's ray tracing through the cache box and the cell updates).
+  the core's ray tracing through the cache box and the cell updates);
+- one trot controller tick of `CoreLocomotion` (the C++ port) against the Python reference
+  `Locomotion`, replaying the inputs a 4 s walk gave the reference (checked bit-identical).
 Peers run in the same process on the same data, alternating with ours over `--rounds`
 rounds: the table gives the median of each and the median of the rounds' ratios, which is
 what holds on this shared, drifting machine (one call's time varies by 2x between runs).
@@ -30,6 +32,8 @@ from bench._common import markdown_table, save_results
 from msotq.config import load_config
 from msotq.geometry.se3 import transform_points
 from msotq.geometry.voxel import voxel_downsample
+from msotq.locomotion.controller import Locomotion
+from msotq.locomotion.core_controller import CoreLocomotion
 from msotq.planning.occupancy import OccupancyMap
 from msotq.sim.world_sim import Simulation
 from msotq.slam.vo_features import OrbDetector
@@ -59,6 +63,37 @@ def numpy_voxel(points: np.ndarray, voxel_m: float) -> np.ndarray:
     sums = np.zeros((first.size, 3))
     np.add.at(sums, inverse.reshape(-1), points)
     return sums / np.bincount(inverse.reshape(-1))[:, None]
+
+
+def record_trot_ticks(duration_s: float) -> list:
+    """The controller's inputs over a walk that turns, side-steps and changes speed (the A1 in
+    physics under the reference controller): (set_command args or None, step args) per tick."""
+    from msotq.locomotion.harness import make_walk_world
+    from msotq.types import VelocityCommand
+
+    ctrl = Locomotion()
+    world = make_walk_world(ctrl, seed=1)
+    ticks, pending = [], []
+    step, set_command = ctrl.step, ctrl.set_command
+    ctrl.set_command = lambda cmd: (pending.append(cmd), set_command(cmd))
+    ctrl.step = lambda *a: (ticks.append((list(pending), a)), pending.clear(), step(*a))[2]
+    for i in range(int(round(duration_s / 0.002))):
+        t = world.t_s
+        if i % 25 == 0:
+            ctrl.set_command(VelocityCommand(0.8 * np.sin(0.8 * t), 0.25 * np.sin(1.3 * t + 1.0), np.sin(0.6 * t), t))
+        world.step()
+    world.close()
+    return ticks
+
+
+def replay(ctrl, ticks: list) -> np.ndarray:
+    """Feed recorded inputs to a fresh controller; its torques per tick."""
+    out = np.empty((len(ticks), 12))
+    for k, (cmds, args) in enumerate(ticks):
+        for cmd in cmds:
+            ctrl.set_command(cmd)
+        out[k] = ctrl.step(*args).torque_nm
+    return out
 
 
 def main() -> None:
@@ -155,6 +190,21 @@ def main() -> None:
         return per_sweep(lambda q, o: om._note_insertion(q, o, max_range), merged)
 
     row("  its cache bookkeeping, OccupancyMap._note_insertion", bookkeeping)
+
+    ticks = record_trot_ticks(4.0)
+
+    def trot(make):
+        def run(_: int) -> float:
+            ctrl = make()
+            t = time.process_time()
+            replay(ctrl, ticks)
+            return (time.process_time() - t) / len(ticks) * 1e3
+        return run
+
+    core_out, ref_out = replay(CoreLocomotion(), ticks), replay(Locomotion(), ticks)
+    assert np.array_equal(core_out, ref_out), "the core's trot ticks differ from the reference's"
+    row(f"trot controller tick, CoreLocomotion (C++; {len(ticks)} ticks of a 4 s walk replayed)",
+        trot(CoreLocomotion), "the Python reference Locomotion", trot(Locomotion))
 
     print(markdown_table(["part", "CPU ms (median)", "peer", "peer CPU ms (median)", "peer / ours (median of rounds)"],
                          [[r["part"], r["cpu_ms"], r["peer"] or "–", r["peer_cpu_ms"], r["peer_over_ours"]]

@@ -82,7 +82,7 @@ class FallConfig(Section):
 
 class LocomotionConfig(Section):
     # "core": the STAND and TROT ticks run in C++ (`CoreLocomotion`), bit for bit as the Python
-    # reference "python" (`Locomotion`), at a fraction of its CPU (`bench.locomotion --only core`).
+    # reference "python" (`Locomotion`), for about a sixth of its CPU (`bench.stack_parts`).
     backend: Literal["core", "python"] = "core"
     # The gait, the stance forces and the leg IK run at this rate; the motor drivers close the
     # joint PD on every physics tick in between (`JointCommand.torques_at`), as the A1's do.
