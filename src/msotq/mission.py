@@ -30,7 +30,10 @@ STAGES = ("slam", "detector", "target", "occupancy", "planner", "mpc", "locomoti
 RECORD_STAGE = "record"  # `--record`'s writers: timed, but not part of the stack
 # Between the trot controller's ticks the motors close its last command's PD on fresh
 # encoder readings: on the A1 that is its motor drivers' firmware, not the robot's computer,
-# so it is timed with the simulator (`sim_cpu_s_per_sim_s`), not the stack.
+# so it is timed with the simulator (`sim_cpu_s_per_sim_s`), not the stack. So are the
+# encoder reads and torque writes themselves (pybullet's getJointStates, 40 µs a call, and
+# setJointMotorControlArray): the simulator's sensor and actuator I/O, as its ray casts and
+# renders are for the other sensors.
 MOTOR_STAGE = "motor_drivers"
 
 
@@ -87,19 +90,26 @@ class StageClock:
 
 
 class TimedMotion:
-    """Wraps the A1's motion source to account its compute (the trot controller) apart from
-    the simulator's physics, for the per-stage compute report. The ticks between the
-    controller's, where only the motors' PD runs, go to MOTOR_STAGE."""
+    """Wraps the A1's motion source to account its compute (the trot controller's ticks,
+    "locomotion") apart from the simulator's physics, for the per-stage compute report. The
+    rest of the A1's driver (the motors' PD between the controller's ticks, the encoder reads
+    and torque writes) goes to MOTOR_STAGE."""
 
     def __init__(self, inner, clock: StageClock) -> None:
         self.inner = inner
         self.clock = clock
         self.target_waits_for_a1 = getattr(inner, "target_waits_for_a1", False)
+        self._controller_timer = lambda: clock("locomotion")
 
     def before_step(self, sim, t_s: float) -> None:
         driver = getattr(self.inner, "driver", None)
-        stage = MOTOR_STAGE if driver is not None and not driver.controller_due(t_s) else "locomotion"
-        with self.clock(stage):
+        if driver is None:  # the first tick makes the driver
+            with self.clock("locomotion"):
+                self.inner.before_step(sim, t_s)
+            if getattr(self.inner, "driver", None) is not None:
+                self.inner.driver.controller_timer = self._controller_timer
+            return
+        with self.clock(MOTOR_STAGE):
             self.inner.before_step(sim, t_s)
 
     def after_step(self, sim, t_s: float) -> None:

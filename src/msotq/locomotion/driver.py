@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pybullet as pb
 
@@ -30,6 +32,10 @@ class A1Driver:
         self._period_s = 1.0 / controller.cfg.control_rate_hz
         self._next_tick_s = -np.inf
         self._pending_imu: ImuSample | None = None
+        # Wraps the controller's tick alone (a zero-argument context manager factory): the
+        # mission times it apart from the encoder reads and torque writes around it, which
+        # are the simulator's sensor and actuator I/O.
+        self.controller_timer = contextlib.nullcontext
 
     def read_encoders(self) -> tuple[np.ndarray, np.ndarray]:
         states = pb.getJointStates(self.handle.body_id, self._joint_ids, physicsClientId=self.client)
@@ -50,7 +56,8 @@ class A1Driver:
             nxt = self._next_tick_s + self._period_s
             self._next_tick_s = nxt if nxt > t_s else t_s + self._period_s
             q, qd = self.read_encoders()
-            cmd = self.controller.step(t_s, q, qd, self._pending_imu)
+            with self.controller_timer():
+                cmd = self.controller.step(t_s, q, qd, self._pending_imu)
             self._pending_imu = None
             tau = cmd.torque_nm
         else:
