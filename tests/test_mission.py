@@ -196,3 +196,27 @@ def test_a_collision_event_names_the_a1_link_the_obstacle_and_the_mode() -> None
     assert events[0]["a1_links"] and all(isinstance(n, str) and n for n in events[0]["a1_links"])
     assert any(n.startswith("FR_") or n == "trunk" for n in events[0]["a1_links"])
     assert events[0]["planner_mode"] in {mode.value for mode in PlannerMode}
+
+
+def test_the_detector_thread_changes_the_clocks_only() -> None:
+    """`mission.detector_thread` runs the detector beside the SLAM stage: the same detections,
+    so the same run bit for bit, and its CPU still charged to the detector, not to slam."""
+    cfg = load_config()
+    runs = {}
+    for threaded in (False, True):
+        c = cfg.model_copy(update={"mission": cfg.mission.model_copy(update={"detector_thread": threaded})})
+        m = Mission(c, seed=1, duration_s=4.0)
+        try:
+            m.run(progress=False)
+        finally:
+            m.close()
+        runs[threaded] = m
+    a, b = runs[False], runs[True]
+    assert sum(a.log.detected) > 10  # the detector found the Husky: the comparison means something
+    for name in ("t_s", "est_T_world_base", "est_target_xyz", "detected", "command"):  # bytes: NaN too
+        assert np.array(getattr(a.log, name)).tobytes() == np.array(getattr(b.log, name)).tobytes(), name
+    assert a.log.track_status == b.log.track_status
+    assert [k.T_world_base.tobytes() for k in a.keyframes] == [k.T_world_base.tobytes() for k in b.keyframes]
+    for m in (a, b):
+        assert m.clock.cpu_s["detector"] > 0 and m.clock.cpu_s["slam"] > 0
+        assert sum(m.slam.cpu_s.values()) <= m.clock.cpu_s["slam"] * (1 + 1e-9)

@@ -12,8 +12,10 @@ from __future__ import annotations
 import itertools
 import json
 import logging
+import threading
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -66,6 +68,29 @@ class StageClock:
         self.wall_s = {k: 0.0 for k in stages}
         self.cpu_s = {k: 0.0 for k in stages}
         self._open: list[list] = []  # [stage, wall mark, cpu mark], innermost last
+        # A worker thread's CPU clock, read while it has work in flight: process time minus
+        # the worker's is the CPU of the stages on this thread, and the worker's own work is
+        # charged to its stage by whoever collects it (`charge_cpu`).
+        self._worker_cpu = None
+        self._worker_cpu_s = 0.0
+
+    def track_worker(self, cpu_clock) -> None:
+        """Subtract `cpu_clock()` (a thread's CPU seconds) from the stages while it runs; None
+        when its work is collected (its clock stands still until the next job)."""
+        if self._worker_cpu is not None:
+            self._worker_cpu_s = self._worker_cpu()
+        self._worker_cpu = cpu_clock
+        if cpu_clock is not None:
+            self._worker_cpu_s = cpu_clock()
+
+    def charge_cpu(self, stage: str, cpu_s: float) -> None:
+        self.cpu_s[stage] += cpu_s
+
+    def cpu_now(self) -> float:
+        """CPU seconds of this thread's stages so far (process time less the worker's)."""
+        if self._worker_cpu is not None:
+            self._worker_cpu_s = self._worker_cpu()
+        return time.process_time() - self._worker_cpu_s
 
     @contextmanager
     def __call__(self, stage: str) -> Iterator[None]:
@@ -76,7 +101,7 @@ class StageClock:
             self._switch(None)
 
     def _switch(self, entering: str | None) -> None:
-        w, c = time.perf_counter(), time.process_time()
+        w, c = time.perf_counter(), self.cpu_now()
         if self._open:
             top = self._open[-1]
             self.wall_s[top[0]] += w - top[1]
@@ -208,6 +233,7 @@ class Mission:
         self.slam = FusedDriver(LidarOdometryDriver(LioOdometry.from_config(cfg.lio, cal, mode="lio")),
                                 StereoOdometryDriver(StereoVO.from_config(cfg, cal, use_imu=True)),
                                 FusionGraph.from_config(cfg.fusion, cal), cal.T_base_lidar, has_stereo=True)
+        self.slam.cpu_clock = self.clock.cpu_now  # its parts, without the detector's thread
         self.detector = Detector.from_config(cfg)
         self.locator = TargetLocator.from_config(cfg)
         self.tracker = TargetTracker.from_config(cfg)
@@ -247,6 +273,12 @@ class Mission:
         self.target_contacts = 0  # the A1 touching the Husky: not an obstacle, but unsafe
         self._hidden_prev = False
         self._faults_prev = {"lidar dropout": False, "camera blackout": False}
+        self._detect_pool = None
+        self._detect_job = None  # the detector's future for this tick
+        if m.detector_thread:
+            self._detect_pool = ThreadPoolExecutor(1, thread_name_prefix="msotq-detector",
+                                                   initializer=self._note_worker_clock)
+            self._detect_pool.submit(int).result()  # started, and its CPU clock known
         self._last_plan = None
         self.recorder = None  # `--record`: a msotq.eval.record.RunRecorder, fed from the hooks below
 
@@ -262,6 +294,11 @@ class Mission:
         self._note_sensor_faults(self.sim.t_s)
         s = self.sim.step()
         t = s.t_s
+        detect_due = s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9
+        if detect_due and self._detect_pool is not None:
+            # The boxes depend on the image alone: found while the SLAM stage runs.
+            self.clock.track_worker(self._worker_cpu_clock)
+            self._detect_job = self._detect_pool.submit(self._detect_in_worker, s.rgbd.color)
 
         # SLAM starts once the A1 has landed and stands: the IMU initialisation wants rest.
         if t >= m.slam_start_s:
@@ -284,7 +321,7 @@ class Mission:
             with clock(RECORD_STAGE):
                 self.recorder.sensors(s, pose)
 
-        if s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9:
+        if detect_due:
             self._last_detect_s = t
             self._detect(s)
 
@@ -350,10 +387,28 @@ class Mission:
         return {"exclude_xy_m": tgt.position_world_m[:2],
                 "exclude_radius_m": self.cfg.mission.target_map_exclusion_radius_m}
 
+    def _note_worker_clock(self) -> None:
+        self._worker_clock_id = time.pthread_getcpuclockid(threading.get_ident())
+
+    def _worker_cpu_clock(self) -> float:
+        return time.clock_gettime(self._worker_clock_id)
+
+    def _detect_in_worker(self, image) -> tuple[list, float]:
+        c0 = time.thread_time()
+        dets = self.detector.detect(image)
+        return dets, time.thread_time() - c0
+
     def _detect(self, s) -> None:
         clock = self.clock
-        with clock("detector"):
-            dets = self.detector.detect(s.rgbd.color)
+        if self._detect_job is not None:
+            with clock("detector"):  # on this thread: the wait for the worker, if any
+                dets, cpu_s = self._detect_job.result()
+            self._detect_job = None
+            clock.track_worker(None)
+            clock.charge_cpu("detector", cpu_s)
+        else:
+            with clock("detector"):
+                dets = self.detector.detect(s.rgbd.color)
         if self.recorder is not None:
             with clock(RECORD_STAGE):
                 self.recorder.detections(s.t_s, s.rgbd.color.pixels, dets)
@@ -501,6 +556,8 @@ class Mission:
         return True
 
     def close(self) -> None:
+        if self._detect_pool is not None:
+            self._detect_pool.shutdown(wait=True)
         self.sim.close()
 
 

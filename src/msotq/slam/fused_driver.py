@@ -70,6 +70,7 @@ class FusedDriver:
         # CPU seconds (process time) per part, so that a user can see which odometry costs
         # what; the rest of `feed` (buffers, interpolation) is the difference to its total.
         self.cpu_s: dict[str, float] = {"lio": 0.0, "vo": 0.0, "fusion": 0.0, "map": 0.0}
+        self.cpu_clock = time.process_time  # the closed loop's excludes its detector thread
 
     @property
     def health(self):
@@ -81,18 +82,18 @@ class FusedDriver:
         if isinstance(event, ImuSample):
             if not self._imu or event.stamp_s >= self._imu[-1].stamp_s:
                 self._imu.append(event)
-            c0 = time.process_time()
+            c0 = self.cpu_clock()
             self.lio.feed(event)
-            c1 = time.process_time()
+            c1 = self.cpu_clock()
             cpu["lio"] += c1 - c0
             if self.vo is not None:
                 self.vo.feed(event)
-                cpu["vo"] += time.process_time() - c1
+                cpu["vo"] += self.cpu_clock() - c1
             self._newest_event_s = max(self._newest_event_s, event.stamp_s)
         elif isinstance(event, StereoPair) and self.vo is not None:
-            c0 = time.process_time()
+            c0 = self.cpu_clock()
             est = self.vo.feed(event)
-            cpu["vo"] += time.process_time() - c0
+            cpu["vo"] += self.cpu_clock() - c0
             status = getattr(self.vo.odometry, "status", None)
             good = est is not None and est.valid and not (status is not None and status.tracking_lost)
             self._vo_hist.append((event.stamp_s, np.array(est.T_world_base) if good else None,
@@ -105,14 +106,14 @@ class FusedDriver:
                     and event.stamp_s > last:
                 self._pending.append((float(event.stamp_s), None, np.zeros((0, 3))))
         elif isinstance(event, LidarScan):
-            c0 = time.process_time()
+            c0 = self.cpu_clock()
             est = self.lio.feed(event)
-            c1 = time.process_time()
+            c1 = self.cpu_clock()
             cpu["lio"] += c1 - c0
             t_kf = float(event.end_stamp_s)
             self._last_lidar_s = max(self._last_lidar_s, t_kf)
             pts = voxel_downsample(event.points_m, _MAP_SCAN_VOXEL_M) if len(event) else np.zeros((0, 3))
-            cpu["map"] += time.process_time() - c1
+            cpu["map"] += self.cpu_clock() - c1
             self._pending.append((t_kf, est, pts))
             self._newest_event_s = max(self._newest_event_s, t_kf)
         elif stamp is not None:
@@ -163,9 +164,9 @@ class FusedDriver:
         self.stats["keyframes"] += 1
         self.stats["keyframes_without_lio"] += int(not lio_ok)
         self.stats["keyframes_without_vo"] += int(vo_est is None)
-        c0 = time.process_time()
+        c0 = self.cpu_clock()
         fused = self.graph.process(t_kf, batch, lio_est if lio_ok else None, vo_est)
-        self.cpu_s["fusion"] += time.process_time() - c0
+        self.cpu_s["fusion"] += self.cpu_clock() - c0
         for h in self.graph.stats.health[self._health_seen:]:
             if not h.ok:
                 key = f"{h.source}_unhealthy_keyframes"
