@@ -24,6 +24,7 @@ check that both agree cell for cell.
 
 from __future__ import annotations
 
+import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,17 +66,80 @@ class TraversabilityGrid:
 
     def cell_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cell indices of points (..., 2) and whether they are inside the grid."""
-        ij = np.floor((xy - self.origin_xy_m) / self.resolution_m).astype(np.int64)
+        q = np.subtract(xy, self.origin_xy_m)
+        q /= self.resolution_m
+        ij = np.floor(q, out=q).astype(np.int64)
         i, j = ij[..., 0], ij[..., 1]
-        inside = (i >= 0) & (j >= 0) & (i < self.classes.shape[0]) & (j < self.classes.shape[1])
-        return np.clip(i, 0, self.classes.shape[0] - 1), np.clip(j, 0, self.classes.shape[1] - 1), inside
+        nx, ny = self.classes.shape
+        # Unsigned views: one comparison is both 0 <= i and i < nx.
+        inside = (i.view(np.uint64) < nx) & (j.view(np.uint64) < ny)
+        return np.minimum(np.maximum(i, 0), nx - 1), np.minimum(np.maximum(j, 0), ny - 1), inside
+
+    def _flat_cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat (row-major) cell indices of points given as x and y arrays, clipped into the
+        grid, and whether they are inside it: the arithmetic of `cell_of`, per axis."""
+        nx, ny = self.classes.shape
+        if np.ndim(x) == 0:  # one point: the same arithmetic on (1,) arrays, back to 0-d
+            flat, inside = self._flat_cells(np.reshape(x, 1), np.reshape(y, 1))
+            return flat.reshape(()), inside.reshape(())
+        qi = np.subtract(x, self.origin_xy_m[0])
+        qi /= self.resolution_m
+        i = np.floor(qi, out=qi).astype(np.int64)
+        qj = np.subtract(y, self.origin_xy_m[1])
+        qj /= self.resolution_m
+        j = np.floor(qj, out=qj).astype(np.int64)
+        inside = i.view(np.uint64) < nx
+        inside &= j.view(np.uint64) < ny
+        np.maximum(i, 0, out=i)
+        np.minimum(i, nx - 1, out=i)
+        np.maximum(j, 0, out=j)
+        np.minimum(j, ny - 1, out=j)
+        i *= ny
+        i += j
+        return i, inside
+
+    @staticmethod
+    def _flat(a: np.ndarray) -> np.ndarray:
+        """A flat view of a grid array (a copy only for a non-contiguous one, which is then
+        read as it is now: nothing is cached)."""
+        return a.reshape(-1)
 
     def lookup(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Class and clearance at points (..., 2); outside the grid is unknown with zero clearance."""
-        i, j, inside = self.cell_of(xy)
-        cls = np.where(inside, self.classes[i, j], TRAV_UNKNOWN)
-        clr = np.where(inside, self.clearance_m[i, j], 0.0)
+        xy = np.asarray(xy)
+        flat, inside = self._flat_cells(xy[..., 0], xy[..., 1])
+        cls = np.where(inside, self._flat(self.classes).take(flat), TRAV_UNKNOWN)
+        clr = np.where(inside, self._flat(self.clearance_m).take(flat), 0.0)
         return cls, clr
+
+    def lookup_xy(self, x: np.ndarray, y: np.ndarray, classes: bool = True, clearance: bool = True,
+                  body_free: bool = False) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """`lookup` (and `body_free_at`) at points given as separate x and y arrays, each
+        only when asked for: the cell indices are computed once for all of them."""
+        flat, inside = self._flat_cells(x, y)
+        cls = np.where(inside, self._flat(self.classes).take(flat), TRAV_UNKNOWN) if classes else None
+        clr = np.where(inside, self._flat(self.clearance_m).take(flat), 0.0) if clearance else None
+        bf = None
+        if body_free:
+            if self.body_free is None:
+                bf = np.zeros(np.shape(flat), dtype=bool)
+            else:
+                bf = inside & self._flat(self.body_free).take(flat)
+        return cls, clr, bf
+
+    def clearance_at_point(self, x: float, y: float) -> float:
+        """float(lookup(np.array([x, y]))[1]) for one point, in scalar arithmetic (the same
+        IEEE operations as `cell_of`); a non-finite or far-off point goes the array way."""
+        x, y = np.float64(x), np.float64(y)
+        qi = (x - self.origin_xy_m[0]) / self.resolution_m
+        qj = (y - self.origin_xy_m[1]) / self.resolution_m
+        if not (-1e15 < qi < 1e15 and -1e15 < qj < 1e15):
+            return float(self.lookup(np.array([x, y], dtype=np.float64))[1])
+        i, j = math.floor(qi), math.floor(qj)
+        nx, ny = self.classes.shape
+        if 0 <= i < nx and 0 <= j < ny:
+            return float(self.clearance_m[i, j])
+        return 0.0
 
     def body_free_at(self, xy: np.ndarray) -> np.ndarray:
         """Whether the body band was seen free at points (..., 2); outside the grid: False."""
@@ -110,38 +174,104 @@ def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: flo
     seen free (rays went on through where the floor should be), with no floor return in the
     column or its neighbours. Otherwise unknown.
     """
+    return _classify(cells, z_centres_m, ground_z_m, step_height_m, body_height_m)[0]
+
+
+def _any_level(cells: np.ndarray, levels: np.ndarray, value: int) -> np.ndarray:
+    """(nx, ny): any of the z levels `levels` of a column holds value (False for none):
+    np.any(cells[:, :, levels] == value, axis=2) one level at a time, without the copy."""
+    if levels.size == 0:
+        return np.zeros(cells.shape[:2], dtype=bool)
+    out = cells[:, :, levels[0]] == value
+    for k in levels[1:]:
+        out |= cells[:, :, k] == value
+    return out
+
+
+def _all_level(cells: np.ndarray, levels: np.ndarray, value: int) -> np.ndarray:
+    """(nx, ny): all of the z levels `levels` of a column hold value (True for none)."""
+    if levels.size == 0:
+        return np.ones(cells.shape[:2], dtype=bool)
+    out = cells[:, :, levels[0]] == value
+    for k in levels[1:]:
+        out &= cells[:, :, k] == value
+    return out
+
+
+def _dilate3(a: np.ndarray) -> np.ndarray:
+    """maximum_filter(a, size=3) of a 2D boolean array (at the edges its 'reflect' mode
+    repeats the edge cell, which adds nothing to a maximum): a 3 x 3 OR, row then column."""
+    r = a.copy()
+    r[1:] |= a[:-1]
+    r[:-1] |= a[1:]
+    out = r.copy()
+    out[:, 1:] |= r[:, :-1]
+    out[:, :-1] |= r[:, 1:]
+    return out
+
+
+def _classify(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: float, step_height_m: float,
+              body_height_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """classify_columns and the columns whose body band is all free (`TraversabilityGrid.body_free`)."""
+    z_centres_m = np.asarray(z_centres_m)
     ground = (z_centres_m >= ground_z_m - step_height_m) & (z_centres_m <= ground_z_m + step_height_m)
     below = z_centres_m < ground_z_m - step_height_m
-    body = body_band(z_centres_m, ground_z_m, step_height_m, body_height_m)
-    g, b = cells[:, :, ground], cells[:, :, body]
+    body = np.flatnonzero(body_band(z_centres_m, ground_z_m, step_height_m, body_height_m))
+    if cells.ndim != 3 or cells.size == 0:  # degenerate: the plain way (as it always was)
+        return _classify_plain(cells, ground, below, body)
     # A 16-beam LiDAR hits the floor in rings with gaps between them; the floor is
     # continuous, so a ground return in a neighbouring column counts as ground here too.
-    ground_seen = maximum_filter(np.any(g == OCCUPIED, axis=2), size=3)
+    ground_seen = _dilate3(_any_level(cells, np.flatnonzero(ground), OCCUPIED))
     # A floor band seen free is no evidence of a drop: every ray that ends on the floor
     # crosses it at a grazing angle over its last metre, and beyond 3 m the gaps between
     # rings are wider than the neighbourhood above. Treating that as a drop blocked most
     # of the floor ahead in the closed loop (2026-12-13, seed 1: 2,895 phantom drop columns
     # against 730 real obstacle columns at t = 6.5 s). Only rays that pass below the floor
     # show that there is none.
+    if below.any():
+        drop = _any_level(cells, np.flatnonzero(below), FREE)
+        drop &= ~ground_seen
+    else:
+        drop = np.zeros(cells.shape[:2], bool)
+    body_occupied = _any_level(cells, body, OCCUPIED)
+    body_free = _all_level(cells, body, FREE)
+    out = np.full(cells.shape[:2], TRAV_UNKNOWN, dtype=np.int8)
+    np.copyto(out, TRAVERSABLE, where=ground_seen & body_free)
+    body_occupied |= drop
+    np.copyto(out, BLOCKED, where=body_occupied)
+    return out, body_free
+
+
+def _classify_plain(cells: np.ndarray, ground: np.ndarray, below: np.ndarray,
+                    body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    g, b = cells[:, :, ground], cells[:, :, body]
+    ground_seen = maximum_filter(np.any(g == OCCUPIED, axis=2), size=3)
     drop = np.any(cells[:, :, below] == FREE, axis=2) & ~ground_seen if below.any() else np.zeros(cells.shape[:2], bool)
     body_occupied = np.any(b == OCCUPIED, axis=2)
     body_free = np.all(b == FREE, axis=2)
     out = np.full(cells.shape[:2], TRAV_UNKNOWN, dtype=np.int8)
     out[ground_seen & body_free] = TRAVERSABLE
     out[body_occupied | drop] = BLOCKED
-    return out
+    return out, body_free
 
 
 def clearance_field(classes: np.ndarray, resolution_m: float, cap_m: float | None = None) -> np.ndarray:
     """Distance from each cell centre to the nearest blocked cell's edge (metres), at most
     cap_m when given (inf without a cap and without a blocked cell)."""
-    blocked = classes == BLOCKED
+    return _clearance_of_blocked(classes == BLOCKED, resolution_m, cap_m)
+
+
+def _clearance_of_blocked(blocked: np.ndarray, resolution_m: float, cap_m: float | None) -> np.ndarray:
     if not blocked.any():
-        return np.full(classes.shape, np.inf if cap_m is None else cap_m, dtype=np.float32)
-    d = distance_transform_edt(~blocked) * resolution_m
+        return np.full(blocked.shape, np.inf if cap_m is None else cap_m, dtype=np.float32)
+    d = distance_transform_edt(~blocked)
+    d *= resolution_m
     # The EDT measures centre to centre; the obstacle's edge is half a cell nearer.
-    d = np.maximum(d - 0.5 * resolution_m, 0.0)
-    return (d if cap_m is None else np.minimum(d, cap_m)).astype(np.float32)
+    d -= 0.5 * resolution_m
+    np.maximum(d, 0.0, out=d)
+    if cap_m is not None:
+        np.minimum(d, cap_m, out=d)
+    return d.astype(np.float32)
 
 
 def update_clearance(clearance_m: np.ndarray, blocked_before: np.ndarray, classes: np.ndarray, resolution_m: float,
@@ -149,16 +279,22 @@ def update_clearance(clearance_m: np.ndarray, blocked_before: np.ndarray, classe
     """The capped clearance field after the blocked cells changed from blocked_before:
     recomputed only around the change (a cell's capped clearance depends on blocked cells
     within cap_m alone), equal to clearance_field(classes, resolution_m, cap_m)."""
-    blocked = classes == BLOCKED
-    ii, jj = np.nonzero(blocked != blocked_before)
-    if ii.size == 0:
+    return _update_clearance(clearance_m, blocked_before, classes == BLOCKED, resolution_m, cap_m)
+
+
+def _update_clearance(clearance_m: np.ndarray, blocked_before: np.ndarray, blocked: np.ndarray, resolution_m: float,
+                      cap_m: float) -> np.ndarray:
+    changed = blocked != blocked_before
+    rows = np.flatnonzero(changed.any(axis=1))
+    if rows.size == 0:
         return clearance_m
+    cols = np.flatnonzero(changed[rows[0]: rows[-1] + 1].any(axis=0))
     m = int(np.ceil(cap_m / resolution_m)) + 2
-    nx, ny = classes.shape
-    a0, a1 = max(0, int(ii.min()) - m), min(nx, int(ii.max()) + m + 1)  # cells whose value may change
-    b0, b1 = max(0, int(jj.min()) - m), min(ny, int(jj.max()) + m + 1)
+    nx, ny = blocked.shape
+    a0, a1 = max(0, int(rows[0]) - m), min(nx, int(rows[-1]) + m + 1)  # cells whose value may change
+    b0, b1 = max(0, int(cols[0]) - m), min(ny, int(cols[-1]) + m + 1)
     s0, s1, t0, t1 = max(0, a0 - m), min(nx, a1 + m), max(0, b0 - m), min(ny, b1 + m)  # their sources
-    sub = clearance_field(classes[s0:s1, t0:t1], resolution_m, cap_m)
+    sub = _clearance_of_blocked(blocked[s0:s1, t0:t1], resolution_m, cap_m)
     out = clearance_m.copy()
     out[a0:a1, b0:b1] = sub[a0 - s0: a1 - s0, b0 - t0: b1 - t0]
     return out
@@ -168,10 +304,16 @@ def depth_to_points(depth: DepthImage, info: CameraInfo, stride: int = 4) -> np.
     """Back-project a depth image (optical frame: x right, y down, z forward) to N x 3 points,
     skipping pixels without a return (NaN or non-positive)."""
     d = depth.depth_m[::stride, ::stride].astype(np.float64)
-    v, u = np.mgrid[0:depth.depth_m.shape[0]:stride, 0:depth.depth_m.shape[1]:stride]
-    ok = np.isfinite(d) & (d > 0)
-    z = d[ok]
-    return np.column_stack([(u[ok] - info.cx) / info.fx * z, (v[ok] - info.cy) / info.fy * z, z])
+    ok = np.isfinite(d)
+    ok &= d > 0
+    # The pixels with a return, in row-major order (as d[ok]); their pixel coordinates are
+    # those of np.mgrid[0:h:stride, 0:w:stride] there.
+    sel = np.flatnonzero(ok)
+    z = d.reshape(-1).take(sel)
+    row, col = np.divmod(sel, d.shape[1])
+    u = col * stride
+    v = row * stride
+    return np.column_stack([(u - info.cx) / info.fx * z, (v - info.cy) / info.fy * z, z])
 
 
 class OccupancyMap:
@@ -220,10 +362,14 @@ class OccupancyMap:
             raise InputError(f"OccupancyMap.update: field 'points_world': expected N x 3, got {pts.shape}")
         if origin.shape != (3,) or not np.all(np.isfinite(origin)):
             raise InputError(f"OccupancyMap.update: field 'origin_world': expected finite (3,), got {origin}")
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        finite = np.isfinite(pts)
+        if not finite.all():  # (row selection by np.compress: the rows of pts[mask], faster)
+            pts = np.compress(finite[:, 0] & finite[:, 1] & finite[:, 2], pts, axis=0)
         if exclude_xy_m is not None and exclude_radius_m > 0 and np.all(np.isfinite(exclude_xy_m)):
             c = np.asarray(exclude_xy_m, dtype=np.float64)[:2]
-            pts = pts[np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) > exclude_radius_m]
+            keep = np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) > exclude_radius_m
+            if not keep.all():
+                pts = np.compress(keep, pts, axis=0)
         if self.cfg.merge_endpoints and pts.shape[0]:
             # World-frame voxels of the map's own size are its cells (keys are floor(x / res)).
             pts = voxel_downsample(pts, self.cfg.resolution_m)
@@ -299,15 +445,24 @@ class OccupancyMap:
         cells read back."""
         idx = np.flatnonzero(self._pending)
         if idx.size:
-            ijk = np.stack(np.unravel_index(idx, self._shape), axis=1)
-            centres = (self._key_lo + ijk + 0.5) * self.cfg.resolution_m
-            self.cells.reshape(-1)[idx] = self.tree.getLabels(centres).astype(np.int8)
+            self.cells.reshape(-1)[idx] = self.tree.getLabels(self._cell_centres().take(idx, axis=0)).astype(
+                np.int8, copy=False)
             self._pending[idx] = False
         if self._dirty:
             self.grid = self._project()
             self._dirty = False
         self.last_refresh_cells = int(idx.size)
         return self.last_refresh_cells
+
+    def _cell_centres(self) -> np.ndarray:
+        """(cells, 3) the centre of every cache cell in flat order, computed once:
+        (key_lo + ijk + 0.5) * resolution, the OctoMap key's centre."""
+        centres = getattr(self, "_centres", None)
+        if centres is None:
+            ijk = np.stack(np.unravel_index(np.arange(int(np.prod(self._shape))), self._shape), axis=1)
+            centres = self._centres = (self._key_lo + ijk + 0.5) * self.cfg.resolution_m
+            centres.setflags(write=False)
+        return centres
 
     def rebuild(self) -> None:
         """Rewrite the whole dense cache from the tree's leaves and re-project it: needed
@@ -345,15 +500,14 @@ class OccupancyMap:
 
     def _project(self) -> TraversabilityGrid:
         c = self.cfg
-        classes = classify_columns(self.cells, self.z_centres_m, c.ground_z_m, c.step_height_m, c.body_height_m)
-        body_free = np.all(self.cells[:, :, body_band(self.z_centres_m, c.ground_z_m, c.step_height_m,
-                                                      c.body_height_m)] == FREE, axis=2)
+        classes, body_free = _classify(self.cells, self.z_centres_m, c.ground_z_m, c.step_height_m, c.body_height_m)
+        blocked = classes == BLOCKED
         previous = getattr(self, "grid", None)
         if previous is None or previous.classes.shape != classes.shape:
-            clearance = clearance_field(classes, c.resolution_m, c.clearance_cap_m)
+            clearance = _clearance_of_blocked(blocked, c.resolution_m, c.clearance_cap_m)
         else:  # the EDT is most of a projection: redo it only around changed blocked cells
-            clearance = update_clearance(previous.clearance_m, previous.classes == BLOCKED, classes, c.resolution_m,
-                                         c.clearance_cap_m)
+            clearance = _update_clearance(previous.clearance_m, previous.classes == BLOCKED, blocked, c.resolution_m,
+                                          c.clearance_cap_m)
         return TraversabilityGrid(classes, clearance, self._lo[:2].copy(), c.resolution_m, body_free)
 
     def occupancy_at(self, points_world: np.ndarray) -> np.ndarray:
