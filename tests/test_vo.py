@@ -241,6 +241,15 @@ def test_opencv_threads_set_the_pool_and_leave_the_poses_unchanged(seq):
         cv2.setNumThreads(before)
 
 
+def test_the_right_image_orb_thread_leaves_the_poses_unchanged(seq):
+    # `vo.stereo_orb_thread` only moves the right image's detection to another thread.
+    poses = {}
+    for threaded in (True, False):
+        ests, _ = _run(seq, use_imu=True, cfg=VoConfig(stereo_orb_thread=threaded))
+        poses[threaded] = np.stack([e.T_world_base for e in ests])
+    assert np.array_equal(poses[True], poses[False])
+
+
 def test_black_frames_are_reported_lost_then_reinitialised(seq_black):
     ests, states = _run(seq_black, use_imu=True)
     assert states[:12].count(VoState.LOST) == 0

@@ -93,3 +93,7 @@ class VoConfig(Section):
     # the rest of the stack anyway; a KLT alone costs 1.1-1.3x the CPU on two threads
     # (`bench.stack_parts`). The results are the same either way.
     opencv_threads: int = Field(1, ge=0)
+    # A keyframe's ORB on the right image runs on a thread of its own while this one tracks
+    # and detects on the left (OpenCV releases the GIL): the same features, a keyframe's
+    # wall time shorter by about one detection (7 ms on 320 x 240), the same CPU.
+    stereo_orb_thread: bool = True

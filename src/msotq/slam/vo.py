@@ -12,6 +12,7 @@ and the last velocity until a stereo view allows a fresh start.
 from __future__ import annotations
 
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from enum import Enum
 
@@ -75,6 +76,18 @@ def integrate_gyro(imu: ImuBatch, t0_s: float, t1_s: float, bias_radps: np.ndarr
     return R, int(len(stamps))
 
 
+_ORB_POOL: ThreadPoolExecutor | None = None
+
+
+def _orb_pool() -> ThreadPoolExecutor:
+    """One worker for the right images' ORB, shared by every StereoVO of the process (each
+    waits for its own job before it returns)."""
+    global _ORB_POOL
+    if _ORB_POOL is None:
+        _ORB_POOL = ThreadPoolExecutor(1, thread_name_prefix="msotq-vo-orb")
+    return _ORB_POOL
+
+
 def _is_blank(grey: np.ndarray, min_std: float) -> bool:
     """A black or featureless view (grey-level spread of a sparse sample below `min_std`)."""
     return float(grey[::4, ::4].std()) < min_std
@@ -114,6 +127,7 @@ class StereoVO:
         self.R_cam_imu = T_cam_imu[:3, :3]
         self.R_base_imu = np.asarray(calibration.T_base_imu)[:3, :3]
         self._detector = OrbDetector(cfg.orb)
+        self._detector_right = OrbDetector(cfg.orb)  # its own cv2.ORB: it may run on another thread
         self._rng = np.random.default_rng(0)
         self._klt_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.klt.max_iterations, 0.01)
         self._reset_map()
@@ -363,6 +377,8 @@ class StereoVO:
         fx = self.K[0, 0]
         T_wc = self._T_world_cam
         T_cw = inv_se3(T_wc)
+        # The right image's features depend on nothing below: found meanwhile, elsewhere.
+        right_job = _orb_pool().submit(self._detector_right.detect, grey_r) if self.cfg.stereo_orb_thread else None
         # 1. Right-image positions of the tracked points, guided by their predicted depth.
         obs_r = np.full(len(track_ids), np.nan)
         if len(track_ids):
@@ -380,7 +396,7 @@ class StereoVO:
         for x, y in track_xy.astype(int):
             cv2.circle(mask, (int(x), int(y)), r, 0, -1)
         fl = self._detector.detect(grey_l, mask)
-        fr = self._detector.detect(grey_r)
+        fr = right_job.result() if right_job is not None else self._detector_right.detect(grey_r)
         m = match_stereo(fl, fr, sc, fx, self.baseline_m)
         xl, xr0 = fl.xy_px[m.left_idx], fr.xy_px[m.right_idx]
         xr, ok = refine_right_klt(grey_l, grey_r, xl, xr0, max_row_diff_px=sc.max_row_diff_px)
