@@ -301,9 +301,9 @@ class Mission:
         s = self.sim.step()
         t = s.t_s
         detect_due = s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9
-        # The boxes depend on the image alone: found on the worker while the SLAM stage runs
-        # (queued behind the sweep's LIO update, which the SLAM stage waits for sooner).
-        submit_detection = detect_due and self._pool is not None
+        if detect_due and self._pool is not None:
+            # The boxes depend on the image alone: found while the SLAM stage runs.
+            self._detect_job = self._submit(self._detect_in_worker, s.rgbd.color)
 
         # SLAM starts once the A1 has landed and stands: the IMU initialisation wants rest.
         if t >= m.slam_start_s:
@@ -319,9 +319,6 @@ class Mission:
                     # The sweep's LIO update needs its IMU samples (fed above) and nothing of
                     # the VO's: it runs on the worker while the stereo frame goes in here.
                     lio_job = self._submit(self.slam.prepare_scan, s.lidar, time.thread_time)
-                if submit_detection:
-                    self._detect_job = self._submit(self._detect_in_worker, s.rgbd.color)
-                    submit_detection = False
                 if s.stereo is not None and camera_lidar:
                     self._on_keyframe(self.slam.feed(s.stereo))
                 if s.lidar is not None and camera_lidar:
@@ -332,8 +329,6 @@ class Mission:
                         self._on_keyframe(self.slam.feed(prepared))
                     else:
                         self._on_keyframe(self.slam.feed(s.lidar))
-        if submit_detection:  # (before the SLAM stage starts)
-            self._detect_job = self._submit(self._detect_in_worker, s.rgbd.color)
         self._pose_stamp_s = None  # the IMU-propagated pose is computed when a stage asks
         self._t_now = t
         if self.recorder is not None:
