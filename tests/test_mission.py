@@ -198,14 +198,13 @@ def test_a_collision_event_names_the_a1_link_the_obstacle_and_the_mode() -> None
     assert events[0]["planner_mode"] in {mode.value for mode in PlannerMode}
 
 
-def test_the_worker_thread_changes_the_clocks_only() -> None:
-    """`mission.worker_thread` runs the detector beside the SLAM stage and the LIO beside the
-    VO: the same detections and keyframes, so the same run bit for bit, and the worker's CPU
-    still charged to the detector and to slam's lio and map parts."""
+def test_the_detector_thread_changes_the_clocks_only() -> None:
+    """`mission.detector_thread` runs the detector beside the SLAM stage: the same detections,
+    so the same run bit for bit, and its CPU still charged to the detector, not to slam."""
     cfg = load_config()
     runs = {}
     for threaded in (False, True):
-        c = cfg.model_copy(update={"mission": cfg.mission.model_copy(update={"worker_thread": threaded})})
+        c = cfg.model_copy(update={"mission": cfg.mission.model_copy(update={"detector_thread": threaded})})
         m = Mission(c, seed=1, duration_s=4.0)
         try:
             m.run(progress=False)
@@ -220,5 +219,4 @@ def test_the_worker_thread_changes_the_clocks_only() -> None:
     assert [k.T_world_base.tobytes() for k in a.keyframes] == [k.T_world_base.tobytes() for k in b.keyframes]
     for m in (a, b):
         assert m.clock.cpu_s["detector"] > 0 and m.clock.cpu_s["slam"] > 0
-        assert all(v > 0 for v in m.slam.cpu_s.values())
         assert sum(m.slam.cpu_s.values()) <= m.clock.cpu_s["slam"] * (1 + 1e-9)

@@ -73,22 +73,15 @@ class StageClock:
         # charged to its stage by whoever collects it (`charge_cpu`).
         self._worker_cpu = None
         self._worker_cpu_s = 0.0
-        self._worker_jobs = 0
 
-    def worker_busy(self, cpu_clock) -> None:
-        """A job went to the worker thread whose CPU seconds `cpu_clock()` gives: its clock
-        is subtracted from the stages until every job in flight is collected."""
-        if self._worker_jobs == 0:
-            self._worker_cpu = cpu_clock
-            self._worker_cpu_s = cpu_clock()
-        self._worker_jobs += 1
-
-    def worker_collected(self) -> None:
-        """A job's result was taken; with the last one the worker is idle and its clock still."""
-        self._worker_jobs -= 1
-        if self._worker_jobs == 0:
+    def track_worker(self, cpu_clock) -> None:
+        """Subtract `cpu_clock()` (a thread's CPU seconds) from the stages while it runs; None
+        when its work is collected (its clock stands still until the next job)."""
+        if self._worker_cpu is not None:
             self._worker_cpu_s = self._worker_cpu()
-            self._worker_cpu = None
+        self._worker_cpu = cpu_clock
+        if cpu_clock is not None:
+            self._worker_cpu_s = cpu_clock()
 
     def charge_cpu(self, stage: str, cpu_s: float) -> None:
         self.cpu_s[stage] += cpu_s
@@ -280,11 +273,12 @@ class Mission:
         self.target_contacts = 0  # the A1 touching the Husky: not an obstacle, but unsafe
         self._hidden_prev = False
         self._faults_prev = {"lidar dropout": False, "camera blackout": False}
-        self._pool = None  # `mission.worker_thread`: the detector's and the LIO's jobs
+        self._detect_pool = None
         self._detect_job = None  # the detector's future for this tick
-        if m.worker_thread:
-            self._pool = ThreadPoolExecutor(1, thread_name_prefix="msotq-worker", initializer=self._note_worker_clock)
-            self._pool.submit(int).result()  # started, and its CPU clock known
+        if m.detector_thread:
+            self._detect_pool = ThreadPoolExecutor(1, thread_name_prefix="msotq-detector",
+                                                   initializer=self._note_worker_clock)
+            self._detect_pool.submit(int).result()  # started, and its CPU clock known
         self._last_plan = None
         self.recorder = None  # `--record`: a msotq.eval.record.RunRecorder, fed from the hooks below
 
@@ -301,9 +295,10 @@ class Mission:
         s = self.sim.step()
         t = s.t_s
         detect_due = s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9
-        if detect_due and self._pool is not None:
+        if detect_due and self._detect_pool is not None:
             # The boxes depend on the image alone: found while the SLAM stage runs.
-            self._detect_job = self._submit(self._detect_in_worker, s.rgbd.color)
+            self.clock.track_worker(self._worker_cpu_clock)
+            self._detect_job = self._detect_pool.submit(self._detect_in_worker, s.rgbd.color)
 
         # SLAM starts once the A1 has landed and stands: the IMU initialisation wants rest.
         if t >= m.slam_start_s:
@@ -314,21 +309,11 @@ class Mission:
                 # The first sweep and stereo pair wait imu_init_s: the LIO and the fusion level
                 # their worlds from the mean specific force before their first keyframe.
                 camera_lidar = t >= m.slam_start_s + m.imu_init_s
-                lio_job = None
-                if s.lidar is not None and camera_lidar and self._pool is not None:
-                    # The sweep's LIO update needs its IMU samples (fed above) and nothing of
-                    # the VO's: it runs on the worker while the stereo frame goes in here.
-                    lio_job = self._submit(self.slam.prepare_scan, s.lidar, time.thread_time)
                 if s.stereo is not None and camera_lidar:
                     self._on_keyframe(self.slam.feed(s.stereo))
                 if s.lidar is not None and camera_lidar:
                     self._recent_scans.append(s.lidar)
-                    if lio_job is not None:
-                        prepared = self._collect(lio_job)
-                        clock.charge_cpu("slam", prepared.lio_cpu_s + prepared.map_cpu_s)
-                        self._on_keyframe(self.slam.feed(prepared))
-                    else:
-                        self._on_keyframe(self.slam.feed(s.lidar))
+                    self._on_keyframe(self.slam.feed(s.lidar))
         self._pose_stamp_s = None  # the IMU-propagated pose is computed when a stage asks
         self._t_now = t
         if self.recorder is not None:
@@ -413,22 +398,13 @@ class Mission:
         dets = self.detector.detect(image)
         return dets, time.thread_time() - c0
 
-    def _submit(self, fn, *args):
-        self.clock.worker_busy(self._worker_cpu_clock)
-        return self._pool.submit(fn, *args)
-
-    def _collect(self, job):
-        """A worker job's result; the wait is the caller's stage's wall time."""
-        out = job.result()
-        self.clock.worker_collected()
-        return out
-
     def _detect(self, s) -> None:
         clock = self.clock
         if self._detect_job is not None:
             with clock("detector"):  # on this thread: the wait for the worker, if any
-                dets, cpu_s = self._collect(self._detect_job)
+                dets, cpu_s = self._detect_job.result()
             self._detect_job = None
+            clock.track_worker(None)
             clock.charge_cpu("detector", cpu_s)
         else:
             with clock("detector"):
@@ -574,17 +550,14 @@ class Mission:
                     self.step()
         except KeyboardInterrupt:
             self.events.append({"t_s": self.sim.t_s, "event": "interrupted"})
-            if self._pool is not None:  # a job in flight finishes before the outputs are written
-                self._pool.shutdown(wait=True)
-                self._pool = None
             return False
         finally:
             self.wall_s = time.perf_counter() - self._wall_start
         return True
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
+        if self._detect_pool is not None:
+            self._detect_pool.shutdown(wait=True)
         self.sim.close()
 
 

@@ -17,12 +17,11 @@ class RecordConfig(Section):
 
 class MissionConfig(Section):
     detect_rate_hz: float = Field(10.0, gt=0)  # detector runs on every k-th RGB-D frame
-    # A worker thread takes two jobs of a tick that depend on nothing the main thread does
-    # meanwhile: the detector (onnxruntime), while the SLAM stage digests the tick's sensors,
-    # and the LIO's update on the tick's sweep (the C++ core), while the VO takes the stereo
-    # frame. Both let go of the GIL. The run is the same bit for bit either way; on 2 cores
-    # the stack takes less wall time (the second core), about the same CPU.
-    worker_thread: bool = True
+    # The detector (onnxruntime, which lets go of the GIL) runs on its own thread while the
+    # SLAM stage digests the same tick's sensors; the target stage waits for its boxes. The
+    # detections, and so the run, are the same bit for bit either way; on 2 cores the stack
+    # takes less wall time (the second core), the same CPU.
+    detector_thread: bool = True
     plan_rate_hz: float = Field(10.0, gt=0)  # planner + MPC; the paper's ≥ 10 Hz
     occupancy_rate_hz: float = Field(5.0, gt=0)  # OctoMap insertions (TROT-Q: 5 Hz)
     occupancy_refresh_period_s: float = Field(0.1, gt=0)  # the dense cache: incremental, cheap at the planner rate

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -49,17 +48,6 @@ def interpolate_pose(t: float, t0: float, T0: np.ndarray, t1: float, T1: np.ndar
     a = (t - t0) / (t1 - t0)
     R = T0[:3, :3] @ exp_so3(a * log_so3(T0[:3, :3].T @ T1[:3, :3]))
     return make_T(R, (1 - a) * T0[:3, 3] + a * T1[:3, 3])
-
-
-@dataclass(frozen=True)
-class PreparedScan:
-    """A LiDAR sweep the LIO has processed (`FusedDriver.prepare_scan`), for `feed`."""
-
-    scan: LidarScan
-    lio_estimate: PoseEstimate | None
-    map_points_lidar: np.ndarray  # the sweep downsampled for the global map
-    lio_cpu_s: float
-    map_cpu_s: float
 
 
 class FusedDriver:
@@ -91,8 +79,6 @@ class FusedDriver:
     def feed(self, event: object) -> PoseEstimate | None:
         stamp = getattr(event, "stamp_s", None)
         cpu = self.cpu_s
-        if isinstance(event, LidarScan):
-            event = self.prepare_scan(event, self.cpu_clock)
         if isinstance(event, ImuSample):
             if not self._imu or event.stamp_s >= self._imu[-1].stamp_s:
                 self._imu.append(event)
@@ -119,27 +105,20 @@ class FusedDriver:
             if good and np.isfinite(last) and event.stamp_s - self._last_lidar_s > _LIDAR_MISSING_S \
                     and event.stamp_s > last:
                 self._pending.append((float(event.stamp_s), None, np.zeros((0, 3))))
-        elif isinstance(event, PreparedScan):
-            cpu["lio"] += event.lio_cpu_s
-            cpu["map"] += event.map_cpu_s
-            t_kf = float(event.scan.end_stamp_s)
+        elif isinstance(event, LidarScan):
+            c0 = self.cpu_clock()
+            est = self.lio.feed(event)
+            c1 = self.cpu_clock()
+            cpu["lio"] += c1 - c0
+            t_kf = float(event.end_stamp_s)
             self._last_lidar_s = max(self._last_lidar_s, t_kf)
-            self._pending.append((t_kf, event.lio_estimate, event.map_points_lidar))
+            pts = voxel_downsample(event.points_m, _MAP_SCAN_VOXEL_M) if len(event) else np.zeros((0, 3))
+            cpu["map"] += self.cpu_clock() - c1
+            self._pending.append((t_kf, est, pts))
             self._newest_event_s = max(self._newest_event_s, t_kf)
         elif stamp is not None:
             self._newest_event_s = max(self._newest_event_s, float(stamp))
         return self._flush_one()
-
-    def prepare_scan(self, scan: LidarScan, cpu_clock=time.process_time) -> "PreparedScan":
-        """A sweep's LIO update and map downsampling, the heavy part of feeding it: it touches
-        the LIO alone, so it may run on another thread while this driver takes the VO's frames,
-        as long as it comes after the sweep's IMU samples and `feed` gets it in the sweep's
-        place. `cpu_clock` measures it (the calling thread's clock on a worker)."""
-        c0 = cpu_clock()
-        est = self.lio.feed(scan)
-        c1 = cpu_clock()
-        pts = voxel_downsample(scan.points_m, _MAP_SCAN_VOXEL_M) if len(scan) else np.zeros((0, 3))
-        return PreparedScan(scan, est, pts, c1 - c0, cpu_clock() - c1)
 
     def _vo_at(self, t: float, final: bool = False) -> tuple[bool, PoseEstimate | None]:
         """(decided, VO pose at t): decided is False while the VO may still deliver a pose at t."""
@@ -195,7 +174,7 @@ class FusedDriver:
         self._health_seen = len(self.graph.stats.health)
         self.stats["lio_reanchors"] = self.graph.stats.lio_reanchors
         self._last_kf_s = t_kf
-        self.last_timing_ms = {"fusion": self.graph.stats.update_ms[-1], "fusion_cpu": self.graph.stats.update_cpu_ms[-1], **{f"lio_{k}": v for k, v in list(self.lio.last_timing_ms.items())}}
+        self.last_timing_ms = {"fusion": self.graph.stats.update_ms[-1], "fusion_cpu": self.graph.stats.update_cpu_ms[-1], **{f"lio_{k}": v for k, v in self.lio.last_timing_ms.items()}}
         self._keyframe_scans.append((t_kf, np.array(fused.T_world_base), pts))
         return fused
 
@@ -241,4 +220,4 @@ def make_fused_driver(cfg, dataset, opts) -> FusedDriver:
     return FusedDriver(lio, vo, graph, dataset.calibration.T_base_lidar, has_stereo)
 
 
-__all__ = ["FusedDriver", "PreparedScan", "interpolate_pose", "inv_se3", "make_fused_driver"]
+__all__ = ["FusedDriver", "interpolate_pose", "inv_se3", "make_fused_driver"]
