@@ -20,7 +20,8 @@ class MissionConfig(Section):
     # The detector (onnxruntime, which lets go of the GIL) runs on its own thread while the
     # SLAM stage digests the same tick's sensors; the target stage waits for its boxes. The
     # detections, and so the run, are the same bit for bit either way; on 2 cores the stack
-    # takes less wall time (the second core), the same CPU.
+    # takes less wall time (the second core) for a little more CPU: beside the SLAM stage the
+    # detector took 0.072-0.081 CPU s per simulated s against 0.061-0.064 alone (docs/benchmarks.md).
     detector_thread: bool = True
     plan_rate_hz: float = Field(10.0, gt=0)  # planner + MPC; the paper's ≥ 10 Hz
     occupancy_rate_hz: float = Field(5.0, gt=0)  # OctoMap insertions (TROT-Q: 5 Hz)

@@ -95,5 +95,6 @@ class VoConfig(Section):
     opencv_threads: int = Field(1, ge=0)
     # A keyframe's ORB on the right image runs on a thread of its own while this one tracks
     # and detects on the left (OpenCV releases the GIL): the same features, a keyframe's
-    # wall time shorter by about one detection (7 ms on 320 x 240), the same CPU.
+    # wall time shorter by about one detection (7 ms on 320 x 240), for a little more CPU
+    # (threads side by side run 10-20 % slower on a 2-vCPU machine: docs/benchmarks.md).
     stereo_orb_thread: bool = True
