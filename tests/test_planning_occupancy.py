@@ -278,3 +278,17 @@ def test_depth_image_back_projects_through_the_pose() -> None:
     occ.update_from_depth(DepthImage(0.0, depth), info, PoseEstimate(0.0, np.eye(4)), T_base_cam, stride=2)
     assert occ.occupancy_at(np.array([[2.05, 0.0, 0.4]]))[0] == OCCUPIED
     assert occ.occupancy_at(np.array([[1.0, 0.0, 0.4]]))[0] == FREE
+
+
+def test_the_projections_dilation_is_scipys_3x3_maximum_filter() -> None:
+    # classify_columns spreads ground returns to the neighbouring columns with a 3 x 3 OR;
+    # scipy's maximum_filter (its 'reflect' edges add nothing to a maximum) is the reference.
+    from scipy.ndimage import maximum_filter
+
+    from msotq.planning.occupancy import _dilate3
+
+    rng = np.random.default_rng(7)
+    for shape in [(1, 1), (1, 7), (6, 1), (2, 2), (13, 9), (40, 40)]:
+        for density in (0.02, 0.3):
+            a = rng.random(shape) < density
+            np.testing.assert_array_equal(_dilate3(a), maximum_filter(a, size=3))

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pyoctomap
-from scipy.ndimage import distance_transform_edt, maximum_filter
+from scipy.ndimage import distance_transform_edt
 
 from msotq import _core
 from msotq.config.planning import OccupancyConfig
@@ -217,8 +217,6 @@ def _classify(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: float, ste
     ground = (z_centres_m >= ground_z_m - step_height_m) & (z_centres_m <= ground_z_m + step_height_m)
     below = z_centres_m < ground_z_m - step_height_m
     body = np.flatnonzero(body_band(z_centres_m, ground_z_m, step_height_m, body_height_m))
-    if cells.ndim != 3 or cells.size == 0:  # degenerate: the plain way (as it always was)
-        return _classify_plain(cells, ground, below, body)
     # A 16-beam LiDAR hits the floor in rings with gaps between them; the floor is
     # continuous, so a ground return in a neighbouring column counts as ground here too.
     ground_seen = _dilate3(_any_level(cells, np.flatnonzero(ground), OCCUPIED))
@@ -239,19 +237,6 @@ def _classify(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: float, ste
     np.copyto(out, TRAVERSABLE, where=ground_seen & body_free)
     body_occupied |= drop
     np.copyto(out, BLOCKED, where=body_occupied)
-    return out, body_free
-
-
-def _classify_plain(cells: np.ndarray, ground: np.ndarray, below: np.ndarray,
-                    body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    g, b = cells[:, :, ground], cells[:, :, body]
-    ground_seen = maximum_filter(np.any(g == OCCUPIED, axis=2), size=3)
-    drop = np.any(cells[:, :, below] == FREE, axis=2) & ~ground_seen if below.any() else np.zeros(cells.shape[:2], bool)
-    body_occupied = np.any(b == OCCUPIED, axis=2)
-    body_free = np.all(b == FREE, axis=2)
-    out = np.full(cells.shape[:2], TRAV_UNKNOWN, dtype=np.int8)
-    out[ground_seen & body_free] = TRAVERSABLE
-    out[body_occupied | drop] = BLOCKED
     return out, body_free
 
 
