@@ -33,7 +33,7 @@ RECORD_STAGE = "record"  # `--record`'s writers: timed, but not part of the stac
 # Between the trot controller's ticks the motors close its last command's PD on fresh
 # encoder readings: on the A1 that is its motor drivers' firmware, not the robot's computer,
 # so it is timed with the simulator (`sim_cpu_s_per_sim_s`), not the stack. So are the
-# encoder reads and torque writes themselves (pybullet's getJointStates, 40 µs a call, and
+# encoder reads and torque writes themselves (pybullet's getJointStates and
 # setJointMotorControlArray): the simulator's sensor and actuator I/O, as its ray casts and
 # renders are for the other sensors.
 MOTOR_STAGE = "motor_drivers"
