@@ -515,8 +515,9 @@ def main() -> None:
     ap.add_argument("--switch-phases", type=int, default=10, help="switch: switch times over one 0.5 s gait cycle")
     ap.add_argument("--set", default="", help="switch, envelope: locomotion settings to try, e.g. "
                                               "pd.attitude_kd_nms_per_rad=8,gait.raibert_gain_s=0.05")
-    ap.add_argument("--switch-variants", default=",".join(SWITCH_VARIANTS),
-                    help=f"switch: which of {SWITCH_VARIANTS} at the default ramp")
+    # ';' between the names: the first one has a comma of its own.
+    ap.add_argument("--switch-variants", default=";".join(SWITCH_VARIANTS),
+                    help=f"switch: which of {SWITCH_VARIANTS} at the default ramp, ';'-separated")
     args = ap.parse_args()
     parts = set(args.only.split(","))
     res: dict[str, Any] = {}
@@ -645,7 +646,7 @@ def main() -> None:
             ap.error(f"--set: {e}")  # exit code 2
         res["locomotion_overrides"] = over
     if "switch" in parts:
-        variants = [v for v in args.switch_variants.split(",") if v]
+        variants = [v.strip() for v in args.switch_variants.split(";") if v.strip()]
         if not set(variants) <= set(SWITCH_VARIANTS):
             ap.error(f"--switch-variants: expected some of {SWITCH_VARIANTS}, got {variants}")
         # The variants at the default ramp; the other ramps with the whole switch only.

@@ -11,7 +11,7 @@ import pybullet as pb
 import pytest
 
 from msotq.config.locomotion import CommandLimits, LocomotionConfig
-from msotq.locomotion.controller import STAND_POSE_RAD, TORQUE_LIMIT_NM, Locomotion, Mode
+from msotq.locomotion.controller import STAND_POSE_RAD, TORQUE_LIMIT_NM, Locomotion, Mode, lateral_cap_mps
 from msotq.locomotion.estimator import MahonyAttitude, quat_to_matrix, roll_pitch_yaw
 from msotq.types import ImuSample, VelocityCommand
 
@@ -26,10 +26,11 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
     loco = Locomotion()
     loco.set_command(VelocityCommand(5.0, -1.0, 9.0))
     assert loco.stats.clipped == 1 and loco.stats.non_finite == 0
-    # Per-axis limits, then the turn limit |v|·|ω| <= 0.5 m/s² lowers ω at full speed.
-    speed = math.hypot(1.0, 0.3)
-    np.testing.assert_allclose(loco._cmd_target, [1.0, -0.3, 0.5 / speed])
-    assert loco.stats.turn_limited == 1
+    # Per-axis limits; at full speed the sideways cap lowers |s| to 0.1 m/s, and then the
+    # turn limit |v|·|ω| <= 0.5 m/s² lowers ω.
+    speed = math.hypot(1.0, 0.1)
+    np.testing.assert_allclose(loco._cmd_target, [1.0, -0.1, 0.5 / speed])
+    assert loco.stats.turn_limited == 1 and loco.stats.lateral_limited == 1
     loco.set_command(VelocityCommand(0.0, 0.0, -9.0))  # turning on the spot: full ω
     np.testing.assert_allclose(loco._cmd_target, [0.0, 0.0, -1.5])
     loco.set_command(VelocityCommand(float("nan"), 0.1, float("inf")))
@@ -43,13 +44,45 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
         assert np.all(np.abs(cmd.torque_nm) <= TORQUE_LIMIT_NM + 1e-12)
 
 
+def test_the_sideways_cap_falls_with_forward_speed() -> None:
+    # Where the trot tipped (`bench.locomotion --only envelope`): full |s| up to 0.7 m/s
+    # forward or back, then 1 m/s less |s| per m/s more v, never below 0.1 m/s.
+    lim = CommandLimits()
+    v = np.linspace(-1.0, 1.0, 201)
+    cap = np.array([lateral_cap_mps(float(x), lim) for x in v])
+    np.testing.assert_allclose(cap, cap[::-1])  # the same backwards
+    assert np.all(cap[np.abs(v) <= 0.7] == lim.s_max_mps)
+    assert np.all(np.diff(cap[v >= 0]) <= 0) and cap.min() == pytest.approx(0.1)
+    assert lateral_cap_mps(0.8, lim) == pytest.approx(0.2)
+    loco = Locomotion(LocomotionConfig(limits=lim))
+    loco.set_command(VelocityCommand(0.85, 0.25, 0.0))  # a side-stepping row at speed
+    np.testing.assert_allclose(loco._cmd_target, [0.85, 0.15, 0.0])
+    loco.set_command(VelocityCommand(0.6, -0.25, 0.0))  # below the cap's speed: untouched
+    np.testing.assert_allclose(loco._cmd_target, [0.6, -0.25, 0.0])
+    assert loco.stats.lateral_limited == 1 and loco.stats.clipped == 0
+    off = CommandLimits(lateral_cap_from_v_mps=lim.v_max_mps)  # switched off
+    assert all(lateral_cap_mps(float(x), off) == off.s_max_mps for x in v)
+
+
 def test_acceleration_limit_ramps_the_command() -> None:
-    cfg = LocomotionConfig(limits=CommandLimits(accel_v_mps2=0.5))
+    # |v| grows at accel_v_up_mps2 and shrinks at accel_v_mps2, through zero too.
+    cfg = LocomotionConfig(limits=CommandLimits(accel_v_mps2=0.5, accel_v_up_mps2=0.25))
     loco = Locomotion(cfg)
     loco.set_command(VelocityCommand(1.0, 0.0, 0.0))
     for k in range(101):  # 0.2 s at 500 Hz
         _tick(loco, k * 0.002)
-    assert loco.command[0] == pytest.approx(0.5 * 0.2, abs=1e-9)
+    assert loco.command[0] == pytest.approx(0.25 * 0.2, abs=1e-9)
+    loco.set_command(VelocityCommand(0.0, 0.0, 0.0))
+    for k in range(101, 126):  # 0.05 s of braking
+        _tick(loco, k * 0.002)
+    assert loco.command[0] == pytest.approx(0.05 - 0.5 * 0.05, abs=1e-9)
+    for k in range(126, 160):  # ... down to the target, exactly
+        _tick(loco, k * 0.002)
+    assert loco.command[0] == 0.0
+    loco.set_command(VelocityCommand(-0.5, 0.0, 0.0))
+    for k in range(160, 210):  # then backwards: speeding up again
+        _tick(loco, k * 0.002)
+    assert loco.command[0] == pytest.approx(-0.25 * 0.1, abs=1e-9)
 
 
 def test_each_axis_ramps_at_its_own_limit() -> None:
@@ -61,7 +94,7 @@ def test_each_axis_ramps_at_its_own_limit() -> None:
     loco.set_command(VelocityCommand(1.0, -0.3, 1.0))
     for k in range(101):  # 0.2 s at 500 Hz
         _tick(loco, k * 0.002)
-    np.testing.assert_allclose(loco.command, [lim.accel_v_mps2 * 0.2, -lim.accel_s_mps2 * 0.2,
+    np.testing.assert_allclose(loco.command, [lim.accel_v_up_mps2 * 0.2, -lim.accel_s_mps2 * 0.2,
                                               lim.accel_omega_radps2 * 0.2], atol=1e-9)
 
 

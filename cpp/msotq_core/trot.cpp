@@ -205,7 +205,8 @@ int TrotController::step(double t_s, const double* q, const double* qd, bool has
   s.t_last_s = t_s;
   if (has_imu) update_imu(imu_stamp_s, gyro, accel);
   // _ramp_command
-  const double rates[3] = {p_.accel_v, p_.accel_s, p_.accel_omega};
+  const bool speeding_up = s.cmd[0] * (s.cmd_target[0] - s.cmd[0]) > 0.0 || s.cmd[0] == 0.0;
+  const double rates[3] = {speeding_up ? p_.accel_v_up : p_.accel_v, p_.accel_s, p_.accel_omega};
   for (int i = 0; i < 3; ++i) {
     const double st = rates[i] * dt;
     s.cmd[i] += pmin(st, pmax(-st, s.cmd_target[i] - s.cmd[i]));

@@ -25,7 +25,7 @@ struct TrotParams {
   // estimator
   double mahony_kp = 1.0, mahony_ki = 0.02, velocity_time_constant_s = 0.05;
   // limits (the acceleration ramp; clipping stays in Python)
-  double accel_v = 0.5, accel_s = 0.25, accel_omega = 1.5;
+  double accel_v = 0.5, accel_v_up = 0.25, accel_s = 0.25, accel_omega = 1.5;  // accel_v_up: while |v| grows
   // falls
   double max_tilt_rad = 0.7, min_height_m = 0.14;
   // geometry and constants, as the Python module computes them

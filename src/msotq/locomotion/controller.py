@@ -16,7 +16,7 @@ from enum import Enum
 
 import numpy as np
 
-from msotq.config.locomotion import LocomotionConfig
+from msotq.config.locomotion import CommandLimits, LocomotionConfig
 from msotq.locomotion.estimator import BodyState, LegImuEstimator
 from msotq.locomotion.gait import (
     TrotScheduler,
@@ -89,7 +89,16 @@ class CommandStats:
     clipped: int = 0  # any component beyond the limits
     non_finite: int = 0  # NaN or inf in any component: replaced by 0 (stop)
     turn_limited: int = 0  # |v|·|ω| above limits.max_turn_accel_mps2: ω lowered
+    lateral_limited: int = 0  # |s| above the cap at this |v| (limits.lateral_cap_*): s lowered
     bad_sensor_ticks: int = 0  # non-finite encoder or IMU readings: IMU sample dropped, legs limp
+
+
+def lateral_cap_mps(v_mps: float, lim: CommandLimits) -> float:
+    """The largest |s| the trot takes at forward speed v (`CommandLimits.lateral_cap_*`)."""
+    excess = abs(v_mps) - lim.lateral_cap_from_v_mps
+    if excess <= 0.0:
+        return lim.s_max_mps
+    return min(lim.s_max_mps, max(lim.lateral_cap_min_mps, lim.s_max_mps - lim.lateral_cap_slope * excess))
 
 
 def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStats) -> np.ndarray:
@@ -106,6 +115,10 @@ def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStat
     out = np.clip(raw, lo, hi)
     if np.any(out != raw):
         stats.clipped += 1
+    s_cap = lateral_cap_mps(float(out[0]), lim)
+    if abs(out[1]) > s_cap:
+        out[1] = math.copysign(s_cap, out[1])
+        stats.lateral_limited += 1
     speed = math.hypot(out[0], out[1])
     if speed * abs(out[2]) > lim.max_turn_accel_mps2:
         out[2] = math.copysign(lim.max_turn_accel_mps2 / speed, out[2])
@@ -237,8 +250,10 @@ class Locomotion:
     # -- gait -------------------------------------------------------------------------------
     def _ramp_command(self, dt: float) -> None:
         lim = self.cfg.limits
-        rates = (lim.accel_v_mps2, lim.accel_s_mps2, lim.accel_omega_radps2)
         c = self._cmd_f
+        # Speeding up (|v| growing) is slower than slowing down: limits.accel_v_up_mps2.
+        speeding_up = c[0] * (self._cmd_target_f[0] - c[0]) > 0.0 or c[0] == 0.0
+        rates = (lim.accel_v_up_mps2 if speeding_up else lim.accel_v_mps2, lim.accel_s_mps2, lim.accel_omega_radps2)
         for i in range(3):
             step = rates[i] * dt
             c[i] += min(step, max(-step, self._cmd_target_f[i] - c[i]))

@@ -51,7 +51,7 @@ def _params(cfg: LocomotionConfig, nominal: list[list[float]]) -> dict:
         attitude_kp=pd.attitude_kp_nm_per_rad, attitude_kd=pd.attitude_kd_nms_per_rad,
         velocity_kp=pd.velocity_kp_n_per_mps, tracking_kp=pd.tracking_kp, tracking_ki_per_s=pd.tracking_ki_per_s,
         mahony_kp=e.mahony_kp, mahony_ki=e.mahony_ki, velocity_time_constant_s=e.velocity_time_constant_s,
-        accel_v=lim.accel_v_mps2, accel_s=lim.accel_s_mps2, accel_omega=lim.accel_omega_radps2,
+        accel_v=lim.accel_v_mps2, accel_v_up=lim.accel_v_up_mps2, accel_s=lim.accel_s_mps2, accel_omega=lim.accel_omega_radps2,
         max_tilt_rad=f.max_tilt_rad, min_height_m=f.min_height_m,
         thigh_m=lt, calf_m=lc,
         # The IK's reach clamp exactly as `leg_ik` computes it (Python's ** on floats).
