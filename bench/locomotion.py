@@ -437,9 +437,14 @@ SWITCH_VARIANTS = ("v, s and ω", "v only", "s only", "ω only")
 def envelope_case(command: tuple[float, float, float], seed: int, loco_overrides: dict | None = None,
                   settle_s: float = 3.0, hold_s: float = 5.0) -> dict[str, Any]:
     """One steady (v, s, ω) from standing: the max tilt (ground truth, evaluation only) once
-    the ramps are done (`settle_s`) over the next `hold_s`. A tilt that grows while the command
-    holds still is the trot's own instability, not a transition's."""
+    the ramps are done (`settle_s`, or longer if the acceleration limits need it, plus 0.5 s)
+    over the next `hold_s`. A tilt that grows while the command holds still is the trot's own
+    instability, not a transition's."""
     run = ArenaRun(seed, lambda t, pose: VelocityCommand(*command), loco_overrides=loco_overrides or {})
+    lim = run.cfg.locomotion.limits
+    ramp_s = max(abs(command[0]) / lim.accel_v_up_mps2, abs(command[1]) / lim.accel_s_mps2,
+                 abs(command[2]) / lim.accel_omega_radps2)
+    settle_s = max(settle_s, ramp_s + 0.5)
     try:
         run.run(settle_s)
         tilt_ramp = run.max_tilt_rad
@@ -447,7 +452,8 @@ def envelope_case(command: tuple[float, float, float], seed: int, loco_overrides
         run.run(hold_s)
     finally:
         run.close()
-    return {"command": list(command), "locomotion_overrides": loco_overrides or {}, "max_tilt_ramp_rad": tilt_ramp,
+    return {"command": list(command), "locomotion_overrides": loco_overrides or {}, "settle_s": settle_s,
+            "max_tilt_ramp_rad": tilt_ramp,
             "max_tilt_steady_rad": run.max_tilt_rad, "falls": run.falls, "collisions": run.collisions}
 
 
