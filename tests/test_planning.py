@@ -189,6 +189,29 @@ def test_search_turns_first_toward_where_the_lost_target_was_heading() -> None:
         assert np.sign(res.reference.poses_xyyaw[-1, 2]) == sign
 
 
+def test_a_target_lost_nearby_is_scanned_for_not_walked_to() -> None:
+    """Lost 0.9 m off while giving way or tracking (beside the robot, out of the camera's
+    view): the planner scans where the robot stands instead of walking A* to the last seen
+    position, where the target itself stands (the map leaves its points out). Lost farther
+    off, or once RECOVER is under way, it walks as before."""
+    occ = build_map(box_world(), [(0, 0)])
+    seen = np.array([0.0, 0.9, 0.3])
+    lost = TargetState(0.1, TrackStatus.LOST, seen, np.zeros(3), np.eye(6), -2.0, seen)
+    planner = Planner.from_config(CFG, occ)
+    assert planner.plan(pose_at(0, 0, 0, 0.0), target_at(0.0, 0.9)).mode == PlannerMode.GIVE_WAY
+    res = planner.plan(pose_at(0, 0, 0, 0.1), lost)
+    assert res.mode == PlannerMode.SEARCH and "lost 0.90 m away" in res.reason
+    xy = res.reference.poses_xyyaw[:, :2]
+    assert np.max(np.linalg.norm(xy, axis=1)) < 0.05  # turning in place
+    far = np.array([0.0, 2.5, 0.3])
+    far_lost = TargetState(0.1, TrackStatus.LOST, far, np.zeros(3), np.eye(6), -2.0, far)
+    walker = Planner.from_config(CFG, occ)
+    assert walker.plan(pose_at(0, 0, 0, 0.0), target_at(0.0, 2.5)).mode == PlannerMode.TRACK
+    assert walker.plan(pose_at(0, 0, 0, 0.1), far_lost).mode == PlannerMode.RECOVER
+    # Under way, it walks on until the arrival radius, as before.
+    assert walker.plan(pose_at(0.0, 1.4, np.pi / 2, 0.2), far_lost).mode == PlannerMode.RECOVER
+
+
 def test_dead_end_turns_then_leaves() -> None:
     """Facing the end of a dead end with the target behind: no forward trajectory is free,
     so the planner says ESCAPE and turns in place toward the A* path out (behind it); once

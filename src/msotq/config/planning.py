@@ -159,6 +159,12 @@ class RecoveryConfig(Section):
     comfort_clearance_m: float | None = Field(0.45, gt=0.0)
     near_obstacle_cost: float = Field(2.0, ge=0.0)
     arrival_radius_m: float = Field(0.6, gt=0.0)
+    # A target lost this near (from TRACK, STOP, GIVE_WAY or ESCAPE: not yet recovering) is
+    # beside the robot, out of the camera's view, not gone: scan for it where the robot stands.
+    # Walking to where it was seen leads into it, since the map leaves the tracked target's
+    # own points out (the 600 s endurance run at 583a36e: lost 0.95 m off while giving way,
+    # RECOVER's A* touched the Husky three times at 171.6-172.9 s).
+    lost_nearby_m: float = Field(1.2, ge=0.0)
     # Where RECOVER first goes: `prediction`, the tracker's guess when the track was lost
     # (the last fix carried on for lost_after_s at the track's velocity), or `last_seen`, the
     # track's position at its last fix. A target that turned or doubled back just before it was

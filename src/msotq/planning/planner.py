@@ -155,8 +155,11 @@ class Planner:
             goal = goal + self._pursuit_offset_xy
         if self.mode == PlannerMode.SEARCH or goal is None:
             return self._search(t, x, dt, goal, "no target position to go to" if goal is None else "scanning")
-        if np.linalg.norm(goal - x[:2]) <= self.cfg.recovery.arrival_radius_m:
+        gap = float(np.linalg.norm(goal - x[:2]))
+        if gap <= self.cfg.recovery.arrival_radius_m:
             return self._search(t, x, dt, goal, "arrived at the last known target position")
+        if self.mode != PlannerMode.RECOVER and gap <= self.cfg.recovery.lost_nearby_m:
+            return self._search(t, x, dt, goal, f"target lost {gap:.2f} m away: scanning for it here")
         return self._recover(t, x, dt, goal)
 
     # --- modes -------------------------------------------------------------------------
