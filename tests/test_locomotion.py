@@ -26,11 +26,11 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
     loco = Locomotion()
     loco.set_command(VelocityCommand(5.0, -1.0, 9.0))
     assert loco.stats.clipped == 1 and loco.stats.non_finite == 0
-    # Per-axis limits; at full speed the sideways cap lowers |s| to 0.1 m/s, and then the
-    # turn limit |v|·|ω| <= 0.5 m/s² lowers ω.
-    speed = math.hypot(1.0, 0.1)
-    np.testing.assert_allclose(loco._cmd_target, [1.0, -0.1, 0.5 / speed])
-    assert loco.stats.turn_limited == 1 and loco.stats.lateral_limited == 1
+    # Per-axis limits (the sideways cap is off by default), then the turn limit
+    # |v|·|ω| <= 0.5 m/s² lowers ω at full speed.
+    speed = math.hypot(1.0, 0.3)
+    np.testing.assert_allclose(loco._cmd_target, [1.0, -0.3, 0.5 / speed])
+    assert loco.stats.turn_limited == 1 and loco.stats.lateral_limited == 0
     loco.set_command(VelocityCommand(0.0, 0.0, -9.0))  # turning on the spot: full ω
     np.testing.assert_allclose(loco._cmd_target, [0.0, 0.0, -1.5])
     loco.set_command(VelocityCommand(float("nan"), 0.1, float("inf")))
@@ -46,8 +46,10 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
 
 def test_the_sideways_cap_falls_with_forward_speed() -> None:
     # Where the trot tipped (`bench.locomotion --only envelope`): full |s| up to 0.7 m/s
-    # forward or back, then 1 m/s less |s| per m/s more v, never below 0.1 m/s.
-    lim = CommandLimits()
+    # forward or back, then 1 m/s less |s| per m/s more v, never below 0.1 m/s (583a36e's
+    # setting; off by default).
+    lim = CommandLimits(lateral_cap_from_v_mps=0.7)
+    assert CommandLimits().lateral_cap_from_v_mps >= CommandLimits().v_max_mps  # the default: off
     v = np.linspace(-1.0, 1.0, 201)
     cap = np.array([lateral_cap_mps(float(x), lim) for x in v])
     np.testing.assert_allclose(cap, cap[::-1])  # the same backwards
@@ -94,7 +96,7 @@ def test_each_axis_ramps_at_its_own_limit() -> None:
     loco.set_command(VelocityCommand(1.0, -0.3, 1.0))
     for k in range(101):  # 0.2 s at 500 Hz
         _tick(loco, k * 0.002)
-    np.testing.assert_allclose(loco.command, [lim.accel_v_up_mps2 * 0.2, -lim.accel_s_mps2 * 0.2,
+    np.testing.assert_allclose(loco.command, [lim.accel_v_mps2 * 0.2, -lim.accel_s_mps2 * 0.2,
                                               lim.accel_omega_radps2 * 0.2], atol=1e-9)
 
 

@@ -40,8 +40,9 @@ def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None):
             if i % 25 == 0:  # 20 Hz, the follower's rate
                 ctrl.set_command(VelocityCommand(0.8 * math.sin(0.5 * t), 0.25 * math.sin(0.9 * t + 1.0),
                                                  math.sin(0.3 * t), t))
-            # To the right: pushed left from this walk's state it lands on its side, which the
-            # recovery cannot right (it reports a retry), and the hand-back goes untested.
+            # To the right: with the gentle speed-up (accel_v_up_mps2 = 0.25) a push to the
+            # left lands it on its side, which the recovery cannot right (it reports a retry),
+            # and the hand-back would go untested.
             if push_at_s is not None and push_at_s <= t < push_at_s + 0.15:
                 world.push((0.0, -900.0, 0.0))
             world.step()
@@ -65,6 +66,22 @@ def test_core_ticks_equal_the_reference_bit_for_bit_through_a_fall_and_recovery(
     assert core.mode == ref.mode == Mode.TROT
     assert core.state == ref.state
     np.testing.assert_array_equal(core.command, ref.command)
+
+
+def test_core_ramps_speed_up_and_braking_at_their_own_rates_as_the_reference_does() -> None:
+    # The default sets both forward rates equal; 583a36e's gentle speed-up tells them apart.
+    from msotq.config.locomotion import CommandLimits, LocomotionConfig
+
+    cfg = LocomotionConfig(limits=CommandLimits(accel_v_up_mps2=0.25, lateral_cap_from_v_mps=0.7))
+    ref, core = Locomotion(cfg), CoreLocomotion(cfg)
+    rows_ref, p_ref = _walk_log(ref, 6.0, push_at_s=None)
+    rows_core, p_core = _walk_log(core, 6.0, push_at_s=None)
+    assert rows_ref.shape == rows_core.shape == (1500, 60)
+    np.testing.assert_array_equal(rows_ref, rows_core)
+    np.testing.assert_array_equal(p_ref, p_core)
+    np.testing.assert_array_equal(core.command, ref.command)
+    default_rows, _ = _walk_log(CoreLocomotion(), 6.0, push_at_s=None)
+    assert not np.array_equal(default_rows, rows_core)  # the rates did change the walk
 
 
 def test_broken_readings_are_handled_as_the_reference_does() -> None:

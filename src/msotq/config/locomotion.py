@@ -65,11 +65,14 @@ class CommandLimits(Section):
     # On the arena floor (friction 0.5 × 0.5) abrupt reversals at 1 m/s² and 3 rad/s² tipped the
     # trot over (bench.locomotion endurance, a fall after 149 s); at half that they do not.
     accel_v_mps2: float = Field(0.5, gt=0)
-    # ... but |v| grows at most this fast: speeding up while stepping sideways is what tipped
-    # the trot (`bench.locomotion --only switch`: from a side step (0.5, -0.25, 0.25) to 0.9 m/s
-    # ahead, 0.5 m/s² tilted the trunk 0.32-0.60 rad at all 10 gait phases; 0.25 at most 0.16).
-    # Braking keeps accel_v_mps2, so the A1 still stops in time behind a target that stops.
-    accel_v_up_mps2: float = Field(0.25, gt=0)
+    # |v| grows at most this fast (braking keeps accel_v_mps2). Speeding up while stepping
+    # sideways is what tipped the trot in `bench.locomotion --only switch`: from a side step
+    # (0.5, -0.25, 0.25) to 0.9 m/s ahead, 0.5 m/s² tilted the trunk 0.32-0.60 rad at all 10
+    # gait phases, 0.25 at most 0.16. But the 10-seed sweep at 0.25 (583a36e, with the
+    # sideways cap below) did not lower the closed loop's roll peaks (0.07-0.38 rad against
+    # 0.10-0.31) and seed 9 lagged and tracked 87 % (94 % before): so the default stays 0.5,
+    # the same as accel_v_mps2 (docs/benchmarks.md, "Speed up gently").
+    accel_v_up_mps2: float = Field(0.5, gt=0)
     # Sideways the trot is weaker still: in the closed loop (seed 6 × 300 s at 51b27ae) the
     # planner's lateral rows made s swing -0.25…+0.11 m/s under 0.9 m/s forward, and at
     # 0.5 m/s² the roll grew every gait cycle until the A1 rolled over. Replaying the logged
@@ -79,10 +82,12 @@ class CommandLimits(Section):
     # Sideways speed at a high forward speed is where this trot is weakest (`bench.locomotion
     # --only envelope`, steady commands from standing: up to v = 0.7 m/s every |s| <= 0.3 m/s
     # tilted at most 0.26 rad; at v = 0.9, s = +0.2 fell once, |s| = 0.3 tilted 0.40-0.46 rad
-    # and only |s| = 0.1 stayed under 0.09). So above |v| = lateral_cap_from_v_mps the cap on
-    # |s| falls from s_max_mps by lateral_cap_slope (m/s of s per m/s of v), down to
-    # lateral_cap_min_mps. A value of lateral_cap_from_v_mps >= v_max_mps switches it off.
-    lateral_cap_from_v_mps: float = Field(0.7, ge=0)
+    # and only |s| = 0.1 stayed under 0.09). Above |v| = lateral_cap_from_v_mps the cap on |s|
+    # falls from s_max_mps by lateral_cap_slope (m/s of s per m/s of v), down to
+    # lateral_cap_min_mps. At lateral_cap_from_v_mps >= v_max_mps (the default) it is off: in
+    # the sweep at 583a36e (0.7, with the gentle speed-up) it never engaged, since the planner
+    # asks for side steps at 0.5 m/s only, and it did not help the transitions that tip.
+    lateral_cap_from_v_mps: float = Field(1.0, ge=0)
     lateral_cap_slope: float = Field(1.0, ge=0)
     lateral_cap_min_mps: float = Field(0.1, ge=0)
     accel_omega_radps2: float = Field(1.5, gt=0)
