@@ -37,19 +37,20 @@ def main() -> None:
     results = []
     for path in args.report:
         r = json.loads(path.read_text())
-        results.append(_row(r, "from report", [float("nan"), float("nan")], str(path)))
+        results.append(_row(r, "from report", [float("nan"), float("nan")], str(path), path.parent))
     for duration in [] if args.report else args.duration:
         cfg = load_config(overrides=fault_overrides(parse_faults(args.faults, duration)))
         load_before = os.getloadavg()[0]
-        r = run_mission(cfg, args.seed, duration, args.out / f"seed{args.seed}_{duration:g}s", progress=False).report
-        results.append(_row(r, args.faults, [load_before, os.getloadavg()[0]]))
+        run_dir = args.out / f"seed{args.seed}_{duration:g}s"
+        r = run_mission(cfg, args.seed, duration, run_dir, progress=False).report
+        results.append(_row(r, args.faults, [load_before, os.getloadavg()[0]], run_dir=run_dir))
     print(markdown_table(
         ["code", "duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
-         "collisions", "falls", "APE RMSE [m]", "stack CPU s/s", "wall [s]", "load avg"],
+         "collisions", "falls", "APE RMSE [m]", "max |roll| [rad]", "stack CPU s/s", "wall [s]", "load avg"],
         [[_code(x), x["duration_s"], 100 * x["tracking"]["tracked_fraction"], x["tracking"]["longest_tracked_s"],
           x["tracking"]["losses"], x["tracking"]["median_reacquire_s"], x["tracking"]["mean_following_distance_m"],
           x["safety"]["collisions"], x["safety"]["falls"], (x["slam_ape_m"] or {}).get("rmse", float("nan")),
-          x["compute_cpu_s_per_sim_s"]["stack_total"], x["wall_s"],
+          x["max_abs_roll_rad"], x["compute_cpu_s_per_sim_s"]["stack_total"], x["wall_s"],
           "–" if x["load_average_1min"][0] != x["load_average_1min"][0] else
           f"{x['load_average_1min'][0]:.1f}-{x['load_average_1min'][1]:.1f}"] for x in results]))
     print()
@@ -84,8 +85,25 @@ def _code(row: dict) -> str:
     return str((row.get("code") or {}).get("git_commit") or "?")
 
 
-def _row(r: dict, faults: str, load_average: list[float], source: str = "") -> dict:
+def _max_tilt_rad(run_dir: Path | None) -> tuple[float, float]:
+    """The largest |roll| and |pitch| of the A1's trunk over a run, from its robot_gt.tum
+    (ground truth: evaluation only, how near the trot came to tipping; a fall is 0.7 rad);
+    NaN without the file."""
+    path = None if run_dir is None else Path(run_dir) / "robot_gt.tum"
+    if path is None or not path.is_file():
+        return float("nan"), float("nan")
+    import numpy as np
+
+    qx, qy, qz, qw = np.loadtxt(path, ndmin=2)[:, 4:8].T  # TUM: t x y z qx qy qz qw
+    roll = np.arctan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+    pitch = np.arcsin(np.clip(2 * (qw * qy - qz * qx), -1.0, 1.0))
+    return float(np.max(np.abs(roll))), float(np.max(np.abs(pitch)))
+
+
+def _row(r: dict, faults: str, load_average: list[float], source: str = "", run_dir: Path | None = None) -> dict:
+    roll, pitch = _max_tilt_rad(run_dir)
     return {"seed": r["seed"], "duration_s": r["duration_s"], "faults": faults, "tracking": r["tracking"],
+            "max_abs_roll_rad": roll, "max_abs_pitch_rad": pitch,
             "safety": r["safety"], "slam_ape_m": r.get("slam_ape_m"),
             "compute_cpu_s_per_sim_s": r["compute_cpu_s_per_sim_s"], "compute_s_per_sim_s": r["compute_s_per_sim_s"],
             "slam_cpu_s_per_sim_s": r.get("slam_cpu_s_per_sim_s"),  # its parts (reports since 2026-12-21)
