@@ -40,11 +40,8 @@ def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None):
             if i % 25 == 0:  # 20 Hz, the follower's rate
                 ctrl.set_command(VelocityCommand(0.8 * math.sin(0.5 * t), 0.25 * math.sin(0.9 * t + 1.0),
                                                  math.sin(0.3 * t), t))
-            # To the right: with the gentle speed-up (accel_v_up_mps2 = 0.25) a push to the
-            # left lands it on its side, which the recovery cannot right (it reports a retry),
-            # and the hand-back would go untested.
             if push_at_s is not None and push_at_s <= t < push_at_s + 0.15:
-                world.push((0.0, -900.0, 0.0))
+                world.push((0.0, 900.0, 0.0))
             world.step()
         return np.array(rows), world.base_pose()[0]
     finally:
