@@ -234,6 +234,33 @@ def test_dead_end_turns_then_leaves() -> None:
     assert d1 < d0 - 0.5
 
 
+def test_turning_in_place_goes_on_to_turn_in_place_until_deg() -> None:
+    """A target off to the side beyond `turn_in_place_beyond_deg`: TRACK turns in place. With
+    `turn_in_place_until_deg` it goes on turning in place until the target is within that
+    angle; without it (the default) the fan takes over as soon as the target is back inside
+    the first angle. Each planner is asked twice: first with the target 80° off, then 55° off."""
+    occ = build_map(box_world(), [(0.0, 0.0), (2.0, 0.0), (0.0, 2.0), (0.0, -2.0)])
+    def planner(**update) -> Planner:
+        return Planner.from_config(CFG.model_copy(update={"scoring": CFG.scoring.model_copy(update=update)}), occ)
+    def bearing(deg: float) -> TargetState:
+        a = np.deg2rad(deg)
+        return target_at(3.0 * np.cos(a), 3.0 * np.sin(a))
+    def in_place(res) -> bool:
+        return bool(np.max(np.linalg.norm(res.reference.poses_xyyaw[:, :2], axis=1)) < 1e-9)
+    first = planner(turn_in_place_beyond_deg=60.0, turn_in_place_until_deg=20.0)
+    res = first.plan(pose_at(0, 0, 0, 0.0), bearing(-80.0))
+    assert res.mode == PlannerMode.TRACK and in_place(res) and res.reference.poses_xyyaw[-1, 2] < -1.0
+    assert in_place(first.plan(pose_at(0, 0, 0, 0.1), bearing(-55.0)))  # still turning
+    assert not in_place(first.plan(pose_at(0, 0, 0, 0.2), bearing(-15.0)))  # within 20°: the fan
+    plain = planner(turn_in_place_beyond_deg=60.0)
+    assert in_place(plain.plan(pose_at(0, 0, 0, 0.0), bearing(-80.0)))
+    assert not in_place(plain.plan(pose_at(0, 0, 0, 0.1), bearing(-55.0)))
+    # Anything else in between (here the target lost for a cycle) ends the turn.
+    first.plan(pose_at(0, 0, 0, 0.3), bearing(-80.0))
+    first.plan(pose_at(0, 0, 0, 0.4), target_at(3.0, 0.0, TrackStatus.LOST))
+    assert not in_place(first.plan(pose_at(0, 0, 0, 0.5), bearing(-55.0)))
+
+
 def test_s_is_hadamard_product(wall_ahead) -> None:
     world, occ = wall_ahead
     res = Planner.from_config(CFG, occ).plan(pose_at(0, 0, 0.3), target_at(5.0, 2.0))

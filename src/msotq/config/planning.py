@@ -109,6 +109,10 @@ class ScoringConfig(Section):
     # the Husky drove back past the A1, and the fan's widest arc took the A1 on a 2 m-radius
     # loop away from it for 14 s, until the LiDAR follower lost it 7 m off.)
     turn_in_place_beyond_deg: float = Field(120.0, gt=0.0, le=180.0)
+    # Once turning in place, go on until the goal is within this (None: stop turning as soon
+    # as it is back within turn_in_place_beyond_deg). With a low turn_in_place_beyond_deg the
+    # fan's arcs (at most 90° over 3.5 s) would otherwise take over again at its edge.
+    turn_in_place_until_deg: float | None = Field(None, ge=0.0, le=180.0)
     turn_in_place_yaw_rate_radps: float = Field(1.0, gt=0.0)
     # Nearer than this the target is driving at the robot: back away (GIVE_WAY). Above the
     # Husky's own yield distance (1 m base to base), so that the two never wait on each other.

@@ -108,6 +108,8 @@ class Planner:
         self._escape_scanning = False  # ESCAPE is turning in place with no path
         self._search_stepping = False  # SEARCH is stepping clear before it turns
         self._escape_dir = 1.0
+        self._turning_in_place = False  # TRACK is turning in place toward a goal far off the heading
+        self._turned_in_place = False  # ... and did so in the cycle before this one
         self._give_way_side = 1.0  # GIVE_WAY steps to this side of the target's path (+1: its left)
         self._give_way_goal: np.ndarray | None = None  # where GIVE_WAY is walking to (world xy)
         self._give_way_goal_t = -np.inf  # when that point was chosen
@@ -122,6 +124,8 @@ class Planner:
 
     def plan(self, pose: PoseEstimate, target: TargetState, velocity_now: VelocityCommand | None = None) -> PlanResult:
         t = float(pose.stamp_s)
+        # Whether the last cycle turned in place (turn_in_place_until_deg); any other cycle ends it.
+        self._turned_in_place, self._turning_in_place = self._turning_in_place, False
         dt = 0.0 if self._last_stamp is None else max(0.0, t - self._last_stamp)
         self._last_stamp = t
         x = pose_xyyaw(pose.T_world_base)
@@ -189,7 +193,12 @@ class Planner:
             if carrot is not None:
                 goal_xy, cfg_d, goal_velocity = carrot, sc.model_copy(update={"following_distance_m": 0.0}), None
         to_goal = float(np.arctan2(goal_xy[1] - x[1], goal_xy[0] - x[0]))
-        if abs(np.arctan2(np.sin(to_goal - x[2]), np.cos(to_goal - x[2]))) > np.deg2rad(sc.turn_in_place_beyond_deg):
+        off_rad = abs(float(np.arctan2(np.sin(to_goal - x[2]), np.cos(to_goal - x[2]))))
+        turn_beyond_rad = np.deg2rad(sc.turn_in_place_beyond_deg)
+        if self._turned_in_place and sc.turn_in_place_until_deg is not None:
+            turn_beyond_rad = min(turn_beyond_rad, np.deg2rad(sc.turn_in_place_until_deg))
+        self._turning_in_place = off_rad > turn_beyond_rad
+        if self._turning_in_place:
             self.mode = PlannerMode.TRACK
             step = self._step_clear(t, x, "target behind: stepping away from the obstacle to turn to it")
             if step is not None:
