@@ -12,19 +12,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from msotq.eval.machine import cpu_facts
+
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
 
 def machine_info() -> dict[str, Any]:
     """What the numbers were measured on: they mean little without it."""
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    facts = cpu_facts()
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).parent, check=False).stdout.strip()
@@ -33,10 +28,12 @@ def machine_info() -> dict[str, Any]:
     return {
         "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "platform": platform.platform(),
-        "cpu": cpu,
+        "cpu": facts["cpu"],
         "nproc": os.cpu_count(),
         "python": platform.python_version(),
         "numpy": np.__version__,
+        "simd": facts["simd"],
+        "blas_core": facts["blas_core"],
         "git_commit": commit,
     }
 

@@ -103,6 +103,9 @@ def test_interrupted_run_still_writes_its_report(tmp_path: Path, monkeypatch) ->
     import msotq  # the report says which code made it
 
     assert report["code"]["msotq"] == msotq.__version__
+    from msotq.eval.machine import cpu_facts  # ... and on which CPU and BLAS kernels
+
+    assert report["machine"] == cpu_facts()
     assert "robot_gt.tum" in res.files
 
 

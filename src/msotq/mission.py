@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from msotq.config import MsotqConfig, save_config
+from msotq.eval.machine import cpu_facts
 from msotq.types import ImuBatch, ImuSample, PoseEstimate, TargetState, TrackStatus, VelocityCommand
 
 log = logging.getLogger(__name__)
@@ -604,7 +605,8 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     g = mission.log
     t = np.asarray(g.t_s)
     report: dict = {"scenario": mission.cfg.sim.world.scenario, "seed": mission.sim.seed,
-                    "duration_s": float(mission.sim.t_s), "interrupted": interrupted, "code": code_version()}
+                    "duration_s": float(mission.sim.t_s), "interrupted": interrupted, "code": code_version(),
+                    "machine": cpu_facts()}
     if len(t) < 2:
         report["error"] = "run too short to evaluate"
         (out / "report.json").write_text(json.dumps(report, indent=1))

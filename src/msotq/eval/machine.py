@@ -1,0 +1,53 @@
+"""The facts of the machine that a run's numbers depend on.
+
+The closed loop amplifies last-bit floating-point differences: the same code, packages and
+seed gave other runs under another OpenBLAS kernel set on the same CPU (docs/benchmarks.md,
+"Runs and the machine"). Every report and bench result therefore says which CPU, which SIMD
+extensions and which BLAS kernels made it; runs compare bit for bit only where these agree.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import platform
+from pathlib import Path
+
+import numpy as np
+
+SIMD_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16")
+
+
+def blas_core() -> str:
+    """The kernel set NumPy's bundled OpenBLAS chose for this CPU (Haswell, SkylakeX, Zen, ...;
+    OPENBLAS_CORETYPE overrides it); "" when NumPy links another BLAS."""
+    libdir = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+    for path in sorted(glob.glob(str(libdir / "*openblas*.so*"))):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename"):
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn.restype = ctypes.c_char_p
+                return fn().decode()
+    return ""
+
+
+def cpu_facts() -> dict[str, object]:
+    """CPU model, the SIMD extensions in SIMD_FLAGS it has, and the BLAS kernel set."""
+    cpu = platform.processor() or ""
+    simd: list[str] = []
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():  # the first core's lines
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+            elif line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                simd = [f for f in SIMD_FLAGS if f in flags]
+            elif not line.strip():
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "simd": simd, "blas_core": blas_core()}
