@@ -19,9 +19,10 @@ from msotq.types import ImuSample, VelocityCommand
 LEVEL_IMU_ACCEL = np.array([0.0, 0.0, 9.81])
 
 
-def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None):
+def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None, modes: list | None = None):
     """Every controller tick's (torque, q_des, kp, kd, ff) over a walk with changing
-    commands in all three axes, and a sideways shove that knocks the A1 over."""
+    commands in all three axes, and a sideways shove that knocks the A1 over; each tick's
+    (time, mode) into `modes` if given."""
     from msotq.locomotion.harness import make_walk_world
 
     world = make_walk_world(ctrl, seed=1)
@@ -30,6 +31,8 @@ def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None):
 
     def logged(*args):
         c = step(*args)
+        if modes is not None:
+            modes.append((args[0], ctrl.mode))
         rows.append(np.concatenate([c.torque_nm, c.q_des_rad, c.kp_nm_per_rad, c.kd_nms_per_rad, c.tau_ff_nm]))
         return c
 
@@ -63,6 +66,24 @@ def test_core_ticks_equal_the_reference_bit_for_bit_through_a_fall_and_recovery(
     assert core.mode == ref.mode == Mode.TROT
     assert core.state == ref.state
     np.testing.assert_array_equal(core.command, ref.command)
+
+
+def test_both_backends_stand_until_the_startup_settle_time_with_the_same_bits() -> None:
+    """`startup_settle_s` (the closed loop's `mission.startup_s`): both controllers stand until
+    then, commands or not, and trot from the first tick after it, tick for tick alike."""
+    logs = {}
+    for name, ctrl in (("ref", Locomotion(startup_settle_s=1.2)), ("core", CoreLocomotion(startup_settle_s=1.2))):
+        modes: list = []
+        rows, _ = _walk_log(ctrl, 2.0, push_at_s=None, modes=modes)
+        logs[name] = rows, modes
+    (rows_ref, modes_ref), (rows_core, modes_core) = logs["ref"], logs["core"]
+    assert rows_ref.tobytes() == rows_core.tobytes()
+    assert modes_ref == modes_core
+    first_trot_s = next(t for t, mode in modes_ref if mode == Mode.TROT)
+    assert all(mode == Mode.STAND for t, mode in modes_ref if t < first_trot_s)
+    assert 1.2 <= first_trot_s <= 1.21, first_trot_s
+    with pytest.raises(ValueError, match="startup_settle_s"):
+        Locomotion(startup_settle_s=-1.0)
 
 
 def test_core_ramps_speed_up_and_braking_at_their_own_rates_as_the_reference_does() -> None:

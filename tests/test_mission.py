@@ -223,3 +223,35 @@ def test_the_detector_thread_changes_the_clocks_only() -> None:
     for m in (a, b):
         assert m.clock.cpu_s["detector"] > 0 and m.clock.cpu_s["slam"] > 0
         assert sum(m.slam.cpu_s.values()) <= m.clock.cpu_s["slam"] * (1 + 1e-9)
+
+
+def test_the_a1_stands_while_the_imu_initialises(caplog) -> None:
+    """Until `mission.startup_s` the A1 stands on all four feet, and the trot starts with the
+    first command: the LIO and the fusion level their worlds from the IMU meanwhile. Trotting
+    in place shook the IMU (accel std 2.3 m/s², "IMU initialisation while moving") and left
+    the world tilted 0.75° on seeds 1 and 3; standing, 0.18 m/s² and 0.30–0.31°. The tilt is
+    read against the simulator's truth, for evaluation only: the angle between the estimated
+    and the true gravity direction in the base frame, at the first fused pose, within 0.5°
+    (half way between the two)."""
+    from msotq.locomotion.controller import Mode
+
+    cfg = load_config()
+    startup_s = cfg.mission.startup_s
+    m = Mission(cfg, seed=1, duration_s=3.0)
+    try:
+        caplog.set_level("WARNING", logger="msotq.slam.lio")
+        first_trot_s, tilt_deg = None, None
+        while m.sim.t_s < startup_s + 0.2:
+            m.step()
+            if first_trot_s is None and m.locomotion.mode == Mode.TROT:
+                first_trot_s = m.sim.t_s
+            if tilt_deg is None and m.pose is not None:
+                up = np.array([0.0, 0.0, 1.0])
+                up_est = m.pose.T_world_base[:3, :3].T @ up
+                up_true = m.sim.ground_truth().T_world_base[:3, :3].T @ up
+                tilt_deg = float(np.degrees(np.arccos(np.clip(up_est @ up_true, -1.0, 1.0))))
+    finally:
+        m.close()
+    assert first_trot_s is not None and startup_s <= first_trot_s <= startup_s + 0.05, first_trot_s
+    assert tilt_deg is not None and tilt_deg < 0.5, tilt_deg
+    assert not [r for r in caplog.records if "initialisation while moving" in r.getMessage()]

@@ -44,7 +44,7 @@ TrotParams params_from(const py::dict& d) {
   MSOTQ_D(mahony_kp); MSOTQ_D(mahony_ki); MSOTQ_D(velocity_time_constant_s);
   MSOTQ_D(accel_v); MSOTQ_D(accel_v_up); MSOTQ_D(accel_s); MSOTQ_D(accel_omega); MSOTQ_D(max_tilt_rad); MSOTQ_D(min_height_m);
   MSOTQ_D(thigh_m); MSOTQ_D(calf_m); MSOTQ_D(r2_lo); MSOTQ_D(r2_hi);
-  MSOTQ_D(settle_s); MSOTQ_D(stand_up_rate_mps); MSOTQ_D(foot_radius_m); MSOTQ_D(gravity_mps2);
+  MSOTQ_D(settle_s); MSOTQ_D(startup_settle_s); MSOTQ_D(stand_up_rate_mps); MSOTQ_D(foot_radius_m); MSOTQ_D(gravity_mps2);
 #undef MSOTQ_D
   p.nominal = get_rows(d, "nominal");
   p.hip = get_rows(d, "hip");

@@ -232,7 +232,8 @@ int TrotController::step(double t_s, const double* q, const double* qd, bool has
   const TrotBody& b = body;
   const bool tipped = std::fabs(b.roll) > p_.max_tilt_rad || std::fabs(b.pitch) > p_.max_tilt_rad;
   if (tipped || (s.mode == TrotMode::kTrot && b.height_m < p_.min_height_m)) return flags | kTrotFell;
-  if (s.mode == TrotMode::kStand && t_s - s.mode_start_s >= p_.settle_s && s.stood_up) {
+  const double settle_s = s.standing_up_after_fall ? p_.settle_s : p_.startup_settle_s;
+  if (s.mode == TrotMode::kStand && t_s - s.mode_start_s >= settle_s && s.stood_up) {
     if (s.standing_up_after_fall) flags |= kTrotRecovered;
     s.mode = TrotMode::kTrot;
     s.gait_time_s = 0.0;

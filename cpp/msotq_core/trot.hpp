@@ -35,7 +35,8 @@ struct TrotParams {
   std::array<double, 12> q_lo{}, q_hi{}, tau_lim{};
   double thigh_m = 0.2, calf_m = 0.2;
   double r2_lo = 1e-6, r2_hi = 0.16 * 0.9999;  // the IK's reach clamp
-  double settle_s = 0.5, stand_up_rate_mps = 0.25, foot_radius_m = 0.02, gravity_mps2 = 9.81;
+  // settle_s: standing after a fall's stand-up; startup_settle_s: standing at start-up.
+  double settle_s = 0.5, startup_settle_s = 0.5, stand_up_rate_mps = 0.25, foot_radius_m = 0.02, gravity_mps2 = 9.81;
 };
 
 // Everything the controller carries from tick to tick (the Python object's attributes).

@@ -225,7 +225,10 @@ class Mission:
 
         self.cfg = cfg
         self.duration_s = duration_s
-        self.locomotion = Locomotion.from_config(cfg.locomotion)
+        # The A1 stands, all four feet down, until it is given commands: the LIO and the
+        # fusion level their worlds from the IMU meanwhile, and the trot in place shook it
+        # (accel std 2.3 m/s², the world tilted 0.75°; standing 0.18 m/s² and 0.3°).
+        self.locomotion = Locomotion.from_config(cfg.locomotion, startup_settle_s=cfg.mission.startup_s)
         self.clock = StageClock(STAGES + (RECORD_STAGE, MOTOR_STAGE))
         self.motion = TimedMotion(WalkingMotion(self.locomotion), self.clock)
         self.sim = Simulation(cfg, seed, horizon_s=duration_s + 10.0, base_motion=self.motion)

@@ -44,7 +44,9 @@ class MissionConfig(Section):
     # (accel std ~1.5 m/s²): levelling from 0.1 s of it (20 samples) left the world tilted
     # ~2° on seed 1, which a long run turns into tens of cm of height error far from the start.
     imu_init_s: float = Field(1.0, ge=0)
-    startup_s: float = Field(1.5, ge=0)  # stand still while the gait settles and the IMU initialises
+    # The A1 stands still, all four feet down, this long (the trot starts with the first
+    # command): the IMU initialises meanwhile (slam_start_s + imu_init_s, within it).
+    startup_s: float = Field(1.5, ge=0)
     # Fault: the target disappears from every sensor for a while (it "hides").
     target_hidden_start_s: float = -1.0
     target_hidden_duration_s: float = Field(0.0, ge=0)

@@ -42,7 +42,7 @@ _Q_LO = tuple(float(v) for v in JOINT_LOWER_RAD)
 _Q_HI = tuple(float(v) for v in JOINT_UPPER_RAD)
 _TAU_LIM = tuple(float(v) for v in TORQUE_LIMIT_NM)
 STAND_UP_RATE_MPS = 0.25  # feet-to-trunk height change while standing up
-SETTLE_S = 0.5  # stand still this long after start-up or recovery before the gait starts
+SETTLE_S = 0.5  # stand still this long after a stand-up (and, by default, at start-up) before the gait starts
 
 
 class Mode(str, Enum):
@@ -129,8 +129,14 @@ def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStat
 class Locomotion:
     """Trot controller for the A1. One instance per robot; not thread-safe."""
 
-    def __init__(self, cfg: LocomotionConfig | None = None) -> None:
+    def __init__(self, cfg: LocomotionConfig | None = None, startup_settle_s: float = SETTLE_S) -> None:
+        """`startup_settle_s`: how long to stand, all four feet down, before the first trot
+        step. The closed loop stands while its IMU initialises (`mission.startup_s`): the
+        trot in place shakes the IMU (accel std 2.3 m/s² against 0.18 standing)."""
+        if not (np.isfinite(startup_settle_s) and startup_settle_s >= 0.0):
+            raise ValueError(f"startup_settle_s: expected a finite time >= 0 s, got {startup_settle_s!r}")
         self.cfg = cfg or LocomotionConfig()
+        self.startup_settle_s = float(startup_settle_s)
         g = self.cfg.gait
         self.scheduler = TrotScheduler(g.cycle_s, g.duty_factor)
         e = self.cfg.estimator
@@ -174,13 +180,13 @@ class Locomotion:
         self._kd_swing = np.full(12, pd.kd_swing_nms_per_rad)
 
     @classmethod
-    def from_config(cls, cfg: LocomotionConfig) -> "Locomotion":
+    def from_config(cls, cfg: LocomotionConfig, startup_settle_s: float = SETTLE_S) -> "Locomotion":
         """The controller `cfg.backend` names: the C++ core's ticks or this reference."""
         if cls is Locomotion and cfg.backend == "core":
             from msotq.locomotion.core_controller import CoreLocomotion
 
-            return CoreLocomotion(cfg)
-        return cls(cfg)
+            return CoreLocomotion(cfg, startup_settle_s)
+        return cls(cfg, startup_settle_s)
 
     # -- interface --------------------------------------------------------------------------
     def set_command(self, cmd: VelocityCommand) -> None:
@@ -237,7 +243,8 @@ class Locomotion:
             self._begin_recovery(t_s, np.array(q), state)
         if self.mode == Mode.RECOVER:
             return self._recover_step(t_s, np.array(q), np.array(qd), state)
-        if self.mode == Mode.STAND and t_s - self._mode_start_s >= SETTLE_S and self._stood_up:
+        settle_s = SETTLE_S if self._standing_up_after_fall else self.startup_settle_s
+        if self.mode == Mode.STAND and t_s - self._mode_start_s >= settle_s and self._stood_up:
             if self._standing_up_after_fall:
                 self.events.append(LocomotionEvent(t_s, "recovered"))
             self.mode = Mode.TROT

@@ -38,7 +38,7 @@ _MODES = (Mode.STAND, Mode.TROT, Mode.RECOVER)
 _MODE_CODE = {m: i for i, m in enumerate(_MODES)}
 
 
-def _params(cfg: LocomotionConfig, nominal: list[list[float]]) -> dict:
+def _params(cfg: LocomotionConfig, nominal: list[list[float]], startup_settle_s: float) -> dict:
     g, pd, e, lim, f = cfg.gait, cfg.pd, cfg.estimator, cfg.limits, cfg.fall
     lt, lc = THIGH_LENGTH_M, CALF_LENGTH_M
     return dict(
@@ -56,7 +56,7 @@ def _params(cfg: LocomotionConfig, nominal: list[list[float]]) -> dict:
         thigh_m=lt, calf_m=lc,
         # The IK's reach clamp exactly as `leg_ik` computes it (Python's ** on floats).
         r2_lo=(lt - lc) ** 2 + 1e-6, r2_hi=(lt + lc) ** 2 * 0.9999,
-        settle_s=SETTLE_S, stand_up_rate_mps=STAND_UP_RATE_MPS, foot_radius_m=FOOT_RADIUS_M,
+        settle_s=SETTLE_S, startup_settle_s=startup_settle_s, stand_up_rate_mps=STAND_UP_RATE_MPS, foot_radius_m=FOOT_RADIUS_M,
         gravity_mps2=GRAVITY_MPS2,
         nominal=[v for row in nominal for v in row], hip=[v for row in _HIP_XYZ for v in row], y_off=list(_Y_OFF),
         q_lo=list(_Q_LO), q_hi=list(_Q_HI), tau_lim=list(_TAU_LIM),
@@ -68,10 +68,11 @@ class CoreLocomotion(Locomotion):
     core while it trots; after a fall it is copied into the Python attributes, the reference
     runs the recovery, and the state goes back to the core once the A1 stands again."""
 
-    def __init__(self, cfg: LocomotionConfig | None = None) -> None:
+    def __init__(self, cfg: LocomotionConfig | None = None, startup_settle_s: float = SETTLE_S) -> None:
         self._in_core = False
-        super().__init__(cfg)
-        self._core = _core.TrotController(_params(self.cfg, self._nominal), distribute_vertical_forces)
+        super().__init__(cfg, startup_settle_s)
+        self._core = _core.TrotController(_params(self.cfg, self._nominal, self.startup_settle_s),
+                                          distribute_vertical_forces)
         self._in_core = True
         self._ticks = 0
         self._body: tuple[int, BodyState | None] = (-1, None)
