@@ -46,13 +46,15 @@ def main() -> None:
         results.append(_row(r, args.faults, [load_before, os.getloadavg()[0]], run_dir=run_dir))
     print(markdown_table(
         ["code", "duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
-         "collisions", "falls", "APE RMSE [m]", "max |roll| [rad]", "stack CPU s/s", "wall [s]", "load avg"],
+         "collisions", "falls", "APE RMSE [m]", "max |roll| [rad]", "stack CPU s/s", "wall [s]", "load avg",
+         "BLAS kernels"],
         [[_code(x), x["duration_s"], 100 * x["tracking"]["tracked_fraction"], x["tracking"]["longest_tracked_s"],
           x["tracking"]["losses"], x["tracking"]["median_reacquire_s"], x["tracking"]["mean_following_distance_m"],
           x["safety"]["collisions"], x["safety"]["falls"], (x["slam_ape_m"] or {}).get("rmse", float("nan")),
           x["max_abs_roll_rad"], x["compute_cpu_s_per_sim_s"]["stack_total"], x["wall_s"],
           "–" if x["load_average_1min"][0] != x["load_average_1min"][0] else
-          f"{x['load_average_1min'][0]:.1f}-{x['load_average_1min'][1]:.1f}"] for x in results]))
+          f"{x['load_average_1min'][0]:.1f}-{x['load_average_1min'][1]:.1f}",
+          (x["machine"] or {}).get("blas_core") or "–"] for x in results]))
     print()
     stages = list(results[0]["compute_cpu_s_per_sim_s"])
     # Runs of several versions of the code (an A/B) are told apart by their commit.
@@ -109,7 +111,9 @@ def _row(r: dict, faults: str, load_average: list[float], source: str = "", run_
             "slam_cpu_s_per_sim_s": r.get("slam_cpu_s_per_sim_s"),  # its parts (reports since 2026-12-21)
             "sim_cpu_s_per_sim_s": r["sim_cpu_s_per_sim_s"], "fault_reports": r.get("faults", []),
             "wall_s": r["wall_s"], "load_average_1min": load_average, "source": source,
-            "code": r.get("code")}  # the code that made the run (reports before 2026-12-14 lack it)
+            "code": r.get("code"),  # the code that made the run (reports before 2026-12-14 lack it)
+            # and the machine: a run depends on its BLAS kernels (reports since 694ad44)
+            "machine": r.get("machine")}
 
 
 if __name__ == "__main__":
