@@ -365,6 +365,49 @@ def test_library_has_lateral_rows_and_reaches_the_speed_limit() -> None:
     assert lib.inputs[r, lib.middle[1], 0, 1] == pytest.approx(lib.lateral_mps[r])
 
 
+def test_curves_that_start_turning_end_where_the_straight_ones_do() -> None:
+    """`peacock.initial_yaw_rate_classes_radps`: a library whose curves start turning at ω0
+    (each slowed, as any curve, by its stretch factor f), ending at the same poses as the
+    curves that start straight, within the limits."""
+    cfg = CFG.model_copy(update={"peacock": CFG.peacock.model_copy(update={"initial_yaw_rate_classes_radps": (0.0, 0.6)})})
+    planner = Planner.from_config(cfg, OccupancyMap.from_config(cfg.occupancy))
+    straight, turning = planner.libraries[0.0], planner.libraries[0.6]
+    assert straight is planner.library
+    np.testing.assert_allclose(turning.poses_body[..., -1, :], straight.poses_body[..., -1, :], atol=1e-9)
+    f = turning.t_s[..., -1] / cfg.peacock.duration_s  # (R, C) stretch factors
+    np.testing.assert_allclose(turning.inputs[..., 0, 2], 0.6 / f, rtol=1e-9)
+    np.testing.assert_allclose(straight.inputs[..., 0, 2], 0.0, atol=1e-12)
+    assert np.abs(turning.inputs[..., 2]).max() <= cfg.mpc.omega_bounds_radps[1] + 1e-9
+    with pytest.raises(ValueError, match="initial_yaw_rate_classes_radps"):
+        CFG.peacock.model_validate({"initial_yaw_rate_classes_radps": (0.5,)})
+
+
+def test_track_scores_the_curves_that_start_at_the_current_yaw_rate() -> None:
+    """Turning right at 0.5 rad/s toward a target 60° off: TRACK scores the library whose
+    curves start at -0.6 rad/s (the nearest class), so the reference goes on turning from
+    its first step; the default library's curves start straight."""
+    occ = build_map(box_world(), [(0.0, 0.0), (3.0, 0.0), (0.0, -3.0)])
+    cfg = CFG.model_copy(update={"peacock": CFG.peacock.model_copy(
+        update={"initial_yaw_rate_classes_radps": (-0.6, 0.0, 0.6)})})
+    a = np.deg2rad(-60.0)
+    target = target_at(4.0 * np.cos(a), 4.0 * np.sin(a))
+    from msotq.types import VelocityCommand
+
+    turning_now = VelocityCommand(0.6, 0.0, -0.5, 0.0)
+    yaw_rates = {}
+    for name, c in (("classes", cfg), ("default", CFG)):
+        planner = Planner.from_config(c, occ)
+        res = planner.plan(pose_at(0.0, 0.0, 0.0), target, turning_now)
+        assert res.mode == PlannerMode.TRACK
+        poses = res.reference.poses_xyyaw
+        yaw_rates[name] = (poses[1, 2] - poses[0, 2]) / (res.reference.stamp_s[1] - res.reference.stamp_s[0])
+        if name == "classes":
+            assert planner.scored_library is planner.libraries[-0.6]
+            assert "starting at -0.60 rad/s" in res.reason
+    assert yaw_rates["default"] > -0.2  # a straight start: the first 0.1 s barely turns
+    assert yaw_rates["classes"] < -0.3, yaw_rates
+
+
 def test_target_driving_away_is_followed_at_speed() -> None:
     """D aims where the target will be: a target 3 m ahead driving away at 1 m/s makes the
     planner pick the fastest row, ending nearer where the target will be; with the same

@@ -461,7 +461,7 @@ class Mission:
         self._u_prev = np.array([cmd.v_mps, cmd.s_mps, cmd.omega_radps])
         if self.recorder is not None:
             with self.clock(RECORD_STAGE):
-                self.recorder.plan(t, plan, self.planner.library, pose_xyyaw(pose.T_world_base))
+                self.recorder.plan(t, plan, self.planner.scored_library, pose_xyyaw(pose.T_world_base))
 
     def _log(self, s) -> None:
         import pybullet as pb

@@ -54,6 +54,17 @@ class PeacockConfig(Section):
     heading_step_deg: float = Field(5.0, gt=0.0)  # TROT-Q: 37 columns at 5 degrees
     duration_s: float = Field(3.5, gt=0.0)  # TROT-Q: v 0.5 m/s over 3.5 s
     sample_dt_s: float = Field(0.1, gt=0.0)
+    # One library per initial yaw rate (rad/s): every curve starts turning at that rate, and
+    # TRACK scores the library nearest the current ω command. With the default (0.0,) every
+    # curve starts straight; replanned every 0.1 s, a turn then only ever follows the gentle
+    # start of the widest arc (closed-loop seed 9: 0.2–0.34 rad/s with the target 52–62° off).
+    initial_yaw_rate_classes_radps: tuple[float, ...] = (0.0,)
+
+    @model_validator(mode="after")
+    def _has_a_straight_start(self) -> "PeacockConfig":
+        if 0.0 not in self.initial_yaw_rate_classes_radps:
+            raise ValueError("initial_yaw_rate_classes_radps: expected 0.0 among the classes")
+        return self
 
 
 class ScoringConfig(Section):

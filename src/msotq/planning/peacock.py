@@ -46,13 +46,13 @@ class PeacockLibrary:
 
     @classmethod
     def from_config(cls, cfg: PeacockConfig, limits: MpcConfig, max_accel_mps2: float = 1.0,
-                    max_yaw_accel_radps2: float = 2.0) -> "PeacockLibrary":
+                    max_yaw_accel_radps2: float = 2.0, initial_yaw_rate_radps: float = 0.0) -> "PeacockLibrary":
         rows = tuple((float(v), 0.0) for v in sorted(cfg.speed_classes_mps)) + tuple(
             (float(v), float(s)) for v, s in cfg.lateral_rows_mps)
         return _build(rows, cfg.max_heading_deg, cfg.heading_step_deg, cfg.duration_s,
                       cfg.sample_dt_s, tuple(limits.v_bounds_mps), tuple(limits.s_bounds_mps),
                       tuple(limits.omega_bounds_radps),
-                      max_accel_mps2, max_yaw_accel_radps2)
+                      max_accel_mps2, max_yaw_accel_radps2, initial_yaw_rate_radps)
 
 
 def quintic_coefficients(p0: float, v0: float, a0: float, p1: float, v1: float, a1: float, T: float) -> np.ndarray:
@@ -76,7 +76,7 @@ def _poly(c: np.ndarray, t: np.ndarray, der: int) -> np.ndarray:
 @lru_cache(maxsize=8)
 def _build(rows: tuple[tuple[float, float], ...], max_heading_deg: float, step_deg: float, duration_s: float,
            dt_s: float, v_bounds: tuple[float, float], s_bounds: tuple[float, float], w_bounds: tuple[float, float],
-           max_accel: float, max_yaw_accel: float) -> PeacockLibrary:
+           max_accel: float, max_yaw_accel: float, initial_yaw_rate: float = 0.0) -> PeacockLibrary:
     w_max = min(-w_bounds[0], w_bounds[1])
     n_half = int(round(max_heading_deg / step_deg))
     headings = np.deg2rad(np.arange(-n_half, n_half + 1) * step_deg)
@@ -94,7 +94,8 @@ def _build(rows: tuple[tuple[float, float], ...], max_heading_deg: float, step_d
         L = v * duration_s
         for c, psi in enumerate(headings):
             cx = quintic_coefficients(0, v, 0, L * np.cos(psi), v * np.cos(psi), 0, duration_s)
-            cy = quintic_coefficients(0, 0, 0, L * np.sin(psi), v * np.sin(psi), 0, duration_s)
+            # A start turning at ω0: the path's curvature ω0 / v, a sideways acceleration v·ω0.
+            cy = quintic_coefficients(0, 0, v * initial_yaw_rate, L * np.sin(psi), v * np.sin(psi), 0, duration_s)
             x0, y0 = _poly(cx, t, 0), _poly(cy, t, 0)
             dx0, dy0 = _poly(cx, t, 1), _poly(cy, t, 1)
             ddx, ddy = _poly(cx, t, 2), _poly(cy, t, 2)

@@ -83,10 +83,14 @@ def pose_xyyaw(T_world_base: np.ndarray) -> np.ndarray:
 
 
 class Planner:
-    def __init__(self, cfg: PlanningConfig, occupancy: OccupancyMap, library: PeacockLibrary) -> None:
+    def __init__(self, cfg: PlanningConfig, occupancy: OccupancyMap, library: PeacockLibrary,
+                 turning_libraries: dict[float, PeacockLibrary] | None = None) -> None:
         self.cfg = cfg
         self.occupancy = occupancy
-        self.library = library
+        self.library = library  # the curves that start straight
+        # initial yaw rate (rad/s) -> the library whose curves start turning at it
+        self.libraries = {0.0: library, **(turning_libraries or {})}
+        self.scored_library = library  # the one TRACK scored last (the recorder draws it)
         self.mode = PlannerMode.STOP
         self._searched_rad = 0.0
         self._search_exhausted = False
@@ -118,9 +122,12 @@ class Planner:
     @classmethod
     def from_config(cls, cfg: PlanningConfig, occupancy: OccupancyMap | None = None) -> "Planner":
         occ = occupancy if occupancy is not None else OccupancyMap.from_config(cfg.occupancy)
-        lib = PeacockLibrary.from_config(cfg.peacock, cfg.mpc, cfg.scoring.max_accel_mps2,
-                                         cfg.scoring.max_yaw_accel_radps2)
-        return cls(cfg, occ, lib)
+        def build(initial_yaw_rate_radps: float) -> PeacockLibrary:
+            return PeacockLibrary.from_config(cfg.peacock, cfg.mpc, cfg.scoring.max_accel_mps2,
+                                              cfg.scoring.max_yaw_accel_radps2, initial_yaw_rate_radps)
+
+        turning = {float(w): build(float(w)) for w in cfg.peacock.initial_yaw_rate_classes_radps if w != 0.0}
+        return cls(cfg, occ, build(0.0), turning)
 
     def plan(self, pose: PoseEstimate, target: TargetState, velocity_now: VelocityCommand | None = None) -> PlanResult:
         t = float(pose.stamp_s)
@@ -210,14 +217,19 @@ class Planner:
             row_cap = self._approach_speed_cap(x, target_xy, target_velocity_xy)
             if row_cap < float(np.min(self.library.speeds_mps)):
                 return self._stop(t, x, "closing on the target: braking to stop at the following distance")
-        scores = score(self.library, self.occupancy.grid, x, u_now, goal_xy, cfg_d, goal_velocity, row_cap)
+        # The curves that start at the yaw rate the robot is turning at now (the nearest class).
+        w0 = min(self.libraries, key=lambda w: (abs(w - u_now[2]), abs(w)))
+        lib = self.scored_library = self.libraries[w0]
+        scores = score(lib, self.occupancy.grid, x, u_now, goal_xy, cfg_d, goal_velocity, row_cap)
         if scores.best is None:
             return self._escape(t, x, target_xy, scores)
         r, c = scores.best
-        poses = to_world(self.library.poses_body[r, c], x)
+        poses = to_world(lib.poses_body[r, c], x)
         self.mode = PlannerMode.TRACK
         why = "conservative: map nearly empty, slowest row" if scores.conservative else f"best trajectory {r},{c}"
-        return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + self.library.t_s[r, c], poses), why, scores)
+        if w0 != 0.0:
+            why += f" of the curves starting at {w0:+.2f} rad/s"
+        return PlanResult(PlannerMode.TRACK, ReferenceTrajectory(t + lib.t_s[r, c], poses), why, scores)
 
     def _approach_speed_cap(self, x: np.ndarray, target_xy: np.ndarray, target_velocity_xy: np.ndarray | None) -> float:
         """The fastest row that can still stop at the following distance should the target
