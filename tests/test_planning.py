@@ -385,7 +385,7 @@ def test_curves_that_start_turning_end_where_the_straight_ones_do() -> None:
 def test_track_scores_the_curves_that_start_at_the_current_yaw_rate() -> None:
     """Turning right at 0.5 rad/s toward a target 60° off: TRACK scores the library whose
     curves start at -0.6 rad/s (the nearest class), so the reference goes on turning from
-    its first step; the default library's curves start straight."""
+    its first step; with the straight-start library alone, the curves start straight."""
     occ = build_map(box_world(), [(0.0, 0.0), (3.0, 0.0), (0.0, -3.0)])
     cfg = CFG.model_copy(update={"peacock": CFG.peacock.model_copy(
         update={"initial_yaw_rate_classes_radps": (-0.6, 0.0, 0.6)})})
@@ -394,8 +394,10 @@ def test_track_scores_the_curves_that_start_at_the_current_yaw_rate() -> None:
     from msotq.types import VelocityCommand
 
     turning_now = VelocityCommand(0.6, 0.0, -0.5, 0.0)
+    straight_only = CFG.model_copy(update={"peacock": CFG.peacock.model_copy(
+        update={"initial_yaw_rate_classes_radps": (0.0,)})})
     yaw_rates = {}
-    for name, c in (("classes", cfg), ("default", CFG)):
+    for name, c in (("classes", cfg), ("straight", straight_only)):
         planner = Planner.from_config(c, occ)
         res = planner.plan(pose_at(0.0, 0.0, 0.0), target, turning_now)
         assert res.mode == PlannerMode.TRACK
@@ -404,7 +406,7 @@ def test_track_scores_the_curves_that_start_at_the_current_yaw_rate() -> None:
         if name == "classes":
             assert planner.scored_library is planner.libraries[-0.6]
             assert "starting at -0.60 rad/s" in res.reason
-    assert yaw_rates["default"] > -0.2  # a straight start: the first 0.1 s barely turns
+    assert yaw_rates["straight"] > -0.2  # a straight start: the first 0.1 s barely turns
     assert yaw_rates["classes"] < -0.3, yaw_rates
 
 
@@ -784,6 +786,28 @@ def test_give_way_steps_through_a_pinch_rather_than_hold_still() -> None:
     assert end[0] < 0.1 - 0.5 and abs(end[1] - 0.1) < 1e-6  # west, through the pinch
 
 
+def test_give_way_takes_a_half_step_in_a_pocket_rather_than_hold_still() -> None:
+    """The waiting target 0.8 m south, a block to the west and walls 1.2 m north and east:
+    every full 1 m step that opens the gap ends too close to a wall, so the planner used to
+    hold still, and the target waited for it (closed-loop seed 6, 2026-12-22: 150 s). Now
+    half a step is taken, north, which opens the gap by its 0.3 m."""
+    world = box_world(np.array([-1.6, -1.5, 0.0, -0.9, 1.5, 0.8]),  # the block, west
+                      np.array([-1.6, 1.1, 0.0, 1.6, 1.3, 0.8]),  # north
+                      np.array([1.1, -1.5, 0.0, 1.3, 1.3, 0.8]))  # east
+    occ = build_map(world, [(0.0, 0.0), (0.0, 0.6), (0.6, 0.0)])
+    step_m = CFG.scoring.give_way_step_m
+    for deg in (90.0, 30.0, 0.0, -30.0):  # the full steps the planner tries (west is blocked): no room
+        end = step_m * np.array([np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))])
+        assert occ.grid.lookup(end[None])[1][0] < RADIUS, deg
+    target = target_at(0.0, -0.8, t=1.0)
+    res = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, -np.pi / 2, 1.0), target)
+    assert res.mode == PlannerMode.GIVE_WAY and "stepping out of its way" in res.reason, res.reason
+    end = res.reference.poses_xyyaw[-1, :2]
+    assert np.linalg.norm(end) == pytest.approx(0.5 * step_m, abs=1e-6)
+    assert np.linalg.norm(end - [0.0, -0.8]) >= 0.8 + 0.3
+    assert clear_of_boxes(res.reference.poses_xyyaw[:, :2], world, RADIUS - CFG.occupancy.resolution_m)
+
+
 # The A1's outline standing (its links' bounding boxes): x -0.35..+0.23 m, y ±0.15 m.
 A1_OUTLINE_BODY = np.array([(x, y) for x in np.linspace(-0.35, 0.23, 13) for y in np.linspace(-0.15, 0.15, 7)])
 
@@ -934,7 +958,8 @@ def test_give_way_never_backs_the_a1s_rear_into_a_block() -> None:
     """In a corridor too narrow to step aside, a target 1 m ahead: GIVE_WAY may only back off
     as far as the A1's rear (0.35 m behind its centre) stays off the block behind it. The old
     check kept the centre 0.3 m off it, and backed the rear 0.1 m into the block (seed 9 at
-    e951eb4, 2026-12-21); a block 0.25 m further back leaves room to back off the whole step."""
+    e951eb4, 2026-12-21); a block 0.25 m further back leaves room to back off the whole step.
+    With the nearer block half a step fits (it held still there before the half step)."""
     rear_m = 0.35  # the A1's outline reaches x -0.35 m in the body frame
     for face_x, room in ((-1.25, False), (-1.5, True)):
         world = box_world(wall(-3.0, -0.75, 3.0, -0.75), wall(-3.0, 0.75, 3.0, 0.75),
@@ -946,4 +971,6 @@ def test_give_way_never_backs_the_a1s_rear_into_a_block() -> None:
         rear = P[:, :2] - rear_m * np.column_stack([np.cos(P[:, 2]), np.sin(P[:, 2])])
         # 0.05 m: the outline off the block, with the leg swing's few centimetres to spare
         assert clear_of_boxes(rear, world, 0.05)
-        assert ("stepping out of its way" in res.reason) == room
+        assert "stepping out of its way" in res.reason
+        step_m = CFG.scoring.give_way_step_m
+        assert np.linalg.norm(P[-1, :2] - P[0, :2]) == pytest.approx(step_m if room else 0.5 * step_m, abs=1e-6)

@@ -283,7 +283,8 @@ class Planner:
         dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
         yaw_k = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
 
-        def way(yaw: float, end_clearance_m: float = sc.robot_radius_m) -> tuple[np.ndarray, float, bool]:
+        def way(yaw: float, end_clearance_m: float = sc.robot_radius_m,
+                step_m: float = step_m) -> tuple[np.ndarray, float, bool]:
             end = x[:2] + step_m * np.array([np.cos(yaw), np.sin(yaw)])
             cls, clr = grid.lookup(end[None])
             # A step must open the gap: square to a velocity that points off the line between
@@ -332,9 +333,14 @@ class Planner:
                                     path_yaw - side * np.pi / 2)
                     if not any(abs(np.arctan2(np.sin(yaw - b), np.cos(yaw - b))) < np.pi / 4
                                for b in self._give_way_blocked)]
-            for end_clearance_m in (need_m, sc.robot_radius_m):
+            # A half step last, before holding still: in a pocket a full step reaches the far
+            # side, while the target waits for the robot to leave its way (closed-loop seed 6,
+            # 2026-12-22: 150 s holding still 0.8 m from a waiting Husky, a block and walls
+            # about a metre off on the three other sides).
+            for step_now_m, end_clearance_m in ((step_m, need_m), (step_m, sc.robot_radius_m),
+                                                (0.5 * step_m, need_m), (0.5 * step_m, sc.robot_radius_m)):
                 for yaw in ways:
-                    end, _, ok = way(yaw, end_clearance_m)
+                    end, _, ok = way(yaw, end_clearance_m, step_now_m)
                     if ok:
                         goal = end
                         break
