@@ -58,6 +58,8 @@ class PeacockConfig(Section):
     # TRACK scores the library nearest the current ω command. With the default (0.0,) every
     # curve starts straight; replanned every 0.1 s, a turn then only ever follows the gentle
     # start of the widest arc (closed-loop seed 9: 0.2–0.34 rad/s with the target 52–62° off).
+    # Tried with ±0.3, ±0.6, ±0.9 (docs/benchmarks.md, session 18): the A1 turned faster at
+    # speed and followed closer, and one of six runs fell; so off.
     initial_yaw_rate_classes_radps: tuple[float, ...] = (0.0,)
 
     @model_validator(mode="after")

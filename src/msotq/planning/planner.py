@@ -336,7 +336,8 @@ class Planner:
             # A half step last, before holding still: in a pocket a full step reaches the far
             # side, while the target waits for the robot to leave its way (closed-loop seed 6,
             # 2026-12-22: 150 s holding still 0.8 m from a waiting Husky, a block and walls
-            # about a metre off on the three other sides).
+            # about a metre off on the three other sides; the half step did not end that one:
+            # the Husky followed it to its yield distance and waited again).
             for step_now_m, end_clearance_m in ((step_m, need_m), (step_m, sc.robot_radius_m),
                                                 (0.5 * step_m, need_m), (0.5 * step_m, sc.robot_radius_m)):
                 for yaw in ways:
