@@ -229,7 +229,7 @@ def test_the_a1_stands_while_the_imu_initialises(caplog) -> None:
     """Until `mission.startup_s` the A1 stands on all four feet, and the trot starts with the
     first command: the LIO and the fusion level their worlds from the IMU meanwhile. Trotting
     in place shook the IMU (accel std 2.3 m/s², "IMU initialisation while moving") and left
-    the world tilted 0.75° on seeds 1 and 3; standing, 0.18 m/s² and 0.30–0.31°. The tilt is
+    the world tilted 0.76–0.77° on seeds 1 and 3; standing, 0.18 m/s² and 0.29–0.31° (`bench.imu_init`). The tilt is
     read against the simulator's truth, for evaluation only: the angle between the estimated
     and the true gravity direction in the base frame, at the first fused pose, within 0.5°
     (half way between the two)."""

@@ -227,7 +227,7 @@ class Mission:
         self.duration_s = duration_s
         # The A1 stands, all four feet down, until it is given commands: the LIO and the
         # fusion level their worlds from the IMU meanwhile, and the trot in place shook it
-        # (accel std 2.3 m/s², the world tilted 0.75°; standing 0.18 m/s² and 0.3°).
+        # (accel std 2.3 m/s², the world tilted 0.76°; standing 0.18 m/s² and 0.3°: bench.imu_init).
         self.locomotion = Locomotion.from_config(cfg.locomotion, startup_settle_s=cfg.mission.startup_s)
         self.clock = StageClock(STAGES + (RECORD_STAGE, MOTOR_STAGE))
         self.motion = TimedMotion(WalkingMotion(self.locomotion), self.clock)
