@@ -974,3 +974,27 @@ def test_give_way_never_backs_the_a1s_rear_into_a_block() -> None:
         assert "stepping out of its way" in res.reason
         step_m = CFG.scoring.give_way_step_m
         assert np.linalg.norm(P[-1, :2] - P[0, :2]) == pytest.approx(step_m if room else 0.5 * step_m, abs=1e-6)
+
+
+def test_escape_scans_toward_the_target_again_after_another_mode() -> None:
+    """Boxed in, no path: ESCAPE turns toward the target's side and on that way while it
+    scans; once another mode has run between (TRACK turning in place toward a target behind),
+    a new scan starts toward the target's side again, not the old way round. (Closed-loop
+    seed 10, 2026-12-22: the old direction came back, away from the target, and the A1 swung
+    to and fro between the two modes for 70 s.)"""
+    world = box_world(wall(-1.0, -1.0, 1.0, -1.0), wall(-1.0, 1.0, 1.0, 1.0), wall(-1.0, -1.0, -1.0, 1.0),
+                      wall(1.0, -1.0, 1.0, 1.0))
+    occ = build_map(world, [(0.0, 0.0), (0.2, 0.1)])
+    planner = Planner.from_config(CFG, occ)
+
+    def turn(res) -> float:
+        return float(res.reference.poses_xyyaw[-1, 2] - res.reference.poses_xyyaw[0, 2])
+
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 0.0), target_at(0.0, 5.0, t=0.0))  # on the left
+    assert res.mode == PlannerMode.ESCAPE and "scan" in res.reason and turn(res) > 0.5
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 0.1), target_at(0.0, -5.0, t=0.1))  # same scan: on the same way
+    assert res.mode == PlannerMode.ESCAPE and turn(res) > 0.5
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 0.2), target_at(-5.0, -0.5, t=0.2))  # behind: TRACK turns to it
+    assert res.mode == PlannerMode.TRACK and res.scores is None and turn(res) < -0.5
+    res = planner.plan(pose_at(0.0, 0.0, 0.0, 0.3), target_at(0.0, -5.0, t=0.3))  # on the right
+    assert res.mode == PlannerMode.ESCAPE and "scan" in res.reason and turn(res) < -0.5

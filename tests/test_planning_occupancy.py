@@ -292,3 +292,49 @@ def test_the_projections_dilation_is_scipys_3x3_maximum_filter() -> None:
         for density in (0.02, 0.3):
             a = rng.random(shape) < density
             np.testing.assert_array_equal(_dilate3(a), maximum_filter(a, size=3))
+
+
+def test_the_footprint_clears_a_phantom_under_the_robot_and_nothing_beyond() -> None:
+    """A flat floor scanned through a pose pitched 3° nose down (a pitch error): the floor
+    4–6 m ahead reads low, rays pass below it, and the map holds drops there; a floor return
+    read high puts an obstacle in the body band. Where the robot then stands, its footprint
+    makes the column traversable (floor under the feet, the body's volume free); the phantom
+    columns beyond `footprint_radius_m` (and its floor's 3 × 3 neighbourhood) and a real
+    wall stay as they were; and the cache still equals a full walk of the tree's leaves."""
+    occ = small_map()
+    world = BoxWorld(np.array([wall(1.0, 1.0, 1.4, 1.0)]))  # a wall 1 m to the left, 1–1.4 m ahead
+    origin = np.array([0.0, 0.0, 0.43])
+    pts = cast_rays(world, origin, lidar_directions(azimuth_steps=720), 10.0)
+    pitch = np.deg2rad(3.0)
+    R = np.array([[np.cos(pitch), 0.0, np.sin(pitch)], [0.0, 1.0, 0.0], [-np.sin(pitch), 0.0, np.cos(pitch)]])
+    occ.update((pts - origin) @ R.T + origin, origin)
+    occ.update(np.array([[4.1, -1.9, 0.3]]), origin)  # a return read high, in the body band
+    drops = np.argwhere(occ.grid.classes == BLOCKED)
+    centres = occ.grid.cell_centre(drops[:, 0], drops[:, 1])
+    ahead = centres[(centres[:, 0] > 3.0) & (np.abs(centres[:, 1]) < 3.0)]
+    assert len(ahead) > 5  # the phantoms this test is about
+    stand = ahead[np.argmin(np.linalg.norm(ahead - [4.1, -1.9], axis=1))]
+    T = np.eye(4)
+    T[:3, 3] = (stand[0] + 0.03, stand[1] - 0.04, 0.3)
+    before = occ.grid.classes.copy()
+    assert occ.update_from_footprint(PoseEstimate(1.0, T)) >= 1
+    cls, _ = occ.grid.lookup(T[:2, 3][None])
+    assert cls[0] == TRAVERSABLE
+    r = CFG.occupancy.footprint_radius_m
+    ii, jj = np.meshgrid(np.arange(before.shape[0]), np.arange(before.shape[1]), indexing="ij")
+    d = np.linalg.norm(occ.grid.cell_centre(ii.ravel(), jj.ravel()) - T[:2, 3], axis=1).reshape(before.shape)
+    # The footprint's columns, and their neighbours, which borrow its floor (a 3 × 3 neighbourhood).
+    reach_m = r + np.sqrt(2.0) * occ.cfg.resolution_m + 1e-9
+    changed = occ.grid.classes != before
+    assert changed.any() and np.all(d[changed] <= reach_m)
+    far = d > reach_m
+    np.testing.assert_array_equal(occ.grid.classes[far], before[far])
+    assert occ.grid.lookup(np.array([[1.2, 0.9]]))[0][0] == BLOCKED  # the real wall's face
+    ref = OccupancyMap.from_config(occ.cfg)
+    ref.tree = occ.tree
+    ref.rebuild()
+    np.testing.assert_array_equal(occ.cells, ref.cells)
+    off = occ.cfg.model_copy(update={"footprint_radius_m": 0.0})
+    assert OccupancyMap.from_config(off).update_from_footprint(PoseEstimate(1.0, T)) == 0
+    with pytest.raises(InputError, match="T_world_base"):
+        occ.update_from_footprint(PoseEstimate(1.0, np.full((4, 4), np.nan)))

@@ -376,6 +376,9 @@ class Mission:
             # The map merges the ray ends per cell (`occupancy.merge_endpoints`).
             self.planner.occupancy.update_from_scan(scan, est, self.calibration.T_base_lidar, refresh=False,
                                                     **self._target_exclusion())
+            # Where the A1 stands is floor with its body's volume free, whatever a scan from
+            # afar left there: the LiDAR cannot see so near.
+            self.planner.occupancy.update_from_footprint(est, refresh=False)
 
     def _static_cells(self, points_world: np.ndarray) -> np.ndarray:
         """Points in cells the OctoMap holds occupied: the static world, for the LiDAR follower."""

@@ -34,6 +34,14 @@ class OccupancyConfig(Section):
     # The clearance field is capped here (the planner scores clearance up to 0.6 m), so that
     # a refresh recomputes it only near changed obstacles.
     clearance_cap_m: float = Field(2.0, gt=0.0)
+    # Where the robot stands, the map is told so (`OccupancyMap.update_from_footprint`): its
+    # body's volume is free and there is floor under its feet, for the columns within this of
+    # the estimated base (the A1's feet stand about 0.2 m from it). The LiDAR cannot see the
+    # ground there (`scoring.sensor_blind_radius_m`), so a phantom it left before, a drop or
+    # an obstacle from a floor return read 0.2 m high by a pitch error 6 m off, stayed under
+    # the robot and made every trajectory and A* path start blocked (closed-loop seed 10,
+    # 2026-12-22: 70 s turning in place at one spot, target lost for 35 s). 0 turns it off.
+    footprint_radius_m: float = Field(0.25, ge=0.0)
     # Insert with OctoMap's lazy_eval: the inner nodes' summaries (and pruning along the
     # rays) wait for `prune` / `write_bt`; every query reads leaves. `bench.occupancy_range`
     # times both ways in one run.

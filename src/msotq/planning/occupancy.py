@@ -424,6 +424,48 @@ class OccupancyMap:
         pts = depth_to_points(depth, info, stride)
         self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64), refresh, **exclude)
 
+    def update_from_footprint(self, pose: PoseEstimate, refresh: bool = True) -> int:
+        """The robot's own footprint, a proprioceptive measurement: in each column whose
+        centre lies within `footprint_radius_m` of the estimated base (and the base's own
+        column), the body band is free and the floor cell is ground, as certainly as the map
+        can hold (one update takes a cell from either clamp to the other). Returns the number
+        of columns updated; 0 with `footprint_radius_m` 0, a pose marked invalid, or one off
+        the map."""
+        c, res = self.cfg, self.cfg.resolution_m
+        T = np.asarray(pose.T_world_base, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InputError("OccupancyMap.update_from_footprint: field 'T_world_base': "
+                             f"expected a finite 4 x 4, got shape {T.shape}")
+        if c.footprint_radius_m <= 0.0 or not pose.valid:
+            return 0
+        xy = T[:2, 3]
+        r = c.footprint_radius_m
+        i = np.arange(int(np.floor((xy[0] - r - self._lo[0]) / res)), int(np.floor((xy[0] + r - self._lo[0]) / res)) + 1)
+        j = np.arange(int(np.floor((xy[1] - r - self._lo[1]) / res)), int(np.floor((xy[1] + r - self._lo[1]) / res)) + 1)
+        ii, jj = np.meshgrid(i, j, indexing="ij")
+        ii, jj = ii.ravel(), jj.ravel()
+        centres = self._lo[:2] + (np.column_stack([ii, jj]) + 0.5) * res
+        own = np.floor((xy - self._lo[:2]) / res).astype(int)
+        keep = (np.hypot(centres[:, 0] - xy[0], centres[:, 1] - xy[1]) <= r) | ((ii == own[0]) & (jj == own[1]))
+        keep &= (ii >= 0) & (ii < self._shape[0]) & (jj >= 0) & (jj < self._shape[1])
+        ii, jj = ii[keep], jj[keep]
+        if ii.size == 0:
+            return 0
+        body = np.flatnonzero(body_band(self.z_centres_m, c.ground_z_m, c.step_height_m, c.body_height_m))
+        floor = int(np.argmin(np.abs(self.z_centres_m - c.ground_z_m)))  # the level the map calls the floor
+        swing = float(self.tree.getClampingThresMaxLog() - self.tree.getClampingThresMinLog())
+        flat = np.ravel_multi_index
+        pending = self._pending
+        for a, b in zip(ii, jj):
+            for k, log_odds in [(k, -swing) for k in body] + [(floor, swing)]:
+                centre = (self._key_lo + np.array([a, b, k]) + 0.5) * res
+                self.tree.updateNode(centre, log_odds, lazy_eval=c.lazy_inner_updates)
+                pending[flat((a, b, k), self._shape)] = True
+        self._dirty = True
+        if refresh:
+            self.refresh()
+        return int(ii.size)
+
     def refresh(self) -> int:
         """Read the uncertain cells of the insertions since the last refresh back from the
         OctoMap and re-project the 2.5D grid (if anything changed). Returns the number of

@@ -110,6 +110,7 @@ class Planner:
         self._path_goal: np.ndarray | None = None
         self._path_stamp = -np.inf
         self._escape_scanning = False  # ESCAPE is turning in place with no path
+        self._escape_scanned = False  # ... and did so in the cycle before this one
         self._search_stepping = False  # SEARCH is stepping clear before it turns
         self._escape_dir = 1.0
         self._turning_in_place = False  # TRACK is turning in place toward a goal far off the heading
@@ -133,6 +134,11 @@ class Planner:
         t = float(pose.stamp_s)
         # Whether the last cycle turned in place (turn_in_place_until_deg); any other cycle ends it.
         self._turned_in_place, self._turning_in_place = self._turning_in_place, False
+        # Likewise ESCAPE's scan goes on in its direction only from one cycle to the next: after
+        # any other mode it starts again toward the target's side. (Closed-loop seed 10,
+        # 2026-12-22: between TRACK's turns toward the target the scan resumed the other way,
+        # and the A1 swung to and fro for 70 s.)
+        self._escape_scanned, self._escape_scanning = self._escape_scanning, False
         dt = 0.0 if self._last_stamp is None else max(0.0, t - self._last_stamp)
         self._last_stamp = t
         x = pose_xyyaw(pose.T_world_base)
@@ -365,7 +371,7 @@ class Planner:
     def _escape(self, t: float, x: np.ndarray, target_xy: np.ndarray, scores: Scores) -> PlanResult:
         """Every peacock trajectory is invalid: an explicit way out, never a stall."""
         ec, grid = self.cfg.escape, self.occupancy.grid
-        scanning, self._escape_scanning = self._escape_scanning, False
+        scanning = self._escape_scanned
         radius = self.cfg.scoring.robot_radius_m
         dt = self.cfg.peacock.sample_dt_s
         n = int(round(self.library.t_s[0, 0, -1] / dt)) + 1
