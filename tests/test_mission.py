@@ -12,6 +12,7 @@ import pytest
 from msotq.config import load_config
 from msotq.io.tum import read_tum
 from msotq.mission import Mission, run_mission, write_outputs
+from msotq.planning.occupancy import BLOCKED, TRAVERSABLE
 from msotq.planning.planner import PlannerMode
 
 DURATION_S = 20.0  # the issue: a short closed loop of about 20 simulated seconds
@@ -77,6 +78,34 @@ def test_report_and_outputs(run) -> None:
     from msotq.cli.track import summary_line
 
     assert f"stack {cpu['stack_total']:.2f} CPU s per simulated s" in summary_line(report)
+
+
+def test_a_phantom_under_the_a1_is_cleared_by_its_footprint() -> None:
+    """An obstacle cell planted in the planner's map under the standing A1 (a test fixture's
+    hand: as a floor return read high from afar would leave one) is gone once the loop runs:
+    the footprint goes into the map with every LiDAR insertion (`occupancy.footprint_radius_m`).
+    Without it the cell stays, since the LiDAR cannot see so near; a phantom drop there once
+    blocked every way out for 70 s (closed-loop seed 10, 2026-12-22)."""
+    def planted_after(cfg) -> int:
+        m = Mission(cfg, seed=1, duration_s=3.0)
+        try:
+            occ = m.planner.occupancy
+            # The map's frame is the base's at start-up; this column is beside the base's, behind
+            # the cameras, and its lowest body-band cell is below the LiDAR (whose own cell its
+            # rays clear).
+            under_xy = np.array([[-0.1, 0.1]])
+            occ.update(np.array([[-0.1, 0.1, -0.1]]), np.array([-3.0, 0.1, -0.1]))
+            assert occ.grid.lookup(under_xy)[0][0] == BLOCKED
+            m.run(progress=False)
+            return int(occ.grid.lookup(under_xy)[0][0])
+        finally:
+            m.close()
+
+    cfg = load_config()
+    assert planted_after(cfg) == TRAVERSABLE
+    off = cfg.model_copy(update={"planning": cfg.planning.model_copy(update={
+        "occupancy": cfg.planning.occupancy.model_copy(update={"footprint_radius_m": 0.0})})})
+    assert planted_after(off) == BLOCKED
 
 
 def test_interrupted_run_still_writes_its_report(tmp_path: Path, monkeypatch) -> None:
