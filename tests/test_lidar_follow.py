@@ -98,3 +98,51 @@ def test_an_unmapped_object_taller_than_the_target_is_not_the_target() -> None:
         "target": CFG.perception.target.model_copy(update={"max_height_margin_m": None})})})
     assert LidarTargetFollower.from_config(cfg).process(scan_of(block), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) \
         is not None
+
+
+def lost_at(x: float, y: float) -> TargetState:
+    p = np.array([x, y, 0.2])
+    return TargetState(0.0, TrackStatus.LOST, p, np.zeros(3), np.eye(6) * 0.01, -5.0, p)
+
+
+def test_the_search_finds_a_lost_target_that_drove_on_past_the_gate() -> None:
+    """The track was lost at (0, 2.5) behind a block; the Husky has driven on 2.2 m, far outside
+    the follower's 0.9 m gate. The search finds it there, past the mapped block nearer the
+    place it was lost, and its fix is as good as the follower's."""
+    f = LidarTargetFollower.from_config(CFG)
+    husky = box_faces(2.0, 3.5)
+    block = box_faces(-0.5, 2.8, 0.6, 0.6, 0.9)
+    scan = scan_of(np.vstack([husky, block]))
+    mapped = lambda p: np.hypot(p[:, 0] + 0.5, p[:, 1] - 2.8) < 0.6  # noqa: E731 (the block's cells)
+    assert f.process(scan, pose(), np.eye(4), lost_at(0.0, 2.5), 0.0, mapped) is None
+    m = f.search(scan, pose(), np.eye(4), lost_at(0.0, 2.5), 0.0, mapped)
+    assert m is not None and m.source == "lidar search"
+    # Seen at 34° two faces show, and their median leans to the corner: within the fix's own
+    # 0.2 m per axis (sigma_m), as the follower's would be.
+    assert np.hypot(m.position_world_m[0] - 2.0, m.position_world_m[1] - 3.5) < 0.3
+    # Of two target-shaped objects, the one nearer where the track was lost.
+    other = box_faces(-2.5, 4.0)
+    m2 = f.search(scan_of(np.vstack([husky, other])), pose(), np.eye(4), lost_at(-1.5, 3.5), 0.0)
+    assert m2 is not None and np.hypot(m2.position_world_m[0] + 2.5, m2.position_world_m[1] - 4.0) < 0.3
+
+
+def test_the_search_takes_nothing_of_the_world_for_the_target() -> None:
+    """Unmapped, the world's lowest block (0.5 m: its top reads above 0.41 + 0.03 m) and a wall
+    are no fix; nor is a target-sized object the map held before this sweep (it is the world);
+    nor one beyond the search radius or the range, nor any without a place it was lost."""
+    f = LidarTargetFollower.from_config(CFG)
+    lost = lost_at(0.0, 2.5)
+    assert f.search(scan_of(box_faces(1.0, 3.0, 0.8, 0.8, 0.5)), pose(), np.eye(4), lost, 0.0) is None
+    xs = np.arange(-3.0, 3.0, 0.05)
+    wall = np.vstack([np.c_[xs, np.full_like(xs, 3.5), np.full_like(xs, z)] for z in np.arange(0.1, 1.5, 0.05)])
+    assert f.search(scan_of(wall), pose(), np.eye(4), lost, 0.0) is None
+    husky = scan_of(box_faces(1.0, 3.0))
+    assert f.search(husky, pose(), np.eye(4), lost, 0.0) is not None
+    assert f.search(husky, pose(), np.eye(4), lost, 0.0, is_static=lambda p: np.ones(len(p), bool)) is None
+    # 3.7 m from the sensor but 4.3 m from where the track was lost; then 1 m from where lost
+    # but its near face 5.2 m from the sensor, and 0.35 m nearer, found.
+    assert f.search(scan_of(box_faces(-4.2, 0.0)), pose(), np.eye(4), lost, 0.0) is None
+    assert f.search(scan_of(box_faces(0.0, 5.5)), pose(), np.eye(4), lost_at(0.0, 4.5), 0.0) is None
+    assert f.search(scan_of(box_faces(0.0, 5.15)), pose(), np.eye(4), lost_at(0.0, 4.5), 0.0) is not None
+    never = TargetState(0.0, TrackStatus.LOST, np.full(3, np.nan), np.zeros(3), np.eye(6), np.nan, np.full(3, np.nan))
+    assert f.search(husky, pose(), np.eye(4), never, 0.0) is None

@@ -243,6 +243,8 @@ class Mission:
         self.tracker = TargetTracker.from_config(cfg)
         self.lidar_follower = LidarTargetFollower.from_config(cfg) if cfg.perception.lidar_follow.enabled else None
         self.lidar_fixes = 0  # tracker updates that came from the LiDAR follower
+        self.lidar_search_fixes = 0  # ... and from its search for a LOST track
+        self._search_fix = None  # the search's fix from the last sweep, for the next tracker update
         self.planner = Planner.from_config(mission_planning_config(cfg))
         self.mpc = VelocityMpc.from_config(cfg.planning.mpc)
         self.hider = TargetHider(self.sim.client, self.sim.husky.body_id)
@@ -366,16 +368,32 @@ class Mission:
         if est is None:
             return
         self.keyframes.append(est)
-        if est.stamp_s - self._last_occ_s < self._occ_period_s - 1e-9:
+        insert = est.stamp_s - self._last_occ_s >= self._occ_period_s - 1e-9
+        searching = self._searching()
+        if not (insert or searching):
             return
         scan = next((sc for sc in reversed(self._recent_scans) if abs(sc.end_stamp_s - est.stamp_s) < 1e-6), None)
         if scan is None:
+            return
+        exclusion = self._target_exclusion()
+        if searching:
+            # Before the sweep enters the map: what it shows that the map did not hold moves.
+            with self.clock("target"):
+                fix = self.lidar_follower.search(scan, est, self.calibration.T_base_lidar, self.target, est.stamp_s,
+                                                 self._static_cells)
+            if fix is not None:
+                self._search_fix = fix
+                # A candidate's points stay out of the map, as a track's do: else the next
+                # sweep finds them mapped and the candidate never gets its three fixes.
+                exclusion = {"exclude_xy_m": fix.position_world_m[:2],
+                             "exclude_radius_m": self.cfg.mission.target_map_exclusion_radius_m}
+        if not insert:
             return
         self._last_occ_s = est.stamp_s
         with self.clock("occupancy"):
             # The map merges the ray ends per cell (`occupancy.merge_endpoints`).
             self.planner.occupancy.update_from_scan(scan, est, self.calibration.T_base_lidar, refresh=False,
-                                                    **self._target_exclusion())
+                                                    **exclusion)
             # Where the A1 stands is floor with its body's volume free, whatever a scan from
             # afar left there: the LiDAR cannot see so near.
             self.planner.occupancy.update_from_footprint(est, refresh=False)
@@ -385,6 +403,12 @@ class Mission:
         from msotq.planning.occupancy import OCCUPIED
 
         return self.planner.occupancy.occupancy_at(points_world) == OCCUPIED
+
+    def _searching(self) -> bool:
+        """Whether the LiDAR looks for a track gone LOST (`LidarTargetFollower.search`)."""
+        tgt = self.target
+        return (self.lidar_follower is not None and self.cfg.perception.lidar_follow.search_enabled
+                and tgt is not None and tgt.status is TrackStatus.LOST and bool(np.all(np.isfinite(tgt.position_world_m))))
 
     def _target_exclusion(self) -> dict:
         """Keep the tracked target's own points out of the map (see `OccupancyMap.update`)."""
@@ -434,7 +458,14 @@ class Mission:
                 meas = self.lidar_follower.process(last_scan, pose, self.calibration.T_base_lidar, prev, s.t_s,
                                                    self._static_cells)
                 self.lidar_fixes += meas is not None
+            if meas is None and self._search_fix is not None:
+                meas = self._search_fix
+                self.lidar_search_fixes += 1
+            self._search_fix = None  # one sweep, one fix: a fix the camera beat is dropped
             self.target = self.tracker.update(s.t_s, meas)
+            if (meas is not None and meas.source == "lidar search" and self.target.status is TrackStatus.VISIBLE
+                    and prev is not None and prev.status is TrackStatus.LOST):
+                self.events.append({"t_s": s.t_s, "event": "target found on LiDAR"})
         m = self.cfg.mission
         if m.depth_to_occupancy and pose is not None and s.t_s - self._last_depth_occ_s >= self._depth_occ_period_s - 1e-9:
             self._last_depth_occ_s = s.t_s
@@ -640,6 +671,7 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     report["detected_fraction"] = float(np.mean(g.detected))
     # Tracker updates the LiDAR follower gave while the camera had no fix (at the detection rate).
     report["lidar_follow_fixes"] = int(mission.lidar_fixes)
+    report["lidar_search_fixes"] = int(mission.lidar_search_fixes)
     falls = [e for e in mission.locomotion.events if e.kind == "fall"]
     report["safety"] = {"collisions": mission.collisions, "falls": len(falls),
                         "time_in_collision_s": float(np.sum(g.in_collision) / mission.cfg.mission.log_rate_hz),

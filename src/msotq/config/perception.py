@@ -102,6 +102,24 @@ class LidarFollowConfig(Section):
     min_height_m: float = Field(0.10, ge=0)  # above the floor: below is floor returns
     height_margin_m: float = Field(0.10, ge=0)  # above the target's height
     sigma_m: float = Field(0.20, gt=0)  # per axis: the visible-surface offset varies with heading
+    # The search for a LOST track (`LidarTargetFollower.search`). It looks this far from
+    # where the track was lost: 4 s of the Husky at its top speed of 1 m/s, or 10 s of its
+    # usual 0.4 m/s, behind the block that hid it.
+    search_enabled: bool = True
+    search_radius_m: float = Field(4.0, gt=0)
+    search_cell_m: float = Field(0.2, gt=0)  # the clusters' cells: the OctoMap's resolution
+    # A cluster's highest point within these of the target's height. The 16 rings lie 2° apart,
+    # at ±1° about the LiDAR's 0.43 m height: at range d the ring above it passes 0.43 +
+    # 0.0175 d, over the 0.41 m Husky, and hits a block of the world's lowest, 0.5 m, out to
+    # 4 m (0.52 m to 5 m), while the ring below passes under both tops. So, with 3 cm for the
+    # pose's pitch error, the Husky's top reads under 0.44 m and a 0.5 m block's over it
+    # within `search_max_range_m`; the lower bound keeps fragments out.
+    search_top_above_m: float = Field(0.03, ge=0)
+    search_top_below_m: float = Field(0.15, ge=0)
+    search_max_range_m: float = Field(5.0, gt=0)
+    # Most of a candidate is where the map held nothing before this sweep: the target moves,
+    # and its points are kept out of the map (`Mission`), the world's stay.
+    search_max_static_fraction: float = Field(0.5, ge=0, le=1)
 
 
 class PerceptionConfig(Section):

@@ -17,10 +17,29 @@ the last sweep, around the track's prediction:
 - enough points left, spread no wider than the target's diagonal, give a fix: their median
   moved by the visible-surface offset along the ray (as `TargetLocator`).
 
-It never starts a track of its own: it runs only while the camera's track is VISIBLE or
-PREDICTED and looks only near that track's prediction; its fixes go through the tracker like
-any other (the gate while the track is fresh, the three-fix confirmation after a second
-without fixes). Ground truth plays no part.
+`process` never starts a track of its own: it runs only while the camera's track is VISIBLE
+or PREDICTED and looks only near that track's prediction; its fixes go through the tracker
+like any other (the gate while the track is fresh, the three-fix confirmation after a second
+without fixes).
+
+`search` is for a track gone LOST, typically behind a block: the target then drives on out of
+the camera's view, often past the robot's side, where the LiDAR sees it again long before the
+camera does. Within `search_radius_m` of where the track was lost, and `search_max_range_m` of the
+sensor, it clusters the sweep's points above the floor (8-connected cells of `search_cell_m`, the mapped ones included, so
+that a block's newly seen face stays one object with its mapped, taller part) and takes the
+cluster nearest that place that is shaped like the target:
+
+- at least `min_points`, of which at most `search_max_static_fraction` lie in cells the map
+  held occupied *before* this sweep (the caller asks before inserting it): it moves, or is
+  newly seen;
+- its highest point within `search_top_above_m` above and `search_top_below_m` below the
+  target's height: the world's blocks stand at least 0.5 m, its walls 1.5 m, the Husky
+  0.41 m (`perception.lidar_follow` says why the margins and range suffice for 16 rings);
+- no wider than the target's diagonal.
+
+The fix then goes to the tracker, which confirms it as a new track only after three
+consistent fixes (three sweeps, 0.2 s), as it would a detector box. Ground truth plays no
+part.
 """
 
 from __future__ import annotations
@@ -40,7 +59,10 @@ class LidarTargetFollower:
     def __init__(self, gate_radius_m: float = 0.9, min_points: int = 8, min_height_m: float = 0.10,
                  height_margin_m: float = 0.10, sigma_m: float = 0.20, base_height_m: float = 0.30,
                  target_height_m: float = 0.41, target_half_diagonal_m: float = 0.61,
-                 surface_to_centre_m: float = 0.31, max_height_margin_m: float | None = 0.10) -> None:
+                 surface_to_centre_m: float = 0.31, max_height_margin_m: float | None = 0.10,
+                 search_radius_m: float = 4.0, search_cell_m: float = 0.2, search_top_above_m: float = 0.05,
+                 search_top_below_m: float = 0.15, search_max_static_fraction: float = 0.5,
+                 search_max_range_m: float = 5.0) -> None:
         self.gate_radius_m = gate_radius_m
         self.min_points = min_points
         self.min_height_m = min_height_m
@@ -51,6 +73,12 @@ class LidarTargetFollower:
         self.target_half_diagonal_m = target_half_diagonal_m
         self.surface_to_centre_m = surface_to_centre_m
         self.max_height_margin_m = max_height_margin_m
+        self.search_radius_m = search_radius_m
+        self.search_cell_m = search_cell_m
+        self.search_top_above_m = search_top_above_m
+        self.search_top_below_m = search_top_below_m
+        self.search_max_static_fraction = search_max_static_fraction
+        self.search_max_range_m = search_max_range_m
 
     @staticmethod
     def from_config(cfg: Any) -> "LidarTargetFollower":
@@ -58,7 +86,8 @@ class LidarTargetFollower:
         return LidarTargetFollower(f.gate_radius_m, f.min_points, f.min_height_m, f.height_margin_m, f.sigma_m,
                                    t.base_height_m, t.target_height_m,
                                    0.5 * float(np.hypot(t.target_length_m, t.target_width_m)), t.surface_to_centre_m,
-                                   t.max_height_margin_m)
+                                   t.max_height_margin_m, f.search_radius_m, f.search_cell_m, f.search_top_above_m,
+                                   f.search_top_below_m, f.search_max_static_fraction, f.search_max_range_m)
 
     def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                 stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
@@ -88,13 +117,62 @@ class LidarTargetFollower:
         pts = pts[h <= self.target_height_m + self.height_margin_m]
         if len(pts) < self.min_points:
             return None
-        centroid = np.median(pts, axis=0)
         # One object of about the target's size, not a stretch of something larger (an
-        # unmapped wall through the gate): the points' extent along their main axis.
+        # unmapped wall through the gate).
+        if self._extent_m(pts) > 2.0 * self.target_half_diagonal_m + 0.1:
+            return None
+        return self._fix(pts, T_world_lidar, floor_z, pose, stamp_s, "lidar track")
+
+    def search(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
+               stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
+               ) -> TargetMeasurement | None:
+        """For a LOST track: the target-shaped object nearest where it was lost (module doc).
+        `is_static` must answer for the map as it was before this sweep."""
+        if not pose.valid or len(scan.points_m) == 0 or not np.all(np.isfinite(target.position_world_m)):
+            return None
+        centre = target.position_world_m[:2]
+        T_world_lidar = pose.T_world_base @ np.asarray(T_base_lidar, dtype=np.float64)
+        pts = scan.points_m @ T_world_lidar[:3, :3].T + T_world_lidar[:3, 3]
+        floor_z = float(pose.T_world_base[2, 3] - self.base_height_m)
+        h = pts[:, 2] - floor_z
+        sensor = T_world_lidar[:2, 3]
+        keep = (np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1]) <= self.search_radius_m) \
+            & (np.hypot(pts[:, 0] - sensor[0], pts[:, 1] - sensor[1]) <= self.search_max_range_m) \
+            & (h >= self.min_height_m)
+        pts, h = pts[keep], h[keep]
+        if len(pts) < self.min_points:
+            return None
+        static = np.zeros(len(pts), bool) if is_static is None else np.asarray(is_static(pts), dtype=bool)
+        labels, n = _clusters(pts[:, :2], self.search_cell_m)
+        best, best_d = None, np.inf
+        for k in range(n):
+            sel = labels == k
+            if sel.sum() < self.min_points or static[sel].mean() > self.search_max_static_fraction:
+                continue
+            top = float(h[sel].max())
+            if not (self.target_height_m - self.search_top_below_m <= top
+                    <= self.target_height_m + self.search_top_above_m):
+                continue
+            cand = pts[sel]
+            if self._extent_m(cand) > 2.0 * self.target_half_diagonal_m + 0.1:
+                continue
+            d = float(np.hypot(*(np.median(cand[:, :2], axis=0) - centre)))
+            if d < best_d:
+                best, best_d = cand, d
+        if best is None:
+            return None
+        return self._fix(best, T_world_lidar, floor_z, pose, stamp_s, "lidar search")
+
+    @staticmethod
+    def _extent_m(pts: np.ndarray) -> float:
+        """The points' spread along their main horizontal axis."""
         xy = pts[:, :2] - pts[:, :2].mean(axis=0)
         axis = np.linalg.eigh(xy.T @ xy)[1][:, -1]
-        if np.ptp(xy @ axis) > 2.0 * self.target_half_diagonal_m + 0.1:
-            return None
+        return float(np.ptp(xy @ axis))
+
+    def _fix(self, pts: np.ndarray, T_world_lidar: np.ndarray, floor_z: float, pose: PoseEstimate,
+             stamp_s: float, source: str) -> TargetMeasurement:
+        centroid = np.median(pts, axis=0)
         sensor_xy = T_world_lidar[:2, 3]
         ray = centroid[:2] - sensor_xy
         dist = float(np.linalg.norm(ray))
@@ -104,4 +182,15 @@ class LidarTargetFollower:
         centre[2] = floor_z + self.target_height_m / 2
         cov = np.diag([self.sigma_m**2, self.sigma_m**2, 0.05**2]) + pose.covariance[3:6, 3:6] \
             + np.eye(3) * pose.covariance[2, 2] * dist**2
-        return TargetMeasurement(stamp_s, centre, cov, centroid, len(pts), "lidar track", 1.0, np.full(4, np.nan))
+        return TargetMeasurement(stamp_s, centre, cov, centroid, len(pts), source, 1.0, np.full(4, np.nan))
+
+
+def _clusters(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, int]:
+    """Each point's 8-connected component of occupied `cell_m` cells, and their count."""
+    from scipy import ndimage
+
+    ij = np.floor((xy - xy.min(axis=0)) / cell_m).astype(np.int64)
+    grid = np.zeros(ij.max(axis=0) + 1, dtype=bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    labels, n = ndimage.label(grid, structure=np.ones((3, 3), dtype=bool))
+    return labels[ij[:, 0], ij[:, 1]] - 1, int(n)
