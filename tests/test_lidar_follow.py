@@ -113,7 +113,10 @@ def test_the_search_finds_a_lost_target_that_drove_on_past_the_gate() -> None:
     husky = box_faces(2.0, 3.5)
     block = box_faces(-0.5, 2.8, 0.6, 0.6, 0.9)
     scan = scan_of(np.vstack([husky, block]))
-    mapped = lambda p: np.hypot(p[:, 0] + 0.5, p[:, 1] - 2.8) < 0.6  # noqa: E731 (the block's cells)
+
+    def mapped(p: np.ndarray) -> np.ndarray:  # the block's cells
+        return np.hypot(p[:, 0] + 0.5, p[:, 1] - 2.8) < 0.6
+
     assert f.process(scan, pose(), np.eye(4), lost_at(0.0, 2.5), 0.0, mapped) is None
     m = f.search(scan, pose(), np.eye(4), lost_at(0.0, 2.5), 0.0, mapped)
     assert m is not None and m.source == "lidar search"

@@ -408,7 +408,8 @@ class Mission:
         """Whether the LiDAR looks for a track gone LOST (`LidarTargetFollower.search`)."""
         tgt = self.target
         return (self.lidar_follower is not None and self.cfg.perception.lidar_follow.search_enabled
-                and tgt is not None and tgt.status is TrackStatus.LOST and bool(np.all(np.isfinite(tgt.position_world_m))))
+                and tgt is not None and tgt.status is TrackStatus.LOST
+                and bool(np.all(np.isfinite(tgt.position_world_m))))
 
     def _target_exclusion(self) -> dict:
         """Keep the tracked target's own points out of the map (see `OccupancyMap.update`)."""
