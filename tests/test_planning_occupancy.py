@@ -123,6 +123,25 @@ def test_tracked_target_points_stay_out_of_the_map() -> None:
     occ.update(target, o)  # no exclusion: the same points are hits
     assert np.all(occ.occupancy_at(target) == OCCUPIED)
 
+
+def test_a_copy_of_the_cache_answers_for_the_map_as_it_was() -> None:
+    """What `Mission`'s LiDAR search asks: the world before the target went out of sight.
+    A copy taken then still reads the target's later cells as it read them, while the map
+    now holds them; and a copy of another shape is refused."""
+    occ = small_map()
+    o = np.array([0.0, 0.0, 0.4])
+    occ.update(np.array([[4.0, 3.0, 0.4]]), o)
+    occ.refresh()
+    before = occ.cells.copy()
+    target = np.array([[2.0, 0.0, 0.3], [2.3, 0.2, 0.4]])
+    occ.update(target, o)
+    occ.refresh()
+    assert np.all(occ.occupancy_at(target) == OCCUPIED)
+    assert np.all(occ.occupancy_at(target, before) != OCCUPIED)
+    assert occ.occupancy_at(np.array([[4.0, 3.0, 0.4]]), before)[0] == OCCUPIED
+    with pytest.raises(InputError, match="'cells'"):
+        occ.occupancy_at(target, before[:-1])
+
 def test_prune_and_bt_export_keep_the_map(tmp_path) -> None:
     world = BoxWorld(np.array([wall(2.0, -1.0, 2.0, 1.0), wall(-3.0, -2.0, 3.0, -2.0)]))
     occ = small_map()

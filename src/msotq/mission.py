@@ -245,6 +245,7 @@ class Mission:
         self.lidar_fixes = 0  # tracker updates that came from the LiDAR follower
         self.lidar_search_fixes = 0  # ... and from its search for a LOST track
         self._search_fix = None  # the search's fix from the last sweep, for the next tracker update
+        self._cells_at_last_fix = None  # the occupancy cache when the track last had a fix (`_static_for_search`)
         self.planner = Planner.from_config(mission_planning_config(cfg))
         self.mpc = VelocityMpc.from_config(cfg.planning.mpc)
         self.hider = TargetHider(self.sim.client, self.sim.husky.body_id)
@@ -380,7 +381,7 @@ class Mission:
             # Before the sweep enters the map: what it shows that the map did not hold moves.
             with self.clock("target"):
                 fix = self.lidar_follower.search(scan, est, self.calibration.T_base_lidar, self.target, est.stamp_s,
-                                                 self._static_cells)
+                                                 self._static_for_search)
             if fix is not None:
                 self._search_fix = fix
                 # A candidate's points stay out of the map, as a track's do: else the next
@@ -403,6 +404,17 @@ class Mission:
         from msotq.planning.occupancy import OCCUPIED
 
         return self.planner.occupancy.occupancy_at(points_world) == OCCUPIED
+
+    def _static_for_search(self, points_world: np.ndarray) -> np.ndarray:
+        """Points in cells the map held occupied when the track last had a fix: the world as
+        it was before the target went out of sight. The map now will not do: while the track
+        is LOST nothing keeps the target's points out of it, so once a sweep the search turned
+        down has mapped it, a target that moves a few centimetres a sweep stays in its own
+        0.2 m cells and reads as static from then on."""
+        from msotq.planning.occupancy import OCCUPIED
+
+        occ = self.planner.occupancy
+        return occ.occupancy_at(points_world, self._cells_at_last_fix) == OCCUPIED
 
     def _searching(self) -> bool:
         """Whether the LiDAR looks for a track gone LOST (`LidarTargetFollower.search`)."""
@@ -464,6 +476,9 @@ class Mission:
                 self.lidar_search_fixes += 1
             self._search_fix = None  # one sweep, one fix: a fix the camera beat is dropped
             self.target = self.tracker.update(s.t_s, meas)
+            if self.target.status is TrackStatus.VISIBLE or self._cells_at_last_fix is None:
+                # The track's own points were kept out of the map until now (`_target_exclusion`).
+                self._cells_at_last_fix = self.planner.occupancy.cells.copy()
             if (meas is not None and meas.source == "lidar search" and self.target.status is TrackStatus.VISIBLE
                     and prev is not None and prev.status is TrackStatus.LOST):
                 self.events.append({"t_s": s.t_s, "event": "target found on LiDAR"})

@@ -537,12 +537,17 @@ class OccupancyMap:
                                           c.clearance_cap_m)
         return TraversabilityGrid(classes, clearance, self._lo[:2].copy(), c.resolution_m, body_free)
 
-    def occupancy_at(self, points_world: np.ndarray) -> np.ndarray:
-        """UNKNOWN / FREE / OCCUPIED for points (M, 3), from the cache."""
+    def occupancy_at(self, points_world: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
+        """UNKNOWN / FREE / OCCUPIED for points (M, 3), from the cache, or from `cells`, an
+        earlier copy of it (`cells.copy()`): the map as it was then."""
+        cells = self.cells if cells is None else cells
+        if cells.shape != self._shape:
+            raise InputError(f"occupancy_at: field 'cells': expected a copy of the cache, shape {self._shape}, "
+                             f"got {cells.shape}")
         ijk = np.floor((np.asarray(points_world, dtype=np.float64) - self._lo) / self.cfg.resolution_m).astype(int)
         ok = np.all((ijk >= 0) & (ijk < self._shape), axis=1)
         out = np.full(ijk.shape[0], UNKNOWN, dtype=np.int8)
-        out[ok] = self.cells[ijk[ok, 0], ijk[ok, 1], ijk[ok, 2]]
+        out[ok] = cells[ijk[ok, 0], ijk[ok, 1], ijk[ok, 2]]
         return out
 
     def write_bt(self, path: str | Path) -> Path:
