@@ -76,10 +76,27 @@ def main() -> None:
               f"{f.get('slam', {}).get('position_error_max_during_m', float('nan')):.2f} / "
               f"{f.get('slam', {}).get('position_error_max_after_m', float('nan')):.2f}", f.get("recovered", False)]
              for d, f in faults]))
+    if len(results) > 1:
+        print()
+        print(_pooled_line(results))
     name = "closed_loop" if args.faults == "none" else "closed_loop_faults"
     if args.report:
         name = "closed_loop_faults" if faults else "closed_loop_reports"
     print(f"saved {save_results(args.name or name, results)}")
+
+
+def _pooled_line(results: list[dict]) -> str:
+    """What the sweep's bars ask of the runs together (as `msotq bench track` aggregates them):
+    every reacquisition of every run pooled, so that runs of two sweeps can be put together."""
+    import numpy as np
+
+    pooled = [x for r in results for x in r["tracking"].get("reacquire_s") or []]
+    med = f"{np.median(pooled):.2f} s" if pooled else "–"
+    return (f"{len(results)} runs ({', '.join(sorted({_code(x) for x in results}))}): "
+            f"{sum(r['safety']['falls'] == 0 for r in results)} without a fall, "
+            f"{sum(r['safety']['collisions'] == 0 for r in results)} without a collision, "
+            f"least tracked {100 * min(r['tracking']['tracked_fraction'] for r in results):.2f} %, "
+            f"{len(pooled)} reacquisitions, pooled median {med}")
 
 
 def _code(row: dict) -> str:
