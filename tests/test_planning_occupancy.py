@@ -142,6 +142,7 @@ def test_a_copy_of_the_cache_answers_for_the_map_as_it_was() -> None:
     with pytest.raises(InputError, match="'cells'"):
         occ.occupancy_at(target, before[:-1])
 
+
 def test_prune_and_bt_export_keep_the_map(tmp_path) -> None:
     world = BoxWorld(np.array([wall(2.0, -1.0, 2.0, 1.0), wall(-3.0, -2.0, 3.0, -2.0)]))
     occ = small_map()
