@@ -399,22 +399,19 @@ class Mission:
             # afar left there: the LiDAR cannot see so near.
             self.planner.occupancy.update_from_footprint(est, refresh=False)
 
-    def _static_cells(self, points_world: np.ndarray) -> np.ndarray:
-        """Points in cells the OctoMap holds occupied: the static world, for the LiDAR follower."""
+    def _static_cells(self, points_world: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
+        """Points in cells the OctoMap holds occupied: the static world, for the LiDAR follower;
+        with `cells`, an earlier copy of the cache, as the map held them then."""
         from msotq.planning.occupancy import OCCUPIED
 
-        return self.planner.occupancy.occupancy_at(points_world) == OCCUPIED
+        return self.planner.occupancy.occupancy_at(points_world, cells) == OCCUPIED
 
     def _static_for_search(self, points_world: np.ndarray) -> np.ndarray:
-        """Points in cells the map held occupied when the track last had a fix: the world as
-        it was before the target went out of sight. The map now will not do: while the track
-        is LOST nothing keeps the target's points out of it, so once a sweep the search turned
-        down has mapped it, a target that moves a few centimetres a sweep stays in its own
-        0.2 m cells and reads as static from then on."""
-        from msotq.planning.occupancy import OCCUPIED
-
-        occ = self.planner.occupancy
-        return occ.occupancy_at(points_world, self._cells_at_last_fix) == OCCUPIED
+        """The static world as it was when the track last had a fix. The map now will not do:
+        while the track is LOST nothing keeps the target's points out of it, so once a sweep
+        the search turned down has mapped it, a target that moves a few centimetres a sweep
+        stays in its own 0.2 m cells and reads as static from then on."""
+        return self._static_cells(points_world, self._cells_at_last_fix)
 
     def _searching(self) -> bool:
         """Whether the LiDAR looks for a track gone LOST (`LidarTargetFollower.search`)."""
