@@ -100,9 +100,13 @@ def test_an_unmapped_object_taller_than_the_target_is_not_the_target() -> None:
         is not None
 
 
-def lost_at(x: float, y: float) -> TargetState:
+def lost_at(x: float, y: float, seen_s_ago: float = 3.0, seen_xy: tuple[float, float] | None = None) -> TargetState:
+    """A track LOST at (x, y), last seen at `seen_xy` (there, by default: a target at rest)
+    `seen_s_ago` before the sweep; a track goes LOST 3 s after its last fix
+    (`tracker.lost_after_s`), when the search reaches 0.9 + 3 * 1.0 = 3.9 m."""
     p = np.array([x, y, 0.2])
-    return TargetState(0.0, TrackStatus.LOST, p, np.zeros(3), np.eye(6) * 0.01, -5.0, p)
+    seen = p if seen_xy is None else np.array([*seen_xy, 0.2])
+    return TargetState(0.0, TrackStatus.LOST, p, np.zeros(3), np.eye(6) * 0.01, -seen_s_ago, seen)
 
 
 def test_the_search_finds_a_lost_target_that_drove_on_past_the_gate() -> None:
@@ -142,10 +146,37 @@ def test_the_search_takes_nothing_of_the_world_for_the_target() -> None:
     husky = scan_of(box_faces(1.0, 3.0))
     assert f.search(husky, pose(), np.eye(4), lost, 0.0) is not None
     assert f.search(husky, pose(), np.eye(4), lost, 0.0, is_static=lambda p: np.ones(len(p), bool)) is None
-    # 3.7 m from the sensor but 4.3 m from where the track was lost; then 1 m from where lost
+    # 3.7 m from the sensor but 4.3 m from where the track was lost and seen; then 1 m from where lost
     # but its near face 5.2 m from the sensor, and 0.35 m nearer, found.
     assert f.search(scan_of(box_faces(-4.2, 0.0)), pose(), np.eye(4), lost, 0.0) is None
     assert f.search(scan_of(box_faces(0.0, 5.5)), pose(), np.eye(4), lost_at(0.0, 4.5), 0.0) is None
     assert f.search(scan_of(box_faces(0.0, 5.15)), pose(), np.eye(4), lost_at(0.0, 4.5), 0.0) is not None
     never = TargetState(0.0, TrackStatus.LOST, np.full(3, np.nan), np.zeros(3), np.eye(6), np.nan, np.full(3, np.nan))
     assert f.search(husky, pose(), np.eye(4), never, 0.0) is None
+
+
+def test_the_search_looks_where_the_target_can_be_since_it_was_last_seen() -> None:
+    """Closed-loop seeds 4 and 5 (2026-12-22): the last fixes bent the track's velocity, the
+    filter carried the LOST track 4-6 m from the Husky, and a search around that place never
+    saw the Husky 2-3 m from where it was last seen. The search looks within reach of the last
+    seen position instead: 0.9 m plus 1 m/s (the Husky's top speed) per second since, at most
+    `search_radius_m` (8 m); the candidate nearest where the track was lost still wins."""
+    f = LidarTargetFollower.from_config(CFG)
+    husky = scan_of(box_faces(1.5, 3.5))  # its near faces 1.2-2.1 m from where it was seen
+    carried_off = lost_at(-4.0, -1.0, seen_s_ago=3.5, seen_xy=(0.0, 2.5))
+    m = f.search(husky, pose(), np.eye(4), carried_off, 0.0)
+    assert m is not None and np.hypot(m.position_world_m[0] - 1.5, m.position_world_m[1] - 3.5) < 0.3
+    # The reach grows with the time since: 1.9 m a second after the last fix does not take in
+    # a Husky whose near faces lie 2.5-3.5 m off; two seconds later, 3.9 m, it does.
+    far = scan_of(box_faces(3.0, 2.5))
+    seen_1s = lost_at(0.0, 2.5, seen_s_ago=1.0)
+    assert f.search(far, pose(), np.eye(4), seen_1s, 0.0) is None
+    assert f.search(far, pose(), np.eye(4), seen_1s, 2.0) is not None
+    # Never more than `search_radius_m`: its near face 8.5 m from where it was seen 20 s ago,
+    # the Husky is out of reach unless the cap is raised.
+    long_gone = lost_at(-6.0, 0.0, seen_s_ago=20.0)
+    assert f.search(scan_of(box_faces(3.0, 0.0)), pose(), np.eye(4), long_gone, 0.0) is None
+    cfg = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
+        "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"search_radius_m": 10.0})})})
+    wider = LidarTargetFollower.from_config(cfg)
+    assert wider.search(scan_of(box_faces(3.0, 0.0)), pose(), np.eye(4), long_gone, 0.0) is not None

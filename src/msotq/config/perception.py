@@ -102,11 +102,16 @@ class LidarFollowConfig(Section):
     min_height_m: float = Field(0.10, ge=0)  # above the floor: below is floor returns
     height_margin_m: float = Field(0.10, ge=0)  # above the target's height
     sigma_m: float = Field(0.20, gt=0)  # per axis: the visible-surface offset varies with heading
-    # The search for a LOST track (`LidarTargetFollower.search`). It looks this far from
-    # where the track was lost: 4 s of the Husky at its top speed of 1 m/s, or 10 s of its
-    # usual 0.4 m/s, behind the block that hid it.
+    # The search for a LOST track (`LidarTargetFollower.search`). It looks where the target
+    # can have got to since it was last seen: within `gate_radius_m` of the last seen
+    # position plus `search_speed_mps` (the Husky's top speed) times the time since, never
+    # more than `search_radius_m`. Not around the track's prediction: a LOST track stands
+    # where the filter carried it for `tracker.lost_after_s`, and a velocity bent by the last
+    # fixes carried it 4-6 m from the Husky (sweep seeds 4 and 5, 2026-12-22: the search, 4 m
+    # around that place, never took in the Husky 3-5 m from the A1).
     search_enabled: bool = True
-    search_radius_m: float = Field(4.0, gt=0)
+    search_speed_mps: float = Field(1.0, gt=0)
+    search_radius_m: float = Field(8.0, gt=0)
     search_cell_m: float = Field(0.2, gt=0)  # the clusters' cells: the OctoMap's resolution
     # A cluster's highest point within these of the target's height. The 16 rings lie 2° apart,
     # at ±1° about the LiDAR's 0.43 m height: at range d the ring above it passes 0.43 +

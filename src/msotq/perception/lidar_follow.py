@@ -24,10 +24,13 @@ without fixes).
 
 `search` is for a track gone LOST, typically behind a block: the target then drives on out of
 the camera's view, often past the robot's side, where the LiDAR sees it again long before the
-camera does. Within `search_radius_m` of where the track was lost, and `search_max_range_m` of the
-sensor, it clusters the sweep's points above the floor (8-connected cells of `search_cell_m`, the mapped ones included, so
-that a block's newly seen face stays one object with its mapped, taller part) and takes the
-cluster nearest that place that is shaped like the target:
+camera does. Where the target can have got to since it was last seen (within `gate_radius_m`
+of the last seen position plus `search_speed_mps` times the time since, at most
+`search_radius_m`: not around where the track was lost, which the filter may have carried
+the wrong way) and within `search_max_range_m` of the sensor, it clusters the sweep's points
+above the floor (8-connected cells of `search_cell_m`, the mapped ones included, so that a
+block's newly seen face stays one object with its mapped, taller part) and takes the cluster
+nearest where the track was lost that is shaped like the target:
 
 - at least `min_points`, of which at most `search_max_static_fraction` lie in cells the map
   held occupied *before* this sweep (the caller asks before inserting it): it moves, or is
@@ -60,9 +63,9 @@ class LidarTargetFollower:
                  height_margin_m: float = 0.10, sigma_m: float = 0.20, base_height_m: float = 0.30,
                  target_height_m: float = 0.41, target_half_diagonal_m: float = 0.61,
                  surface_to_centre_m: float = 0.31, max_height_margin_m: float | None = 0.10,
-                 search_radius_m: float = 4.0, search_cell_m: float = 0.2, search_top_above_m: float = 0.05,
+                 search_radius_m: float = 8.0, search_cell_m: float = 0.2, search_top_above_m: float = 0.05,
                  search_top_below_m: float = 0.15, search_max_static_fraction: float = 0.5,
-                 search_max_range_m: float = 5.0) -> None:
+                 search_max_range_m: float = 5.0, search_speed_mps: float = 1.0) -> None:
         self.gate_radius_m = gate_radius_m
         self.min_points = min_points
         self.min_height_m = min_height_m
@@ -79,6 +82,7 @@ class LidarTargetFollower:
         self.search_top_below_m = search_top_below_m
         self.search_max_static_fraction = search_max_static_fraction
         self.search_max_range_m = search_max_range_m
+        self.search_speed_mps = search_speed_mps
 
     @staticmethod
     def from_config(cfg: Any) -> "LidarTargetFollower":
@@ -87,7 +91,8 @@ class LidarTargetFollower:
                                    t.base_height_m, t.target_height_m,
                                    0.5 * float(np.hypot(t.target_length_m, t.target_width_m)), t.surface_to_centre_m,
                                    t.max_height_margin_m, f.search_radius_m, f.search_cell_m, f.search_top_above_m,
-                                   f.search_top_below_m, f.search_max_static_fraction, f.search_max_range_m)
+                                   f.search_top_below_m, f.search_max_static_fraction, f.search_max_range_m,
+                                   f.search_speed_mps)
 
     def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                 stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
@@ -126,17 +131,24 @@ class LidarTargetFollower:
     def search(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
                ) -> TargetMeasurement | None:
-        """For a LOST track: the target-shaped object nearest where it was lost (module doc).
-        `is_static` must answer for the map as it was before this sweep."""
+        """For a LOST track: the target-shaped object nearest where it was lost, within reach
+        of where it was last seen (module doc). `is_static` must answer for the map as it was
+        before this sweep."""
         if not pose.valid or len(scan.points_m) == 0 or not np.all(np.isfinite(target.position_world_m)):
             return None
         centre = target.position_world_m[:2]
+        seen = target.last_seen_position_world_m[:2]
+        if not np.all(np.isfinite(seen)) or not np.isfinite(target.last_seen_stamp_s):
+            seen, reach_m = centre, self.gate_radius_m
+        else:
+            reach_m = self.gate_radius_m + self.search_speed_mps * max(0.0, stamp_s - target.last_seen_stamp_s)
+        reach_m = min(reach_m, self.search_radius_m)
         T_world_lidar = pose.T_world_base @ np.asarray(T_base_lidar, dtype=np.float64)
         pts = scan.points_m @ T_world_lidar[:3, :3].T + T_world_lidar[:3, 3]
         floor_z = float(pose.T_world_base[2, 3] - self.base_height_m)
         h = pts[:, 2] - floor_z
         sensor = T_world_lidar[:2, 3]
-        keep = (np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1]) <= self.search_radius_m) \
+        keep = (np.hypot(pts[:, 0] - seen[0], pts[:, 1] - seen[1]) <= reach_m) \
             & (np.hypot(pts[:, 0] - sensor[0], pts[:, 1] - sensor[1]) <= self.search_max_range_m) \
             & (h >= self.min_height_m)
         pts, h = pts[keep], h[keep]
