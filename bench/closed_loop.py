@@ -45,16 +45,16 @@ def main() -> None:
         r = run_mission(cfg, args.seed, duration, run_dir, progress=False).report
         results.append(_row(r, args.faults, [load_before, os.getloadavg()[0]], run_dir=run_dir))
     print(markdown_table(
-        ["code", "duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
+        ["code", "seed", "duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
          "collisions", "falls", "APE RMSE [m]", "max |roll| [rad]", "stack CPU s/s", "wall [s]", "load avg",
-         "BLAS kernels"],
-        [[_code(x), x["duration_s"], 100 * x["tracking"]["tracked_fraction"], x["tracking"]["longest_tracked_s"],
+         "BLAS kernels", "settings"],
+        [[_code(x), x["seed"], x["duration_s"], 100 * x["tracking"]["tracked_fraction"], x["tracking"]["longest_tracked_s"],
           x["tracking"]["losses"], x["tracking"]["median_reacquire_s"], x["tracking"]["mean_following_distance_m"],
           x["safety"]["collisions"], x["safety"]["falls"], (x["slam_ape_m"] or {}).get("rmse", float("nan")),
           x["max_abs_roll_rad"], x["compute_cpu_s_per_sim_s"]["stack_total"], x["wall_s"],
           "–" if x["load_average_1min"][0] != x["load_average_1min"][0] else
           f"{x['load_average_1min'][0]:.1f}-{x['load_average_1min'][1]:.1f}",
-          (x["machine"] or {}).get("blas_core") or "–"] for x in results]))
+          (x["machine"] or {}).get("blas_core") or "–", _settings(x)] for x in results]))
     print()
     stages = list(results[0]["compute_cpu_s_per_sim_s"])
     # Runs of several versions of the code (an A/B) are told apart by their commit.
@@ -99,6 +99,14 @@ def _pooled_line(results: list[dict]) -> str:
             f"{len(pooled)} reacquisitions, pooled median {med}")
 
 
+def _settings(row: dict) -> str:
+    """The run's settings other than the defaults, short: "defaults", or key=value, ..."""
+    changes = row.get("config_changes")
+    if changes is None:
+        return "?"
+    return ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in changes.items()) or "defaults"
+
+
 def _code(row: dict) -> str:
     """The commit that made the run, or "?" (reports before 2026-12-14 lack it)."""
     return str((row.get("code") or {}).get("git_commit") or "?")
@@ -130,7 +138,18 @@ def _row(r: dict, faults: str, load_average: list[float], source: str = "", run_
             "wall_s": r["wall_s"], "load_average_1min": load_average, "source": source,
             "code": r.get("code"),  # the code that made the run (reports before 2026-12-14 lack it)
             # and the machine: a run depends on its BLAS kernels (reports since 694ad44)
-            "machine": r.get("machine")}
+            "machine": r.get("machine"),
+            # and its settings: what its config.yaml sets otherwise than the defaults of the
+            # code that wrote this table (an A/B's arms differ here, not in their commit)
+            "config_changes": _config_changes(run_dir)}
+
+
+def _config_changes(run_dir: Path | None) -> dict | None:
+    """`msotq.config.changes_from_defaults` of the run's config.yaml; None without one."""
+    from msotq.config import changes_from_defaults
+
+    path = None if run_dir is None else Path(run_dir) / "config.yaml"
+    return changes_from_defaults(path) if path is not None and path.is_file() else None
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from msotq.cli import main
-from msotq.config import MsotqConfig, load_config, save_config
+from msotq.config import MsotqConfig, changes_from_defaults, load_config, save_config
 from msotq.errors import ConfigError
 
 
@@ -22,6 +22,26 @@ def test_yaml_overrides_a_subset(tmp_path: Path) -> None:
     cfg = load_config(p)
     assert cfg.sim.lidar.rate_hz == 20.0
     assert cfg.sim.imu == MsotqConfig().sim.imu
+
+
+def test_a_saved_config_names_what_it_sets_otherwise_than_the_defaults(tmp_path: Path) -> None:
+    """What bench tables quote to say which settings made a run: the defaults give nothing, an
+    override its one dotted key; a key of another code version, or one the file lacks, shows."""
+    save_config(MsotqConfig(), tmp_path)
+    assert changes_from_defaults(tmp_path / "config.yaml") == {}
+    cfg = load_config(overrides={"perception": {"lidar_follow": {"search_enabled": False}}})
+    save_config(cfg, tmp_path)
+    assert changes_from_defaults(tmp_path / "config.yaml") == {"perception.lidar_follow.search_enabled": False}
+    data = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    del data["perception"]["lidar_follow"]["search_speed_mps"]
+    data["perception"]["lidar_follow"]["old_knob_m"] = 2.0
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    assert changes_from_defaults(tmp_path / "config.yaml") == {
+        "perception.lidar_follow.old_knob_m": 2.0, "perception.lidar_follow.search_enabled": False,
+        "perception.lidar_follow.search_speed_mps": "<absent>"}
+    (tmp_path / "bad.yaml").write_text("- a list\n")
+    with pytest.raises(ConfigError, match="bad.yaml: expected a mapping"):
+        changes_from_defaults(tmp_path / "bad.yaml")
 
 
 def test_config_is_frozen() -> None:

@@ -77,4 +77,34 @@ def save_config(cfg: MsotqConfig, out_dir: str | Path) -> Path:
     return p
 
 
-__all__ = ["MsotqConfig", "load_config", "save_config", "config_to_yaml"]
+def changes_from_defaults(path: str | Path) -> dict[str, Any]:
+    """What a run's saved config.yaml sets otherwise than this code's defaults, as dotted keys
+    (`perception.lidar_follow.search_enabled`): how a bench table says which settings made a
+    run. Read as plain YAML, so that a config from another version of the code still reads: a
+    key this code lacks maps to the file's value, one the file lacks to "<absent>"."""
+    p = Path(path)
+    try:
+        saved = yaml.safe_load(p.read_text())
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from e
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{p}: not valid YAML ({e})") from e
+    if not isinstance(saved, dict):
+        raise ConfigError(f"{p}: expected a mapping at the top level, got {type(saved).__name__}")
+    ours, theirs = _flatten(MsotqConfig().model_dump(mode="json")), _flatten(saved)
+    absent = "<absent>"
+    return {k: theirs.get(k, absent) for k in sorted(ours.keys() | theirs.keys())
+            if ours.get(k, absent) != theirs.get(k, absent)}
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+__all__ = ["MsotqConfig", "load_config", "save_config", "config_to_yaml", "changes_from_defaults"]
