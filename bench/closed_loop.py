@@ -46,11 +46,13 @@ def main() -> None:
         results.append(_row(r, args.faults, [load_before, os.getloadavg()[0]], run_dir=run_dir))
     print(markdown_table(
         ["code", "seed", "duration [s]", "tracked %", "longest [s]", "losses", "median reacquire [s]", "mean distance [m]",
-         "collisions", "falls", "APE RMSE [m]", "max |roll| [rad]", "stack CPU s/s", "wall [s]", "load avg",
+         "collisions", "falls", "search fixes", "found on LiDAR", "APE RMSE [m]", "max |roll| [rad]", "stack CPU s/s", "wall [s]", "load avg",
          "BLAS kernels", "settings"],
         [[_code(x), x["seed"], x["duration_s"], 100 * x["tracking"]["tracked_fraction"], x["tracking"]["longest_tracked_s"],
           x["tracking"]["losses"], x["tracking"]["median_reacquire_s"], x["tracking"]["mean_following_distance_m"],
-          x["safety"]["collisions"], x["safety"]["falls"], (x["slam_ape_m"] or {}).get("rmse", float("nan")),
+          x["safety"]["collisions"], x["safety"]["falls"], _or_dash(x.get("lidar_search_fixes")),
+          len(x["found_on_lidar_s"]),
+          (x["slam_ape_m"] or {}).get("rmse", float("nan")),
           x["max_abs_roll_rad"], x["compute_cpu_s_per_sim_s"]["stack_total"], x["wall_s"],
           "–" if x["load_average_1min"][0] != x["load_average_1min"][0] else
           f"{x['load_average_1min'][0]:.1f}-{x['load_average_1min'][1]:.1f}",
@@ -99,6 +101,10 @@ def _pooled_line(results: list[dict]) -> str:
             f"{len(pooled)} reacquisitions, pooled median {med}")
 
 
+def _or_dash(value: object) -> object:
+    return "–" if value is None else value
+
+
 def _settings(row: dict) -> str:
     """The run's settings other than the defaults, short: "defaults", or key=value, ..."""
     changes = row.get("config_changes")
@@ -132,6 +138,9 @@ def _row(r: dict, faults: str, load_average: list[float], source: str = "", run_
     return {"seed": r["seed"], "duration_s": r["duration_s"], "faults": faults, "tracking": r["tracking"],
             "max_abs_roll_rad": roll, "max_abs_pitch_rad": pitch,
             "safety": r["safety"], "slam_ape_m": r.get("slam_ape_m"),
+            # fixes the tracker took from the LiDAR follower and its search (reports since 57881c1)
+            "lidar_follow_fixes": r.get("lidar_follow_fixes"), "lidar_search_fixes": r.get("lidar_search_fixes"),
+            "found_on_lidar_s": [e["t_s"] for e in r.get("events", []) if e.get("event") == "target found on LiDAR"],
             "compute_cpu_s_per_sim_s": r["compute_cpu_s_per_sim_s"], "compute_s_per_sim_s": r["compute_s_per_sim_s"],
             "slam_cpu_s_per_sim_s": r.get("slam_cpu_s_per_sim_s"),  # its parts (reports since 2026-12-21)
             "sim_cpu_s_per_sim_s": r["sim_cpu_s_per_sim_s"], "fault_reports": r.get("faults", []),
