@@ -36,18 +36,7 @@ class MsotqConfig(Section):
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> MsotqConfig:
     """Defaults, then the YAML file (if any), then `overrides` (nested dicts)."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        try:
-            loaded = yaml.safe_load(p.read_text())
-        except OSError as e:
-            raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from e
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{p}: not valid YAML ({e})") from e
-        if loaded is not None and not isinstance(loaded, dict):
-            raise ConfigError(f"{p}: expected a mapping at the top level, got {type(loaded).__name__}")
-        data = loaded or {}
+    data = {} if path is None else _read_mapping(Path(path))
     if overrides:
         data = _merge(data, overrides)
     try:
@@ -57,6 +46,19 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         err = e.errors()[0]
         field = ".".join(str(x) for x in err["loc"])
         raise ConfigError(f"{where}: field '{field}': {err['msg']}") from e
+
+
+def _read_mapping(p: Path) -> dict[str, Any]:
+    """A config file's YAML mapping ({} for an empty file), or a ConfigError naming the file."""
+    try:
+        loaded = yaml.safe_load(p.read_text())
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from e
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{p}: not valid YAML ({e})") from e
+    if loaded is not None and not isinstance(loaded, dict):
+        raise ConfigError(f"{p}: expected a mapping at the top level, got {type(loaded).__name__}")
+    return loaded or {}
 
 
 def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
@@ -82,16 +84,7 @@ def changes_from_defaults(path: str | Path) -> dict[str, Any]:
     (`perception.lidar_follow.search_enabled`): how a bench table says which settings made a
     run. Read as plain YAML, so that a config from another version of the code still reads: a
     key this code lacks maps to the file's value, one the file lacks to "<absent>"."""
-    p = Path(path)
-    try:
-        saved = yaml.safe_load(p.read_text())
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from e
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{p}: not valid YAML ({e})") from e
-    if not isinstance(saved, dict):
-        raise ConfigError(f"{p}: expected a mapping at the top level, got {type(saved).__name__}")
-    ours, theirs = _flatten(MsotqConfig().model_dump(mode="json")), _flatten(saved)
+    ours, theirs = _flatten(MsotqConfig().model_dump(mode="json")), _flatten(_read_mapping(Path(path)))
     absent = "<absent>"
     return {k: theirs.get(k, absent) for k in sorted(ours.keys() | theirs.keys())
             if ours.get(k, absent) != theirs.get(k, absent)}
