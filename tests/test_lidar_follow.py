@@ -156,9 +156,9 @@ def test_the_search_takes_nothing_of_the_world_for_the_target() -> None:
 
 
 def test_the_search_looks_where_the_target_can_be_since_it_was_last_seen() -> None:
-    """Closed-loop seeds 4 and 5 (2026-12-22): the last fixes bent the track's velocity, the
-    filter carried the LOST track 4-6 m from the Husky, and a search around that place never
-    saw the Husky 2-3 m from where it was last seen. The search looks within reach of the last
+    """Closed-loop seeds 4 and 5 (2026-12-23): the last fixes bent the track's velocity, the
+    filter carried the LOST track 4.6-6.3 m from the Husky, and a search around that place
+    never saw the Husky, 1.8-3.7 m from where it was last seen. The search looks within reach of the last
     seen position instead: 0.9 m plus 1 m/s (the Husky's top speed) per second since, at most
     `search_radius_m` (8 m); the candidate nearest where the track was lost still wins."""
     f = LidarTargetFollower.from_config(CFG)

@@ -107,7 +107,7 @@ class LidarFollowConfig(Section):
     # position plus `search_speed_mps` (the Husky's top speed) times the time since, never
     # more than `search_radius_m`. Not around the track's prediction: a LOST track stands
     # where the filter carried it for `tracker.lost_after_s`, and a velocity bent by the last
-    # fixes carried it 4-6 m from the Husky (sweep seeds 4 and 5, 2026-12-22: the search, 4 m
+    # fixes carried it 4.6-6.3 m from the Husky (sweep seeds 4 and 5, 2026-12-23: the search, 4 m
     # around that place, never took in the Husky 3-5 m from the A1).
     search_enabled: bool = True
     search_speed_mps: float = Field(1.0, gt=0)
