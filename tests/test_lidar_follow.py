@@ -74,6 +74,29 @@ def test_static_and_far_objects_are_not_the_target() -> None:
     assert f.process(scan_of(wall), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) is None
 
 
+def test_a_fix_is_the_centre_of_the_whole_object_that_the_gate_touches() -> None:
+    """A prediction that lags the target by 1.2 m along its length reaches only the Husky's
+    trailing end (its near face from x = 0.33 to 0.5 inside the 0.9 m gate). A fix at that
+    end's median would sit 0.4 m behind the Husky and drag the track further back each sweep
+    (sweep seeds 4 and 7, 2026-12-23: fixes 1.1-2.2 m off the Husky before the loss); the fix
+    is the centre of the whole object the gate touches instead."""
+    f = LidarTargetFollower.from_config(CFG)
+    husky = box_faces(0.0, 2.5)
+    lagging = track_at(1.2, 2.3)
+    in_gate = np.hypot(husky[:, 0] - 1.2, husky[:, 1] - 2.3) <= CFG.perception.lidar_follow.gate_radius_m
+    assert np.median(husky[in_gate, 0]) > 0.35  # what a fix from the gate alone would centre on
+    m = f.process(scan_of(husky), pose(), np.eye(4), lagging, 0.0)
+    assert m is not None and np.hypot(m.position_world_m[0] - 0.0, m.position_world_m[1] - 2.5) < 0.15
+    # An object that as a whole is larger than the target (the Husky against an unmapped low
+    # wall that carries on beyond the gate): its part in the gate still gives the fix, as
+    # before, lag and all; the whole would fail the size check.
+    xs = np.arange(0.55, 3.0, 0.05)
+    wall = np.vstack([np.c_[xs, np.full_like(xs, 2.155), np.full_like(xs, z)] for z in np.arange(0.02, 0.39, 0.05)])
+    behind = track_at(-1.2, 2.3)
+    m = f.process(scan_of(np.vstack([husky, wall])), pose(), np.eye(4), behind, 0.0)
+    assert m is not None and -0.6 < m.position_world_m[0] < -0.2
+
+
 def test_the_prediction_is_carried_to_the_scan_time_and_needs_a_position() -> None:
     f = LidarTargetFollower.from_config(CFG)
     # The state is 1 s old and moving +x at 2 m/s: the gate is around x = 1, where the box is,

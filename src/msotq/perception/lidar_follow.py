@@ -8,7 +8,11 @@ the last sweep, around the track's prediction:
 
 - the sweep goes to the world frame through the SLAM pose estimate;
 - points in the body band above the floor (`min_height_m` up to the target's height plus a
-  margin) within `gate_radius_m` of the prediction are candidates;
+  margin) within `gate_radius_m` of the prediction are candidates, and with them the rest of
+  the objects they belong to (8-connected cells of `search_cell_m`, out to the target's
+  diagonal beyond the gate), so that a fix is the centre of the whole object and not of
+  the end of it that a lagging prediction still reaches; if the whole object fails the
+  checks below, its part inside the gate is checked instead;
 - candidates in cells the OctoMap holds occupied are the static world (walls, blocks) and
   are dropped: the tracked target's own points never enter the map (`Mission` keeps them
   out), so what is left near the prediction is something that moves;
@@ -22,9 +26,10 @@ or PREDICTED and looks only near that track's prediction; its fixes go through t
 like any other (the gate while the track is fresh, the three-fix confirmation after a second
 without fixes).
 
-`search` is for a track gone LOST, typically behind a block: the target then drives on out of
-the camera's view, often past the robot's side, where the LiDAR sees it again long before the
-camera does. Where the target can have got to since it was last seen (within `gate_radius_m`
+`search` is for a track gone LOST, or PREDICTED without a fix for
+`lidar_follow.search_after_s` (`Mission` decides when), typically behind a block: the target
+then drives on out of the camera's view, often past the robot's side, where the LiDAR sees
+it again long before the camera does. Where the target can have got to since it was last seen (within `gate_radius_m`
 of the last seen position plus `search_speed_mps` times the time since, at most
 `search_radius_m`: not around where the track was lost, which the filter may have carried
 the wrong way) and within `search_max_range_m` of the sensor, it clusters the sweep's points
@@ -106,12 +111,30 @@ class LidarTargetFollower:
         pts = scan.points_m @ T_world_lidar[:3, :3].T + T_world_lidar[:3, 3]
         floor_z = float(pose.T_world_base[2, 3] - self.base_height_m)
         h = pts[:, 2] - floor_z
-        near = np.hypot(pts[:, 0] - guess[0], pts[:, 1] - guess[1]) <= self.gate_radius_m
-        keep = near & (h >= self.min_height_m)
-        pts, h = pts[keep], h[keep]
+        # The gate and, around it, as far as an object in the gate can reach beyond it.
+        r = np.hypot(pts[:, 0] - guess[0], pts[:, 1] - guess[1])
+        keep = (r <= self.gate_radius_m + 2.0 * self.target_half_diagonal_m) & (h >= self.min_height_m)
+        pts, h, r = pts[keep], h[keep], r[keep]
         if len(pts) and is_static is not None:
             moving = ~np.asarray(is_static(pts), dtype=bool)
-            pts, h = pts[moving], h[moving]
+            pts, h, r = pts[moving], h[moving], r[moving]
+        near = r <= self.gate_radius_m
+        if not near.any():
+            return None
+        # The whole of what the gate touches, not just its part inside: a track that lags
+        # sees only the target's trailing end in the gate, and fixes at the median of that
+        # end lag the target further each sweep until the gate loses it (sweep seeds 4 and 7,
+        # 2026-12-23: "lidar track" fixes 1.1-2.2 m off the Husky for 2-4 s before the loss).
+        labels, _ = _clusters(pts[:, :2], self.search_cell_m)
+        whole = np.isin(labels, np.unique(labels[near]))
+        for sel in (whole, near):  # an object too large or tall as a whole: its part in the gate
+            fix = self._target_points(pts[sel], h[sel])
+            if fix is not None:
+                return self._fix(fix, T_world_lidar, floor_z, pose, stamp_s, "lidar track")
+        return None
+
+    def _target_points(self, pts: np.ndarray, h: np.ndarray) -> np.ndarray | None:
+        """The points of one target-sized object, or None."""
         if self.max_height_margin_m is not None and len(pts) >= self.min_points \
                 and float(np.quantile(h, 0.95)) > self.target_height_m + self.max_height_margin_m:
             # Something taller than the target stands in the gate and is not in the map: not
@@ -126,12 +149,12 @@ class LidarTargetFollower:
         # unmapped wall through the gate).
         if self._extent_m(pts) > 2.0 * self.target_half_diagonal_m + 0.1:
             return None
-        return self._fix(pts, T_world_lidar, floor_z, pose, stamp_s, "lidar track")
+        return pts
 
     def search(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
                ) -> TargetMeasurement | None:
-        """For a LOST track: the target-shaped object nearest where it was lost, within reach
+        """For a track without fixes: the target-shaped object nearest its prediction, within reach
         of where it was last seen (module doc). `is_static` must answer for the map as it was
         before this sweep."""
         if not pose.valid or len(scan.points_m) == 0 or not np.all(np.isfinite(target.position_world_m)):
