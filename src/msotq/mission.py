@@ -370,7 +370,7 @@ class Mission:
             return
         self.keyframes.append(est)
         insert = est.stamp_s - self._last_occ_s >= self._occ_period_s - 1e-9
-        searching = self._searching()
+        searching = self._searching(est.stamp_s)
         if not (insert or searching):
             return
         scan = next((sc for sc in reversed(self._recent_scans) if abs(sc.end_stamp_s - est.stamp_s) < 1e-6), None)
@@ -413,12 +413,20 @@ class Mission:
         stays in its own 0.2 m cells and reads as static from then on."""
         return self._static_cells(points_world, self._cells_at_last_fix)
 
-    def _searching(self) -> bool:
-        """Whether the LiDAR looks for a track gone LOST (`LidarTargetFollower.search`)."""
+    def _searching(self, stamp_s: float) -> bool:
+        """Whether the LiDAR looks for the target (`LidarTargetFollower.search`): for a track
+        gone LOST, and for one PREDICTED without a fix for `lidar_follow.search_after_s`.
+        Waiting for LOST wasted the time in which the prediction had drifted off: in eight of
+        the ten losses of the runs at c6efeab (2026-12-23, seeds 1, 4, 5, 7, 9) the track was
+        over 1 m off the Husky 1.2-7.1 s before it went LOST (their timelines, ground truth
+        for evaluation only)."""
         tgt = self.target
-        return (self.lidar_follower is not None and self.cfg.perception.lidar_follow.search_enabled
-                and tgt is not None and tgt.status is TrackStatus.LOST
-                and bool(np.all(np.isfinite(tgt.position_world_m))))
+        lf = self.cfg.perception.lidar_follow
+        if self.lidar_follower is None or not lf.search_enabled or tgt is None \
+                or not np.all(np.isfinite(tgt.position_world_m)):
+            return False
+        return tgt.status is TrackStatus.LOST or (
+            tgt.status is TrackStatus.PREDICTED and stamp_s - tgt.last_seen_stamp_s >= lf.search_after_s)
 
     def _target_exclusion(self) -> dict:
         """Keep the tracked target's own points out of the map (see `OccupancyMap.update`)."""
@@ -477,7 +485,7 @@ class Mission:
                 # The track's own points were kept out of the map until now (`_target_exclusion`).
                 self._cells_at_last_fix = self.planner.occupancy.cells.copy()
             if (meas is not None and meas.source == "lidar search" and self.target.status is TrackStatus.VISIBLE
-                    and prev is not None and prev.status is TrackStatus.LOST):
+                    and prev is not None and prev.status is not TrackStatus.VISIBLE):
                 self.events.append({"t_s": s.t_s, "event": "target found on LiDAR"})
         m = self.cfg.mission
         if m.depth_to_occupancy and pose is not None and s.t_s - self._last_depth_occ_s >= self._depth_occ_period_s - 1e-9:

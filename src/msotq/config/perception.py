@@ -110,6 +110,10 @@ class LidarFollowConfig(Section):
     # fixes carried it 4.6-6.3 m from the Husky (sweep seeds 4 and 5, 2026-12-23: the search, 4 m
     # around that place, never took in the Husky 3-5 m from the A1).
     search_enabled: bool = True
+    # It starts once a PREDICTED track has had no fix this long, not only at LOST. From
+    # `tracker.confirm_after_s` on, any fix starts a tentative track that needs three
+    # consistent ones, so a search fix never moves a live track in one step.
+    search_after_s: float = Field(1.0, ge=0)
     search_speed_mps: float = Field(1.0, gt=0)
     search_radius_m: float = Field(8.0, gt=0)
     search_cell_m: float = Field(0.2, gt=0)  # the clusters' cells: the OctoMap's resolution
