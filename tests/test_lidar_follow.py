@@ -77,9 +77,8 @@ def test_static_and_far_objects_are_not_the_target() -> None:
 def test_a_fix_is_the_centre_of_the_whole_object_that_the_gate_touches() -> None:
     """A prediction that lags the target by 1.2 m along its length reaches only the Husky's
     trailing end (its near face from x = 0.33 to 0.5 inside the 0.9 m gate). A fix at that
-    end's median would sit 0.4 m behind the Husky and drag the track further back each sweep
-    (sweep seeds 4 and 7, 2026-12-23: fixes 1.1-2.2 m off the Husky before the loss); the fix
-    is the centre of the whole object the gate touches instead."""
+    end's median would sit 0.4 m behind the Husky and drag the track further back each sweep;
+    the fix is the centre of the whole object the gate touches instead."""
     f = LidarTargetFollower.from_config(CFG)
     husky = box_faces(0.0, 2.5)
     lagging = track_at(1.2, 2.3)
@@ -95,6 +94,34 @@ def test_a_fix_is_the_centre_of_the_whole_object_that_the_gate_touches() -> None
     behind = track_at(-1.2, 2.3)
     m = f.process(scan_of(np.vstack([husky, wall])), pose(), np.eye(4), behind, 0.0)
     assert m is not None and -0.6 < m.position_world_m[0] < -0.2
+
+
+def test_the_fringe_of_a_mapped_wall_is_not_the_target() -> None:
+    """A track stopped at a wall's end: the wall's face, read 0.1 m off the cells the map holds
+    for it, is not in the map, and the track's own exclusion zone keeps it out. The follower
+    once fed on such a fringe for 4 s while the Husky drove on (closed-loop seed 7,
+    2026-12-23). Points within a cell of mapped ones are the mapped object's; a Husky 0.5 m
+    from the same wall still gives its fix."""
+    f = LidarTargetFollower.from_config(CFG)
+    zs = np.arange(0.12, 0.40, 0.05)  # the rings low enough to pass the height checks
+
+    def slab(x: float, y0: float = 1.5, y1: float = 3.0) -> np.ndarray:
+        ys = np.arange(y0, y1, 0.05)
+        return np.vstack([np.c_[np.full_like(ys, x), ys, np.full_like(ys, z)] for z in zs])
+
+    # Mapped from x = 0.4; of its face at x = 0.3 the 0.5 m near the track reads unmapped.
+    fringe = slab(0.30, 1.95, 2.45)
+    wall = np.vstack([fringe, slab(0.45), slab(0.55)])
+
+    def mapped(p: np.ndarray) -> np.ndarray:
+        return (p[:, 0] >= 0.4) & (p[:, 0] <= 0.6) & (p[:, 1] >= 1.5)
+
+    at_wall = track_at(0.2, 2.2)
+    assert f.process(scan_of(fringe), pose(), np.eye(4), at_wall, 0.0) is not None  # by itself it would do
+    assert f.process(scan_of(wall), pose(), np.eye(4), at_wall, 0.0, is_static=mapped) is None
+    husky = box_faces(-0.9, 2.2, length=0.69, width=1.01)  # its near faces 0.5 m west of the wall's face
+    m = f.process(scan_of(np.vstack([wall, husky])), pose(), np.eye(4), track_at(-0.8, 2.2), 0.0, is_static=mapped)
+    assert m is not None and np.hypot(m.position_world_m[0] + 0.9, m.position_world_m[1] - 2.2) < 0.3  # seen corner-on
 
 
 def test_the_prediction_is_carried_to_the_scan_time_and_needs_a_position() -> None:

@@ -14,7 +14,8 @@ the last sweep, around the track's prediction:
   the end of it that a lagging prediction still reaches; if the whole object fails the
   checks below, its part inside the gate is checked instead;
 - candidates in cells the OctoMap holds occupied are the static world (walls, blocks) and
-  are dropped: the tracked target's own points never enter the map (`Mission` keeps them
+  are dropped, and so are those within a cell (`search_cell_m`) of such a candidate, the
+  fringe of a mapped surface read just off its cells: the tracked target's own points never enter the map (`Mission` keeps them
   out), so what is left near the prediction is something that moves;
 - if what is left stands clearly taller than the target (95th percentile of its heights
   above the target's height plus `target.max_height_margin_m`), it is not the target: no fix;
@@ -56,6 +57,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from msotq.perception.target import TargetMeasurement
 from msotq.types import LidarScan, PoseEstimate, TargetState
@@ -116,15 +118,23 @@ class LidarTargetFollower:
         keep = (r <= self.gate_radius_m + 2.0 * self.target_half_diagonal_m) & (h >= self.min_height_m)
         pts, h, r = pts[keep], h[keep], r[keep]
         if len(pts) and is_static is not None:
-            moving = ~np.asarray(is_static(pts), dtype=bool)
+            static = np.asarray(is_static(pts), dtype=bool)
+            moving = ~static
+            if static.any() and moving.any():
+                # Nor the fringe of what the map holds: a wall's face read a few centimetres
+                # off its mapped cells is "unmapped", and with the track's own exclusion zone
+                # keeping it so, a track at a wall's end fed on it for 4 s while the Husky
+                # drove on (closed-loop seed 7 at e275cf2, 2026-12-23, a replay: 35-590 such
+                # points in the gate against 1150-3400 mapped ones, each sweep).
+                d_m, _ = cKDTree(pts[static, :2]).query(pts[moving, :2], distance_upper_bound=self.search_cell_m)
+                moving[moving] = ~np.isfinite(d_m)
             pts, h, r = pts[moving], h[moving], r[moving]
         near = r <= self.gate_radius_m
         if not near.any():
             return None
         # The whole of what the gate touches, not just its part inside: a track that lags
         # sees only the target's trailing end in the gate, and fixes at the median of that
-        # end lag the target further each sweep until the gate loses it (sweep seeds 4 and 7,
-        # 2026-12-23: "lidar track" fixes 1.1-2.2 m off the Husky for 2-4 s before the loss).
+        # end lag the target further each sweep until the gate loses it.
         labels, _ = _clusters(pts[:, :2], self.search_cell_m)
         whole = np.isin(labels, np.unique(labels[near]))
         for sel in (whole, near):  # an object too large or tall as a whole: its part in the gate
