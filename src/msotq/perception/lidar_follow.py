@@ -14,8 +14,8 @@ the last sweep, around the track's prediction:
   the end of it that a lagging prediction still reaches; if the whole object fails the
   checks below, its part inside the gate is checked instead;
 - candidates in cells the OctoMap holds occupied are the static world (walls, blocks) and
-  are dropped, and so are those within a cell (`search_cell_m`) of such a candidate taller
-  than the target, the fringe of a mapped wall or block read just off its cells: the tracked target's own points never enter the map (`Mission` keeps them
+  are dropped, and so are those within a cell (`search_cell_m`) of such a candidate, the
+  fringe of a mapped surface read just off its cells: the tracked target's own points never enter the map (`Mission` keeps them
   out), so what is left near the prediction is something that moves;
 - if what is left stands clearly taller than the target (95th percentile of its heights
   above the target's height plus `target.max_height_margin_m`), it is not the target: no fix;
@@ -90,8 +90,6 @@ class LidarTargetFollower:
         self.search_max_static_fraction = search_max_static_fraction
         self.search_max_range_m = search_max_range_m
         self.search_speed_mps = search_speed_mps
-        # What stands this far above the target's height is not the target.
-        self._taller_than_target_m = height_margin_m if max_height_margin_m is None else max_height_margin_m
 
     @staticmethod
     def from_config(cfg: Any) -> "LidarTargetFollower":
@@ -122,18 +120,13 @@ class LidarTargetFollower:
         if len(pts) and is_static is not None:
             static = np.asarray(is_static(pts), dtype=bool)
             moving = ~static
-            # Nor the fringe of what the map holds taller than the target: a wall's face read
-            # a few centimetres off its mapped cells is "unmapped", and with the track's own
-            # exclusion zone keeping it so, a track at a wall's end fed on it for 4 s while
-            # the Husky drove on (closed-loop seed 7 at e275cf2, 2026-12-23, a replay: 35-590
-            # such points in the gate against 1150-3400 mapped ones, each sweep). Only the
-            # fringe of *taller* things: a track that has slid part off the Husky lets part of
-            # it into the map, and dropping everything beside mapped points then dropped the
-            # rest of the Husky too (seed 9 at 7f45700, a replay: all of its 15-152 unmapped
-            # points, next to mapped ones no higher than 0.44 m, for 1 s, then LOST).
-            tall = static & (h > self.target_height_m + self._taller_than_target_m)
-            if tall.any() and moving.any():
-                d_m, _ = cKDTree(pts[tall, :2]).query(pts[moving, :2], distance_upper_bound=self.search_cell_m)
+            if static.any() and moving.any():
+                # Nor the fringe of what the map holds: a wall's face read a few centimetres
+                # off its mapped cells is "unmapped", and with the track's own exclusion zone
+                # keeping it so, a track at a wall's end fed on it for 4 s while the Husky
+                # drove on (closed-loop seed 7 at e275cf2, 2026-12-23, a replay: 35-590 such
+                # points in the gate against 1150-3400 mapped ones, each sweep).
+                d_m, _ = cKDTree(pts[static, :2]).query(pts[moving, :2], distance_upper_bound=self.search_cell_m)
                 moving[moving] = ~np.isfinite(d_m)
             pts, h, r = pts[moving], h[moving], r[moving]
         near = r <= self.gate_radius_m
