@@ -15,8 +15,9 @@ the last sweep, around the track's prediction:
   checks below, its part inside the gate is checked instead;
 - candidates in cells the OctoMap holds occupied are the static world (walls, blocks) and
   are dropped, and so are those within a cell (`search_cell_m`) of such a candidate, the
-  fringe of a mapped surface read just off its cells: the tracked target's own points never enter the map (`Mission` keeps them
-  out), so what is left near the prediction is something that moves;
+  fringe of a mapped surface read just off its cells: the tracked target's own points never
+  enter the map (`Mission` keeps them out), so what is left near the prediction is something
+  that moves;
 - if what is left stands clearly taller than the target (95th percentile of its heights
   above the target's height plus `target.max_height_margin_m`), it is not the target: no fix;
 - enough points left, spread no wider than the target's diagonal, give a fix: their median
@@ -30,10 +31,10 @@ without fixes).
 `search` is for a track gone LOST, or PREDICTED without a fix for
 `lidar_follow.search_after_s` (`Mission` decides when), typically behind a block: the target
 then drives on out of the camera's view, often past the robot's side, where the LiDAR sees
-it again long before the camera does. Where the target can have got to since it was last seen (within `gate_radius_m`
-of the last seen position plus `search_speed_mps` times the time since, at most
-`search_radius_m`: not around where the track was lost, which the filter may have carried
-the wrong way) and within `search_max_range_m` of the sensor, it clusters the sweep's points
+it again long before the camera does. Where the target can have got to since it was last
+seen (within `gate_radius_m` of the last seen position plus `search_speed_mps` times the
+time since, at most `search_radius_m`: not around where the track was lost, which the
+filter may have carried the wrong way) and within `search_max_range_m` of the sensor, it clusters the sweep's points
 above the floor (8-connected cells of `search_cell_m`, the mapped ones included, so that a
 block's newly seen face stays one object with its mapped, taller part) and takes the cluster
 nearest where the track was lost that is shaped like the target:
@@ -125,7 +126,10 @@ class LidarTargetFollower:
                 # off its mapped cells is "unmapped", and with the track's own exclusion zone
                 # keeping it so, a track at a wall's end fed on it for 4 s while the Husky
                 # drove on (closed-loop seed 7 at e275cf2, 2026-12-23, a replay: 35-590 such
-                # points in the gate against 1150-3400 mapped ones, each sweep).
+                # points in the gate against 1150-3400 mapped ones, each sweep). Known flaw: a
+                # Husky the map holds in part (the track slid part off it) loses the rest too
+                # (seed 9 at 7f45700, 63.4 s); keeping the fringe of lower things cost seed 7
+                # more than it gained (94ec6a2, reverted; docs/benchmarks.md, session 23).
                 d_m, _ = cKDTree(pts[static, :2]).query(pts[moving, :2], distance_upper_bound=self.search_cell_m)
                 moving[moving] = ~np.isfinite(d_m)
             pts, h, r = pts[moving], h[moving], r[moving]
