@@ -124,6 +124,31 @@ def test_tracked_target_points_stay_out_of_the_map() -> None:
     assert np.all(occ.occupancy_at(target) == OCCUPIED)
 
 
+def test_the_default_exclusion_keeps_a_target_out_whose_track_is_off_by_its_error_near_the_robot() -> None:
+    """`Mission` excludes `mission.target_map_exclusion_radius_m` around the track. With the
+    track 0.44 m off the target's centre (its 95th-percentile error within 1.5 m of the A1 in
+    the closed loop: the config's comment), no point of the target's outline may go into the
+    map, whichever way the error points: a mapped corner is an obstacle beside a waiting
+    target that blocks every way out of its path."""
+    from msotq.config import load_config
+
+    cfg = load_config()
+    length_m, width_m = cfg.perception.target.target_length_m, cfg.perception.target.target_width_m
+    u = np.linspace(-0.5, 0.5, 21)
+    outline = np.vstack([np.column_stack([u * length_m, np.full_like(u, s * width_m / 2)]) for s in (-1, 1)]
+                        + [np.column_stack([np.full_like(u, s * length_m / 2), u * width_m]) for s in (-1, 1)])
+    yaw = np.radians(30.0)
+    R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    centre = np.array([2.5, 0.0])
+    points = np.column_stack([outline @ R.T + centre, np.full(len(outline), 0.3)])
+    o = np.array([0.0, 0.0, 0.4])
+    for err_yaw in np.radians(np.arange(0.0, 360.0, 15.0)):
+        occ = small_map()
+        track_xy = centre + 0.44 * np.array([np.cos(err_yaw), np.sin(err_yaw)])
+        occ.update(points, o, exclude_xy_m=track_xy, exclude_radius_m=cfg.mission.target_map_exclusion_radius_m)
+        assert np.all(occ.occupancy_at(points) != OCCUPIED), np.degrees(err_yaw)
+
+
 def test_a_copy_of_the_cache_answers_for_the_map_as_it_was() -> None:
     """What `Mission`'s LiDAR search asks: the world before the target went out of sight.
     A copy taken then still reads the target's later cells as it read them, while the map

@@ -35,8 +35,15 @@ class MissionConfig(Section):
     # anyway, and the depth is for what lies below its lowest ring, within ~2 m.
     depth_occupancy_max_range_m: float = Field(4.0, gt=0)
     # Points this close (in the plane) to the tracked target stay out of the OctoMap: the
-    # Husky is 0.99 x 0.67 m (half-diagonal 0.6 m) and the track is good to ~0.15 m.
-    target_map_exclusion_radius_m: float = Field(0.75, ge=0)
+    # Husky's half-diagonal (0.61 m) plus the track's error near the A1, where the camera
+    # sees one face of it: within 1.5 m of the A1 it is 0.19 m at the median and 0.44 m at
+    # the 95th percentile (the eight closed-loop runs of bench/results/
+    # closed_loop_sweep300_7f45700.json, ground truth for evaluation only). At 0.75 m the
+    # edge nearest the A1 went into the map: blocked cells 0.8 m from the track where the
+    # ways aside pass (seed 5, a replay at 115 s: the A1 held still for 95 s beside the
+    # waiting Husky), and the LiDAR follower reading the rest of the Husky as the fringe of
+    # something mapped (seed 9 at 63.4 s, `perception.lidar_follow`).
+    target_map_exclusion_radius_m: float = Field(1.1, ge=0)
     log_rate_hz: float = Field(10.0, gt=0)
     tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
     slam_start_s: float = Field(0.3, ge=0)  # the A1 lands after ~0.2 s; the IMU initialises at rest
