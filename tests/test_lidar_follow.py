@@ -230,3 +230,88 @@ def test_the_search_looks_where_the_target_can_be_since_it_was_last_seen() -> No
         "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"search_radius_m": 10.0})})})
     wider = LidarTargetFollower.from_config(cfg)
     assert wider.search(scan_of(box_faces(3.0, 0.0)), pose(), np.eye(4), long_gone, 0.0) is not None
+
+
+def cast(boxes: list[tuple[float, float, float, float, float]], az_step_deg: float = 360.0 / 1024,
+         az_span_deg: float = 15.0, heights: tuple[float, ...] = (0.15, 0.25, 0.35)) -> np.ndarray:
+    """The first hits of level rays from the origin, one every `az_step_deg` (the sweep's 1024
+    steps) at each height, on axis-aligned boxes (cx, cy, length, width, height) standing on
+    the floor: what a sweep sees of them, a nearer box hiding what lies behind it."""
+    hits = []
+    for az in np.deg2rad(np.arange(-az_span_deg, az_span_deg, az_step_deg)):
+        d = np.array([np.cos(az), np.sin(az)])
+        for z in heights:
+            best = np.inf
+            for cx, cy, lx, ly, hz in boxes:
+                if z > hz:
+                    continue
+                lo, hi = np.array([cx - lx / 2, cy - ly / 2]), np.array([cx + lx / 2, cy + ly / 2])
+                with np.errstate(divide="ignore"):
+                    t1, t2 = lo / d, hi / d
+                t_near, t_far = np.max(np.minimum(t1, t2)), np.min(np.maximum(t1, t2))
+                if t_near <= t_far and t_near > 0:
+                    best = min(best, t_near)
+            if np.isfinite(best):
+                hits.append([best * d[0], best * d[1], z])
+    return np.array(hits)
+
+
+HUSKY_AHEAD = (5.0, 0.0, 1.01, 0.69, 0.39)  # 5 m ahead, driving away along +x
+BACK_WALL = (10.0, 0.0, 0.2, 8.0, 1.5)
+
+
+def driving_away(vx: float = 0.7) -> TargetState:
+    p = np.array([5.0, 0.0, 0.2])
+    return TargetState(0.0, TrackStatus.VISIBLE, p, np.array([vx, 0.0, 0.0]), np.eye(6) * 0.01, 0.0, p)
+
+
+def test_a_target_half_hidden_by_a_nearer_block_is_anchored_on_its_free_edge() -> None:
+    """The endurance run's three losses (2026-12-24): the Husky drove off 4-5 m ahead behind a
+    block's corner, its visible part's median slid 0.4-0.5 m across the ray, and the fixes bent
+    the track's velocity. Here a block 2 m nearer hides the Husky's left half: the plain median
+    lies 0.2 m right of its centre; anchored on the free right edge (its width at the track's
+    heading, along the ray: 0.69 m), the fix is within the beams' spacing (0.35° at 4.5 m,
+    3 cm) of it, plus a centimetre."""
+    block = (3.0, 0.3, 0.6, 0.6, 0.8)  # its right side at y = 0: hides bearings above -0.1°
+    scan = scan_of(cast([HUSKY_AHEAD, block, BACK_WALL]))
+    off = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
+        "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"occlusion_anchor": False})})})
+    plain = LidarTargetFollower.from_config(off).process(scan, pose(), np.eye(4), driving_away(), 0.0)
+    anchored = LidarTargetFollower.from_config(CFG).process(scan, pose(), np.eye(4), driving_away(), 0.0)
+    assert plain is not None and anchored is not None
+    assert plain.position_world_m[1] < -0.15
+    assert abs(anchored.position_world_m[1]) < 0.04
+    # Along the ray nothing changes: the shift is square to the median's ray, which is 2-3°
+    # off the x axis here, so x moves by about a centimetre.
+    assert anchored.position_world_m[0] == pytest.approx(plain.position_world_m[0], abs=0.02)
+    # The same with the block on the other side.
+    mirrored = (3.0, -0.3, 0.6, 0.6, 0.8)
+    m = LidarTargetFollower.from_config(CFG).process(scan_of(cast([HUSKY_AHEAD, mirrored, BACK_WALL])), pose(),
+                                                     np.eye(4), driving_away(), 0.0)
+    assert m is not None and abs(m.position_world_m[1]) < 0.04
+
+
+def test_an_unhidden_target_gets_the_plain_median_and_a_hidden_one_without_heading_a_wider_sigma() -> None:
+    f = LidarTargetFollower.from_config(CFG)
+    off = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
+        "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"occlusion_anchor": False})})})
+    plain = LidarTargetFollower.from_config(off)
+    # In plain view, both edges free against the far wall: the fix is the median's, sigma and all.
+    scan = scan_of(cast([HUSKY_AHEAD, BACK_WALL]))
+    a, b = f.process(scan, pose(), np.eye(4), driving_away(), 0.0), plain.process(scan, pose(), np.eye(4), driving_away(), 0.0)
+    assert a is not None and b is not None
+    np.testing.assert_allclose(a.position_world_m, b.position_world_m)
+    np.testing.assert_allclose(a.covariance, b.covariance)
+    # A standing target (no heading to take its width at) half hidden: the median stays, and
+    # the sigma across the ray (y here) grows to half the width that may be missing.
+    scan = scan_of(cast([HUSKY_AHEAD, (3.0, 0.3, 0.6, 0.6, 0.8), BACK_WALL]))
+    a, b = f.process(scan, pose(), np.eye(4), driving_away(0.0), 0.0), plain.process(scan, pose(), np.eye(4), driving_away(0.0), 0.0)
+    assert a is not None and b is not None
+    np.testing.assert_allclose(a.position_world_m, b.position_world_m)
+    assert a.covariance[1, 1] > 4.0 * b.covariance[1, 1]
+    # (along it, x, nearly none of it: the median's ray is 2-3° off the x axis)
+    assert a.covariance[0, 0] == pytest.approx(b.covariance[0, 0], rel=0.02)
+    # Hidden at both edges (a block on either side): no edge to anchor on, the sigma grows.
+    scan = scan_of(cast([HUSKY_AHEAD, (3.0, 0.36, 0.6, 0.6, 0.8), (3.0, -0.36, 0.6, 0.6, 0.8), BACK_WALL]))
+    a = f.process(scan, pose(), np.eye(4), driving_away(), 0.0)
+    assert a is not None and a.covariance[1, 1] > 4.0 * CFG.perception.lidar_follow.sigma_m**2

@@ -102,6 +102,21 @@ class LidarFollowConfig(Section):
     min_height_m: float = Field(0.10, ge=0)  # above the floor: below is floor returns
     height_margin_m: float = Field(0.10, ge=0)  # above the target's height
     sigma_m: float = Field(0.20, gt=0)  # per axis: the visible-surface offset varies with heading
+    # A target that drives behind a block is seen in part, and the median of its visible part
+    # lies off its centre across the ray, toward that part: by 0.4-0.5 m before the last of it
+    # goes (endurance run at e5aad64, 2026-12-24, a replay: its three losses, each at 4-5 m,
+    # as a block's corner hid the Husky; the fixes bent the track's velocity, and it was 1 m
+    # off 1.7-2.1 s after the last one). An edge of the object is its own when the beams just
+    # past it, within `edge_window_deg` in azimuth (the sweep's 1024 steps lie 0.35° apart),
+    # see nothing in the body band nearer than the edge plus `edge_depth_gap_m`. With one edge
+    # its own and the other hidden, the fix is anchored on the free edge: the centre lies half
+    # the target's width across the ray from it, that width taken at the heading of the
+    # track's velocity (at `anchor_min_speed_mps` or more). Else a cut object's fix gets an
+    # across-ray sigma of half the width it misses, at most. False: the plain median.
+    occlusion_anchor: bool = True
+    edge_window_deg: float = Field(1.0, gt=0)
+    edge_depth_gap_m: float = Field(0.3, gt=0)
+    anchor_min_speed_mps: float = Field(0.3, ge=0)
     # The search for a LOST track (`LidarTargetFollower.search`). It looks where the target
     # can have got to since it was last seen: within `gate_radius_m` of the last seen
     # position plus `search_speed_mps` (the Husky's top speed) times the time since, never

@@ -73,7 +73,10 @@ class LidarTargetFollower:
                  surface_to_centre_m: float = 0.31, max_height_margin_m: float | None = 0.10,
                  search_radius_m: float = 8.0, search_cell_m: float = 0.2, search_top_above_m: float = 0.05,
                  search_top_below_m: float = 0.15, search_max_static_fraction: float = 0.5,
-                 search_max_range_m: float = 5.0, search_speed_mps: float = 1.0) -> None:
+                 search_max_range_m: float = 5.0, search_speed_mps: float = 1.0,
+                 target_length_m: float = 1.01, target_width_m: float = 0.69, occlusion_anchor: bool = True,
+                 edge_window_deg: float = 1.0, edge_depth_gap_m: float = 0.3,
+                 anchor_min_speed_mps: float = 0.3) -> None:
         self.gate_radius_m = gate_radius_m
         self.min_points = min_points
         self.min_height_m = min_height_m
@@ -91,6 +94,12 @@ class LidarTargetFollower:
         self.search_max_static_fraction = search_max_static_fraction
         self.search_max_range_m = search_max_range_m
         self.search_speed_mps = search_speed_mps
+        self.target_length_m = target_length_m
+        self.target_width_m = target_width_m
+        self.occlusion_anchor = occlusion_anchor
+        self.edge_window_rad = float(np.deg2rad(edge_window_deg))
+        self.edge_depth_gap_m = edge_depth_gap_m
+        self.anchor_min_speed_mps = anchor_min_speed_mps
 
     @staticmethod
     def from_config(cfg: Any) -> "LidarTargetFollower":
@@ -100,7 +109,8 @@ class LidarTargetFollower:
                                    0.5 * float(np.hypot(t.target_length_m, t.target_width_m)), t.surface_to_centre_m,
                                    t.max_height_margin_m, f.search_radius_m, f.search_cell_m, f.search_top_above_m,
                                    f.search_top_below_m, f.search_max_static_fraction, f.search_max_range_m,
-                                   f.search_speed_mps)
+                                   f.search_speed_mps, t.target_length_m, t.target_width_m, f.occlusion_anchor,
+                                   f.edge_window_deg, f.edge_depth_gap_m, f.anchor_min_speed_mps)
 
     def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                 stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
@@ -114,6 +124,7 @@ class LidarTargetFollower:
         pts = scan.points_m @ T_world_lidar[:3, :3].T + T_world_lidar[:3, 3]
         floor_z = float(pose.T_world_base[2, 3] - self.base_height_m)
         h = pts[:, 2] - floor_z
+        above_floor = pts[h >= self.min_height_m]  # what may hide part of the target, for `_fix`
         # The gate and, around it, as far as an object in the gate can reach beyond it.
         r = np.hypot(pts[:, 0] - guess[0], pts[:, 1] - guess[1])
         keep = (r <= self.gate_radius_m + 2.0 * self.target_half_diagonal_m) & (h >= self.min_height_m)
@@ -144,7 +155,8 @@ class LidarTargetFollower:
         for sel in (whole, near):  # an object too large or tall as a whole: its part in the gate
             fix = self._target_points(pts[sel], h[sel])
             if fix is not None:
-                return self._fix(fix, T_world_lidar, floor_z, pose, stamp_s, "lidar track")
+                return self._fix(fix, T_world_lidar, floor_z, pose, stamp_s, "lidar track",
+                                 above_floor, target.velocity_world_mps[:2])
         return None
 
     def _target_points(self, pts: np.ndarray, h: np.ndarray) -> np.ndarray | None:
@@ -220,18 +232,67 @@ class LidarTargetFollower:
         return float(np.ptp(xy @ axis))
 
     def _fix(self, pts: np.ndarray, T_world_lidar: np.ndarray, floor_z: float, pose: PoseEstimate,
-             stamp_s: float, source: str) -> TargetMeasurement:
+             stamp_s: float, source: str, scan_world: np.ndarray | None = None,
+             velocity_xy: np.ndarray | None = None) -> TargetMeasurement:
+        """The target's centre from its points: their median moved along the ray by the
+        visible-surface offset; with `scan_world` (the sweep's points above the floor), across
+        the ray from a free edge when the other is hidden (`LidarFollowConfig.occlusion_anchor`)."""
         centroid = np.median(pts, axis=0)
         sensor_xy = T_world_lidar[:2, 3]
         ray = centroid[:2] - sensor_xy
         dist = float(np.linalg.norm(ray))
         centre = centroid.copy()
+        sigma_across_m = self.sigma_m
         if dist > 1e-6:
-            centre[:2] += ray / dist * self.surface_to_centre_m
+            u = ray / dist
+            centre[:2] += u * self.surface_to_centre_m
+            if self.occlusion_anchor and scan_world is not None:
+                shift_m, sigma_across_m = self._across_correction(pts[:, :2], scan_world, sensor_xy, u, velocity_xy)
+                centre[:2] += shift_m * np.array([-u[1], u[0]])
         centre[2] = floor_z + self.target_height_m / 2
-        cov = np.diag([self.sigma_m**2, self.sigma_m**2, 0.05**2]) + pose.covariance[3:6, 3:6] \
-            + np.eye(3) * pose.covariance[2, 2] * dist**2
+        cov = np.diag([self.sigma_m**2, self.sigma_m**2, 0.05**2])
+        if dist > 1e-6 and sigma_across_m > self.sigma_m:
+            n = np.array([-ray[1], ray[0]]) / dist
+            cov[:2, :2] += (sigma_across_m**2 - self.sigma_m**2) * np.outer(n, n)
+        cov = cov + pose.covariance[3:6, 3:6] + np.eye(3) * pose.covariance[2, 2] * dist**2
         return TargetMeasurement(stamp_s, centre, cov, centroid, len(pts), source, 1.0, np.full(4, np.nan))
+
+    def _across_correction(self, obj_xy: np.ndarray, scan_world: np.ndarray, sensor_xy: np.ndarray,
+                           u: np.ndarray, velocity_xy: np.ndarray | None) -> tuple[float, float]:
+        """(shift across the ray from the median to the centre, the across-ray sigma) for an
+        object that something hides in part (`LidarFollowConfig.occlusion_anchor`)."""
+        n = np.array([-u[1], u[0]])  # left of the ray
+        rel = obj_xy - sensor_xy
+        across, along = rel @ n, rel @ u
+        med_across = float(np.median(across))
+        bearing = np.arctan2(across, along)
+        lo, hi = float(bearing.min()), float(bearing.max())
+        rel_s = scan_world[:, :2] - sensor_xy
+        b_s = np.arctan2(rel_s @ n, rel_s @ u)
+        r_s = np.hypot(rel_s[:, 0], rel_s[:, 1])
+        r_obj = np.hypot(rel[:, 0], rel[:, 1])
+        w = self.edge_window_rad
+
+        def own_edge(past: np.ndarray, at_edge: np.ndarray) -> bool:
+            # The beams just past the edge see beyond the object's edge, or return nothing.
+            return not np.any(r_s[past] < float(r_obj[at_edge].min()) + self.edge_depth_gap_m)
+
+        left_own = own_edge((b_s > hi + 1e-9) & (b_s <= hi + w), bearing >= hi - w)
+        right_own = own_edge((b_s < lo - 1e-9) & (b_s >= lo - w), bearing <= lo + w)
+        if left_own and right_own:
+            return 0.0, self.sigma_m
+        seen_m = float(across.max() - across.min())
+        v = np.zeros(2) if velocity_xy is None else np.nan_to_num(np.asarray(velocity_xy, dtype=np.float64)[:2])
+        if left_own != right_own and float(np.linalg.norm(v)) >= self.anchor_min_speed_mps:
+            # The target's width across the ray at its heading (it drives along its length).
+            c = abs(float(v @ u)) / float(np.linalg.norm(v))
+            half_m = 0.5 * (self.target_length_m * np.sqrt(max(0.0, 1.0 - c * c)) + self.target_width_m * c)
+            if seen_m < 2.0 * half_m:
+                centre = float(across.max()) - half_m if left_own else float(across.min()) + half_m
+                return centre - med_across, self.sigma_m
+            return 0.0, self.sigma_m
+        # Hidden at both edges, or no heading: the centre is somewhere within what is missing.
+        return 0.0, max(self.sigma_m, 0.5 * max(0.0, 2.0 * self.target_half_diagonal_m - seen_m))
 
 
 def _clusters(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, int]:
