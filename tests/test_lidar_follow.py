@@ -258,6 +258,8 @@ def cast(boxes: list[tuple[float, float, float, float, float]], az_step_deg: flo
 
 HUSKY_AHEAD = (5.0, 0.0, 1.01, 0.69, 0.39)  # 5 m ahead, driving away along +x
 BACK_WALL = (10.0, 0.0, 0.2, 8.0, 1.5)
+CFG_NO_ANCHOR = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
+    "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"occlusion_anchor": False})})})
 
 
 def driving_away(vx: float = 0.7) -> TargetState:
@@ -272,11 +274,9 @@ def test_a_target_half_hidden_by_a_nearer_block_is_anchored_on_its_free_edge() -
     lies 0.2 m right of its centre; anchored on the free right edge (its width at the track's
     heading, along the ray: 0.69 m), the fix is within the beams' spacing (0.35° at 4.5 m,
     3 cm) of it, plus a centimetre."""
-    block = (3.0, 0.3, 0.6, 0.6, 0.8)  # its right side at y = 0: hides bearings above -0.1°
+    block = (3.0, 0.3, 0.6, 0.6, 0.8)  # its right side at y = 0: hides bearings above 0°
     scan = scan_of(cast([HUSKY_AHEAD, block, BACK_WALL]))
-    off = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
-        "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"occlusion_anchor": False})})})
-    plain = LidarTargetFollower.from_config(off).process(scan, pose(), np.eye(4), driving_away(), 0.0)
+    plain = LidarTargetFollower.from_config(CFG_NO_ANCHOR).process(scan, pose(), np.eye(4), driving_away(), 0.0)
     anchored = LidarTargetFollower.from_config(CFG).process(scan, pose(), np.eye(4), driving_away(), 0.0)
     assert plain is not None and anchored is not None
     assert plain.position_world_m[1] < -0.15
@@ -293,9 +293,7 @@ def test_a_target_half_hidden_by_a_nearer_block_is_anchored_on_its_free_edge() -
 
 def test_an_unhidden_target_gets_the_plain_median_and_a_hidden_one_without_heading_a_wider_sigma() -> None:
     f = LidarTargetFollower.from_config(CFG)
-    off = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
-        "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"occlusion_anchor": False})})})
-    plain = LidarTargetFollower.from_config(off)
+    plain = LidarTargetFollower.from_config(CFG_NO_ANCHOR)
     # In plain view, both edges free against the far wall: the fix is the median's, sigma and all.
     scan = scan_of(cast([HUSKY_AHEAD, BACK_WALL]))
     a, b = f.process(scan, pose(), np.eye(4), driving_away(), 0.0), plain.process(scan, pose(), np.eye(4), driving_away(), 0.0)

@@ -108,11 +108,12 @@ class LidarFollowConfig(Section):
     # as a block's corner hid the Husky; the fixes bent the track's velocity, and it was 1 m
     # off 1.7-2.1 s after the last one). An edge of the object is its own when the beams just
     # past it, within `edge_window_deg` in azimuth (the sweep's 1024 steps lie 0.35° apart),
-    # see nothing in the body band nearer than the edge plus `edge_depth_gap_m`. With one edge
+    # see nothing above the floor nearer than the edge plus `edge_depth_gap_m`. With one edge
     # its own and the other hidden, the fix is anchored on the free edge: the centre lies half
     # the target's width across the ray from it, that width taken at the heading of the
-    # track's velocity (at `anchor_min_speed_mps` or more). Else a cut object's fix gets an
-    # across-ray sigma of half the width it misses, at most. False: the plain median.
+    # track's velocity (at `anchor_min_speed_mps` or more). Else (no heading, or both edges
+    # hidden) the median stays and its across-ray sigma grows to half of what may be missing:
+    # the target's diagonal less the width seen. False: the plain median.
     occlusion_anchor: bool = True
     edge_window_deg: float = Field(1.0, gt=0)
     edge_depth_gap_m: float = Field(0.3, gt=0)

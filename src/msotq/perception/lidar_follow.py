@@ -22,6 +22,11 @@ the last sweep, around the track's prediction:
   above the target's height plus `target.max_height_margin_m`), it is not the target: no fix;
 - enough points left, spread no wider than the target's diagonal, give a fix: their median
   moved by the visible-surface offset along the ray (as `TargetLocator`).
+- an object that something hides in part (a block's corner as the target drives behind
+  it) has a median off its centre across the ray; when one of its edges is its own (the
+  beams just past it see beyond it) and the track has a heading, the fix is anchored on
+  that edge instead, half the target's width at that heading across from it; otherwise its
+  across-ray sigma grows (`LidarFollowConfig.occlusion_anchor`).
 
 `process` never starts a track of its own: it runs only while the camera's track is VISIBLE
 or PREDICTED and looks only near that track's prediction; its fixes go through the tracker
