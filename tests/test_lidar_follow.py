@@ -124,6 +124,33 @@ def test_the_fringe_of_a_mapped_wall_is_not_the_target() -> None:
     assert m is not None and np.hypot(m.position_world_m[0] + 0.9, m.position_world_m[1] - 2.2) < 0.3  # seen corner-on
 
 
+def test_the_lower_face_of_a_block_the_map_holds_only_above_the_target_is_not_the_target() -> None:
+    """The track's exclusion zone keeps a block's face out of the map up to the target's
+    height plus a margin (`mission.target_map_exclusion_top_margin_m`), and the map holds the
+    block above it. A sweep that hits only the face's low part there, the Husky hidden behind
+    the block, once gave a fix 0.6 m off (closed-loop seed 10 at 88a76d6, 40.7 s): such points
+    stand under a mapped cell above the target's height, so they are the block's."""
+    zs = np.arange(0.12, 0.40, 0.05)
+    ys = np.arange(2.0, 2.6, 0.05)
+    face = np.vstack([np.c_[np.full_like(ys, 0.6), ys, np.full_like(ys, z)] for z in zs])
+
+    def mapped_above(p: np.ndarray) -> np.ndarray:  # the block's cells from 0.6 m up
+        return (p[:, 0] >= 0.6) & (p[:, 0] <= 1.4) & (p[:, 1] >= 2.0) & (p[:, 1] <= 2.8) & (p[:, 2] >= 0.6)
+
+    off = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
+        "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"static_columns": False})})})
+    track = track_at(0.3, 2.3)
+    assert LidarTargetFollower.from_config(off).process(scan_of(face), pose(), np.eye(4), track, 0.0,
+                                                        is_static=mapped_above) is not None
+    f = LidarTargetFollower.from_config(CFG)
+    assert f.process(scan_of(face), pose(), np.eye(4), track, 0.0, is_static=mapped_above) is None
+    # The Husky in the open beside it still gives its fix: nothing is mapped over it.
+    husky = box_faces(-0.9, 2.3, length=0.69, width=1.01)  # its near faces 0.8 m west of the block's
+    m = f.process(scan_of(np.vstack([face, husky])), pose(), np.eye(4), track_at(-0.8, 2.3), 0.0,
+                  is_static=mapped_above)
+    assert m is not None and np.hypot(m.position_world_m[0] + 0.9, m.position_world_m[1] - 2.3) < 0.3  # corner-on
+
+
 def test_the_prediction_is_carried_to_the_scan_time_and_needs_a_position() -> None:
     f = LidarTargetFollower.from_config(CFG)
     # The state is 1 s old and moving +x at 2 m/s: the gate is around x = 1, where the box is,

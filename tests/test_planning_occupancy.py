@@ -124,6 +124,21 @@ def test_tracked_target_points_stay_out_of_the_map() -> None:
     assert np.all(occ.occupancy_at(target) == OCCUPIED)
 
 
+def test_the_exclusion_can_stop_above_the_targets_height() -> None:
+    """With `exclude_below_z_m` (`Mission` passes the target's height plus
+    `mission.target_map_exclusion_top_margin_m`), a block beside the track goes into the map
+    above that height, where nothing is the target, and stays out below it, as the target does."""
+    occ = small_map()
+    o = np.array([0.0, 0.0, 0.4])
+    target = np.array([[2.0, 0.0, 0.3], [2.3, 0.2, 0.4], [1.85, -0.25, 0.35]])
+    block_face = np.array([[2.7, 0.5, z] for z in (0.15, 0.3, 0.45, 0.65, 0.85)])
+    occ.update(np.vstack([target, block_face]), o, exclude_xy_m=np.array([2.05, 0.0]), exclude_radius_m=1.1,
+               exclude_below_z_m=0.51)
+    assert np.all(occ.occupancy_at(target) != OCCUPIED)
+    assert np.all(occ.occupancy_at(block_face[:3]) != OCCUPIED)
+    assert np.all(occ.occupancy_at(block_face[3:]) == OCCUPIED)
+
+
 def test_the_default_exclusion_keeps_a_target_out_whose_track_is_off_by_its_error_near_the_robot() -> None:
     """`Mission` excludes `mission.target_map_exclusion_radius_m` around the track. With the
     track 0.44 m off the target's centre (its 95th-percentile error within 1.5 m of the A1 in

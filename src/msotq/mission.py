@@ -376,7 +376,7 @@ class Mission:
         scan = next((sc for sc in reversed(self._recent_scans) if abs(sc.end_stamp_s - est.stamp_s) < 1e-6), None)
         if scan is None:
             return
-        exclusion = self._target_exclusion()
+        exclusion = self._target_exclusion(est)
         if searching:
             # Before the sweep enters the map: what it shows that the map did not hold moves.
             with self.clock("target"):
@@ -386,8 +386,7 @@ class Mission:
                 self._search_fix = fix
                 # A candidate's points stay out of the map, as a track's do: else the next
                 # sweep finds them mapped and the candidate never gets its three fixes.
-                exclusion = {"exclude_xy_m": fix.position_world_m[:2],
-                             "exclude_radius_m": self.cfg.mission.target_map_exclusion_radius_m}
+                exclusion = self._exclusion_around(fix.position_world_m[:2], est)
         if not insert:
             return
         self._last_occ_s = est.stamp_s
@@ -428,13 +427,22 @@ class Mission:
         return tgt.status is TrackStatus.LOST or (
             tgt.status is TrackStatus.PREDICTED and stamp_s - tgt.last_seen_stamp_s >= lf.search_after_s)
 
-    def _target_exclusion(self) -> dict:
+    def _target_exclusion(self, pose: PoseEstimate) -> dict:
         """Keep the tracked target's own points out of the map (see `OccupancyMap.update`)."""
         tgt = self.target
         if tgt is None or tgt.status not in (TrackStatus.VISIBLE, TrackStatus.PREDICTED):
             return {}
-        return {"exclude_xy_m": tgt.position_world_m[:2],
-                "exclude_radius_m": self.cfg.mission.target_map_exclusion_radius_m}
+        return self._exclusion_around(tgt.position_world_m[:2], pose)
+
+    def _exclusion_around(self, xy_m: np.ndarray, pose: PoseEstimate) -> dict:
+        """The map's exclusion zone around a target position: a disc, up to the target's
+        height plus `mission.target_map_exclusion_top_margin_m` above the floor under `pose`."""
+        m, t = self.cfg.mission, self.cfg.perception.target
+        out = {"exclude_xy_m": xy_m, "exclude_radius_m": m.target_map_exclusion_radius_m}
+        if m.target_map_exclusion_top_margin_m is not None:
+            floor_z = float(pose.T_world_base[2, 3]) - t.base_height_m
+            out["exclude_below_z_m"] = floor_z + t.target_height_m + m.target_map_exclusion_top_margin_m
+        return out
 
     def _note_worker_clock(self) -> None:
         self._worker_clock_id = time.pthread_getcpuclockid(threading.get_ident())
@@ -494,7 +502,7 @@ class Mission:
                 self.planner.occupancy.update_from_depth(s.rgbd.depth, self.sim.rgbd.info, pose,
                                                          self.calibration.T_base_cam_rgbd, m.depth_stride_px,
                                                          refresh=False, max_range_m=m.depth_occupancy_max_range_m,
-                                                         **self._target_exclusion())
+                                                         **self._target_exclusion(pose))
 
     def _plan(self, t: float) -> None:
         from msotq.planning.planner import pose_xyyaw

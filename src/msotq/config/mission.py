@@ -44,6 +44,15 @@ class MissionConfig(Section):
     # waiting Husky), and the LiDAR follower reading the rest of the Husky as the fringe of
     # something mapped (seed 9 at 63.4 s, `perception.lidar_follow`).
     target_map_exclusion_radius_m: float = Field(1.1, ge=0)
+    # ... but only up to the target's height plus this above the floor: higher points there
+    # are not the target (the LiDAR follower's own rule, `perception.target.max_height_margin_m`)
+    # and enter the map. The whole column was kept out before, and a block beside the Husky
+    # stayed unmapped for as long as the track stayed near it: its faces read as something
+    # moving, and the follower took them for the target once a block hid the Husky (closed-loop
+    # seed 10 at 88a76d6, 2026-12-24, 40.7 s, a replay: a fix 0.6 m off on a 1 m block's lower
+    # face, the Husky behind it). Together with `perception.lidar_follow.static_columns`. None:
+    # every height, as before.
+    target_map_exclusion_top_margin_m: float | None = Field(0.10, ge=0)
     log_rate_hz: float = Field(10.0, gt=0)
     tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
     slam_start_s: float = Field(0.3, ge=0)  # the A1 lands after ~0.2 s; the IMU initialises at rest

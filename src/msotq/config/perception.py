@@ -118,6 +118,11 @@ class LidarFollowConfig(Section):
     edge_window_deg: float = Field(1.0, gt=0)
     edge_depth_gap_m: float = Field(0.3, gt=0)
     anchor_min_speed_mps: float = Field(0.3, ge=0)
+    # A candidate point under a cell the map holds occupied above the target's height (the
+    # cell above the one holding target height + `target.max_height_margin_m`) is static too:
+    # the lower face of a block the map holds only above the track's exclusion zone
+    # (`mission.target_map_exclusion_top_margin_m` says why). False: only the point's own cell.
+    static_columns: bool = True
     # The search for a LOST track (`LidarTargetFollower.search`). It looks where the target
     # can have got to since it was last seen: within `gate_radius_m` of the last seen
     # position plus `search_speed_mps` (the Husky's top speed) times the time since, never

@@ -13,8 +13,9 @@ the last sweep, around the track's prediction:
   diagonal beyond the gate), so that a fix is the centre of the whole object and not of
   the end of it that a lagging prediction still reaches; if the whole object fails the
   checks below, its part inside the gate is checked instead;
-- candidates in cells the OctoMap holds occupied are the static world (walls, blocks) and
-  are dropped, and so are those within a cell (`search_cell_m`) of such a candidate, the
+- candidates in cells the OctoMap holds occupied, or under an occupied cell above the
+  target's height (`LidarFollowConfig.static_columns`), are the static world (walls,
+  blocks) and are dropped, and so are those within a cell (`search_cell_m`) of such a candidate, the
   fringe of a mapped surface read just off its cells: the tracked target's own points never
   enter the map (`Mission` keeps them out), so what is left near the prediction is something
   that moves;
@@ -81,7 +82,7 @@ class LidarTargetFollower:
                  search_max_range_m: float = 5.0, search_speed_mps: float = 1.0,
                  target_length_m: float = 1.01, target_width_m: float = 0.69, occlusion_anchor: bool = True,
                  edge_window_deg: float = 1.0, edge_depth_gap_m: float = 0.3,
-                 anchor_min_speed_mps: float = 0.3) -> None:
+                 anchor_min_speed_mps: float = 0.3, static_columns: bool = True) -> None:
         self.gate_radius_m = gate_radius_m
         self.min_points = min_points
         self.min_height_m = min_height_m
@@ -105,6 +106,7 @@ class LidarTargetFollower:
         self.edge_window_rad = float(np.deg2rad(edge_window_deg))
         self.edge_depth_gap_m = edge_depth_gap_m
         self.anchor_min_speed_mps = anchor_min_speed_mps
+        self.static_columns = static_columns
 
     @staticmethod
     def from_config(cfg: Any) -> "LidarTargetFollower":
@@ -115,7 +117,7 @@ class LidarTargetFollower:
                                    t.max_height_margin_m, f.search_radius_m, f.search_cell_m, f.search_top_above_m,
                                    f.search_top_below_m, f.search_max_static_fraction, f.search_max_range_m,
                                    f.search_speed_mps, t.target_length_m, t.target_width_m, f.occlusion_anchor,
-                                   f.edge_window_deg, f.edge_depth_gap_m, f.anchor_min_speed_mps)
+                                   f.edge_window_deg, f.edge_depth_gap_m, f.anchor_min_speed_mps, f.static_columns)
 
     def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                 stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
@@ -136,6 +138,13 @@ class LidarTargetFollower:
         pts, h, r = pts[keep], h[keep], r[keep]
         if len(pts) and is_static is not None:
             static = np.asarray(is_static(pts), dtype=bool)
+            if self.static_columns:
+                # Under a mapped cell above the target's height stands something taller
+                # than the target: a block whose lower face the track's exclusion zone keeps
+                # out of the map (`mission.target_map_exclusion_top_margin_m`).
+                above = pts.copy()
+                above[:, 2] = floor_z + self.target_height_m + (self.max_height_margin_m or 0.0) + self.search_cell_m
+                static |= np.asarray(is_static(above), dtype=bool)
             moving = ~static
             if static.any() and moving.any():
                 # Nor the fringe of what the map holds: a wall's face read a few centimetres

@@ -332,13 +332,14 @@ class OccupancyMap:
 
     def update(self, points_world: np.ndarray, origin_world: np.ndarray, refresh: bool = True,
                exclude_xy_m: np.ndarray | None = None, exclude_radius_m: float = 0.0,
-               max_range_m: float | None = None) -> None:
+               max_range_m: float | None = None, exclude_below_z_m: float | None = None) -> None:
         """Insert one cloud by ray casting from the sensor origin and note the cache cells it
         can change; then refresh the cache (`refresh=False` defers that, so that several
         insertions share one refresh). Points within `exclude_radius_m` of `exclude_xy_m` (in
         the plane) are left out: a moving object's own hits, the tracked target's, would leave
         a trail of occupied cells across the path that follows it, and misses clear an
-        occupied cell only slowly. `max_range_m` cuts this cloud's rays shorter than the
+        occupied cell only slowly; with `exclude_below_z_m`, only those lower than that (in
+        the world frame): what stands higher there is not the target. `max_range_m` cuts this cloud's rays shorter than the
         map's `max_range_m` (a noisier sensor)."""
         max_range = self.cfg.max_range_m if max_range_m is None else min(float(max_range_m), self.cfg.max_range_m)
         pts = np.ascontiguousarray(points_world, dtype=np.float64)
@@ -353,6 +354,8 @@ class OccupancyMap:
         if exclude_xy_m is not None and exclude_radius_m > 0 and np.all(np.isfinite(exclude_xy_m)):
             c = np.asarray(exclude_xy_m, dtype=np.float64)[:2]
             keep = np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) > exclude_radius_m
+            if exclude_below_z_m is not None:
+                keep |= pts[:, 2] >= exclude_below_z_m
             if not keep.all():
                 pts = np.compress(keep, pts, axis=0)
         if self.cfg.merge_endpoints and pts.shape[0]:
