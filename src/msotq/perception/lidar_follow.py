@@ -15,10 +15,10 @@ the last sweep, around the track's prediction:
   checks below, its part inside the gate is checked instead;
 - candidates in cells the OctoMap holds occupied, or under an occupied cell above the
   target's height (`LidarFollowConfig.static_columns`), are the static world (walls,
-  blocks) and are dropped, and so are those within a cell (`search_cell_m`) of such a candidate, the
-  fringe of a mapped surface read just off its cells: the tracked target's own points never
-  enter the map (`Mission` keeps them out), so what is left near the prediction is something
-  that moves;
+  blocks) and are dropped, and so are those within a cell (`search_cell_m`) of such a
+  candidate, the fringe of a mapped surface read just off its cells: the tracked target's
+  own points never enter the map (`Mission` keeps them out), so what is left near the
+  prediction is something that moves;
 - if what is left stands clearly taller than the target (95th percentile of its heights
   above the target's height plus `target.max_height_margin_m`), it is not the target: no fix;
 - enough points left, spread no wider than the target's diagonal, give a fix: their median

@@ -339,8 +339,8 @@ class OccupancyMap:
         the plane) are left out: a moving object's own hits, the tracked target's, would leave
         a trail of occupied cells across the path that follows it, and misses clear an
         occupied cell only slowly; with `exclude_below_z_m`, only those lower than that (in
-        the world frame): what stands higher there is not the target. `max_range_m` cuts this cloud's rays shorter than the
-        map's `max_range_m` (a noisier sensor)."""
+        the world frame): what stands higher there is not the target. `max_range_m` cuts
+        this cloud's rays shorter than the map's `max_range_m` (a noisier sensor)."""
         max_range = self.cfg.max_range_m if max_range_m is None else min(float(max_range_m), self.cfg.max_range_m)
         pts = np.ascontiguousarray(points_world, dtype=np.float64)
         origin = np.ascontiguousarray(origin_world, dtype=np.float64).reshape(-1)
