@@ -151,6 +151,22 @@ def test_the_lower_face_of_a_block_the_map_holds_only_above_the_target_is_not_th
     assert m is not None and np.hypot(m.position_world_m[0] + 0.9, m.position_world_m[1] - 2.3) < 0.3  # corner-on
 
 
+def test_an_object_lower_than_the_targets_top_band_is_not_the_target_where_a_ring_must_hit_it() -> None:
+    """Nothing hides the top of a Husky the LiDAR sees, and where its top band (from
+    `min_top_fraction` of its 0.41 m up) spans the 2° between rings, a ring hits it: a
+    Husky-sized object 0.2 m tall at 2.5 m is something else (the lower face of an unmapped
+    block gave such a fix, 0.19-0.21 m up). At 12 m the band spans 0.8°, all rings may pass
+    over it, and the object is not turned down for its height."""
+    low = {"length": 1.01, "width": 0.69, "height": 0.22}  # its points reach 0.17 m
+    f = LidarTargetFollower.from_config(CFG)
+    assert f.process(scan_of(box_faces(0.0, 2.5, **low)), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) is None
+    assert f.process(scan_of(box_faces(0.0, 12.0, **low)), pose(), np.eye(4), track_at(0.0, 12.0), 0.0) is not None
+    cfg = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
+        "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"min_top_fraction": None})})})
+    assert LidarTargetFollower.from_config(cfg).process(scan_of(box_faces(0.0, 2.5, **low)), pose(), np.eye(4),
+                                                        track_at(0.0, 2.5), 0.0) is not None
+
+
 def test_the_prediction_is_carried_to_the_scan_time_and_needs_a_position() -> None:
     f = LidarTargetFollower.from_config(CFG)
     # The state is 1 s old and moving +x at 2 m/s: the gate is around x = 1, where the box is,

@@ -97,6 +97,38 @@ def test_deskew_restores_the_undistorted_scan():
     assert np.percentile(raw_err, 99) > 0.05
 
 
+def test_deskew_gives_the_other_stages_the_sweep_at_its_end():
+    """`LioOdometry.deskew`, for the map and the LiDAR follower: the sweep the filter last
+    processed, every point moved by the filter's own motion (not a given true state) to the
+    frame at the sweep's end, against each point's true pose; a NaN point stays NaN and any
+    other sweep comes back as it is."""
+    rng = np.random.default_rng(3)
+    m = Motion(speed_scale=2.0)
+    boxes = room_boxes()
+    imu = make_imu(m, 0.0, 3.2, rng=rng)
+    odo = LioOdometry(LioConfig(), Calibration(), mode="lio", backend="core")
+    for k in range(30):
+        scan, times = make_scan(m, k * 0.1, boxes, rng=rng, range_noise_m=0.02)
+        odo.process(scan, imu.between(k * 0.1 - 0.1, scan.end_stamp_s))
+    pts = scan.points_m.copy()
+    pts[0] = np.nan
+    scan = LidarScan(scan.stamp_s, pts, scan.intensity, scan.time_offset_s, scan.ring)
+    desk = odo.deskew(scan)
+    T_end_inv = inv_se3(m.T(scan.end_stamp_s))
+    world = np.einsum("nij,nj->ni", m.R(times), pts) + m.position(times)
+    truth = world @ T_end_inv[:3, :3].T + T_end_inv[:3, 3]
+    err = np.linalg.norm(desk.points_m[1:] - truth[1:], axis=1)
+    raw_err = np.linalg.norm(pts[1:] - truth[1:], axis=1)
+    # What is left is the filter's own velocity and attitude error over 0.1 s after 3 s of
+    # noisy IMU: about 1 mm at the 99th percentile here, 1 cm leaves room; the raw sweep is
+    # off by decimetres at its start.
+    assert np.percentile(err, 99) < 0.01 and np.percentile(raw_err, 99) > 0.05
+    assert np.all(np.isnan(desk.points_m[0]))
+    assert np.array_equal(desk.ring, scan.ring) and desk.stamp_s == scan.stamp_s
+    earlier, _ = make_scan(m, 1.0, boxes)
+    assert odo.deskew(earlier) is earlier
+
+
 def test_reference_jacobian_matches_finite_differences():
     """The kernel's H (right perturbation) against central differences of r at fixed planes."""
     rng = np.random.default_rng(1)

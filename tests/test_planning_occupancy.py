@@ -183,6 +183,26 @@ def test_a_copy_of_the_cache_answers_for_the_map_as_it_was() -> None:
         occ.occupancy_at(target, before[:-1])
 
 
+def test_the_floors_cells_can_be_left_out_of_what_is_occupied() -> None:
+    """What `Mission` gives the LiDAR follower as the static world: the ground's hits make the
+    cells that reach down to the floor occupied, and with the pose's z a few centimetres low
+    the target's lowest points fall in them. Above `above_z_m` (the floor plus the ground
+    clearance), a cell that reaches the floor is not counted; a block's cell above it is."""
+    occ = small_map()  # cells from z = -0.4 in 0.2 m steps; the floor here is at z = -0.3
+    o = np.array([0.0, 0.0, 0.13])
+    xs, ys = np.meshgrid(np.arange(1.0, 3.5, 0.1), np.arange(-0.5, 0.5, 0.1))
+    floor_hits = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, -0.3)])
+    block = np.array([[3.0, 0.0, -0.1], [3.0, 0.0, 0.1]])
+    occ.update(np.vstack([floor_hits, block]), o)
+    husky_low = np.array([[2.0, 0.0, -0.22]])  # 0.14 m above the floor: the Husky's lowest points
+    assert occ.occupied_above(husky_low)[0] and occ.occupied_above(block).all()
+    above_z_m = -0.3 + 0.06
+    assert not occ.occupied_above(husky_low, above_z_m)[0]
+    assert occ.occupied_above(block, above_z_m).all()
+    # As `occupancy_at`, it answers for an earlier copy of the cache too.
+    assert not occ.occupied_above(block, above_z_m, np.full_like(occ.cells, FREE)).any()
+
+
 def test_prune_and_bt_export_keep_the_map(tmp_path) -> None:
     world = BoxWorld(np.array([wall(2.0, -1.0, 2.0, 1.0), wall(-3.0, -2.0, 3.0, -2.0)]))
     occ = small_map()

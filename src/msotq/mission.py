@@ -15,7 +15,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -319,8 +319,11 @@ class Mission:
                 if s.stereo is not None and camera_lidar:
                     self._on_keyframe(self.slam.feed(s.stereo))
                 if s.lidar is not None and camera_lidar:
-                    self._recent_scans.append(s.lidar)
-                    self._on_keyframe(self.slam.feed(s.lidar))
+                    est = self.slam.feed(s.lidar)
+                    # The LIO has just de-skewed this sweep (`mission.deskew_sweeps`).
+                    scan = self.slam.lio.odometry.deskew(s.lidar) if m.deskew_sweeps else s.lidar
+                    self._recent_scans.append(scan)
+                    self._on_keyframe(est)
         self._pose_stamp_s = None  # the IMU-propagated pose is computed when a stage asks
         self._t_now = t
         if self.recorder is not None:
@@ -381,7 +384,7 @@ class Mission:
             # Before the sweep enters the map: what it shows that the map did not hold moves.
             with self.clock("target"):
                 fix = self.lidar_follower.search(scan, est, self.calibration.T_base_lidar, self.target, est.stamp_s,
-                                                 self._static_for_search)
+                                                 self._static_for_search(est))
             if fix is not None:
                 self._search_fix = fix
                 # A candidate's points stay out of the map, as a track's do: else the next
@@ -398,19 +401,24 @@ class Mission:
             # afar left there: the LiDAR cannot see so near.
             self.planner.occupancy.update_from_footprint(est, refresh=False)
 
-    def _static_cells(self, points_world: np.ndarray, cells: np.ndarray | None = None) -> np.ndarray:
-        """Points in cells the OctoMap holds occupied: the static world, for the LiDAR follower;
+    def _static_test(self, pose: PoseEstimate, cells: np.ndarray | None = None
+                     ) -> Callable[[np.ndarray], np.ndarray]:
+        """Whether points lie in cells the OctoMap holds occupied, the floor's cells under `pose`
+        aside (`lidar_follow.floor_cells_static`): the static world, for the LiDAR follower;
         with `cells`, an earlier copy of the cache, as the map held them then."""
-        from msotq.planning.occupancy import OCCUPIED
+        occ = self.planner.occupancy
+        above_z_m = None
+        if not self.cfg.perception.lidar_follow.floor_cells_static:
+            t = self.cfg.perception.target
+            above_z_m = float(pose.T_world_base[2, 3]) - t.base_height_m + t.ground_clearance_m
+        return lambda points_world: occ.occupied_above(points_world, above_z_m, cells)
 
-        return self.planner.occupancy.occupancy_at(points_world, cells) == OCCUPIED
-
-    def _static_for_search(self, points_world: np.ndarray) -> np.ndarray:
+    def _static_for_search(self, pose: PoseEstimate) -> Callable[[np.ndarray], np.ndarray]:
         """The static world as it was when the track last had a fix. The map now will not do:
         while the track is LOST nothing keeps the target's points out of it, so once a sweep
         the search turned down has mapped it, a target that moves a few centimetres a sweep
         stays in its own 0.2 m cells and reads as static from then on."""
-        return self._static_cells(points_world, self._cells_at_last_fix)
+        return self._static_test(pose, self._cells_at_last_fix)
 
     def _searching(self, stamp_s: float) -> bool:
         """Whether the LiDAR looks for the target (`LidarTargetFollower.search`): for a track
@@ -482,7 +490,7 @@ class Mission:
                     and pose is not None and prev.status in (TrackStatus.VISIBLE, TrackStatus.PREDICTED)):
                 # Out of the camera's view but maybe not out of the LiDAR's: carry the track.
                 meas = self.lidar_follower.process(last_scan, pose, self.calibration.T_base_lidar, prev, s.t_s,
-                                                   self._static_cells)
+                                                   self._static_test(pose))
                 self.lidar_fixes += meas is not None
             if meas is None and self._search_fix is not None:
                 meas = self._search_fix

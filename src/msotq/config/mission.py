@@ -53,6 +53,15 @@ class MissionConfig(Section):
     # face, the Husky behind it). Together with `perception.lidar_follow.static_columns`. None:
     # every height, as before.
     target_map_exclusion_top_margin_m: float | None = Field(0.10, ge=0)
+    # The map and the LiDAR follower take each sweep de-skewed to its end, by the LIO's own
+    # IMU propagation (`LioOdometry.deskew`), as they put it in the world through the pose at
+    # its end (`OccupancyMap.update_from_scan` assumes a de-skewed sweep). The trot pitches
+    # the body by 2-3° at ~3 Hz, up to ~40°/s, so a raw point taken 50 ms before the sweep's
+    # end can read several centimetres high or low at 3 m. In the endurance run (54-61 s, a
+    # replay) 20-90 points a sweep beside the Husky read 0.10-0.14 m above the floor, under
+    # the true pose at the sweep's end as under the estimate: not the estimate's error.
+    # False: the raw sweep, as before.
+    deskew_sweeps: bool = True
     log_rate_hz: float = Field(10.0, gt=0)
     tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
     slam_start_s: float = Field(0.3, ge=0)  # the A1 lands after ~0.2 s; the IMU initialises at rest

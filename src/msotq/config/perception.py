@@ -123,6 +123,19 @@ class LidarFollowConfig(Section):
     # the lower face of a block the map holds only above the track's exclusion zone
     # (`mission.target_map_exclusion_top_margin_m` says why). False: only the point's own cell.
     static_columns: bool = True
+    # The map's cells that reach down to within `target.ground_clearance_m` of the floor under
+    # the pose estimate are not static: they hold the ground's hits, and with the pose's z a
+    # few centimetres low, the target's lowest points fall in them. The endurance run at
+    # dbae162 (2026-12-24, a replay) lost the Husky at 59.2 s so: the pose 6 cm low, 47-282 of
+    # its 230-420 points a sweep, 0.10-0.16 m above the floor, read static, and the fringe
+    # rule above dropped almost all the rest. A block's low points there still go with the
+    # fringe of its cells above. True: every occupied cell is static.
+    floor_cells_static: bool = False
+    # No fix from an object whose points all lie under this share of the target's height,
+    # where the LiDAR's rings must hit that band (`LidarTargetFollower._target_points`: the
+    # band spans a ring spacing, `sim.lidar`'s vertical field over its beams, as seen from the
+    # sensor). As the camera's `target.min_top_fraction`. None: no check.
+    min_top_fraction: float | None = Field(0.6, gt=0, le=1)
     # The search for a LOST track (`LidarTargetFollower.search`). It looks where the target
     # can have got to since it was last seen: within `gate_radius_m` of the last seen
     # position plus `search_speed_mps` (the Husky's top speed) times the time since, never

@@ -13,14 +13,18 @@ the last sweep, around the track's prediction:
   diagonal beyond the gate), so that a fix is the centre of the whole object and not of
   the end of it that a lagging prediction still reaches; if the whole object fails the
   checks below, its part inside the gate is checked instead;
-- candidates in cells the OctoMap holds occupied, or under an occupied cell above the
-  target's height (`LidarFollowConfig.static_columns`), are the static world (walls,
-  blocks) and are dropped, and so are those within a cell (`search_cell_m`) of such a
+- candidates in cells the OctoMap holds occupied (but for the cells that reach down to the
+  floor, which the ground's hits fill: `LidarFollowConfig.floor_cells_static`), or under an
+  occupied cell above the target's height (`LidarFollowConfig.static_columns`), are the
+  static world (walls, blocks) and are dropped, and so are those within a cell (`search_cell_m`) of such a
   candidate, the fringe of a mapped surface read just off its cells: the tracked target's
   own points never enter the map (`Mission` keeps them out), so what is left near the
   prediction is something that moves;
 - if what is left stands clearly taller than the target (95th percentile of its heights
   above the target's height plus `target.max_height_margin_m`), it is not the target: no fix;
+- nor is what lies wholly under the target's top band (from `min_top_fraction` of its height
+  up) where that band spans a ring spacing as seen from the sensor, so that a ring must hit
+  the target's top there;
 - enough points left, spread no wider than the target's diagonal, give a fix: their median
   moved by the visible-surface offset along the ray (as `TargetLocator`).
 - an object that something hides in part (a block's corner as the target drives behind
@@ -82,7 +86,8 @@ class LidarTargetFollower:
                  search_max_range_m: float = 5.0, search_speed_mps: float = 1.0,
                  target_length_m: float = 1.01, target_width_m: float = 0.69, occlusion_anchor: bool = True,
                  edge_window_deg: float = 1.0, edge_depth_gap_m: float = 0.3,
-                 anchor_min_speed_mps: float = 0.3, static_columns: bool = True) -> None:
+                 anchor_min_speed_mps: float = 0.3, static_columns: bool = True,
+                 min_top_fraction: float | None = 0.6, ring_spacing_deg: float = 2.0) -> None:
         self.gate_radius_m = gate_radius_m
         self.min_points = min_points
         self.min_height_m = min_height_m
@@ -107,17 +112,20 @@ class LidarTargetFollower:
         self.edge_depth_gap_m = edge_depth_gap_m
         self.anchor_min_speed_mps = anchor_min_speed_mps
         self.static_columns = static_columns
+        self.min_top_fraction = min_top_fraction
+        self.ring_spacing_rad = float(np.deg2rad(ring_spacing_deg))
 
     @staticmethod
     def from_config(cfg: Any) -> "LidarTargetFollower":
-        f, t = cfg.perception.lidar_follow, cfg.perception.target
+        f, t, lidar = cfg.perception.lidar_follow, cfg.perception.target, cfg.sim.lidar
         return LidarTargetFollower(f.gate_radius_m, f.min_points, f.min_height_m, f.height_margin_m, f.sigma_m,
                                    t.base_height_m, t.target_height_m,
                                    0.5 * float(np.hypot(t.target_length_m, t.target_width_m)), t.surface_to_centre_m,
                                    t.max_height_margin_m, f.search_radius_m, f.search_cell_m, f.search_top_above_m,
                                    f.search_top_below_m, f.search_max_static_fraction, f.search_max_range_m,
                                    f.search_speed_mps, t.target_length_m, t.target_width_m, f.occlusion_anchor,
-                                   f.edge_window_deg, f.edge_depth_gap_m, f.anchor_min_speed_mps, f.static_columns)
+                                   f.edge_window_deg, f.edge_depth_gap_m, f.anchor_min_speed_mps, f.static_columns,
+                                   f.min_top_fraction, lidar.vertical_fov_deg / max(lidar.n_beams - 1, 1))
 
     def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                 stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
@@ -167,13 +175,14 @@ class LidarTargetFollower:
         labels, _ = _clusters(pts[:, :2], self.search_cell_m)
         whole = np.isin(labels, np.unique(labels[near]))
         for sel in (whole, near):  # an object too large or tall as a whole: its part in the gate
-            fix = self._target_points(pts[sel], h[sel])
+            fix = self._target_points(pts[sel], h[sel], T_world_lidar[:3, 3], floor_z)
             if fix is not None:
                 return self._fix(fix, T_world_lidar, floor_z, pose, stamp_s, "lidar track",
                                  above_floor, target.velocity_world_mps[:2])
         return None
 
-    def _target_points(self, pts: np.ndarray, h: np.ndarray) -> np.ndarray | None:
+    def _target_points(self, pts: np.ndarray, h: np.ndarray, sensor_m: np.ndarray, floor_z: float
+                       ) -> np.ndarray | None:
         """The points of one target-sized object, or None."""
         if self.max_height_margin_m is not None and len(pts) >= self.min_points \
                 and float(np.quantile(h, 0.95)) > self.target_height_m + self.max_height_margin_m:
@@ -189,6 +198,19 @@ class LidarTargetFollower:
         # unmapped wall through the gate).
         if self._extent_m(pts) > 2.0 * self.target_half_diagonal_m + 0.1:
             return None
+        if self.min_top_fraction is not None:
+            # Where the target's top band (`min_top_fraction` of its height up to all of it)
+            # spans a ring spacing or more as seen from the sensor, some ring hits it: an
+            # object whose points all lie lower is something else (the endurance run at
+            # c27c72c, 590.7 s: one ring's points 0.19-0.21 m up, at 4.2-4.4 m, the lower face
+            # of an unmapped block). Farther out the rings may all pass over the band.
+            range_m = float(np.median(np.hypot(pts[:, 0] - sensor_m[0], pts[:, 1] - sensor_m[1])))
+            sensor_h_m = float(sensor_m[2] - floor_z)
+            band_rad = np.arctan2(self.target_height_m - sensor_h_m, range_m) \
+                - np.arctan2(self.min_top_fraction * self.target_height_m - sensor_h_m, range_m)
+            if band_rad >= self.ring_spacing_rad and \
+                    float(pts[:, 2].max()) - floor_z < self.min_top_fraction * self.target_height_m:
+                return None
         return pts
 
     def search(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,

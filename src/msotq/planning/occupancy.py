@@ -553,6 +553,19 @@ class OccupancyMap:
         out[ok] = cells[ijk[ok, 0], ijk[ok, 1], ijk[ok, 2]]
         return out
 
+    def occupied_above(self, points_world: np.ndarray, above_z_m: float | None = None,
+                       cells: np.ndarray | None = None) -> np.ndarray:
+        """Whether points (M, 3) lie in OCCUPIED cells (of the cache, or of `cells`, as for
+        `occupancy_at`), counting only cells whose bottom lies above `above_z_m`. The cells
+        that reach down to the floor hold the ground's hits, so a point just above the ground
+        in one of them need not be in anything that stands there."""
+        occupied = self.occupancy_at(points_world, cells) == OCCUPIED
+        if above_z_m is None:
+            return occupied
+        z = np.asarray(points_world, dtype=np.float64)[:, 2]
+        bottom_z = self._lo[2] + np.floor((z - self._lo[2]) / self.cfg.resolution_m) * self.cfg.resolution_m
+        return occupied & (bottom_z > above_z_m)
+
     def write_bt(self, path: str | Path) -> Path:
         """Export the OctoMap as a binary `.bt` file (readable by octovis and octomap_server)."""
         p = Path(path)

@@ -158,6 +158,8 @@ class LioOdometry:
         self._last_gyro = np.zeros(3)
         self._last_acc = np.zeros(3)
         self._t_imu_last = -np.inf
+        # (sweep end, points and times -> points at the end): the last sweep's de-skew, for `deskew`
+        self._last_deskew: tuple[float, Callable[[np.ndarray, np.ndarray], np.ndarray]] | None = None
         self._pose: _Pose | None = None  # LO mode
         self._twist_per_s = np.zeros(6)  # LO mode: body twist [ω, v] in rad/s, m/s
         self._last_estimate: PoseEstimate | None = None
@@ -214,6 +216,21 @@ class LioOdometry:
         self.last_timing_ms["total"] = (time.perf_counter() - t0) * 1e3
         self._last_estimate = est
         return est
+
+    def deskew(self, scan: LidarScan) -> LidarScan:
+        """The sweep last given to `process`, every point (not only those the registration
+        kept) moved to the LiDAR frame at the sweep's end by the same motion `process`
+        de-skewed with: for the other stages that put a sweep in the world through the pose
+        at its end (the map, the LiDAR target follower). A sweep `process` did not de-skew
+        (the first, a skipped one, `deskew` off) comes back as it is."""
+        if self._last_deskew is None or abs(self._last_deskew[0] - float(scan.end_stamp_s)) > 1e-9:
+            return scan
+        finite = np.isfinite(scan.points_m).all(axis=1) & np.isfinite(scan.time_offset_s)
+        body = scan.points_m[finite] @ self._R_body_lidar.T + self._p_body_lidar
+        at_end = self._last_deskew[1](body, scan.stamp_s + scan.time_offset_s[finite])
+        pts = scan.points_m.copy()
+        pts[finite] = (at_end - self._p_body_lidar) @ self._R_body_lidar
+        return LidarScan(scan.stamp_s, pts, scan.intensity, scan.time_offset_s, scan.ring, scan.frame_id)
 
     def _invalid(self, stamp_s: float) -> PoseEstimate:
         T = self._last_estimate.T_world_base if self._last_estimate is not None else np.eye(4)
@@ -288,6 +305,7 @@ class LioOdometry:
         t1 = time.perf_counter()
         # Backward propagation: each point to the end pose, from its own time.
         if self.cfg.deskew:
+            self._last_deskew = (t_end, lambda q, tq: self._deskew(q, tq, trace, x_pred.R, x_pred.p))
             pts = self._deskew(pts, times, trace, x_pred.R, x_pred.p)
         scan_ds = _voxel_downsample(pts, self.cfg.scan_downsample_m)
         t2 = time.perf_counter()
@@ -324,6 +342,7 @@ class LioOdometry:
         pred = _Pose(self._pose.R @ exp_so3(w * dt), self._pose.p + self._pose.R @ (v * dt))
         t1 = time.perf_counter()
         if self.cfg.deskew:
+            self._last_deskew = (t_end, lambda q, tq: ip.deskew_constant_velocity(q, tq, t_end, w, v))
             pts = ip.deskew_constant_velocity(pts, times, t_end, w, v)
         scan_ds = _voxel_downsample(pts, self.cfg.scan_downsample_m)
         t2 = time.perf_counter()
