@@ -30,7 +30,7 @@ test: build
 
 # The benchmarks that need no recorded data, one after another (each prints its table and
 # writes bench/results/NAME.json); the others take recordings: docs/benchmarks.md says how.
-BENCHES ?= ikd_scaling mpc planner occupancy_range sim_rates detector locomotion stack_parts
+BENCHES ?= ikd_scaling mpc planner occupancy_range sim_rates detector locomotion stack_parts map_deskew
 bench: build
 	for b in $(BENCHES); do OMP_NUM_THREADS=1 $(PY) -m bench.$$b || exit $$?; done
 

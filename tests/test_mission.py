@@ -63,6 +63,11 @@ def test_report_and_outputs(run) -> None:
     # SLAM inside the loop: the fused trajectory agrees with the truth to within 5 cm RMSE
     # over ~5 m of walking (the LIO alone reaches ~1 cm on recordings; see docs/benchmarks.md).
     assert report["slam_ape_m"]["rmse"] <= 0.05
+    # The global map from de-skewed sweeps lies on the true surfaces (evaluation only): on
+    # this run 96.8 % of its points within 0.1 m, median 16 mm; built from the raw sweeps it
+    # was 72 % and 49 mm (`bench.map_deskew`). 90 % and 30 mm leave room and catch the smear.
+    acc = report["map_accuracy"]
+    assert acc["within_fraction"] >= 0.9 and acc["median_m"] <= 0.03, acc
     assert load_config(out / "config.yaml") == load_config()
     # Compute: every stage of the stack charged; the motors' PD between the trot controller's
     # ticks (250 Hz against 500 Hz physics) is the motor drivers' on the A1, reported with

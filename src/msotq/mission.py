@@ -320,9 +320,8 @@ class Mission:
                     self._on_keyframe(self.slam.feed(s.stereo))
                 if s.lidar is not None and camera_lidar:
                     est = self.slam.feed(s.lidar)
-                    # The LIO has just de-skewed this sweep (`mission.deskew_sweeps`).
-                    scan = self.slam.lio.odometry.deskew(s.lidar) if m.deskew_sweeps else s.lidar
-                    self._recent_scans.append(scan)
+                    # As the LIO has just de-skewed it (`mission.deskew_sweeps`).
+                    self._recent_scans.append(self.slam.last_sweep if m.deskew_sweeps else s.lidar)
                     self._on_keyframe(est)
         self._pose_stamp_s = None  # the IMU-propagated pose is computed when a stage asks
         self._t_now = t
@@ -668,6 +667,7 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
     """Report, figures, trajectories, maps and config of a (possibly interrupted) run."""
     from msotq.eval import figures
     from msotq.eval.ape import ape
+    from msotq.eval.map_accuracy import map_accuracy
     from msotq.eval.tracking import tracked_mask, tracking_metrics
     from msotq.eval.trajectory import Trajectory
     from msotq.io.pcd import write_pcd
@@ -777,6 +777,7 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
                                              est_in_sim[have, :2, 3], title="A1 following the target")
     if pts is not None and len(pts):
         map_sim = pts @ T_sim_est[:3, :3].T + T_sim_est[:3, 3]
+        report["map_accuracy"] = map_accuracy(map_sim, mission.sim.spec.boxes)  # evaluation: the true world
         files["map.png"] = figures.map_with_trajectories(out / "map.png", map_sim, est_in_sim[have, :3, 3], gt_T[:, :3, 3])
     dist = np.linalg.norm(gt_T[:, :2, 3] - tgt_gt[:, :2], axis=1)
     files["distance.png"] = figures.distance_and_visibility(out / "distance.png", t, dist, np.asarray(g.visible_gt),
@@ -867,6 +868,12 @@ def report_markdown(r: dict) -> str:
     if "rmse" in ape:
         lines += ["## SLAM APE (fused, aligned) [m]", "", "| MEAN | MEDIAN | MIN | RMSE | MAX |", "|---|---|---|---|---|",
                   f"| {ape['mean']:.3f} | {ape['median']:.3f} | {ape['min']:.3f} | {ape['rmse']:.3f} | {ape['max']:.3f} |", ""]
+    acc = r.get("map_accuracy", {})
+    if acc.get("n_points"):
+        lines += ["## Map (`map.pcd`) against the true surfaces [m]", "",
+                  f"| points | median | p90 | p95 | within {acc['within_m']:.2f} m |", "|---|---|---|---|---|",
+                  f"| {acc['n_points']} | {acc['median_m']:.3f} | {acc['p90_m']:.3f} | {acc['p95_m']:.3f} | "
+                  f"{100 * acc['within_fraction']:.1f} % |", ""]
     comp = r.get("compute_s_per_sim_s", {})
     if comp:
         cpu = r.get("compute_cpu_s_per_sim_s", {})

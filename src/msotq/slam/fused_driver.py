@@ -65,6 +65,7 @@ class FusedDriver:
         self._vo_hist: deque[tuple[float, np.ndarray | None, np.ndarray | None]] = deque(maxlen=64)
         self._keyframe_scans: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, T_world_base, points_lidar)
         self._newest_event_s = -np.inf
+        self.last_sweep: LidarScan | None = None  # the last sweep fed, de-skewed to its end by the LIO
         self.stats: dict = {"keyframes": 0, "keyframes_without_lio": 0, "keyframes_without_vo": 0}
         self.last_timing_ms: dict = {}
         # CPU seconds (process time) per part, so that a user can see which odometry costs
@@ -108,11 +109,15 @@ class FusedDriver:
         elif isinstance(event, LidarScan):
             c0 = self.cpu_clock()
             est = self.lio.feed(event)
+            # The map (and `Mission`'s other stages) take the sweep as the LIO de-skewed it:
+            # the raw one is smeared by the motion within it (a trot's pitch, a turn).
+            deskew = getattr(getattr(self.lio, "odometry", None), "deskew", None)
+            self.last_sweep = deskew(event) if deskew is not None else event
             c1 = self.cpu_clock()
             cpu["lio"] += c1 - c0
             t_kf = float(event.end_stamp_s)
             self._last_lidar_s = max(self._last_lidar_s, t_kf)
-            pts = voxel_downsample(event.points_m, _MAP_SCAN_VOXEL_M) if len(event) else np.zeros((0, 3))
+            pts = voxel_downsample(self.last_sweep.points_m, _MAP_SCAN_VOXEL_M) if len(event) else np.zeros((0, 3))
             cpu["map"] += self.cpu_clock() - c1
             self._pending.append((t_kf, est, pts))
             self._newest_event_s = max(self._newest_event_s, t_kf)
