@@ -56,11 +56,9 @@ class MissionConfig(Section):
     # The map and the LiDAR follower take each sweep de-skewed to its end, by the LIO's own
     # IMU propagation (`LioOdometry.deskew`), as they put it in the world through the pose at
     # its end (`OccupancyMap.update_from_scan` assumes a de-skewed sweep). The trot pitches
-    # the body by 2-3° at ~3 Hz, up to ~40°/s, so a raw point taken 50 ms before the sweep's
-    # end can read several centimetres high or low at 3 m. In the endurance run (54-61 s, a
-    # replay) 20-90 points a sweep beside the Husky read 0.10-0.14 m above the floor, under
-    # the true pose at the sweep's end as under the estimate: not the estimate's error.
-    # False: the raw sweep, as before.
+    # the body by 2-3° at ~3 Hz, so a raw sweep is smeared by centimetres at a few metres:
+    # the global map built from raw sweeps had a 70 mm median distance to the true surfaces
+    # against 22 mm de-skewed (`bench.map_deskew`, seed 1, 60 s). False: the raw sweep.
     deskew_sweeps: bool = True
     log_rate_hz: float = Field(10.0, gt=0)
     tracked_tolerance_m: float = Field(1.0, gt=0)  # a track counts only within this of the truth
