@@ -9,7 +9,9 @@ map holds since 2026-12-24) and from the raw sweeps (what it held before). Each 
 `msotq.eval.map_accuracy` against the true world in the simulator's frame (evaluation only):
 each point's distance to the nearest box or the floor. The trot pitches the body by 2-3° at
 about 3 Hz, so a raw sweep is smeared by centimetres at a few metres; the run's APE is given
-too, since the map's error holds the pose error as well.
+too, since the map's error holds the pose error as well. Of the points farther than 0.1 m from
+every surface, the share within 0.8 m of the Husky's true path is its trail (the global map
+keeps every sweep's hits on the moving target).
 """
 
 from __future__ import annotations
@@ -18,10 +20,11 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from bench._common import markdown_table, save_results
 from msotq.config import load_config
-from msotq.eval.map_accuracy import map_accuracy
+from msotq.eval.map_accuracy import map_accuracy, surface_distance_m
 from msotq.geometry import transform_points, voxel_downsample
 from msotq.mission import Mission, anchor_yaw_translation, write_outputs
 from msotq.slam import fused_driver
@@ -61,12 +64,22 @@ def main() -> None:
     have = np.isfinite(est_T[:, 0, 0])
     i0 = int(np.argmax(have))
     T_sim_est = anchor_yaw_translation(gt_T[i0], est_T[i0])
-    scores = {"de-skewed (the map now)": result.report["map_accuracy"],
-              "raw": map_accuracy(transform_points(T_sim_est, raw_map), mission.sim.spec.boxes)}
+    maps_sim = {"de-skewed (the map now)": transform_points(T_sim_est, slam.map_points()),
+                "raw": transform_points(T_sim_est, raw_map)}
+    target_path = cKDTree(np.stack(mission.log.gt_target_xyz)[:, :2])
+    scores = {}
+    for name, pts in maps_sim.items():
+        a = map_accuracy(pts, mission.sim.spec.boxes)
+        # Of the points off every static surface, those near the Husky's path: its trail.
+        far = pts[surface_distance_m(pts, mission.sim.spec.boxes) > a["within_m"]]
+        a["far_near_target_path_fraction"] = float(np.mean(target_path.query(far[:, :2])[0] <= 0.8)) \
+            if len(far) else float("nan")
+        scores[name] = a
     rows = [[name, a["n_points"], 1e3 * a["median_m"], 1e3 * a["p90_m"], 1e3 * a["p95_m"],
-             100 * a["within_fraction"]] for name, a in scores.items()]
+             100 * a["within_fraction"], 100 * a["far_near_target_path_fraction"]] for name, a in scores.items()]
     print(f"seed {args.seed}, {args.duration:.0f} s; APE RMSE {1e3 * result.report['slam_ape_m']['rmse']:.1f} mm")
-    print(markdown_table(["sweeps", "map points", "median [mm]", "p90 [mm]", "p95 [mm]", "within 0.1 m [%]"], rows))
+    print(markdown_table(["sweeps", "map points", "median [mm]", "p90 [mm]", "p95 [mm]", "within 0.1 m [%]",
+                          "of the rest, within 0.8 m of the Husky's path [%]"], rows))
     path = save_results(args.name, {"seed": args.seed, "duration_s": args.duration, "maps": scores,
                                     "slam_ape_m": result.report["slam_ape_m"]})
     print(f"saved {path}")
