@@ -237,8 +237,8 @@ def test_dead_end_turns_then_leaves() -> None:
 def test_turning_in_place_goes_on_to_turn_in_place_until_deg() -> None:
     """A target off to the side beyond `turn_in_place_beyond_deg`: TRACK turns in place. With
     `turn_in_place_until_deg` it goes on turning in place until the target is within that
-    angle; without it (the default) the fan takes over as soon as the target is back inside
-    the first angle. Each planner is asked twice: first with the target 80° off, then 55° off."""
+    angle (the default: 40°); without it (None) the fan takes over as soon as the target is
+    back inside the first angle. Each planner is asked twice: first with the target 80° off, then 55° off."""
     occ = build_map(box_world(), [(0.0, 0.0), (2.0, 0.0), (0.0, 2.0), (0.0, -2.0)])
     def planner(**update) -> Planner:
         return Planner.from_config(CFG.model_copy(update={"scoring": CFG.scoring.model_copy(update=update)}), occ)
@@ -252,7 +252,7 @@ def test_turning_in_place_goes_on_to_turn_in_place_until_deg() -> None:
     assert res.mode == PlannerMode.TRACK and in_place(res) and res.reference.poses_xyyaw[-1, 2] < -1.0
     assert in_place(first.plan(pose_at(0, 0, 0, 0.1), bearing(-55.0)))  # still turning
     assert not in_place(first.plan(pose_at(0, 0, 0, 0.2), bearing(-15.0)))  # within 20°: the fan
-    plain = planner(turn_in_place_beyond_deg=60.0)
+    plain = planner(turn_in_place_beyond_deg=60.0, turn_in_place_until_deg=None)
     assert in_place(plain.plan(pose_at(0, 0, 0, 0.0), bearing(-80.0)))
     assert not in_place(plain.plan(pose_at(0, 0, 0, 0.1), bearing(-55.0)))
     # Anything else in between (here the target lost for a cycle) ends the turn.
@@ -427,15 +427,26 @@ def test_target_driving_away_is_followed_at_speed() -> None:
     assert away[1] == lib.middle[1]  # straight after it
 
 
+def _no_turn_in_place(beyond_deg: float = 180.0):
+    """The planning config with TRACK's turn in place toward a goal off the view moved out to
+    `beyond_deg`: for the tests of ESCAPE's own turns, which that rule would pre-empt once a
+    scan has carried the target past 60°."""
+    return CFG.model_copy(update={"scoring": CFG.scoring.model_copy(
+        update={"turn_in_place_beyond_deg": beyond_deg, "turn_in_place_until_deg": None})})
+
+
 def test_escape_backs_off_from_a_wall_too_close() -> None:
     """Standing 0.25 m from a wall (inside the footprint margin): ESCAPE, stepping straight
     back, away from the true wall."""
     world = box_world(wall(0.35, -2.0, 0.35, 2.0))
     occ = build_map(world, [(-1.0, 0.0), (-1.5, 1.0)])
-    res = Planner.from_config(CFG, occ).plan(pose_at(0.0, 0.0, 0.0), target_at(4.0, 0.0))
-    assert res.mode == PlannerMode.ESCAPE and "backing off" in res.reason
-    xy = res.reference.poses_xyyaw
-    assert xy[-1, 0] < -0.3 and np.allclose(xy[:, 1], 0.0) and np.allclose(xy[:, 2], 0.0)
+    # The A* carrot round the wall lies over 60° off the heading, so with the defaults TRACK
+    # steps clear before it turns to it; without that rule ESCAPE backs off. Straight back either way.
+    for cfg, mode, why in [(CFG, PlannerMode.TRACK, "stepping away"), (_no_turn_in_place(), PlannerMode.ESCAPE, "backing off")]:
+        res = Planner.from_config(cfg, occ).plan(pose_at(0.0, 0.0, 0.0), target_at(4.0, 0.0))
+        assert res.mode == mode and why in res.reason
+        xy = res.reference.poses_xyyaw
+        assert xy[-1, 0] < -0.3 and np.allclose(xy[:, 1], 0.0) and np.allclose(xy[:, 2], 0.0)
 
 
 def test_escape_with_no_path_keeps_turning() -> None:
@@ -444,7 +455,7 @@ def test_escape_with_no_path_keeps_turning() -> None:
     world = box_world(wall(-1.0, -1.0, 1.0, -1.0), wall(-1.0, 1.0, 1.0, 1.0), wall(-1.0, -1.0, -1.0, 1.0),
                       wall(1.0, -1.0, 1.0, 1.0))
     occ = build_map(world, [(0.0, 0.0), (0.2, 0.1)])
-    planner = Planner.from_config(CFG, occ)
+    planner = Planner.from_config(_no_turn_in_place(), occ)
     yaw = 0.0
     for k in range(5):
         res = planner.plan(pose_at(0.0, 0.0, yaw, 0.1 * k), target_at(5.0, 0.0, t=0.1 * k))
@@ -859,8 +870,8 @@ def test_a_robot_backed_up_to_a_wall_can_still_walk_away() -> None:
 def test_a_target_behind_is_turned_to_in_place_not_looped_round_to() -> None:
     """The target 3 m straight behind on open floor: every trajectory of the fan ends within
     90° of the heading and would carry the robot away on a wide arc, so TRACK turns in place
-    toward it (the position held, the yaw going its shorter way round); at 100° off, a
-    trajectory of the fan can end facing it, and TRACK scores the library as usual."""
+    toward it (the position held, the yaw going its shorter way round); at 30° off, within
+    the 40° to which such a turn goes on, TRACK scores the library as usual."""
     world = box_world()
     occ = build_map(world, [(0, 0), (-2.0, 0.0), (2.0, 0.0)])
     planner = Planner.from_config(CFG, occ)
@@ -870,7 +881,7 @@ def test_a_target_behind_is_turned_to_in_place_not_looped_round_to() -> None:
     assert np.allclose(poses[:, :2], 0.0)
     assert poses[-1, 2] == pytest.approx(np.arctan2(0.3, -3.0), abs=1e-6)  # +174°: turning left
     assert np.all(np.diff(poses[:, 2]) >= 0.0)
-    off = np.deg2rad(100.0)
+    off = np.deg2rad(30.0)
     res = planner.plan(pose_at(0.0, 0.0, 0.0, t=0.1), target_at(3.0 * np.cos(off), 3.0 * np.sin(off), t=0.1))
     assert res.mode == PlannerMode.TRACK and res.scores is not None
 
@@ -985,7 +996,7 @@ def test_escape_scans_toward_the_target_again_after_another_mode() -> None:
     world = box_world(wall(-1.0, -1.0, 1.0, -1.0), wall(-1.0, 1.0, 1.0, 1.0), wall(-1.0, -1.0, -1.0, 1.0),
                       wall(1.0, -1.0, 1.0, 1.0))
     occ = build_map(world, [(0.0, 0.0), (0.2, 0.1)])
-    planner = Planner.from_config(CFG, occ)
+    planner = Planner.from_config(_no_turn_in_place(120.0), occ)  # the targets on the sides stay ESCAPE's
 
     def turn(res) -> float:
         return float(res.reference.poses_xyyaw[-1, 2] - res.reference.poses_xyyaw[0, 2])

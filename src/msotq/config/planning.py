@@ -124,16 +124,23 @@ class ScoringConfig(Section):
     # ... at the scan's rate. (The two falls of a 4-seed sweep during such turns were the Husky
     # driving into the A1, not the turn: `sim.target.yield_distance_m` and give_way fix that.)
     face_target_yaw_rate_radps: float = Field(0.6, gt=0.0)
-    # Farther off the heading than this, the goal (the target, or the A* carrot) lies where no
-    # trajectory of the library (end headings within ±90°) can end facing it within the view
-    # factor's 30°: TRACK turns in place toward it first, at this rate. (Seed 9, 2026-12-20:
-    # the Husky drove back past the A1, and the fan's widest arc took the A1 on a 2 m-radius
-    # loop away from it for 14 s, until the LiDAR follower lost it 7 m off.)
-    turn_in_place_beyond_deg: float = Field(120.0, gt=0.0, le=180.0)
+    # Farther off the heading than this, the goal (the target, or the A* carrot) lies outside
+    # the camera's ±43° with a margin: TRACK turns in place toward it first, at this rate, and
+    # (`turn_in_place_until_deg`) goes on until it is within 40°, in the camera's view. The
+    # fan cannot turn the robot there: each of its curves starts straight (zero yaw rate), and
+    # replanned every 0.1 s only the start of one is ever followed, so that even the widest
+    # arc turned the A1 at 0.22-0.25 rad/s. The sweep's losses at 25bead1 (2026-12-24) began
+    # so: the Husky drove off past the A1's side, 70-118° off the heading, and the A1, on the
+    # LiDAR follower alone, arced after it at 0.6 m/s while the gap grew from 1.5 m to 5-6 m,
+    # until a block hid the Husky (seed 3 at 44-53 s, seed 9 at 160-172 s: their planner
+    # logs, ground truth for evaluation only). It was 120° (the fan's ±90° end headings plus
+    # the view factor's 30°) until then: seed 9, 2026-12-20, the widest arc took the A1 on a
+    # 2 m-radius loop away from a Husky behind it.
+    turn_in_place_beyond_deg: float = Field(60.0, gt=0.0, le=180.0)
     # Once turning in place, go on until the goal is within this (None: stop turning as soon
-    # as it is back within turn_in_place_beyond_deg). With a low turn_in_place_beyond_deg the
-    # fan's arcs (at most 90° over 3.5 s) would otherwise take over again at its edge.
-    turn_in_place_until_deg: float | None = Field(None, ge=0.0, le=180.0)
+    # as it is back within turn_in_place_beyond_deg). Else the fan's gentle arcs take over
+    # again at that edge, still outside the camera's view.
+    turn_in_place_until_deg: float | None = Field(40.0, ge=0.0, le=180.0)
     turn_in_place_yaw_rate_radps: float = Field(1.0, gt=0.0)
     # Nearer than this the target is driving at the robot: back away (GIVE_WAY). Above the
     # Husky's own yield distance (1 m base to base), so that the two never wait on each other.

@@ -5,7 +5,8 @@ TRACK   target visible or predicted: score the peacock library on the map (S = M
         its poses to the MPC as the reference; replanned every cycle (≥ 10 Hz), so only the
         first step of each is ever followed. When the straight line to the target crosses
         an obstacle, D is taken toward a carrot on the A* path instead. A goal more than
-        120° off the heading (no trajectory can end facing it) is turned to in place first.
+        60° off the heading (outside the camera's view) is turned to in place first, until
+        within 40°: the fan's curves all start straight, so replanned it barely turns.
 ESCAPE  tracking, but every peacock trajectory is invalid (a dead end, a wall across the
         fan, the robot too close to an obstacle): back off straight back when the robot is
         inside its footprint margin; else follow the A* path to the target slowly, turning
@@ -213,11 +214,11 @@ class Planner:
         self._turning_in_place = off_rad > turn_beyond_rad
         if self._turning_in_place:
             self.mode = PlannerMode.TRACK
-            step = self._step_clear(t, x, "target behind: stepping away from the obstacle to turn to it")
+            step = self._step_clear(t, x, "goal off the camera's view: stepping away from the obstacle to turn to it")
             if step is not None:
                 return PlanResult(PlannerMode.TRACK, step[0], step[1])
             return PlanResult(PlannerMode.TRACK, self._rotate_reference(t, x, to_goal, None, sc.turn_in_place_yaw_rate_radps),
-                              "target behind: turning in place to face it")
+                              "goal off the camera's view: turning in place to face it")
         row_cap = None
         if cfg_d is sc:  # heading for the target itself (not a carrot): come to rest at the following distance
             row_cap = self._approach_speed_cap(x, target_xy, target_velocity_xy)
