@@ -436,8 +436,8 @@ def _no_turn_in_place(beyond_deg: float = 180.0):
 
 
 def test_escape_backs_off_from_a_wall_too_close() -> None:
-    """Standing 0.25 m from a wall (inside the footprint margin): ESCAPE, stepping straight
-    back, away from the true wall."""
+    """Standing 0.25 m from a wall (inside the footprint margin): a step straight back, away
+    from the true wall (ESCAPE's back-off, or TRACK's step clear before a turn in place)."""
     world = box_world(wall(0.35, -2.0, 0.35, 2.0))
     occ = build_map(world, [(-1.0, 0.0), (-1.5, 1.0)])
     # The A* carrot round the wall lies over 60° off the heading, so with the defaults TRACK
