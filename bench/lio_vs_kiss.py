@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from bench._common import markdown_table, save_results
 from msotq.config import load_config
 from msotq.eval.ape import ape
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.slam.lio import LioOdometry
 from msotq.types import ImuBatch, LidarScan
 

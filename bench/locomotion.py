@@ -229,7 +229,7 @@ class ArenaRun(FallCounter):
         from msotq.locomotion import Locomotion
         from msotq.locomotion.odometry import LegInertialOdometry
         from msotq.sim.a1_motion import WalkingMotion, ghost_pair, place_on_feet
-        from msotq.sim.world_sim import Simulation
+        from msotq.sim.simulation import Simulation
 
         self.cfg = load_config(overrides={"sim": {"world": {"scenario": scenario, "n_blocks": n_blocks}},
                                           "locomotion": loco_overrides or {}})

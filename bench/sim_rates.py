@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates               # 10 simulated s
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates --duration 20 --record
 
-Runs `msotq.sim.world_sim.Simulation` (default scenario, seed 1, all sensors) and reads its
+Runs `msotq.sim.simulation.Simulation` (default scenario, seed 1, all sensors) and reads its
 per-component timers; `--record` also times a full `record_run` (bag serialisation included).
 Times are process CPU (what the simulator costs; on a shared machine the wall time also
 includes waiting for a core) and wall. Peers measured in the same world and run: one `rayTestBatch` of a whole 16x1024 sweep
@@ -22,7 +22,7 @@ from pathlib import Path
 from bench._common import markdown_table, save_results
 from msotq.config import load_config
 from msotq.sim.sensors import RENDER_FAR_M, lidar_directions, projection_matrix, view_matrix
-from msotq.sim.world_sim import Simulation
+from msotq.sim.simulation import Simulation
 
 
 def peers(sim: Simulation, repeats: int = 5) -> dict[str, float]:
@@ -86,7 +86,7 @@ def main() -> None:
     results["lidar_sliced_over_one_batch"] = results["lidar_sweep_s"] / peer["lidar_one_batch_s"]
     results["rgbd_frame_over_bare_render"] = results["rgbd_frame_s"] / peer["camera_bare_render_s"]
     if args.record:
-        from msotq.sim.recorder import record_run
+        from msotq.sim.bag_recorder import record_run
 
         with tempfile.TemporaryDirectory() as tmp:
             w0, c0 = time.perf_counter(), time.process_time()

@@ -17,7 +17,7 @@ from bench._common import save_results
 
 def main() -> None:
     from msotq.config import load_config
-    from msotq.eval.slam_bench import MODES, bench_dataset, markdown, ratios
+    from msotq.app.slam_table import MODES, bench_dataset, markdown, ratios
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", type=Path, required=True, help="recordings with ground truth")

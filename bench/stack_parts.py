@@ -35,7 +35,7 @@ from msotq.geometry.voxel import voxel_downsample
 from msotq.locomotion.controller import Locomotion
 from msotq.locomotion.core_controller import CoreLocomotion
 from msotq.planning.occupancy import OccupancyMap
-from msotq.sim.world_sim import Simulation
+from msotq.sim.simulation import Simulation
 from msotq.slam.vo_features import OrbDetector
 
 

@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 from bench._common import markdown_table, save_results  # noqa: E402
 from msotq.config.vo import VoConfig  # noqa: E402
 from msotq.eval.ape import ape  # noqa: E402
-from msotq.eval.trajectory import Trajectory  # noqa: E402
+from msotq.types import Trajectory  # noqa: E402
 from msotq.slam.vo import StereoVO  # noqa: E402
 from msotq.types import ImuBatch  # noqa: E402
 

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from msotq.errors import InputError
 from msotq.eval.ape import ape, umeyama_se3
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.io.tum import read_tum, write_tum
 
 

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from msotq.cli import main
 from msotq.eval.ape import ape
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.io.tum import read_kitti_poses, write_kitti, write_tum
 
 

@@ -5,7 +5,7 @@ import pytest
 
 from msotq.errors import InputError
 from msotq.eval.map_accuracy import map_accuracy, surface_distance_m
-from msotq.sim.world import Box
+from msotq.sim.world_spec import Box
 
 
 def test_distances_to_a_yawed_box_and_the_floor_are_exact() -> None:

@@ -23,7 +23,7 @@ CAMERA_BLACK = (3.0, 5.0)
 
 
 def record(out, duration_s: float):
-    from msotq.sim.recorder import record_run
+    from msotq.sim.bag_recorder import record_run
 
     cfg = load_config(overrides={"sim": {"a1_motion": {"mode": "kinematic"}}})
     record_run(cfg, seed=2, duration_s=duration_s, out_dir=out, progress=False,

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from msotq.errors import DataError
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.io.pcd import read_pcd, write_pcd
 from msotq.io.tum import read_kitti_poses, read_tum, write_kitti, write_tum
 

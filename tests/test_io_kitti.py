@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from msotq.errors import DataError
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.io import detect_format, open_dataset
 from msotq.io.kitti import KittiOdometry, azimuth_time_fraction
 from msotq.io.tum import write_kitti

@@ -20,7 +20,7 @@ from msotq.calibration import Calibration  # noqa: E402
 from msotq.errors import DataError  # noqa: E402
 from msotq.io import detect_format, event_stamp_s, open_dataset  # noqa: E402
 from msotq.io.tum import write_tum  # noqa: E402
-from msotq.eval.trajectory import Trajectory  # noqa: E402
+from msotq.types import Trajectory  # noqa: E402
 from msotq.types import ImuSample, LidarScan, RgbdFrame, StereoPair  # noqa: E402
 
 FORMATS = ["ros1", "ros2_sqlite3", "ros2_mcap"]

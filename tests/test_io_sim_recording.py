@@ -1,6 +1,6 @@
 """Our sim recordings through `open_dataset`: bags written by the recorder's own writer.
 
-The fast test writes a tiny recording with `msotq.sim.recorder.BagWriter` (the recorder's
+The fast test writes a tiny recording with `msotq.sim.bag_recorder.BagWriter` (the recorder's
 exact topics and message layout) from known messages; the slow one records 2 s of the real
 simulation and checks rates, order and calibration.
 """
@@ -48,7 +48,7 @@ def _scan(k: int) -> LidarScan:
 
 
 def write_recording(out: Path, n_scans: int = 8) -> Calibration:
-    from msotq.sim.recorder import BagWriter, write_tum
+    from msotq.sim.bag_recorder import BagWriter, write_tum
 
     cal = _calibration()
     out.mkdir(parents=True)
@@ -122,7 +122,7 @@ def test_recorder_tf_static_and_camera_info_give_the_same_calibration(tmp_path):
 @pytest.mark.slow
 def test_two_second_simulated_recording(tmp_path):
     from msotq.config import load_config
-    from msotq.sim.recorder import record_run
+    from msotq.sim.bag_recorder import record_run
 
     record_run(load_config(), seed=1, duration_s=2.0, out_dir=tmp_path / "rec", progress=False)
     ds = open_dataset(tmp_path / "rec")

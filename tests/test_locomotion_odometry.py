@@ -13,7 +13,7 @@ from msotq.config.sim import A1MotionConfig
 from msotq.locomotion.estimator import BodyState
 from msotq.locomotion.odometry import LegInertialOdometry
 from msotq.sim.a1_motion import PathFollower, cross_track_m, follow_route
-from msotq.sim.target import TimedPath
+from msotq.sim.target_motion import TimedPath
 
 
 def _state(yaw_rad: float, v_level: tuple[float, float]) -> BodyState:

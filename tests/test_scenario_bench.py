@@ -8,7 +8,7 @@ import pytest
 
 from msotq.errors import InputError
 from msotq.errors import DataError
-from msotq.eval.scenario_bench import aggregate, merge_sweeps, parse_seeds, run_sweep, success, write_sweep
+from msotq.app.scenario_sweep import aggregate, merge_sweeps, parse_seeds, run_sweep, success, write_sweep
 
 
 def square_job(x: int) -> dict:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from msotq.config import load_config
-from msotq.sim.world_sim import Simulation
+from msotq.sim.simulation import Simulation
 
 
 def test_kinematic_follower_stays_behind_the_target_and_vibrates() -> None:

@@ -22,7 +22,7 @@ RATES = {"/lidar/points": 10.0, "/imu/data": 200.0, "/camera/color/image_raw": 3
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from msotq.sim.recorder import record_run
+    from msotq.sim.bag_recorder import record_run
 
     out = tmp_path_factory.mktemp("rec")
     record_run(load_config(), seed=1, duration_s=DURATION_S, out_dir=out, progress=False)
@@ -124,7 +124,7 @@ def test_interrupted_recording_closes_the_bag(tmp_path: Path) -> None:
     """Ctrl-C midway (raised from the A1's motion source): the bag is closed and readable and the
     summary says it was interrupted."""
     from msotq.sim.a1_motion import KinematicFollower
-    from msotq.sim.recorder import record_run
+    from msotq.sim.bag_recorder import record_run
 
     class Interrupting:
         def __init__(self) -> None:

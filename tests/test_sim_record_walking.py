@@ -21,7 +21,7 @@ DURATION_S = 5.0
 @pytest.fixture(scope="module")
 def walking_recording(tmp_path_factory):
     from msotq.sim.a1_motion import WalkingFollower
-    from msotq.sim.recorder import record_run
+    from msotq.sim.bag_recorder import record_run
 
     # A coarse LiDAR keeps the test quick; the walking does not depend on the point count.
     cfg = load_config(overrides={"sim": {"lidar": {"azimuth_steps": 128}}})
@@ -85,7 +85,7 @@ def test_walking_recording_imu_shows_the_gait(walking_recording) -> None:
 
 
 def test_walking_needs_the_imu(tmp_path) -> None:
-    from msotq.sim.recorder import record_run
+    from msotq.sim.bag_recorder import record_run
 
     with pytest.raises(InputError, match="needs the imu"):
         record_run(load_config(), seed=1, duration_s=1.0, out_dir=tmp_path / "rec", progress=False,

@@ -13,7 +13,7 @@ from msotq.config.sim import ImuConfig, LidarConfig, RgbdConfig, StereoConfig
 from msotq.geometry.se3 import make_T
 from msotq.sim.robots import ALL_GROUPS, SENSOR_RAY_MASK, load_a1
 from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, R_base_optical, RgbdCamera, StereoCamera
-from msotq.sim.world import make_texture
+from msotq.sim.world_spec import make_texture
 
 ROOM_HALF_M = (3.0, 2.0)  # inner half size of the test room in x and y
 ROOM_HEIGHT_M = 2.5
@@ -241,7 +241,7 @@ def test_imu_integrates_to_the_ground_truth_pose() -> None:
     """The simulator's IMU over 2 s of the kinematic A1's vibrating walk. The initial state is
     taken from ground truth on purpose: this test isolates the IMU model. The simulated run is
     noise-free; the noisy case feeds the same physics-tick states through a BMI088 `Imu`."""
-    from msotq.sim.world_sim import Simulation
+    from msotq.sim.simulation import Simulation
     from scipy.spatial.transform import Rotation
 
     over = {"sim": {"world": {"scenario": "open", "n_blocks": 0}, "a1_motion": {"follow_distance_m": 1.0},

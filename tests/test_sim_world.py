@@ -5,8 +5,8 @@ import pytest
 
 from msotq.config import load_config
 from msotq.errors import SimError
-from msotq.sim.target import astar, drive_polyline, target_path
-from msotq.sim.world import Box, build_world_spec
+from msotq.sim.target_motion import astar, drive_polyline, target_path
+from msotq.sim.world_spec import Box, build_world_spec
 
 SCENARIOS = ["default", "corridor", "blocks", "open"]
 HUSKY_HALF_WIDTH_M = 0.34  # husky.urdf: 0.67 m over the wheels
@@ -129,7 +129,7 @@ def test_target_waits_for_an_a1_in_its_way() -> None:
     """The Husky drives +x at 0.3-1 m/s toward an A1 standing at x = 4: it stops with its
     base `yield_distance_m` from the A1's (within one 2 ms step of travel), waits there, and
     drives on once the A1 has stepped aside. It also does not turn beside a near A1."""
-    from msotq.sim.target import TargetMotion
+    from msotq.sim.target_motion import TargetMotion
 
     cfg = load_config().sim.target.model_copy(update={"stop_probability": 0.0})
     route = np.array([[0.0, 0.0], [8.0, 0.0], [8.0, 4.0]])

@@ -10,7 +10,7 @@ import pytest
 
 from msotq.errors import InputError
 from msotq.perception.camera_model import R_body_optical, camera_info
-from msotq.perception.target import TargetLocator, nearest_dominant_cluster
+from msotq.perception.target_locator import TargetLocator, nearest_dominant_cluster
 from msotq.types import DepthImage, Detection, LidarScan, PoseEstimate
 
 INFO = camera_info(320, 240, 87.0)

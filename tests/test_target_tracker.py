@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from msotq.errors import InputError
-from msotq.perception.target import TargetMeasurement
+from msotq.perception.target_locator import TargetMeasurement
 from msotq.perception.tracker import TargetTracker
 from msotq.types import TrackStatus
 

@@ -16,7 +16,7 @@ from msotq.calibration import Calibration
 from msotq.config.vo import StereoMatchConfig, VoConfig
 from msotq.errors import InputError
 from msotq.eval.ape import ape
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.geometry.se3 import exp_so3, inv_se3, log_so3, make_T
 from msotq.slam.vo import StereoVO, VoState, integrate_gyro
 from msotq.slam.vo_features import (Features, OrbDetector, bucket, match_stereo, to_grey, triangulate,
@@ -329,7 +329,7 @@ def test_sim_walk_vio_within_one_percent_and_better_than_vo(tmp_path, seed):
     path (the issue's figure), and VIO no worse than VO. Minutes of simulation: slow."""
     from msotq.config import load_config
     from msotq.io import open_dataset
-    from msotq.sim.recorder import record_run
+    from msotq.sim.bag_recorder import record_run
 
     # LiDAR and RGB-D nearly off: they cost most of the simulation time and the VO needs neither.
     cfg = load_config(overrides={"sim": {"rgbd": {"rate_hz": 0.5}, "lidar": {"rate_hz": 0.5}}})

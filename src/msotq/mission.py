@@ -211,15 +211,15 @@ class Mission:
         from msotq.locomotion.controller import Locomotion
         from msotq.perception.detector import Detector
         from msotq.perception.lidar_follow import LidarTargetFollower
-        from msotq.perception.target import TargetLocator
+        from msotq.perception.target_locator import TargetLocator
         from msotq.perception.tracker import TargetTracker
         from msotq.planning.planner import Planner
         from msotq.sim.a1_motion import WalkingMotion
-        from msotq.sim.world_sim import Simulation
+        from msotq.sim.simulation import Simulation
         from msotq.slam.fused_driver import FusedDriver
         from msotq.slam.fusion import FusionGraph
         from msotq.slam.lio import LioOdometry
-        from msotq.slam.runner import LidarOdometryDriver
+        from msotq.slam.lidar_driver import LidarOdometryDriver
         from msotq.slam.vo import StereoVO
         from msotq.slam.vo_driver import StereoOdometryDriver
 
@@ -287,7 +287,7 @@ class Mission:
                                                    initializer=self._note_worker_clock)
             self._detect_pool.submit(int).result()  # started, and its CPU clock known
         self._last_plan = None
-        self.recorder = None  # `--record`: a msotq.eval.record.RunRecorder, fed from the hooks below
+        self.recorder = None  # `--record`: a msotq.eval.run_recording.RunRecorder, fed from the hooks below
 
     # -- the loop --------------------------------------------------------------------------
     def step(self) -> None:
@@ -665,11 +665,11 @@ def code_version() -> dict:
 
 def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) -> MissionResult:
     """Report, figures, trajectories, maps and config of a (possibly interrupted) run."""
-    from msotq.eval import figures
+    from msotq.eval import report_figures
     from msotq.eval.ape import ape
     from msotq.eval.map_accuracy import map_accuracy
     from msotq.eval.tracking import tracked_mask, tracking_metrics
-    from msotq.eval.trajectory import Trajectory
+    from msotq.types import Trajectory
     from msotq.io.pcd import write_pcd
     from msotq.io.tum import write_tum
 
@@ -773,17 +773,17 @@ def write_outputs(mission: Mission, out_dir: Path, interrupted: bool = False) ->
         report["octomap_error"] = str(e)
 
     obstacles = [(b.center_m[:2], b.half_extents_m[:2], b.yaw_rad) for b in mission.sim.spec.boxes]
-    files["top_view.png"] = figures.top_view(out / "top_view.png", gt_T[:, :2, 3], tgt_gt[:, :2], obstacles,
+    files["top_view.png"] = report_figures.top_view(out / "top_view.png", gt_T[:, :2, 3], tgt_gt[:, :2], obstacles,
                                              est_in_sim[have, :2, 3], title="A1 following the target")
     if pts is not None and len(pts):
         map_sim = pts @ T_sim_est[:3, :3].T + T_sim_est[:3, 3]
         report["map_accuracy"] = map_accuracy(map_sim, mission.sim.spec.boxes)  # evaluation: the true world
-        files["map.png"] = figures.map_with_trajectories(out / "map.png", map_sim, est_in_sim[have, :3, 3], gt_T[:, :3, 3])
+        files["map.png"] = report_figures.map_with_trajectories(out / "map.png", map_sim, est_in_sim[have, :3, 3], gt_T[:, :3, 3])
     dist = np.linalg.norm(gt_T[:, :2, 3] - tgt_gt[:, :2], axis=1)
-    files["distance.png"] = figures.distance_and_visibility(out / "distance.png", t, dist, np.asarray(g.visible_gt),
+    files["distance.png"] = report_figures.distance_and_visibility(out / "distance.png", t, dist, np.asarray(g.visible_gt),
                                                            mission.cfg.planning.scoring.following_distance_m)
     if isinstance(report.get("slam_ape_m"), dict) and "rmse" in report["slam_ape_m"]:
-        files["ape.png"] = figures.ape_table(out / "ape.png", {"fused": report["slam_ape_m"]})
+        files["ape.png"] = report_figures.ape_table(out / "ape.png", {"fused": report["slam_ape_m"]})
     (out / "report.json").write_text(json.dumps(report, indent=1, default=_jsonable))
     files["report.json"] = out / "report.json"
     (out / "report.md").write_text(report_markdown(report))
@@ -911,14 +911,14 @@ def _event_detail(e: dict) -> str:
 def run_mission(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Path, progress: bool = True,
                 record: bool = False) -> MissionResult:
     """Build, run and report one closed-loop mission; on Ctrl-C the report covers what ran.
-    `record` also writes the rerun `.rrd` and the MCAP bag (`msotq.eval.record`)."""
+    `record` also writes the rerun `.rrd` and the MCAP bag (`msotq.eval.run_recording`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)
     mission = Mission(cfg, seed, duration_s)
     try:
         if record:
-            from msotq.eval.record import RunRecorder
+            from msotq.eval.run_recording import RunRecorder
 
             mission.recorder = RunRecorder(out, cfg, mission.calibration)
         completed = mission.run(progress=progress)

@@ -23,7 +23,7 @@ def bench_slam(
     """APE MEAN/MEDIAN/MIN/RMSE per mode and recording (the paper's Table 1), as markdown and JSON."""
     from msotq.config import load_config, save_config
     from msotq.errors import InputError
-    from msotq.eval.slam_bench import MODES, bench_dataset, markdown, ratios
+    from msotq.app.slam_table import MODES, bench_dataset, markdown, ratios
 
     chosen = tuple(m.strip() for m in modes.split(",") if m.strip())
     unknown = [m for m in chosen if m not in MODES]
@@ -58,7 +58,7 @@ def bench_track(
     from msotq.cli.common import check_duration
     from msotq.config import config_to_yaml, load_config, save_config
     from msotq.errors import InputError
-    from msotq.eval.scenario_bench import Job, aggregate, markdown, parse_seeds, run_sweep, write_sweep
+    from msotq.app.scenario_sweep import Job, aggregate, markdown, parse_seeds, run_sweep, write_sweep
 
     check_duration(duration)
     if workers < 1:
@@ -84,7 +84,7 @@ def bench_merge(
     out: Path = typer.Option(Path("out/bench_merge"), "--out", "-o", help="Output folder for the merged table."),
 ) -> None:
     """One table from several sweeps: halves run at different times or on different machines."""
-    from msotq.eval.scenario_bench import aggregate, markdown, merge_sweeps, write_sweep
+    from msotq.app.scenario_sweep import aggregate, markdown, merge_sweeps, write_sweep
 
     rows = merge_sweeps(sweeps)
     out_dir = prepare_out_dir(out)

@@ -31,7 +31,7 @@ def dataset(
     frames_per_world: int = typer.Option(20, help="Frames rendered in each world."),
     val_every: int = typer.Option(10, help="Every k-th world goes to the validation split (0: none)."),
     negative_fraction: float = typer.Option(0.15, help="Share of frames without the Husky."),
-    source: str = typer.Option("sim", help="sim: the mission's worlds (msotq.sim.world); boxes: a "
+    source: str = typer.Option("sim", help="sim: the mission's worlds (msotq.sim.world_spec); boxes: a "
                                "simpler textured-box arena, cheaper to render."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
 ) -> None:

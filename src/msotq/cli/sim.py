@@ -40,8 +40,8 @@ def record(
     out_dir = prepare_out_dir(out)
     save_config(cfg, out_dir)
 
-    from msotq.sim.recorder import record_run
-    from msotq.sim.world_sim import ALL_SENSORS
+    from msotq.sim.bag_recorder import record_run
+    from msotq.sim.simulation import ALL_SENSORS
 
     chosen = frozenset(x.strip() for x in sensors.split(",") if x.strip())
     if not chosen or not chosen <= ALL_SENSORS:

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from msotq.errors import InputError
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """How well the built point-cloud map (`map.pcd`) lies on the simulated world's surfaces.
 
 Evaluation only: each map point's distance to the nearest true surface, the world's boxes
-(walls and blocks, `msotq.sim.world.Box`) and the floor (z = 0), in the simulator's frame.
+(walls and blocks, `msotq.sim.world_spec.Box`) and the floor (z = 0), in the simulator's frame.
 The map is the SLAM's, put in that frame by the same anchoring as the trajectories
 (`msotq.mission.write_outputs`); so its error holds the pose error as well as the sweeps'
 own (range noise, de-skew, the voxel grid). Points on the moving target, which the map

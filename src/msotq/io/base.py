@@ -17,7 +17,7 @@ from typing import Union
 import numpy as np
 
 from msotq.calibration import Calibration
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.types import ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair
 
 Event = Union[LidarScan, ImuSample, StereoPair, RgbdFrame]

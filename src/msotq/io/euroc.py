@@ -18,7 +18,7 @@ import yaml
 
 from msotq.calibration import Calibration
 from msotq.errors import DataError
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.io.base import Dataset, MonotonicFilter, record_imu_gaps
 from msotq.types import CameraInfo, ImuBatch, StereoPair
 

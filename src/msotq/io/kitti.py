@@ -22,7 +22,7 @@ import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.errors import DataError
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.io.base import Dataset, MonotonicFilter, finite_points, record_imu_gaps
 from msotq.io.tum import read_kitti_poses, read_times
 from msotq.types import CameraInfo, ImuBatch, LidarScan, StereoPair

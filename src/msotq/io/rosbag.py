@@ -18,7 +18,7 @@ import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.errors import DataError
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 from msotq.io.base import (Dataset, Event, MonotonicFilter, finite_points, new_stats, record_imu_gaps,
                            time_ordered)
 from msotq.types import CameraInfo, DepthImage, Image, ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair

@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from msotq.errors import DataError
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 
 
 def _load_table(path: Path, ncols: int, what: str) -> np.ndarray:

@@ -83,7 +83,7 @@ SCENARIOS = ("default", "corridor", "blocks", "open")
 class SceneRenderer:
     """One pybullet world for one seed, with the Husky and a movable occluder.
 
-    `source="sim"` builds the mission's world (`msotq.sim.world`), with the scenario cycling
+    `source="sim"` builds the mission's world (`msotq.sim.world_spec`), with the scenario cycling
     with the seed; `source="boxes"` builds a simpler arena of textured boxes on a textured
     plane, a second look that widens the training distribution.
     """
@@ -151,7 +151,7 @@ class SceneRenderer:
             self._obstacles_xy.append((xy, half[:2]))
 
     def _build_sim_world(self, world: WorldConfig, texture_dir: Path) -> None:
-        from msotq.sim.world import build_world_spec, spawn_world
+        from msotq.sim.world_spec import build_world_spec, spawn_world
 
         cfg = world.model_copy(update={"scenario": SCENARIOS[self.seed % len(SCENARIOS)]})
         self._spec = build_world_spec(cfg, self.seed)

@@ -114,7 +114,7 @@ def evaluate_target_position(cfg: Any, n: int, seed: int, max_distance_m: float 
     isolates the perception stage from SLAM error (stated in the result). With `truth_boxes`
     the segmentation-mask box replaces the detector's, to isolate the locator."""
     from msotq.perception.dataset import SceneRenderer
-    from msotq.perception.target import TargetLocator
+    from msotq.perception.target_locator import TargetLocator
 
     detector = Detector.from_config(cfg)
     locator = TargetLocator.from_config(cfg)

@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from msotq.perception.target import TargetMeasurement
+from msotq.perception.target_locator import TargetMeasurement
 from msotq.types import LidarScan, PoseEstimate, TargetState
 
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from msotq.errors import InputError
-from msotq.perception.target import TargetMeasurement
+from msotq.perception.target_locator import TargetMeasurement
 from msotq.types import TargetState, TrackStatus
 
 H = np.hstack([np.eye(3), np.zeros((3, 3))])

@@ -34,13 +34,13 @@ from scipy.ndimage import gaussian_filter1d
 from msotq.config.sim import A1MotionConfig
 from msotq.sim.robots import A1_JOINT_IDS, A1_STAND_HEIGHT_M, A1_STAND_POSE_RAD
 from msotq.sim.sensors import log_so3_small
-from msotq.sim.target import TimedPath
+from msotq.sim.target_motion import TimedPath
 
 if TYPE_CHECKING:
     from msotq.config import MsotqConfig
     from msotq.config.locomotion import LocomotionConfig
     from msotq.locomotion.odometry import LegInertialOdometry
-    from msotq.sim.world_sim import Simulation
+    from msotq.sim.simulation import Simulation
     from msotq.types import VelocityCommand
 
 

@@ -23,9 +23,9 @@ def _first_of(bag: Path, topic: str, pick: int) -> object | None:
 
 def run_demo(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: Path) -> str:
     """Record `duration_s` into `out_dir` (replacing an earlier demo there) and draw the figures."""
-    from msotq.sim.figures import plot_camera, plot_scan, plot_top_view
-    from msotq.sim.recorder import record_run
-    from msotq.sim.world import build_world_spec
+    from msotq.sim.preview_figures import plot_camera, plot_scan, plot_top_view
+    from msotq.sim.bag_recorder import record_run
+    from msotq.sim.world_spec import build_world_spec
 
     if (out_dir / "bag").exists():
         shutil.rmtree(out_dir / "bag")  # the demo folder is ours to overwrite

@@ -213,12 +213,10 @@ class FusedDriver:
 
 
 def make_fused_driver(cfg, dataset, opts) -> FusedDriver:
-    from msotq.slam.lio import LioOdometry
-    from msotq.slam.runner import LidarOdometryDriver
+    from msotq.slam.lidar_driver import make_lidar_driver
     from msotq.slam.vo_driver import make_vio_driver
 
-    lio_cfg = cfg.lio.model_copy(update={"deskew": cfg.lio.deskew and opts.deskew})
-    lio = LidarOdometryDriver(LioOdometry(lio_cfg, dataset.calibration, mode="lio", backend=opts.backend))
+    lio = make_lidar_driver(cfg, dataset, opts, mode="lio")
     has_stereo = "stereo" in dataset.sensors
     vo = make_vio_driver(cfg, dataset, opts) if has_stereo else None
     graph = FusionGraph.from_config(cfg.fusion, dataset.calibration)

@@ -19,6 +19,7 @@ import json
 import logging
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from types import MappingProxyType
 from typing import Callable, Protocol
@@ -28,8 +29,9 @@ import numpy as np
 from msotq.config import MsotqConfig, save_config
 from msotq.errors import InputError
 from msotq.slam.fused_driver import make_fused_driver
+from msotq.slam.lidar_driver import make_lidar_driver
 from msotq.slam.vo_driver import make_vio_driver, make_vo_driver
-from msotq.types import ImuSample, LidarScan, PoseEstimate
+from msotq.types import LidarScan, PoseEstimate
 
 log = logging.getLogger(__name__)
 
@@ -51,46 +53,10 @@ class OdometryDriver(Protocol):
         """The global map (N, 3) in the world frame, or None for a mode without one."""
 
 
-class LidarOdometryDriver:
-    """Buffers IMU samples and runs `LioOdometry.process` on each sweep (at its end time)."""
-
-    def __init__(self, odometry) -> None:
-        from msotq.slam.imu_propagation import ImuBuffer
-
-        self.odometry = odometry
-        self.stats = odometry.stats
-        self._imu = ImuBuffer(self.stats)
-
-    @property
-    def last_timing_ms(self) -> dict:
-        return self.odometry.last_timing_ms
-
-    def feed(self, event: object) -> PoseEstimate | None:
-        if isinstance(event, ImuSample):
-            self._imu.add(event)
-            return None
-        if not isinstance(event, LidarScan):
-            return None
-        est = self.odometry.process(event, self._imu.take())
-        return est if est.valid else None
-
-    def map_points(self) -> np.ndarray | None:
-        return self.odometry.map_points()
-
-
-def _lidar_factory(mode: str) -> Callable[[MsotqConfig, object, RunOptions], OdometryDriver]:
-    def make(cfg: MsotqConfig, dataset, opts: RunOptions) -> OdometryDriver:
-        from msotq.slam.lio import LioOdometry
-
-        lio_cfg = cfg.lio.model_copy(update={"deskew": cfg.lio.deskew and opts.deskew})
-        return LidarOdometryDriver(LioOdometry(lio_cfg, dataset.calibration, mode=mode, backend=opts.backend))
-    return make
-
-
 # mode name -> factory(cfg, dataset, options) -> OdometryDriver. One line per mode.
 MODES = MappingProxyType({
-    "lio": _lidar_factory("lio"),
-    "lo": _lidar_factory("lo"),
+    "lio": partial(make_lidar_driver, mode="lio"),
+    "lo": partial(make_lidar_driver, mode="lo"),
     "vo": make_vo_driver,
     "vio": make_vio_driver,
     "fused": make_fused_driver,
@@ -113,7 +79,7 @@ class RunResult:
     smoothed: object | None = None  # Trajectory of a smoothing mode's keyframes (fused), else None
 
     def trajectory(self):
-        from msotq.eval.trajectory import Trajectory
+        from msotq.types import Trajectory
 
         if not self.poses:
             return Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
@@ -194,7 +160,7 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
     result.files["trajectory.tum"] = write_tum(out / "trajectory.tum", traj)
     smoothed = getattr(driver, "smoothed_trajectory", None)
     if smoothed is not None:  # fused: the keyframe poses as the smoother left them
-        from msotq.eval.trajectory import Trajectory
+        from msotq.types import Trajectory
 
         result.smoothed = Trajectory(*smoothed())
         result.files["trajectory_smoothed.tum"] = write_tum(out / "trajectory_smoothed.tum", result.smoothed)
@@ -224,7 +190,7 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
 
 def kitti_camera_trajectory(traj, calibration):
     """KITTI ground truth's convention: left camera poses in the first camera frame."""
-    from msotq.eval.trajectory import Trajectory
+    from msotq.types import Trajectory
 
     T_base_cam = np.asarray(calibration.T_base_cam_left)
     T_cam_base = np.linalg.inv(T_base_cam)

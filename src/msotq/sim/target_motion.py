@@ -19,7 +19,7 @@ import numpy as np
 
 from msotq.config.sim import TargetConfig
 from msotq.errors import SimError
-from msotq.sim.world import WorldSpec
+from msotq.sim.world_spec import WorldSpec
 
 TRAJ_DT_S = 0.01
 

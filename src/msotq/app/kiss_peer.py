@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from msotq.eval.trajectory import Trajectory
+from msotq.types import Trajectory
 
 
 def run_kiss_icp(scans, T_base_lidar: np.ndarray) -> tuple[Trajectory, list[float]]:

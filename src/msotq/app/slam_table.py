@@ -66,7 +66,7 @@ def common_span(trajectories) -> tuple[float, float]:
 
 def clip_to_span(traj, t0: float, t1: float, tol_s: float = 0.01):
     """The poses of `traj` whose stamps lie in [t0 - tol, t1 + tol]."""
-    from msotq.eval.trajectory import Trajectory
+    from msotq.types import Trajectory
 
     keep = (traj.stamps_s >= t0 - tol_s) & (traj.stamps_s <= t1 + tol_s)
     return Trajectory(traj.stamps_s[keep], traj.poses[keep])
@@ -77,7 +77,7 @@ def _run_mode(ds, path: Path, mode: str, cfg, out_dir: Path, progress: bool) -> 
     from msotq.slam.runner import RunOptions, run_odometry
 
     if mode == "kiss-icp":
-        from msotq.eval.kiss_peer import run_kiss_icp
+        from msotq.app.kiss_peer import run_kiss_icp
 
         traj, times_ms = run_kiss_icp(list(ds.lidar_scans()), ds.calibration.T_base_lidar)
         return {mode: (traj, {"median_frame_ms": float(np.median(times_ms))})}

@@ -1,6 +1,6 @@
 """`--record`: a rerun `.rrd` and a ROS 2 bag (MCAP) of one closed-loop run.
 
-The bag holds the sensor data exactly as `msotq sim record` writes it (`msotq.sim.recorder`:
+The bag holds the sensor data exactly as `msotq sim record` writes it (`msotq.sim.bag_recorder`:
 same topics, encodings, stamps and `/tf_static`), so a run folder with `--record` is also a
 sim recording that `msotq.io.open_dataset(run_dir)` and `msotq slam` read back, plus the
 stack's estimates:
@@ -39,7 +39,7 @@ from msotq.types import Detection, PoseEstimate, TargetState, TrackStatus
 BAG_DIR = "bag"
 _CANDIDATE_SAMPLE_STRIDE = 3  # the viewer needs the fan's shape, not every sample
 RRD_FILE = "run.rrd"
-# The message type of each of `msotq.sim.recorder.TOPICS`, by its key.
+# The message type of each of `msotq.sim.bag_recorder.TOPICS`, by its key.
 SENSOR_MSGTYPES = {
     "lidar": "sensor_msgs/msg/PointCloud2", "imu": "sensor_msgs/msg/Imu", "color": "sensor_msgs/msg/Image",
     "depth": "sensor_msgs/msg/Image", "color_info": "sensor_msgs/msg/CameraInfo", "left": "sensor_msgs/msg/Image",
@@ -65,12 +65,12 @@ def _transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 class McapRunWriter:
-    """The run's ROS 2 bag: sensor topics as `msotq.sim.recorder` writes them, and the estimates."""
+    """The run's ROS 2 bag: sensor topics as `msotq.sim.bag_recorder` writes them, and the estimates."""
 
     def __init__(self, path: Path, cfg: MsotqConfig, calibration: Calibration, camera_rate_hz: float) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        from msotq.sim.recorder import TOPICS, RosMessages
+        from msotq.sim.bag_recorder import TOPICS, RosMessages
 
         self.msgs = RosMessages()
         self.T = self.msgs.store.types
@@ -94,12 +94,12 @@ class McapRunWriter:
         self._write("/tf_static", self.msgs.tf_static(calibration), 0.0)
 
     def _write(self, topic: str, msg: object, log_time_s: float) -> None:
-        from msotq.sim.recorder import to_ns
+        from msotq.sim.bag_recorder import to_ns
 
         self.writer.write(self.conns[topic], to_ns(log_time_s), self.msgs.store.serialize_cdr(msg, self.types[topic]))
         self.count[topic] += 1
 
-    def sensors(self, s) -> None:  # noqa: ANN001 - msotq.sim.world_sim.SimStep
+    def sensors(self, s) -> None:  # noqa: ANN001 - msotq.sim.simulation.SimStep
         m, K = self.msgs, self.topics
         for sample in s.imu:
             self._write(K["imu"], m.imu(sample, self._gyro_var, self._accel_var), s.t_s)

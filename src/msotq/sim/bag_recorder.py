@@ -237,7 +237,7 @@ def record_run(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Pa
     written (summary marked interrupted); the exception is then re-raised.
     """
     from msotq.sim.a1_motion import make_base_motion
-    from msotq.sim.world_sim import ALL_SENSORS, Simulation
+    from msotq.sim.simulation import ALL_SENSORS, Simulation
 
     out = Path(out_dir)
     bag_path = out / "bag"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msotq.sim.world import WorldSpec
+from msotq.sim.world_spec import WorldSpec
 
 
 def plot_top_view(spec: WorldSpec, base_xy: np.ndarray, target_xy: np.ndarray, path: Path) -> Path:
