@@ -7,7 +7,8 @@ outputs under out/bench_closed_loop/. Compute is seconds per simulated second wi
 simulator's physics and rendering excluded, per stage: CPU (process time, which a machine
 shared with other jobs does not inflate, the figure to quote) and wall clock (which it
 does). `--faults` injects faults as `msotq track --faults` does. `--report` tabulates runs
-made elsewhere (`msotq track`, the slow fault test) from their report.json instead of running.
+made elsewhere (`msotq track`, the slow fault test) from their report.json instead of running;
+`--from-json` prints the tables of a results file this bench saved, e.g. bench/results/closed_loop_sweep300.json.
 """
 
 from __future__ import annotations
@@ -31,14 +32,15 @@ def main() -> None:
     ap.add_argument("--faults", default="none", help="none | standard | NAME@START[:DURATION],...")
     ap.add_argument("--out", type=Path, default=Path("out/bench_closed_loop"))
     ap.add_argument("--report", type=Path, nargs="*", default=[], help="report.json files to tabulate instead")
+    ap.add_argument("--from-json", type=Path, default=None, help="print the tables of a saved results JSON, run nothing")
     ap.add_argument("--name", default=None, help="results file name (default: closed_loop, closed_loop_faults "
                                                  "or closed_loop_reports)")
     args = ap.parse_args()
-    results = []
+    results = json.loads(args.from_json.read_text())["results"] if args.from_json else []
     for path in args.report:
         r = json.loads(path.read_text())
         results.append(_row(r, "from report", [float("nan"), float("nan")], str(path), path.parent))
-    for duration in [] if args.report else args.duration:
+    for duration in [] if args.report or args.from_json else args.duration:
         cfg = load_config(overrides=fault_overrides(parse_faults(args.faults, duration)))
         load_before = os.getloadavg()[0]
         run_dir = args.out / f"seed{args.seed}_{duration:g}s"
@@ -81,6 +83,8 @@ def main() -> None:
     if len(results) > 1:
         print()
         print(_pooled_line(results))
+    if args.from_json:
+        return
     name = "closed_loop" if args.faults == "none" else "closed_loop_faults"
     if args.report:
         name = "closed_loop_faults" if faults else "closed_loop_reports"
