@@ -12,117 +12,149 @@ ScenarioName = Literal["default", "corridor", "blocks", "open"]
 
 
 class WorldConfig(Section):
-    scenario: ScenarioName = "default"
-    arena_size_m: float = Field(20.0, gt=4.0)
-    wall_height_m: float = Field(1.5, gt=0.2)
-    wall_segment_m: float = Field(2.0, gt=0.2)  # short segments keep textures from smearing
-    n_blocks: int = Field(14, ge=0)
-    texture_px: int = Field(256, ge=16)
-    texture_variants: int = Field(12, ge=1)  # distinct random textures shared by the bodies
-    floor_tile_m: float = Field(1.0, gt=0.2)  # floor drawn as tiles so its texture keeps detail
-    block_size_m: tuple[float, float] = (0.4, 1.6)  # edge length range of box obstacles
-    block_height_m: tuple[float, float] = (0.5, 1.4)
-    start_clearance_m: float = Field(1.2, ge=0)  # kept free around the A1 and Husky starts
-    texture_cache_dir: str = ""  # empty: ~/.cache/msotq/textures
+    """The arena: walls, box obstacles and their textures."""
+
+    scenario: ScenarioName = Field("default", description="World layout to build.")
+    arena_size_m: float = Field(20.0, gt=4.0, description="Edge length of the square arena, m.")
+    wall_height_m: float = Field(1.5, gt=0.2, description="Height of the arena walls, m.")
+    wall_segment_m: float = Field(
+        2.0, gt=0.2, description="Length of one wall segment, m; short segments keep textures from smearing.")
+    n_blocks: int = Field(14, ge=0, description="Number of box obstacles in the arena.")
+    texture_px: int = Field(256, ge=16, description="Edge length of a generated texture, px.")
+    texture_variants: int = Field(
+        12, ge=1, description="Number of distinct random textures shared by the bodies.")
+    floor_tile_m: float = Field(
+        1.0, gt=0.2, description="Edge of a floor tile, m; a tiled floor keeps its texture's detail.")
+    block_size_m: tuple[float, float] = Field(
+        (0.4, 1.6), description="Range (min, max) of a box obstacle's edge length, m.")
+    block_height_m: tuple[float, float] = Field(
+        (0.5, 1.4), description="Range (min, max) of a box obstacle's height, m.")
+    start_clearance_m: float = Field(
+        1.2, ge=0, description="Radius kept free of obstacles around the A1 and Husky starts, m.")
+    texture_cache_dir: str = Field(
+        "", description="Folder of cached textures; empty means ~/.cache/msotq/textures.")
 
 
 class LidarConfig(Section):
-    rate_hz: float = Field(10.0, gt=0)
-    n_beams: int = Field(16, ge=1)
-    vertical_fov_deg: float = Field(30.0, gt=0)
-    azimuth_steps: int = Field(1024, ge=8)
-    # The sweep is cast in this many slices, each at one physics tick with the sensor pose and
-    # the world of that tick (clamped to the ticks per sweep); 50 = every tick at 500 Hz.
-    time_slices: int = Field(50, ge=1)
-    min_range_m: float = Field(0.3, ge=0)
-    max_range_m: float = Field(100.0, gt=0)
-    range_noise_m: float = Field(0.02, ge=0)
-    ray_threads: int = Field(0, ge=0)  # rayTestBatch numThreads; 0 = all cores
+    """The spinning LiDAR: beam pattern, range, noise and ray casting."""
+
+    rate_hz: float = Field(10.0, gt=0, description="Sweep rate, Hz.")
+    n_beams: int = Field(16, ge=1, description="Number of vertical beams (rings).")
+    vertical_fov_deg: float = Field(30.0, gt=0, description="Vertical field of view, deg.")
+    azimuth_steps: int = Field(1024, ge=8, description="Rays per ring and sweep.")
+    time_slices: int = Field(
+        50, ge=1, description="Slices a sweep is cast in, each at one physics tick's poses "
+                              "(clamped to the ticks per sweep; 50 is every tick at 500 Hz).")
+    min_range_m: float = Field(0.3, ge=0, description="Returns nearer than this are dropped, m.")
+    max_range_m: float = Field(100.0, gt=0, description="Maximum range of a return, m.")
+    range_noise_m: float = Field(0.02, ge=0, description="Standard deviation of the range noise, m.")
+    ray_threads: int = Field(0, ge=0, description="rayTestBatch thread count; 0 uses all cores.")
 
 
 class RgbdConfig(Section):
-    rate_hz: float = Field(30.0, gt=0)
-    width: int = Field(320, ge=16)
-    height: int = Field(240, ge=16)
-    hfov_deg: float = Field(87.0, gt=10, lt=170)
-    near_m: float = Field(0.1, gt=0)
-    far_m: float = Field(20.0, gt=0)  # depth range: NaN beyond (colour renders to 60 m)
-    depth_noise_m: float = Field(0.01, ge=0)  # at 1 m; grows with depth squared
+    """The RGB-D camera: image size, field of view and depth noise."""
+
+    rate_hz: float = Field(30.0, gt=0, description="Frame rate, Hz.")
+    width: int = Field(320, ge=16, description="Image width, px.")
+    height: int = Field(240, ge=16, description="Image height, px.")
+    hfov_deg: float = Field(87.0, gt=10, lt=170, description="Horizontal field of view, deg.")
+    near_m: float = Field(0.1, gt=0, description="Near clipping plane, m.")
+    far_m: float = Field(
+        20.0, gt=0, description="Depth range, m: NaN beyond it (colour still renders to 60 m).")
+    depth_noise_m: float = Field(
+        0.01, ge=0, description="Depth noise standard deviation at 1 m, m; it grows with depth squared.")
 
 
 class StereoConfig(Section):
-    rate_hz: float = Field(10.0, gt=0)
-    baseline_m: float = Field(0.12, gt=0)
-    width: int = Field(320, ge=16)
-    height: int = Field(240, ge=16)
-    hfov_deg: float = Field(87.0, gt=10, lt=170)
+    """The stereo pair: rectified, same intrinsics on both cameras."""
+
+    rate_hz: float = Field(10.0, gt=0, description="Frame rate, Hz.")
+    baseline_m: float = Field(0.12, gt=0, description="Distance between the two cameras, m.")
+    width: int = Field(320, ge=16, description="Image width, px.")
+    height: int = Field(240, ge=16, description="Image height, px.")
+    hfov_deg: float = Field(87.0, gt=10, lt=170, description="Horizontal field of view, deg.")
 
 
 class ImuConfig(Section):
-    rate_hz: float = Field(200.0, ge=100)
-    # BMI088-class figures (datasheet noise densities; bias random walks of the same order
-    # as Kalibr's defaults for MEMS IMUs).
-    gyro_noise_density: float = Field(2.4e-4, ge=0)  # rad/s/sqrt(Hz)
-    accel_noise_density: float = Field(1.9e-3, ge=0)  # m/s^2/sqrt(Hz)
-    gyro_bias_random_walk: float = Field(2.0e-5, ge=0)  # rad/s^2/sqrt(Hz)
-    accel_bias_random_walk: float = Field(3.0e-4, ge=0)  # m/s^3/sqrt(Hz)
+    """The IMU: BMI088-class noise densities, bias random walks of the order of Kalibr's MEMS defaults."""
+
+    rate_hz: float = Field(200.0, ge=100, description="Sample rate, Hz.")
+    gyro_noise_density: float = Field(2.4e-4, ge=0, description="Gyro white noise density, rad/s/sqrt(Hz).")
+    accel_noise_density: float = Field(1.9e-3, ge=0, description="Accelerometer white noise density, m/s^2/sqrt(Hz).")
+    gyro_bias_random_walk: float = Field(2.0e-5, ge=0, description="Gyro bias random walk, rad/s^2/sqrt(Hz).")
+    accel_bias_random_walk: float = Field(
+        3.0e-4, ge=0, description="Accelerometer bias random walk, m/s^3/sqrt(Hz).")
 
 
 class TargetConfig(Section):
-    max_speed_mps: float = Field(1.0, gt=0)
-    route_waypoints: int = Field(12, ge=2)
-    stop_probability: float = Field(0.2, ge=0, le=1)
-    stop_duration_s: tuple[float, float] = (0.5, 2.5)
-    start_distance_m: float = Field(3.0, gt=0)
-    max_accel_mps2: float = Field(1.5, gt=0)
-    max_yaw_rate_radps: float = Field(2.5, gt=0)  # abrupt turns: the Husky turns in place
-    grid_resolution_m: float = Field(0.1, gt=0)
-    inflation_m: float = Field(0.55, ge=0)  # Husky half diagonal plus a margin
-    # The Husky waits rather than close in on (or turn beside) the A1 nearer than this, base
-    # to base: its 0.6 m half diagonal plus the A1's 0.35 m half length. 0 drives through.
-    yield_distance_m: float = Field(1.0, ge=0)
-    # Scripted route: world (x, y) waypoints; empty = a seeded random route.
-    scripted_waypoints_m: tuple[tuple[float, float], ...] = ()
+    """The Husky target: its route, speed limits and how it yields to the A1."""
+
+    max_speed_mps: float = Field(1.0, gt=0, description="Top speed along the route, m/s.")
+    route_waypoints: int = Field(12, ge=2, description="Waypoints of a seeded random route.")
+    stop_probability: float = Field(0.2, ge=0, le=1, description="Chance of a stop at each waypoint.")
+    stop_duration_s: tuple[float, float] = Field(
+        (0.5, 2.5), description="Range (min, max) of a stop's duration, s.")
+    start_distance_m: float = Field(3.0, gt=0, description="Distance from the A1 at the start, m.")
+    max_accel_mps2: float = Field(1.5, gt=0, description="Acceleration limit, m/s^2.")
+    max_yaw_rate_radps: float = Field(
+        2.5, gt=0, description="Yaw rate limit, rad/s; high so that turns are abrupt (the Husky turns in place).")
+    grid_resolution_m: float = Field(0.1, gt=0, description="Cell size of the route planner's grid, m.")
+    inflation_m: float = Field(
+        0.55, ge=0, description="Obstacle inflation of the route planner, m: the Husky's half diagonal plus a margin.")
+    yield_distance_m: float = Field(
+        1.0, ge=0, description="Base-to-base distance below which the Husky waits rather than close in on "
+                               "or turn beside the A1, m (0.6 m half diagonal + 0.35 m A1 half length); "
+                               "0 drives through.")
+    scripted_waypoints_m: tuple[tuple[float, float], ...] = Field(
+        (), description="Scripted route as world (x, y) waypoints, m; empty means a seeded random route.")
 
 
 class MountConfig(Section):
     """Sensor mounts on the A1 trunk (base frame: x forward, y left, z up)."""
 
-    lidar_xyz_m: tuple[float, float, float] = (0.05, 0.0, 0.13)  # on top of the trunk
-    camera_xyz_m: tuple[float, float, float] = (0.20, 0.0, 0.04)  # the face of the trunk
-    camera_pitch_deg: float = 0.0  # positive looks down
-    imu_from_urdf: bool = True  # the A1's imu_link
+    lidar_xyz_m: tuple[float, float, float] = Field(
+        (0.05, 0.0, 0.13), description="LiDAR position in the base frame, m: on top of the trunk.")
+    camera_xyz_m: tuple[float, float, float] = Field(
+        (0.20, 0.0, 0.04), description="Camera position in the base frame, m: the face of the trunk.")
+    camera_pitch_deg: float = Field(0.0, description="Camera pitch, deg; positive looks down.")
+    imu_from_urdf: bool = Field(True, description="Place the IMU at the A1 URDF's imu_link.")
 
 
 class A1MotionConfig(Section):
-    """How recordings move the A1: `walking` (the trot of issue 3, steered along the route by a
-    pure-pursuit follower on the robot's own dead-reckoned pose) or `kinematic` (the base set
-    along the route each tick, with synthetic gait vibration)."""
+    """How recordings move the A1: `walking` (the trot, steered by pure pursuit on its dead-reckoned
+    pose) or `kinematic` (the base set along the route each tick, with synthetic gait vibration)."""
 
-    mode: Literal["walking", "kinematic"] = "walking"
-    follower_rate_hz: float = Field(20.0, ge=10, le=50)  # the issue's command rate: 10-50 Hz
-    lookahead_m: float = Field(0.5, gt=0.05)  # pure pursuit's lookahead along the route
-    turn_in_place_rad: float = Field(0.8, gt=0)  # heading error beyond which it stops and turns
-    # Curvature speed limit of the follower: v²·κ = v·ω at most this (centripetal), below the
-    # locomotion layer's own |v|·|ω| cap so that its clipping never bends the path.
-    max_lateral_accel_mps2: float = Field(0.4, gt=0)
-    speed_mps: float = Field(0.5, gt=0)
-    max_yaw_rate_radps: float = Field(1.0, gt=0)  # the trot's own comfortable turn rate
-    follow_distance_m: float = Field(3.0, gt=0)  # along the target's path
-    bounce_m: float = Field(0.01, ge=0)  # trot bounce at twice the stride rate
-    stride_hz: float = Field(1.0, gt=0)  # one gait cycle; the bounce is at 2x
-    roll_pitch_deg: float = Field(1.5, ge=0)
-    vibration_m: float = Field(0.002, ge=0)  # high-frequency foot-strike content
-    vibration_deg: float = Field(0.3, ge=0)
+    mode: Literal["walking", "kinematic"] = Field("walking", description="How the A1 moves in a recording.")
+    follower_rate_hz: float = Field(
+        20.0, ge=10, le=50, description="Path follower's command rate, Hz (the required 10-50 Hz).")
+    lookahead_m: float = Field(0.5, gt=0.05, description="Pure pursuit's lookahead along the route, m.")
+    turn_in_place_rad: float = Field(
+        0.8, gt=0, description="Heading error beyond which the follower stops and turns in place, rad.")
+    max_lateral_accel_mps2: float = Field(
+        0.4, gt=0, description="Follower's cap on v·ω (centripetal), m/s^2; below the locomotion layer's "
+                               "own |v|·|ω| cap so that its clipping never bends the path.")
+    speed_mps: float = Field(0.5, gt=0, description="Follower's forward speed, m/s.")
+    max_yaw_rate_radps: float = Field(
+        1.0, gt=0, description="Follower's yaw rate limit, rad/s: the trot's comfortable turn rate.")
+    follow_distance_m: float = Field(3.0, gt=0, description="Distance kept behind the target along its path, m.")
+    bounce_m: float = Field(
+        0.01, ge=0, description="Kinematic mode: trot bounce amplitude at twice the stride rate, m.")
+    stride_hz: float = Field(1.0, gt=0, description="Kinematic mode: gait cycle rate, Hz; the bounce is at 2x.")
+    roll_pitch_deg: float = Field(1.5, ge=0, description="Kinematic mode: roll and pitch sway amplitude, deg.")
+    vibration_m: float = Field(
+        0.002, ge=0, description="Kinematic mode: high-frequency foot-strike vibration amplitude, m.")
+    vibration_deg: float = Field(
+        0.3, ge=0, description="Kinematic mode: foot-strike vibration amplitude in rotation, deg.")
 
 
 class FaultConfig(Section):
     """Injected sensor faults; start < 0 disables one."""
 
-    lidar_dropout_start_s: float = -1.0
-    lidar_dropout_duration_s: float = Field(0.0, ge=0)
-    camera_blackout_start_s: float = -1.0
-    camera_blackout_duration_s: float = Field(0.0, ge=0)
+    lidar_dropout_start_s: float = Field(-1.0, description="Time the LiDAR drops out, s; negative disables it.")
+    lidar_dropout_duration_s: float = Field(0.0, ge=0, description="Length of the LiDAR dropout, s.")
+    camera_blackout_start_s: float = Field(
+        -1.0, description="Time the cameras black out, s; negative disables it.")
+    camera_blackout_duration_s: float = Field(0.0, ge=0, description="Length of the camera blackout, s.")
 
     def lidar_out(self, t_s: float) -> bool:
         return _within(t_s, self.lidar_dropout_start_s, self.lidar_dropout_duration_s)
@@ -138,13 +170,15 @@ def _within(t_s: float, start_s: float, duration_s: float) -> bool:
 
 
 class SimConfig(Section):
-    physics_rate_hz: float = Field(500.0, ge=500)
-    world: WorldConfig = WorldConfig()
-    lidar: LidarConfig = LidarConfig()
-    rgbd: RgbdConfig = RgbdConfig()
-    stereo: StereoConfig = StereoConfig()
-    imu: ImuConfig = ImuConfig()
-    target: TargetConfig = TargetConfig()
-    mounts: MountConfig = MountConfig()
-    a1_motion: A1MotionConfig = A1MotionConfig()
-    faults: FaultConfig = FaultConfig()
+    """The simulator: physics rate, world, sensors, target, mounts and faults."""
+
+    physics_rate_hz: float = Field(500.0, ge=500, description="Physics step rate, Hz.")
+    world: WorldConfig = Field(WorldConfig(), description="The arena and its obstacles.")
+    lidar: LidarConfig = Field(LidarConfig(), description="The LiDAR.")
+    rgbd: RgbdConfig = Field(RgbdConfig(), description="The RGB-D camera.")
+    stereo: StereoConfig = Field(StereoConfig(), description="The stereo pair.")
+    imu: ImuConfig = Field(ImuConfig(), description="The IMU.")
+    target: TargetConfig = Field(TargetConfig(), description="The Husky target.")
+    mounts: MountConfig = Field(MountConfig(), description="Sensor mounts on the A1.")
+    a1_motion: A1MotionConfig = Field(A1MotionConfig(), description="How recordings move the A1.")
+    faults: FaultConfig = Field(FaultConfig(), description="Injected sensor faults.")
