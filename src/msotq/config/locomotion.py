@@ -1,7 +1,6 @@
 """Trot gait, leg PD, state estimator and command limits of the A1's locomotion layer.
 
-Defaults follow motion_imitation's A1 trot (REFERENCES.md): 0.5 s cycle, duty 0.6, Raibert
-gain 0.03, joint PD kp 100, and the issue's command limits.
+Defaults follow motion_imitation's A1 trot (REFERENCES.md) and the required command limits.
 """
 
 from __future__ import annotations
@@ -14,101 +13,102 @@ from msotq.config.base import Section
 
 
 class GaitConfig(Section):
-    cycle_s: float = Field(0.5, gt=0.1)
-    duty_factor: float = Field(0.6, gt=0.3, lt=0.95)
-    swing_height_m: float = Field(0.08, ge=0.04, le=0.12)  # issue: 6-10 cm clearance
-    body_height_m: float = Field(0.28, gt=0.15, lt=0.36)
-    raibert_gain_s: float = Field(0.03, ge=0)  # m per (m/s) of velocity error
-    max_foothold_offset_m: float = Field(0.15, gt=0.02, le=0.25)  # from the nominal foothold, per axis
-    # Nominal stance foot offset from the hip, outward (m); widens the support polygon.
-    foot_lateral_offset_m: float = Field(0.0, ge=-0.05, le=0.08)
-    foot_forward_offset_m: float = Field(0.0, ge=-0.1, le=0.1)
+    """The trot's timing, swing and Raibert foot placement (motion_imitation's A1 trot)."""
+
+    cycle_s: float = Field(0.5, gt=0.1, description="Length of one gait cycle, s.")
+    duty_factor: float = Field(0.6, gt=0.3, lt=0.95, description="Fraction of the cycle a foot is in stance.")
+    swing_height_m: float = Field(
+        0.08, ge=0.04, le=0.12, description="Swing foot clearance, m (the required 6-10 cm).")
+    body_height_m: float = Field(0.28, gt=0.15, lt=0.36, description="Nominal trunk height above the feet, m.")
+    raibert_gain_s: float = Field(
+        0.03, ge=0, description="Raibert foothold gain, s: m of foothold shift per m/s of velocity error.")
+    max_foothold_offset_m: float = Field(
+        0.15, gt=0.02, le=0.25, description="Largest foothold shift from the nominal foothold, per axis, m.")
+    foot_lateral_offset_m: float = Field(
+        0.0, ge=-0.05, le=0.08,
+        description="Nominal stance foot offset outward from the hip, m; widens the support polygon.")
+    foot_forward_offset_m: float = Field(
+        0.0, ge=-0.1, le=0.1, description="Nominal stance foot offset forward from the hip, m.")
 
 
 class PdConfig(Section):
-    kp_stance_nm_per_rad: float = Field(100.0, gt=0)
-    kd_stance_nms_per_rad: float = Field(2.0, ge=0)
-    kp_swing_nm_per_rad: float = Field(60.0, gt=0)
-    kd_swing_nms_per_rad: float = Field(1.5, ge=0)
-    # Stance legs carry the body weight through J^T f (feed-forward), so the PD only corrects.
-    body_mass_kg: float = Field(12.5, gt=0)
-    height_kp_n_per_m: float = Field(400.0, ge=0)
-    height_kd_ns_per_m: float = Field(40.0, ge=0)
-    attitude_kp_nm_per_rad: float = Field(60.0, ge=0)
-    attitude_kd_nms_per_rad: float = Field(4.0, ge=0)
-    velocity_kp_n_per_mps: float = Field(40.0, ge=0)
-    # Trim of the stance sweep from the estimated (vx, vy, ω) error, averaged over a cycle.
-    tracking_kp: float = Field(0.3, ge=0)
-    tracking_ki_per_s: float = Field(1.0, ge=0)
+    """Joint PD gains and the stance legs' feed-forward body control (weight through J^T f)."""
+
+    kp_stance_nm_per_rad: float = Field(100.0, gt=0, description="Stance joint stiffness, N·m/rad.")
+    kd_stance_nms_per_rad: float = Field(2.0, ge=0, description="Stance joint damping, N·m·s/rad.")
+    kp_swing_nm_per_rad: float = Field(60.0, gt=0, description="Swing joint stiffness, N·m/rad.")
+    kd_swing_nms_per_rad: float = Field(1.5, ge=0, description="Swing joint damping, N·m·s/rad.")
+    body_mass_kg: float = Field(
+        12.5, gt=0, description="Body mass the stance legs carry feed-forward, kg; the PD only corrects.")
+    height_kp_n_per_m: float = Field(400.0, ge=0, description="Trunk height stiffness of the stance force, N/m.")
+    height_kd_ns_per_m: float = Field(40.0, ge=0, description="Trunk height damping of the stance force, N·s/m.")
+    attitude_kp_nm_per_rad: float = Field(60.0, ge=0, description="Roll/pitch stiffness of the stance force, N·m/rad.")
+    attitude_kd_nms_per_rad: float = Field(4.0, ge=0, description="Roll/pitch damping of the stance force, N·m·s/rad.")
+    velocity_kp_n_per_mps: float = Field(40.0, ge=0, description="Horizontal velocity gain of the stance force, N/(m/s).")
+    tracking_kp: float = Field(
+        0.3, ge=0, description="Proportional trim of the stance sweep from the cycle-averaged (vx, vy, ω) "
+                               "error, dimensionless.")
+    tracking_ki_per_s: float = Field(1.0, ge=0, description="Integral trim of the stance sweep, 1/s.")
 
 
 class EstimatorConfig(Section):
-    mahony_kp: float = Field(1.0, ge=0)  # accel correction gain of the attitude filter, 1/s
-    mahony_ki: float = Field(0.02, ge=0)  # gyro-bias integration gain, 1/s^2
-    # Complementary filter: IMU-integrated velocity pulled toward leg odometry with this
-    # time constant; short enough to stop drift, long enough to smooth the stance switches.
-    velocity_time_constant_s: float = Field(0.05, gt=0)
+    """The controller's own state estimate: Mahony attitude and a complementary velocity filter."""
+
+    mahony_kp: float = Field(1.0, ge=0, description="Accelerometer correction gain of the attitude filter, 1/s.")
+    mahony_ki: float = Field(0.02, ge=0, description="Gyro-bias integration gain of the attitude filter, 1/s^2.")
+    velocity_time_constant_s: float = Field(
+        0.05, gt=0, description="Time constant pulling IMU-integrated velocity toward leg odometry, s: short "
+                                "enough to stop drift, long enough to smooth the stance switches.")
 
 
 class CommandLimits(Section):
-    v_min_mps: float = -0.5
-    v_max_mps: float = 1.0
-    s_max_mps: float = Field(0.3, ge=0)
-    omega_max_radps: float = Field(1.5, ge=0)
-    # |v|·|ω| is the centripetal acceleration of the turn; it is capped by lowering |ω|. This
-    # is a limit of THIS trot (Raibert placement + stance PD, no whole-body MPC), not of the
-    # A1's physics: friction allows μg ≈ 2.5 m/s² on the arena floor (0.5 × 0.5) and static
-    # tipping of the 0.26 m wide stance ≈ 4.5 m/s². `bench.locomotion --only turnlimit` (v = 1,
-    # ω = 1.5 on the arena floor): no fall with the cap at 0.5 or 0.75, repeated falls at 1.0
-    # and 1.5; 0.5 keeps a 1.5× margin.
-    max_turn_accel_mps2: float = Field(0.5, gt=0)
-    # On the arena floor (friction 0.5 × 0.5) abrupt reversals at 1 m/s² and 3 rad/s² tipped the
-    # trot over (bench.locomotion endurance, a fall after 149 s); at half that they do not.
-    accel_v_mps2: float = Field(0.5, gt=0)
-    # |v| grows at most this fast (braking keeps accel_v_mps2). Speeding up while stepping
-    # sideways is what tipped the trot in `bench.locomotion --only switch`: from a side step
-    # (0.5, -0.25, 0.25) to 0.9 m/s ahead, 0.5 m/s² tilted the trunk 0.32-0.60 rad at all 10
-    # gait phases, 0.25 at most 0.16. But the 10-seed sweep at 0.25 (583a36e, with the
-    # sideways cap below) did not lower the closed loop's roll peaks (0.07-0.38 rad against
-    # 0.10-0.31) and seed 9 lagged and tracked 87 % (94 % before): so the default stays 0.5,
-    # the same as accel_v_mps2 (docs/benchmarks.md, "Speed up gently").
-    accel_v_up_mps2: float = Field(0.5, gt=0)
-    # Sideways the trot is weaker still: in the closed loop (seed 6 × 300 s at 51b27ae) the
-    # planner's lateral rows made s swing -0.25…+0.11 m/s under 0.9 m/s forward, and at
-    # 0.5 m/s² the roll grew every gait cycle until the A1 rolled over. Replaying the logged
-    # commands (`bench.locomotion --only replay`): max tilt 0.36-0.38 rad at 0.5, 0.08-0.12 at
-    # 0.25; the same seed closed-loop at 0.25 tracked 98 % with roll < 0.11 rad.
-    accel_s_mps2: float = Field(0.25, gt=0)
-    # Sideways speed at a high forward speed is where this trot is weakest (`bench.locomotion
-    # --only envelope`, steady commands from standing: up to v = 0.7 m/s every |s| <= 0.3 m/s
-    # tilted at most 0.26 rad; at v = 0.9, s = +0.2 fell once, |s| = 0.3 tilted 0.40-0.46 rad
-    # and only |s| = 0.1 stayed under 0.09). Above |v| = lateral_cap_from_v_mps the cap on |s|
-    # falls from s_max_mps by lateral_cap_slope (m/s of s per m/s of v), down to
-    # lateral_cap_min_mps. At lateral_cap_from_v_mps >= v_max_mps (the default) it is off: in
-    # the sweep at 583a36e (0.7, with the gentle speed-up) it never engaged, since the planner
-    # asks for side steps at 0.5 m/s only, and it did not help the transitions that tip.
-    lateral_cap_from_v_mps: float = Field(1.0, ge=0)
-    lateral_cap_slope: float = Field(1.0, ge=0)
-    lateral_cap_min_mps: float = Field(0.1, ge=0)
-    accel_omega_radps2: float = Field(1.5, gt=0)
+    """Limits on the velocity command (v forward, s sideways, ω yaw) and how fast it may change."""
+
+    v_min_mps: float = Field(-0.5, description="Lowest forward speed (backwards), m/s.")
+    v_max_mps: float = Field(1.0, description="Highest forward speed, m/s.")
+    s_max_mps: float = Field(0.3, ge=0, description="Largest sideways speed, m/s.")
+    omega_max_radps: float = Field(1.5, ge=0, description="Largest yaw rate, rad/s.")
+    max_turn_accel_mps2: float = Field(
+        0.5, gt=0, description="Cap on |v|·|ω| (the turn's centripetal acceleration), m/s^2, kept by lowering "
+                               "|ω|; a limit of this trot (docs/decisions/locomotion-turn-accel-cap.md).")
+    accel_v_mps2: float = Field(
+        0.5, gt=0, description="Forward speed ramp, m/s^2; faster reversals tip the trot on the arena floor "
+                               "(docs/decisions/locomotion-speed-ramps.md).")
+    accel_v_up_mps2: float = Field(
+        0.5, gt=0, description="Ramp of a growing |v|, m/s^2 (braking keeps accel_v_mps2); the same as "
+                               "accel_v_mps2 (docs/decisions/locomotion-speed-ramps.md).")
+    accel_s_mps2: float = Field(
+        0.25, gt=0, description="Sideways speed ramp, m/s^2; sideways the trot is weakest "
+                                "(docs/decisions/locomotion-sideways-limits.md).")
+    lateral_cap_from_v_mps: float = Field(
+        1.0, ge=0, description="|v| above which the cap on |s| falls from s_max_mps, m/s; at v_max_mps or more "
+                               "(the default) the cap is off (docs/decisions/locomotion-sideways-limits.md).")
+    lateral_cap_slope: float = Field(
+        1.0, ge=0, description="Fall of the |s| cap per unit of |v| above lateral_cap_from_v_mps, (m/s)/(m/s).")
+    lateral_cap_min_mps: float = Field(0.1, ge=0, description="Floor of the |s| cap, m/s.")
+    accel_omega_radps2: float = Field(1.5, gt=0, description="Yaw rate ramp, rad/s^2.")
 
 
 class FallConfig(Section):
-    max_tilt_rad: float = Field(0.7, gt=0.1)  # roll or pitch beyond this is a fall
-    min_height_m: float = Field(0.14, gt=0.0)  # trunk lower than this (leg kinematics) is a fall
-    standup_duration_s: float = Field(1.5, gt=0.2)
+    """When the trunk counts as fallen, and how long standing up takes."""
+
+    max_tilt_rad: float = Field(0.7, gt=0.1, description="Roll or pitch beyond this is a fall, rad.")
+    min_height_m: float = Field(
+        0.14, gt=0.0, description="Trunk height (from leg kinematics) below this is a fall, m.")
+    standup_duration_s: float = Field(1.5, gt=0.2, description="Time to stand up after a fall, s.")
 
 
 class LocomotionConfig(Section):
-    # "core": the STAND and TROT ticks run in C++ (`CoreLocomotion`), bit for bit as the Python
-    # reference "python" (`Locomotion`), for about a sixth of its CPU (`bench.stack_parts`).
-    backend: Literal["core", "python"] = "core"
-    # The gait, the stance forces and the leg IK run at this rate; the motor drivers close the
-    # joint PD on every physics tick in between (`JointCommand.torques_at`), as the A1's do.
-    # `bench.locomotion` tracks as well at 250 Hz as at 500 Hz, for half the controller's CPU.
-    control_rate_hz: float = Field(250.0, ge=200)
-    gait: GaitConfig = GaitConfig()
-    pd: PdConfig = PdConfig()
-    estimator: EstimatorConfig = EstimatorConfig()
-    limits: CommandLimits = CommandLimits()
-    fall: FallConfig = FallConfig()
+    """The locomotion layer: backend, controller rate and its sub-sections."""
+
+    backend: Literal["core", "python"] = Field(
+        "core", description="Controller ticks in C++ ('core', bit for bit as the Python reference, for about "
+                            "a sixth of its CPU) or in Python ('python').")
+    control_rate_hz: float = Field(
+        250.0, ge=200, description="Rate of the gait, stance forces and leg IK, Hz; the motor drivers close "
+                                   "the joint PD on every physics tick in between.")
+    gait: GaitConfig = Field(GaitConfig(), description="Gait timing and foot placement.")
+    pd: PdConfig = Field(PdConfig(), description="Joint PD and stance body control.")
+    estimator: EstimatorConfig = Field(EstimatorConfig(), description="Attitude and velocity estimator.")
+    limits: CommandLimits = Field(CommandLimits(), description="Velocity command limits and ramps.")
+    fall: FallConfig = Field(FallConfig(), description="Fall detection and stand-up.")
