@@ -8,42 +8,54 @@ from msotq.config.base import Section
 
 
 class LioConfig(Section):
+    """The LIO: preprocessing, point-to-plane IEKF update, IMU noise and map management."""
+
     # Preprocessing
-    min_range_m: float = Field(0.5, ge=0)  # drops returns from the robot's own legs
-    max_range_m: float = Field(60.0, gt=0)
-    # Every 8th point: FAST-LIO2 keeps every 4th of a Velodyne's; on our 16 x 1024 sweeps 8
-    # gives the same APE as 4 (60 s sim runs) at half the de-skew and insert cost.
-    point_decimation: int = Field(8, ge=1)
-    scan_downsample_m: float = Field(0.5, gt=0)  # registration points (FAST-LIO2's default)
-    # The map is much finer than the registration scan: with 0.2-0.5 m map voxels a 16-beam
-    # scan's 5-neighbour planes straddle edges and bias the residuals (a slow drift: 10x the
-    # APE of 0.1 m on a 60 s sim run).
-    map_downsample_m: float = Field(0.1, gt=0)
-    deskew: bool = True
+    min_range_m: float = Field(
+        0.5, ge=0, description="Returns nearer than this are dropped, m: they are the robot's own legs.")
+    max_range_m: float = Field(60.0, gt=0, description="Returns farther than this are dropped, m.")
+    point_decimation: int = Field(
+        8, ge=1, description="Keep every n-th point of a sweep; on 16 x 1024 sweeps 8 gives the APE of 4 "
+                             "at half the cost (docs/decisions/slam-lio-point-budget.md).")
+    scan_downsample_m: float = Field(
+        0.5, gt=0, description="Voxel size of the registration points, m (FAST-LIO2's default).")
+    map_downsample_m: float = Field(
+        0.1, gt=0, description="Voxel size of the map, m; much finer than the scan, so that planes fit to "
+                               "a 16-beam scan do not straddle edges (docs/decisions/slam-lio-point-budget.md).")
+    deskew: bool = Field(True, description="Undistort each sweep by IMU propagation before registration.")
     # Plane fit and residual acceptance
-    n_neighbours: int = Field(5, ge=3)
-    max_neighbour_sq_dist_m2: float = Field(5.0, gt=0)
-    plane_threshold_m: float = Field(0.1, gt=0)
-    point_noise_m2: float = Field(0.001, gt=0)  # measurement variance of one point-to-plane residual
+    n_neighbours: int = Field(5, ge=3, description="Map neighbours a plane is fitted to.")
+    max_neighbour_sq_dist_m2: float = Field(
+        5.0, gt=0, description="Largest squared distance of a plane neighbour, m^2.")
+    plane_threshold_m: float = Field(
+        0.1, gt=0, description="Largest distance of a neighbour from its fitted plane, m.")
+    point_noise_m2: float = Field(
+        0.001, gt=0, description="Measurement variance of one point-to-plane residual, m^2.")
     # Iterated update
-    max_iterations: int = Field(4, ge=1)
-    convergence_threshold: float = Field(0.001, gt=0)  # on each pose component of the correction, rad / m
-    # Core backend, LIO mode: a point that moved less than this since its last kNN search in the
-    # update keeps its neighbours (0: only where they provably stay the nearest; LO mode uses 0,
-    # as its constant-velocity prior is off by centimetres). 0.02 m gave the same
-    # APE as 0 on the three 60 s sim runs, with one kNN search per point and scan instead of ~1.6.
-    reuse_neighbours_m: float = Field(0.02, ge=0)
+    max_iterations: int = Field(4, ge=1, description="Iterations of the IEKF update per sweep.")
+    convergence_threshold: float = Field(
+        0.001, gt=0, description="Convergence bound on each pose component of the correction, rad or m.")
+    reuse_neighbours_m: float = Field(
+        0.02, ge=0, description="Core backend, LIO mode: a point that moved less than this since its last "
+                                "kNN search keeps its neighbours, m (0: only where they provably stay "
+                                "nearest; docs/decisions/slam-lio-point-budget.md).")
     # IMU noise (FAST-LIO's convention: per-sample variances, scaled by dt^2 in Q)
-    acc_cov: float = Field(0.1, gt=0)
-    gyr_cov: float = Field(0.1, gt=0)
-    bias_acc_cov: float = Field(1e-4, gt=0)
-    bias_gyr_cov: float = Field(1e-4, gt=0)
-    init_imu_samples: int = Field(20, ge=10)  # at rest, for gravity direction and gyro bias
-    gravity_mps2: float = Field(9.81, gt=0)
-    max_imu_gap_s: float = Field(0.5, gt=0)  # longer gaps are reported; the filter coasts on velocity
-    # LiDAR-only mode: constant velocity prior, its per-scan random-walk std
-    lo_rot_std_rad: float = Field(0.05, gt=0)
-    lo_trans_std_m: float = Field(0.1, gt=0)
-    # Map management: points beyond this from the robot are removed so memory stays bounded
-    map_radius_m: float = Field(100.0, gt=0)
-    min_points_for_update: int = Field(20, ge=6)
+    acc_cov: float = Field(0.1, gt=0, description="Accelerometer noise variance per sample, (m/s^2)^2.")
+    gyr_cov: float = Field(0.1, gt=0, description="Gyro noise variance per sample, (rad/s)^2.")
+    bias_acc_cov: float = Field(1e-4, gt=0, description="Accelerometer bias random-walk variance per sample, (m/s^2)^2.")
+    bias_gyr_cov: float = Field(1e-4, gt=0, description="Gyro bias random-walk variance per sample, (rad/s)^2.")
+    init_imu_samples: int = Field(
+        20, ge=10, description="IMU samples at rest for the gravity direction and gyro bias.")
+    gravity_mps2: float = Field(9.81, gt=0, description="Magnitude of gravity, m/s^2.")
+    max_imu_gap_s: float = Field(
+        0.5, gt=0, description="Longer IMU gaps are reported, s; the filter coasts on velocity.")
+    # LiDAR-only mode: constant-velocity prior
+    lo_rot_std_rad: float = Field(
+        0.05, gt=0, description="LiDAR-only mode: per-scan random-walk std of the rotation prior, rad.")
+    lo_trans_std_m: float = Field(
+        0.1, gt=0, description="LiDAR-only mode: per-scan random-walk std of the translation prior, m.")
+    # Map management
+    map_radius_m: float = Field(
+        100.0, gt=0, description="Map points beyond this from the robot are removed so memory stays bounded, m.")
+    min_points_for_update: int = Field(
+        20, ge=6, description="Fewest matched points for a sweep to update the state.")
