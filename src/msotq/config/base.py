@@ -4,4 +4,6 @@ from pydantic import BaseModel, ConfigDict
 
 
 class Section(BaseModel):
+    """A frozen config section that rejects unknown keys."""
+
     model_config = ConfigDict(frozen=True, extra="forbid")
