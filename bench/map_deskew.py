@@ -26,7 +26,8 @@ from bench._common import markdown_table, save_results
 from msotq.config import load_config
 from msotq.eval.map_accuracy import map_accuracy, surface_distance_m
 from msotq.geometry import transform_points, voxel_downsample
-from msotq.mission import Mission, anchor_yaw_translation, write_outputs
+from msotq.eval.report import anchor_yaw_translation
+from msotq.mission import Mission, write_outputs
 from msotq.slam import fused_driver
 from msotq.types import LidarScan
 

@@ -127,15 +127,15 @@ def test_the_lidar_searches_once_a_track_has_gone_a_second_without_fixes() -> No
     m = Mission(cfg, seed=1, duration_s=1.0)
     try:
         m.target = state(TrackStatus.PREDICTED, 9.5)
-        assert not m._searching(10.0)  # fixed 0.5 s ago: the follower's gate is still the way
+        assert not m.gate.searching(m.target, 10.0)  # fixed 0.5 s ago: the follower's gate is still the way
         m.target = state(TrackStatus.PREDICTED, 9.0)
-        assert m._searching(10.0)
+        assert m.gate.searching(m.target, 10.0)
         m.target = state(TrackStatus.LOST, 6.0)
-        assert m._searching(10.0)
+        assert m.gate.searching(m.target, 10.0)
         m.target = state(TrackStatus.VISIBLE, 10.0)
-        assert not m._searching(10.0)
+        assert not m.gate.searching(m.target, 10.0)
         m.target = None  # never seen: nothing to search around
-        assert not m._searching(10.0)
+        assert not m.gate.searching(m.target, 10.0)
     finally:
         m.close()
     off = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={
@@ -143,7 +143,7 @@ def test_the_lidar_searches_once_a_track_has_gone_a_second_without_fixes() -> No
     m = Mission(off, seed=1, duration_s=1.0)
     try:
         m.target = state(TrackStatus.LOST, 6.0)
-        assert not m._searching(10.0)
+        assert not m.gate.searching(m.target, 10.0)
     finally:
         m.close()
 
@@ -183,7 +183,7 @@ def test_evaluation_frame_keeps_a_level_estimate_level() -> None:
     other through the first pose must not pass on that pose's roll/pitch error as a tilt."""
     from scipy.spatial.transform import Rotation
 
-    from msotq.mission import anchor_yaw_translation
+    from msotq.eval.report import anchor_yaw_translation
 
     def pose(xyz, rpy_deg) -> np.ndarray:
         T = np.eye(4)
@@ -210,7 +210,7 @@ def test_code_version_names_only_our_own_checkout(tmp_path, monkeypatch) -> None
     import subprocess
 
     import msotq
-    from msotq.mission import code_version
+    from msotq.eval.machine import code_version
 
     v = code_version()
     assert v["msotq"] == msotq.__version__

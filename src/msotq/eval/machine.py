@@ -11,9 +11,12 @@ from __future__ import annotations
 import ctypes
 import glob
 import platform
+import subprocess
 from pathlib import Path
 
 import numpy as np
+
+import msotq
 
 SIMD_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16")
 
@@ -51,3 +54,27 @@ def cpu_facts() -> dict[str, object]:
     except OSError:
         pass
     return {"cpu": cpu, "simd": simd, "blas_core": blas_core()}
+
+
+def code_version() -> dict:
+    """The package version and, from a git checkout, its commit (with "+dirty" for uncommitted
+    changes), so that a report says which code made it: a sweep runs for hours while the code
+    moves on."""
+    out = {"msotq": msotq.__version__, "git_commit": None}
+    here = Path(msotq.__file__).resolve().parent
+    try:
+        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True, cwd=here,
+                             timeout=5, check=False).stdout.strip()
+        # Only our own checkout: an installed copy inside some other repository (a venv in a
+        # user's project) must not report that repository's commit.
+        if not top or (Path(top) / "src" / "msotq").resolve() != here:
+            return out
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=here,
+                                timeout=5, check=False)
+        if commit.returncode == 0 and commit.stdout.strip():
+            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
+                                   capture_output=True, text=True, cwd=here, timeout=5, check=False)
+            out["git_commit"] = commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass  # not a checkout (an installed wheel), or no git: the version alone
+    return out
