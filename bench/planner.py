@@ -101,10 +101,10 @@ def main() -> None:
             k += 1
             t = 0.1 * k
             ts = TargetState(t, TrackStatus.VISIBLE, tgt, step_tgt / 0.1, np.eye(6), t, tgt)
-            path_stamp = planner._path_stamp
+            path_stamp = planner.path_stamp_s
             with track_t:
                 res = planner.plan(pose(x, t), ts)
-            astar_cycles += planner._path_stamp != path_stamp
+            astar_cycles += planner.path_stamp_s != path_stamp
             modes.append(res.mode)
             x = x + 0.05 * np.array([np.cos(x[2]), np.sin(x[2]), 0.0])
             tgt = tgt + step_tgt

@@ -12,6 +12,7 @@ import pytest
 
 from msotq.config.planning import PlanningConfig
 from msotq.planning.occupancy import BLOCKED, TRAV_UNKNOWN, TRAVERSABLE, OccupancyMap, TraversabilityGrid
+from msotq.planning.modes.track import approach_speed_cap
 from msotq.planning.peacock import to_world
 from msotq.planning.planner import Planner, PlannerMode
 from msotq.planning.scoring import distance_matrix, score_matrix, select
@@ -660,11 +661,11 @@ def test_approach_slows_to_stop_at_the_following_distance() -> None:
                        np.eye(6), 6.0, np.array([2.0, 0.0, 0.3]))
     margin = 2.0 - sc.following_distance_m + 0.6**2 / (2 * sc.target_decel_mps2)
     cap_moving = -a * tr + np.sqrt((a * tr) ** 2 + 2 * a * margin)
-    assert planner._approach_speed_cap(np.zeros(3), away.position_world_m, away.velocity_world_mps) == pytest.approx(cap_moving)
+    assert approach_speed_cap(planner.cfg.scoring, np.zeros(3), away.position_world_m, away.velocity_world_mps) == pytest.approx(cap_moving)
     # One driving toward the robot gives no credit.
     toward = np.array([-0.6, 0.0, 0.0])
     cap_still = -a * tr + np.sqrt((a * tr) ** 2 + 2 * a * (2.0 - sc.following_distance_m))
-    assert planner._approach_speed_cap(np.zeros(3), away.position_world_m, toward) == pytest.approx(cap_still)
+    assert approach_speed_cap(planner.cfg.scoring, np.zeros(3), away.position_world_m, toward) == pytest.approx(cap_still)
 
 
 def test_give_way_never_steps_toward_the_target() -> None:
