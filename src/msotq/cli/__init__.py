@@ -32,11 +32,13 @@ def _root(
 @app.command("dump-config")
 def dump_config(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML file to merge over the defaults."),
+    explain: bool = typer.Option(False, "--explain", help="Precede each setting with its description as a comment."),
 ) -> None:
     """Print the effective configuration (the defaults, or a file merged over them) as YAML."""
-    from msotq.config import config_to_yaml, load_config
+    from msotq.config import config_to_yaml, explained_yaml, load_config
 
-    typer.echo(config_to_yaml(load_config(config)), nl=False)
+    cfg = load_config(config)
+    typer.echo(explained_yaml(cfg) if explain else config_to_yaml(cfg), nl=False)
 
 
 def _register_subcommands() -> None:

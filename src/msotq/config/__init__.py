@@ -5,11 +5,12 @@ Defaults live in code; a YAML file overrides any subset. Unknown keys are an err
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
 from msotq.config.base import Section
 from msotq.config.lio import LioConfig
@@ -24,14 +25,18 @@ from msotq.errors import ConfigError
 
 
 class MsotqConfig(Section):
-    sim: SimConfig = SimConfig()
-    planning: PlanningConfig = PlanningConfig()
-    fusion: FusionConfig = FusionConfig()
-    locomotion: LocomotionConfig = LocomotionConfig()
-    lio: LioConfig = LioConfig()
-    perception: PerceptionConfig = PerceptionConfig()
-    vo: VoConfig = VoConfig()
-    mission: MissionConfig = MissionConfig()
+    """Every setting of the stack, one section per stage."""
+
+    sim: SimConfig = Field(SimConfig(), description="The simulated world, robots and sensors (evaluation's side).")
+    planning: PlanningConfig = Field(PlanningConfig(), description="OctoMap, the peacock library, S = M ∘ D, "
+                                                                   "recovery and the velocity MPC.")
+    fusion: FusionConfig = Field(FusionConfig(), description="The GTSAM graph fusing the LIO, the VO and the IMU.")
+    locomotion: LocomotionConfig = Field(LocomotionConfig(), description="The trot controller and its joint PD.")
+    lio: LioConfig = Field(LioConfig(), description="LiDAR-inertial odometry: the iEKF on the ikd-Tree.")
+    perception: PerceptionConfig = Field(PerceptionConfig(), description="Detector, target locator, tracker and "
+                                                                         "LiDAR follower.")
+    vo: VoConfig = Field(VoConfig(), description="Stereo visual(-inertial) odometry.")
+    mission: MissionConfig = Field(MissionConfig(), description="The closed loop's rates, start-up and map policy.")
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> MsotqConfig:
@@ -72,6 +77,25 @@ def config_to_yaml(cfg: MsotqConfig) -> str:
     return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
 
 
+def explained_yaml(cfg: BaseModel, indent: int = 0) -> str:
+    """The config as YAML with each field's `description` as a comment above it
+    (`msotq dump-config --explain`); it loads back to the same config."""
+    pad = " " * indent
+    data = cfg.model_dump(mode="json")
+    lines: list[str] = []
+    for name, info in type(cfg).model_fields.items():
+        value = getattr(cfg, name)
+        if info.description:
+            lines += [f"{pad}# {line}" for line in textwrap.wrap(info.description, 96 - indent)]
+        if isinstance(value, BaseModel):
+            lines.append(f"{pad}{name}:")
+            lines.append(explained_yaml(value, indent + 2).rstrip("\n"))
+        else:
+            lines.append(pad + yaml.safe_dump({name: data[name]}, default_flow_style=True, sort_keys=False,
+                                              width=10**6).strip()[1:-1])
+    return "\n".join(lines) + "\n"
+
+
 def save_config(cfg: MsotqConfig, out_dir: str | Path) -> Path:
     """Write the effective config next to a run's results."""
     p = Path(out_dir) / "config.yaml"
@@ -100,4 +124,4 @@ def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-__all__ = ["MsotqConfig", "load_config", "save_config", "config_to_yaml", "changes_from_defaults"]
+__all__ = ["MsotqConfig", "changes_from_defaults", "config_to_yaml", "explained_yaml", "load_config", "save_config"]
