@@ -118,7 +118,7 @@ def _settings(row: dict) -> str:
 
 
 def _code(row: dict) -> str:
-    """The commit that made the run, or "?" (reports before 2026-12-14 lack it)."""
+    """The commit that made the run, or "?" (older reports lack it)."""
     return str((row.get("code") or {}).get("git_commit") or "?")
 
 
@@ -142,15 +142,15 @@ def _row(r: dict, faults: str, load_average: list[float], source: str = "", run_
     return {"seed": r["seed"], "duration_s": r["duration_s"], "faults": faults, "tracking": r["tracking"],
             "max_abs_roll_rad": roll, "max_abs_pitch_rad": pitch,
             "safety": r["safety"], "slam_ape_m": r.get("slam_ape_m"),
-            # fixes the tracker took from the LiDAR follower and its search (reports since 57881c1)
+            # fixes the tracker took from the LiDAR follower and its search (None in older reports)
             "lidar_follow_fixes": r.get("lidar_follow_fixes"), "lidar_search_fixes": r.get("lidar_search_fixes"),
             "found_on_lidar_s": [e["t_s"] for e in r.get("events", []) if e.get("event") == "target found on LiDAR"],
             "compute_cpu_s_per_sim_s": r["compute_cpu_s_per_sim_s"], "compute_s_per_sim_s": r["compute_s_per_sim_s"],
-            "slam_cpu_s_per_sim_s": r.get("slam_cpu_s_per_sim_s"),  # its parts (reports since 2026-12-21)
+            "slam_cpu_s_per_sim_s": r.get("slam_cpu_s_per_sim_s"),  # its parts (None in older reports)
             "sim_cpu_s_per_sim_s": r["sim_cpu_s_per_sim_s"], "fault_reports": r.get("faults", []),
             "wall_s": r["wall_s"], "load_average_1min": load_average, "source": source,
-            "code": r.get("code"),  # the code that made the run (reports before 2026-12-14 lack it)
-            # and the machine: a run depends on its BLAS kernels (reports since 694ad44)
+            "code": r.get("code"),  # the code that made the run (None in older reports)
+            # and the machine: a run depends on its BLAS kernels (None in older reports)
             "machine": r.get("machine"),
             # and its settings: what its config.yaml sets otherwise than the defaults of the
             # code that wrote this table (an A/B's arms differ here, not in their commit)
