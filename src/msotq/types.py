@@ -335,3 +335,16 @@ class Trajectory:
         if T_right is not None:
             P = P @ np.asarray(T_right, dtype=np.float64)
         return Trajectory(self.stamps_s, P)
+
+
+@dataclass(frozen=True)
+class LidarSpec:
+    """A spinning LiDAR's ring geometry: `n_beams` rings spread evenly over `vertical_fov_deg`."""
+
+    n_beams: int
+    vertical_fov_deg: float
+
+    @property
+    def ring_spacing_deg(self) -> float:
+        """The elevation between neighbouring rings."""
+        return self.vertical_fov_deg / max(self.n_beams - 1, 1)
