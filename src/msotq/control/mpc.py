@@ -13,6 +13,7 @@ import numpy as np
 
 from msotq.config.planning import MpcConfig
 from msotq.control.cost import MpcProblem
+from msotq.control.de_solver import CoreDeSolver
 from msotq.control.model import body_velocities, rollout
 from msotq.control.solvers import MpcSolution, MpcSolver, ScipyDeSolver, SlsqpSolver
 from msotq.errors import InputError
@@ -55,8 +56,6 @@ def make_solver(cfg: MpcConfig) -> MpcSolver:
         return SlsqpSolver()
     if cfg.solver == "scipy_de":
         return ScipyDeSolver(popsize=cfg.scipy_de_popsize, maxiter=cfg.scipy_de_maxiter, polish=cfg.scipy_de_polish)
-    from msotq.control.de_solver import CoreDeSolver
-
     return CoreDeSolver(population=cfg.de_population, max_generations=cfg.de_max_generations, f_min=cfg.de_f_min,
                         f_max=cfg.de_f_max, crossover=cfg.de_crossover, strategy=cfg.de_strategy,
                         rtol=cfg.de_rtol, local_fraction=cfg.de_local_fraction,

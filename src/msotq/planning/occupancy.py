@@ -18,7 +18,7 @@ so it may take either cell), every candidate cell is uncertain. The certain case
 written into the cache at once; the uncertain cells (and those that may have flipped) are
 read back from the OctoMap itself at the next `refresh` (`getLabels`, one key query each),
 which then re-projects the 2.5D grid. So the cache always holds the tree's own states;
-`rebuild` re-reads the whole tree by walking its leaves (the old, slow way) and tests
+`rebuild` re-reads the whole tree by walking its leaves (slow) and tests
 check that both agree cell for cell.
 """
 
@@ -220,12 +220,8 @@ def _classify(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: float, ste
     # A 16-beam LiDAR hits the floor in rings with gaps between them; the floor is
     # continuous, so a ground return in a neighbouring column counts as ground here too.
     ground_seen = _dilate3(_any_level(cells, np.flatnonzero(ground), OCCUPIED))
-    # A floor band seen free is no evidence of a drop: every ray that ends on the floor
-    # crosses it at a grazing angle over its last metre, and beyond 3 m the gaps between
-    # rings are wider than the neighbourhood above. Treating that as a drop blocked most
-    # of the floor ahead in the closed loop (2026-12-13, seed 1: 2,895 phantom drop columns
-    # against 730 real obstacle columns at t = 6.5 s). Only rays that pass below the floor
-    # show that there is none.
+    # A floor band seen free is no evidence of a drop (floor rays cross it at a grazing
+    # angle); only rays below the floor show one (docs/decisions/planning-floor-drops.md).
     if below.any():
         drop = _any_level(cells, np.flatnonzero(below), FREE)
         drop &= ~ground_seen

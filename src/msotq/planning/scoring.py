@@ -10,8 +10,8 @@ M (rows × columns of the peacock library) in [0, 1]:
   it before it gets there;
 - otherwise the traversability along it (a seen free sample counts 1, an unknown one
   `unknown_sample_weight`, as TROT-Q's 0.11 vs 0.09), times `unknown_end_weight` when the
-  end point is unknown (TROT-Q counts that occupied, which in our closed loop ruled out
-  every fast row: their ends lie where the LiDAR has not yet seen the floor), a clearance
+  end point is unknown (TROT-Q counts that occupied, which rules out every fast row:
+  their ends lie where the LiDAR has not yet seen the floor), a clearance
   factor in [0.5, 1] and a dynamic-window factor: 0 if the velocity (v, s, ω) at the
   window time is not reachable from the current one within the acceleration limits, else
   in [0.5, 1], higher for smaller changes (DWA's kinodynamic term).

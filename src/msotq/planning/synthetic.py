@@ -7,12 +7,10 @@ and `bench/` can build an OctoMap through the same ray insertion without the sim
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from msotq.planning.occupancy import OccupancyMap
+from msotq.planning.occupancy import OccupancyMap
 
 
 @dataclass(frozen=True)
@@ -67,7 +65,7 @@ def cast_rays(world: BoxWorld, origin_m: np.ndarray, directions: np.ndarray, max
     return o + d[keep] * t[keep, None]
 
 
-def map_world(occupancy: "OccupancyMap", world: BoxWorld, origins_m: np.ndarray,
+def map_world(occupancy: OccupancyMap, world: BoxWorld, origins_m: np.ndarray,
               azimuth_steps: int = 720, max_range_m: float | None = None) -> None:
     """Scan `world` from each origin (a 16-beam, ±15° LiDAR) into the map: ray insertion
     through known sensor poses (a test fixture: the live system uses the SLAM pose)."""
