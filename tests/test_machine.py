@@ -31,7 +31,7 @@ def test_cpu_facts_name_the_cpu_its_simd_and_its_blas_kernels() -> None:
                     reason="NumPy without its bundled OpenBLAS")
 def test_blas_core_follows_openblas_coretype() -> None:
     """OPENBLAS_CORETYPE picks the kernels (on this project's machines it changed a closed-loop
-    run: docs/benchmarks.md, "Runs and the machine"); the record must follow it."""
+    run: docs/decisions/bench-machine-determinism.md); the record must follow it."""
     code = "import json; from msotq.eval.machine import blas_core; print(json.dumps(blas_core()))"
     env = dict(os.environ, OPENBLAS_CORETYPE="Sandybridge")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
