@@ -18,6 +18,10 @@ from pathlib import Path
 
 from msotq.errors import DataError
 from msotq.io.base import Dataset, Event, event_stamp_s
+from msotq.io.euroc import EurocDataset
+from msotq.io.folder import ScanFolder
+from msotq.io.kitti import KittiOdometry, KittiRaw
+from msotq.io.rosbag import RosbagDataset, SimRecording
 
 _LAYOUTS = ("a sim recording (bag/ + calibration.yaml [+ gt_base.tum]), a ROS 1 .bag file, a ROS 2 bag "
             "folder (metadata.yaml + .db3/.mcap), a KITTI odometry sequence (velodyne/ or image_0/ + "
@@ -78,8 +82,6 @@ def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic:
     p = Path(path)
     fmt = detect_format(p)
     if fmt in ("sim", "rosbag1", "rosbag2"):
-        from msotq.io.rosbag import RosbagDataset, SimRecording
-
         cls = SimRecording if fmt == "sim" else RosbagDataset
         if fmt == "rosbag1" and p.is_dir():
             p = sorted(p.glob("*.bag"))[0]
@@ -88,19 +90,11 @@ def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic:
         return cls(p, lidar_topic=lidar_topic, imu_topic=imu_topic, left_topic=left_topic,
                    right_topic=right_topic, time_field=time_field, time_unit=time_unit, deskew=deskew)
     if fmt == "kitti_odometry":
-        from msotq.io.kitti import KittiOdometry
-
         return KittiOdometry(p)
     if fmt == "kitti_raw":
-        from msotq.io.kitti import KittiRaw
-
         return KittiRaw(p)
     if fmt == "euroc":
-        from msotq.io.euroc import EurocDataset
-
         return EurocDataset(p)
-    from msotq.io.folder import ScanFolder
-
     return ScanFolder(p)
 
 

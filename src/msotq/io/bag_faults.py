@@ -24,6 +24,7 @@ import numpy as np
 
 from msotq.config.sim import FaultConfig
 from msotq.errors import DataError, InputError
+from msotq.io.ros_messages import cloud_array
 
 _LIDAR_TYPE = "sensor_msgs/msg/PointCloud2"
 _IMAGE_TYPE = "sensor_msgs/msg/Image"

@@ -17,8 +17,7 @@ from typing import Union
 import numpy as np
 
 from msotq.calibration import Calibration
-from msotq.types import Trajectory
-from msotq.types import ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair
+from msotq.types import ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair, Trajectory
 
 Event = Union[LidarScan, ImuSample, StereoPair, RgbdFrame]
 SENSORS = frozenset({"lidar", "imu", "stereo", "rgbd"})

@@ -18,9 +18,8 @@ import yaml
 
 from msotq.calibration import Calibration
 from msotq.errors import DataError
-from msotq.types import Trajectory
 from msotq.io.base import Dataset, MonotonicFilter, record_imu_gaps
-from msotq.types import CameraInfo, ImuBatch, StereoPair
+from msotq.types import CameraInfo, ImuBatch, StereoPair, Trajectory
 
 _PAIR_TOL_NS = 1_000_000  # cam0 and cam1 are triggered together: stamps agree to well under 1 ms
 

@@ -22,10 +22,9 @@ import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.errors import DataError
-from msotq.types import Trajectory
 from msotq.io.base import Dataset, MonotonicFilter, finite_points, record_imu_gaps
 from msotq.io.tum import read_kitti_poses, read_times
-from msotq.types import CameraInfo, ImuBatch, LidarScan, StereoPair
+from msotq.types import CameraInfo, ImuBatch, LidarScan, StereoPair, Trajectory
 
 KITTI_SWEEP_S = 0.1  # HDL-64E at 10 Hz
 
@@ -206,7 +205,7 @@ def cam0_from_velo(traj_velo: Trajectory, T_cam0_velo: np.ndarray) -> Trajectory
 
 
 def read_kitti_raw_stamps(path: Path) -> np.ndarray:
-    """`2011-09-26 13:02:25.964389445` lines as float seconds since the Unix epoch."""
+    """`YYYY-MM-DD hh:mm:ss.nnnnnnnnn` lines (UTC) as float seconds since the Unix epoch."""
     try:
         lines = [s.strip() for s in path.read_text().splitlines() if s.strip()]
     except OSError as e:
@@ -214,7 +213,7 @@ def read_kitti_raw_stamps(path: Path) -> np.ndarray:
     try:
         ns = np.array([np.datetime64(s.replace(" ", "T"), "ns").astype(np.int64) for s in lines])
     except ValueError as e:
-        raise DataError(f"{path}: expected lines like '2011-09-26 13:02:25.964389445' ({e})") from e
+        raise DataError(f"{path}: expected lines like 'YYYY-MM-DD hh:mm:ss.nnnnnnnnn' ({e})") from e
     return ns.astype(np.float64) * 1e-9
 
 

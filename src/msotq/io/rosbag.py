@@ -11,22 +11,21 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.errors import DataError
-from msotq.types import Trajectory
-from msotq.io.base import (Dataset, Event, MonotonicFilter, finite_points, new_stats, record_imu_gaps,
-                           time_ordered)
-from msotq.types import CameraInfo, DepthImage, Image, ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair
+from msotq.io.base import Dataset, Event, MonotonicFilter, new_stats, record_imu_gaps, time_ordered
+from msotq.io.mcap_salvage import McapSalvage
+from msotq.io.ros_messages import (TIME_FIELD_NAMES, TimeEncoding, camera_info_from_msg, cloud_array,
+                                   detect_time_encoding, image_pixels, resolve_tf, scan_from_cloud, stamp_to_s,
+                                   tf_to_matrix)
+from msotq.io.tum import read_tum
+from msotq.types import (CameraInfo, DepthImage, Image, ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair,
+                         Trajectory)
 
-TIME_FIELD_NAMES = ("t", "time", "timestamp", "offset_time", "time_offset", "time_stamp")
-TIME_UNITS_S = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
-_POINTFIELD_DTYPES = {1: np.int8, 2: np.uint8, 3: np.int16, 4: np.uint16, 5: np.int32, 6: np.uint32,
-                      7: np.float32, 8: np.float64}
 _PAIR_TOL_S = 1e-3  # left/right and colour/depth images of one instant carry the same stamp
 _BASE_FRAMES = ("base", "base_link", "trunk", "base_footprint", "body")
 
@@ -35,198 +34,6 @@ _T_IMU = "sensor_msgs/msg/Imu"
 _T_IMAGE = "sensor_msgs/msg/Image"
 _T_CAMINFO = "sensor_msgs/msg/CameraInfo"
 _T_TF = "tf2_msgs/msg/TFMessage"
-
-
-def stamp_to_s(stamp: object) -> float:
-    """builtin_interfaces/Time (sec, nanosec) or ROS 1 time to float seconds."""
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)  # type: ignore[attr-defined]
-
-
-@dataclass(frozen=True)
-class TimeEncoding:
-    """How one topic's per-point times are written."""
-
-    field: str | None  # None: the cloud has no time field (only allowed without deskew)
-    unit_s: float  # seconds per raw unit
-    absolute: bool  # raw values are absolute stamps, not offsets from the header stamp
-
-
-def cloud_array(msg: object, where: str) -> np.ndarray:
-    """The PointCloud2's points as a structured array (one record per point, padding kept out)."""
-    fields = msg.fields  # type: ignore[attr-defined]
-    names, formats, offsets = [], [], []
-    endian = ">" if msg.is_bigendian else "<"  # type: ignore[attr-defined]
-    for f in fields:
-        base = _POINTFIELD_DTYPES.get(int(f.datatype))
-        if base is None:
-            raise DataError(f"{where}: PointCloud2 field '{f.name}': unknown datatype {f.datatype}")
-        if f.name in names or not f.name:
-            continue
-        dt = np.dtype(base).newbyteorder(endian)
-        names.append(f.name)
-        formats.append((dt, (int(f.count),)) if int(f.count) > 1 else dt)
-        offsets.append(int(f.offset))
-    step = int(msg.point_step)  # type: ignore[attr-defined]
-    n = int(msg.width) * int(msg.height)  # type: ignore[attr-defined]
-    try:
-        dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step})
-    except ValueError as e:
-        raise DataError(f"{where}: PointCloud2 fields do not fit point_step {step} ({e})") from e
-    data = np.asarray(msg.data, dtype=np.uint8)  # type: ignore[attr-defined]
-    row_step = int(msg.row_step)  # type: ignore[attr-defined]
-    h, w = int(msg.height), int(msg.width)  # type: ignore[attr-defined]
-    if h > 1 and row_step != w * step:
-        if data.shape[0] < h * row_step:
-            raise DataError(f"{where}: PointCloud2 data shorter than height x row_step")
-        data = data[: h * row_step].reshape(h, row_step)[:, : w * step].reshape(-1)
-    if data.shape[0] < n * step:
-        raise DataError(f"{where}: PointCloud2 data has {data.shape[0]} bytes, expected {n * step}")
-    return np.frombuffer(np.ascontiguousarray(data[: n * step]), dtype=dtype, count=n)
-
-
-def _infer_unit_s(raw: np.ndarray, is_float: bool) -> float:
-    """Pick the unit that makes the sweep's time span a plausible LiDAR sweep (2 ms .. 2 s)."""
-    span = float(np.max(raw) - np.min(raw)) if raw.size else 0.0
-    for unit in (1.0, 1e-3, 1e-6, 1e-9):
-        if 2e-3 < span * unit <= 2.0:
-            return unit
-    return 1.0 if is_float else 1e-9
-
-
-def detect_time_encoding(rec: np.ndarray, header_s: float, *, time_field: str | None = None,
-                         time_unit: str | None = None, where: str = "cloud") -> TimeEncoding:
-    """Find the time field and decide its unit and whether it is absolute, from one sweep.
-
-    Unit: the one that makes the sweep span between 2 ms and 2 s (so s, ms, us and ns are
-    told apart by magnitude); a constant field falls back to s for floats, ns for integers.
-    Absolute: the values (in that unit) lie nearer the header stamp than zero.
-    """
-    names = rec.dtype.names or ()
-    if time_field is not None:
-        if time_field not in names:
-            raise DataError(f"{where}: PointCloud2 has no field '{time_field}' (fields: {', '.join(names)})")
-        field = time_field
-    else:
-        found = [n for n in TIME_FIELD_NAMES if n in names]
-        if not found:
-            return TimeEncoding(None, 1.0, False)
-        field = found[0]
-    raw = rec[field].astype(np.float64).reshape(-1)
-    raw = raw[np.isfinite(raw)]
-    if time_unit is not None:
-        if time_unit not in TIME_UNITS_S:
-            raise DataError(f"time_unit: expected one of {', '.join(TIME_UNITS_S)}, got {time_unit!r}")
-        unit = TIME_UNITS_S[time_unit]
-    else:
-        unit = _infer_unit_s(raw, np.issubdtype(rec.dtype[field].base, np.floating))
-    med = float(np.median(raw)) * unit if raw.size else 0.0
-    absolute = abs(med - header_s) < abs(med)
-    return TimeEncoding(field, unit, absolute)
-
-
-def scan_from_cloud(msg: object, enc: TimeEncoding, where: str) -> tuple[LidarScan, int]:
-    """A LidarScan (stamp = earliest point time) and the number of non-finite points dropped."""
-    header_s = stamp_to_s(msg.header.stamp)  # type: ignore[attr-defined]
-    rec = cloud_array(msg, where)
-    names = rec.dtype.names or ()
-    for axis in ("x", "y", "z"):
-        if axis not in names:
-            raise DataError(f"{where}: PointCloud2 has no field '{axis}'; expected x, y, z")
-    pts = np.empty((rec.shape[0], 3))
-    pts[:, 0], pts[:, 1], pts[:, 2] = rec["x"], rec["y"], rec["z"]
-    inten_name = next((n for n in ("intensity", "reflectivity", "i") if n in names), None)
-    inten = rec[inten_name].astype(np.float32) if inten_name else np.zeros(pts.shape[0], np.float32)
-    ring_name = next((n for n in ("ring", "line", "channel") if n in names), None)
-    ring = rec[ring_name].astype(np.uint16) if ring_name else np.zeros(pts.shape[0], np.uint16)
-    if enc.field is not None:
-        t_abs = rec[enc.field].astype(np.float64) * enc.unit_s
-        if not enc.absolute:
-            t_abs = t_abs + header_s
-    else:
-        t_abs = np.full(pts.shape[0], header_s)
-    pts, (inten, ring, t_abs), dropped = finite_points(pts, inten, ring, t_abs)
-    good_t = np.isfinite(t_abs)
-    if not good_t.all():
-        dropped += int((~good_t).sum())
-        pts, inten, ring, t_abs = pts[good_t], inten[good_t], ring[good_t], t_abs[good_t]
-    # The sweep starts at its earliest point: drivers stamp the header at the start or the end.
-    start_s = float(t_abs.min()) if t_abs.size else header_s
-    frame = msg.header.frame_id or "lidar"  # type: ignore[attr-defined]
-    return LidarScan(start_s, pts, inten, t_abs - start_s, ring, frame), dropped
-
-
-def image_pixels(msg: object, where: str) -> np.ndarray:
-    """An Image message as a NumPy array: uint8 (H,W) or (H,W,3) RGB, or float32 depth in metres."""
-    h, w = int(msg.height), int(msg.width)  # type: ignore[attr-defined]
-    enc = str(msg.encoding).lower()  # type: ignore[attr-defined]
-    step = int(msg.step)  # type: ignore[attr-defined]
-    data = np.asarray(msg.data, dtype=np.uint8)  # type: ignore[attr-defined]
-    layouts = {"mono8": (np.uint8, 1), "8uc1": (np.uint8, 1), "rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3),
-               "32fc1": (np.float32, 1), "16uc1": (np.uint16, 1), "mono16": (np.uint16, 1)}
-    if enc not in layouts:
-        raise DataError(f"{where}: image encoding '{msg.encoding}': expected one of "  # type: ignore[attr-defined]
-                        f"{', '.join(layouts)}")
-    dt, ch = layouts[enc]
-    row_bytes = w * ch * np.dtype(dt).itemsize
-    if step < row_bytes or data.shape[0] < h * step:
-        raise DataError(f"{where}: image data has {data.shape[0]} bytes, expected {h} rows of {step}")
-    rows = data[: h * step].reshape(h, step)[:, :row_bytes]
-    endian = ">" if msg.is_bigendian else "<"  # type: ignore[attr-defined]
-    arr = np.frombuffer(rows.tobytes(), dtype=np.dtype(dt).newbyteorder(endian)).reshape(h, w, ch)
-    if enc == "bgr8":
-        arr = arr[:, :, ::-1]
-    arr = arr[:, :, 0] if ch == 1 else arr
-    if enc == "32fc1":
-        return arr.astype(np.float32)
-    if dt == np.uint16:  # depth in mm; 0 means no return
-        d = arr.astype(np.float32) / 1000.0
-        d[arr == 0] = np.nan
-        return d
-    return np.ascontiguousarray(arr)
-
-
-def camera_info_from_msg(msg: object, frame_id: str) -> tuple[CameraInfo, np.ndarray]:
-    """(CameraInfo from K and D, the 3x4 projection P) of a sensor_msgs/CameraInfo.
-
-    ROS 2 names the fields k, d, p; ROS 1 K, D, P.
-    """
-    def field(name: str) -> np.ndarray:
-        return np.asarray(getattr(msg, name.lower(), None) if hasattr(msg, name.lower()) else getattr(msg, name),
-                          dtype=np.float64)
-
-    K, D, P = field("K"), field("D"), field("P")
-    dist = np.zeros(5)
-    dist[: min(5, D.size)] = D[:5]
-    return CameraInfo(int(msg.width), int(msg.height), K.reshape(3, 3), dist, frame_id), P.reshape(3, 4)  # type: ignore
-
-
-def _tf_to_matrix(tf: object) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    tr, q = tf.transform.translation, tf.transform.rotation  # type: ignore[attr-defined]
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = [tr.x, tr.y, tr.z]
-    return T
-
-
-def resolve_tf(edges: dict[tuple[str, str], np.ndarray], a: str, b: str) -> np.ndarray | None:
-    """T_a_b through a tree of (parent, child) -> T_parent_child edges, or None if unconnected."""
-    adj: dict[str, list[tuple[str, np.ndarray]]] = {}
-    for (parent, child), T in edges.items():
-        adj.setdefault(parent, []).append((child, T))
-        adj.setdefault(child, []).append((parent, np.linalg.inv(T)))
-    frontier = [(a, np.eye(4))]
-    seen = {a}
-    while frontier:
-        node, T_a_node = frontier.pop()
-        if node == b:
-            return T_a_node
-        for nxt, T_node_nxt in adj.get(node, []):
-            if nxt not in seen:
-                seen.add(nxt)
-                frontier.append((nxt, T_a_node @ T_node_nxt))
-    return None
 
 
 class RosbagDataset(Dataset):
@@ -305,8 +112,6 @@ class RosbagDataset(Dataset):
 
     def _try_salvage(self):  # noqa: ANN202 - McapSalvage or None
         """A cut-short MCAP recording (no footer, maybe no metadata.yaml): read its intact records."""
-        from msotq.io.mcap_salvage import McapSalvage
-
         files = sorted(self._bag_path.glob("*.mcap")) if self._bag_path.is_dir() else []
         if len(files) != 1:
             return None
@@ -425,7 +230,7 @@ class RosbagDataset(Dataset):
         edges: dict[tuple[str, str], np.ndarray] = {}
         for _, msg in self._messages(tf_topics, raise_at_damage=False):
             for tf in msg.transforms:  # type: ignore[attr-defined]
-                edges[(tf.header.frame_id.lstrip("/"), tf.child_frame_id.lstrip("/"))] = _tf_to_matrix(tf)
+                edges[(tf.header.frame_id.lstrip("/"), tf.child_frame_id.lstrip("/"))] = tf_to_matrix(tf)
         frames = {f for e in edges for f in e}
         base = next((b for b in _BASE_FRAMES if b in frames), None)
         sensor_frames = {}
@@ -634,7 +439,5 @@ class SimRecording(RosbagDataset):
 
     def ground_truth(self) -> Trajectory | None:
         """`gt_base.tum` (T_world_base from the simulator), or None. EVALUATION ONLY."""
-        from msotq.io.tum import read_tum
-
         gt = self.root / "gt_base.tum"
         return read_tum(gt) if gt.is_file() else None
