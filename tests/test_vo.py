@@ -329,17 +329,18 @@ def test_sim_walk_vio_within_one_percent_and_better_than_vo(tmp_path, seed):
     path (the issue's figure), and VIO no worse than VO. Minutes of simulation: slow."""
     from msotq.config import load_config
     from msotq.io import open_dataset
+    from msotq.locomotion.walking import make_base_motion
     from msotq.sim.bag_recorder import record_run
 
     # LiDAR and RGB-D nearly off: they cost most of the simulation time and the VO needs neither.
     cfg = load_config(overrides={"sim": {"rgbd": {"rate_hz": 0.5}, "lidar": {"rate_hz": 0.5}}})
-    record_run(cfg, seed=seed, duration_s=20.0, out_dir=tmp_path / "rec", progress=False)
+    record_run(cfg, seed=seed, duration_s=20.0, out_dir=tmp_path / "rec", progress=False, base_motion=make_base_motion(cfg))
     ds = open_dataset(tmp_path / "rec")
     gt = ds.ground_truth()  # evaluation only
     pairs, imu = list(ds.stereo_frames()), ds.imu()
     rmse = {}
     for use_imu in (False, True):
-        vo = StereoVO.from_config(cfg, ds.calibration, use_imu=use_imu)
+        vo = StereoVO.from_config(cfg.vo, ds.calibration, use_imu=use_imu)
         prev, stamps, poses = -np.inf, [], []
         for p in pairs:
             e = vo.process(p, imu.between(prev, p.stamp_s))

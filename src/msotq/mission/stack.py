@@ -24,6 +24,7 @@ from msotq.slam.lidar_driver import LidarOdometryDriver
 from msotq.slam.lio import LioOdometry
 from msotq.slam.vo import StereoVO
 from msotq.slam.vo_driver import StereoOdometryDriver
+from msotq.types import LidarSpec
 
 
 @dataclass
@@ -40,13 +41,14 @@ class Stack:
 def build_stack(cfg: MsotqConfig, calibration: Calibration) -> Stack:
     cal = calibration
     slam = FusedDriver(LidarOdometryDriver(LioOdometry.from_config(cfg.lio, cal, mode="lio")),
-                       StereoOdometryDriver(StereoVO.from_config(cfg, cal, use_imu=True)),
+                       StereoOdometryDriver(StereoVO.from_config(cfg.vo, cal, use_imu=True)),
                        FusionGraph.from_config(cfg.fusion, cal), cal.T_base_lidar, has_stereo=True)
-    detector = Detector.from_config(cfg)
-    locator = TargetLocator.from_config(cfg)
-    tracker = TargetTracker.from_config(cfg)
-    lf = cfg.perception.lidar_follow
-    follower = LidarTargetFollower.from_config(cfg) if lf.enabled else None
+    detector = Detector.from_config(cfg.perception.detector)
+    locator = TargetLocator.from_config(cfg.perception.target)
+    tracker = TargetTracker.from_config(cfg.perception.tracker)
+    lf, lidar = cfg.perception.lidar_follow, cfg.sim.lidar
+    follower = (LidarTargetFollower.from_config(cfg.perception, LidarSpec(lidar.n_beams, lidar.vertical_fov_deg))
+                if lf.enabled else None)
     planner = Planner.from_config(mission_planning_config(cfg))
     mpc = VelocityMpc.from_config(cfg.planning.mpc)
     m, t = cfg.mission, cfg.perception.target

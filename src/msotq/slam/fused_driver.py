@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 
@@ -33,6 +34,9 @@ from msotq.geometry import (
     voxel_downsample,
 )
 from msotq.slam.fusion import FusionGraph
+from msotq.slam.health_plot import plot_health
+from msotq.slam.lidar_driver import make_lidar_driver
+from msotq.slam.vo_driver import make_vio_driver
 from msotq.types import ImuBatch, ImuSample, LidarScan, PoseEstimate, StereoPair
 
 _VO_WAIT_S = 0.25  # how long past a keyframe to wait for the VO before going without it
@@ -186,10 +190,6 @@ class FusedDriver:
     def write_outputs(self, out_dir) -> dict:
         """`health.csv`: each odometry's health per keyframe (stamp, source, ok, chi, reason);
         `health.png`: the same over time (msotq.slam.health_plot)."""
-        from pathlib import Path
-
-        from msotq.slam.health_plot import plot_health
-
         path = Path(out_dir) / "health.csv"
         lines = ["stamp_s,source,ok,chi,reason"]
         lines += [f"{h.stamp_s:.6f},{h.source},{int(h.ok)},{h.chi:.3f},{h.reason}" for h in self.health]
@@ -213,9 +213,6 @@ class FusedDriver:
 
 
 def make_fused_driver(cfg, dataset, opts) -> FusedDriver:
-    from msotq.slam.lidar_driver import make_lidar_driver
-    from msotq.slam.vo_driver import make_vio_driver
-
     lio = make_lidar_driver(cfg, dataset, opts, mode="lio")
     has_stereo = "stereo" in dataset.sensors
     vo = make_vio_driver(cfg, dataset, opts) if has_stereo else None

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from msotq.geometry.se3 import exp_so3, hat
+from msotq.geometry.se3 import log_so3 as log_so3_exact  # exact near pi, slower elsewhere
 from msotq.types import ImuBatch
 
 DIM = 18
@@ -68,9 +69,7 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     if c > 0.999999:
         return w * (1.0 + (1.0 - c) / 3.0)  # theta/sin(theta) to second order
     if c < -0.99:
-        from msotq.geometry.se3 import log_so3 as log_exact
-
-        return log_exact(R)
+        return log_so3_exact(R)
     theta = np.arccos(min(1.0, max(-1.0, c)))
     return w * (theta / np.sin(theta))
 
@@ -233,8 +232,6 @@ class ImuBuffer:
     def take(self):
         """The samples since the last take, as an ImuBatch; the newest is kept, since the
         next interval starts from it."""
-        from msotq.types import ImuBatch
-
         batch = ImuBatch.from_samples(self._samples)
         self._samples = self._samples[-1:]
         return batch

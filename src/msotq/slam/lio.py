@@ -29,8 +29,12 @@ from msotq.calibration import Calibration
 from msotq.config.lio import LioConfig
 from msotq.errors import SlamError
 from msotq.geometry.se3 import exp_so3, hat, make_T
+from msotq.geometry.voxel import voxel_downsample
 from msotq.slam import imu_propagation as ip
+from msotq.slam import lio_kernel
+from msotq.slam.ikdtree import IkdTree
 from msotq.slam.imu_propagation import log_so3
+from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
 from msotq.types import ImuBatch, LidarScan, PoseEstimate
 
 log = logging.getLogger(__name__)
@@ -57,34 +61,6 @@ class UpdateInfo:
     converged: bool = False
     degenerate: bool = False
     n_searched: int = 0  # kNN queries over all iterations (core: later iterations reuse neighbours)
-
-
-def _voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    try:
-        from msotq.geometry.voxel import voxel_downsample
-        return voxel_downsample(points, voxel_m)
-    except ImportError:  # the core is not built: a NumPy centroid grid
-        keys = np.floor(points / voxel_m).astype(np.int64)
-        _, inv = np.unique(keys, axis=0, return_inverse=True)
-        inv = inv.reshape(-1)
-        sums = np.zeros((inv.max() + 1, 3))
-        np.add.at(sums, inv, points)
-        return sums / np.bincount(inv)[:, None]
-
-
-def _make_backend(name: str, resolution_m: float) -> tuple[object, Callable, object | None]:
-    """(map, point_to_plane_terms, core module or None) from the C++ core, or the NumPy reference."""
-    if name in ("auto", "core"):
-        try:
-            from msotq.slam import lio_kernel
-            from msotq.slam.ikdtree import IkdTree
-            return IkdTree(resolution_m), lio_kernel.point_to_plane_terms, lio_kernel
-        except (ImportError, AttributeError) as e:
-            if name == "core":
-                raise SlamError(f"LIO backend 'core': the C++ ikd-tree/kernel is not available ({e})") from e
-            log.warning("LIO: C++ ikd-tree/kernel not available (%s); using the slow NumPy reference", e)
-    from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
-    return ReferenceMap(resolution_m), point_to_plane_terms, None
 
 
 def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callable, boxplus: Callable,
@@ -125,6 +101,100 @@ def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callab
     return x, 0.5 * (P + P.T), info
 
 
+class _CoreBackend:
+    """Every step of a scan in the C++ core (`msotq.slam.lio_kernel`), on an `IkdTree` map."""
+
+    def __init__(self, resolution_m: float) -> None:
+        self.map = IkdTree(resolution_m)
+        self.propagate = lio_kernel.propagate
+        self.deskew_to_end = lio_kernel.deskew_to_end
+
+    def preprocess(self, scan: LidarScan, c: LioConfig, R_body_lidar: np.ndarray,
+                   p_body_lidar: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        pts, times, n_bad = lio_kernel.preprocess_scan(scan.points_m, scan.time_offset_s, scan.stamp_s,
+                                                       c.point_decimation, c.min_range_m, c.max_range_m,
+                                                       R_body_lidar, p_body_lidar)
+        return pts, times, int(n_bad)
+
+    def update_nav(self, x_pred: ip.NavState, P_pred: np.ndarray, points_body: np.ndarray,
+                   c: LioConfig) -> tuple[ip.NavState, np.ndarray, UpdateInfo]:
+        """Neighbours may be reused behind the IMU's prior (`reuse_neighbours_m`)."""
+        extra = np.concatenate([x_pred.v, x_pred.bg, x_pred.ba, x_pred.g])
+        R, p, e, P_post, info = self._update(points_body, x_pred.R, x_pred.p, extra, P_pred, c, c.reuse_neighbours_m)
+        return ip.NavState(R, p, e[0:3], e[3:6], e[6:9], e[9:12]), P_post, info
+
+    def update_pose(self, pred: _Pose, P0: np.ndarray, points_body: np.ndarray,
+                    c: LioConfig) -> tuple[_Pose, np.ndarray, UpdateInfo]:
+        """No neighbour reuse: the constant-velocity prior is off by centimetres."""
+        R, p, _, P, info = self._update(points_body, pred.R, pred.p, np.zeros(0), P0, c, 0.0)
+        return _Pose(R, p), P, info
+
+    def _update(self, points_body: np.ndarray, R0: np.ndarray, p0: np.ndarray, extra0: np.ndarray,
+                P0: np.ndarray, c: LioConfig,
+                reuse_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, UpdateInfo]:
+        """The whole iterated update in the core: one call per scan."""
+        out = lio_kernel.iekf_update(self.map, points_body, R0, p0, extra0, P0, n_neighbours=c.n_neighbours,
+                                     max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
+                                     plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2,
+                                     max_iterations=c.max_iterations, convergence_threshold=c.convergence_threshold,
+                                     min_points=c.min_points_for_update, reuse_radius_m=reuse_m)
+        info = UpdateInfo(int(out["iterations"]), int(out["n_valid"]), bool(out["converged"]), bool(out["degenerate"]),
+                          int(out["n_searched"]))
+        return out["R"], out["p"], out["extra"], out["P"], info
+
+
+class _ReferenceBackend:
+    """The same filter on the NumPy references: `imu_propagation`, `iterated_update`, `lio_reference`."""
+
+    def __init__(self, resolution_m: float) -> None:
+        self.map = ReferenceMap(resolution_m)
+        self.propagate = ip.propagate
+        self.deskew_to_end = ip.deskew_to_end
+
+    def preprocess(self, scan: LidarScan, c: LioConfig, R_body_lidar: np.ndarray,
+                   p_body_lidar: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        pts, off = scan.points_m, scan.time_offset_s
+        finite = np.isfinite(pts).all(axis=1) & np.isfinite(off)
+        idx = np.flatnonzero(finite)
+        n_bad = int(finite.shape[0] - idx.shape[0])
+        idx = idx[:: c.point_decimation]
+        p = pts[idx]
+        r2 = np.einsum("ij,ij->i", p, p)
+        keep = (r2 >= c.min_range_m**2) & (r2 <= c.max_range_m**2)
+        p, t = p[keep], off[idx[keep]]
+        return p @ R_body_lidar.T + p_body_lidar, scan.stamp_s + t, n_bad
+
+    def update_nav(self, x_pred: ip.NavState, P_pred: np.ndarray, points_body: np.ndarray,
+                   c: LioConfig) -> tuple[ip.NavState, np.ndarray, UpdateInfo]:
+        return iterated_update(x_pred, P_pred, points_body, lambda s: (s.R, s.p), ip.boxplus, ip.boxminus,
+                               self._terms(c), c)
+
+    def update_pose(self, pred: _Pose, P0: np.ndarray, points_body: np.ndarray,
+                    c: LioConfig) -> tuple[_Pose, np.ndarray, UpdateInfo]:
+        return iterated_update(pred, P0, points_body, lambda s: (s.R, s.p), _pose_boxplus, _pose_boxminus,
+                               self._terms(c), c)
+
+    def _terms(self, c: LioConfig) -> Callable:
+        def terms(points_body: np.ndarray, R: np.ndarray, p: np.ndarray):
+            return point_to_plane_terms(self.map, points_body, R, p, n_neighbours=c.n_neighbours,
+                                        max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
+                                        plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2)
+        return terms
+
+
+def make_lio_backend(name: str, resolution_m: float) -> _CoreBackend | _ReferenceBackend:
+    """The one choice of the LIO backend: "core" (C++), "reference" (NumPy), or "auto" (the
+    core where it is built, else the reference with a warning)."""
+    if name in ("auto", "core"):
+        try:
+            return _CoreBackend(resolution_m)
+        except AttributeError as e:  # a core built without the ikd-tree
+            if name == "core":
+                raise SlamError(f"LIO backend 'core': the C++ ikd-tree/kernel is not available ({e})") from e
+            log.warning("LIO: C++ ikd-tree/kernel not available (%s); using the slow NumPy reference", e)
+    return _ReferenceBackend(resolution_m)
+
+
 class LioOdometry:
     """One scan in, one pose out: `process(scan, imu) -> PoseEstimate` (T_world_base).
 
@@ -144,9 +214,10 @@ class LioOdometry:
         T_body_lidar = calibration.T_sensor(body, "lidar")
         self._R_body_lidar, self._p_body_lidar = T_body_lidar[:3, :3].copy(), T_body_lidar[:3, 3].copy()
         self._T_body_base = calibration.T_sensor(body, "base")
-        self.map, self._kernel, self._core = _make_backend(backend, cfg.map_downsample_m)
-        self._propagate = self._core.propagate if self._core else ip.propagate
-        self._deskew = self._core.deskew_to_end if self._core else ip.deskew_to_end
+        self._backend = make_lio_backend(backend, cfg.map_downsample_m)
+        self.map = self._backend.map
+        self._propagate = self._backend.propagate
+        self._deskew = self._backend.deskew_to_end
         self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
                             "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0}
         self.last_timing_ms: dict[str, float] = {}
@@ -165,12 +236,10 @@ class LioOdometry:
         self._last_estimate: PoseEstimate | None = None
 
     @classmethod
-    def from_config(cls, cfg, calibration: Calibration, mode: str = "lio", backend: str = "auto") -> LioOdometry:
-        """`cfg` is the root `MsotqConfig` or its `LioConfig` section."""
-        lio_cfg = getattr(cfg, "lio", cfg)
-        if not isinstance(lio_cfg, LioConfig):
-            raise TypeError(f"LioOdometry.from_config: expected MsotqConfig or LioConfig, got {type(cfg).__name__}")
-        return cls(lio_cfg, calibration, mode=mode, backend=backend)
+    def from_config(cls, cfg: LioConfig, calibration: Calibration, mode: str = "lio",
+                    backend: str = "auto") -> LioOdometry:
+        """The filter of the `lio` section on the calibration's extrinsics."""
+        return cls(cfg, calibration, mode=mode, backend=backend)
 
     # ---- preprocessing --------------------------------------------------------------------
     def _preprocess(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray]:
@@ -180,23 +249,9 @@ class LioOdometry:
         offsets that are all zero here come from clouds already motion-compensated (KITTI
         odometry), for which de-skew changes nothing.
         """
-        c = self.cfg
-        if self._core is not None:
-            pts, times, n_bad = self._core.preprocess_scan(scan.points_m, scan.time_offset_s, scan.stamp_s,
-                                                           c.point_decimation, c.min_range_m, c.max_range_m,
-                                                           self._R_body_lidar, self._p_body_lidar)
-            self.stats["nan_points_dropped"] += int(n_bad)
-            return pts, times
-        pts, off = scan.points_m, scan.time_offset_s
-        finite = np.isfinite(pts).all(axis=1) & np.isfinite(off)
-        idx = np.flatnonzero(finite)
-        self.stats["nan_points_dropped"] += int(finite.shape[0] - idx.shape[0])
-        idx = idx[:: self.cfg.point_decimation]
-        p = pts[idx]
-        r2 = np.einsum("ij,ij->i", p, p)
-        keep = (r2 >= self.cfg.min_range_m**2) & (r2 <= self.cfg.max_range_m**2)
-        p, t = p[keep], off[idx[keep]]
-        return p @ self._R_body_lidar.T + self._p_body_lidar, scan.stamp_s + t
+        pts, times, n_bad = self._backend.preprocess(scan, self.cfg, self._R_body_lidar, self._p_body_lidar)
+        self.stats["nan_points_dropped"] += n_bad
+        return pts, times
 
     # ---- the two modes ----------------------------------------------------------------------
     def process(self, scan: LidarScan, imu: ImuBatch) -> PoseEstimate:
@@ -307,15 +362,9 @@ class LioOdometry:
         if self.cfg.deskew:
             self._last_deskew = (t_end, lambda q, tq: self._deskew(q, tq, trace, x_pred.R, x_pred.p))
             pts = self._deskew(pts, times, trace, x_pred.R, x_pred.p)
-        scan_ds = _voxel_downsample(pts, self.cfg.scan_downsample_m)
+        scan_ds = voxel_downsample(pts, self.cfg.scan_downsample_m)
         t2 = time.perf_counter()
-        if self._core is not None:
-            extra = np.concatenate([x_pred.v, x_pred.bg, x_pred.ba, x_pred.g])
-            R, p, e, P_post, info = self._core_update(scan_ds, x_pred.R, x_pred.p, extra, P_pred)
-            x_post = ip.NavState(R, p, e[0:3], e[3:6], e[6:9], e[9:12])
-        else:
-            x_post, P_post, info = iterated_update(
-                x_pred, P_pred, scan_ds, lambda s: (s.R, s.p), ip.boxplus, ip.boxminus, self._terms, self.cfg)
+        x_post, P_post, info = self._backend.update_nav(x_pred, P_pred, scan_ds, self.cfg)
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         t3 = time.perf_counter()
@@ -344,15 +393,10 @@ class LioOdometry:
         if self.cfg.deskew:
             self._last_deskew = (t_end, lambda q, tq: ip.deskew_constant_velocity(q, tq, t_end, w, v))
             pts = ip.deskew_constant_velocity(pts, times, t_end, w, v)
-        scan_ds = _voxel_downsample(pts, self.cfg.scan_downsample_m)
+        scan_ds = voxel_downsample(pts, self.cfg.scan_downsample_m)
         t2 = time.perf_counter()
         P0 = np.diag(np.concatenate([np.full(3, self.cfg.lo_rot_std_rad**2), np.full(3, self.cfg.lo_trans_std_m**2)]))
-        if self._core is not None:
-            R, p, _, P, info = self._core_update(scan_ds, pred.R, pred.p, np.zeros(0), P0)
-            post = _Pose(R, p)
-        else:
-            post, P, info = iterated_update(pred, P0, scan_ds, lambda s: (s.R, s.p), _pose_boxplus,
-                                            _pose_boxminus, self._terms, self.cfg)
+        post, P, info = self._backend.update_pose(pred, P0, scan_ds, self.cfg)
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         t3 = time.perf_counter()
@@ -369,27 +413,6 @@ class LioOdometry:
         return self._estimate_lo(t_end, P)
 
     # ---- shared pieces ----------------------------------------------------------------------
-    def _terms(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray):
-        c = self.cfg
-        return self._kernel(self.map, points_body, R, p, n_neighbours=c.n_neighbours,
-                            max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
-                            plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2)
-
-    def _core_update(self, points_body: np.ndarray, R0: np.ndarray, p0: np.ndarray, extra0: np.ndarray,
-                     P0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, UpdateInfo]:
-        """The whole iterated update in the core: one call per scan. Approximate neighbour reuse
-        only behind the IMU's prior: the constant-velocity one is off by centimetres."""
-        c = self.cfg
-        reuse_m = c.reuse_neighbours_m if self.mode == "lio" else 0.0
-        out = self._core.iekf_update(self.map, points_body, R0, p0, extra0, P0, n_neighbours=c.n_neighbours,
-                                     max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
-                                     plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2,
-                                     max_iterations=c.max_iterations, convergence_threshold=c.convergence_threshold,
-                                     min_points=c.min_points_for_update, reuse_radius_m=reuse_m)
-        info = UpdateInfo(int(out["iterations"]), int(out["n_valid"]), bool(out["converged"]), bool(out["degenerate"]),
-                          int(out["n_searched"]))
-        return out["R"], out["p"], out["extra"], out["P"], info
-
     def _update_map(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray) -> None:
         """Insert the de-skewed scan at the map resolution (not the coarser registration
         downsampling: sparse map points make 5-neighbour planes straddle edges and bias r).
@@ -398,7 +421,7 @@ class LioOdometry:
         skips them): after the first scans most are, and the tree's own on-insert downsampling
         search is the costly part of an insert. The tree keeps the set of occupied voxels.
         """
-        world = _voxel_downsample(points_body, self.cfg.map_downsample_m) @ R.T + p
+        world = voxel_downsample(points_body, self.cfg.map_downsample_m) @ R.T + p
         self.map.add_points_to_empty_voxels(world)
         if self.stats["scans"] % 20 == 0:
             self.map.crop_outside(p, self.cfg.map_radius_m)

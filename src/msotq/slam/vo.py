@@ -145,10 +145,9 @@ class StereoVO:
         self.last_timing_ms: dict[str, float] = {}
 
     @classmethod
-    def from_config(cls, cfg, calibration: Calibration, use_imu: bool) -> "StereoVO":
-        """`cfg` is the root `MsotqConfig` (its `vo` section is used) or a `VoConfig`."""
-        vo_cfg = cfg if isinstance(cfg, VoConfig) else getattr(cfg, "vo", VoConfig())
-        return cls(vo_cfg, calibration, use_imu)
+    def from_config(cls, cfg: VoConfig, calibration: Calibration, use_imu: bool) -> "StereoVO":
+        """The VO (or VIO with `use_imu`) of the `vo` section and the stereo calibration."""
+        return cls(cfg, calibration, use_imu)
 
     # -- state ------------------------------------------------------------------------
     def _reset_map(self) -> None:

@@ -12,13 +12,13 @@ import time
 
 import numpy as np
 
+from msotq.slam.imu_propagation import ImuBuffer
+from msotq.slam.vo import StereoVO
 from msotq.types import ImuSample, PoseEstimate, StereoPair
 
 
 class StereoOdometryDriver:
     def __init__(self, odometry) -> None:
-        from msotq.slam.imu_propagation import ImuBuffer
-
         self.odometry = odometry
         self.stats: dict = {"frames": 0, "frames_lost": 0, "reinitialisations": 0, "keyframes": 0,
                             "imu_backwards_skipped": 0, "lost_stamps_s": []}
@@ -50,12 +50,8 @@ class StereoOdometryDriver:
 
 
 def make_vo_driver(cfg, dataset, opts) -> StereoOdometryDriver:
-    from msotq.slam.vo import StereoVO
-
-    return StereoOdometryDriver(StereoVO.from_config(cfg, dataset.calibration, use_imu=False))
+    return StereoOdometryDriver(StereoVO.from_config(cfg.vo, dataset.calibration, use_imu=False))
 
 
 def make_vio_driver(cfg, dataset, opts) -> StereoOdometryDriver:
-    from msotq.slam.vo import StereoVO
-
-    return StereoOdometryDriver(StereoVO.from_config(cfg, dataset.calibration, use_imu=True))
+    return StereoOdometryDriver(StereoVO.from_config(cfg.vo, dataset.calibration, use_imu=True))
