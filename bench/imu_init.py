@@ -31,18 +31,16 @@ class _Warnings(logging.Handler):
 
 def measure(seed: int, stand_while_initialising: bool) -> dict:
     from msotq.config import load_config
-    from msotq.locomotion import controller
-    from msotq.mission import Mission
+    from msotq.mission import Mission, loop
 
-    original = controller.Locomotion.from_config
+    original = loop.make_locomotion
     if not stand_while_initialising:  # the peer: the controller's 0.5 s stand, then trotting in place
-        controller.Locomotion.from_config = classmethod(
-            lambda cls, cfg, startup_settle_s=controller.SETTLE_S: original.__func__(cls, cfg))
+        loop.make_locomotion = lambda cfg, startup_settle_s=None: original(cfg)
     handler = _Warnings()
     logging.getLogger("msotq.slam.lio").addHandler(handler)
     m = Mission(load_config(), seed=seed, duration_s=3.0)
     try:
-        controller.Locomotion.from_config = original
+        loop.make_locomotion = original
         lio = m.slam.lio.odometry
         while m.pose is None:
             m.step()
@@ -58,7 +56,7 @@ def measure(seed: int, stand_while_initialising: bool) -> dict:
                 "warned_moving": any("initialisation while moving" in s for s in handler.messages),
                 "first_pose_s": float(m.sim.t_s), "tilt_deg": tilt_deg}
     finally:
-        controller.Locomotion.from_config = original
+        loop.make_locomotion = original
         logging.getLogger("msotq.slam.lio").removeHandler(handler)
         m.close()
 

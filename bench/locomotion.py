@@ -226,14 +226,15 @@ class ArenaRun(FallCounter):
                  loco_overrides: dict | None = None) -> None:
         super().__init__()
         from msotq.config import load_config
-        from msotq.locomotion import Locomotion
+        from msotq.locomotion.factory import make_locomotion
         from msotq.locomotion.odometry import LegInertialOdometry
-        from msotq.sim.a1_motion import WalkingMotion, ghost_pair, place_on_feet
+        from msotq.locomotion.walking import WalkingMotion, place_on_feet
+        from msotq.sim.a1_motion import ghost_pair
         from msotq.sim.simulation import Simulation
 
         self.cfg = load_config(overrides={"sim": {"world": {"scenario": scenario, "n_blocks": n_blocks}},
                                           "locomotion": loco_overrides or {}})
-        self.loco = Locomotion.from_config(self.cfg.locomotion)
+        self.loco = make_locomotion(self.cfg.locomotion)
         self.sim = Simulation(self.cfg, seed, horizon_s=10.0, base_motion=WalkingMotion(self.loco),
                               sensors=frozenset({"imu"}))
         sim = self.sim

@@ -86,11 +86,13 @@ def main() -> None:
     results["lidar_sliced_over_one_batch"] = results["lidar_sweep_s"] / peer["lidar_one_batch_s"]
     results["rgbd_frame_over_bare_render"] = results["rgbd_frame_s"] / peer["camera_bare_render_s"]
     if args.record:
+        from msotq.locomotion.walking import make_base_motion
         from msotq.sim.bag_recorder import record_run
 
         with tempfile.TemporaryDirectory() as tmp:
             w0, c0 = time.perf_counter(), time.process_time()
-            summary = record_run(cfg, seed=1, duration_s=D, out_dir=Path(tmp), progress=False)
+            summary = record_run(cfg, seed=1, duration_s=D, out_dir=Path(tmp), progress=False,
+                                 base_motion=make_base_motion(cfg))
             results["record_wall_per_sim_s"] = (time.perf_counter() - w0) / D
             results["record_cpu_per_sim_s"] = (time.process_time() - c0) / D
             results["bag_bytes_per_sim_s"] = sum(p.stat().st_size for p in (Path(tmp) / "bag").iterdir()) / D

@@ -122,9 +122,11 @@ def test_recorder_tf_static_and_camera_info_give_the_same_calibration(tmp_path):
 @pytest.mark.slow
 def test_two_second_simulated_recording(tmp_path):
     from msotq.config import load_config
+    from msotq.locomotion.walking import make_base_motion
     from msotq.sim.bag_recorder import record_run
 
-    record_run(load_config(), seed=1, duration_s=2.0, out_dir=tmp_path / "rec", progress=False)
+    cfg = load_config()
+    record_run(cfg, seed=1, duration_s=2.0, out_dir=tmp_path / "rec", progress=False, base_motion=make_base_motion(cfg))
     ds = open_dataset(tmp_path / "rec")
     assert ds.sensors == {"lidar", "imu", "stereo", "rgbd"}
     assert ds.stats["lidar_time"] == {"field": "t", "unit_s": 1.0, "absolute": False}

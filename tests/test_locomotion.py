@@ -11,7 +11,8 @@ import pybullet as pb
 import pytest
 
 from msotq.config.locomotion import CommandLimits, LocomotionConfig
-from msotq.locomotion.controller import STAND_POSE_RAD, TORQUE_LIMIT_NM, Locomotion, Mode, lateral_cap_mps
+from msotq.locomotion.constants import STAND_POSE_RAD, TORQUE_LIMIT_NM
+from msotq.locomotion.controller import Locomotion, Mode, lateral_cap_mps
 from msotq.locomotion.estimator import MahonyAttitude, quat_to_matrix, roll_pitch_yaw
 from msotq.types import ImuSample, VelocityCommand
 

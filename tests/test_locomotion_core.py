@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 from msotq.config.locomotion import LocomotionConfig
-from msotq.locomotion.controller import STAND_POSE_RAD, Locomotion, Mode
+from msotq.locomotion.constants import STAND_POSE_RAD
+from msotq.locomotion.controller import Locomotion, Mode
 from msotq.locomotion.core_controller import CoreLocomotion
+from msotq.locomotion.factory import make_locomotion
 from msotq.types import ImuSample, VelocityCommand
 
 LEVEL_IMU_ACCEL = np.array([0.0, 0.0, 9.81])
@@ -134,5 +136,5 @@ def test_the_core_rejects_bad_input() -> None:
 
 
 def test_backend_selects_the_controller() -> None:
-    assert type(Locomotion.from_config(LocomotionConfig())) is CoreLocomotion
-    assert type(Locomotion.from_config(LocomotionConfig(backend="python"))) is Locomotion
+    assert type(make_locomotion(LocomotionConfig())) is CoreLocomotion
+    assert type(make_locomotion(LocomotionConfig(backend="python"))) is Locomotion

@@ -31,12 +31,12 @@ def test_kinematic_follower_stays_behind_the_target_and_vibrates() -> None:
 def test_walking_gait_plugs_in() -> None:
     """3 s with msotq.locomotion driving the A1 (torques in physics): it stands, then walks
     forward at a 0.4 m/s command. Slow: the gait runs at 500 Hz in Python."""
-    from msotq.locomotion import Locomotion
-    from msotq.sim.a1_motion import WalkingMotion
+    from msotq.locomotion.factory import make_locomotion
+    from msotq.locomotion.walking import WalkingMotion
     from msotq.types import VelocityCommand
 
     cfg = load_config(overrides={"sim": {"world": {"scenario": "open"}}})
-    loco = Locomotion.from_config(cfg.locomotion)
+    loco = make_locomotion(cfg.locomotion)
     sim = Simulation(cfg, seed=1, horizon_s=4.0, base_motion=WalkingMotion(loco), sensors=frozenset({"imu"}))
     try:
         for i in range(1500):

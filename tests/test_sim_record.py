@@ -22,10 +22,12 @@ RATES = {"/lidar/points": 10.0, "/imu/data": 200.0, "/camera/color/image_raw": 3
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from msotq.locomotion.walking import make_base_motion
     from msotq.sim.bag_recorder import record_run
 
     out = tmp_path_factory.mktemp("rec")
-    record_run(load_config(), seed=1, duration_s=DURATION_S, out_dir=out, progress=False)
+    cfg = load_config()
+    record_run(cfg, seed=1, duration_s=DURATION_S, out_dir=out, progress=False, base_motion=make_base_motion(cfg))
     return out
 
 

@@ -1,5 +1,5 @@
 """Recordings with the A1 walking: the trot under its own controller, steered along the route
-by the path follower on its own dead-reckoned pose (`sim.a1_motion.WalkingFollower`).
+by the path follower on its own dead-reckoned pose (`locomotion.walking.WalkingFollower`).
 
 Ground truth (gt_base.tum, the route, simulator contacts) is read only to judge the run; the
 follower and the controller see the IMU, the encoders, the a-priori route and the start pose.
@@ -20,7 +20,7 @@ DURATION_S = 5.0
 
 @pytest.fixture(scope="module")
 def walking_recording(tmp_path_factory):
-    from msotq.sim.a1_motion import WalkingFollower
+    from msotq.locomotion.walking import WalkingFollower
     from msotq.sim.bag_recorder import record_run
 
     # A coarse LiDAR keeps the test quick; the walking does not depend on the point count.
@@ -85,8 +85,7 @@ def test_walking_recording_imu_shows_the_gait(walking_recording) -> None:
 
 
 def test_walking_needs_the_imu(tmp_path) -> None:
-    from msotq.sim.bag_recorder import record_run
+    from msotq.locomotion.walking import make_base_motion
 
     with pytest.raises(InputError, match="needs the imu"):
-        record_run(load_config(), seed=1, duration_s=1.0, out_dir=tmp_path / "rec", progress=False,
-                   sensors=frozenset({"lidar"}))
+        make_base_motion(load_config(), sensors=frozenset({"lidar"}))

@@ -40,13 +40,15 @@ def record(
     out_dir = prepare_out_dir(out)
     save_config(cfg, out_dir)
 
+    from msotq.locomotion.walking import make_base_motion
     from msotq.sim.bag_recorder import record_run
     from msotq.sim.simulation import ALL_SENSORS
 
     chosen = frozenset(x.strip() for x in sensors.split(",") if x.strip())
     if not chosen or not chosen <= ALL_SENSORS:
         raise InputError(f"--sensors: expected a comma-separated subset of {sorted(ALL_SENSORS)}, got {sensors!r}")
-    summary = record_run(cfg, seed=seed, duration_s=duration, out_dir=out_dir, sensors=chosen)
+    summary = record_run(cfg, seed=seed, duration_s=duration, out_dir=out_dir, sensors=chosen,
+                         base_motion=make_base_motion(cfg, chosen))
     typer.echo(summary.to_text())
 
 
@@ -65,6 +67,7 @@ def preview(
     cfg = load_config(config, overrides={"sim": {"world": {"scenario": scenario}}})
     out_dir = prepare_out_dir(out)
     save_config(cfg, out_dir)
+    from msotq.locomotion.walking import make_base_motion
     from msotq.sim.demo import run_demo
 
-    typer.echo(run_demo(cfg, seed=seed, duration_s=duration, out_dir=out_dir))
+    typer.echo(run_demo(cfg, seed=seed, duration_s=duration, out_dir=out_dir, base_motion=make_base_motion(cfg)))

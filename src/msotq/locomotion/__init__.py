@@ -1,7 +1,6 @@
 """msotq.locomotion: the A1's trot gait, leg kinematics, joint PD and state estimator.
 
-`Locomotion` turns `VelocityCommand`s into joint torques from encoders and the IMU;
-`A1Driver` connects it to a pybullet A1 (see docs/architecture.md, Locomotion).
+`make_locomotion` builds the controller that turns `VelocityCommand`s into joint torques; `A1Driver` runs it on a pybullet A1.
 """
 
 from msotq.locomotion.controller import (
@@ -13,6 +12,7 @@ from msotq.locomotion.controller import (
     Mode,
 )
 from msotq.locomotion.driver import A1Driver
+from msotq.locomotion.factory import make_locomotion
 
 __all__ = ["A1Driver", "CommandStats", "JointCommand", "Locomotion", "LocomotionController",
-           "LocomotionEvent", "Mode"]
+           "LocomotionEvent", "Mode", "make_locomotion"]

@@ -1,11 +1,6 @@
-"""The A1's locomotion layer: velocity commands in, joint torques out, every control tick.
+"""The A1's trot controller: (v, s, ω) commands in, joint torques out, every control tick.
 
-`Locomotion.set_command` takes (v, s, ω) from the MPC at 10-50 Hz; `Locomotion.step` runs at
-the control rate (≥ 200 Hz; 250 Hz by default, every other 500 Hz physics tick, with the motor
-drivers' PD in between) on encoder and IMU readings only.
-It trots (diagonal pairs), places feet by Raibert's rule, holds body height and attitude
-through the stance legs (level-frame foot targets plus a weight-carrying feed-forward
-J^T f), and detects falls, after which it runs a stand-up and resumes.
+It trots by Raibert's rule, holds height and attitude through the stance legs, and stands up after a fall.
 """
 
 from __future__ import annotations
@@ -17,6 +12,16 @@ from enum import Enum
 import numpy as np
 
 from msotq.config.locomotion import CommandLimits, LocomotionConfig
+from msotq.locomotion.constants import (
+    CROUCH_POSE_RAD,
+    JOINT_LOWER_RAD_T,
+    JOINT_UPPER_RAD_T,
+    SETTLE_S,
+    STAND_POSE_RAD,
+    STAND_UP_RATE_MPS,
+    TORQUE_LIMIT_NM,
+    TORQUE_LIMIT_NM_T,
+)
 from msotq.locomotion.estimator import BodyState, LegImuEstimator
 from msotq.locomotion.gait import (
     TrotScheduler,
@@ -33,16 +38,6 @@ from msotq.locomotion.kinematics import (
 from msotq.locomotion.pd import joint_pd_torques
 from msotq.types import ImuSample, VelocityCommand
 
-STAND_POSE_RAD = np.tile([0.0, 0.8, -1.6], 4)
-CROUCH_POSE_RAD = np.tile([0.0, 1.2, -2.5], 4)  # feet under the hips, trunk about 0.15 m up
-TORQUE_LIMIT_NM = np.tile([20.0, 55.0, 55.0], 4)
-JOINT_LOWER_RAD = np.tile([-0.802851455917, -1.0471975512, -2.69653369433], 4)
-JOINT_UPPER_RAD = np.tile([0.802851455917, 4.18879020479, -0.916297857297], 4)
-_Q_LO = tuple(float(v) for v in JOINT_LOWER_RAD)
-_Q_HI = tuple(float(v) for v in JOINT_UPPER_RAD)
-_TAU_LIM = tuple(float(v) for v in TORQUE_LIMIT_NM)
-STAND_UP_RATE_MPS = 0.25  # feet-to-trunk height change while standing up
-SETTLE_S = 0.5  # stand still this long after a stand-up (and, by default, at start-up) before the gait starts
 
 
 class Mode(str, Enum):
@@ -178,15 +173,6 @@ class Locomotion:
         self._kd_stance = np.full(12, pd.kd_stance_nms_per_rad)
         self._kp_swing = np.full(12, pd.kp_swing_nm_per_rad)
         self._kd_swing = np.full(12, pd.kd_swing_nms_per_rad)
-
-    @classmethod
-    def from_config(cls, cfg: LocomotionConfig, startup_settle_s: float = SETTLE_S) -> "Locomotion":
-        """The controller `cfg.backend` names: the C++ core's ticks or this reference."""
-        if cls is Locomotion and cfg.backend == "core":
-            from msotq.locomotion.core_controller import CoreLocomotion
-
-            return CoreLocomotion(cfg, startup_settle_s)
-        return cls(cfg, startup_settle_s)
 
     # -- interface --------------------------------------------------------------------------
     def set_command(self, cmd: VelocityCommand) -> None:
@@ -337,7 +323,7 @@ class Locomotion:
         forces = self._stance_forces(state, stance, targets)
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.R_level_base
         pd = self.cfg.pd
-        q_lo, q_hi, lim = _Q_LO, _Q_HI, _TAU_LIM
+        q_lo, q_hi, lim = JOINT_LOWER_RAD_T, JOINT_UPPER_RAD_T, TORQUE_LIMIT_NM_T
         tau = [0.0] * 12
         q_des = [0.0] * 12
         kp_all = [0.0] * 12

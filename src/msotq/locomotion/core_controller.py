@@ -1,12 +1,6 @@
 """The trot controller's STAND and TROT ticks in the C++ core, bit for bit as `Locomotion`.
 
-`Locomotion` is the reference: plain-float Python, readable and tested. At 250 Hz its tick
-costs more than the rest of the A1's compute put together, so `CoreLocomotion` runs the same
-tick in C++ (`msotq._core.TrotController`, a line-by-line port that keeps every operation's
-order, so the torques come out with the same bits; `tests/test_locomotion_core.py` checks
-that on whole simulated runs). The rare paths stay in Python: the stand-up after a fall runs
-the reference's own code on the core's state, which is handed back when it is done, and the
-least-squares force split over three or four stance feet calls the reference's NumPy solve.
+The rare paths (the stand-up after a fall, the 3- and 4-foot force split) run the Python reference's code.
 """
 
 from __future__ import annotations
@@ -17,13 +11,15 @@ import numpy as np
 
 from msotq import _core
 from msotq.config.locomotion import LocomotionConfig
-from msotq.locomotion.controller import (
-    _Q_HI,
-    _Q_LO,
-    _TAU_LIM,
+from msotq.locomotion.constants import (
+    JOINT_LOWER_RAD_T,
+    JOINT_UPPER_RAD_T,
     SETTLE_S,
     STAND_POSE_RAD,
     STAND_UP_RATE_MPS,
+    TORQUE_LIMIT_NM_T,
+)
+from msotq.locomotion.controller import (
     JointCommand,
     Locomotion,
     LocomotionEvent,
@@ -31,7 +27,7 @@ from msotq.locomotion.controller import (
     distribute_vertical_forces,
 )
 from msotq.locomotion.estimator import FOOT_RADIUS_M, GRAVITY_MPS2, BodyState
-from msotq.locomotion.kinematics import _HIP_XYZ, _Y_OFF, CALF_LENGTH_M, THIGH_LENGTH_M
+from msotq.locomotion.kinematics import CALF_LENGTH_M, HIP_XYZ_M, THIGH_LENGTH_M, Y_OFFSET_M
 from msotq.types import ImuSample
 
 _MODES = (Mode.STAND, Mode.TROT, Mode.RECOVER)
@@ -58,15 +54,14 @@ def _params(cfg: LocomotionConfig, nominal: list[list[float]], startup_settle_s:
         r2_lo=(lt - lc) ** 2 + 1e-6, r2_hi=(lt + lc) ** 2 * 0.9999,
         settle_s=SETTLE_S, startup_settle_s=startup_settle_s, stand_up_rate_mps=STAND_UP_RATE_MPS, foot_radius_m=FOOT_RADIUS_M,
         gravity_mps2=GRAVITY_MPS2,
-        nominal=[v for row in nominal for v in row], hip=[v for row in _HIP_XYZ for v in row], y_off=list(_Y_OFF),
-        q_lo=list(_Q_LO), q_hi=list(_Q_HI), tau_lim=list(_TAU_LIM),
+        nominal=[v for row in nominal for v in row], hip=[v for row in HIP_XYZ_M for v in row], y_off=list(Y_OFFSET_M),
+        q_lo=list(JOINT_LOWER_RAD_T), q_hi=list(JOINT_UPPER_RAD_T), tau_lim=list(TORQUE_LIMIT_NM_T),
     )
 
 
 class CoreLocomotion(Locomotion):
-    """`Locomotion` with its STAND and TROT ticks in C++. The controller's state lives in the
-    core while it trots; after a fall it is copied into the Python attributes, the reference
-    runs the recovery, and the state goes back to the core once the A1 stands again."""
+    """`Locomotion` with its STAND and TROT ticks in C++; the state lives in the core, and moves
+    to the Python attributes for the reference's recovery after a fall, then back."""
 
     def __init__(self, cfg: LocomotionConfig | None = None, startup_settle_s: float = SETTLE_S) -> None:
         self._in_core = False
@@ -140,8 +135,8 @@ class CoreLocomotion(Locomotion):
         return JointCommand(t_s, rows[0], rows[1], self.mode, rows[2], rows[3], rows[4])
 
     def _init_attitude(self, imu: ImuSample) -> None:
-        """The reference levels the filter from its first IMU sample with `math.hypot`, whose
-        CPython algorithm the core does not copy: it is done here, once."""
+        """Level the filter from the first IMU sample in Python: the core does not copy CPython's
+        `math.hypot` algorithm."""
         if not math.isfinite(float(imu.gyro_radps.sum() + imu.accel_mps2.sum())):
             return  # the core drops the sample, as the reference does
         att = self.estimator.attitude

@@ -18,6 +18,7 @@ import pybullet_data
 from msotq.config.locomotion import LocomotionConfig
 from msotq.locomotion.controller import Locomotion
 from msotq.locomotion.driver import A1Driver
+from msotq.locomotion.factory import make_locomotion
 from msotq.sim.robots import A1_IMU_LINK_ID, RobotHandle, load_a1
 from msotq.types import ImuSample
 
@@ -134,7 +135,7 @@ def make_walk_world(controller: Locomotion | None = None, seed: int = 0,
     if bumps_m is not None:
         add_bumps(client, rng, bumps_m)
     robot = load_a1(client)
-    ctrl = controller or Locomotion.from_config(LocomotionConfig())
+    ctrl = controller or make_locomotion(LocomotionConfig())
     driver = A1Driver(client, robot, ctrl)
     imu = LinkImu(client, robot.body_id, A1_IMU_LINK_ID, rng)
     return WalkWorld(client, robot, ctrl, driver, imu)

@@ -91,14 +91,14 @@ def leg_inverse_kinematics(p_foot_base_m: np.ndarray) -> np.ndarray:
 # -- one leg at a time, on plain floats ---------------------------------------------------
 # The controller runs these 4× per tick at 500 Hz; on (4, 3) arrays NumPy's per-call overhead
 # costs more than the arithmetic, so the hot path uses scalar math (tested against the above).
-_HIP_XYZ = tuple(tuple(float(v) for v in row) for row in HIP_POSITIONS_BASE_M)
-_Y_OFF = tuple(float(s) * HIP_OFFSET_M for s in LEG_SIDE_SIGN)
+HIP_XYZ_M = tuple(tuple(float(v) for v in row) for row in HIP_POSITIONS_BASE_M)
+Y_OFFSET_M = tuple(float(s) * HIP_OFFSET_M for s in LEG_SIDE_SIGN)
 
 
 def leg_fk_jacobian(leg: int, q1: float, q2: float, q3: float) -> tuple[tuple[float, float, float],
                                                                        tuple[tuple[float, ...], ...]]:
     """Foot position in the base frame and the 3×3 Jacobian (rows x, y, z) of one leg."""
-    y_off = _Y_OFF[leg]
+    y_off = Y_OFFSET_M[leg]
     s1, c1 = math.sin(q1), math.cos(q1)
     s2, c2 = math.sin(q2), math.cos(q2)
     s23, c23 = math.sin(q2 + q3), math.cos(q2 + q3)
@@ -107,7 +107,7 @@ def leg_fk_jacobian(leg: int, q1: float, q2: float, q3: float) -> tuple[tuple[fl
     z_leg = -lt * c2 - lc * c23
     dz2 = lt * s2 + lc * s23
     dz3 = lc * s23
-    hip = _HIP_XYZ[leg]
+    hip = HIP_XYZ_M[leg]
     p = (x + hip[0], c1 * y_off - s1 * z_leg + hip[1], s1 * y_off + c1 * z_leg + hip[2])
     jac = ((0.0, z_leg, -lc * c23),
            (-s1 * y_off - c1 * z_leg, -s1 * dz2, -s1 * dz3),
@@ -117,9 +117,9 @@ def leg_fk_jacobian(leg: int, q1: float, q2: float, q3: float) -> tuple[tuple[fl
 
 def leg_ik(leg: int, x: float, y: float, z: float) -> tuple[float, float, float]:
     """Joint angles for one foot position in the base frame (as `leg_inverse_kinematics`)."""
-    hip = _HIP_XYZ[leg]
+    hip = HIP_XYZ_M[leg]
     px, py, pz = x - hip[0], y - hip[1], z - hip[2]
-    y_off = _Y_OFF[leg]
+    y_off = Y_OFFSET_M[leg]
     r_yz2 = max(py * py + pz * pz, y_off * y_off + 1e-6)
     z_leg = -math.sqrt(r_yz2 - y_off * y_off)
     q1 = math.atan2(pz, py) - math.atan2(z_leg, y_off)

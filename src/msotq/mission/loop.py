@@ -15,13 +15,13 @@ import numpy as np
 
 from msotq.config import MsotqConfig
 from msotq.eval.report import RunLog, RunSummary
-from msotq.locomotion.controller import Locomotion
+from msotq.locomotion.factory import make_locomotion
+from msotq.locomotion.walking import WalkingMotion
 from msotq.mission.detector_worker import DetectorWorker
 from msotq.mission.ground_truth import GroundTruthMonitor
 from msotq.mission.stack import build_stack
 from msotq.mission.stage_clock import MOTOR_STAGE, RECORD_STAGE, STAGES, StageClock, TimedMotion
 from msotq.planning.planner import pose_xyyaw
-from msotq.sim.a1_motion import WalkingMotion
 from msotq.sim.fault_injection import TargetHider
 from msotq.sim.simulation import Simulation
 from msotq.types import ImuBatch, ImuSample, PoseEstimate, TargetState, TrackStatus, VelocityCommand
@@ -35,7 +35,7 @@ class Mission:
         self.duration_s = duration_s
         # The A1 stands until it is given commands: the LIO and the fusion level their worlds
         # from the IMU meanwhile (`bench.imu_init`).
-        self.locomotion = Locomotion.from_config(cfg.locomotion, startup_settle_s=cfg.mission.startup_s)
+        self.locomotion = make_locomotion(cfg.locomotion, startup_settle_s=cfg.mission.startup_s)
         self.clock = StageClock(STAGES + (RECORD_STAGE, MOTOR_STAGE))
         self.motion = TimedMotion(WalkingMotion(self.locomotion), self.clock)
         self.sim = Simulation(cfg, seed, horizon_s=duration_s + 10.0, base_motion=self.motion)

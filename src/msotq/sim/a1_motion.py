@@ -1,80 +1,29 @@
-"""How the A1's base moves: a pluggable strategy.
-
-`BaseMotion` is the hook: the simulation calls `before_step` just before each physics step
-(a walking gait applies its joint torques here) and `after_step` just after it (a kinematic
-motion overrides the base state here).
-
-- `WalkingMotion` plugs in the gait of issue 3; whoever owns it sets the velocity command
-  (the closed loop's MPC does).
-- `WalkingFollower` is what recordings use by default: the A1 trots under `msotq.locomotion`,
-  steered along the route by a pure-pursuit `PathFollower` at 20 Hz. The follower steers by
-  the robot's OWN pose estimate (leg-inertial dead reckoning: the locomotion layer's body
-  velocity turned by the IMU attitude filter's yaw), never by simulator ground truth; so it
-  drifts off the route as a real A1 would.
-- `KinematicFollower` is the old stand-in (`--motion kinematic`): it moves the base along
-  the same route, a few metres behind the target, with trot-like bounce, roll/pitch sway and
-  foot-strike vibration, and swings the legs for looks. It sets the base velocity to the
-  exact derivative of the pose it sets, so that the IMU (which reads the simulated velocity)
-  sees a consistent motion.
-
-Both followers share `follow_route` (the target's path, smoothed, from the A1's start) and
-the speed rule: keep `follow_distance_m` behind the target along the route, at most
-`speed_mps`.
+"""The A1's scripted motions: the route behind the target, the kinematic follower, and the
+pure-pursuit `PathFollower` that steers a walking A1 along that route from its own pose estimate.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+import pybullet as pb
 from scipy.ndimage import gaussian_filter1d
 
 from msotq.config.sim import A1MotionConfig
-from msotq.sim.robots import A1_JOINT_IDS, A1_STAND_HEIGHT_M, A1_STAND_POSE_RAD
+from msotq.sim.robots import A1_JOINT_IDS, A1_STAND_HEIGHT_M, A1_STAND_POSE_RAD, RobotHandle
 from msotq.sim.sensors import log_so3_small
 from msotq.sim.target_motion import TimedPath
-
-if TYPE_CHECKING:
-    from msotq.config import MsotqConfig
-    from msotq.config.locomotion import LocomotionConfig
-    from msotq.locomotion.odometry import LegInertialOdometry
-    from msotq.sim.simulation import Simulation
-    from msotq.types import VelocityCommand
+from msotq.types import VelocityCommand
 
 
-class BaseMotion(Protocol):
-    def before_step(self, sim: "Simulation", t_s: float) -> None:
-        """Called with the current time, before the physics step from t to t + dt."""
+class A1Host(Protocol):
+    """What a scripted motion needs of the simulation: its pybullet client and the A1."""
 
-    def after_step(self, sim: "Simulation", t_s: float) -> None:
-        """Called with the new time, after the physics step."""
-
-
-class WalkingMotion:
-    """The A1 walks under `msotq.locomotion` (issue 3): every tick, before the physics step,
-    its driver reads the encoders and the newest simulated IMU sample and sends joint torques.
-    Whoever owns the mission sets the velocity command on `locomotion` (`set_command`)."""
-
-    # The A1 goes where its owner sends it, so the Husky waits rather than run into it
-    # (`sim.target.yield_distance_m`). The followers below keep their gap by the route's own
-    # timing, and the recordings' walking one passes through the Husky: no waiting there.
-    target_waits_for_a1 = True
-
-    def __init__(self, locomotion: object) -> None:
-        self.locomotion = locomotion
-        self.driver: object | None = None
-
-    def before_step(self, sim: "Simulation", t_s: float) -> None:
-        if self.driver is None:
-            from msotq.locomotion import A1Driver
-
-            self.driver = A1Driver(sim.client, sim.a1, self.locomotion)  # type: ignore[arg-type]
-        self.driver.apply(t_s, sim.latest_imu)  # type: ignore[attr-defined]
-
-    def after_step(self, sim: "Simulation", t_s: float) -> None:
-        pass
+    client: int
+    a1: RobotHandle
 
 
 def R_from_rpy(rpy: np.ndarray) -> np.ndarray:
@@ -105,9 +54,8 @@ SMOOTH_SIGMA_M = 0.35  # rounds the route's corners so that the IMU never sees a
 
 @dataclass(frozen=True)
 class FollowRoute:
-    """The A1's route: the target's planned path, from the A1's start, smoothed.
-
-    It is the mission's a-priori route (planned before the run), not a measurement."""
+    """The A1's route: the target's planned path from the A1's start, smoothed; an a-priori
+    route planned before the run, not a measurement."""
 
     xy_m: np.ndarray  # (N, 2) every PATH_STEP_M
     s_m: np.ndarray  # (N,) arc length
@@ -179,9 +127,8 @@ class KinematicFollower:
             s[k] = min(s[k - 1] + v[k] * dt, self.path_s[-1])
         self.s_m = s
         self.v_mps = v
-        # Heading follows the path's tangent at a walking robot's turn rate: where the route
-        # doubles back the tangent flips within centimetres, and an unlimited yaw would turn
-        # the A1 by ~180° in one camera frame (no legged robot does; the VO cannot follow it).
+        # Heading follows the tangent at a walking robot's turn rate: where the route doubles
+        # back, an unlimited yaw would turn the A1 by ~180° within one camera frame.
         yaw_des = np.interp(s, self.path_s, self.path_yaw)
         yaw = np.empty(n)
         yaw[0] = yaw_des[0]
@@ -221,8 +168,6 @@ class KinematicFollower:
         return q
 
     def apply(self, client: int, body_id: int, t_s: float) -> None:
-        import pybullet as pb
-
         h = 1e-4
         p, rpy = self.pose(t_s)
         p_a, rpy_a = self.pose(t_s - h)
@@ -234,23 +179,16 @@ class KinematicFollower:
         for jid, angle in zip(A1_JOINT_IDS, self.leg_angles(t_s)):
             pb.resetJointState(body_id, jid, float(angle), 0.0, physicsClientId=client)
 
-    def before_step(self, sim: "Simulation", t_s: float) -> None:
+    def before_step(self, sim: A1Host, t_s: float) -> None:
         pass
 
-    def after_step(self, sim: "Simulation", t_s: float) -> None:
+    def after_step(self, sim: A1Host, t_s: float) -> None:
         self.apply(sim.client, sim.a1.body_id, t_s)
 
 
 class PathFollower:
-    """Pure pursuit along a `FollowRoute`, from a pose ESTIMATE, keeping behind the target.
-
-    `command(t, pose)` finds the route point nearest the estimated pose (searched in a window
-    ahead of the last one: the route may cross itself), aims at the point `lookahead_m`
-    further along, and turns with pure pursuit's curvature κ = 2 sin α / d. Speed follows the
-    kinematic follower's rule (close the gap to `follow_distance_m` behind the target, at
-    most `speed_mps`), lowered so that v·ω stays within `max_lateral_accel_mps2`. Beyond
-    `turn_in_place_rad` of heading error it stops and turns on the spot.
-    """
+    """Pure pursuit (κ = 2 sin α / d) along a `FollowRoute` from a pose estimate, keeping
+    `follow_distance_m` behind the target; beyond `turn_in_place_rad` it turns on the spot."""
 
     SEARCH_BACK_M = 0.5
     SEARCH_AHEAD_M = 2.0
@@ -262,6 +200,7 @@ class PathFollower:
         self.s_m = 0.0  # the estimated progress along the route
 
     def _progress_m(self, x: float, y: float) -> float:
+        """Arc length of the route point nearest (x, y), searched near the last one: the route may cross itself."""
         r = self.route
         n = len(r.s_m)
         lo = max(0, self._i - int(self.SEARCH_BACK_M / PATH_STEP_M))
@@ -279,8 +218,6 @@ class PathFollower:
         return float(r.s_m[lo + k] + u[k] * (r.s_m[lo + k + 1] - r.s_m[lo + k]))
 
     def command(self, t_s: float, pose_xyyaw: tuple[float, float, float]) -> VelocityCommand:
-        from msotq.types import VelocityCommand
-
         c = self.cfg
         r = self.route
         x, y, yaw = pose_xyyaw
@@ -307,149 +244,11 @@ class PathFollower:
         return VelocityCommand(v, 0.0, v * kappa, t_s)
 
 
-@dataclass
-class MotionLog:
-    """The walking follower's own view, per physics tick: estimated pose and the command."""
-
-    t_s: list[float] = field(default_factory=list)
-    est_xyyaw: list[tuple[float, float, float]] = field(default_factory=list)
-    command: list[tuple[float, float, float]] = field(default_factory=list)
-
-
-class WalkingFollower:
-    """Recordings' default A1 motion: the trot (issue 3) steered along the route by
-    `PathFollower` on the leg-inertial dead-reckoned pose (`LegInertialOdometry`).
-
-    Everything the controller and the follower use is the A1's own: encoders, the simulated
-    IMU, the a-priori route and the known start pose. Set up lazily at the simulation's
-    first `after_step`, when the target's path exists.
-    """
-
-    name = "walking"
-
-    def __init__(self, cfg: A1MotionConfig, locomotion_cfg: "LocomotionConfig | None" = None) -> None:
-        from msotq.config.locomotion import LocomotionConfig
-        from msotq.locomotion import Locomotion
-
-        self.cfg = cfg
-        self.locomotion = Locomotion.from_config(locomotion_cfg or LocomotionConfig())
-        self.walking = WalkingMotion(self.locomotion)
-        self.follower: PathFollower | None = None
-        self.odometry: "LegInertialOdometry | None" = None
-        self.log = MotionLog()
-        self._every = 1
-        self._n = 0
-        self._dt_s = 0.002
-        self._cmd = (0.0, 0.0, 0.0)
-
-    @property
-    def route(self) -> FollowRoute | None:
-        return self.follower.route if self.follower is not None else None
-
-    @property
-    def falls(self) -> int:
-        return sum(1 for e in self.locomotion.events if e.kind == "fall")
-
-    def _setup(self, sim: "Simulation") -> None:
-        from msotq.locomotion.odometry import LegInertialOdometry
-
-        start = sim.spec.a1_start_xyyaw
-        self.follower = PathFollower(self.cfg, follow_route(start, sim.target.path))
-        self.odometry = LegInertialOdometry(start)
-        self._dt_s = sim.dt_s
-        self._every = max(1, int(round(sim.cfg.physics_rate_hz / self.cfg.follower_rate_hz)))
-        place_on_feet(sim.client, sim.a1.body_id, sim.a1.foot_link_ids)
-        ghost_pair(sim.client, sim.a1.body_id, sim.husky.body_id)
-
-    def before_step(self, sim: "Simulation", t_s: float) -> None:
-        assert self.follower is not None and self.odometry is not None
-        if self._n % self._every == 0:
-            cmd = self.follower.command(t_s, self.odometry.pose)
-            self.locomotion.set_command(cmd)
-            self._cmd = (cmd.v_mps, cmd.s_mps, cmd.omega_radps)
-        self._n += 1
-        self.walking.before_step(sim, t_s)
-        state = self.locomotion.state
-        if state is not None:
-            self.odometry.update(self._dt_s, state)
-        self.log.t_s.append(t_s + self._dt_s)
-        self.log.est_xyyaw.append(self.odometry.pose)
-        self.log.command.append(self._cmd)
-
-    def after_step(self, sim: "Simulation", t_s: float) -> None:
-        if self.follower is None:
-            self._setup(sim)
-
-    def evaluation(self, t_s: np.ndarray, T_world_base: np.ndarray) -> dict[str, float]:
-        """Against ground truth (EVALUATION ONLY, never fed back): cross-track error of the true
-        base to the route, and the dead-reckoning drift (estimated minus true position)."""
-        out: dict[str, float] = {"falls": float(self.falls)}
-        if self.follower is None or len(t_s) == 0:
-            return out
-        xy = T_world_base[:, :2, 3]
-        every = max(1, len(t_s) // 2000)
-        xte = cross_track_m(self.follower.route, xy[::every])
-        out.update(cross_track_mean_m=float(xte.mean()), cross_track_rms_m=float(np.sqrt((xte**2).mean())),
-                   cross_track_max_m=float(xte.max()))
-        if self.log.t_s:
-            lt = np.array(self.log.t_s)
-            est = np.array(self.log.est_xyyaw)
-            ex = np.interp(t_s, lt, est[:, 0])
-            ey = np.interp(t_s, lt, est[:, 1])
-            drift = np.hypot(ex - xy[:, 0], ey - xy[:, 1])
-            yaw_true = np.unwrap(np.arctan2(T_world_base[:, 1, 0], T_world_base[:, 0, 0]))
-            yaw_est = np.interp(t_s, lt, est[:, 2])
-            yaw_err = (yaw_est - yaw_true + np.pi) % (2 * np.pi) - np.pi
-            travelled = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
-            out.update(drift_final_m=float(drift[-1]), drift_max_m=float(drift.max()),
-                       drift_final_percent_of_path=float(100.0 * drift[-1] / max(travelled, 1e-9)),
-                       yaw_drift_final_deg=float(np.degrees(yaw_err[-1])),
-                       route_progress_m=float(self.follower.s_m))
-        return out
-
-    def estimated_tum(self) -> tuple[np.ndarray, np.ndarray]:
-        """(t, T_world_base estimates (N, 4, 4)): the dead-reckoned planar pose, z at 0."""
-        t = np.array(self.log.t_s)
-        est = np.array(self.log.est_xyyaw).reshape(-1, 3)
-        T = np.tile(np.eye(4), (len(t), 1, 1))
-        c, s = np.cos(est[:, 2]), np.sin(est[:, 2])
-        T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
-        T[:, 0, 3], T[:, 1, 3] = est[:, 0], est[:, 1]
-        return t, T
-
-
 def ghost_pair(client: int, body_a: int, body_b: int) -> None:
-    """No contacts between two bodies (rays and rendering still see both).
-
-    The target drives a fixed, kinematic route that sometimes doubles back through the A1
-    following it; the follower has no obstacle avoidance, and a kinematic Husky would shove
-    the walking A1 metres backwards. As in the kinematic recordings, it passes through."""
-    import pybullet as pb
-
+    """No contacts between two bodies (rays and rendering still see both): the Husky's fixed
+    route sometimes doubles back through the A1, which would otherwise be shoved metres away."""
     links_a = range(-1, pb.getNumJoints(body_a, physicsClientId=client))
     links_b = list(range(-1, pb.getNumJoints(body_b, physicsClientId=client)))
     for la in links_a:
         for lb in links_b:
             pb.setCollisionFilterPair(body_a, body_b, la, lb, 0, physicsClientId=client)
-
-
-def place_on_feet(client: int, body_id: int, foot_link_ids: tuple[int, ...]) -> None:
-    """Set the A1's base down so that its lowest toe just touches the floor (z = 0): the
-    model is loaded a little high, and a drop at t = 0 would spoil the IMU's rest at start."""
-    import pybullet as pb
-
-    pos, q = pb.getBasePositionAndOrientation(body_id, physicsClientId=client)
-    toe_z = min(pb.getLinkState(body_id, f, computeForwardKinematics=1, physicsClientId=client)[4][2]
-                for f in foot_link_ids)
-    from msotq.locomotion.estimator import FOOT_RADIUS_M
-
-    pb.resetBasePositionAndOrientation(body_id, [pos[0], pos[1], pos[2] - (toe_z - FOOT_RADIUS_M) + 1e-4], q,
-                                       physicsClientId=client)
-
-
-def make_base_motion(cfg: "MsotqConfig") -> "BaseMotion | None":
-    """The A1 motion a recording uses: `cfg.sim.a1_motion.mode`. None = the simulation's
-    default (the kinematic follower)."""
-    if cfg.sim.a1_motion.mode == "walking":
-        return WalkingFollower(cfg.sim.a1_motion, cfg.locomotion)
-    return None

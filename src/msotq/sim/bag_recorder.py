@@ -1,21 +1,5 @@
-"""Recording a simulated run: a ROS 2 bag (MCAP, written with `rosbags`), ground-truth TUM
-files, the calibration and a summary.
-
-Topics (the loaders in `msotq.io` read exactly these):
-
-| topic | type | frame | notes |
-|---|---|---|---|
-| /lidar/points | sensor_msgs/PointCloud2 | lidar | stamp = sweep start; x y z intensity t (FLOAT32, s since stamp) ring (UINT16) |
-| /imu/data | sensor_msgs/Imu | imu | orientation_covariance[0] = -1 (no orientation) |
-| /camera/color/image_raw | sensor_msgs/Image rgb8 | cam_rgbd | |
-| /camera/depth/image_raw | sensor_msgs/Image 32FC1 | cam_rgbd | metres along z, NaN = no return, aligned to colour |
-| /camera/color/camera_info | sensor_msgs/CameraInfo | cam_rgbd | |
-| /stereo/{left,right}/image_raw | sensor_msgs/Image mono8 | cam_left / cam_right | rectified |
-| /stereo/{left,right}/camera_info | sensor_msgs/CameraInfo | | right P[3] = -fx * B |
-| /tf_static | tf2_msgs/TFMessage | base -> imu, lidar, cam_left, cam_right, cam_rgbd | |
-
-Bag log times are the simulator time at which a message is complete (a sweep's last slice);
-header stamps follow the conventions above. ROS time = simulator seconds (t = 0 at start).
+"""Recording a simulated run: a ROS 2 bag (MCAP, written with `rosbags`), ground-truth TUM files,
+the calibration and a summary; the topics and their conventions are in docs/architecture.md.
 """
 
 from __future__ import annotations
@@ -26,10 +10,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pybullet as pb
 
 from msotq.calibration import Calibration
 from msotq.config import MsotqConfig, save_config
 from msotq.errors import InputError, SimError
+from msotq.sim.simulation import ALL_SENSORS, BaseMotion, Simulation
 from msotq.types import CameraInfo, ImuSample, LidarScan
 
 TOPICS = {
@@ -227,34 +213,23 @@ def path_length_m(xy: np.ndarray) -> float:
 
 
 def record_run(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Path, progress: bool = True,
-               base_motion: object | None = None, sensors: frozenset[str] | None = None) -> RecordSummary:
-    """Simulate `duration_s` and write the bag, ground truth, calibration and summary to `out_dir`.
-
-    `sensors` (default all) is a subset of {"lidar", "rgbd", "stereo", "imu"}; the others are not recorded.
-    The A1 moves as `cfg.sim.a1_motion.mode` says (walking by default: the trot under its
-    path follower) unless `base_motion` is given.
-    On Ctrl-C or an error midway the bag is closed properly and everything recorded so far is
-    written (summary marked interrupted); the exception is then re-raised.
-    """
-    from msotq.sim.a1_motion import make_base_motion
-    from msotq.sim.simulation import ALL_SENSORS, Simulation
-
+               base_motion: BaseMotion | None = None, sensors: frozenset[str] | None = None) -> RecordSummary:
+    """Simulate `duration_s` of `sensors` (None: all) with the A1 moved by `base_motion` (None: kinematic)
+    and write the bag, ground truth, calibration and summary to `out_dir`, also when interrupted."""
     out = Path(out_dir)
     bag_path = out / "bag"
     if bag_path.exists():
         raise InputError(f"{bag_path}: a bag exists already; choose a new --out folder")
-    if base_motion is None:
-        base_motion = make_base_motion(cfg)
-        if base_motion is not None and sensors is not None and "imu" not in sensors:
-            raise InputError(f"sensors {sorted(sensors)}: the walking A1 (sim.a1_motion.mode = walking) "
-                             f"needs the imu for its controller; add imu or use the kinematic motion")
+    if base_motion is None and cfg.sim.a1_motion.mode == "walking":
+        raise InputError("sim.a1_motion.mode = walking: pass the walking A1 as base_motion "
+                         "(msotq.locomotion.walking.make_base_motion)")
     motion_name = "kinematic" if base_motion is None else str(getattr(base_motion, "name", type(base_motion).__name__))
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)
     c = cfg.sim
     wall0 = time.perf_counter()
 
-    sim = Simulation(cfg, seed, horizon_s=duration_s + 1.0, base_motion=base_motion,  # type: ignore[arg-type]
+    sim = Simulation(cfg, seed, horizon_s=duration_s + 1.0, base_motion=base_motion,
                      sensors=ALL_SENSORS if sensors is None else sensors)
     cal = sim.calibration
     cal.save_yaml(out / "calibration.yaml")
@@ -350,11 +325,9 @@ def record_run(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: str | Pa
     return summary
 
 
-def in_contact(sim: object, body_ids: frozenset[int]) -> bool:
+def in_contact(sim: Simulation, body_ids: frozenset[int]) -> bool:
     """Whether the A1 touches any of `body_ids` now (simulator contacts: evaluation only)."""
-    import pybullet as pb
-
-    contacts = pb.getContactPoints(bodyA=sim.a1.body_id, physicsClientId=sim.client)  # type: ignore[attr-defined]
+    contacts = pb.getContactPoints(bodyA=sim.a1.body_id, physicsClientId=sim.client)
     return any(c[2] in body_ids for c in contacts)
 
 

@@ -8,6 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from msotq.config import MsotqConfig
+from msotq.sim.bag_recorder import record_run
+from msotq.sim.preview_figures import plot_camera, plot_scan, plot_top_view
+from msotq.sim.simulation import BaseMotion
+from msotq.sim.world_spec import build_world_spec
 
 
 def _first_of(bag: Path, topic: str, pick: int) -> object | None:
@@ -21,15 +25,13 @@ def _first_of(bag: Path, topic: str, pick: int) -> object | None:
     return None
 
 
-def run_demo(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: Path) -> str:
-    """Record `duration_s` into `out_dir` (replacing an earlier demo there) and draw the figures."""
-    from msotq.sim.preview_figures import plot_camera, plot_scan, plot_top_view
-    from msotq.sim.bag_recorder import record_run
-    from msotq.sim.world_spec import build_world_spec
+def run_demo(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: Path, base_motion: BaseMotion | None = None) -> str:
+    """Record `duration_s` into `out_dir` (replacing an earlier demo there) with the A1 moved by
+    `base_motion` (None: kinematic), and draw the figures."""
 
     if (out_dir / "bag").exists():
         shutil.rmtree(out_dir / "bag")  # the demo folder is ours to overwrite
-    summary = record_run(cfg, seed=seed, duration_s=duration_s, out_dir=out_dir)
+    summary = record_run(cfg, seed=seed, duration_s=duration_s, out_dir=out_dir, base_motion=base_motion)
     spec = build_world_spec(cfg.sim.world, seed)
     base = np.loadtxt(out_dir / "gt_base.tum", ndmin=2)
     target = np.loadtxt(out_dir / "gt_target.tum", ndmin=2)

@@ -1,9 +1,5 @@
-"""The simulation: one PyBullet DIRECT client at the physics rate, the world, the A1, the
-Husky, the sensors and the clock.
-
-`Simulation.step()` senses the current physics tick (the sensors due at it fire) and then
-advances one tick. The A1's motion source is pluggable (`base_motion`, see `a1_motion`);
-by default it moves kinematically behind the target until the walking gait replaces it.
+"""The simulation: one PyBullet DIRECT client at the physics rate with the world, the A1, the Husky,
+the sensors and the clock; the A1's motion source is injected (`BaseMotion`), kinematic by default.
 """
 
 from __future__ import annotations
@@ -14,14 +10,16 @@ import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+import pybullet as pb
 
 from msotq.calibration import Calibration
 from msotq.config import MsotqConfig
 from msotq.config.sim import SimConfig
 from msotq.errors import SimError
-from msotq.sim.a1_motion import BaseMotion, KinematicFollower
+from msotq.sim.a1_motion import KinematicFollower
 from msotq.sim.robots import A1_IMU_LINK_ID, SENSOR_RAY_MASK, RobotHandle, load_a1, load_husky
 from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, RgbdCamera, RgbdFrame, StereoCamera, fire_ticks, sensor_calibration
 from msotq.sim.target_motion import TargetMotion, target_path
@@ -29,6 +27,16 @@ from msotq.sim.world_spec import WorldBodies, WorldSpec, build_world_spec, spawn
 from msotq.types import ImuSample, LidarScan, StereoPair
 
 ALL_SENSORS = frozenset({"lidar", "rgbd", "stereo", "imu"})
+
+
+class BaseMotion(Protocol):
+    """What moves the A1's base: the walking controller or a scripted motion."""
+
+    def before_step(self, sim: "Simulation", t_s: float) -> None:
+        """Called with the current time, before the physics step from t to t + dt."""
+
+    def after_step(self, sim: "Simulation", t_s: float) -> None:
+        """Called with the new time, after the physics step."""
 
 
 @dataclass(frozen=True)
@@ -80,8 +88,6 @@ def _quiet_c_stdout() -> Iterator[None]:
 
 
 def _T(pos: object, quat_xyzw: object) -> np.ndarray:
-    import pybullet as pb
-
     T = np.eye(4)
     T[:3, :3] = np.array(pb.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
     T[:3, 3] = pos
@@ -91,8 +97,6 @@ def _T(pos: object, quat_xyzw: object) -> np.ndarray:
 class Simulation:
     def __init__(self, cfg: MsotqConfig | SimConfig, seed: int, horizon_s: float = 600.0,
                  base_motion: BaseMotion | None = None, sensors: frozenset[str] = ALL_SENSORS) -> None:
-        import pybullet as pb
-
         self.cfg: SimConfig = cfg.sim if isinstance(cfg, MsotqConfig) else cfg
         c = self.cfg
         unknown = set(sensors) - ALL_SENSORS
@@ -119,9 +123,8 @@ class Simulation:
         husky_height_m = self._settled_husky_height()  # before the A1 exists: it would sag meanwhile
         self.a1: RobotHandle = load_a1(self.client, self.spec.a1_start_xyyaw[:2], self.spec.a1_start_xyyaw[2])
         self.bodies.reflectivity[self.husky.body_id] = 0.85
-        # The A1's cameras cannot see its own body (they sit in front of the trunk, the legs stay
-        # below the field of view), but the tiny renderer still spends ~100 ms a frame on its
-        # meshes: hide them from rendering (alpha 0). Rays use collision shapes and are unaffected.
+        # The cameras never see the A1's own body, yet the renderer spends ~100 ms a frame on its
+        # meshes: hide them (alpha 0). Rays use collision shapes and are unaffected.
         for link in range(-1, pb.getNumJoints(self.a1.body_id, physicsClientId=self.client)):
             pb.changeVisualShape(self.a1.body_id, link, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client)
         self.bodies.reflectivity[self.a1.body_id] = 0.5
@@ -158,16 +161,12 @@ class Simulation:
 
     def _settled_husky_height(self) -> float:
         """Let the Husky settle on its wheels once, to find the height of its base at rest."""
-        import pybullet as pb
-
         for _ in range(300):
             pb.stepSimulation(physicsClientId=self.client)
         z = pb.getBasePositionAndOrientation(self.husky.body_id, physicsClientId=self.client)[0][2]
         return float(z)
 
     def ground_truth(self) -> GroundTruth:
-        import pybullet as pb
-
         body, cl = self.a1.body_id, self.client
         pos, q = pb.getBasePositionAndOrientation(body, physicsClientId=cl)
         T_wb = _T(pos, q)
@@ -185,8 +184,6 @@ class Simulation:
 
     def step(self) -> SimStep:
         """Sense the current tick, then advance the physics one tick."""
-        import pybullet as pb
-
         c, n, t = self.cfg, self.tick, self.t_s
         lap = self._lap
         lap(None)
@@ -240,8 +237,6 @@ class Simulation:
         self._lap_wall, self._lap_cpu = w, p
 
     def close(self) -> None:
-        import pybullet as pb
-
         if self.client >= 0:
             pb.disconnect(physicsClientId=self.client)
             self.client = -1

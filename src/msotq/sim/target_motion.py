@@ -223,14 +223,8 @@ def target_path(spec: WorldSpec, cfg: TargetConfig, rng: np.random.Generator, ho
 
 
 class TargetMotion:
-    """Sets the Husky's base pose (and wheel angles, for looks) from its timed trajectory.
-
-    The trajectory is followed on its own clock, `clock_s`, which `advance` moves on with the
-    simulation unless the next step would take the Husky nearer than `yield_distance_m` (base
-    to base) to the A1, or turn it while the A1 is that near. A real Husky stops at its safety
-    field; without it the kinematic Husky drove through the standing A1 and threw it over
-    (sweep seeds 3 and 5, 2026-12-13: base to base 0.75 m, the A1 shoved at 1 m/s, then a fall).
-    This is the target's own behaviour, part of the world; the stack never reads it."""
+    """Sets the Husky's pose (and wheel angles) from its timed trajectory, on its own clock that
+    waits while the A1 is within `yield_distance_m` (docs/decisions/sim-target-yields.md)."""
 
     def __init__(self, path: TimedPath, route: np.ndarray, base_height_m: float, wheel_radius_m: float = 0.165,
                  yield_distance_m: float = 0.0) -> None:
