@@ -14,8 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import yaml
 
+from msotq.config import MsotqConfig
 from msotq.errors import DataError, InputError
+from msotq.mission import run_mission
 
 
 @dataclass(frozen=True)
@@ -51,11 +54,6 @@ def parse_seeds(text: str) -> list[int]:
 
 def run_job(job: Job) -> dict:
     """One run; returns its summary (never raises: a failed run is a failed row)."""
-    import yaml
-
-    from msotq.config import MsotqConfig
-    from msotq.mission import run_mission
-
     try:
         cfg = MsotqConfig.model_validate(yaml.safe_load(job.config_yaml))
         cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={

@@ -24,6 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from msotq.app.kiss_peer import run_kiss_icp
+from msotq.errors import DataError
+from msotq.eval.ape import ape
+from msotq.io import open_dataset
+from msotq.slam.runner import RunOptions, run_odometry
+from msotq.types import Trajectory
+
 MODES = ("fused", "lio", "vio", "kiss-icp")
 
 
@@ -66,19 +73,13 @@ def common_span(trajectories) -> tuple[float, float]:
 
 def clip_to_span(traj, t0: float, t1: float, tol_s: float = 0.01):
     """The poses of `traj` whose stamps lie in [t0 - tol, t1 + tol]."""
-    from msotq.types import Trajectory
-
     keep = (traj.stamps_s >= t0 - tol_s) & (traj.stamps_s <= t1 + tol_s)
     return Trajectory(traj.stamps_s[keep], traj.poses[keep])
 
 
 def _run_mode(ds, path: Path, mode: str, cfg, out_dir: Path, progress: bool) -> dict[str, tuple]:
     """{row name: (trajectory, extra)} for one mode."""
-    from msotq.slam.runner import RunOptions, run_odometry
-
     if mode == "kiss-icp":
-        from msotq.app.kiss_peer import run_kiss_icp
-
         traj, times_ms = run_kiss_icp(list(ds.lidar_scans()), ds.calibration.T_base_lidar)
         return {mode: (traj, {"median_frame_ms": float(np.median(times_ms))})}
     res = run_odometry(ds, mode, cfg, out_dir / Path(path).name / mode, RunOptions(), progress=progress)
@@ -94,10 +95,6 @@ def _run_mode(ds, path: Path, mode: str, cfg, out_dir: Path, progress: bool) -> 
 
 
 def bench_dataset(path: Path, cfg, out_dir: Path, modes=MODES, progress: bool = False) -> list[SlamBenchRow]:
-    from msotq.errors import DataError
-    from msotq.eval.ape import ape
-    from msotq.io import open_dataset
-
     ds = open_dataset(path)
     gt = ds.ground_truth()
     if gt is None:

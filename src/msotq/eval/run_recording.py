@@ -33,7 +33,10 @@ import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.config import MsotqConfig
-from msotq.errors import ConfigError
+from msotq.errors import ConfigError, InputError
+from msotq.geometry import voxel_downsample
+from msotq.planning.peacock import to_world
+from msotq.sim.bag_recorder import TOPICS, RosMessages, to_ns
 from msotq.types import Detection, PoseEstimate, TargetState, TrackStatus
 
 BAG_DIR = "bag"
@@ -70,8 +73,6 @@ class McapRunWriter:
     def __init__(self, path: Path, cfg: MsotqConfig, calibration: Calibration, camera_rate_hz: float) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        from msotq.sim.bag_recorder import TOPICS, RosMessages
-
         self.msgs = RosMessages()
         self.T = self.msgs.store.types
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
@@ -94,8 +95,6 @@ class McapRunWriter:
         self._write("/tf_static", self.msgs.tf_static(calibration), 0.0)
 
     def _write(self, topic: str, msg: object, log_time_s: float) -> None:
-        from msotq.sim.bag_recorder import to_ns
-
         self.writer.write(self.conns[topic], to_ns(log_time_s), self.msgs.store.serialize_cdr(msg, self.types[topic]))
         self.count[topic] += 1
 
@@ -186,8 +185,6 @@ class RerunRunWriter:
         self.rec.set_time("sim_time", duration=float(t_s))
 
     def lidar(self, t_s: float, points_lidar: np.ndarray, T_world_base: np.ndarray) -> None:
-        from msotq.geometry import voxel_downsample
-
         if len(points_lidar) == 0:
             return
         pts = voxel_downsample(points_lidar, self.lidar_voxel_m) if self.lidar_voxel_m > 0 else points_lidar
@@ -271,8 +268,6 @@ class RunRecorder:
         out = Path(out_dir)
         bag_path = out / BAG_DIR
         if bag_path.exists():
-            from msotq.errors import InputError
-
             raise InputError(f"{bag_path}: a bag exists already; choose a new --out folder")
         calibration.save_yaml(out / "calibration.yaml")
         self.files = {"bag": bag_path, RRD_FILE: out / RRD_FILE, "calibration.yaml": out / "calibration.yaml"}
@@ -290,8 +285,6 @@ class RunRecorder:
         self.rerun.detections(t_s, rgb, dets)
 
     def plan(self, t_s: float, plan, library, x_xyyaw: np.ndarray) -> None:  # noqa: ANN001 - PlanResult, PeacockLibrary
-        from msotq.planning.peacock import to_world
-
         self.bag.planner_mode(t_s, plan.mode.value)
         cands, S = None, None
         if plan.scores is not None:

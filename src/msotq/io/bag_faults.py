@@ -60,8 +60,6 @@ def _stamp_s(msg: object) -> float:
 
 def _sweep_end_s(msg: object, start_s: float) -> float:
     """The end of a sweep: the largest per-point time offset added to the header stamp (start)."""
-    from msotq.io.rosbag import cloud_array
-
     rec = cloud_array(msg, "bag filter")
     names = rec.dtype.names or ()
     for name in ("t", "time", "timestamp", "offset_time"):

@@ -28,10 +28,12 @@ import numpy as np
 
 from msotq.config import MsotqConfig, save_config
 from msotq.errors import InputError
+from msotq.io.pcd import write_pcd
+from msotq.io.tum import write_kitti, write_tum
 from msotq.slam.fused_driver import make_fused_driver
 from msotq.slam.lidar_driver import make_lidar_driver
 from msotq.slam.vo_driver import make_vio_driver, make_vo_driver
-from msotq.types import LidarScan, PoseEstimate
+from msotq.types import LidarScan, PoseEstimate, Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +81,6 @@ class RunResult:
     smoothed: object | None = None  # Trajectory of a smoothing mode's keyframes (fused), else None
 
     def trajectory(self):
-        from msotq.types import Trajectory
-
         if not self.poses:
             return Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
         return Trajectory(np.array(self.stamps_s), np.stack(self.poses))
@@ -153,15 +153,11 @@ def run_odometry(dataset, mode: str, cfg: MsotqConfig, out_dir: str | Path, opts
 
 
 def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
-    from msotq.io.tum import write_kitti, write_tum
-
     out = result.out_dir
     traj = result.trajectory()
     result.files["trajectory.tum"] = write_tum(out / "trajectory.tum", traj)
     smoothed = getattr(driver, "smoothed_trajectory", None)
     if smoothed is not None:  # fused: the keyframe poses as the smoother left them
-        from msotq.types import Trajectory
-
         result.smoothed = Trajectory(*smoothed())
         result.files["trajectory_smoothed.tum"] = write_tum(out / "trajectory_smoothed.tum", result.smoothed)
     if str(getattr(dataset, "format_name", "")).startswith("kitti") and len(traj):
@@ -170,8 +166,6 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
         result.files["trajectory.kitti"] = write_kitti(out / "trajectory.kitti", cam)
     pts = driver.map_points()
     if pts is not None:
-        from msotq.io.pcd import write_pcd
-
         result.files["map.pcd"] = write_pcd(out / "map.pcd", np.asarray(pts, dtype=np.float64).reshape(-1, 3))
     extra = getattr(driver, "write_outputs", None)  # a mode's own files (fused: health.csv)
     if extra is not None:
@@ -190,8 +184,6 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
 
 def kitti_camera_trajectory(traj, calibration):
     """KITTI ground truth's convention: left camera poses in the first camera frame."""
-    from msotq.types import Trajectory
-
     T_base_cam = np.asarray(calibration.T_base_cam_left)
     T_cam_base = np.linalg.inv(T_base_cam)
     first_inv = T_cam_base @ np.linalg.inv(traj.poses[0])
