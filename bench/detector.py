@@ -69,7 +69,7 @@ def main() -> None:
     for threads in (1, 2):
         c = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={
             "detector": cfg.perception.detector.model_copy(update={"num_threads": threads})})})
-        det = Detector.from_config(c)
+        det = Detector.from_config(c.perception.detector)
         img = Image(0.0, rgb)
         key = f"onnxruntime_{threads}t"
         results[key] = {**summary(*time_it(lambda: det.detect(img), args.n)), "detections": len(det.detect(img))}

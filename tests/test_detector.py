@@ -66,7 +66,7 @@ def write_darknet_weights(path: Path, n_params: int, seed: int = 0) -> None:
 @pytest.fixture(scope="module")
 def detector() -> Detector:
     assert shipped_model_path().is_file(), "the shipped ONNX model is missing from the package"
-    return Detector.from_config(load_config())
+    return Detector.from_config(load_config().perception.detector)
 
 
 @pytest.fixture(scope="module")

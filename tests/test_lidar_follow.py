@@ -7,10 +7,15 @@ import pytest
 
 from msotq.config import MsotqConfig
 from msotq.perception.lidar_follow import LidarTargetFollower
-from msotq.types import LidarScan, PoseEstimate, TargetState, TrackStatus
+from msotq.types import LidarScan, LidarSpec, PoseEstimate, TargetState, TrackStatus
 
 CFG = MsotqConfig()
+VLP16 = LidarSpec(16, 30.0)  # the simulated LiDAR's rings (`sim.lidar`)
 BASE_Z = 0.30  # the base above the floor; the world's floor is at 0 here
+
+
+def follower(cfg: MsotqConfig = CFG) -> LidarTargetFollower:
+    return LidarTargetFollower.from_config(cfg.perception, VLP16)
 
 
 def pose() -> PoseEstimate:
@@ -50,7 +55,7 @@ def track_at(x: float, y: float, vx: float = 0.0) -> TargetState:
 
 
 def test_finds_the_target_beside_the_robot_near_the_prediction() -> None:
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     # The Husky 2.5 m to the robot's left (out of the camera's view), the track 0.3 m off.
     m = f.process(scan_of(box_faces(0.0, 2.5)), pose(), np.eye(4), track_at(0.3, 2.4), 0.0)
     assert m is not None and m.source == "lidar track"
@@ -61,7 +66,7 @@ def test_finds_the_target_beside_the_robot_near_the_prediction() -> None:
 
 
 def test_static_and_far_objects_are_not_the_target() -> None:
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     block = box_faces(0.0, 2.5, 0.8, 0.8, 0.8)
     # The same object, but the map holds it occupied: nothing moving there.
     assert f.process(scan_of(block), pose(), np.eye(4), track_at(0.0, 2.5), 0.0,
@@ -79,7 +84,7 @@ def test_a_fix_is_the_centre_of_the_whole_object_that_the_gate_touches() -> None
     trailing end (its near face from x = 0.33 to 0.5 inside the 0.9 m gate). A fix at that
     end's median would sit 0.4 m behind the Husky and drag the track further back each sweep;
     the fix is the centre of the whole object the gate touches instead."""
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     husky = box_faces(0.0, 2.5)
     lagging = track_at(1.2, 2.3)
     in_gate = np.hypot(husky[:, 0] - 1.2, husky[:, 1] - 2.3) <= CFG.perception.lidar_follow.gate_radius_m
@@ -98,11 +103,10 @@ def test_a_fix_is_the_centre_of_the_whole_object_that_the_gate_touches() -> None
 
 def test_the_fringe_of_a_mapped_wall_is_not_the_target() -> None:
     """A track stopped at a wall's end: the wall's face, read 0.1 m off the cells the map holds
-    for it, is not in the map, and the track's own exclusion zone keeps it out. The follower
-    once fed on such a fringe for 4 s while the Husky drove on (closed-loop seed 7,
-    2026-12-23). Points within a cell of mapped ones are the mapped object's; a Husky 0.5 m
+    for it, is not in the map, and the track's own exclusion zone keeps it out. Points
+    within a cell of mapped ones are the mapped object's; a Husky 0.5 m
     from the same wall still gives its fix."""
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     zs = np.arange(0.12, 0.40, 0.05)  # the rings low enough to pass the height checks
 
     def slab(x: float, y0: float = 1.5, y1: float = 3.0) -> np.ndarray:
@@ -128,7 +132,7 @@ def test_the_lower_face_of_a_block_the_map_holds_only_above_the_target_is_not_th
     """The track's exclusion zone keeps a block's face out of the map up to the target's
     height plus a margin (`mission.target_map_exclusion_top_margin_m`), and the map holds the
     block above it. A sweep that hits only the face's low part there, the Husky hidden behind
-    the block, once gave a fix 0.6 m off (closed-loop seed 10 at 88a76d6, 40.7 s): such points
+    the block, must give no fix (docs/decisions/perception-static-columns.md): such points
     stand under a mapped cell above the target's height, so they are the block's."""
     zs = np.arange(0.12, 0.40, 0.05)
     ys = np.arange(2.0, 2.6, 0.05)
@@ -140,9 +144,9 @@ def test_the_lower_face_of_a_block_the_map_holds_only_above_the_target_is_not_th
     off = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
         "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"static_columns": False})})})
     track = track_at(0.3, 2.3)
-    assert LidarTargetFollower.from_config(off).process(scan_of(face), pose(), np.eye(4), track, 0.0,
+    assert follower(off).process(scan_of(face), pose(), np.eye(4), track, 0.0,
                                                         is_static=mapped_above) is not None
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     assert f.process(scan_of(face), pose(), np.eye(4), track, 0.0, is_static=mapped_above) is None
     # The Husky in the open beside it still gives its fix: nothing is mapped over it.
     husky = box_faces(-0.9, 2.3, length=0.69, width=1.01)  # its near faces 0.8 m west of the block's
@@ -158,17 +162,17 @@ def test_an_object_lower_than_the_targets_top_band_is_not_the_target_where_a_rin
     block gave such a fix, 0.19-0.21 m up). At 12 m the band spans 0.8°, all rings may pass
     over it, and the object is not turned down for its height."""
     low = {"length": 1.01, "width": 0.69, "height": 0.22}  # its points reach 0.17 m
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     assert f.process(scan_of(box_faces(0.0, 2.5, **low)), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) is None
     assert f.process(scan_of(box_faces(0.0, 12.0, **low)), pose(), np.eye(4), track_at(0.0, 12.0), 0.0) is not None
     cfg = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
         "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"min_top_fraction": None})})})
-    assert LidarTargetFollower.from_config(cfg).process(scan_of(box_faces(0.0, 2.5, **low)), pose(), np.eye(4),
+    assert follower(cfg).process(scan_of(box_faces(0.0, 2.5, **low)), pose(), np.eye(4),
                                                         track_at(0.0, 2.5), 0.0) is not None
 
 
 def test_the_prediction_is_carried_to_the_scan_time_and_needs_a_position() -> None:
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     # The state is 1 s old and moving +x at 2 m/s: the gate is around x = 1, where the box is,
     # and the state's own position is 1.5 m from the box's nearest point.
     old = track_at(-1.0, 2.5, vx=2.0)
@@ -181,15 +185,15 @@ def test_the_prediction_is_carried_to_the_scan_time_and_needs_a_position() -> No
 def test_an_unmapped_object_taller_than_the_target_is_not_the_target() -> None:
     """A 0.69 m block near the prediction that the map does not hold (the map keeps points near
     the track out, so a track that has slid onto a block leaves it unmapped): no fix, or the
-    track would feed on the block (closed-loop seed 7). The Husky-sized box is still found."""
-    f = LidarTargetFollower.from_config(CFG)
+    track would feed on the block. The Husky-sized box is still found."""
+    f = follower(CFG)
     block = box_faces(0.0, 2.5, 0.88, 1.44, 0.69)
     assert f.process(scan_of(block), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) is None
     assert f.process(scan_of(box_faces(0.0, 2.5)), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) is not None
     # The check can be switched off (`perception.target.max_height_margin_m: null`).
     cfg = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
         "target": CFG.perception.target.model_copy(update={"max_height_margin_m": None})})})
-    assert LidarTargetFollower.from_config(cfg).process(scan_of(block), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) \
+    assert follower(cfg).process(scan_of(block), pose(), np.eye(4), track_at(0.0, 2.5), 0.0) \
         is not None
 
 
@@ -206,7 +210,7 @@ def test_the_search_finds_a_lost_target_that_drove_on_past_the_gate() -> None:
     """The track was lost at (0, 2.5) behind a block; the Husky has driven on 2.2 m, far outside
     the follower's 0.9 m gate. The search finds it there, past the mapped block nearer the
     place it was lost, and its fix is as good as the follower's."""
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     husky = box_faces(2.0, 3.5)
     block = box_faces(-0.5, 2.8, 0.6, 0.6, 0.9)
     scan = scan_of(np.vstack([husky, block]))
@@ -230,7 +234,7 @@ def test_the_search_takes_nothing_of_the_world_for_the_target() -> None:
     """Unmapped, the world's lowest block (0.5 m: its top reads above 0.41 + 0.03 m) and a wall
     are no fix; nor is a target-sized object the map held before this sweep (it is the world);
     nor one beyond the search radius or the range, nor any without a place it was lost."""
-    f = LidarTargetFollower.from_config(CFG)
+    f = follower(CFG)
     lost = lost_at(0.0, 2.5)
     assert f.search(scan_of(box_faces(1.0, 3.0, 0.8, 0.8, 0.5)), pose(), np.eye(4), lost, 0.0) is None
     xs = np.arange(-3.0, 3.0, 0.05)
@@ -249,12 +253,11 @@ def test_the_search_takes_nothing_of_the_world_for_the_target() -> None:
 
 
 def test_the_search_looks_where_the_target_can_be_since_it_was_last_seen() -> None:
-    """Closed-loop seeds 4 and 5 (2026-12-23): the last fixes bent the track's velocity, the
-    filter carried the LOST track 4.6-6.3 m from the Husky, and a search around that place
-    never saw the Husky, 1.8-3.7 m from where it was last seen. The search looks within reach of the last
-    seen position instead: 0.9 m plus 1 m/s (the Husky's top speed) per second since, at most
-    `search_radius_m` (8 m); the candidate nearest where the track was lost still wins."""
-    f = LidarTargetFollower.from_config(CFG)
+    """A LOST track carried 4.6-6.3 m off the Husky, 1.8-3.7 m from where it was last seen: the
+    search looks within reach of the last seen position, 0.9 m plus 1 m/s (the Husky's top speed)
+    per second since, at most `search_radius_m` (8 m); the candidate nearest where the track was
+    lost still wins."""
+    f = follower(CFG)
     husky = scan_of(box_faces(1.5, 3.5))  # its near faces 1.2-2.1 m from where it was seen
     carried_off = lost_at(-4.0, -1.0, seen_s_ago=3.5, seen_xy=(0.0, 2.5))
     m = f.search(husky, pose(), np.eye(4), carried_off, 0.0)
@@ -271,7 +274,7 @@ def test_the_search_looks_where_the_target_can_be_since_it_was_last_seen() -> No
     assert f.search(scan_of(box_faces(3.0, 0.0)), pose(), np.eye(4), long_gone, 0.0) is None
     cfg = CFG.model_copy(update={"perception": CFG.perception.model_copy(update={
         "lidar_follow": CFG.perception.lidar_follow.model_copy(update={"search_radius_m": 10.0})})})
-    wider = LidarTargetFollower.from_config(cfg)
+    wider = follower(cfg)
     assert wider.search(scan_of(box_faces(3.0, 0.0)), pose(), np.eye(4), long_gone, 0.0) is not None
 
 
@@ -311,16 +314,15 @@ def driving_away(vx: float = 0.7) -> TargetState:
 
 
 def test_a_target_half_hidden_by_a_nearer_block_is_anchored_on_its_free_edge() -> None:
-    """The endurance run's three losses (2026-12-24): the Husky drove off 4-5 m ahead behind a
-    block's corner, its visible part's median slid 0.4-0.5 m across the ray, and the fixes bent
-    the track's velocity. Here a block 2 m nearer hides the Husky's left half: the plain median
+    """The Husky drives off 4-5 m ahead behind a block's corner, its visible part's median slides
+    0.4-0.5 m across the ray, and the fixes bend the track's velocity. Here a block 2 m nearer hides the Husky's left half: the plain median
     lies 0.2 m right of its centre; anchored on the free right edge (its width at the track's
     heading, along the ray: 0.69 m), the fix is within the beams' spacing (0.35° at 4.5 m,
     3 cm) of it, plus a centimetre."""
     block = (3.0, 0.3, 0.6, 0.6, 0.8)  # its right side at y = 0: hides bearings above 0°
     scan = scan_of(cast([HUSKY_AHEAD, block, BACK_WALL]))
-    plain = LidarTargetFollower.from_config(CFG_NO_ANCHOR).process(scan, pose(), np.eye(4), driving_away(), 0.0)
-    anchored = LidarTargetFollower.from_config(CFG).process(scan, pose(), np.eye(4), driving_away(), 0.0)
+    plain = follower(CFG_NO_ANCHOR).process(scan, pose(), np.eye(4), driving_away(), 0.0)
+    anchored = follower(CFG).process(scan, pose(), np.eye(4), driving_away(), 0.0)
     assert plain is not None and anchored is not None
     assert plain.position_world_m[1] < -0.15
     assert abs(anchored.position_world_m[1]) < 0.04
@@ -329,14 +331,14 @@ def test_a_target_half_hidden_by_a_nearer_block_is_anchored_on_its_free_edge() -
     assert anchored.position_world_m[0] == pytest.approx(plain.position_world_m[0], abs=0.02)
     # The same with the block on the other side.
     mirrored = (3.0, -0.3, 0.6, 0.6, 0.8)
-    m = LidarTargetFollower.from_config(CFG).process(scan_of(cast([HUSKY_AHEAD, mirrored, BACK_WALL])), pose(),
+    m = follower(CFG).process(scan_of(cast([HUSKY_AHEAD, mirrored, BACK_WALL])), pose(),
                                                      np.eye(4), driving_away(), 0.0)
     assert m is not None and abs(m.position_world_m[1]) < 0.04
 
 
 def test_an_unhidden_target_gets_the_plain_median_and_a_hidden_one_without_heading_a_wider_sigma() -> None:
-    f = LidarTargetFollower.from_config(CFG)
-    plain = LidarTargetFollower.from_config(CFG_NO_ANCHOR)
+    f = follower(CFG)
+    plain = follower(CFG_NO_ANCHOR)
     # In plain view, both edges free against the far wall: the fix is the median's, sigma and all.
     scan = scan_of(cast([HUSKY_AHEAD, BACK_WALL]))
     a, b = f.process(scan, pose(), np.eye(4), driving_away(), 0.0), plain.process(scan, pose(), np.eye(4), driving_away(), 0.0)

@@ -8,6 +8,7 @@ isolate the locator from SLAM error on purpose.
 import numpy as np
 import pytest
 
+from msotq.config.perception import TargetLocatorConfig
 from msotq.errors import InputError
 from msotq.perception.camera_model import R_body_optical, camera_info
 from msotq.perception.target_locator import TargetLocator, nearest_dominant_cluster
@@ -16,6 +17,11 @@ from msotq.types import DepthImage, Detection, LidarScan, PoseEstimate
 INFO = camera_info(320, 240, 87.0)
 CAM_HEIGHT_M = 0.34  # 0.30 m stand height + the 0.04 m mount
 BASE_Z_M = 0.30
+
+
+def locator(**overrides) -> TargetLocator:
+    """The locator with some settings changed from the defaults."""
+    return TargetLocator(TargetLocatorConfig(**overrides))
 
 
 def T_base_cam() -> np.ndarray:
@@ -148,12 +154,12 @@ def test_nearest_dominant_cluster_prefers_the_near_big_group():
 @pytest.mark.parametrize("dist", [2.0, 5.0, 7.5])
 def test_a_box_on_something_taller_than_the_target_gives_none(dist):
     # Blocks are 0.5-1.4 m tall; the Husky 0.41 m. A steady false box on a 0.69 m block
-    # (closed-loop seed 7) must not become a fix, while the Husky itself (above) still is one.
+    # must not become a fix, while the Husky itself (above) still is one.
     depth, box = ray_depth(dist, 0.6, 0.69)
     assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
     # The check can be switched off.
-    assert TargetLocator(max_height_margin_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
-                                                           T_base_cam(), pose()) is not None
+    assert locator(max_height_margin_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
+                                                     T_base_cam(), pose()) is not None
 
 
 @pytest.mark.parametrize("dist", [2.0, 5.0, 7.5])
@@ -169,8 +175,7 @@ def test_the_husky_passes_the_height_check_with_depth_noise(dist):
 
 
 def test_a_box_on_the_low_part_of_a_wall_gives_none() -> None:
-    """A false box on the bottom 0.35 m of a 1.5 m wall 1.2 m away (closed-loop seed 8): its
-    own points are no taller than the Husky, but the wall goes on above the box at the same
+    """A false box on the bottom 0.35 m of a 1.5 m wall 1.2 m away: its own points are no taller than the Husky, but the wall goes on above the box at the same
     depth, so it is not the target. The Husky with the far wall behind it still is."""
     depth, _ = ray_depth(1.2, 3.0, 1.5)
     v = np.arange(INFO.height)
@@ -178,16 +183,15 @@ def test_a_box_on_the_low_part_of_a_wall_gives_none() -> None:
     rows = np.nonzero((z_row >= 0.05) & (z_row <= 0.35))[0]
     box = np.array([120.0, rows.min(), 200.0, rows.max() + 1])
     assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
-    assert TargetLocator(max_height_margin_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
-                                                           T_base_cam(), pose()) is not None
+    assert locator(max_height_margin_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
+                                                     T_base_cam(), pose()) is not None
     depth, box, _ = husky_face_on(2.0)
     assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is not None
 
 
 @pytest.mark.parametrize("dist", [0.7, 1.5, 4.0])
 def test_a_small_box_in_the_middle_of_a_block_face_gives_none(dist: float) -> None:
-    """Closed-loop seed 7 (2026-12-13): the detector boxed a dark patch of a 0.69 m block's
-    texture, 0.13 x 0.07 m at 0.7 m, 0.35-0.40 m above the floor. The height checks pass such
+    """A box on a dark patch of a 0.69 m block's texture, 0.13 x 0.07 m at 0.7 m, 0.35-0.40 m above the floor. The height checks pass such
     a box (its points and the rows above it are lower than the Husky plus 0.1 m); its size at
     that depth does not, while the Husky partly hidden behind a block's edge (0.25 m of it
     showing, full height) still gives a fix."""
@@ -198,8 +202,8 @@ def test_a_small_box_in_the_middle_of_a_block_face_gives_none(dist: float) -> No
     rows, cols = np.nonzero((z_row >= 0.33) & (z_row <= 0.40))[0], np.nonzero(np.abs(y_col) <= 0.065)[0]
     box = np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], float)
     assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
-    assert TargetLocator(min_box_extent_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
-                                                        T_base_cam(), pose()) is not None
+    assert locator(min_box_extent_m=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
+                                                  T_base_cam(), pose()) is not None
     # The Husky 1 m further on, all but its left 0.25 m hidden behind a block (0.6 m tall),
     # boxed tightly on what shows: narrow but full height, so it still gives a fix.
     edge_m = (0.505 - 0.25) * dist / (dist + 1.0)  # the block's edge on the ray to y = 0.255 m
@@ -212,7 +216,7 @@ def test_a_small_box_in_the_middle_of_a_block_face_gives_none(dist: float) -> No
 
 
 def test_a_box_whose_points_all_lie_low_gives_none() -> None:
-    """Closed-loop seed 8 (2026-12-14): a box on the bottom 0.21 m of the arena's 1.5 m wall,
+    """A box on the bottom 0.21 m of the arena's 1.5 m wall,
     0.9 m away, seen obliquely. Its size is the Husky's and the rows above it reach only
     0.56 m, so the height checks pass it; but nothing hides the Husky's top (0.41 m) from a
     camera at 0.34 m, and these points reach 0.21 m. The Husky itself still gives a fix."""
@@ -222,8 +226,8 @@ def test_a_box_whose_points_all_lie_low_gives_none() -> None:
     rows = np.nonzero((z_row >= 0.0) & (z_row <= 0.21))[0]
     box = np.array([60.0, rows.min(), 160.0, rows.max() + 1])
     assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(), pose()) is None
-    assert TargetLocator(min_top_fraction=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
-                                                        T_base_cam(), pose()) is not None
+    assert locator(min_top_fraction=None).process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO,
+                                                  T_base_cam(), pose()) is not None
     for dist in (0.9, 3.0, 7.5):
         depth, box, _ = husky_face_on(dist)
         assert TargetLocator().process([Detection(box, 0.9)], DepthImage(0.0, depth), INFO, T_base_cam(),

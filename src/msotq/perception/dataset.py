@@ -30,6 +30,7 @@ from msotq.config.sim import RgbdConfig, WorldConfig
 from msotq.perception.camera_model import (R_body_optical, camera_info, depth_from_buffer,
                                             projection_matrix, view_matrix)
 from msotq.sim.robots import load_husky
+from msotq.sim.world_spec import build_world_spec, spawn_world
 
 # The Husky's chassis box (from its URDF's link AABBs at the identity pose): the centre lies
 # this high above base_footprint, which sits on the ground.
@@ -81,12 +82,8 @@ SCENARIOS = ("default", "corridor", "blocks", "open")
 
 
 class SceneRenderer:
-    """One pybullet world for one seed, with the Husky and a movable occluder.
-
-    `source="sim"` builds the mission's world (`msotq.sim.world_spec`), with the scenario cycling
-    with the seed; `source="boxes"` builds a simpler arena of textured boxes on a textured
-    plane, a second look that widens the training distribution.
-    """
+    """One pybullet world per seed with the Husky and an occluder: the mission's (`source="sim"`, the
+    scenario cycling with the seed) or an arena of textured boxes that widens the training data."""
 
     def __init__(self, world: WorldConfig, rgbd: RgbdConfig, seed: int, texture_dir: Path,
                  source: str = "sim") -> None:
@@ -151,8 +148,6 @@ class SceneRenderer:
             self._obstacles_xy.append((xy, half[:2]))
 
     def _build_sim_world(self, world: WorldConfig, texture_dir: Path) -> None:
-        from msotq.sim.world_spec import build_world_spec, spawn_world
-
         cfg = world.model_copy(update={"scenario": SCENARIOS[self.seed % len(SCENARIOS)]})
         self._spec = build_world_spec(cfg, self.seed)
         self.half_arena_m = self._spec.arena_size_m / 2.0
@@ -203,9 +198,8 @@ class SceneRenderer:
     def render(self, negative: bool, with_depth: bool = False, min_visible_px: int = 30,
                jitter: bool = True, distance_range_m: tuple[float, float] = (1.0, 12.0),
                camera_height_range_m: tuple[float, float] = CAMERA_HEIGHT_RANGE_M) -> RenderedFrame:
-        """One frame. A positive frame whose Husky shows fewer than `min_visible_px` pixels is
-        re-drawn, so that no frame holds an unlabelled sliver of the target and the share of
-        negative frames is the one asked for."""
+        """One frame; a positive one whose Husky shows under `min_visible_px` pixels is re-drawn, so no
+        frame holds an unlabelled sliver and the share of negatives is the one asked for."""
         rng, c = self.rng, self.client
         for _ in range(50):
             cam_xy, cam_yaw, husky_xy, husky_yaw, dist = self._sample_poses(negative, distance_range_m)

@@ -16,6 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from msotq.config.perception import DetectorConfig
 from msotq.errors import InputError
 from msotq.types import Detection, Image
 
@@ -122,8 +123,7 @@ class Detector:
         return self._backend.source
 
     @staticmethod
-    def from_config(cfg: Any) -> "Detector":
-        d = cfg.perception.detector
+    def from_config(d: DetectorConfig) -> "Detector":
         kw = dict(score_threshold=d.score_threshold, nms_iou=d.nms_iou, max_detections=d.max_detections)
         if d.darknet_cfg is not None or d.darknet_weights is not None:
             if d.darknet_cfg is None or d.darknet_weights is None:

@@ -12,13 +12,17 @@ import json
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
+from msotq.config import MsotqConfig
 from msotq.errors import DataError
+from msotq.perception.camera_model import R_body_optical
 from msotq.perception.detector import Detector
 from msotq.perception.metrics import evaluate
+from msotq.perception.target_locator import TargetLocator
+from msotq.perception.yolo.data import load_rgb, read_split
 from msotq.types import DepthImage, Detection, Image, PoseEstimate
 
 
@@ -29,17 +33,13 @@ def _split_dir(data: Path, split: str) -> str:
     return "val" if val.is_dir() and any(val.iterdir()) else "train"
 
 
-def evaluate_detector(cfg: Any, data: Path, split: str = "auto") -> dict:
-    from msotq.perception.yolo.data import load_rgb, read_split  # NumPy/OpenCV only, no torch
-
+def evaluate_detector(cfg: MsotqConfig, data: Path, split: str = "auto") -> dict:
     data = Path(data)
     split = _split_dir(data, split)
     images, gt = read_split(data, split)
     score_threshold = cfg.perception.detector.score_threshold
     # AP needs the whole score range; precision and recall use the configured threshold.
-    det_cfg = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={
-        "detector": cfg.perception.detector.model_copy(update={"score_threshold": 0.001})})})
-    detector = Detector.from_config(det_cfg)
+    detector = Detector.from_config(cfg.perception.detector.model_copy(update={"score_threshold": 0.001}))
     distances = _distances(data, images)
     boxes, scores, times = [], [], []
     for p in images:
@@ -91,10 +91,8 @@ def metrics_table(r: dict) -> str:
     return "\n".join(rows)
 
 
-def camera_mount(cfg: Any) -> np.ndarray:
+def camera_mount(cfg: MsotqConfig) -> np.ndarray:
     """T_base_cam of the configured RGB-D mount (optical frame: x right, y down, z forward)."""
-    from msotq.perception.camera_model import R_body_optical
-
     m = cfg.sim.mounts
     pitch = np.radians(m.camera_pitch_deg)
     c, s = np.cos(pitch), np.sin(pitch)
@@ -105,19 +103,15 @@ def camera_mount(cfg: Any) -> np.ndarray:
     return T
 
 
-def evaluate_target_position(cfg: Any, n: int, seed: int, max_distance_m: float = 8.0, source: str = "boxes",
+def evaluate_target_position(cfg: MsotqConfig, n: int, seed: int, max_distance_m: float = 8.0, source: str = "boxes",
                              frames_per_world: int = 10, truth_boxes: bool = False,
                              progress: Callable[[int], None] | None = None) -> dict:
-    """Median and percentiles of |p_est − p_true| with the detector's own boxes.
+    """Percentiles of |p_est − p_true| at the true camera pose (no SLAM error), with the detector's
+    boxes or, with `truth_boxes`, the segmentation mask's (the locator alone)."""
+    from msotq.perception.dataset import SceneRenderer  # pybullet
 
-    The pose passed to the locator is the camera's true pose composed with the mount: this
-    isolates the perception stage from SLAM error (stated in the result). With `truth_boxes`
-    the segmentation-mask box replaces the detector's, to isolate the locator."""
-    from msotq.perception.dataset import SceneRenderer
-    from msotq.perception.target_locator import TargetLocator
-
-    detector = Detector.from_config(cfg)
-    locator = TargetLocator.from_config(cfg)
+    detector = Detector.from_config(cfg.perception.detector)
+    locator = TargetLocator.from_config(cfg.perception.target)
     rgbd = cfg.sim.rgbd
     T_base_cam = camera_mount(cfg)
     # The camera where the mount puts it on the A1 standing at its nominal height (±1 cm bounce).

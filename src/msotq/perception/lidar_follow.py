@@ -65,67 +65,51 @@ part.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
-
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from msotq.config.perception import LidarFollowConfig, PerceptionConfig, TargetLocatorConfig
 from msotq.perception.target_locator import TargetMeasurement
-from msotq.types import LidarScan, PoseEstimate, TargetState
+from msotq.types import LidarScan, LidarSpec, PoseEstimate, TargetState
 
 
 class LidarTargetFollower:
     """`process(scan, pose, T_base_lidar, target, stamp_s, is_static)` → a fix or None."""
 
-    def __init__(self, gate_radius_m: float = 0.9, min_points: int = 8, min_height_m: float = 0.10,
-                 height_margin_m: float = 0.10, sigma_m: float = 0.20, base_height_m: float = 0.30,
-                 target_height_m: float = 0.41, target_half_diagonal_m: float = 0.61,
-                 surface_to_centre_m: float = 0.31, max_height_margin_m: float | None = 0.10,
-                 search_radius_m: float = 8.0, search_cell_m: float = 0.2, search_top_above_m: float = 0.05,
-                 search_top_below_m: float = 0.15, search_max_static_fraction: float = 0.5,
-                 search_max_range_m: float = 5.0, search_speed_mps: float = 1.0,
-                 target_length_m: float = 1.01, target_width_m: float = 0.69, occlusion_anchor: bool = True,
-                 edge_window_deg: float = 1.0, edge_depth_gap_m: float = 0.3,
-                 anchor_min_speed_mps: float = 0.3, static_columns: bool = True,
-                 min_top_fraction: float | None = 0.6, ring_spacing_deg: float = 2.0) -> None:
-        self.gate_radius_m = gate_radius_m
-        self.min_points = min_points
-        self.min_height_m = min_height_m
-        self.height_margin_m = height_margin_m
-        self.sigma_m = sigma_m
-        self.base_height_m = base_height_m
-        self.target_height_m = target_height_m
-        self.target_half_diagonal_m = target_half_diagonal_m
-        self.surface_to_centre_m = surface_to_centre_m
-        self.max_height_margin_m = max_height_margin_m
-        self.search_radius_m = search_radius_m
-        self.search_cell_m = search_cell_m
-        self.search_top_above_m = search_top_above_m
-        self.search_top_below_m = search_top_below_m
-        self.search_max_static_fraction = search_max_static_fraction
-        self.search_max_range_m = search_max_range_m
-        self.search_speed_mps = search_speed_mps
-        self.target_length_m = target_length_m
-        self.target_width_m = target_width_m
-        self.occlusion_anchor = occlusion_anchor
-        self.edge_window_rad = float(np.deg2rad(edge_window_deg))
-        self.edge_depth_gap_m = edge_depth_gap_m
-        self.anchor_min_speed_mps = anchor_min_speed_mps
-        self.static_columns = static_columns
-        self.min_top_fraction = min_top_fraction
-        self.ring_spacing_rad = float(np.deg2rad(ring_spacing_deg))
+    def __init__(self, follow: LidarFollowConfig, target: TargetLocatorConfig, lidar: LidarSpec) -> None:
+        f, t = follow, target
+        self.gate_radius_m = f.gate_radius_m
+        self.min_points = f.min_points
+        self.min_height_m = f.min_height_m
+        self.height_margin_m = f.height_margin_m
+        self.sigma_m = f.sigma_m
+        self.base_height_m = t.base_height_m
+        self.target_height_m = t.target_height_m
+        self.target_half_diagonal_m = 0.5 * float(np.hypot(t.target_length_m, t.target_width_m))
+        self.surface_to_centre_m = t.surface_to_centre_m
+        self.max_height_margin_m = t.max_height_margin_m
+        self.search_radius_m = f.search_radius_m
+        self.search_cell_m = f.search_cell_m
+        self.search_top_above_m = f.search_top_above_m
+        self.search_top_below_m = f.search_top_below_m
+        self.search_max_static_fraction = f.search_max_static_fraction
+        self.search_max_range_m = f.search_max_range_m
+        self.search_speed_mps = f.search_speed_mps
+        self.target_length_m = t.target_length_m
+        self.target_width_m = t.target_width_m
+        self.occlusion_anchor = f.occlusion_anchor
+        self.edge_window_rad = float(np.deg2rad(f.edge_window_deg))
+        self.edge_depth_gap_m = f.edge_depth_gap_m
+        self.anchor_min_speed_mps = f.anchor_min_speed_mps
+        self.static_columns = f.static_columns
+        self.min_top_fraction = f.min_top_fraction
+        self.ring_spacing_rad = float(np.deg2rad(lidar.ring_spacing_deg))
 
     @staticmethod
-    def from_config(cfg: Any) -> "LidarTargetFollower":
-        f, t, lidar = cfg.perception.lidar_follow, cfg.perception.target, cfg.sim.lidar
-        return LidarTargetFollower(f.gate_radius_m, f.min_points, f.min_height_m, f.height_margin_m, f.sigma_m,
-                                   t.base_height_m, t.target_height_m,
-                                   0.5 * float(np.hypot(t.target_length_m, t.target_width_m)), t.surface_to_centre_m,
-                                   t.max_height_margin_m, f.search_radius_m, f.search_cell_m, f.search_top_above_m,
-                                   f.search_top_below_m, f.search_max_static_fraction, f.search_max_range_m,
-                                   f.search_speed_mps, t.target_length_m, t.target_width_m, f.occlusion_anchor,
-                                   f.edge_window_deg, f.edge_depth_gap_m, f.anchor_min_speed_mps, f.static_columns,
-                                   f.min_top_fraction, lidar.vertical_fov_deg / max(lidar.n_beams - 1, 1))
+    def from_config(cfg: PerceptionConfig, lidar: LidarSpec) -> "LidarTargetFollower":
+        """From the perception section (the follower's own settings and the target's geometry)."""
+        return LidarTargetFollower(cfg.lidar_follow, cfg.target, lidar)
 
     def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                 stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
@@ -147,31 +131,23 @@ class LidarTargetFollower:
         if len(pts) and is_static is not None:
             static = np.asarray(is_static(pts), dtype=bool)
             if self.static_columns:
-                # Under a mapped cell above the target's height stands something taller
-                # than the target: a block whose lower face the track's exclusion zone keeps
-                # out of the map (`mission.target_map_exclusion_top_margin_m`).
+                # Under a mapped cell above the target's height stands something taller than
+                # the target, whose lower face the track's exclusion zone keeps out of the map.
                 above = pts.copy()
                 above[:, 2] = floor_z + self.target_height_m + (self.max_height_margin_m or 0.0) + self.search_cell_m
                 static |= np.asarray(is_static(above), dtype=bool)
             moving = ~static
             if static.any() and moving.any():
-                # Nor the fringe of what the map holds: a wall's face read a few centimetres
-                # off its mapped cells is "unmapped", and with the track's own exclusion zone
-                # keeping it so, a track at a wall's end fed on it for 4 s while the Husky
-                # drove on (closed-loop seed 7 at e275cf2, 2026-12-23, a replay: 35-590 such
-                # points in the gate against 1150-3400 mapped ones, each sweep). Known flaw: a
-                # Husky the map holds in part (the track slid part off it) loses the rest too
-                # (seed 9 at 7f45700, 63.4 s); keeping the fringe of lower things cost seed 7
-                # more than it gained (94ec6a2, reverted; docs/benchmarks.md, session 23).
+                # Nor the fringe of what the map holds: a wall's face read just off its mapped
+                # cells is "unmapped" (docs/decisions/perception-static-fringe.md).
                 d_m, _ = cKDTree(pts[static, :2]).query(pts[moving, :2], distance_upper_bound=self.search_cell_m)
                 moving[moving] = ~np.isfinite(d_m)
             pts, h, r = pts[moving], h[moving], r[moving]
         near = r <= self.gate_radius_m
         if not near.any():
             return None
-        # The whole of what the gate touches, not just its part inside: a track that lags
-        # sees only the target's trailing end in the gate, and fixes at the median of that
-        # end lag the target further each sweep until the gate loses it.
+        # The whole of what the gate touches: fixes on the trailing end that a lagging
+        # track's gate sees would lag further each sweep until the gate loses the target.
         labels, _ = _clusters(pts[:, :2], self.search_cell_m)
         whole = np.isin(labels, np.unique(labels[near]))
         for sel in (whole, near):  # an object too large or tall as a whole: its part in the gate
@@ -186,10 +162,8 @@ class LidarTargetFollower:
         """The points of one target-sized object, or None."""
         if self.max_height_margin_m is not None and len(pts) >= self.min_points \
                 and float(np.quantile(h, 0.95)) > self.target_height_m + self.max_height_margin_m:
-            # Something taller than the target stands in the gate and is not in the map: not
-            # the target. The map keeps points near the track out (`Mission`), so a track
-            # that has slid onto a block would otherwise feed itself on the block's own points
-            # (sweep seed 7, 2026-12-13: "followed" a 0.69 m block for 100 s).
+            # Something taller than the target is not the target: the map keeps points near
+            # the track out, so a track slid onto a block would otherwise feed on the block.
             return None
         pts = pts[h <= self.target_height_m + self.height_margin_m]
         if len(pts) < self.min_points:
@@ -199,11 +173,8 @@ class LidarTargetFollower:
         if self._extent_m(pts) > 2.0 * self.target_half_diagonal_m + 0.1:
             return None
         if self.min_top_fraction is not None:
-            # Where the target's top band (`min_top_fraction` of its height up to all of it)
-            # spans a ring spacing or more as seen from the sensor, some ring hits it: an
-            # object whose points all lie lower is something else (the endurance run at
-            # c27c72c, 590.7 s: one ring's points 0.19-0.21 m up, at 4.2-4.4 m, the lower face
-            # of an unmapped block). Farther out the rings may all pass over the band.
+            # Where the target's top band spans a ring spacing or more as seen from the sensor,
+            # some ring hits it: an object whose points all lie lower is something else.
             range_m = float(np.median(np.hypot(pts[:, 0] - sensor_m[0], pts[:, 1] - sensor_m[1])))
             sensor_h_m = float(sensor_m[2] - floor_z)
             band_rad = np.arctan2(self.target_height_m - sensor_h_m, range_m) \
@@ -216,9 +187,8 @@ class LidarTargetFollower:
     def search(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
                ) -> TargetMeasurement | None:
-        """For a track without fixes: the target-shaped object nearest its prediction, within reach
-        of where it was last seen (module doc). `is_static` must answer for the map as it was
-        before this sweep."""
+        """The target-shaped object nearest a quiet track's prediction, within reach of where it was
+        last seen (module doc); `is_static` answers for the map as it was before this sweep."""
         if not pose.valid or len(scan.points_m) == 0 or not np.all(np.isfinite(target.position_world_m)):
             return None
         centre = target.position_world_m[:2]
@@ -270,9 +240,8 @@ class LidarTargetFollower:
     def _fix(self, pts: np.ndarray, T_world_lidar: np.ndarray, floor_z: float, pose: PoseEstimate,
              stamp_s: float, source: str, scan_world: np.ndarray | None = None,
              velocity_xy: np.ndarray | None = None) -> TargetMeasurement:
-        """The target's centre from its points: their median moved along the ray by the
-        visible-surface offset; with `scan_world` (the sweep's points above the floor), across
-        the ray from a free edge when the other is hidden (`LidarFollowConfig.occlusion_anchor`)."""
+        """The target's centre: its points' median moved along the ray by the surface offset and,
+        with `scan_world` (the sweep above the floor), across it from a free edge (`occlusion_anchor`)."""
         centroid = np.median(pts, axis=0)
         sensor_xy = T_world_lidar[:2, 3]
         ray = centroid[:2] - sensor_xy
@@ -333,8 +302,6 @@ class LidarTargetFollower:
 
 def _clusters(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, int]:
     """Each point's 8-connected component of occupied `cell_m` cells, and their count."""
-    from scipy import ndimage
-
     ij = np.floor((xy - xy.min(axis=0)) / cell_m).astype(np.int64)
     grid = np.zeros(ij.max(axis=0) + 1, dtype=bool)
     grid[ij[:, 0], ij[:, 1]] = True

@@ -24,10 +24,10 @@ box take the depth pixels' place.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from msotq.config.perception import TargetLocatorConfig
 from msotq.errors import InputError
 from msotq.types import CameraInfo, DepthImage, Detection, LidarScan, PoseEstimate
 
@@ -78,12 +78,8 @@ def lidar_points_in_box(box_xyxy: np.ndarray, points_lidar: np.ndarray, T_cam_li
 
 def fit_ground_height(points_world: np.ndarray, prior_z_m: float, window_m: float = 0.15,
                       tol_m: float = 0.02, min_support: int = 10) -> float | None:
-    """Height of the level floor near the target: the densest ±tol height slab among points
-    within `window_m` of the prior; the lowest slab holding at least half the best count, since
-    the floor lies below the target's own low parts (wheels, bumper). None if unsupported.
-
-    The world frame is gravity-aligned (the pose estimate's roll and pitch), so the floor is
-    level there; a free plane fit lets the target's bottom edge tilt it."""
+    """The level floor's height near `prior_z_m` (a slab fit: a free plane would tilt with the target's
+    bottom edge): the lowest ±tol slab holding half the densest one's points, or None."""
     z = np.sort(points_world[np.abs(points_world[:, 2] - prior_z_m) < window_m, 2])
     if len(z) < min_support:
         return None
@@ -96,23 +92,15 @@ def fit_ground_height(points_world: np.ndarray, prior_z_m: float, window_m: floa
 
 
 def surface_offset_m(apparent_width_m: float, length_m: float, width_m: float) -> float:
-    """Distance from the visible faces' centroid to the centre of an L × W footprint, along the ray.
-
-    Seen at heading θ, the near faces show widths W·|cos θ| and L·|sin θ| across the ray, with
-    centres (L/2)·|cos θ| and (W/2)·|sin θ| in front of the centre; their width-weighted mean is
-    (L·W/2) / (W·|cos θ| + L·|sin θ|), and the denominator is the footprint's apparent width.
-    So the apparent width (box width × depth / fx) gives the offset without the heading."""
+    """Distance along the ray from the visible faces' centroid to an L × W footprint's centre:
+    (L·W/2) / apparent width, with no need for the heading (module doc)."""
     w = float(np.clip(apparent_width_m, min(length_m, width_m), np.hypot(length_m, width_m)))
     return length_m * width_m / 2.0 / w
 
 
 def nearest_dominant_cluster(ranges_m: np.ndarray, gap_m: float, dominant_fraction: float) -> np.ndarray:
-    """Indices of the nearest depth cluster holding at least `dominant_fraction` of the points.
-
-    Clusters split where sorted ranges jump by more than `gap_m`. An occluder in front that
-    covers only a corner of the box, or background seen past the target's edges, falls in
-    its own small cluster and is dropped.
-    """
+    """Indices of the nearest depth cluster (split at range jumps over `gap_m`) holding `dominant_fraction`
+    of the points: a corner occluder or background past the target's edges falls in a small one."""
     order = np.argsort(ranges_m)
     breaks = np.where(np.diff(ranges_m[order]) > gap_m)[0] + 1
     groups = np.split(order, breaks)
@@ -131,37 +119,28 @@ def _touches_border(box_xyxy: np.ndarray, info: CameraInfo, margin_px: float = 1
 class TargetLocator:
     """`process(detections, depth, info, T_base_cam, pose)` → the target's world position, or None."""
 
-    def __init__(self, min_score: float = 0.4, box_shrink: float = 0.1, base_height_m: float = 0.30,
-                 ground_clearance_m: float = 0.06,
-                 cluster_gap_m: float = 0.35, dominant_fraction: float = 0.25, min_points: int = 8,
-                 surface_to_centre_m: float = 0.31, target_height_m: float = 0.41,
-                 max_range_m: float = 15.0, target_length_m: float = 1.01, target_width_m: float = 0.69,
-                 max_height_margin_m: float | None = 0.10, min_box_extent_m: float | None = 0.3,
-                 min_top_fraction: float | None = 0.6, border_cut_sigma_m: float | None = 0.8) -> None:
-        self.min_score = min_score
-        self.box_shrink = box_shrink
-        self.base_height_m = base_height_m
-        self.ground_clearance_m = ground_clearance_m
-        self.cluster_gap_m = cluster_gap_m
-        self.dominant_fraction = dominant_fraction
-        self.min_points = min_points
-        self.surface_to_centre_m = surface_to_centre_m
-        self.target_height_m = target_height_m
-        self.target_length_m = target_length_m
-        self.target_width_m = target_width_m
-        self.max_range_m = max_range_m
-        self.max_height_margin_m = max_height_margin_m
-        self.min_box_extent_m = min_box_extent_m
-        self.min_top_fraction = min_top_fraction
-        self.border_cut_sigma_m = border_cut_sigma_m
+    def __init__(self, params: TargetLocatorConfig = TargetLocatorConfig()) -> None:
+        t = params
+        self.min_score = t.min_score
+        self.box_shrink = t.box_shrink
+        self.base_height_m = t.base_height_m
+        self.ground_clearance_m = t.ground_clearance_m
+        self.cluster_gap_m = t.cluster_gap_m
+        self.dominant_fraction = t.dominant_fraction
+        self.min_points = t.min_points
+        self.surface_to_centre_m = t.surface_to_centre_m
+        self.target_height_m = t.target_height_m
+        self.target_length_m = t.target_length_m
+        self.target_width_m = t.target_width_m
+        self.max_range_m = t.max_range_m
+        self.max_height_margin_m = t.max_height_margin_m
+        self.min_box_extent_m = t.min_box_extent_m
+        self.min_top_fraction = t.min_top_fraction
+        self.border_cut_sigma_m = t.border_cut_sigma_m
 
     @staticmethod
-    def from_config(cfg: Any) -> "TargetLocator":
-        t = cfg.perception.target
-        return TargetLocator(t.min_score, t.box_shrink, t.base_height_m, t.ground_clearance_m, t.cluster_gap_m,
-                             t.dominant_fraction, t.min_points, t.surface_to_centre_m, t.target_height_m,
-                             t.max_range_m, t.target_length_m, t.target_width_m, t.max_height_margin_m,
-                             t.min_box_extent_m, t.min_top_fraction, t.border_cut_sigma_m)
+    def from_config(cfg: TargetLocatorConfig) -> "TargetLocator":
+        return TargetLocator(cfg)
 
     def process(self, detections: list[Detection], depth: DepthImage | None, info: CameraInfo,
                 T_base_cam: np.ndarray, pose: PoseEstimate, lidar: LidarScan | None = None,
@@ -224,15 +203,12 @@ class TargetLocator:
                 top_of_points_m < self.min_top_fraction * self.target_height_m:
             return None
         if self.max_height_margin_m is not None:
-            # Something clearly taller than the target is not the target: a box on a block
-            # (0.5-1.4 m tall here), or a block in front of the target in the same depth
-            # cluster. Sweep seed 7, 2026-12-13: a steady false box on a 0.69 m block became a
-            # confirmed track and the A1 "followed" the block for 82 s.
+            # Something clearly taller than the target is not the target: a box on a block, or
+            # a block in front of the target in the same depth cluster.
             top_m = self.target_height_m + self.max_height_margin_m
             if top_of_points_m > top_m:
                 return None
-            # A box on the low part of something taller (a wall, 1.5 m: seed 8, the same
-            # sweep): the same surface goes on above the box. The rows above it, at the
+            # A box on the low part of something taller (a wall): the rows above it, at the
             # cluster's depth, must not hold points higher than the target.
             if source == "depth" and self._taller_above(det.box_xyxy, depth, info, T_world_cam, cam_w, pts,
                                                        ground_z, top_m):
@@ -257,11 +233,8 @@ class TargetLocator:
 
     def _taller_above(self, box_xyxy: np.ndarray, depth: DepthImage, info: CameraInfo, T_world_cam: np.ndarray,
                       cam_w: np.ndarray, pts: np.ndarray, ground_z: float, top_m: float) -> bool:
-        """Do the image rows above the box (as many as the box is tall, shrunk at the sides
-        like the box) mostly hold points at the object's depth (its 10-90 % range, widened
-        by the cluster gap) higher than top_m above the floor? "Mostly": a third of the
-        band, so that depth noise scattering the background into that range (sigma 1.4 m at
-        12 m) does not count."""
+        """Do a third of the rows above the box (as many as it is tall) hold points at the object's
+        depth higher than `top_m`? A third, so that depth noise on the background does not count."""
         x0, y0, x1, y1 = box_xyxy
         band = box_depth_points(np.array([x0, max(0.0, y0 - (y1 - y0)), x1, y0]), depth.depth_m, info,
                                 self.box_shrink, self.max_range_m)
@@ -275,10 +248,8 @@ class TargetLocator:
 
     def _covariance(self, ray_xy: np.ndarray, dist_m: float, pose: PoseEstimate,
                     across_floor_m: float = 0.0) -> np.ndarray:
-        """Along the ray: the heading-dependent surface offset (±0.1 m) and depth noise; across:
-        small, or at least `across_floor_m` (a box cut by the image's side border).
-
-        The pose's translation covariance adds, and its yaw uncertainty spreads the point across."""
+        """Along the ray, the surface offset's spread and depth noise; across, small or `across_floor_m`;
+        plus the pose's translation covariance and its yaw uncertainty spread across."""
         sigma_along = 0.10 + 0.01 * dist_m
         sigma_across = max(0.04 + 0.005 * dist_m, across_floor_m)
         R = np.array([[ray_xy[0], -ray_xy[1], 0], [ray_xy[1], ray_xy[0], 0], [0, 0, 1]])

@@ -19,10 +19,10 @@ one, LOST after that. The last-seen position and time are kept for the planner's
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from msotq.config.perception import TrackerConfig
 from msotq.errors import InputError
 from msotq.perception.target_locator import TargetMeasurement
 from msotq.types import TargetState, TrackStatus
@@ -79,7 +79,7 @@ class _Track:
 
 
 class TargetTracker:
-    def __init__(self, lost_after_s: float = 3.0, gate_chi2: float = 11.34, accel_noise_mps2: float = 1.0,
+    def __init__(self, *, lost_after_s: float = 3.0, gate_chi2: float = 11.34, accel_noise_mps2: float = 1.0,
                  measurement_noise_m: float = 0.15, init_velocity_std_mps: float = 1.0,
                  confirm_fixes: int = 3, confirm_max_gap_s: float = 0.5, confirm_after_s: float = 1.0,
                  max_speed_mps: float = np.inf) -> None:
@@ -102,11 +102,12 @@ class TargetTracker:
         self._visible_now = False
 
     @staticmethod
-    def from_config(cfg: Any) -> "TargetTracker":
-        t = cfg.perception.tracker
-        return TargetTracker(t.lost_after_s, t.gate_chi2, t.accel_noise_mps2, t.measurement_noise_m,
-                             t.init_velocity_std_mps, t.confirm_fixes, t.confirm_max_gap_s, t.confirm_after_s,
-                             t.max_speed_mps)
+    def from_config(cfg: TrackerConfig) -> "TargetTracker":
+        return TargetTracker(lost_after_s=cfg.lost_after_s, gate_chi2=cfg.gate_chi2,
+                             accel_noise_mps2=cfg.accel_noise_mps2, measurement_noise_m=cfg.measurement_noise_m,
+                             init_velocity_std_mps=cfg.init_velocity_std_mps, confirm_fixes=cfg.confirm_fixes,
+                             confirm_max_gap_s=cfg.confirm_max_gap_s, confirm_after_s=cfg.confirm_after_s,
+                             max_speed_mps=cfg.max_speed_mps)
 
     @property
     def tentative_fixes(self) -> int:
@@ -119,8 +120,8 @@ class TargetTracker:
         self._stamp_s = stamp_s
         self._visible_now = False
         if self._track is not None:
-            # Extrapolate only while PREDICTED: a LOST target stays where the guess was when
-            # it was lost (a straight line on for ever walked the recovery goal out of the arena).
+            # Extrapolate only while PREDICTED: a LOST target stays where the guess was when it
+            # was lost, since a straight line on for ever walks the recovery goal out of the arena.
             horizon_s = min(stamp_s, self._track.last_fix_s + self.lost_after_s)
             if horizon_s > self._track.stamp_s:
                 self._track.predict(horizon_s, self.accel_noise_mps2)
