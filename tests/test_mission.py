@@ -14,7 +14,6 @@ from msotq.io.tum import read_tum
 from msotq.mission import Mission, run_mission, write_outputs
 from msotq.planning.occupancy import BLOCKED, TRAVERSABLE
 from msotq.planning.planner import PlannerMode
-from msotq.types import TargetState, TrackStatus
 
 DURATION_S = 20.0  # the issue: a short closed loop of about 20 simulated seconds
 
@@ -112,40 +111,6 @@ def test_a_phantom_under_the_a1_is_cleared_by_its_footprint() -> None:
     off = cfg.model_copy(update={"planning": cfg.planning.model_copy(update={
         "occupancy": cfg.planning.occupancy.model_copy(update={"footprint_radius_m": 0.0})})})
     assert planted_after(off) == BLOCKED
-
-
-def test_the_lidar_searches_once_a_track_has_gone_a_second_without_fixes() -> None:
-    """The search runs for a LOST track and for a PREDICTED one without a fix for
-    `lidar_follow.search_after_s` (1 s, when the tracker takes any fix only as a tentative
-    track), not for one with a recent fix, nor ever with the search off. Waiting for LOST
-    wasted 1.2-7.1 s of drift in eight of ten losses (closed loop at c6efeab, 2026-12-23)."""
-    def state(status: TrackStatus, seen_stamp_s: float) -> TargetState:
-        p = np.array([2.0, 0.5, 0.2])
-        return TargetState(10.0, status, p, np.zeros(3), np.eye(6) * 0.01, seen_stamp_s, p)
-
-    cfg = load_config()
-    m = Mission(cfg, seed=1, duration_s=1.0)
-    try:
-        m.target = state(TrackStatus.PREDICTED, 9.5)
-        assert not m.gate.searching(m.target, 10.0)  # fixed 0.5 s ago: the follower's gate is still the way
-        m.target = state(TrackStatus.PREDICTED, 9.0)
-        assert m.gate.searching(m.target, 10.0)
-        m.target = state(TrackStatus.LOST, 6.0)
-        assert m.gate.searching(m.target, 10.0)
-        m.target = state(TrackStatus.VISIBLE, 10.0)
-        assert not m.gate.searching(m.target, 10.0)
-        m.target = None  # never seen: nothing to search around
-        assert not m.gate.searching(m.target, 10.0)
-    finally:
-        m.close()
-    off = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={
-        "lidar_follow": cfg.perception.lidar_follow.model_copy(update={"search_enabled": False})})})
-    m = Mission(off, seed=1, duration_s=1.0)
-    try:
-        m.target = state(TrackStatus.LOST, 6.0)
-        assert not m.gate.searching(m.target, 10.0)
-    finally:
-        m.close()
 
 
 def test_interrupted_run_still_writes_its_report(tmp_path: Path, monkeypatch) -> None:

@@ -94,8 +94,9 @@ class LidarFollowConfig(Section):
     anchor_min_speed_mps: float = Field(0.3, ge=0, description=(
         "The least track speed whose heading gives the target's width across the ray for anchoring."))
     static_columns: bool = Field(True, description=(
-        "A point under a mapped cell above the target's height is static too: a block the track's "
-        "exclusion zone keeps out of the map below; False: only the point's own cell."))
+        "A point under a mapped cell above the target's height is static too, a block the track's "
+        "exclusion zone keeps out of the map below (docs/decisions/perception-static-columns.md); "
+        "False: only the point's own cell."))
     floor_cells_static: bool = Field(False, description=(
         "Whether map cells reaching down to the floor's clearance count as static; they hold ground hits "
         "(docs/decisions/perception-floor-cells.md)."))
