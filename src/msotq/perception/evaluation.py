@@ -19,6 +19,7 @@ import numpy as np
 from msotq.config import MsotqConfig
 from msotq.errors import DataError
 from msotq.perception.camera_model import R_body_optical
+from msotq.perception.dataset import SceneRenderer
 from msotq.perception.detector import Detector
 from msotq.perception.metrics import evaluate
 from msotq.perception.target_locator import TargetLocator
@@ -108,8 +109,6 @@ def evaluate_target_position(cfg: MsotqConfig, n: int, seed: int, max_distance_m
                              progress: Callable[[int], None] | None = None) -> dict:
     """Percentiles of |p_est − p_true| at the true camera pose (no SLAM error), with the detector's
     boxes or, with `truth_boxes`, the segmentation mask's (the locator alone)."""
-    from msotq.perception.dataset import SceneRenderer  # pybullet
-
     detector = Detector.from_config(cfg.perception.detector)
     locator = TargetLocator.from_config(cfg.perception.target)
     rgbd = cfg.sim.rgbd
