@@ -73,7 +73,7 @@ def summarise(report: dict) -> dict:
         "longest_tracked_s": tr.get("longest_tracked_s"),
         "losses": tr.get("losses"),
         "median_reacquire_s": tr.get("median_reacquire_s"),
-        "reacquire_s": tr.get("reacquire_s"),  # None in reports written before it was kept
+        "reacquire_s": tr.get("reacquire_s"),  # None in a report without it
         "mean_following_distance_m": tr.get("mean_following_distance_m"),
         "collisions": sf.get("collisions"),
         "falls": sf.get("falls"),

@@ -1,10 +1,5 @@
-"""The facts of the machine that a run's numbers depend on.
-
-The closed loop amplifies last-bit floating-point differences: the same code, packages and
-seed gave other runs under another OpenBLAS kernel set on the same CPU
-(docs/decisions/bench-machine-determinism.md). Every report and bench result therefore says which CPU, which SIMD
-extensions and which BLAS kernels made it; runs compare bit for bit only where these agree.
-"""
+"""The facts of the machine that a run's numbers depend on: CPU, SIMD extensions and BLAS
+kernels; runs compare bit for bit only where these agree (docs/decisions/bench-machine-determinism.md)."""
 
 from __future__ import annotations
 

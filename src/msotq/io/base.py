@@ -21,7 +21,7 @@ from msotq.types import ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair, T
 
 Event = Union[LidarScan, ImuSample, StereoPair, RgbdFrame]
 SENSORS = frozenset({"lidar", "imu", "stereo", "rgbd"})
-IMU_GAP_REPORT_S = 0.5  # issue #4: IMU gaps over 0.5 s are reported
+IMU_GAP_REPORT_S = 0.5  # IMU gaps over 0.5 s are reported in the loader's stats
 
 
 def event_stamp_s(ev: Event) -> float:

@@ -8,20 +8,12 @@ IMU: the high-rate pose the closed loop uses.
 
 How each odometry enters, and why:
 
-- The LIO registers every scan against its own map, so its error is bounded, not a random
-  walk: measured on the Table 1 recordings, its per-scan error is a 1-3 mm jitter on top of a
-  slowly varying 2-3 mm offset. Chaining its consecutive poses as between factors (the
-  earlier design) threw the map anchoring away: the chain of steps random-walks while the
-  LIO itself does not, and the fused track ended 1.2-1.4x worse than the LIO. It therefore
-  enters as an absolute factor `X_k = W Z_k` through one extra variable W = T_fused_lioworld
-  (the LIO's world frame in the fused one, estimated with the rest), in the style of
-  LIO-SAM's scan-to-map pose factors. `lio_factor: between` keeps the old form, for an LIO
-  that drifts (no revisits, an odometry without a map). W is estimated for
-  `lio_world_freeze_after_s` after it is anchored and then held: its tilt is observed only
-  against the accelerometer bias, which under a trot tracks a wandering specific-force error,
-  and a free W wandered with it (walk_s2: 1.5 mrad of roll, 10-20 mm in the height of LIO
-  positions 10 m from the LIO's origin). Held, the LIO enters as a unary prior `X_k ~ W Z_k`
-  and W leaves the smoother's window, which also keeps the graph a chain (faster).
+- The LIO's error is bounded by its map, not a random walk, so it enters as an absolute
+  factor `X_k = W Z_k` through one extra variable W = T_fused_lioworld (the LIO's world frame
+  in the fused one), like LIO-SAM's scan-to-map pose factors; `lio_factor: between` chains its
+  steps instead, for an odometry that drifts. W is held after `lio_world_freeze_after_s`,
+  since its tilt is observed only through the accelerometer bias; held, the LIO enters as a
+  unary prior `X_k ~ W Z_k` and W leaves the window (docs/decisions/slam-fusion-lio-absolute.md).
 - The VO drifts (its map is a sliding window), so it enters as between factors on the
   steps between keyframes where it tracked at both ends.
 - The IMU is precise over a keyframe interval; its noise is the sensor's, so the smoother can
@@ -120,7 +112,7 @@ def _sigmas(est: PoseEstimate, rot_floor: float, trans_floor: float) -> np.ndarr
 def whitened_error(T_meas: np.ndarray, T_pred: np.ndarray, cov: np.ndarray) -> float:
     """sqrt(e' C^-1 e) for e = Log(T_pred^-1 T_meas) as [rot, trans]."""
     E = inv_se3(T_pred) @ T_meas
-    # gtsam's Logmap: msotq.geometry.log_so3 (scipy) took ~0.4 ms a call, twice per keyframe.
+    # gtsam's Logmap: msotq.geometry.log_so3 (scipy) costs ~0.4 ms a call, twice per keyframe.
     err = np.concatenate([gtsam.Rot3.Logmap(gtsam.Rot3(E[:3, :3])), E[:3, 3]])
     return float(np.sqrt(err @ np.linalg.solve(cov, err)))
 
@@ -338,15 +330,8 @@ class FusionGraph:
         return self._estimate(stamp_s)
 
     def _freeze_lio_world(self, graph: gtsam.NonlinearFactorGraph, stamp_s: float) -> None:
-        """Hold W fixed once it has been estimated for `lio_world_freeze_after_s`.
-
-        W is constant (the LIO's map does not move), but its tilt is observed only against the
-        accelerometer, through the bias: a 1 mrad tilt is a 0.01 m/s^2 horizontal bias, and the
-        trot's specific-force error that the bias state tracks is of that size. Left free, W's
-        estimate kept wandering by 1-2 mrad as the bias did (walk_s2: roll -3.4 -> -4.9 mrad
-        at 36-39 s), which moves every LIO position 10 m from the LIO's origin by 10-20 mm; the
-        fused height went 7-10 mm off the LIO. After the freeze a tight prior holds W and the LIO
-        enters as a unary pose prior `X_k ~ W Z_k` (the same error), so W leaves the window."""
+        """Hold W fixed by a tight prior once it has been estimated for `lio_world_freeze_after_s`:
+        its tilt is observed only through the accelerometer bias (docs/decisions/slam-fusion-lio-absolute.md)."""
         freeze_s = self.cfg.lio_world_freeze_after_s
         if freeze_s is None or self._w_index < 0 or self._w_frozen or self._T_fused_lio is None:
             return

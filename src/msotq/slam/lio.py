@@ -73,8 +73,7 @@ def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callab
     is taken as I, its error being second order in the small iterate offsets. The posterior
     covariance is A⁻¹ = (I − K H) P at the last linearisation. Convergence is judged on the
     pose part of δ (what the residuals observe; the rest follows through P): every |δ| below
-    `convergence_threshold` (rad, m). On the 60 s sim runs this saves one kNN pass per scan
-    with no change in APE.
+    `convergence_threshold` (rad, m); docs/decisions/slam-lio-convergence.md.
     """
     P0_inv = np.linalg.inv(P0)
     x = x0
