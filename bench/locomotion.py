@@ -476,14 +476,8 @@ def parse_settings(text: str) -> dict[str, dict[str, float]]:
 def switch_case(lateral_sign: float, switch_delay_s: float, accel_s_mps2: float | None, seed: int,
                 variant: str = "v, s and ω", loco_overrides: dict | None = None, side_s: float = 3.0,
                 after_s: float = 3.0) -> dict[str, Any]:
-    """The transition the largest in-loop roll peaks came on (seeds 3 and 1 at f70666e): a
-    side-stepping peacock row, (0.5, ±0.25, ∓0.25) as the A1 orbits the target, then straight
-    ahead at (0.9, 0, ∓0.12). The switch comes `side_s + switch_delay_s` after the start;
-    sweeping the delay over one 0.5 s gait cycle asks whether the gait's phase at the switch
-    decides the roll, which a replay from standing cannot (its phase is not the run's).
-    `variant` switches one component only, the others held at the side step's;
-    `loco_overrides` are locomotion settings to try (a candidate fix). Max tilt (ground truth,
-    evaluation only) is taken after the switch."""
+    """A side step (0.5, ±0.25, ∓0.25) switched to ahead (0.9, 0, ∓0.12) `side_s + switch_delay_s` after
+    the start, one component only per `variant`; the max tilt after it is ground truth, evaluation only."""
     side = (0.5, 0.25 * lateral_sign, -0.25 * lateral_sign)
     full = (0.9, 0.0, -0.12 * lateral_sign)
     keep = {"v, s and ω": (), "v only": (1, 2), "s only": (0, 2), "ω only": (0, 1)}[variant]

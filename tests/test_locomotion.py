@@ -46,9 +46,8 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
 
 
 def test_the_sideways_cap_falls_with_forward_speed() -> None:
-    # Where the trot tipped (`bench.locomotion --only envelope`): full |s| up to 0.7 m/s
-    # forward or back, then 1 m/s less |s| per m/s more v, never below 0.1 m/s (583a36e's
-    # setting; off by default).
+    # Full |s| up to 0.7 m/s forward or back, then 1 m/s less |s| per m/s more v, never below
+    # 0.1 m/s (the cap tried in docs/decisions/locomotion-sideways-limits.md; off by default).
     lim = CommandLimits(lateral_cap_from_v_mps=0.7)
     assert CommandLimits().lateral_cap_from_v_mps >= CommandLimits().v_max_mps  # the default: off
     v = np.linspace(-1.0, 1.0, 201)

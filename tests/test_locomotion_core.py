@@ -89,7 +89,8 @@ def test_both_backends_stand_until_the_startup_settle_time_with_the_same_bits() 
 
 
 def test_core_ramps_speed_up_and_braking_at_their_own_rates_as_the_reference_does() -> None:
-    # The default sets both forward rates equal; 583a36e's gentle speed-up tells them apart.
+    # The default sets both forward rates equal; the gentle speed-up tried in
+    # docs/decisions/locomotion-speed-ramps.md tells them apart.
     from msotq.config.locomotion import CommandLimits, LocomotionConfig
 
     cfg = LocomotionConfig(limits=CommandLimits(accel_v_up_mps2=0.25, lateral_cap_from_v_mps=0.7))

@@ -1,6 +1,7 @@
 """msotq.locomotion: the A1's trot gait, leg kinematics, joint PD and state estimator.
 
-`make_locomotion` builds the controller that turns `VelocityCommand`s into joint torques; `A1Driver` runs it on a pybullet A1.
+`make_locomotion` builds the controller (`VelocityCommand`s in, joint torques out); `A1Driver` runs it
+on a pybullet A1.
 """
 
 from msotq.locomotion.controller import (

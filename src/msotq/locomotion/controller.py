@@ -48,10 +48,8 @@ class Mode(str, Enum):
 
 @dataclass(frozen=True)
 class JointCommand:
-    """What goes to the 12 motors (order FR, FL, RR, RL × hip, thigh, calf): the A1's
-    low-level command, τ = kp (q* − q) − kd q̇ + τ_ff, clipped to the motor limits. The A1's
-    motor drivers close that PD themselves, faster than the controller runs; `torque_nm` is
-    the torque at the controller's own tick."""
+    """The A1's low-level command to its 12 motors (FR, FL, RR, RL × hip, thigh, calf): the motor
+    drivers close τ = kp (q* − q) − kd q̇ + τ_ff; `torque_nm` is its value at the controller's tick."""
 
     stamp_s: float
     torque_nm: np.ndarray  # (12,) within the motor limits
@@ -125,9 +123,8 @@ class Locomotion:
     """Trot controller for the A1. One instance per robot; not thread-safe."""
 
     def __init__(self, cfg: LocomotionConfig | None = None, startup_settle_s: float = SETTLE_S) -> None:
-        """`startup_settle_s`: how long to stand, all four feet down, before the first trot
-        step. The closed loop stands while its IMU initialises (`mission.startup_s`): the
-        trot in place shakes the IMU (accel std 2.3 m/s² against 0.18 standing)."""
+        """`startup_settle_s`: how long to stand, all four feet down, before the first trot step
+        (docs/decisions/locomotion-startup-stand.md)."""
         if not (np.isfinite(startup_settle_s) and startup_settle_s >= 0.0):
             raise ValueError(f"startup_settle_s: expected a finite time >= 0 s, got {startup_settle_s!r}")
         self.cfg = cfg or LocomotionConfig()
@@ -419,9 +416,8 @@ class Locomotion:
         self._recovery_failed_reported = False
 
     def _recover_step(self, t_s: float, q: np.ndarray, qd: np.ndarray, state: BodyState) -> JointCommand:
-        """Fold the legs into a crouch under the body (joint space); once the base is upright,
-        the stand-up ramp of STAND lifts it. On its side or back it cannot right itself: it
-        reports that once and keeps trying."""
+        """Fold the legs into a crouch under the body; once upright, STAND's ramp lifts it. On its
+        side or back it cannot right itself: it reports that once and keeps trying."""
         dur = self.cfg.fall.standup_duration_s
         s = (t_s - self._mode_start_s) / dur
         a = 0.5 - 0.5 * math.cos(math.pi * min(1.0, s / 0.4))
@@ -459,9 +455,8 @@ LocomotionController = Locomotion
 
 _RIDGE = 1e-9 * np.eye(3)  # keeps A Aᵀ invertible: never singular, so no LinAlgError to check for
 try:
-    # np.linalg.solve's own kernel without its per-call checks, which cost 15 µs of a stance
-    # tick (the ridge makes the matrix positive definite, so the checks never fire). Same bits:
-    # `np.linalg.solve(a, b)` with a 1-D b is `solve1(a, b, signature="dd->d")`.
+    # np.linalg.solve's own kernel (same bits) without its per-call checks, which cost 15 µs
+    # of a stance tick and never fire here: the ridge makes the matrix positive definite.
     from numpy.linalg import _umath_linalg
 
     def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -472,11 +467,8 @@ except ImportError:  # a NumPy that moved it
 
 def distribute_vertical_forces(columns: list[tuple[float, float, float]],
                                wrench: tuple[float, float, float]) -> list[float]:
-    """Least-squares vertical foot forces f with A f = wrench, A's columns (1, y_i, −x_i).
-
-    Two feet (a trot's diagonal): more equations than unknowns, (AᵀA) f = Aᵀb. Three or four:
-    the minimum-norm solution f = Aᵀ (AAᵀ)⁻¹ b. One foot carries the whole weight.
-    """
+    """Least-squares vertical foot forces f with A f = wrench, A's columns (1, y_i, −x_i): for two
+    feet (AᵀA) f = Aᵀb, for three or four the minimum norm f = Aᵀ (AAᵀ)⁻¹ b, one foot takes it all."""
     n = len(columns)
     if n == 1:
         return [wrench[0]]

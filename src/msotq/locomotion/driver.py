@@ -13,12 +13,8 @@ from msotq.types import ImuSample
 
 
 class A1Driver:
-    """Reads the 12 joint encoders, runs the controller, sends torques (TORQUE_CONTROL); between
-    controller ticks it plays the motor drivers' part (`JointCommand.torques_at`).
-
-    `load_a1` has already switched off pybullet's default velocity motors, so the torques
-    sent here are all that moves the legs.
-    """
+    """Reads the 12 joint encoders, runs the controller, sends torques (`load_a1` has switched off
+    the velocity motors); between controller ticks it plays the motor drivers' PD (`torques_at`)."""
 
     def __init__(self, client: int, handle: RobotHandle, controller: Locomotion) -> None:
         self.client = client
@@ -26,15 +22,13 @@ class A1Driver:
         self.controller = controller
         self._joint_ids = list(handle.joint_ids)
         self.last_command: JointCommand | None = None
-        # The controller runs at its own rate (≤ the physics rate); between its ticks the
-        # motors close the last command's PD on fresh encoder readings, as the A1's motor
-        # drivers do with its low-level command (q*, kp, kd, τ_ff).
+        # The controller runs at its own rate (≤ the physics rate); between its ticks the motors
+        # close the last command's PD on fresh encoder readings, as the A1's motor drivers do.
         self._period_s = 1.0 / controller.cfg.control_rate_hz
         self._next_tick_s = -np.inf
         self._pending_imu: ImuSample | None = None
-        # Wraps the controller's tick alone (a zero-argument context manager factory): the
-        # mission times it apart from the encoder reads and torque writes around it, which
-        # are the simulator's sensor and actuator I/O.
+        # A zero-argument context manager factory around the controller's tick alone: the mission
+        # times it apart from the encoder reads and torque writes (the simulator's I/O).
         self.controller_timer = contextlib.nullcontext
 
     def read_encoders(self) -> tuple[np.ndarray, np.ndarray]:

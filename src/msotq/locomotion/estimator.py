@@ -1,11 +1,5 @@
-"""Body state from what the A1 itself measures: IMU (gyro, accelerometer) and joint encoders.
-
-- Attitude: a Mahony filter. The gyro is integrated; the accelerometer's gravity direction
-  pulls roll and pitch back (yaw is gyro-only: nothing observes it). The gyro bias is learnt
-  by the integral term.
-- Velocity and height: stance-leg kinematics. A foot in stance is still on the ground, so the
-  base moves at −(J q̇ + ω × p_foot) relative to it. The IMU's acceleration carries the estimate
-  between leg measurements (complementary filter).
+"""Body state from the A1's own IMU and joint encoders: attitude by a Mahony filter (yaw gyro-only),
+velocity and height from the stance legs (the base moves at −(J q̇ + ω × p_foot)), IMU in between.
 """
 
 from __future__ import annotations
@@ -39,10 +33,8 @@ def roll_pitch_yaw(R_world_base: np.ndarray) -> tuple[float, float, float]:
 
 
 class MahonyAttitude:
-    """Attitude of the base (= imu frame on the A1) in the world, from gyro and accelerometer.
-
-    Plain floats inside: it runs at the IMU rate inside the 500 Hz control tick.
-    """
+    """Attitude of the base (= imu frame on the A1) in the world, from gyro and accelerometer;
+    plain floats inside, since it runs inside the control tick."""
 
     def __init__(self, kp: float, ki: float) -> None:
         self.kp = kp
@@ -118,11 +110,8 @@ def _quat_step(q: tuple[float, float, float, float], wx: float, wy: float, wz: f
 
 @dataclass(slots=True)
 class BodyState:
-    """The controller's view of the base: estimates only. Plain floats and tuples.
-
-    Not frozen: a frozen dataclass's __init__ costs microseconds that a 500 Hz tick
-    notices; the controller only reads it.
-    """
+    """The controller's view of the base: estimates only, plain floats and tuples. Not frozen: a
+    frozen dataclass's __init__ costs microseconds a control tick notices; the controller only reads it."""
 
     roll_rad: float
     pitch_rad: float

@@ -1,8 +1,5 @@
-"""Trot phase scheduling, Raibert foot placement and swing trajectories (pure functions).
-
-Diagonal pairs FR+RL and FL+RR alternate. Each leg's local phase runs 0..1 over one cycle;
-it is in stance for phase < duty factor and in swing for the rest. Plain floats: these run
-for every leg at every 500 Hz control tick, where NumPy's per-call overhead would dominate.
+"""Trot phases (diagonal pairs; stance while a leg's phase < duty factor), Raibert foot placement
+and swing trajectories: pure functions on plain floats, run for every leg at every control tick.
 """
 
 from __future__ import annotations
@@ -41,12 +38,8 @@ class TrotScheduler:
 def raibert_foothold(hip_x_m: float, hip_y_m: float, vx_est: float, vy_est: float, w_est: float,
                      vx_cmd: float, vy_cmd: float, w_cmd: float, half_stance_s: float,
                      gain_s: float) -> tuple[float, float]:
-    """Landing point in the level, heading-aligned body frame.
-
-    The foot lands under its hip, ahead by the hip's velocity over half a stance (so that the
-    stance is symmetric about the hip), corrected by gain × (measured − commanded) hip
-    velocity. The hip velocity includes the yaw term ω × r_hip.
-    """
+    """Landing point (level, heading-aligned body frame): under the hip, ahead by the hip's velocity
+    (with ω × r_hip) over half a stance, plus gain × (measured − commanded) hip velocity."""
     vhx_e, vhy_e = vx_est - w_est * hip_y_m, vy_est + w_est * hip_x_m
     vhx_c, vhy_c = vx_cmd - w_cmd * hip_y_m, vy_cmd + w_cmd * hip_x_m
     return (hip_x_m + vhx_e * half_stance_s + gain_s * (vhx_e - vhx_c),

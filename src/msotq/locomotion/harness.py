@@ -1,9 +1,5 @@
-"""A minimal walking world for tests and benchmarks of the locomotion layer.
-
-Plane (optionally with bumps) + A1 at 500 Hz, and an IMU read out from the imu link's
-state (finite-differenced velocity → specific force in the imu frame, plus white noise).
-It stands in until `msotq.sim.sensors.Imu` exists; in recordings the simulator passes
-its own IMU samples. Ground truth (`base_pose`, `base_velocity`) is for evaluation only.
+"""A minimal walking world for the locomotion tests and benchmarks: a plane (optionally with bumps),
+the A1 at 500 Hz and a finite-difference IMU on its imu link; ground truth is for evaluation only.
 """
 
 from __future__ import annotations

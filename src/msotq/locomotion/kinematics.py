@@ -1,9 +1,5 @@
-"""Analytic leg kinematics of the Unitree A1, vectorised over its four legs.
-
-Legs in the order FR, FL, RR, RL; joints per leg (hip about x, thigh about y, calf about y).
-Positions are in the URDF `base` (trunk) frame: x forward, y left, z up. Geometry from
-pybullet_data's a1.urdf: hip joints at (±0.183, ±0.047, 0), thigh joint 0.08505 m outward
-of the hip, thigh and calf 0.2 m each.
+"""Analytic leg kinematics of the Unitree A1 (legs FR, FL, RR, RL; hip about x, thigh and calf
+about y), in the URDF `base` frame (x forward, y left, z up), with a1.urdf's geometry.
 """
 
 from __future__ import annotations
@@ -64,11 +60,8 @@ def leg_jacobians(q_rad: np.ndarray) -> np.ndarray:
 
 
 def leg_inverse_kinematics(p_foot_base_m: np.ndarray) -> np.ndarray:
-    """(4, 3) foot positions in the base frame -> (4, 3) joint angles (knee bent backwards).
-
-    Targets outside the workspace are pulled onto its boundary (the leg stretches as far as
-    it can in that direction) rather than producing NaN.
-    """
+    """(4, 3) foot positions in the base frame -> (4, 3) joint angles (knee bent backwards); a
+    target outside the workspace is pulled onto its boundary rather than producing NaN."""
     p = p_foot_base_m - HIP_POSITIONS_BASE_M
     px, py, pz = p[:, 0], p[:, 1], p[:, 2]
     y_off = LEG_SIDE_SIGN * HIP_OFFSET_M
@@ -88,9 +81,8 @@ def leg_inverse_kinematics(p_foot_base_m: np.ndarray) -> np.ndarray:
     return np.stack([q1, q2, q3], axis=1)
 
 
-# -- one leg at a time, on plain floats ---------------------------------------------------
-# The controller runs these 4× per tick at 500 Hz; on (4, 3) arrays NumPy's per-call overhead
-# costs more than the arithmetic, so the hot path uses scalar math (tested against the above).
+# One leg at a time on plain floats, for the controller's tick: on (4, 3) arrays NumPy's per-call
+# overhead costs more than the arithmetic (tested against the vectorised functions above).
 HIP_XYZ_M = tuple(tuple(float(v) for v in row) for row in HIP_POSITIONS_BASE_M)
 Y_OFFSET_M = tuple(float(s) * HIP_OFFSET_M for s in LEG_SIDE_SIGN)
 

@@ -1,10 +1,5 @@
-"""Leg-inertial dead reckoning: the A1's planar pose from its own locomotion estimates.
-
-Yaw comes from the IMU attitude filter (gyro-integrated; nothing observes it absolutely),
-velocity from the estimator's IMU + stance-leg fusion, expressed in the level,
-heading-aligned frame. Integrating them from a known start pose gives what a real A1 knows
-of where it is without LiDAR or cameras: it drifts (foot slip, leg-length and yaw errors),
-and whoever uses it for guidance has to live with that.
+"""Leg-inertial dead reckoning: the A1's planar pose from a known start, integrating the attitude
+filter's yaw and the estimator's level-frame velocity; it drifts, as a real A1's would.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The interim demo: record a short run, then draw its figures from the recording's own files."""
+"""The preview: record a short run, then draw its figures from the recording's own files."""
 
 from __future__ import annotations
 
@@ -25,7 +25,8 @@ def _first_of(bag: Path, topic: str, pick: int) -> object | None:
     return None
 
 
-def run_demo(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: Path, base_motion: BaseMotion | None = None) -> str:
+def run_demo(cfg: MsotqConfig, seed: int, duration_s: float, out_dir: Path,
+             base_motion: BaseMotion | None = None) -> str:
     """Record `duration_s` into `out_dir` (replacing an earlier demo there) with the A1 moved by
     `base_motion` (None: kinematic), and draw the figures."""
 

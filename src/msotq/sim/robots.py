@@ -1,7 +1,5 @@
-"""Loading the Unitree A1 and the Husky target from pybullet_data.
-
-The A1's 12 revolute joints, in the order FR, FL, RR, RL (hip, thigh, calf). It must be
-reset to the standing pose before physics runs: starting at all-zero joint angles flips it.
+"""Loading the Unitree A1 (12 joints FR, FL, RR, RL × hip, thigh, calf; reset to the standing pose,
+since all-zero joint angles flip it) and the Husky target from pybullet_data.
 """
 
 from __future__ import annotations
@@ -23,9 +21,8 @@ A1_JOINT_LOWER_RAD = np.tile([-0.802851455917, -1.0471975512, -2.69653369433], 4
 A1_JOINT_UPPER_RAD = np.tile([0.802851455917, 4.18879020479, -0.916297857297], 4)
 A1_STAND_HEIGHT_M = 0.30
 
-# Collision groups. Bullet puts dynamic bodies in group 0x1 and static ones in 0x2 by default;
-# the A1 and the Husky get their own bits so that the A1's sensors can leave out the A1's own
-# links with the ray mask SENSOR_RAY_MASK while still hitting the world and the target.
+# Collision groups beside Bullet's defaults (dynamic 0x1, static 0x2): the A1's sensor rays
+# (SENSOR_RAY_MASK) leave out the A1's own links and still hit the world and the target.
 ROBOT_GROUP = 0x8
 TARGET_GROUP = 0x10
 ALL_GROUPS = 0xFFFF

@@ -1,8 +1,5 @@
-"""Simulated sensors: a spinning 16-beam LiDAR, an RGB-D camera, a stereo pair and an IMU.
-
-Each sensor turns simulator state into the typed messages of `msotq.types`, stamped on the
-simulator's clock. Extrinsics come from `sensor_calibration`, the one place that defines
-where each sensor sits on the A1 trunk. Camera optical frames: z forward, x right, y down.
+"""Simulated sensors (a spinning 16-beam LiDAR, an RGB-D camera, a stereo pair, an IMU) giving
+`msotq.types` messages on the simulator's clock; `sensor_calibration` places them on the trunk.
 """
 
 from __future__ import annotations
@@ -25,9 +22,8 @@ RAY_BATCH_MAX = 16383  # rayTestBatch returns at most this many results per call
 
 
 def fire_ticks(rate_hz: float, physics_rate_hz: float, tick: int) -> bool:
-    """Whether a sensor at `rate_hz` fires at physics tick `tick`: at the first tick at or after
-    each nominal time k / rate_hz (integer arithmetic up to a 1e-9 tolerance, so 30 Hz frames
-    every third land on the 10 Hz stereo ticks)."""
+    """Whether a sensor at `rate_hz` fires at physics tick `tick`: the first tick at or after each
+    k / rate_hz, to 1e-9, so that every third 30 Hz frame lands on a 10 Hz stereo tick."""
     k_now = np.floor(tick * rate_hz / physics_rate_hz + 1e-9)
     k_prev = np.floor((tick - 1) * rate_hz / physics_rate_hz + 1e-9) if tick > 0 else -1
     return bool(k_now > k_prev)
@@ -36,12 +32,8 @@ def fire_ticks(rate_hz: float, physics_rate_hz: float, tick: int) -> bool:
 # ---------------------------------------------------------------- calibration
 
 def camera_info(width: int, height: int, hfov_deg: float, frame_id: str) -> CameraInfo:
-    """Square-pixel pinhole intrinsics of PyBullet's tiny renderer at this size and field of view.
-
-    The principal point (cx, cy) = (W/2, H/2 - 1) (centre of pixel 0 at 0) is where the tiny
-    renderer puts it: it samples at pixel corners and flips rows. Measured against ray casts to
-    1e-5 m of depth in tests/test_sim_sensors.py::test_depth_agrees_with_ray_cast_range.
-    """
+    """Square-pixel pinhole intrinsics of PyBullet's tiny renderer, whose principal point is at
+    (W/2, H/2 - 1): it samples at pixel corners and flips rows (tested against ray casts)."""
     fx = (width / 2) / np.tan(np.radians(hfov_deg) / 2)
     K = np.array([[fx, 0, width / 2], [0, fx, height / 2 - 1], [0, 0, 1.0]])
     return CameraInfo(width, height, K, np.zeros(5), frame_id)
@@ -86,13 +78,8 @@ def lidar_directions(n_beams: int, vertical_fov_deg: float, azimuth_steps: int) 
 
 
 class Lidar:
-    """A VLP-16-like spinning LiDAR, cast in time slices through each sweep.
-
-    `process` is called at every physics tick with the lidar pose of that tick. The sweep's
-    azimuth columns are split into slices; each slice is cast at its own tick with that tick's
-    sensor pose and world, and its points carry that tick's time since the sweep start. A
-    moving sensor's sweep is therefore distorted as a real spinning LiDAR's is.
-    """
+    """A VLP-16-like spinning LiDAR: each azimuth slice of a sweep is cast at its own physics tick,
+    pose and time, so a moving sensor's sweep is distorted as a real one's is."""
 
     def __init__(self, cfg: LidarConfig, physics_rate_hz: float, rng: np.random.Generator,
                  ray_mask: int) -> None:
@@ -303,14 +290,8 @@ class ImuTruth:
 
 
 class Imu:
-    """A BMI088-class IMU sampled at `rate_hz` from the physics-rate state.
-
-    Each sample is the mean over its sample period, as a real IMU's anti-alias filter gives:
-    specific force f = R_imu_world (dv/dt - g) with dv the change of the (interpolated) IMU
-    velocity over the period, and angular rate = log(R_{k-1}^T R_k) / dt. Integrating the noise-
-    free samples therefore reproduces the motion. Noise: white with sigma_d = density*sqrt(rate),
-    plus a bias random walk with sigma = rw * sqrt(dt) per sample.
-    """
+    """A BMI088-class IMU: each sample is the period's mean (f = R_imu_world (dv/dt − g), ω = log(R_{k−1}ᵀ R_k)
+    / dt), plus white noise density·√rate and a bias random walk rw·√dt per sample."""
 
     def __init__(self, cfg: ImuConfig, rng: np.random.Generator, gravity_mps2: float = GRAVITY_MPS2) -> None:
         self.cfg = cfg

@@ -1,13 +1,5 @@
-"""The Husky target's motion: routes planned on the world's grid, driven as a unicycle.
-
-The Husky is moved kinematically (its base pose is set at every physics tick), along a
-timed trajectory computed in advance: A* between seeded free waypoints on a grid of the
-arena with obstacles inflated by the Husky's half size, the A* path pruned to straight
-line-of-sight legs, then driven leg by leg with a unicycle model: accelerate to a cruise
-speed drawn per leg (0.3..1 m/s), brake to zero at each corner, turn in place (abrupt turns)
-and sometimes wait (stops). Every leg is checked free on the inflated grid, so the route
-never passes through an obstacle; long legs between random points pass behind blocks and
-walls, out of the A1's view.
+"""The Husky target's kinematic motion: A* routes between seeded free waypoints on the inflated grid,
+pruned to line-of-sight legs and driven as a unicycle (cruise, brake, turn in place, stop).
 """
 
 from __future__ import annotations
@@ -200,11 +192,8 @@ def drive_polyline(route: np.ndarray, yaw0_rad: float, cfg: TargetConfig, rng: n
 
 
 def target_path(spec: WorldSpec, cfg: TargetConfig, rng: np.random.Generator, horizon_s: float) -> tuple[TimedPath, np.ndarray]:
-    """The Husky's timed trajectory from its start pose, and the route polyline it follows.
-
-    Waypoints: `cfg.scripted_waypoints_m` if given, else seeded free points, added until the
-    route covers the horizon at full speed.
-    """
+    """The Husky's timed trajectory from its start pose and its route polyline, through
+    `cfg.scripted_waypoints_m` or else enough seeded free points to cover the horizon at full speed."""
     start = np.array(spec.husky_start_xyyaw[:2])
     if cfg.scripted_waypoints_m:
         wps = np.vstack([start, np.array(cfg.scripted_waypoints_m, float)])

@@ -1,10 +1,5 @@
-"""The seeded world: an arena of walls and box obstacles, as pure data and as PyBullet bodies.
-
-`build_world_spec` is pure (no PyBullet): the same (config, seed) always gives the same
-`WorldSpec`, which answers free-space queries for route planning and sampling.
-`spawn_world` turns a spec into textured PyBullet bodies. Long walls are built from short
-segments and the floor from tiles, so each texture covers a small patch and keeps its detail
-(one texture stretched over a 20 m wall would be smeared into a few pixels per metre).
+"""The seeded world: `build_world_spec` gives the arena of walls and boxes as pure data (free-space
+queries included), `spawn_world` as textured PyBullet bodies built from short segments and tiles.
 """
 
 from __future__ import annotations
@@ -159,13 +154,8 @@ def _random_blocks(rng: np.random.Generator, n: int, cfg: WorldConfig, walls: li
 
 
 def build_world_spec(cfg: WorldConfig, seed: int) -> WorldSpec:
-    """The arena for `cfg.scenario` and `seed`: walls, box obstacles and the two start poses.
-
-    Scenarios: `default` (perimeter, a few interior walls, blocks), `corridor` (a 3 m wide
-    corridor with side rooms and a few blocks), `blocks` (a dense field of boxes), `open`
-    (perimeter and three blocks). The A1 starts near the west wall facing east, the Husky
-    `start_distance` (3 m) ahead of it.
-    """
+    """The arena for `cfg.scenario` (default, corridor, blocks, open) and `seed`: walls, boxes, and the
+    A1 near the west wall facing east with the Husky `start_distance` ahead of it."""
     rng = np.random.default_rng([seed, _scenario_code(cfg.scenario)])
     a = cfg.arena_size_m
     hgt, seg = cfg.wall_height_m, cfg.wall_segment_m
@@ -340,13 +330,8 @@ class WorldBodies:
 
 def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_px: int = 256,
                 texture_variants: int = 12, texture_cache_dir: str | Path | None = None) -> WorldBodies:
-    """Create the floor, walls and blocks of `spec` in `client`, with random textures.
-
-    Collision: one infinite ground plane plus a collision-only box per wall segment and block
-    (static, so they fall in Bullet's static group and the sensor ray mask hits them). The look
-    comes from two visual-only meshes (floor tiles; every box face), because the tiny
-    renderer's cost grows with the number of bodies far more than with triangles.
-    """
+    """Create `spec` in `client`: a ground plane and static collision boxes, drawn by two visual-only
+    meshes with random textures, since the renderer's cost grows with bodies far more than triangles."""
     import pybullet as pb
 
     tex_paths = texture_files(texture_variants, texture_px, spec.seed, texture_cache_dir)
