@@ -126,7 +126,10 @@ class LidarFollowConfig(Section):
 
 
 class PerceptionConfig(Section):
-    detector: DetectorConfig = DetectorConfig()
-    target: TargetLocatorConfig = TargetLocatorConfig()
-    tracker: TrackerConfig = TrackerConfig()
-    lidar_follow: LidarFollowConfig = LidarFollowConfig()
+    detector: DetectorConfig = Field(DetectorConfig(), description="YOLOv4-tiny through ONNX Runtime.")
+    target: TargetLocatorConfig = Field(TargetLocatorConfig(), description="The target's position from the depth "
+                                                                           "points in its box.")
+    tracker: TrackerConfig = Field(TrackerConfig(), description="The Kalman tracker that keeps the target through "
+                                                                "occlusion.")
+    lidar_follow: LidarFollowConfig = Field(LidarFollowConfig(), description="The LiDAR follower and search while "
+                                                                             "the camera has no fix.")

@@ -246,9 +246,9 @@ class MpcConfig(Section):
 
 class PlanningConfig(Section):
     rate_hz: float = Field(10.0, ge=1.0, description="Planning rate, Hz (the paper replans at ≥ 10 Hz).")
-    occupancy: OccupancyConfig = OccupancyConfig()
-    peacock: PeacockConfig = PeacockConfig()
-    scoring: ScoringConfig = ScoringConfig()
-    recovery: RecoveryConfig = RecoveryConfig()
-    escape: EscapeConfig = EscapeConfig()
-    mpc: MpcConfig = MpcConfig()
+    occupancy: OccupancyConfig = Field(OccupancyConfig(), description="The OctoMap and its dense query cache.")
+    peacock: PeacockConfig = Field(PeacockConfig(), description="The library of candidate trajectories.")
+    scoring: ScoringConfig = Field(ScoringConfig(), description="S = M ∘ D: the map and distance scores, and TRACK.")
+    recovery: RecoveryConfig = Field(RecoveryConfig(), description="A* to where the target was last seen (RECOVER).")
+    escape: EscapeConfig = Field(EscapeConfig(), description="Backing off when every trajectory is blocked (ESCAPE).")
+    mpc: MpcConfig = Field(MpcConfig(), description="The velocity MPC solved by differential evolution.")
