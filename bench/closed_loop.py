@@ -19,13 +19,12 @@ import os
 from pathlib import Path
 
 from bench._common import markdown_table, save_results
+from msotq.config import changes_from_defaults, load_config
+from msotq.eval.faults import fault_overrides, parse_faults
+from msotq.mission import run_mission
 
 
 def main() -> None:
-    from msotq.config import load_config
-    from msotq.eval.faults import fault_overrides, parse_faults
-    from msotq.mission import run_mission
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--duration", type=float, nargs="+", default=[14.0])
@@ -159,8 +158,6 @@ def _row(r: dict, faults: str, load_average: list[float], source: str = "", run_
 
 def _config_changes(run_dir: Path | None) -> dict | None:
     """`msotq.config.changes_from_defaults` of the run's config.yaml; None without one."""
-    from msotq.config import changes_from_defaults
-
     path = None if run_dir is None else Path(run_dir) / "config.yaml"
     return changes_from_defaults(path) if path is not None and path.is_file() else None
 

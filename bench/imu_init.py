@@ -1,6 +1,6 @@
 """Start-up levelling: how level the SLAM world is when the A1 stands while its IMU
 initialises (the default, `mission.startup_s`) against trotting in place from 0.5 s (the
-controller's own default, what the closed loop did before 14e51b1), the peer, in the same run.
+controller's own default), the peer, in the same run.
 
 Per seed and start-up: the IMU's accel std and |mean| over the LIO's initialisation window,
 whether the LIO warned "initialisation while moving", and the tilt at the first fused pose:
@@ -18,6 +18,8 @@ import logging
 import numpy as np
 
 from bench._common import markdown_table, save_results
+from msotq.config import load_config
+from msotq.mission import Mission, loop
 
 
 class _Warnings(logging.Handler):
@@ -30,9 +32,6 @@ class _Warnings(logging.Handler):
 
 
 def measure(seed: int, stand_while_initialising: bool) -> dict:
-    from msotq.config import load_config
-    from msotq.mission import Mission, loop
-
     original = loop.make_locomotion
     if not stand_while_initialising:  # the peer: the controller's 0.5 s stand, then trotting in place
         loop.make_locomotion = lambda cfg, startup_settle_s=None: original(cfg)

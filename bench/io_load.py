@@ -27,6 +27,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench._common import markdown_table, save_results  # noqa: E402
+from msotq.io import open_dataset  # noqa: E402
 
 EUROC_CAMS = {
     "cam0": ([0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975, 0.999557249008,
@@ -57,8 +58,6 @@ def _median(xs: list[float]) -> float:
 
 def bench_bag(path: Path) -> dict:
     from rosbags.highlevel import AnyReader
-
-    from msotq.io import open_dataset
 
     ds = open_dataset(path)
     ours = [(c, w) for _s, c, w in _timed(iter(ds.lidar_scans()))]
@@ -105,8 +104,6 @@ def make_euroc(root: Path, frames: int) -> Path:
 
 
 def bench_euroc(frames: int) -> dict:
-    from msotq.io import open_dataset
-
     with tempfile.TemporaryDirectory() as tmp:
         mav = make_euroc(Path(tmp), frames)
         ds = open_dataset(mav)

@@ -32,6 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from bench._common import markdown_table, save_results
+from msotq.calibration import Calibration
+from msotq.config import load_config
+from msotq.slam.lio import LioOdometry
 
 CORRIDOR_LENGTH_M = 320.0
 SPEED_MPS = 0.5
@@ -87,9 +90,6 @@ def vm_hwm_mb() -> float:
 
 def child_synthetic(minutes: float) -> None:
     """Generate the stream scan by scan and run the LIO on it; print one JSON line."""
-    from msotq.calibration import Calibration
-    from msotq.config import load_config
-    from msotq.slam.lio import LioOdometry
     from tests.lio_synth import make_imu, make_scan
 
     duration_s = 60.0 * minutes

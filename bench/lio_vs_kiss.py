@@ -28,11 +28,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from bench._common import markdown_table, save_results
+from msotq.calibration import Calibration
 from msotq.config import load_config
 from msotq.eval.ape import ape
-from msotq.types import Trajectory
+from msotq.io import open_dataset
 from msotq.slam.lio import LioOdometry
-from msotq.types import ImuBatch, LidarScan
+from msotq.types import ImuBatch, LidarScan, Trajectory
 
 
 def interpolate(gt: Trajectory, stamps_s: np.ndarray) -> tuple[Trajectory, np.ndarray]:
@@ -141,8 +142,6 @@ def bench_one(name: str, scans: list[LidarScan], imu: ImuBatch, calibration, gt:
 
 
 def load_recording(path: Path) -> tuple[list[LidarScan], ImuBatch, object, Trajectory]:
-    from msotq.io import open_dataset
-
     ds = open_dataset(path)
     gt = ds.ground_truth()
     if gt is None:
@@ -152,7 +151,6 @@ def load_recording(path: Path) -> tuple[list[LidarScan], ImuBatch, object, Traje
 
 def synthetic(duration_s: float, seed: int) -> tuple[list[LidarScan], ImuBatch, object, Trajectory]:
     """The ray-cast room of tests/lio_synth.py: 16 x 1024 sweeps at 10 Hz, BMI088-class IMU noise."""
-    from msotq.calibration import Calibration
     from tests.lio_synth import Motion, make_imu, make_scan, room_boxes
 
     rng = np.random.default_rng(seed)

@@ -5,7 +5,7 @@
 One closed-loop run (`msotq.mission.Mission`, the default config). The global map is built
 as `FusedDriver` builds it, each sweep downsampled and placed with its keyframe's smoothed
 pose, twice from the same run and poses: from the sweeps as the LIO de-skewed them (what the
-map holds since 2026-12-24) and from the raw sweeps (what it held before). Each is scored by
+map holds) and from the raw sweeps (the alternative). Each is scored by
 `msotq.eval.map_accuracy` against the true world in the simulator's frame (evaluation only):
 each point's distance to the nearest box or the floor. The trot pitches the body by 2-3° at
 about 3 Hz, so a raw sweep is smeared by centimetres at a few metres; the run's APE is given

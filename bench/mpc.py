@@ -28,19 +28,18 @@ import numpy as np
 from bench._common import markdown_table, save_results
 from msotq.config.planning import PlanningConfig
 from msotq.control.cost import MpcProblem
-from msotq.control.mpc import VelocityMpc, build_problem, shift_solution
 from msotq.control.model import rollout
+from msotq.control.mpc import VelocityMpc, build_problem, make_solver, shift_solution
 from msotq.control.solvers import ScipyDeSolver, SlsqpSolver
+from msotq.planning.occupancy import OccupancyMap
+from msotq.planning.planner import Planner, PlannerMode
+from msotq.planning.synthetic import arena, map_world
+from msotq.types import PoseEstimate, TargetState, TrackStatus, VelocityCommand
 
 STATES = Path(__file__).resolve().parent / "data" / "mpc_states.npz"
 
 
 def record_states(n: int, seed: int = 0) -> dict[str, np.ndarray]:
-    from msotq.planning.occupancy import OccupancyMap
-    from msotq.planning.planner import Planner, PlannerMode
-    from msotq.planning.synthetic import arena, map_world
-    from msotq.types import PoseEstimate, TargetState, TrackStatus, VelocityCommand
-
     cfg = PlanningConfig()
     rng = np.random.default_rng(seed)
     world = arena(20.0, blocks=14, seed=seed)
@@ -110,8 +109,6 @@ def main() -> None:
     states = dict(np.load(STATES))
     probs = problems(states, cfg)
     m = cfg.mpc
-    from msotq.control.mpc import make_solver
-
     core = make_solver(m)
     pure = {"de_polish_iterations": 0}
     de_settings = (f"pop {m.de_population}, {m.de_strategy}, {'jDE F/CR' if m.de_self_adaptive else 'dithered F'} "

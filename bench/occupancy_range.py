@@ -12,9 +12,9 @@ reports the CPU time per insertion and how much of the floor around the path the
 trajectories and the recovery A* read). Times are thread CPU time: the machine is shared.
 
 A second table, at the default cut-off, compares two ways of thinning a scan with inserting
-every ray: a voxel grid of half the map resolution in the sensor frame (what the mission did
-up to 2026-12-13) and merging the ray ends per map cell in the world frame
-(`occupancy.merge_endpoints`, the default since), each inserted into its own map, and counts
+every ray: a voxel grid of half the map resolution in the sensor frame and merging the ray
+ends per map cell in the world frame (`occupancy.merge_endpoints`, the default), each inserted
+into its own map, and counts
 the cells whose state differs from the every-ray map's. A third table times insertion with
 OctoMap's inner nodes updated at once against lazily (`occupancy.lazy_inner_updates`).
 """

@@ -13,12 +13,11 @@ import argparse
 from pathlib import Path
 
 from bench._common import save_results
+from msotq.app.slam_table import MODES, bench_dataset, markdown, ratios
+from msotq.config import load_config
 
 
 def main() -> None:
-    from msotq.config import load_config
-    from msotq.app.slam_table import MODES, bench_dataset, markdown, ratios
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", type=Path, required=True, help="recordings with ground truth")
     ap.add_argument("--out", type=Path, default=Path("out/bench_slam"))

@@ -27,9 +27,10 @@ import numpy as np  # noqa: E402
 from bench._common import markdown_table, save_results  # noqa: E402
 from msotq.config.vo import VoConfig  # noqa: E402
 from msotq.eval.ape import ape  # noqa: E402
-from msotq.types import Trajectory  # noqa: E402
+from msotq.io import open_dataset  # noqa: E402
 from msotq.slam.vo import StereoVO  # noqa: E402
-from msotq.types import ImuBatch  # noqa: E402
+from msotq.slam.vo_synth import make_sequence  # noqa: E402
+from msotq.types import ImuBatch, Trajectory  # noqa: E402
 
 
 def run_sequence(pairs, imu: ImuBatch, calibration, use_imu: bool, gt: Trajectory | None) -> dict:
@@ -67,8 +68,6 @@ def run_sequence(pairs, imu: ImuBatch, calibration, use_imu: bool, gt: Trajector
 
 
 def synthetic_cases(frames: int) -> list[tuple[str, object]]:
-    from msotq.slam.vo_synth import make_sequence
-
     return [
         ("synthetic 320x240 @10 Hz", make_sequence(frames, rate_hz=10.0, width=320, height=240, hfov_deg=87.0,
                                                    baseline_m=0.12, seed=1, supersample=1)),
@@ -95,8 +94,6 @@ def main(argv: list[str] | None = None) -> int:
                 results.append({"data": name, **r})
                 print(name, r, flush=True)
     for path in args.sim:
-        from msotq.io import open_dataset
-
         ds = open_dataset(path)
         pairs = list(ds.stereo_frames())
         imu = ds.imu()
