@@ -213,14 +213,8 @@ def imu_spectrum(v_mps: float, seed: int, duration_s: float) -> dict[str, Any]:
 
 
 class ArenaRun(FallCounter):
-    """The A1 walking in the arena world of `msotq.sim` (its floor, friction, walls and
-    textures; the IMU of the simulator), commanded at 20 Hz by `policy(t, pose_estimate)`.
-
-    The pose estimate is the robot's own leg-inertial dead reckoning (`LegInertialOdometry`),
-    started at the known start pose. Ground truth judges: falls (as in `Run`), contacts with
-    the walls or blocks, the drift of the estimate. The Husky passes through the A1
-    (`ghost_pair`): its scripted route is no part of this test.
-    """
+    """The A1 walking in `msotq.sim`'s arena, commanded at 20 Hz by `policy(t, dead-reckoned pose)`;
+    ground truth judges falls, wall and block contacts and drift; the Husky passes through it."""
 
     def __init__(self, seed: int, policy, scenario: str = "open", n_blocks: int = 0,
                  loco_overrides: dict | None = None) -> None:
@@ -289,9 +283,8 @@ class ArenaRun(FallCounter):
 
 
 class RandomInArena:
-    """Random commands within the limits, a new one every 2-5 s; beyond `return_radius_m` from
-    the arena centre (by the robot's own estimate) it walks back toward the centre until it is
-    within `resume_radius_m`, then draws random commands again."""
+    """Random commands within the limits, a new one every 2-5 s; beyond `return_radius_m` from the
+    centre (by its own estimate) it walks back until within `resume_radius_m`."""
 
     def __init__(self, rng: np.random.Generator, return_radius_m: float = 5.0, resume_radius_m: float = 2.5) -> None:
         self.rng = rng
@@ -360,9 +353,8 @@ def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
 
 
 def turn_limit_case(max_turn_accel_mps2: float, seed: int, turn_s: float = 15.0) -> dict[str, Any]:
-    """Full speed and full turn rate at once (v = 1 m/s, ω = 1.5 rad/s) on the arena floor,
-    with the |v|·|ω| cap at `max_turn_accel_mps2`: does the trot stay up? It walks 4 m out
-    from the start first, so that the circle stays clear of the walls."""
+    """Does the trot stay up at v = 1 m/s, ω = 1.5 rad/s with the |v|·|ω| cap at `max_turn_accel_mps2`?
+    It walks 4 m out first, so that the circle stays clear of the walls."""
     cmd = {"c": VelocityCommand(0.8, 0.0, 0.0)}
     run = ArenaRun(seed, lambda t, pose: cmd["c"],
                    loco_overrides={"limits": {"max_turn_accel_mps2": max_turn_accel_mps2}})
@@ -405,10 +397,8 @@ def read_timeline_commands(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def replay_case(t_log: np.ndarray, cmd_log: np.ndarray, start_s: float, end_s: float, variant: str,
                 accel_s_mps2: float | None, seed: int) -> dict[str, Any]:
-    """A closed-loop run's logged (v, s, ω) from `start_s` to `end_s`, sent at 20 Hz to the A1
-    standing at the open arena's start (the gait's phase and the state differ from the run's:
-    this asks whether the command sequence itself tips the trot). `variant` changes one input;
-    `accel_s_mps2` overrides the lateral command ramp (`locomotion.limits.accel_s_mps2`)."""
+    """A closed-loop run's logged (v, s, ω) from `start_s` to `end_s`, replayed at 20 Hz from standing:
+    does the command sequence itself tip the trot? `variant` changes one input, `accel_s_mps2` the ramp."""
     def policy(t_s: float, pose) -> VelocityCommand:
         i = min(max(int(np.searchsorted(t_log, start_s + t_s, side="right")) - 1, 0), len(t_log) - 1)
         v, s, w = cmd_log[i]
@@ -437,10 +427,8 @@ SWITCH_VARIANTS = ("v, s and ω", "v only", "s only", "ω only")
 
 def envelope_case(command: tuple[float, float, float], seed: int, loco_overrides: dict | None = None,
                   settle_s: float = 3.0, hold_s: float = 5.0) -> dict[str, Any]:
-    """One steady (v, s, ω) from standing: the max tilt (ground truth, evaluation only) once
-    the ramps are done (`settle_s`, or longer if the acceleration limits need it, plus 0.5 s)
-    over the next `hold_s`. A tilt that grows while the command holds still is the trot's own
-    instability, not a transition's."""
+    """One steady (v, s, ω) from standing: the max tilt (ground truth) over `hold_s` once the ramps
+    are done, so that a growing tilt is the trot's own instability, not a transition's."""
     run = ArenaRun(seed, lambda t, pose: VelocityCommand(*command), loco_overrides=loco_overrides or {})
     lim = run.cfg.locomotion.limits
     ramp_s = max(abs(command[0]) / lim.accel_v_up_mps2, abs(command[1]) / lim.accel_s_mps2,

@@ -1,7 +1,5 @@
-"""The locomotion layer: command handling, estimator and fall logic, and short walks in physics.
-
-The walking scenarios read the simulator's ground truth only to judge the result (distance
-walked, heading turned, trunk height); the controller itself sees encoders and the IMU.
+"""The locomotion layer: command handling, estimator and fall logic, and short walks in physics,
+judged on ground truth (distance, heading, trunk height) while the controller sees encoders and IMU.
 """
 
 import math

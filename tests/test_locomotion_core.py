@@ -1,9 +1,5 @@
-"""The C++ trot tick (`CoreLocomotion`) against its reference, the Python `Locomotion`.
-
-The core is a port that must give the same bits, not merely close ones: the closed loop is
-chaotic, so one different rounding would send a run elsewhere and the sweeps measured with
-the reference would no longer describe the default. Each test drives both controllers
-through the same physics and compares every tick's joint command exactly.
+"""The C++ trot tick (`CoreLocomotion`) against its Python reference, tick by tick and bit for bit:
+the closed loop is chaotic, so one different rounding would send a run elsewhere.
 """
 
 import math
@@ -22,9 +18,8 @@ LEVEL_IMU_ACCEL = np.array([0.0, 0.0, 9.81])
 
 
 def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None, modes: list | None = None):
-    """Every controller tick's (torque, q_des, kp, kd, ff) over a walk with changing
-    commands in all three axes, and a sideways shove that knocks the A1 over; each tick's
-    (time, mode) into `modes` if given."""
+    """Every tick's (torque, q_des, kp, kd, ff) over a walk with changing commands in all three axes
+    and a sideways shove that knocks the A1 over; each tick's (time, mode) into `modes` if given."""
     from msotq.locomotion.harness import make_walk_world
 
     world = make_walk_world(ctrl, seed=1)

@@ -1,7 +1,5 @@
-"""A1 leg kinematics against pybullet's own forward kinematics of the URDF, and FK∘IK = I.
-
-The pybullet reference reads the foot link's world pose (simulator state) on purpose: it is
-the ground truth of the kinematic chain that the analytic model must reproduce.
+"""A1 leg kinematics against pybullet's forward kinematics of the URDF (the foot link's world pose,
+the chain's ground truth), and FK∘IK = I.
 """
 
 import numpy as np

@@ -1,6 +1,5 @@
-"""A short recording read back with rosbags: topics at their rates, PointCloud2 fields and
-point times, image encodings, tf_static, TUM ground truth readable by evo; interrupted runs
-leave a readable bag."""
+"""A short recording read back with rosbags: topic rates, PointCloud2 fields and times, image
+encodings, tf_static, TUM ground truth readable by evo; an interrupted run leaves a readable bag."""
 
 from __future__ import annotations
 

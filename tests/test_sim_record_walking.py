@@ -1,8 +1,5 @@
-"""Recordings with the A1 walking: the trot under its own controller, steered along the route
-by the path follower on its own dead-reckoned pose (`locomotion.walking.WalkingFollower`).
-
-Ground truth (gt_base.tum, the route, simulator contacts) is read only to judge the run; the
-follower and the controller see the IMU, the encoders, the a-priori route and the start pose.
+"""Recordings with the A1 walking (`locomotion.walking.WalkingFollower`), steered on its own
+dead-reckoned pose; ground truth (gt_base.tum, the route, contacts) only judges the run.
 """
 
 from __future__ import annotations
@@ -76,10 +73,8 @@ def test_walking_recording_imu_shows_the_gait(walking_recording) -> None:
     gait_hz = 1.0 / load_config().locomotion.gait.cycle_s
     band = (f > 0.5) & (f < 20.0)
     near = band & (np.abs(f - gait_hz) < 0.4)
-    # The diagonal pairs alternate: the body sways side to side once per gait cycle, so the
-    # lateral specific force has a line at the gait frequency (bench.locomotion measures
-    # about 1.9 m/s² there) far above the spectrum's floor; the foot strikes shake the
-    # vertical axis at harmonics of twice that (its RMS is about 2 m/s²).
+    # The body sways once per gait cycle: a lateral line at the gait frequency (about 1.9 m/s² in
+    # bench.locomotion) far above the floor; foot strikes shake z at about 2 m/s² RMS.
     assert amp[near].max() > 0.8 and amp[near].max() > 10.0 * np.median(amp[band])
     assert acc[:, 2].std() > 1.0
 

@@ -1,6 +1,5 @@
-"""Sensor geometry against ground truth: LiDAR ranges in a known room, depth against ray
-casts, stereo disparity against depth (Z = B f / d), the IMU at rest and integrated over a
-known motion."""
+"""Sensor geometry against ground truth: LiDAR ranges in a known room, depth against ray casts,
+stereo disparity against depth (Z = B f / d), the IMU at rest and integrated over a known motion."""
 
 from __future__ import annotations
 
@@ -145,9 +144,8 @@ def test_depth_agrees_with_ray_cast_range(client: int) -> None:
     z_ray = 30 * frac  # the ray's z component in the camera is 1 per unit of the scaled ray
     z_img = frame.depth.depth_m[vv.ravel(), uu.ravel()]
     err = np.abs(z_img - z_ray)
-    # Pixels on depth edges differ by whole surfaces; elsewhere the depth matches the ray cast
-    # through the pixel (K from camera_info) to z-buffer precision (float over 0.1..20 m: < 1 mm).
-    # A principal point off by half a pixel gives ~5 mm median error on this tilted, turned view.
+    # Off depth edges the depth matches the ray through the pixel to z-buffer precision (< 1 mm);
+    # a principal point off by half a pixel gives ~5 mm median error on this tilted, turned view.
     assert np.median(err) < 0.001
     assert np.mean(err < 0.01) > 0.97
 
@@ -238,9 +236,8 @@ def _integrate(samples, R0, p0, v0):
 
 
 def test_imu_integrates_to_the_ground_truth_pose() -> None:
-    """The simulator's IMU over 2 s of the kinematic A1's vibrating walk. The initial state is
-    taken from ground truth on purpose: this test isolates the IMU model. The simulated run is
-    noise-free; the noisy case feeds the same physics-tick states through a BMI088 `Imu`."""
+    """The simulator's IMU over 2 s of the kinematic A1's walk, from the true initial state (this
+    isolates the IMU model): noise-free, then the same states through a noisy BMI088 `Imu`."""
     from msotq.sim.simulation import Simulation
     from scipy.spatial.transform import Rotation
 
@@ -278,7 +275,6 @@ def test_imu_integrates_to_the_ground_truth_pose() -> None:
     # the linear interpolation of the 2 ms physics ticks at the 5 ms sample times.
     assert pos_err < 0.005 and rot_err_deg < 0.01
     pos_err, rot_err_deg = errors(noisy)
-    # BMI088 noise over 2 s: accel white noise gives ~sigma_d*sqrt(dt)*T^1.5/sqrt(3) ~ 2 mm,
-    # the bias walk ~ rw*T^2.5/sqrt(20) ~ 0.4 mm, gyro noise tilts by ~0.005 deg: 2 cm and 0.05 deg
-    # are several sigma above that.
+    # Over 2 s accel white noise gives ~2 mm, the bias walk ~0.4 mm, gyro noise ~0.005 deg:
+    # 2 cm and 0.05 deg are several sigma above that.
     assert pos_err < 0.02 and rot_err_deg < 0.05

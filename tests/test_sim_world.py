@@ -126,9 +126,8 @@ def test_drive_polyline_reaches_corners_and_limits_accel() -> None:
 
 
 def test_target_waits_for_an_a1_in_its_way() -> None:
-    """The Husky drives +x at 0.3-1 m/s toward an A1 standing at x = 4: it stops with its
-    base `yield_distance_m` from the A1's (within one 2 ms step of travel), waits there, and
-    drives on once the A1 has stepped aside. It also does not turn beside a near A1."""
+    """The Husky driving +x toward an A1 standing at x = 4 stops `yield_distance_m` from it (within one
+    2 ms step), waits, and drives on once the A1 has stepped aside; it does not turn beside it."""
     from msotq.sim.target_motion import TargetMotion
 
     cfg = load_config().sim.target.model_copy(update={"stop_probability": 0.0})
