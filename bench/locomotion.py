@@ -30,7 +30,16 @@ import numpy as np
 import pybullet as pb
 
 from bench._common import markdown_table, save_results
+from msotq.config import load_config
+from msotq.config.locomotion import GaitConfig, LocomotionConfig
+from msotq.errors import ConfigError
+from msotq.locomotion.controller import Locomotion
+from msotq.locomotion.factory import make_locomotion
 from msotq.locomotion.harness import PHYSICS_DT_S, WalkWorld, make_walk_world
+from msotq.locomotion.odometry import LegInertialOdometry
+from msotq.locomotion.walking import WalkingMotion, place_on_feet
+from msotq.sim.a1_motion import ghost_pair
+from msotq.sim.simulation import Simulation
 from msotq.types import VelocityCommand
 
 COMMAND_PERIOD_S = 0.05  # the MPC's 20 Hz
@@ -136,9 +145,6 @@ def push_case(force_n: float, v_mps: float, direction: int, seed: int,
               foot_lateral_offset_m: float | None = None) -> dict[str, Any]:
     controller = None
     if foot_lateral_offset_m is not None:  # a wider stance than the default
-        from msotq.config.locomotion import GaitConfig, LocomotionConfig
-        from msotq.locomotion.controller import Locomotion
-
         controller = Locomotion(LocomotionConfig(gait=GaitConfig(foot_lateral_offset_m=foot_lateral_offset_m)))
     w = make_walk_world(controller, seed=seed)
     run = Run(w)
@@ -219,13 +225,6 @@ class ArenaRun(FallCounter):
     def __init__(self, seed: int, policy, scenario: str = "open", n_blocks: int = 0,
                  loco_overrides: dict | None = None) -> None:
         super().__init__()
-        from msotq.config import load_config
-        from msotq.locomotion.factory import make_locomotion
-        from msotq.locomotion.odometry import LegInertialOdometry
-        from msotq.locomotion.walking import WalkingMotion, place_on_feet
-        from msotq.sim.a1_motion import ghost_pair
-        from msotq.sim.simulation import Simulation
-
         self.cfg = load_config(overrides={"sim": {"world": {"scenario": scenario, "n_blocks": n_blocks}},
                                           "locomotion": loco_overrides or {}})
         self.loco = make_locomotion(self.cfg.locomotion)
@@ -557,9 +556,6 @@ def main() -> None:
                                r["max_tilt_rad"]] for r in res["push"]]) + "\n")
     if "wide" in parts:
         # What the wider stance costs: tracking at the fastest step and on the rough floor.
-        from msotq.config.locomotion import GaitConfig, LocomotionConfig
-        from msotq.locomotion.controller import Locomotion
-
         def wide() -> Locomotion:
             return Locomotion(LocomotionConfig(gait=GaitConfig(foot_lateral_offset_m=0.03)))
 
@@ -625,9 +621,6 @@ def main() -> None:
                                r["max_tilt_rad"], r["min_trunk_z_m"], r["collisions"]]
                               for r in res["replay"]["cases"]]) + "\n")
     if parts & {"switch", "envelope"}:
-        from msotq.config import load_config
-        from msotq.errors import ConfigError
-
         try:
             over = parse_settings(args.set)
             load_config(overrides={"locomotion": over})

@@ -21,6 +21,8 @@ from pathlib import Path
 
 from bench._common import markdown_table, save_results
 from msotq.config import load_config
+from msotq.locomotion.walking import make_base_motion
+from msotq.sim.bag_recorder import record_run
 from msotq.sim.sensors import RENDER_FAR_M, lidar_directions, projection_matrix, view_matrix
 from msotq.sim.simulation import Simulation
 
@@ -86,9 +88,6 @@ def main() -> None:
     results["lidar_sliced_over_one_batch"] = results["lidar_sweep_s"] / peer["lidar_one_batch_s"]
     results["rgbd_frame_over_bare_render"] = results["rgbd_frame_s"] / peer["camera_bare_render_s"]
     if args.record:
-        from msotq.locomotion.walking import make_base_motion
-        from msotq.sim.bag_recorder import record_run
-
         with tempfile.TemporaryDirectory() as tmp:
             w0, c0 = time.perf_counter(), time.process_time()
             summary = record_run(cfg, seed=1, duration_s=D, out_dir=Path(tmp), progress=False,
