@@ -96,7 +96,7 @@ def child_synthetic(minutes: float) -> None:
     rng = np.random.default_rng(7)
     boxes = corridor_boxes(np.random.default_rng(3))
     motion = corridor_motion()
-    odo = LioOdometry.from_config(load_config(None), Calibration(), mode="lio")
+    odo = LioOdometry.from_config(load_config(None).lio, Calibration(), mode="lio")
     err, map_peak, t0 = [], 0, time.process_time()
     p_start = motion.position(np.array([0.0]))[0]  # the LIO's world origin (level, heading +x)
     centres = boxes.mean(axis=1)

@@ -58,7 +58,7 @@ def score(gt: Trajectory, stamps_s: np.ndarray, poses: np.ndarray) -> dict[str, 
 
 class _Ours:
     def __init__(self, imu: ImuBatch, calibration, cfg) -> None:
-        self.odo = LioOdometry.from_config(cfg, calibration, mode="lio" if len(imu) else "lo")
+        self.odo = LioOdometry.from_config(cfg.lio, calibration, mode="lio" if len(imu) else "lo")
         self.imu, self.t_prev = imu, -np.inf
         self.stamps, self.poses, self.times, self.parts, self.cpu = [], [], [], [], []
 
