@@ -231,7 +231,7 @@ def oxts_poses(oxts: np.ndarray) -> np.ndarray:
     """
     from scipy.spatial.transform import Rotation
 
-    earth_r_m = 6378137.0
+    earth_r_m = 6_378_137.0
     lat, lon, alt = np.radians(oxts[:, 0]), np.radians(oxts[:, 1]), oxts[:, 2]
     scale = np.cos(lat[0])
     x = scale * earth_r_m * lon
