@@ -1,9 +1,8 @@
 """Scenario sweep: many closed-loop runs, in a local process pool or on a Ray cluster.
 
-Each job is one `run_mission` with its own seed (and scenario) and its own output folder;
-the sweep aggregates success rate and median metrics. `ray_address` switches the same jobs
-to Ray (`pip install msotq[ray]`): "local" starts a local instance, anything else is
-passed to `ray.init(address=...)`.
+Each job is one `run_mission` with its own seed, scenario and output folder; the sweep aggregates
+success rate and median metrics. `ray_address` switches the same jobs to Ray (`pip install
+msotq[ray]`): "local" starts a local instance, anything else goes to `ray.init(address=...)`.
 """
 
 from __future__ import annotations
@@ -165,9 +164,8 @@ def markdown(rows: list[dict], agg: dict) -> str:
 
 
 def merge_sweeps(dirs: list[Path]) -> list[dict]:
-    """The runs of several sweeps (each folder's `sweep.json`), sorted by scenario and seed:
-    halves of one sweep run at different times or on different machines, tabulated as one.
-    The same scenario and seed twice is an error (which run would count?)."""
+    """The runs of several sweeps' `sweep.json` folders as one table, sorted by scenario and seed.
+    Raises on the same scenario and seed twice, since it is unclear which run would count."""
     rows: list[dict] = []
     for d in dirs:
         path = Path(d) / "sweep.json"

@@ -1,19 +1,8 @@
 """The paper's Table 1 analogue: APE (mean, median, min, RMSE) of each SLAM mode per recording.
 
-Runs fused, LIO and VIO (our own) and KISS-ICP (the LiDAR peer) on the same data, aligns
-each estimate to the ground truth with SE(3) Umeyama (as `evo_ape -a`) and reports the
-statistics, the per-frame compute and the real-time factor. Ground truth is read here for
-evaluation only.
-
-Fused gives two rows: `fused` is the keyframe trajectory as the fixed-lag smoother left it
-(the optimised keyframe poses LIO-SAM writes), `fused-online` the filtered pose output at
-each keyframe, which is what a closed loop can use at the time. Every row is evaluated over
-the same time span (the one all the recording's trajectories cover), so that no method is
-scored on a start or an end the others leave out.
-
-The real-time factor is recorded seconds per CPU second of this process (`time.process_time`),
-since wall time on a shared machine measures the neighbours; the wall figure is kept in JSON.
-"""
+Runs fused, LIO, VIO and KISS-ICP on the same data and aligns each to ground truth with SE(3)
+Umeyama (as `evo_ape -a`) over the span all cover. `fused` is the smoother's keyframe trajectory,
+`fused-online` the filtered pose at each keyframe; the real-time factor uses CPU seconds."""
 
 from __future__ import annotations
 
