@@ -72,11 +72,8 @@ _register_subcommands()
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: known errors become one line on stderr; 2 for bad input, 1 at run time.
-
-    Usage errors are typer's own (exit 2). The console script calls `sys.exit(main())`;
-    tests call `main([...])` and read the code.
-    """
+    """Entry point: known errors become one line on stderr, exit 2 for bad input, 1 at run time.
+    Usage errors keep typer's exit 2; the console script calls `sys.exit(main())`, tests `main([...])`."""
     try:
         app(args=argv, prog_name="msotq")
     except SystemExit as e:
