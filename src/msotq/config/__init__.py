@@ -104,10 +104,8 @@ def save_config(cfg: MsotqConfig, out_dir: str | Path) -> Path:
 
 
 def changes_from_defaults(path: str | Path) -> dict[str, Any]:
-    """What a run's saved config.yaml sets otherwise than this code's defaults, as dotted keys
-    (`perception.lidar_follow.search_enabled`): how a bench table says which settings made a
-    run. Read as plain YAML, so that a config from another version of the code still reads: a
-    key this code lacks maps to the file's value, one the file lacks to "<absent>"."""
+    """What a saved config.yaml sets otherwise than the defaults, as dotted keys, read as plain YAML so
+    other versions still read; a key this code lacks keeps the file's value, a missing one "<absent>"."""
     ours, theirs = _flatten(MsotqConfig().model_dump(mode="json")), _flatten(_read_mapping(Path(path)))
     absent = "<absent>"
     return {k: theirs.get(k, absent) for k in sorted(ours.keys() | theirs.keys())
