@@ -15,9 +15,7 @@ def wrap_angle(a_rad: float) -> float:
 
 class LegInertialOdometry:
     """Planar pose (x, y, yaw) in the world from `BodyState`s, starting at `start_xyyaw`.
-
-    The attitude filter's yaw starts at 0 wherever the robot points; the start yaw is added.
-    """
+    The attitude filter's yaw starts at 0 wherever the robot points, so the start yaw is added."""
 
     def __init__(self, start_xyyaw: tuple[float, float, float]) -> None:
         self.x_m, self.y_m, self.yaw_rad = (float(v) for v in start_xyyaw)
