@@ -14,10 +14,8 @@ MOTOR_STAGE = "motor_drivers"
 
 
 class StageClock:
-    """Wall and CPU seconds per stage. CPU is `process_time` (so the detector's ONNX threads
-    count), the figure a shared machine does not inflate. A stage timed inside another (the
-    OctoMap insertion a keyframe triggers, the pose a detection asks for) is charged to itself
-    alone: the outer stage's clock pauses meanwhile."""
+    """Wall and CPU (`process_time`, which counts ONNX threads) seconds per stage. A stage timed inside
+    another is charged to itself alone: the outer stage's clock pauses meanwhile."""
 
     def __init__(self, stages: tuple[str, ...]) -> None:
         self.wall_s = {k: 0.0 for k in stages}
@@ -70,10 +68,8 @@ class StageClock:
 
 
 class TimedMotion:
-    """Wraps the A1's motion source to account its compute (the trot controller's ticks,
-    "locomotion") apart from the simulator's physics, for the per-stage compute report. The
-    rest of the A1's driver (the motors' PD between the controller's ticks, the encoder reads
-    and torque writes) goes to MOTOR_STAGE."""
+    """Wraps the A1's motion source so the trot controller's ticks count as "locomotion", apart from
+    physics; the rest of the A1 driver (motor PD, encoder reads, torque writes) goes to MOTOR_STAGE."""
 
     def __init__(self, inner, clock: StageClock) -> None:
         self.inner = inner
