@@ -73,9 +73,7 @@ class WorldSpec:
 
     def occupancy_grid(self, resolution_m: float, inflation_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Boolean grid (ny, nx) of occupied cells (True) over the arena, and its origin (x0, y0).
-
-        Cell (i, j) covers x0 + j*res .. x0 + (j+1)*res; its centre is tested.
-        """
+        Cell (i, j) covers x0 + j*res .. x0 + (j+1)*res; its centre is tested."""
         key = ("grid", round(resolution_m, 6), round(inflation_m, 6))
         if key not in self._cache:
             n = int(np.ceil(self.arena_size_m / resolution_m))
@@ -197,10 +195,8 @@ def _scenario_code(name: str) -> int:
 # ---------------------------------------------------------------- textures
 
 def make_texture(rng: np.random.Generator, size_px: int) -> np.ndarray:
-    """A high-contrast random RGB pattern (size, size, 3) uint8: blobs, bars and speckle.
-
-    Corner-rich, non-repeating patterns give ORB and KLT something to lock on to at every scale.
-    """
+    """A high-contrast random RGB pattern (size, size, 3) uint8 of blobs, bars and speckle, corner-rich
+    and non-repeating so that ORB and KLT lock on at every scale."""
     img = np.empty((size_px, size_px, 3), np.uint8)
     base = rng.integers(30, 226, size=3)
     img[:] = base
