@@ -274,11 +274,8 @@ class ReferenceTrajectory:
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Poses `T_world_<frame>` at times `stamps_s` (seconds, float64).
-
-    `poses[i]` maps points in the tracked frame (usually `base`) at `stamps_s[i]` to the world.
-    Arrays are read-only copies; construction checks shapes and finiteness.
-    """
+    """Poses `T_world_<frame>` (usually `base`) at times `stamps_s` (seconds, float64).
+    Arrays are read-only copies; construction checks shapes and finiteness."""
 
     stamps_s: np.ndarray  # (N,)
     poses: np.ndarray  # (N, 4, 4)
@@ -325,10 +322,8 @@ class Trajectory:
         return Trajectory(np.asarray(stamps_s, dtype=np.float64), np.stack([np.asarray(T) for T in poses]))
 
     def transformed(self, T_left: np.ndarray | None = None, T_right: np.ndarray | None = None) -> "Trajectory":
-        """Poses `T_left @ pose @ T_right`: a change of world frame (left) or of tracked frame (right).
-
-        E.g. `traj_base.transformed(T_right=T_base_lidar)` gives `T_world_lidar`.
-        """
+        """Poses `T_left @ pose @ T_right`: a new world frame (left) or tracked frame (right).
+        E.g. `traj_base.transformed(T_right=T_base_lidar)` gives `T_world_lidar`."""
         P = self.poses
         if T_left is not None:
             P = np.asarray(T_left, dtype=np.float64) @ P
