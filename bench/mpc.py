@@ -120,7 +120,7 @@ def main() -> None:
                     "Gauss-Newton polish steps", core, len(probs)),
         ("core_de", "pure DE (no polish): as above, ≤100 gen",
          make_solver(m.model_copy(update={**pure, "de_max_generations": 100})), len(probs)),
-        ("core_de", "pure DE (no polish): session-1 settings (dithered F 0.6–0.9, CR 0.9), ≤120 gen",
+        ("core_de", "pure DE (no polish): dithered F 0.6–0.9, CR 0.9, ≤120 gen",
          make_solver(m.model_copy(update={**pure, "de_max_generations": 120, "de_self_adaptive": False,
                                           "de_f_min": 0.6, "de_f_max": 0.9})), len(probs)),
         ("core polish", "no DE: ≤20 Gauss-Newton steps from the warm start alone",

@@ -87,7 +87,7 @@ def test_acceleration_limit_ramps_the_command() -> None:
 
 def test_each_axis_ramps_at_its_own_limit() -> None:
     # Sideways ramps slower than forward by default: the trot rolls soonest under lateral
-    # command swings (the seed-6 fall, docs/benchmarks.md).
+    # command swings (docs/decisions/locomotion-speed-ramps.md).
     lim = CommandLimits()
     assert lim.accel_s_mps2 < lim.accel_v_mps2
     loco = Locomotion(LocomotionConfig(limits=lim))

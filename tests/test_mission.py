@@ -39,8 +39,8 @@ def test_walks_after_the_target_and_keeps_it_tracked(run) -> None:
     # The A1 must really walk after the target, not trot on the spot.
     assert robot.path_length_m() >= 5.0
     # The target starts 3 m ahead in view and drives off at 0.3-1 m/s; the tracker must hold
-    # it (estimate within 1 m of the truth) for most of the run: seed 1 tracks 97 % of 60 s
-    # (docs/benchmarks.md), so 80 % leaves room for a lost second or two.
+    # it (estimate within 1 m of the truth) for most of the run: 80 % leaves room for a lost
+    # second or two (the 300 s sweep tracks over 99 %, docs/benchmarks.md "Closed loop").
     assert report["tracking"]["tracked_fraction"] >= 0.8
     d = np.linalg.norm(robot.positions[:, :2] - target.positions[:, :2], axis=1)
     t = robot.stamps_s
