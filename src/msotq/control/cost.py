@@ -2,7 +2,6 @@
 
 J(U) = Σ_k w_pos ‖p_{k+1} − p^ref_{k+1}‖² + w_yaw wrap(θ_{k+1} − θ^ref_{k+1})²
      + w_in ‖u_k − u^ref_k‖² + w_sm ‖u_k − u_{k−1}‖²,   with u_{−1} the command applied last.
-
 The C++ core computes the same number (tests/test_core_de.py checks it to 1e-12).
 """
 

@@ -1,13 +1,8 @@
 """(b) Our differential evolution in the C++ core, behind the MpcSolver interface.
 
-The population is warm-started from the shifted previous solution, the reference inputs
-and the held last command, plus random members (most drawn around the first seed, the
-rest uniform in the bounds); mutation (best/1, current-to-best/1 or rand/1, with dithered
-F or jDE's self-adaptive per-member F and CR), binomial crossover and greedy selection run
-in C++ together with the rollout and the eq. 16 cost. With `polish_iterations > 0` the
-best member is then refined by a few bounded Gauss-Newton steps: a local polish after the
-DE (like SciPy's `polish=True`), not part of it; `last_cost_before_polish` keeps the DE's
-own result. This is the only module that imports `msotq._core` for the MPC.
+Warm-started from the shifted last solution, reference inputs, held command and random members;
+mutation (best/1, current-to-best/1, rand/1; dithered or jDE F, CR), crossover, selection, rollout
+and eq. 16 cost run in C++. `polish_iterations > 0` adds bounded Gauss-Newton steps after the DE.
 """
 
 from __future__ import annotations

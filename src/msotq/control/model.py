@@ -1,11 +1,7 @@
 """The omnidirectional kinematic model of the MPC (paper eq. 14), discretised by forward Euler.
 
-The paper's discretised eq. 15 drops the lateral velocity s from the position update
-(it writes x' = v cos θ, y' = v sin θ). A quadruped side-steps, so we keep s in both:
-
-    x_{k+1} = x_k + dt (v cos θ_k − s sin θ_k)
-    y_{k+1} = y_k + dt (v sin θ_k + s cos θ_k)
-    θ_{k+1} = θ_k + dt ω
+Unlike the paper's eq. 15, the lateral velocity s stays in the position update, since a quadruped
+side-steps: x' = x + dt (v cos θ − s sin θ), y' = y + dt (v sin θ + s cos θ), θ' = θ + dt ω.
 """
 
 from __future__ import annotations

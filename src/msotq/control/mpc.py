@@ -1,10 +1,8 @@
 """The velocity MPC (paper eqs. 14–17): track the planner's reference with bounded (v, s, ω).
 
-`VelocityMpc.solve` samples the reference at the horizon's times, derives the reference
-inputs from it under the omnidirectional model, solves with the configured solver and
-returns the first input as a `VelocityCommand` (receding horizon). The previous solution,
-shifted by one step, warm-starts the next solve. A reference the bounded inputs cannot
-follow still yields the best bounded command, with `feasible=False`.
+`VelocityMpc.solve` samples the reference over the horizon, derives reference inputs, solves and
+returns the first input as a `VelocityCommand`; the shifted solution warm-starts the next solve.
+A reference the bounded inputs cannot follow gives the best bounded command, `feasible=False`.
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """Solvers of the MPC problem behind one interface: `solve(problem) -> MpcSolution`.
 
-(a) `ScipyDeSolver`: SciPy's differential evolution, as the paper does, with the cost
-vectorised over the population (`updating='deferred'`, which vectorisation requires).
-(c) `SlsqpSolver`: SLSQP with the exact adjoint gradient, the baseline (TROT-Q used SLSQP).
-(b) our C++ DE lives in `msotq.control.de_solver` (the only module that imports the core).
+(a) `ScipyDeSolver`: SciPy's differential evolution, as in the paper, vectorised over the
+population (`updating='deferred'`). (c) `SlsqpSolver`: SLSQP with the exact adjoint gradient,
+the baseline. (b) Our C++ DE is in `msotq.control.de_solver`, the only one that imports the core.
 """
 
 from __future__ import annotations
