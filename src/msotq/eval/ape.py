@@ -30,11 +30,8 @@ class ApeResult:
 
 
 def associate(gt: Trajectory, est: Trajectory, max_time_diff_s: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (i_gt, i_est) of pose pairs whose stamps differ by at most `max_time_diff_s`.
-
-    The shorter trajectory is walked and each of its poses takes the nearest pose of the
-    other, exactly as evo's `associate_trajectories` does.
-    """
+    """Indices (i_gt, i_est) of pose pairs whose stamps differ by at most `max_time_diff_s`: each pose
+    of the shorter trajectory takes the nearest of the other, as evo's `associate_trajectories` does."""
     from evo.core.sync import matching_time_indices
 
     est_longer = len(est) > len(gt)

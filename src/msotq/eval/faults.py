@@ -1,12 +1,8 @@
 """Faults during a run: which were injected, when, what the stack did meanwhile and how it came back.
 
-The stages never learn of a fault; they only see its effect (no LiDAR sweeps, black camera
-frames, a target that is gone). This module reads the run's logged time series afterwards and
-reports, per fault: the SLAM health (keyframes, those without LiDAR, how long the pose was
-dead-reckoned, its error against the truth), the tracker's states, the planner's modes, and
-when the target was tracked again. Ground truth enters here, for evaluation only.
-
-`fault_schedule` builds the config overrides for `msotq track --faults`.
+The stages see only a fault's effect (no sweeps, black frames, a vanished target). This reads
+the logged series afterwards and reports per fault the SLAM health, tracker states, planner modes
+and reacquisition; ground truth enters only here. `fault_schedule` builds `--faults` overrides.
 """
 
 from __future__ import annotations
@@ -116,10 +112,8 @@ def _states_in_order(labels: list[str]) -> list[str]:
 def fault_report(w: FaultWindow, t: np.ndarray, tracked: np.ndarray, detected: np.ndarray, track_status: list[str],
                  planner_mode: list[str], position_error_m: np.ndarray, keyframes: np.ndarray,
                  keyframes_without_lio: np.ndarray, pose_age_s: np.ndarray, recover_window_s: float = 3.0) -> dict:
-    """One fault's entry for report.json: the stack's behaviour during it and its recovery after.
-
-    `tracked` is the evaluation's mask (claimed and within tolerance of the truth);
-    `position_error_m` the fused pose's error against the truth in the evaluation frame."""
+    """One fault's report.json entry: behaviour during it and recovery after. `tracked` is claimed and
+    within tolerance of the truth; `position_error_m` is the fused pose's error in the evaluation frame."""
     t = np.asarray(t, float)
     end_run = float(t[-1]) if len(t) else float("nan")
     during = (t >= w.start_s - 1e-9) & (t < w.end_s - 1e-9)

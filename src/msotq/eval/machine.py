@@ -52,9 +52,8 @@ def cpu_facts() -> dict[str, object]:
 
 
 def code_version() -> dict:
-    """The package version and, from a git checkout, its commit (with "+dirty" for uncommitted
-    changes), so that a report says which code made it: a sweep runs for hours while the code
-    moves on."""
+    """The package version and, from a git checkout, its commit ("+dirty" if uncommitted), so that a
+    report names the code that made it even when the code moves on during a long sweep."""
     out = {"msotq": msotq.__version__, "git_commit": None}
     here = Path(msotq.__file__).resolve().parent
     try:

@@ -1,12 +1,8 @@
 """How well the built point-cloud map (`map.pcd`) lies on the simulated world's surfaces.
 
-Evaluation only: each map point's distance to the nearest true surface, the world's boxes
-(walls and blocks, `msotq.sim.world_spec.Box`) and the floor (z = 0), in the simulator's frame.
-The map is the SLAM's, put in that frame by the same anchoring as the trajectories
-(`msotq.mission.write_outputs`); so its error holds the pose error as well as the sweeps'
-own (range noise, de-skew, the voxel grid). Points on the moving target, which the map
-keeps as a trail, lie far from every static surface: `within_fraction` says how much of the
-map is near one, the quantiles how near.
+Evaluation only: each map point's distance to the nearest box (`msotq.sim.world_spec.Box`) or the
+floor (z = 0), in the simulator's frame, so the error holds the pose error as well as the sweeps'.
+The target's trail lies off every surface: `within_fraction` says how much lies near one.
 """
 
 from __future__ import annotations

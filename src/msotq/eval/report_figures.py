@@ -27,9 +27,7 @@ def top_view(path: str | Path, robot_xy: np.ndarray, target_xy: np.ndarray,
              obstacles: Sequence[tuple[Sequence[float], Sequence[float], float]] = (),
              robot_est_xy: np.ndarray | None = None, title: str = "Top view") -> Path:
     """Robot and target trajectories with obstacles and S/E marks (the paper's Fig. 6).
-
-    obstacles: (center_xy, half_extents_xy, yaw_rad) boxes.
-    """
+    obstacles: (center_xy, half_extents_xy, yaw_rad) boxes."""
     fig, ax = plt.subplots(figsize=(7, 7))
     for center, half, yaw in obstacles:
         ax.add_patch(Polygon(_box_corners_xy(center, half, yaw), closed=True, color="0.55"))

@@ -1,28 +1,8 @@
 """`--record`: a rerun `.rrd` and a ROS 2 bag (MCAP) of one closed-loop run.
 
-The bag holds the sensor data exactly as `msotq sim record` writes it (`msotq.sim.bag_recorder`:
-same topics, encodings, stamps and `/tf_static`), so a run folder with `--record` is also a
-sim recording that `msotq.io.open_dataset(run_dir)` and `msotq slam` read back, plus the
-stack's estimates:
-
-| topic | type | frame | notes |
-|---|---|---|---|
-| /msotq/odometry | nav_msgs/Odometry | world -> base | fused pose (IMU-propagated) at the log rate; twist = world velocity |
-| /msotq/target | geometry_msgs/PointStamped | world | the tracker's estimate while VISIBLE or PREDICTED |
-| /msotq/target/status | std_msgs/String | | visible / predicted / lost, at the log rate |
-| /msotq/planner/mode | std_msgs/String | | track / recover / search / stop, at the planner rate |
-
-`world` is the fused SLAM frame (the A1's base at start-up). The rerun recording shows, on
-the `sim_time` timeline, in that same frame:
-
-- `world/lidar`: each sweep placed with the fused pose (voxel-thinned for the viewer);
-- `camera/rgb` with `camera/rgb/detections`: the detector's frames and boxes;
-- `world/robot/{estimate,truth}` and `world/target/{estimate,truth}`: positions over time,
-  and the whole trajectories as line strips when the run ends;
-- `world/plan/candidates` (coloured by the score S, grey where M = 0) and `world/plan/chosen`.
-
-Ground truth appears only as something to look at: it is mapped into the fused frame
-through the A1's first estimated pose, like the evaluation does, and never flows back.
+The bag holds the sensor topics as `msotq sim record` writes them (so `msotq slam` reads it back)
+plus `ESTIMATE_TOPICS` in `world`, the fused SLAM frame. The rerun file shows sweeps, detections,
+paths and plan candidates; ground truth, mapped in via the first estimated pose, is only shown.
 """
 
 from __future__ import annotations

@@ -48,12 +48,8 @@ def tracked_mask(claimed: np.ndarray, est_xy: np.ndarray, gt_xy: np.ndarray, tol
 
 def tracking_metrics(stamps_s: np.ndarray, tracked: np.ndarray, visible: np.ndarray,
                      robot_xy: np.ndarray, target_xy: np.ndarray, min_loss_s: float = 0.5) -> TrackingMetrics:
-    """Metrics over uniformly or non-uniformly sampled stamps.
-
-    A loss is a gap in `tracked` longer than `min_loss_s` that ends in reacquisition or at
-    the end of the run; its length is the time to reacquire (open gaps count as losses but
-    not in the reacquisition statistics).
-    """
+    """Metrics over (possibly non-uniform) stamps. A loss is a gap in `tracked` longer than `min_loss_s`;
+    its length is the time to reacquire; a gap open at the end is a loss but not in the reacquisition figures."""
     t = np.asarray(stamps_s, dtype=np.float64)
     if t.ndim != 1 or len(t) < 2:
         raise ValueError("tracking_metrics: need at least two stamps")
