@@ -1,15 +1,8 @@
 """Dataset loaders and file formats behind one interface (`msotq.io.base.Dataset`).
 
-`open_dataset(path)` recognises the layout and returns the matching loader:
-
-| layout | loader |
-|---|---|
-| folder with `bag/`, `calibration.yaml` (+ `gt_base.tum`: our sim recording) | `rosbag.SimRecording` |
-| ROS 1 `.bag` file; ROS 2 bag folder (`metadata.yaml` + `.db3`/`.mcap`) | `rosbag.RosbagDataset` |
-| KITTI odometry sequence (`velodyne/` or `image_0/`, `times.txt`, `calib.txt`) | `kitti.KittiOdometry` |
-| KITTI raw drive (`velodyne_points/`, `oxts/`; calib files beside or above) | `kitti.KittiRaw` |
-| EuRoC ASL (`mav0/` or the `mav0` folder itself) | `euroc.EurocDataset` |
-| folder of `.pcd` / `.bin` scans (optional `times.txt`) | `folder.ScanFolder` |
+`open_dataset(path)` recognises the layout: our sim recording (`rosbag.SimRecording`), ROS 1/2
+bags (`rosbag.RosbagDataset`), KITTI odometry and raw (`kitti.KittiOdometry`, `kitti.KittiRaw`),
+EuRoC ASL (`euroc.EurocDataset`) and a folder of `.pcd`/`.bin` scans (`folder.ScanFolder`).
 """
 
 from __future__ import annotations
@@ -73,12 +66,8 @@ def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic:
                  left_topic: str | None = None, right_topic: str | None = None,
                  time_field: str | None = None, time_unit: str | None = None,
                  deskew: bool = True) -> Dataset:
-    """Open any supported recording (see the module table).
-
-    Topics are found by message type unless given. `time_field` / `time_unit` ('s', 'ms',
-    'us', 'ns') override the detection of the per-point time in PointCloud2 messages; with
-    `deskew=False` a cloud without a time field is accepted and its points get offset 0.
-    """
+    """Open any supported recording; topics are found by message type unless given. `time_field`/`time_unit`
+    ('s'..'ns') override per-point time detection; `deskew=False` accepts clouds without one (offset 0)."""
     p = Path(path)
     fmt = detect_format(p)
     if fmt in ("sim", "rosbag1", "rosbag2"):

@@ -1,16 +1,9 @@
 """A bag filter that injects sensor faults into a recording: the LiDAR dropped, the camera black.
 
-`inject_faults(src, dst, faults)` reads a sim recording (`bag/` + `calibration.yaml` + ground
-truth) and writes a copy to `dst` in which, over each fault's window,
-
-- every LiDAR sweep (`sensor_msgs/PointCloud2`) that starts or ends in the window is dropped,
-  as the simulator's own `sim.faults.lidar_dropout_*` does;
-- every image (`sensor_msgs/Image`) is black: colour and mono pixels zero, depth images NaN
-  (float) or 0 (integer), as the simulator's `sim.faults.camera_blackout_*` does.
-
-Everything else (IMU, camera info, tf, ground truth, calibration) is copied unchanged. Cheaper
-than re-simulating, and it works on any recording in our layout. The windows are on the
-messages' header stamps (sensor time), in seconds.
+`inject_faults(src, dst, faults)` copies a sim recording to `dst`; within each fault's window
+(header stamps, s) it drops every LiDAR sweep that starts or ends there and blacks out every image
+(zero pixels, depth NaN or 0), as `sim.faults` does, and copies the rest unchanged: cheaper than
+re-simulating.
 """
 
 from __future__ import annotations

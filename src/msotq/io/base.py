@@ -76,11 +76,8 @@ class MonotonicFilter:
 
 
 def time_ordered(events: Iterable[Event], horizon_s: float) -> Iterator[Event]:
-    """Re-order a nearly ordered stream (e.g. a bag in log order) by `event_stamp_s`.
-
-    An event is released once a later one is `horizon_s` past it, so streams that are out of
-    order by less than the horizon come out sorted; the rest keep their arrival order.
-    """
+    """Re-order a nearly ordered stream (e.g. a bag in log order) by `event_stamp_s`: an event is released
+    once a later one is `horizon_s` past it, so disorder within the horizon comes out sorted."""
     heap: list[tuple[float, int, Event]] = []
     counter = itertools.count()
     newest = -np.inf

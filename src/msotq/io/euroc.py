@@ -1,11 +1,8 @@
 """EuRoC MAV datasets in the ASL folder format (`mav0/`), undistorted and stereo-rectified.
 
-`mav0/cam0|cam1/data.csv` (ns timestamp, file name) with `data/*.png`, `sensor.yaml` (T_BS,
-pinhole `intrinsics: [fu, fv, cu, cv]`, radial-tangential distortion), `imu0/data.csv` (ns,
-gyro, accel), and `state_groundtruth_estimate0/data.csv` (ns, p, q w-first, ...). The base
-frame is EuRoC's body frame B (the IMU's). Images are rectified with OpenCV
-(`stereoRectify`, zero disparity at infinity, `alpha=0`), so `calibration.cam_left` holds
-the rectified intrinsics shared by both images and `stereo_baseline_m` the baseline.
+Reads `cam0|cam1` (ns stamps, PNGs, `sensor.yaml`: T_BS, pinhole, radial-tangential), `imu0` and
+`state_groundtruth_estimate0` (q w-first); base is the body frame B (the IMU's). `stereoRectify`
+(`alpha=0`) makes `calibration.cam_left` the shared rectified intrinsics, `stereo_baseline_m` the baseline.
 """
 
 from __future__ import annotations

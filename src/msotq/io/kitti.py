@@ -1,16 +1,8 @@
-"""KITTI odometry sequences and KITTI raw drives, read from the published folder layouts.
+"""KITTI odometry sequences and KITTI raw drives, read from the published folder layouts; base = velodyne.
 
-Odometry (`dataset/sequences/NN/`): `velodyne/*.bin` (float32 x y z reflectance), `times.txt`,
-`calib.txt` (P0..P3, Tr = T_cam0_velo), grey rectified stereo `image_0/`, `image_1/`, and
-ground truth in `dataset/poses/NN.txt` (cam0 poses). The base frame is the velodyne's.
-The odometry scans are published motion-compensated, so their point offsets are zero and
-each scan is stamped at its `times.txt` entry, the stamp of its ground-truth pose.
-
-Raw (`2011_09_26/2011_09_26_drive_XXXX_sync/`): `velodyne_points/data/*.bin` with
-`timestamps_start.txt` / `timestamps_end.txt`, `oxts/data/*.txt` (IMU: wf wl wu, af al au; the
-10 Hz synced or the 100 Hz extract variant), calib files in the date folder (or beside the
-drive). Raw scans are not compensated: per-point times come from the azimuth between the
-sweep start and end. Base is again the velodyne.
+Odometry scans (`sequences/NN/`, poses in `poses/NN.txt`) are published motion-compensated: zero
+point offsets, stamped at their `times.txt` entry. Raw scans (`<date>_drive_XXXX_sync/`, `oxts/` at
+10 or 100 Hz) are not: per-point times come from the azimuth between sweep start and end.
 """
 
 from __future__ import annotations
@@ -74,11 +66,8 @@ def _to_4x4(m34: np.ndarray) -> np.ndarray:
 
 
 def azimuth_time_fraction(points_m: np.ndarray) -> np.ndarray:
-    """Fraction of the sweep (0..1) at which a spinning Velodyne saw each point.
-
-    The HDL-64E turns clockwise seen from above and KITTI starts a sweep facing backwards,
-    so the forward direction (azimuth 0) is seen half way through.
-    """
+    """Fraction of the sweep (0..1) at which a spinning Velodyne saw each point: the HDL-64E turns
+    clockwise from above and starts facing backwards, so azimuth 0 (forward) is seen half way."""
     yaw = -np.arctan2(points_m[:, 1], points_m[:, 0])
     return 0.5 * (yaw / np.pi + 1.0)
 
@@ -225,10 +214,8 @@ def _rigid_from_RT(cal: dict[str, np.ndarray], path: Path) -> np.ndarray:
 
 
 def oxts_poses(oxts: np.ndarray) -> np.ndarray:
-    """T_world_imu from oxts lat/lon/alt/roll/pitch/yaw (Mercator at the first latitude).
-
-    The world is the first pose's position with east-north-up axes.
-    """
+    """T_world_imu from oxts lat/lon/alt/roll/pitch/yaw (Mercator at the first latitude); the world
+    is the first pose's position with east-north-up axes."""
     from scipy.spatial.transform import Rotation
 
     earth_r_m = 6_378_137.0

@@ -1,10 +1,8 @@
 """Read what a truncated ROS 2 MCAP file still holds, record by record, up to the damage.
 
-A recording cut short (the recorder killed, a disk full) has no summary, footer or
-`metadata.yaml`, so rosbags refuses it. The MCAP records before the cut are intact; this
-reader walks them in file order (schemas, channels, messages, chunks) and stops at the first
-record that does not fit. It offers the small part of rosbags' `AnyReader` interface that
-`msotq.io.rosbag` uses: `connections`, `messages(connections)`, `deserialize`, `close`.
+A recording cut short has no summary, footer or `metadata.yaml`, so rosbags refuses it; this walks
+the intact records in file order up to the first that does not fit, offering the part of
+`AnyReader` that `msotq.io.rosbag` uses (`connections`, `messages`, `deserialize`, `close`).
 """
 
 from __future__ import annotations

@@ -45,11 +45,8 @@ def write_pcd(path: str | Path, points: np.ndarray, intensity: np.ndarray | None
 
 
 def read_pcd(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
-    """Read a PCD file (DATA ascii or binary). Returns (points (N,3) float64, intensity (N,) float32 or None).
-
-    Fields other than x, y, z, intensity are read and ignored. `binary_compressed` is rejected
-    with a DataError (convert it with `pcl_convert_pcd_ascii_binary`).
-    """
+    """Read a PCD file (ascii or binary): (points (N,3) float64, intensity (N,) float32 or None).
+    Other fields are ignored; `binary_compressed` raises DataError (use `pcl_convert_pcd_ascii_binary`)."""
     p = Path(path)
     try:
         raw = p.read_bytes()

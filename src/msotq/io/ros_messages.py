@@ -76,12 +76,8 @@ def _infer_unit_s(raw: np.ndarray, is_float: bool) -> float:
 
 def detect_time_encoding(rec: np.ndarray, header_s: float, *, time_field: str | None = None,
                          time_unit: str | None = None, where: str = "cloud") -> TimeEncoding:
-    """Find the time field and decide its unit and whether it is absolute, from one sweep.
-
-    Unit: the one that makes the sweep span between 2 ms and 2 s (so s, ms, us and ns are
-    told apart by magnitude); a constant field falls back to s for floats, ns for integers.
-    Absolute: the values (in that unit) lie nearer the header stamp than zero.
-    """
+    """Find a sweep's time field, its unit (the one giving a 2 ms..2 s span; constant: s for floats, ns
+    for ints) and whether it is absolute (values nearer the header stamp than zero)."""
     names = rec.dtype.names or ()
     if time_field is not None:
         if time_field not in names:
@@ -167,10 +163,8 @@ def image_pixels(msg: object, where: str) -> np.ndarray:
 
 
 def camera_info_from_msg(msg: object, frame_id: str) -> tuple[CameraInfo, np.ndarray]:
-    """(CameraInfo from K and D, the 3x4 projection P) of a sensor_msgs/CameraInfo.
-
-    ROS 2 names the fields k, d, p; ROS 1 K, D, P.
-    """
+    """(CameraInfo from K and D, the 3x4 projection P) of a sensor_msgs/CameraInfo (ROS 2 fields k, d, p;
+    ROS 1 K, D, P)."""
     def field(name: str) -> np.ndarray:
         return np.asarray(getattr(msg, name.lower(), None) if hasattr(msg, name.lower()) else getattr(msg, name),
                           dtype=np.float64)

@@ -1,10 +1,8 @@
 """ROS 1 bags and ROS 2 bags (sqlite3 or MCAP), read with rosbags' `AnyReader`; our sim recordings.
 
-Stamps are converted to float seconds here, at the edge. Topics are found by message type
-(PointCloud2, Imu, Image, CameraInfo, TFMessage) unless given. The per-point time of a
-PointCloud2 may be called `t`, `time`, `timestamp`, `offset_time` or `time_offset`, in
-s/ms/us/ns, relative to the header stamp or absolute; the unit and the reference are detected
-once per topic (see `detect_time_encoding`), or given.
+Stamps become float seconds here, at the edge; topics are found by message type unless given.
+A PointCloud2's per-point time (`t`, `time`, `timestamp`, `offset_time`, `time_offset`; s..ns,
+relative or absolute) is detected once per topic (`detect_time_encoding`) or given.
 """
 
 from __future__ import annotations
@@ -283,11 +281,8 @@ class RosbagDataset(Dataset):
         return self._rgbd_info
 
     def _probe_accel_scale(self) -> float:
-        """9.80665 if the IMU reports specific force in g (Livox's built-in IMU does), else 1.
-
-        Decided on the median norm of the first 100 samples: about 1 in g, about 9.8 in m/s^2,
-        whatever the motion of a walking robot or a hand-held sensor.
-        """
+        """9.80665 if the IMU reports specific force in g (as Livox's does), else 1: the median norm of the
+        first 100 samples is about 1 in g and 9.8 in m/s^2 whatever the motion."""
         gen = self._messages([self.imu_topic], raise_at_damage=False)  # type: ignore[list-item]
         norms = []
         for _, msg in itertools.islice(gen, 100):

@@ -59,11 +59,8 @@ def write_tum(path: str | Path, traj: Trajectory) -> Path:
 
 
 def read_kitti_poses(path: str | Path, stamps: "np.ndarray | list[float] | None" = None) -> Trajectory:
-    """Read a KITTI pose file (12 values per line, the top 3x4 of each pose, row-major).
-
-    KITTI files carry no time; `stamps` gives one per line (e.g. from `times.txt`). Without
-    it the line index is used as the stamp.
-    """
+    """Read a KITTI pose file (12 values per line, the top 3x4 of each pose, row-major), stamped with
+    `stamps` (one per line, e.g. from `times.txt`) or else the line index."""
     p = Path(path)
     a = _load_table(p, 12, "KITTI: 3x4 row-major pose")
     n = a.shape[0]
