@@ -1,9 +1,8 @@
 """A bag filter that injects sensor faults into a recording: the LiDAR dropped, the camera black.
 
-`inject_faults(src, dst, faults)` copies a sim recording to `dst`; within each fault's window
-(header stamps, s) it drops every LiDAR sweep that starts or ends there and blacks out every image
-(zero pixels, depth NaN or 0), as `sim.faults` does, and copies the rest unchanged: cheaper than
-re-simulating.
+`inject_faults(src, dst, faults)` copies a sim recording to `dst`, cheaper than re-simulating;
+within each fault's window (header stamps, s) it drops every LiDAR sweep that starts or ends there
+and blacks out every image (zero pixels, depth NaN or 0), as `sim.faults` does.
 """
 
 from __future__ import annotations
