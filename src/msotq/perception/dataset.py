@@ -1,15 +1,9 @@
 """Rendered detector data: RGB(-D) frames from the A1's camera pose with exact Husky boxes.
 
-Each world seed builds one world (walls, blocks, textures); frames in it differ in the
-camera pose, the Husky's pose, an extra occluding box and the lighting. Boxes come from
-pybullet's segmentation mask, so they are exact. Simulator ground truth written here
-(boxes, the Husky's centre) is for training and evaluation only.
-
-Layout written by `write_dataset`:
-    DIR/images/{train,val}/<world>_<k>.png   RGB
-    DIR/labels/{train,val}/<world>_<k>.txt   YOLO: "0 cx cy w h" normalised, empty = negative
-    DIR/frames.jsonl                         one record per frame (split, seed, box, distance)
-    DIR/dataset.json                         the parameters and the world seeds of each split
+Each world seed builds one world; its frames vary the camera and Husky poses, an occluding box and
+the lighting, with boxes from pybullet's segmentation mask (ground truth for training only).
+`write_dataset` writes `images/` and `labels/` (YOLO "0 cx cy w h", empty = negative) per split,
+`frames.jsonl` (one record per frame) and `dataset.json` (parameters and world seeds).
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """The target detector: YOLOv4-tiny served by onnxruntime, or a darknet model through OpenCV dnn.
 
-`Detector.detect(image)` letterboxes the RGB frame to the network input, runs the network,
-maps the boxes back to image pixels and applies NMS. The shipped ONNX model decodes its
-boxes inside the graph: its one output is (1, N, 5) = cx cy w h (input pixels) and the
-score; see docs/detector.md for how it was trained.
+`Detector.detect(image)` letterboxes the RGB frame, runs the network, maps boxes back to image
+pixels and applies NMS. The shipped ONNX model decodes in-graph: one output (1, N, 5) = cx cy w h
+(input pixels) and score; docs/detector.md says how it was trained.
 """
 
 from __future__ import annotations

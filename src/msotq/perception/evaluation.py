@@ -1,8 +1,7 @@
 """Evaluations against the simulator's ground truth (evaluation only, never fed to a stage).
 
-`evaluate_detector`: AP50, AP50:95, precision, recall and FPS of the configured detector on
-a rendered split, overall and by distance. `evaluate_target_position`: renders RGB-D frames
-in worlds the detector never saw, runs detector + locator, and compares the estimate with
+`evaluate_detector`: AP50, AP50:95, precision, recall and FPS on a rendered split, overall and by
+distance. `evaluate_target_position`: detector + locator on RGB-D frames in unseen worlds, against
 the Husky's true centre.
 """
 

@@ -1,65 +1,9 @@
-"""Keeps a fresh target track on LiDAR alone while the camera does not see the target.
+"""Keeps a fresh target track on LiDAR alone while the camera (87° ahead) does not see the target.
 
-The RGB-D camera sees 87° ahead; the LiDAR sees all round. A target that drives past the
-robot's side, or that the robot turns away from while giving way, leaves the camera's view
-while it is still a few metres off and in plain sight of the LiDAR. So, whenever the
-detector gives no fix and the track is fresh, this stage looks for the target's points in
-the last sweep, around the track's prediction:
-
-- the sweep goes to the world frame through the SLAM pose estimate;
-- points in the body band above the floor (`min_height_m` up to the target's height plus a
-  margin) within `gate_radius_m` of the prediction are candidates, and with them the rest of
-  the objects they belong to (8-connected cells of `search_cell_m`, out to the target's
-  diagonal beyond the gate), so that a fix is the centre of the whole object and not of
-  the end of it that a lagging prediction still reaches; if the whole object fails the
-  checks below, its part inside the gate is checked instead;
-- candidates in cells the OctoMap holds occupied (but for the cells that reach down to the
-  floor, which the ground's hits fill: `LidarFollowConfig.floor_cells_static`), or under an
-  occupied cell above the target's height (`LidarFollowConfig.static_columns`), are the
-  static world (walls, blocks) and are dropped, and so are those within a cell (`search_cell_m`) of such a
-  candidate, the fringe of a mapped surface read just off its cells: the tracked target's
-  own points never enter the map (`Mission` keeps them out), so what is left near the
-  prediction is something that moves;
-- if what is left stands clearly taller than the target (95th percentile of its heights
-  above the target's height plus `target.max_height_margin_m`), it is not the target: no fix;
-- nor is what lies wholly under the target's top band (from `min_top_fraction` of its height
-  up) where that band spans a ring spacing as seen from the sensor, so that a ring must hit
-  the target's top there;
-- enough points left, spread no wider than the target's diagonal, give a fix: their median
-  moved by the visible-surface offset along the ray (as `TargetLocator`).
-- an object that something hides in part (a block's corner as the target drives behind
-  it) has a median off its centre across the ray; when one of its edges is its own (the
-  beams just past it see beyond it) and the track has a heading, the fix is anchored on
-  that edge instead, half the target's width at that heading across from it; otherwise its
-  across-ray sigma grows (`LidarFollowConfig.occlusion_anchor`).
-
-`process` never starts a track of its own: it runs only while the camera's track is VISIBLE
-or PREDICTED and looks only near that track's prediction; its fixes go through the tracker
-like any other (the gate while the track is fresh, the three-fix confirmation after a second
-without fixes).
-
-`search` is for a track gone LOST, or PREDICTED without a fix for
-`lidar_follow.search_after_s` (`Mission` decides when), typically behind a block: the target
-then drives on out of the camera's view, often past the robot's side, where the LiDAR sees
-it again long before the camera does. Where the target can have got to since it was last
-seen (within `gate_radius_m` of the last seen position plus `search_speed_mps` times the
-time since, at most `search_radius_m`: not around where the track was lost, which the
-filter may have carried the wrong way) and within `search_max_range_m` of the sensor, it clusters the sweep's points
-above the floor (8-connected cells of `search_cell_m`, the mapped ones included, so that a
-block's newly seen face stays one object with its mapped, taller part) and takes the cluster
-nearest where the track was lost that is shaped like the target:
-
-- at least `min_points`, of which at most `search_max_static_fraction` lie in cells the map
-  held occupied *before* this sweep (the caller asks before inserting it): it moves, or is
-  newly seen;
-- its highest point within `search_top_above_m` above and `search_top_below_m` below the
-  target's height: the world's blocks stand at least 0.5 m, its walls 1.5 m, the Husky
-  0.41 m (`perception.lidar_follow` says why the margins and range suffice for 16 rings);
-- no wider than the target's diagonal.
-
-The fix then goes to the tracker, which confirms it as a new track only after three
-consistent fixes (three sweeps, 0.2 s), as it would a detector box. Ground truth plays no
-part.
+`process`, while the camera's track is VISIBLE or PREDICTED, clusters the sweep near the prediction,
+drops the mapped static world and objects too tall, low or wide, and fixes the median moved by the
+visible-surface offset (or an own edge when occluded). `search`, for a track LOST or quiet, takes the
+target-shaped moving cluster nearest where it was lost; the tracker confirms it over three fixes.
 """
 
 from __future__ import annotations

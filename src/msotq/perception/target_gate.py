@@ -1,9 +1,8 @@
 """Which measurement the target tracker gets, and where the map must not learn the target.
 
-Each detection tick the camera's fix wins; without one, the LiDAR follower carries a VISIBLE or
-PREDICTED track, and the LiDAR search's fix from the last sweep stands in for a track gone
-quiet. The tracked target's own points stay out of the occupancy map, so it never becomes a
-wall the planner avoids.
+Each detection tick the camera's fix wins; without one the LiDAR follower carries a VISIBLE or
+PREDICTED track, and the LiDAR search's fix stands in for a track gone quiet. The target's own
+points stay out of the occupancy map, so it never becomes a wall the planner avoids.
 """
 
 from __future__ import annotations

@@ -1,24 +1,9 @@
 """The target's position from its detection box and the depth image (the paper's eq. 11).
 
-    p_world = T_world_base · T_base_cam · (centroid of the target's depth points + bias term)
-
-The depth pixels inside the (slightly shrunk) box are back-projected with the intrinsics,
-taken to the gravity-aligned world frame with the SLAM pose ESTIMATE, ground points are
-removed against the floor height found among the points in and just below the box (the
-pose's height minus the stand height where no floor is found), and the points are split into clusters along the depth; the nearest
-cluster holding a dominant share of the points is the target.
-
-Visible-surface bias: a camera sees only the target's near faces, so their centroid lies in
-front of the target's centre. For an L × W footprint seen at heading θ the visible faces'
-mean offset along the ray is (L·W/2) / (W·|cos θ| + L·|sin θ|): 0.28–0.505 m for the
-Husky's 1.01 × 0.69 m, and the denominator is the footprint's apparent width across the
-ray, which the box width gives (width_px × depth / fx). So the locator moves the centroid by
-that offset along the horizontal viewing ray without estimating the heading; where the box
-is cut by the image border it uses `surface_to_centre_m` (0.31 m, the median over
-headings). The height is set to half the target's known height above the fitted ground.
-
-Where depth is missing (no returns inside the box), the LiDAR points that project into the
-box take the depth pixels' place.
+Box depth pixels (LiDAR points where depth is missing) go to the world with the SLAM pose estimate;
+ground is removed and the nearest dominant depth cluster is the target. Its centroid moves along the
+ray by the visible-surface offset (L·W/2) / (W·|cos θ| + L·|sin θ|), whose denominator the box
+width gives (`surface_to_centre_m` where the box is cut); height is half the target's above ground.
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
-"""The target tracker: a constant-velocity Kalman filter in the world frame, with gating
-and confirmation.
+"""The target tracker: a constant-velocity Kalman filter in the world frame, gated and confirmed.
 
-State x = [p (3), v (3)], process noise from white acceleration. While the track is fresh
-(its last accepted fix is less than `confirm_after_s` old) a fix inside the χ² gate updates
-it. Any other fix — the first one ever, one after the track went stale, or one outside the
-gate — feeds a tentative track instead, and only `confirm_fixes` mutually consistent fixes
-(each inside the tentative track's gate, none more than `confirm_max_gap_s` after the
-previous one) make it the track. One false detection therefore never moves the target:
-after a loss the covariance has grown so far that the main gate would take almost any
-fix, and a single false box could put the target inside the following distance.
-
-The track's speed is capped at the target's top speed after every accepted fix.
-
-Status: VISIBLE on an accepted fix, PREDICTED for less than `lost_after_s` since the last
-one, LOST after that. The last-seen position and time are kept for the planner's recovery.
+A fresh track (last fix under `confirm_after_s` old) takes fixes inside its χ² gate; any other fix
+feeds a tentative track that needs `confirm_fixes` consistent fixes, so one false box after a loss
+never moves the target. Speed is capped at the target's top speed; status is VISIBLE on a fix,
+PREDICTED for `lost_after_s`, then LOST, and the last-seen position is kept for recovery.
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """YOLOv4's loss for one class: CIoU on the positive boxes plus objectness BCE.
 
-Positives follow Scaled-YOLOv4: every anchor whose width/height ratio to the target lies
-within 4× takes the target, at its cell and at the two nearest neighbouring cells (the
-2σ−0.5 centre reaches them). The objectness target of a positive is its CIoU (clamped at 0),
-so that the score ranks boxes by how well they fit.
+Positives follow Scaled-YOLOv4: each anchor within 4× of the target's width/height takes it, at its
+cell and the two nearest neighbours (the 2σ−0.5 centre reaches them). A positive's objectness
+target is its CIoU (clamped at 0), so the score ranks boxes by fit.
 """
 
 from __future__ import annotations

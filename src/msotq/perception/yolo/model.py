@@ -1,9 +1,8 @@
 """YOLOv4-tiny in PyTorch: CSPDarknet53-tiny backbone, an FPN neck and two YOLO heads.
 
-The layer sequence is darknet's `yolov4-tiny.cfg`; `width` scales every channel count
-(1.0 is the published network). One class. The heads decode boxes the Scaled-YOLOv4 way
-(darknet's `new_coords=1`): xy = 2·σ(t) − 0.5 + cell, wh = (2·σ(t))² · anchor, which
-trains stably from scratch where exp(t) can blow up.
+The layers follow darknet's `yolov4-tiny.cfg`; `width` scales every channel count (1.0 is the
+published network), one class. Heads decode as Scaled-YOLOv4 (`new_coords=1`): xy = 2·σ(t) − 0.5 +
+cell, wh = (2·σ(t))² · anchor, which trains stably from scratch where exp(t) can blow up.
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """Training YOLOv4-tiny on a `msotq detector dataset` folder, and export to ONNX.
 
-AdamW with a linear warm-up and a cosine decay, an exponential moving average of the
-weights (the EMA is what gets validated and shipped), mosaic for all but the last epochs,
-a checkpoint per epoch (last.pt and best.pt by validation AP50). torch is imported only
-in this package (the `train` extra).
+AdamW with linear warm-up and cosine decay, a weight EMA (validated and shipped), mosaic for all but
+the last epochs, last.pt and best.pt (by validation AP50) each epoch. torch is imported only in this
+package (the `train` extra).
 """
 
 from __future__ import annotations
