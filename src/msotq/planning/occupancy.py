@@ -1,25 +1,9 @@
-"""The OctoMap (pyoctomap) and a dense query cache refreshed incrementally.
+"""The OctoMap (pyoctomap) and a dense NumPy query cache of its cells, refreshed incrementally.
 
-The OcTree is the map: scans go in by ray insertion (`insertPointCloud` with a maximum
-range, inner nodes updated lazily), it is pruned every few updates and exported as `.bt`. Per-cell pyoctomap queries
-cost about a microsecond each in Python, too slow for scoring thousands of trajectory
-samples in a 20 ms planner cycle, so the planner reads a dense cache instead: a 3D grid
-(unknown / free / occupied) of the OctoMap's own cells (the box is snapped to its keys)
-plus a 2.5D traversability grid with a clearance field, all NumPy.
-
-The cache follows the tree incrementally. Each insertion also traces its rays through the
-cache box in the C++ core (`_core.ray_cells`), which sorts the cells they touch into three
-sets. A cell every reading of the rays crosses got exactly one miss from OctoMap: unknown
-or free, it is free now (one miss takes an unknown cell below the 0.5 threshold, and a
-free one further down); an occupied one may have flipped. A cell where a ray ends got one
-hit: unknown or occupied, it is occupied now; a free one may have flipped. Wherever a ray
-passes within a tolerance of a cell edge or ends there (OctoMap steps its rays in float,
-so it may take either cell), every candidate cell is uncertain. The certain cases are
-written into the cache at once; the uncertain cells (and those that may have flipped) are
-read back from the OctoMap itself at the next `refresh` (`getLabels`, one key query each),
-which then re-projects the 2.5D grid. So the cache always holds the tree's own states;
-`rebuild` re-reads the whole tree by walking its leaves (slow) and tests
-check that both agree cell for cell.
+Per-cell pyoctomap queries (~1 µs each) are too slow for a 20 ms planner cycle, so the planner reads
+a 3D unknown/free/occupied grid snapped to the tree's keys plus a 2.5D traversability grid. Each
+insertion traces its rays in C++ (`_core.ray_cells`): cells they certainly free or fill are written
+at once; cells near an edge, or that may have flipped, are read back from the tree at `refresh`.
 """
 
 from __future__ import annotations
@@ -166,14 +150,8 @@ def body_band(z_centres_m: np.ndarray, ground_z_m: float, step_height_m: float, 
 
 def classify_columns(cells: np.ndarray, z_centres_m: np.ndarray, ground_z_m: float, step_height_m: float,
                      body_height_m: float) -> np.ndarray:
-    """Traversability of each column of a dense (nx, ny, nz) grid of UNKNOWN/FREE/OCCUPIED.
-
-    Traversable: the body volume (a step above the floor up to the body height) is free and
-    ground is seen within a step height of the floor (in this or a neighbouring column).
-    Blocked: anything occupied in the body volume, or a drop: space below the floor band
-    seen free (rays went on through where the floor should be), with no floor return in the
-    column or its neighbours. Otherwise unknown.
-    """
+    """Traversability of each (nx, ny) column: traversable if the body band is free with ground seen near
+    the floor; blocked if occupied in the band or a drop (seen free below the floor, no floor return)."""
     return _classify(cells, z_centres_m, ground_z_m, step_height_m, body_height_m)[0]
 
 
@@ -257,9 +235,8 @@ def _clearance_of_blocked(blocked: np.ndarray, resolution_m: float, cap_m: float
 
 def update_clearance(clearance_m: np.ndarray, blocked_before: np.ndarray, classes: np.ndarray, resolution_m: float,
                      cap_m: float) -> np.ndarray:
-    """The capped clearance field after the blocked cells changed from blocked_before:
-    recomputed only around the change (a cell's capped clearance depends on blocked cells
-    within cap_m alone), equal to clearance_field(classes, resolution_m, cap_m)."""
+    """The capped clearance field after blocked cells changed from blocked_before, recomputed only within
+    cap_m of the change; equal to clearance_field(classes, resolution_m, cap_m)."""
     return _update_clearance(clearance_m, blocked_before, classes == BLOCKED, resolution_m, cap_m)
 
 
@@ -329,14 +306,8 @@ class OccupancyMap:
     def update(self, points_world: np.ndarray, origin_world: np.ndarray, refresh: bool = True,
                exclude_xy_m: np.ndarray | None = None, exclude_radius_m: float = 0.0,
                max_range_m: float | None = None, exclude_below_z_m: float | None = None) -> None:
-        """Insert one cloud by ray casting from the sensor origin and note the cache cells it
-        can change; then refresh the cache (`refresh=False` defers that, so that several
-        insertions share one refresh). Points within `exclude_radius_m` of `exclude_xy_m` (in
-        the plane) are left out: a moving object's own hits, the tracked target's, would leave
-        a trail of occupied cells across the path that follows it, and misses clear an
-        occupied cell only slowly; with `exclude_below_z_m`, only those lower than that (in
-        the world frame): what stands higher there is not the target. `max_range_m` cuts
-        this cloud's rays shorter than the map's `max_range_m` (a noisier sensor)."""
+        """Ray-cast one cloud from the sensor origin (rays cut at `max_range_m`), then refresh (unless `refresh=False`);
+        points near `exclude_xy_m` (radius, below `exclude_below_z_m`) stay out so the target leaves no trail."""
         max_range = self.cfg.max_range_m if max_range_m is None else min(float(max_range_m), self.cfg.max_range_m)
         pts = np.ascontiguousarray(points_world, dtype=np.float64)
         origin = np.ascontiguousarray(origin_world, dtype=np.float64).reshape(-1)
@@ -385,9 +356,8 @@ class OccupancyMap:
         self._dirty = True
 
     def prune(self) -> int:
-        """Collapse inner nodes whose eight children agree, deepest first (pyoctomap exposes
-        only the per-node `pruneNode`). Returns the number of nodes pruned. Ray insertion
-        already prunes along the rays it touches; this pass catches the rest."""
+        """Collapse inner nodes whose eight children agree, deepest first, which ray insertion's own pruning
+        misses (pyoctomap exposes only `pruneNode`). Returns the number of nodes pruned."""
         self.tree.updateInnerOccupancy()
         inner: list[tuple[int, np.ndarray]] = []
         depth_max = self.tree.getTreeDepth()
@@ -424,12 +394,8 @@ class OccupancyMap:
         self.update_from_points(pts, pose.T_world_base @ np.asarray(T_base_cam, dtype=np.float64), refresh, **exclude)
 
     def update_from_footprint(self, pose: PoseEstimate, refresh: bool = True) -> int:
-        """The robot's own footprint, a proprioceptive measurement: in each column whose
-        centre lies within `footprint_radius_m` of the estimated base (and the base's own
-        column), the body band is free and the floor cell is ground, as certainly as the map
-        can hold (one update takes a cell from either clamp to the other). Returns the number
-        of columns updated; 0 with `footprint_radius_m` 0, a pose marked invalid, or one off
-        the map."""
+        """Mark the columns within `footprint_radius_m` of the estimated base free in the body band and ground
+        at the floor, at full confidence. Returns the columns updated; 0 if off, invalid or off the map."""
         c, res = self.cfg, self.cfg.resolution_m
         T = np.asarray(pose.T_world_base, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -466,9 +432,8 @@ class OccupancyMap:
         return int(ii.size)
 
     def refresh(self) -> int:
-        """Read the uncertain cells of the insertions since the last refresh back from the
-        OctoMap and re-project the 2.5D grid (if anything changed). Returns the number of
-        cells read back."""
+        """Read the uncertain cells since the last refresh back from the OctoMap and re-project the 2.5D grid
+        if anything changed. Returns the number of cells read back."""
         idx = np.flatnonzero(self._pending)
         if idx.size:
             self.cells.reshape(-1)[idx] = self.tree.getLabels(self._cell_centres().take(idx, axis=0)).astype(
@@ -491,9 +456,8 @@ class OccupancyMap:
         return centres
 
     def rebuild(self) -> None:
-        """Rewrite the whole dense cache from the tree's leaves and re-project it: needed
-        only when the tree was changed other than through `update` (for example read from
-        a file); `refresh` keeps the cache equal to this after updates."""
+        """Rewrite the whole dense cache from the tree's leaves, for a tree changed other than through
+        `update` (e.g. read from a file); `refresh` keeps the cache equal to this after updates."""
         res = self.cfg.resolution_m
         cells = np.full(self._shape, UNKNOWN, dtype=np.int8)
         # One pass over the leaves with as little Python per leaf as possible; the writes
@@ -551,10 +515,8 @@ class OccupancyMap:
 
     def occupied_above(self, points_world: np.ndarray, above_z_m: float | None = None,
                        cells: np.ndarray | None = None) -> np.ndarray:
-        """Whether points (M, 3) lie in OCCUPIED cells (of the cache, or of `cells`, as for
-        `occupancy_at`), counting only cells whose bottom lies above `above_z_m`. The cells
-        that reach down to the floor hold the ground's hits, so a point just above the ground
-        in one of them need not be in anything that stands there."""
+        """Whether points (M, 3) lie in OCCUPIED cells (of the cache or `cells`) whose bottom is above
+        `above_z_m`, since the floor cells hold the ground's hits."""
         occupied = self.occupancy_at(points_world, cells) == OCCUPIED
         if above_z_m is None:
             return occupied

@@ -1,15 +1,9 @@
 """The peacock library: precomputed local trajectories laid out as a matrix (TROT-Q).
 
-Rows are speed classes, then lateral classes; columns end headings from −90° to +90°.
-Each trajectory of a speed row is a quintic minimum-jerk curve in the plane from the robot
-(at its row speed, heading 0) to the point at distance v·T in the column's heading,
-arriving at the same speed in that heading with zero acceleration at both ends; the robot
-faces along the path (s = 0, ω = dψ/dt). A lateral row (v, s) side-steps: the same curve
-at speed √(v² + s²), turned by β = atan2(s, v), with the body facing the path's heading
-less β, so that its body velocity is (v, s) at both ends while it turns as the path does
-(the column's heading is then the body's end heading). A curve whose speed, yaw rate or accelerations would leave the limits keeps
-its path and is slowed down in time until it fits (a ±90° turn over 3.5 s needs 2.2 rad/s;
-stretched, it stays under 1.5 rad/s). The library is computed once per configuration and cached.
+Rows are speed, then lateral classes; columns end headings from −90° to +90°. Each is a quintic
+minimum-jerk curve from the robot at its row speed to distance v·T in the column's heading; a lateral
+row (v, s) is that curve at √(v² + s²) turned by atan2(s, v). A curve past the speed, yaw-rate or
+acceleration limits is slowed in time until it fits; the library is cached per configuration.
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
-"""The local planner: one `plan()` per cycle runs a state machine over the modes in
-`planning.modes` (TRACK, GIVE_WAY, ESCAPE, RECOVER, SEARCH, STOP), each with its own state.
+"""The local planner: one `plan()` per cycle runs a state machine over the `planning.modes`.
 
-TRACK while the target is visible or predicted; GIVE_WAY when it comes too close; ESCAPE
-when no peacock trajectory is valid; STOP within the following distance or with no valid
-pose; RECOVER (A* to where it was) once the tracker has lost it; SEARCH when there.
-Inputs are estimates only: the SLAM pose (`PoseEstimate`) and the tracker (`TargetState`).
+TRACK while the target is visible or predicted; GIVE_WAY when it comes too close; ESCAPE when no
+peacock trajectory is valid; STOP within the following distance or with no valid pose; RECOVER (A*
+to where it was) once the tracker has lost it; SEARCH when there. Inputs are estimates only.
 """
 
 from __future__ import annotations

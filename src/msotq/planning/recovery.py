@@ -20,11 +20,8 @@ _STEPS = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
 
 def step_costs(grid: TraversabilityGrid, robot_radius_m: float, unknown_cell_cost: float,
                comfort_clearance_m: float | None = None, near_obstacle_cost: float = 0.0) -> np.ndarray:
-    """Cost of entering each cell: 1 free, `unknown_cell_cost` unknown, inf within the
-    robot's radius of a blocked column. Cells with less than `comfort_clearance_m` cost up to
-    `near_obstacle_cost` more, rising linearly to the footprint's edge: the path keeps off
-    obstacles where there is room, since the trot's feet reach past the footprint circle
-    in its turns. Every cost stays >= 1, so the octile heuristic stays admissible."""
+    """Cost of entering each cell: 1 free, `unknown_cell_cost` unknown, inf within the robot radius of a
+    block, up to `near_obstacle_cost` more under `comfort_clearance_m`; all >= 1 so octile stays admissible."""
     cost = np.where(grid.classes == TRAV_UNKNOWN, unknown_cell_cost, 1.0)
     if comfort_clearance_m is not None and comfort_clearance_m > robot_radius_m and near_obstacle_cost > 0:
         short = np.clip((comfort_clearance_m - grid.clearance_m) / (comfort_clearance_m - robot_radius_m), 0.0, 1.0)
@@ -84,11 +81,8 @@ def astar(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> li
 def plan_path(grid: TraversabilityGrid, start_xy: np.ndarray, goal_xy: np.ndarray, robot_radius_m: float,
               unknown_cell_cost: float, goal_search_m: float = 1.0, margin_m: float = 5.0,
               comfort_clearance_m: float | None = None, near_obstacle_cost: float = 0.0) -> np.ndarray | None:
-    """A collision-free path (P, 2) of cell centres from start to (near) goal, or None.
-
-    The search is confined to the box around start and goal grown by `margin_m`: a detour
-    longer than that is not worth taking after a moving target, and without the box an
-    unreachable goal makes A* (in Python) expand the whole map."""
+    """A collision-free path (P, 2) of cell centres from start to (near) goal, or None, searched within
+    start and goal's box grown by `margin_m` so that an unreachable goal does not expand the whole map."""
     cost = step_costs(grid, robot_radius_m, unknown_cell_cost, comfort_clearance_m, near_obstacle_cost)
     si, sj, s_in = grid.cell_of(np.asarray(start_xy, dtype=np.float64))
     gi, gj, g_in = grid.cell_of(np.asarray(goal_xy, dtype=np.float64))

@@ -1,24 +1,9 @@
 """Score matrix M, distance matrix D and the selection argmax S = M ∘ D (paper eqs. 12–13).
 
-M (rows × columns of the peacock library) in [0, 1]:
-- 0 for an invalid trajectory: any sample whose footprint (discs of the robot radius at the
-  base and along the body axis, at the sample's heading) touches a blocked column (occupied
-  space), or, with caution about unknown space, a
-  sample whose body band nobody has seen free, farther than the sensor's blind radius but
-  nearer than the stopping distance at the trajectory's speed (v·t_react + v²/2a + a margin): the
-  robot must be able to stop before space it knows nothing about; replanning at 10 Hz sees
-  it before it gets there;
-- otherwise the traversability along it (a seen free sample counts 1, an unknown one
-  `unknown_sample_weight`, as TROT-Q's 0.11 vs 0.09), times `unknown_end_weight` when the
-  end point is unknown (TROT-Q counts that occupied, which rules out every fast row:
-  their ends lie where the LiDAR has not yet seen the floor), a clearance
-  factor in [0.5, 1] and a dynamic-window factor: 0 if the velocity (v, s, ω) at the
-  window time is not reachable from the current one within the acceleration limits, else
-  in [0.5, 1], higher for smaller changes (DWA's kinodynamic term).
-D = gain / max(e, floor) with e the end point's distance beyond the following distance
-(twice its shortfall when nearer) to where the target will be at the trajectory's end
-time, predicted from its tracked velocity (capped in time and speed); our addition, a view
-factor in [view_min_factor, 1], prefers ends that face the target (`view_factor`).
+M in [0, 1] is 0 where a footprint touches a blocked column or the robot cannot stop before unseen
+space, else traversability (`unknown_sample_weight`, `unknown_end_weight`) × clearance × a
+dynamic-window factor. D = gain / max(e, floor), e the end's distance beyond the following distance
+to the target's predicted position, times our view factor for ends facing the target.
 """
 
 from __future__ import annotations
@@ -106,9 +91,8 @@ def score_matrix(lib: PeacockLibrary, grid: TraversabilityGrid, pose_xyyaw: np.n
 
 def body_discs_ok(grid: TraversabilityGrid, world: np.ndarray, pose_xyyaw: np.ndarray, cfg: ScoringConfig,
                   k0: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(R, C) whether the discs at `footprint_offsets_m` along each sample's body axis keep
-    robot_radius_m (or, for a disc nearer than that at the current pose, its clearance now)
-    from blocked columns, and (R, C) the least clearance of those discs."""
+    """(R, C) whether the discs at `footprint_offsets_m` along each sample's body axis keep robot_radius_m
+    (or their current clearance, if nearer) from blocked columns, and (R, C) their least clearance."""
     ok = np.ones(world.shape[:2], dtype=bool)
     least = np.full(world.shape[:2], np.inf)
     if not cfg.footprint_offsets_m:
@@ -130,11 +114,8 @@ def body_discs_ok(grid: TraversabilityGrid, world: np.ndarray, pose_xyyaw: np.nd
 
 def unknown_stop_ok(lib: PeacockLibrary, grid: TraversabilityGrid, world: np.ndarray, cls: np.ndarray,
                     cfg: ScoringConfig) -> np.ndarray:
-    """(R, C): can the robot stop before the first sample whose body band is unseen?
-
-    Samples within the sensor's blind radius do not count (the LiDAR cannot see the body
-    band there, and the robot stands in it); unknown columns whose body band was seen
-    free are only missing their floor return and do not count either."""
+    """(R, C): can the robot stop before the first sample whose body band is unseen? Samples in the blind
+    radius, and unknown columns whose body band was seen free, do not count."""
     return _unknown_stop_ok(lib, cls, grid.body_free_at(world[..., :2]), cfg)
 
 
@@ -198,10 +179,8 @@ def distance_matrix(lib: PeacockLibrary, pose_xyyaw: np.ndarray, target_xy: np.n
 
 
 def view_factor(ends_xyyaw: np.ndarray, goal_xy: np.ndarray, cfg: ScoringConfig) -> np.ndarray:
-    """Our addition to D: 1 where the target would lie within view_half_angle_deg of the end
-    pose's heading, falling linearly to view_min_factor at 90° and beyond. The camera sees
-    ±43°: an end beside the target that faces past it loses it (the detector is the only way
-    to keep the track), and a lost target costs seconds to find again."""
+    """Our addition to D: 1 where the target lies within view_half_angle_deg of the end heading, falling
+    linearly to view_min_factor at 90°, since the ±43° camera is the only way to keep the track."""
     bearing = np.arctan2(goal_xy[..., 1] - ends_xyyaw[..., 1], goal_xy[..., 0] - ends_xyyaw[..., 0])
     off = np.abs(np.arctan2(np.sin(bearing - ends_xyyaw[..., 2]), np.cos(bearing - ends_xyyaw[..., 2])))
     a0, a1 = np.deg2rad(cfg.view_half_angle_deg), 0.5 * np.pi
