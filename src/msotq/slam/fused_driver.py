@@ -1,20 +1,9 @@
 """`msotq slam --mode fused`: LIO + VIO + IMU through the GTSAM fusion graph.
 
-One keyframe per LiDAR sweep, at the sweep's end time. The VO's poses come at their own
-stamps; each keyframe waits until the VO has a pose at or after it, and the VO pose at the
-keyframe time is interpolated on SE(3) between the two that bracket it (with the later
-one's covariance). A keyframe that the VO does not reach within `_VO_WAIT_S` (the VO is
-lost, black frames, no stereo) goes in with the LIO and the IMU alone. While no sweep comes
-(a LiDAR dropout) the camera frames with a VO pose are the keyframes instead. A coasted VO pose
-(tracking lost) is not a measurement. Each keyframe's IMU batch also carries the first
-sample after the keyframe, since that sample's period covers the end of the interval.
-
-`feed` returns the filtered fused pose at each keyframe (what a closed loop can use);
-`smoothed_trajectory` the keyframe poses as the fixed-lag smoother left them; `finish` adds
-the keyframes still waiting at the end of the data.
-
-The global map is built from the smoothed keyframe poses: each sweep, downsampled, is kept
-in the LiDAR frame and placed with its keyframe's pose.
+One keyframe per LiDAR sweep end (camera frames during a LiDAR dropout); each waits up to
+`_VO_WAIT_S` for the VO, whose pose is SE(3)-interpolated to it (coasted VO poses do not count).
+`feed` returns the filtered pose per keyframe, `smoothed_trajectory` the smoother's, `finish` the
+rest; the global map places each downsampled sweep with its smoothed keyframe pose.
 """
 
 from __future__ import annotations

@@ -1,36 +1,9 @@
 """Multi-sensor fusion: a GTSAM keyframe factor graph over LIO, VO and IMU (paper eq. 10).
 
-States per keyframe: Pose3 (T_world_base), velocity, IMU bias. Factors: a prior at the
-start, CombinedImuFactor between consecutive keyframes, the LIO and the VO, each with its own
-covariance and a Huber kernel. An IncrementalFixedLagSmoother (iSAM2 inside) keeps the cost
-per keyframe bounded. Between keyframes, `predict` propagates the last fused state with the
-IMU: the high-rate pose the closed loop uses.
-
-How each odometry enters, and why:
-
-- The LIO's error is bounded by its map, not a random walk, so it enters as an absolute
-  factor `X_k = W Z_k` through one extra variable W = T_fused_lioworld (the LIO's world frame
-  in the fused one), like LIO-SAM's scan-to-map pose factors; `lio_factor: between` chains its
-  steps instead, for an odometry that drifts. W is held after `lio_world_freeze_after_s`,
-  since its tilt is observed only through the accelerometer bias; held, the LIO enters as a
-  unary prior `X_k ~ W Z_k` and W leaves the window (docs/decisions/slam-fusion-lio-absolute.md).
-- The VO drifts (its map is a sliding window), so it enters as between factors on the
-  steps between keyframes where it tracked at both ends.
-- The IMU is precise over a keyframe interval; its noise is the sensor's, so the smoother can
-  average the LIO's jitter away between keyframes.
-
-Gating: each LIO pose is checked against the IMU-predicted pose (whitened with the LIO's
-sigma, the last state's marginal covariance and the preintegration's covariance) and each VO
-step against the IMU-predicted step. An inconsistent one is reported and left out; if every
-odometry is inconsistent the least inconsistent is kept, since then the IMU itself may be off.
-If the LIO's poses keep disagreeing while its steps agree, its world frame has moved (a
-re-initialisation): W is re-anchored.
-
-Outputs: `process` returns the filtered state at the newest keyframe (what a closed loop can
-use now). `smoothed_trajectory` gives each keyframe's estimate as it left the smoother's
-window (the rest from the latest estimate): the optimised keyframe poses LIO-SAM writes.
-
-The fused world frame is gravity-aligned from the first IMU samples, yaw zero at the start.
+Keyframe states Pose3 (T_world_base), velocity and bias in an IncrementalFixedLagSmoother. The LIO,
+bounded by its map, enters absolutely through W = T_fused_lioworld (held after
+`lio_world_freeze_after_s`); the VO, which drifts, as between factors; the IMU as CombinedImuFactor.
+Each odometry is gated against the IMU prediction. The world is gravity-aligned, yaw 0 at start.
 """
 
 from __future__ import annotations
@@ -172,10 +145,8 @@ class FusionGraph:
     # -- IMU -------------------------------------------------------------------------------
     def _integrate(self, pim: gtsam.PreintegratedCombinedMeasurements, imu: ImuBatch,
                    last_stamp_s: float, until_s: float) -> float:
-        """Integrate (last_stamp_s, until_s]. A sample at t is the mean over (t - dt, t], as an
-        IMU's anti-alias filter gives, so the part of the interval before `until_s` that a
-        later sample covers is integrated with that sample (pass the first sample after
-        `until_s` in `imu` where it exists); without one the last sample is held."""
+        """Integrate (last_stamp_s, until_s], each sample being the mean over its (t - dt, t]; pass the first
+        sample after `until_s` in `imu` so it covers the interval's end, else the last sample is held."""
         t_prev = last_stamp_s
         for t, w, a in zip(imu.stamp_s, imu.gyro_radps, imu.accel_mps2):
             if t <= t_prev:

@@ -1,11 +1,8 @@
 """The fused run's `health.png`: each odometry's health per keyframe over time.
 
-One panel per odometry: its whitened disagreement with the IMU prediction (chi, log scale)
-at every keyframe, green where it was fused, red where it was gated out, orange where it
-disagreed but was kept (every odometry disagreed, so the least inconsistent went in), and the
-gating threshold dashed. Keyframes where it delivered no pose (a LiDAR dropout, the VO lost
-or not reaching the keyframe) are shaded grey; an invalid pose is a black cross at the top.
-The first keyframe anchors the graph and has nothing to be checked against: it is left out.
+One panel per odometry: its whitened chi against the IMU prediction (log scale), green where fused,
+red where gated out, orange where kept as the least inconsistent, the threshold dashed. No pose is
+shaded grey, an invalid one a black cross; the first keyframe, the anchor, is left out.
 """
 
 from __future__ import annotations

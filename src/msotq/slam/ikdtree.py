@@ -1,10 +1,8 @@
 """Incremental k-d tree map (ikd-Tree, as in FAST-LIO2), C++ core.
 
-The map keeps at most one point per voxel of `resolution_m` (the one nearest the voxel centre),
-deletes lazily and rebuilds unbalanced subtrees (scapegoat rule with `alpha_bal`, `alpha_del`).
-Every method raises ValueError on bad input (non-finite points, k < 1, a box with min > max).
-Queries may run from several threads; do not mutate the tree while another thread queries it
-from Python without your own ordering (the core serialises them with a reader-writer lock).
+At most one point per voxel of `resolution_m` (nearest its centre), lazy deletes and scapegoat
+rebuilds (`alpha_bal`, `alpha_del`). Every method raises ValueError on bad input (non-finite
+points, k < 1, min > max). Queries may run from several threads; order mutations yourself.
 """
 
 from __future__ import annotations
@@ -46,19 +44,13 @@ class IkdTree:
         return float(self._tree.resolution_m)
 
     def add_points(self, points_m: np.ndarray, downsample: bool = True) -> int:
-        """Insert N x 3 world points; returns how many of them are now in the map.
-
-        With `downsample`, each voxel keeps the single point nearest its centre: a new point
-        replaces the map's point in its voxel only if it is nearer the centre.
-        """
+        """Insert N x 3 world points; returns how many are now in the map. With `downsample`, a new point
+        replaces its voxel's map point only if nearer the voxel centre."""
         return int(self._tree.add_points(_points(points_m, "add_points"), bool(downsample)))
 
     def add_points_to_empty_voxels(self, points_m: np.ndarray) -> int:
-        """Insert the N x 3 world points whose voxel holds no map point yet, one per voxel (the
-        one nearest its centre); points in occupied voxels are skipped, as FAST-LIO2's map
-        update skips them. A hash lookup per point (the tree keeps the set of occupied voxels),
-        so much cheaper than `add_points`. Returns how many were inserted.
-        """
+        """Insert the N x 3 world points whose voxel is still empty, one per voxel (nearest its centre), as
+        FAST-LIO2's map update does; one hash lookup each, far cheaper than `add_points`. Returns the count."""
         return int(self._tree.add_points_to_empty_voxels(_points(points_m, "add_points_to_empty_voxels")))
 
     def delete_box(self, min_xyz: object, max_xyz: object) -> int:
@@ -66,11 +58,8 @@ class IkdTree:
         return int(self._tree.delete_box(_vec3(min_xyz, "delete_box"), _vec3(max_xyz, "delete_box")))
 
     def crop_outside(self, center_xyz: object, half_size_m: float) -> int:
-        """Delete every point outside the cube of half side `half_size_m` around `center_xyz`.
-
-        This is what keeps the map's memory bounded as the robot travels; returns how many
-        points were deleted.
-        """
+        """Delete every point outside the cube of half side `half_size_m` around `center_xyz`, which keeps
+        memory bounded as the robot travels; returns how many were deleted."""
         c = _vec3(center_xyz, "crop_outside")
         h = float(half_size_m)
         if not (np.isfinite(h) and h > 0):
@@ -78,11 +67,8 @@ class IkdTree:
         return int(self._tree.delete_outside_box(c - h, c + h))
 
     def knn(self, queries_m: np.ndarray, k: int = 5, max_dist_sq: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
-        """k nearest map points of each query: (dist_sq M x k, points M x k x 3), ascending.
-
-        Where the map holds fewer than k points within `max_dist_sq` (inclusive) the missing
-        entries are inf and NaN. The search runs without the GIL.
-        """
+        """k nearest map points per query: (dist_sq M x k, points M x k x 3), ascending, without the GIL;
+        entries missing within `max_dist_sq` (inclusive) are inf and NaN."""
         q = _points(queries_m, "knn")
         if int(k) < 1:
             raise ValueError(f"IkdTree.knn: k must be >= 1, got {k}")

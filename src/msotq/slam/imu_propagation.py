@@ -1,13 +1,8 @@
 """IMU state on the manifold, forward propagation with covariance, and backward de-skew.
 
-The state follows FAST-LIO2 (without the LiDAR-IMU extrinsic, which comes from the
-calibration): R = R_world_imu on SO(3), p and v of the IMU in the world, gyro and accel
-biases, and gravity g in the world. Gravity is a 3-vector with a norm constraint: its error
-state has 3 components and every boxplus re-projects it onto the sphere of radius |g|, so
-that only its direction is estimated (a cheaper stand-in for FAST-LIO2's S² chart).
-
-Error state, 18 components (right perturbation for rotation: R_true = R exp(dθ)):
-    [dθ 0:3, dp 3:6, dv 6:9, dbg 9:12, dba 12:15, dg 15:18]
+The state follows FAST-LIO2 without the extrinsic: R = R_world_imu, p, v, gyro and accel biases,
+and gravity g re-projected onto |g| at every boxplus (a cheap stand-in for the S² chart). Error
+state, 18 (R_true = R exp(dθ)): [dθ 0:3, dp 3:6, dv 6:9, dbg 9:12, dba 12:15, dg 15:18].
 """
 
 from __future__ import annotations
@@ -46,12 +41,8 @@ class ImuNoise:
 
 @dataclass(frozen=True)
 class PropagationTrace:
-    """Piecewise-constant motion over the propagated interval, for de-skewing.
-
-    Segment j starts at `t_s[j]` with pose (R[j], p[j]), velocity v[j], and holds the
-    bias-corrected angular rate omega_imu[j] (imu frame) and acceleration acc_world[j]
-    (world frame, gravity included) until the next segment starts.
-    """
+    """Piecewise-constant motion for de-skewing: segment j starts at `t_s[j]` with pose (R[j], p[j]),
+    v[j], and holds omega_imu[j] (imu frame) and acc_world[j] (world, gravity included)."""
 
     t_s: np.ndarray  # (M,)
     R: np.ndarray  # (M, 3, 3)
@@ -101,18 +92,8 @@ def exp_so3_batch(w: np.ndarray) -> np.ndarray:
 def propagate(x: NavState, P: np.ndarray, t0_s: float, t1_s: float, last_gyro: np.ndarray,
               last_acc: np.ndarray, imu: ImuBatch, noise: ImuNoise,
               max_gap_s: float = 0.5, cov_step_s: float = 0.02) -> tuple[NavState, np.ndarray, PropagationTrace, int]:
-    """Propagate the state from t0 to t1 over the IMU samples with t0 < stamp <= t1.
-
-    `last_gyro/last_acc` is the last sample at or before t0. Each segment between two
-    samples uses their mean (FAST-LIO2's midpoint rule); the tail after the last sample
-    holds it. Returns the state at t1, its covariance, the trace, and the number of IMU
-    gaps longer than `max_gap_s` met (each coasted on constant velocity: the accelerometer
-    is not trusted across a gap; only the process noise grows).
-
-    Per segment: R <- R Exp(ω dt), p <- p + v dt + a dt²/2, v <- v + a dt with a = R(acc - ba) + g,
-    and P <- F P Fᵀ + (dt Fw) Q (dt Fw)ᵀ (in steps of `cov_step_s`; 0: every segment). Fw maps [gyro, acc, bias gyro, bias acc] noise to
-    [dθ, dv, dbg, dba] through -I, -R, I, I, so with isotropic Q that term is diagonal (R Q Rᵀ = Q).
-    """
+    """Propagate from t0 (last sample `last_gyro/last_acc`) to t1 over samples in (t0, t1] by the midpoint
+    rule: (state, covariance, trace, IMU gaps over `max_gap_s`, each coasted at constant velocity)."""
     m = (imu.stamp_s > t0_s) & (imu.stamp_s <= t1_s)
     stamps = np.concatenate([[t0_s], imu.stamp_s[m], [t1_s]])
     gyros = np.vstack([last_gyro[None], imu.gyro_radps[m]])
@@ -174,11 +155,8 @@ def propagate(x: NavState, P: np.ndarray, t0_s: float, t1_s: float, last_gyro: n
 
 def deskew_to_end(points_imu: np.ndarray, times_s: np.ndarray, trace: PropagationTrace,
                   R_end: np.ndarray, p_end: np.ndarray) -> np.ndarray:
-    """Express each point, measured in the imu frame at its own time, in the imu frame at
-    the end pose (R_end, p_end): backward propagation through the trace.
-
-    Points earlier than the trace are moved with its first segment's motion (extrapolated).
-    """
+    """Each point, measured in the imu frame at its own time, in the imu frame at the end pose, by backward
+    propagation through the trace (points before it use its first segment)."""
     idx = np.clip(np.searchsorted(trace.t_s, times_s, side="right") - 1, 0, trace.t_s.shape[0] - 1)
     dt = (times_s - trace.t_s[idx])[:, None]
     R_pt = trace.R[idx] @ exp_so3_batch(trace.omega_imu[idx] * dt)
@@ -189,21 +167,16 @@ def deskew_to_end(points_imu: np.ndarray, times_s: np.ndarray, trace: Propagatio
 
 def deskew_constant_velocity(points: np.ndarray, times_s: np.ndarray, t_end_s: float,
                              omega_body: np.ndarray, v_body: np.ndarray) -> np.ndarray:
-    """De-skew to the end time under a constant body twist (LiDAR-only mode).
-
-    The body pose at t relative to the end pose is Exp(-(t_end - t)·[ω, v]) (first order in
-    the translation, which is what a 0.1 s sweep needs).
-    """
+    """De-skew to the end time under a constant body twist (LiDAR-only mode): the pose at t relative to
+    the end is Exp(-(t_end - t)·[ω, v]), first order in translation, enough for a 0.1 s sweep."""
     back = (t_end_s - times_s)[:, None]
     R_rel = exp_so3_batch(-omega_body[None] * back)
     return np.einsum("nij,nj->ni", R_rel, points) - v_body[None] * back
 
 
 def gravity_aligned_rotation(acc_mean: np.ndarray) -> np.ndarray:
-    """R_world_frame: the smallest rotation taking the mean specific force (in that frame) to +z.
-
-    It levels the frame without turning it about the vertical more than the tilt requires.
-    """
+    """R_world_frame: the smallest rotation taking the mean specific force (in that frame) to +z, so it
+    levels the frame without turning it about the vertical more than the tilt requires."""
     z_imu = acc_mean / np.linalg.norm(acc_mean)  # world +z seen in the frame
     axis = np.cross(z_imu, [0.0, 0.0, 1.0])
     s, c = np.linalg.norm(axis), float(np.dot(z_imu, [0.0, 0.0, 1.0]))

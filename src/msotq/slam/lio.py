@@ -1,19 +1,9 @@
 """LiDAR-inertial odometry: FAST-LIO2's iterated error-state Kalman filter on an ikd-tree map.
 
-Per scan: IMU forward propagation with covariance up to the sweep's end; backward
-propagation that de-skews each point to the end time from its own timestamp; an iterated
-update on frame-to-map point-to-plane residuals (5 neighbours, plane threshold 0.1 m, far
-neighbours rejected); and a map update from the posterior pose. With the C++ core
-(`msotq.slam.lio_kernel`) every step of that runs there: preprocessing, propagation, de-skew,
-the whole iterated update (one call per scan) and the map insert. Without it the same filter
-runs on the NumPy references (`imu_propagation`, `iterated_update` below and
-`msotq.slam.lio_reference`), which the core is tested against.
-
-Without an IMU (KITTI odometry) the same update runs on a 6-dof pose with a constant-velocity
-prior: the LiDAR-only mode ("lo").
-
-State and error state are those of `msotq.slam.imu_propagation` (gravity as a 3-vector with a
-norm constraint; the LiDAR-IMU extrinsic is taken from the calibration, not estimated).
+Per scan: IMU propagation to the sweep end, backward de-skew of each point, an iterated update on
+point-to-plane residuals (5 neighbours, 0.1 m plane threshold) and a map update. The C++ core
+(`lio_kernel`) runs all of it; without it the NumPy references do, which the core is tested
+against. Without an IMU the same update runs LiDAR-only ("lo") with a constant-velocity prior.
 """
 
 from __future__ import annotations
@@ -65,16 +55,8 @@ class UpdateInfo:
 
 def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callable, boxplus: Callable,
                     boxminus: Callable, terms_fn: Callable, cfg: LioConfig) -> tuple[object, np.ndarray, UpdateInfo]:
-    """FAST-LIO2's iterated update (its eq. 18), over any state whose first six error
-    components are [dθ, dp] of the body pose.
-
-    With A = HᵀR⁻¹H + P⁻¹ (H non-zero on the pose block only), each iterate moves by
-    δ = A⁻¹(−HᵀR⁻¹r − P⁻¹ (x ⊟ x̂)), which is −K r − (I − K H)(x ⊟ x̂); the manifold Jacobian J
-    is taken as I, its error being second order in the small iterate offsets. The posterior
-    covariance is A⁻¹ = (I − K H) P at the last linearisation. Convergence is judged on the
-    pose part of δ (what the residuals observe; the rest follows through P): every |δ| below
-    `convergence_threshold` (rad, m); docs/decisions/slam-lio-convergence.md.
-    """
+    """FAST-LIO2's iterated update (eq. 18) over a state whose first six error components are [dθ, dp];
+    posterior covariance (I − K H) P, converged when every pose |δ| < `convergence_threshold` (rad, m)."""
     P0_inv = np.linalg.inv(P0)
     x = x0
     info = UpdateInfo()
@@ -195,12 +177,8 @@ def make_lio_backend(name: str, resolution_m: float) -> _CoreBackend | _Referenc
 
 
 class LioOdometry:
-    """One scan in, one pose out: `process(scan, imu) -> PoseEstimate` (T_world_base).
-
-    `mode` is "lio" (IMU-driven) or "lo" (LiDAR only, constant velocity). The world frame is
-    gravity-aligned (z up) with the base at its origin at start-up. `stats` counts what was
-    dropped or skipped; `last_timing_ms` holds the last scan's breakdown.
-    """
+    """One scan in, one pose out: `process(scan, imu) -> PoseEstimate` (T_world_base, gravity-aligned,
+    base at origin at start); `mode` "lio" or "lo", `stats` counts drops, `last_timing_ms` the breakdown."""
 
     def __init__(self, cfg: LioConfig, calibration: Calibration, mode: str = "lio", backend: str = "auto") -> None:
         if mode not in ("lio", "lo"):
@@ -242,12 +220,8 @@ class LioOdometry:
 
     # ---- preprocessing --------------------------------------------------------------------
     def _preprocess(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray]:
-        """Finite, in-range, decimated points in the body frame and their absolute times.
-
-        A cloud without per-point times is the loader's error to raise (unless de-skew is off);
-        offsets that are all zero here come from clouds already motion-compensated (KITTI
-        odometry), for which de-skew changes nothing.
-        """
+        """Finite, in-range, decimated body-frame points and their absolute times; a cloud without per-point
+        times is the loader's to reject, and all-zero offsets (pre-compensated clouds) de-skew to no change."""
         pts, times, n_bad = self._backend.preprocess(scan, self.cfg, self._R_body_lidar, self._p_body_lidar)
         self.stats["nan_points_dropped"] += n_bad
         return pts, times
@@ -272,11 +246,8 @@ class LioOdometry:
         return est
 
     def deskew(self, scan: LidarScan) -> LidarScan:
-        """The sweep last given to `process`, every point (not only those the registration
-        kept) moved to the LiDAR frame at the sweep's end by the same motion `process`
-        de-skewed with: for the other stages that put a sweep in the world through the pose
-        at its end (the map, the LiDAR target follower). A sweep `process` did not de-skew
-        (the first, a skipped one, `deskew` off) comes back as it is."""
+        """The last sweep given to `process`, every point moved to the LiDAR frame at its end by the same motion,
+        for stages that place sweeps with the end pose; a sweep not de-skewed comes back as it is."""
         if self._last_deskew is None or abs(self._last_deskew[0] - float(scan.end_stamp_s)) > 1e-9:
             return scan
         finite = np.isfinite(scan.points_m).all(axis=1) & np.isfinite(scan.time_offset_s)
@@ -413,13 +384,8 @@ class LioOdometry:
 
     # ---- shared pieces ----------------------------------------------------------------------
     def _update_map(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray) -> None:
-        """Insert the de-skewed scan at the map resolution (not the coarser registration
-        downsampling: sparse map points make 5-neighbour planes straddle edges and bias r).
-
-        Points whose map voxel is already occupied are skipped (as FAST-LIO2's map_incremental
-        skips them): after the first scans most are, and the tree's own on-insert downsampling
-        search is the costly part of an insert. The tree keeps the set of occupied voxels.
-        """
+        """Insert the de-skewed scan at map resolution (sparse points make planes straddle edges), skipping
+        points whose voxel is occupied, as FAST-LIO2's map_incremental does, since that search is costly."""
         world = voxel_downsample(points_body, self.cfg.map_downsample_m) @ R.T + p
         self.map.add_points_to_empty_voxels(world)
         if self.stats["scans"] % 20 == 0:
@@ -442,11 +408,8 @@ class LioOdometry:
 
 
 def _base_covariance(P_pose: np.ndarray, R_world_body: np.ndarray, T_body_base: np.ndarray) -> np.ndarray:
-    """Covariance of [dθ_base (right, base frame), dp_base (world)] from the body's.
-
-    T_world_base = T_world_body T_body_base, so dθ_base = R_body_baseᵀ dθ and
-    dp_base = dp − R hat(t_body_base) dθ.
-    """
+    """Covariance of [dθ_base (right, base frame), dp_base (world)] from the body's, via
+    dθ_base = R_body_baseᵀ dθ and dp_base = dp − R hat(t_body_base) dθ."""
     R_bb, t_bb = T_body_base[:3, :3], T_body_base[:3, 3]
     J = np.zeros((6, 6))
     J[:3, :3] = R_bb.T

@@ -1,38 +1,9 @@
-"""The LIO hot path in the C++ core: one scan is a handful of calls.
+"""The LIO hot path in the C++ core: `preprocess_scan`, `propagate`, `deskew_to_end`, `iekf_update`
+(all iterations in one call) and `point_to_plane_terms`, each tested against its NumPy reference.
 
-- `preprocess_scan`: finite, decimated, in-range points in the body frame, with their times.
-- `propagate`: IMU forward propagation of the state and its 18 x 18 covariance (the algebra of
-  `imu_propagation.propagate`, which is its NumPy reference).
-- `deskew_to_end`: backward propagation of every point to the sweep end (reference:
-  `imu_propagation.deskew_to_end`).
-- `iekf_update`: the whole iterated update (kNN, plane fits, residuals, Jacobians, the normal
-  equations' solve and the convergence test), all iterations in one call (reference:
-  `msotq.slam.lio.iterated_update` over `lio_reference.point_to_plane_terms`).
-- `point_to_plane_terms`: one iteration's residuals and normal equations, described next.
-
-One call per iEKF iteration (docs/architecture.md, "LIO"):
-
-    terms = point_to_plane_terms(tree, points_body, R_world_body, p_world_body)
-
-- `points_body` (N x 3): de-skewed points in the body (IMU) frame; or in the lidar frame when
-  `R_body_lidar` / `p_body_lidar` are given, which map them to the body frame first.
-- `p_world = R_world_body @ p_body + p_world_body`; the `n_neighbours` nearest map points; a
-  plane by PCA (unit normal n, offset d: n·x + d = 0). FAST-LIO2's rejection rules: the farthest
-  neighbour's squared distance > `max_neighbour_sq_dist_m2`, any neighbour farther than
-  `plane_threshold_m` from the plane, or s = 1 − 0.9·|r|/√‖p‖ ≤ 0.9 (‖p‖: the point as given).
-- Residual `r_i = n_i·p_world_i + d_i`, the signed distance in metres at the given state.
-- Error state by right perturbation, `R ← R·Exp(δθ)`, `p ← p + δp` (with `estimate_extrinsic`
-  also `R_body_lidar ← R_body_lidar·Exp(δθ_bl)`, `p_body_lidar ← p_body_lidar + δp_bl`),
-  ordered `[δθ, δp]` (6) or `[δθ, δp, δθ_bl, δp_bl]` (12); `H_i = ∂r_i/∂δx`, so
-  r(x ⊞ δx) ≈ r + H δx.
-- Returns `PlaneTerms`: `HtRinvH = Σ H_iᵀH_i / point_noise_m2`, `HtRinvz = Σ H_iᵀ r_i /
-  point_noise_m2`, `n_valid`, `sum_sq_residual_m2`; with `return_rows` the per-point `valid`,
-  `residual_m`, `H`, `normal_world` (zero where invalid). The normal's sign is arbitrary; r and
-  H flip together, so the sums do not depend on it.
-- FAST-LIO2 eq. 18 with z = r: δx = −K r − (I − K H) J⁻¹ (x ⊟ x̂), K = (HᵀR⁻¹H + P⁻¹)⁻¹ HᵀR⁻¹.
-- Neighbours are searched afresh on every call; the GIL is released while it runs.
-
-Raises ValueError on non-finite points or poses, a non-rotation matrix, n_neighbours < 3.
+`point_to_plane_terms`: residuals r = n·p_world + d to PCA planes of the nearest map points (FAST-LIO2's
+rejection rules), error state by right perturbation [δθ, δp] (+ [δθ_bl, δp_bl] with `estimate_extrinsic`),
+returning Σ HᵀH and Σ Hᵀr over `point_noise_m2`. Raises ValueError on non-finite or non-rotation input.
 """
 
 from __future__ import annotations
@@ -87,9 +58,8 @@ def _vec(a: object) -> np.ndarray:
 def preprocess_scan(points_m: np.ndarray, time_offset_s: np.ndarray, stamp_s: float, decimation: int,
                     min_range_m: float, max_range_m: float, R_body_lidar: np.ndarray,
                     p_body_lidar: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """(points in the body frame N x 3, absolute times N, number of non-finite points dropped):
-    finite points (and times), every `decimation`-th of them, with min <= range <= max (lidar
-    frame), mapped by p_body = R_body_lidar p + p_body_lidar."""
+    """(body-frame points N x 3, absolute times N, non-finite points dropped): every `decimation`-th finite
+    point with min <= range <= max in the lidar frame, mapped by p_body = R_body_lidar p + p_body_lidar."""
     pts = np.ascontiguousarray(points_m, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"preprocess_scan: points_m must be N x 3, got shape {pts.shape}")
@@ -124,21 +94,8 @@ def iekf_update(tree: IkdTree, points_body: np.ndarray, R0: np.ndarray, p0: np.n
                 P0: np.ndarray, *, n_neighbours: int = 5, max_neighbour_sq_dist_m2: float = 5.0,
                 plane_threshold_m: float = 0.1, point_noise_m2: float = 0.001, max_iterations: int = 4,
                 convergence_threshold: float = 0.001, min_points: int = 20, reuse_radius_m: float = 0.0) -> dict:
-    """FAST-LIO2's iterated update, every iteration in one call (lio.hpp; the NumPy reference is
-    `msotq.slam.lio.iterated_update`).
-
-    The state is the body pose (R0, p0) plus `extra0`: empty (the 6-dof LiDAR-only state) or
-    [v, bg, ba, g] (12, `imu_propagation.NavState`, whose gravity keeps its norm). P0 is the
-    prior covariance (6 x 6 or 18 x 18, error state [dθ, dp, ...] by right perturbation).
-    Returns a dict: R, p, extra, P (posterior), iterations, n_valid, sum_sq_residual_m2,
-    converged, degenerate (fewer than `min_points` residuals: no update, P = P0), n_searched
-    (kNN queries over all iterations).
-
-    Later iterations search a point again only where its neighbours may have changed (exact:
-    the triangle inequality with the (k+1)-th neighbour), or, with `reuse_radius_m` > 0, where
-    it moved more than that since its last search (FAST-LIO2 also keeps the neighbours of
-    iterations that have not converged).
-    """
+    """FAST-LIO2's iterated update in one call (reference `lio.iterated_update`) over (R0, p0), `extra0` ([] or
+    [v, bg, ba, g]) and prior P0: a dict of R, p, extra, P, iterations, converged, degenerate (no update), n_valid."""
     if not isinstance(tree, IkdTree):
         raise TypeError(f"iekf_update: tree must be an IkdTree, got {type(tree).__name__}")
     pts = np.ascontiguousarray(points_body, dtype=np.float64)

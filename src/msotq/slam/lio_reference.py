@@ -1,10 +1,6 @@
-"""Pure NumPy/SciPy reference of the LIO hot path, with the C++ core's API
-(docs/architecture.md, "LIO"): a voxel-downsampled point map like `IkdTree`, and
-`point_to_plane_terms` like `msotq.slam.lio_kernel`.
-
-It is slow (the k-d tree is rebuilt on every insert) but small enough to check by eye; the
-C++ core is tested against it, and the filter runs on it (`backend="reference"`) where the
-core is missing.
+"""Pure NumPy/SciPy reference of the LIO hot path with the C++ core's API: a voxel-downsampled map like
+`IkdTree` and `point_to_plane_terms` like `lio_kernel`. It is slow but small enough to check by eye;
+the core is tested against it, and the filter runs on it (`backend="reference"`) without the core.
 """
 
 from __future__ import annotations
@@ -85,12 +81,8 @@ class ReferenceMap:
 
 def fit_planes(neighbours: np.ndarray, sq_dists: np.ndarray, max_sq_dist_m2: float,
                plane_threshold_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Plane by PCA of each neighbour set: n = the covariance's least eigenvector, d = -n·centroid.
-
-    Returns (valid (N,), unit normals (N, 3), offsets d (N,)) with the plane n·x + d = 0.
-    FAST-LIO2's rejection: the farthest neighbour beyond `max_sq_dist_m2`, or any neighbour
-    farther than `plane_threshold_m` from the plane.
-    """
+    """Plane n·x + d = 0 by PCA of each neighbour set: (valid (N,), unit normals (N, 3), d (N,)), rejected
+    as FAST-LIO2 does beyond `max_sq_dist_m2` or with a neighbour over `plane_threshold_m` off the plane."""
     valid = np.isfinite(sq_dists).all(axis=1) & (sq_dists.max(axis=1, initial=0.0) <= max_sq_dist_m2)
     A = np.where(valid[:, None, None], neighbours, 0.0)
     centroid = A.mean(axis=1)
@@ -123,13 +115,8 @@ def point_to_plane_terms(tree, points_body: np.ndarray, R_world_body: np.ndarray
                          estimate_extrinsic: bool = False, n_neighbours: int = 5,
                          max_neighbour_sq_dist_m2: float = 5.0, plane_threshold_m: float = 0.1,
                          point_noise_m2: float = 0.001, return_rows: bool = False) -> PlaneTerms:
-    """Point-to-plane residuals r = n·p_world + d and their normal equations.
-
-    Right perturbations R <- R Exp(dθ), p <- p + dp (and the extrinsic alike), so
-    dr/ddθ = (p_body × Rᵀn)ᵀ, dr/ddp = nᵀ, dr/ddθ_bl = (p_lidar × R_blᵀRᵀn)ᵀ, dr/ddp_bl = (Rᵀn)ᵀ.
-    A residual is accepted with a valid plane and s = 1 - 0.9|r|/sqrt(‖p‖) > 0.9, ‖p‖ the
-    norm of the point as passed in.
-    """
+    """Point-to-plane residuals r = n·p_world + d and normal equations by right perturbation (dr/ddp = nᵀ),
+    accepting a valid plane with s = 1 - 0.9|r|/sqrt(‖p‖) > 0.9 (‖p‖ the point's norm as passed)."""
     pts = np.asarray(points_body, dtype=np.float64)
     R = np.asarray(R_world_body, dtype=np.float64)
     t = np.asarray(p_world_body, dtype=np.float64)

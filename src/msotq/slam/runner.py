@@ -1,16 +1,8 @@
 """Run an odometry mode over a Dataset and write what a user expects from it.
 
-Outputs in the run folder: `trajectory.tum` (T_world_base per estimate, as output online),
-`trajectory_smoothed.tum`, `health.csv` and `health.png` (fused mode: the keyframe poses after smoothing; each
-odometry's health per keyframe), `trajectory.kitti`
-(KITTI data only: the left camera's poses in its first frame, through the calibration's
-T_base_cam_left, one per scan), `map.pcd` (the downsampled global map, where the mode keeps
-one), `timing.json` (per-scan breakdown in ms), `stats.json` and `config.yaml`. A run that
-fails midway writes what it computed so far and then raises.
-
-Modes are a registry of factories, name -> (config, dataset, options) -> driver; a driver
-turns the dataset's time-ordered events into pose estimates. Adding a mode is one line in
-`MODES`.
+The run folder gets `trajectory.tum` (T_world_base online), `trajectory_smoothed.tum` and health
+files (fused), `trajectory.kitti` (KITTI), `map.pcd`, `timing.json`, `stats.json` and `config.yaml`;
+a failing run writes what it has, then raises. Modes are factories in `MODES`, one line each.
 """
 
 from __future__ import annotations

@@ -1,12 +1,8 @@
 """Stereo visual(-inertial) odometry: the paper's §III.A.b.
 
-Per frame: KLT tracks the keyframe's points into the new left image (forward-backward
-checked); the pose comes from PnP RANSAC against their 3-D points, refined by Gauss-Newton,
-with the integrated gyro as rotation prior and outlier gate in VIO mode. A new keyframe
-detects ORB features on both images, matches them under the ratio test and the epipolar
-constraint, triangulates by depth = B f / d, and a small bundle adjustment over the last
-keyframes limits drift. A blank view is reported as lost; the pose then coasts on the gyro
-and the last velocity until a stereo view allows a fresh start.
+Per frame KLT tracks keyframe points (forward-backward checked) and PnP RANSAC plus Gauss-Newton
+gives the pose, with a gyro prior in VIO mode. Keyframes match ORB stereo (ratio test, epipolar),
+triangulate depth = B f / d and run a small window BA; a blank view is lost and the pose coasts.
 """
 
 from __future__ import annotations

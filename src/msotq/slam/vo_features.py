@@ -100,12 +100,8 @@ class StereoMatches:
 
 def match_stereo(left: Features, right: Features, cfg: StereoMatchConfig, fx_px: float,
                  baseline_m: float) -> StereoMatches:
-    """Eq. 8 on rectified images: the best right candidate on the same row (within
-    `max_row_diff_px`) and at a plausible disparity, kept if d1 < ratio * d2 and d1 is small.
-
-    Candidates outside the epipolar band never compete, so the ratio test compares only
-    geometrically possible matches. Each right keypoint is used at most once.
-    """
+    """Eq. 8 on rectified images: the best right candidate within `max_row_diff_px` and a plausible disparity,
+    kept if d1 < ratio * d2 and small; each right keypoint is used at most once."""
     if len(left) == 0 or len(right) == 0:
         z = np.zeros(0, dtype=int)
         return StereoMatches(z, z, z, z)
@@ -145,12 +141,8 @@ def refine_right_klt(grey_left: np.ndarray, grey_right: np.ndarray, xy_left_px: 
                      xy_right_guess_px: np.ndarray, window_px: int = 11, levels: int = 1,
                      max_row_diff_px: float = 1.0,
                      max_shift_px: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-pixel right positions by KLT from the left patch, starting at a guess.
-
-    ORB keypoints from coarse pyramid levels sit on that level's pixel grid, which would
-    quantise disparity (and so depth, eq. 9); a short KLT from the left patch fixes that.
-    Returns the refined right positions and a mask of those that converged on the same row.
-    """
+    """Sub-pixel right positions by KLT from the left patch, so coarse-level ORB keypoints do not quantise
+    disparity; returns the positions and a mask of those that converged on the same row."""
     if len(xy_left_px) == 0:
         return xy_right_guess_px.copy(), np.zeros(0, dtype=bool)
     p0 = xy_left_px.astype(np.float32).reshape(-1, 1, 2)

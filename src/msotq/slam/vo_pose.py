@@ -58,12 +58,8 @@ def ransac_pnp(K: np.ndarray, X_world: np.ndarray, uv_px: np.ndarray, T_guess: n
 def ransac_translation(K: np.ndarray, R_cam_world: np.ndarray, X_world: np.ndarray, uv_px: np.ndarray,
                        iterations: int, threshold_px: float,
                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
-    """Translation-only RANSAC with the rotation known (from the gyro): 2 points per hypothesis.
-
-    With R fixed, x = (q_x + t_x)/(q_z + t_z) is linear in t, so two points give four
-    equations in three unknowns. Outliers are rejected against the gyro's rotation rather
-    than a rotation fitted to them.
-    """
+    """Translation-only RANSAC with the gyro's rotation: x = (q_x + t_x)/(q_z + t_z) is linear in t, so two
+    points give a hypothesis, and outliers are judged against the gyro rather than a fitted rotation."""
     n = len(X_world)
     if n < 2:
         return None
@@ -112,9 +108,8 @@ def ransac_translation(K: np.ndarray, R_cam_world: np.ndarray, X_world: np.ndarr
 def refine_pose(K: np.ndarray, T_init: np.ndarray, X_world: np.ndarray, uv_px: np.ndarray,
                 iterations: int, huber_px: float, pixel_sigma_px: float,
                 R_prior: np.ndarray | None = None, prior_sigma_rad: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
-    """Gauss-Newton on the reprojection error (Huber weights), with an optional prior on the
-    rotation (`R_prior`, the gyro's prediction of R_cam_world). Returns the pose, the 6x6
-    covariance of its left perturbation and the RMS reprojection error of the inliers."""
+    """Gauss-Newton on reprojection error (Huber), optionally with the gyro's `R_prior` on R_cam_world:
+    (pose, 6x6 left-perturbation covariance, inlier RMS reprojection error)."""
     T = T_init.copy()
     fx, fy = K[0, 0], K[1, 1]
     H = np.eye(6)

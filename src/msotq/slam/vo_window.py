@@ -1,16 +1,8 @@
 """Local bundle adjustment over the last K keyframes (stereo and monocular projection factors).
 
-The oldest keyframe in the window is held fixed (it fixes the gauge); landmarks seen by
-at least two keyframes of the window take part. With a gyro, consecutive keyframes are
-also tied by their integrated rotation, which holds rotation drift down where the view
-alone is weak.
-
-Two backends solve the same problem with GTSAM's default LM schedule and the same Huber
-kernel: "core" (default), the C++ Schur-complement Levenberg–Marquardt
-`msotq._core.stereo_window_ba`, about 1 ms for a window of ~600 observations; and "gtsam",
-the GTSAM factor graph it is tested against (tests/test_core_stereo_ba.py), some 25 times
-slower. Both switch off an observation of a landmark behind its camera (GTSAM's cheirality
-handling) rather than fail.
+The oldest keyframe fixes the gauge; landmarks seen twice in the window take part, and a gyro ties
+consecutive keyframes by integrated rotation. Backends: "core" (C++ Schur-complement LM, ~1 ms) and
+"gtsam" (its reference, ~25x slower); both drop observations behind the camera rather than fail.
 """
 
 from __future__ import annotations
@@ -44,11 +36,8 @@ def optimise_window(keyframes: list[Keyframe], landmarks_world: dict[int, np.nda
                     pixel_sigma_px: float, huber_px: float, max_iterations: int,
                     gyro_sigma_radps: float | None,
                     backend: Literal["core", "gtsam"] = "core") -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
-    """Refined `T_world_cam` of each keyframe and refined positions of the landmarks used.
-
-    Returns the inputs unchanged when there is too little to optimise, or when the problem
-    is indeterminate (the core's reduced system does not factor; GTSAM raises).
-    """
+    """Refined `T_world_cam` per keyframe and landmark positions; the inputs unchanged when too little to
+    optimise or indeterminate (the core's system does not factor; GTSAM raises)."""
     poses_in = [kf.T_world_cam for kf in keyframes]
     if len(keyframes) < 2:
         return poses_in, {}
