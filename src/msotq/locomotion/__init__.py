@@ -8,12 +8,10 @@ from msotq.locomotion.controller import (
     CommandStats,
     JointCommand,
     Locomotion,
-    LocomotionController,
     LocomotionEvent,
     Mode,
 )
 from msotq.locomotion.driver import A1Driver
 from msotq.locomotion.factory import make_locomotion
 
-__all__ = ["A1Driver", "CommandStats", "JointCommand", "Locomotion", "LocomotionController",
-           "LocomotionEvent", "Mode", "make_locomotion"]
+__all__ = ["A1Driver", "CommandStats", "JointCommand", "Locomotion", "LocomotionEvent", "Mode", "make_locomotion"]

@@ -451,7 +451,6 @@ class Locomotion:
                    for f in state.feet_base_m]
 
 
-LocomotionController = Locomotion
 
 _RIDGE = 1e-9 * np.eye(3)  # keeps A Aᵀ invertible: never singular, so no LinAlgError to check for
 try:

@@ -56,7 +56,8 @@ class UpdateInfo:
 def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callable, boxplus: Callable,
                     boxminus: Callable, terms_fn: Callable, cfg: LioConfig) -> tuple[object, np.ndarray, UpdateInfo]:
     """FAST-LIO2's iterated update (eq. 18) over a state whose first six error components are [dθ, dp];
-    posterior covariance (I − K H) P, converged when every pose |δ| < `convergence_threshold` (rad, m)."""
+    posterior (I − K H) P; converged when every pose |δ| < `convergence_threshold`
+    (docs/decisions/slam-lio-convergence.md)."""
     P0_inv = np.linalg.inv(P0)
     x = x0
     info = UpdateInfo()
