@@ -1,5 +1,5 @@
 """Recording a simulated run: a ROS 2 bag (MCAP, written with `rosbags`), ground-truth TUM files,
-the calibration and a summary; the topics and their conventions are in docs/architecture.md.
+the calibration and a summary; the topics and their conventions are in docs/reference/sim.md.
 """
 
 from __future__ import annotations
