@@ -216,19 +216,22 @@ def test_a_collision_event_names_the_a1_link_the_obstacle_and_the_mode() -> None
     import pybullet as pb
 
     m = Mission(load_config(), seed=1, duration_s=5.0)
-    sim = m.sim
-    block = sim.bodies.block_ids[0]
-    pb.resetBasePositionAndOrientation(block, (0.0, 0.0, 5.0), (0, 0, 0, 1), physicsClientId=sim.client)  # unrotated
-    lo, hi = pb.getAABB(block, -1, physicsClientId=sim.client)
-    half_x, half_z = 0.5 * (hi[0] - lo[0]), 0.5 * (hi[2] - lo[2])
-    a1_xyz, _ = pb.getBasePositionAndOrientation(sim.a1.body_id, physicsClientId=sim.client)
-    # The block's near face 0.2 m ahead of the base, 0.1 m to its right: across the FR hip.
-    centre = (a1_xyz[0] + 0.2 + half_x, a1_xyz[1] - 0.1, half_z)
-    pb.resetBasePositionAndOrientation(block, centre, (0, 0, 0, 1), physicsClientId=sim.client)
-    while m.collisions == 0 and sim.t_s < 1.0:
-        m.step()
+    try:
+        sim = m.sim
+        block = sim.bodies.block_ids[0]
+        pb.resetBasePositionAndOrientation(block, (0.0, 0.0, 5.0), (0, 0, 0, 1), physicsClientId=sim.client)
+        lo, hi = pb.getAABB(block, -1, physicsClientId=sim.client)  # unrotated
+        half_x, half_z = 0.5 * (hi[0] - lo[0]), 0.5 * (hi[2] - lo[2])
+        a1_xyz, _ = pb.getBasePositionAndOrientation(sim.a1.body_id, physicsClientId=sim.client)
+        # The block's near face 0.2 m ahead of the base, 0.1 m to its right: across the FR hip.
+        centre = (a1_xyz[0] + 0.2 + half_x, a1_xyz[1] - 0.1, half_z)
+        pb.resetBasePositionAndOrientation(block, centre, (0, 0, 0, 1), physicsClientId=sim.client)
+        while m.ground_truth.collisions == 0 and sim.t_s < 1.0:
+            m.step()
+    finally:
+        m.close()
     events = [e for e in m.events if e["event"] == "collision"]
-    assert m.collisions == 1 and len(events) == 1
+    assert m.ground_truth.collisions == 1 and len(events) == 1
     assert events[0]["obstacles"] == ["block"]
     assert events[0]["a1_links"] and all(isinstance(n, str) and n for n in events[0]["a1_links"])
     assert any(n.startswith("FR_") or n == "trunk" for n in events[0]["a1_links"])
