@@ -22,6 +22,7 @@ from msotq.eval.faults import configured_faults, fault_report
 from msotq.eval.machine import code_version, cpu_facts
 from msotq.eval.map_accuracy import map_accuracy
 from msotq.eval.tracking import tracked_mask, tracking_metrics
+from msotq.io.json_out import write_json
 from msotq.io.pcd import write_pcd
 from msotq.io.tum import write_tum
 from msotq.types import PoseEstimate, Trajectory, TrackStatus
@@ -203,7 +204,7 @@ def write_outputs(run: RunSummary, out_dir: Path, interrupted: bool = False) -> 
                                                                    run.cfg.planning.scoring.following_distance_m)
     if isinstance(report.get("slam_ape_m"), dict) and "rmse" in report["slam_ape_m"]:
         files["ape.png"] = report_figures.ape_table(out / "ape.png", {"fused": report["slam_ape_m"]})
-    (out / "report.json").write_text(json.dumps(report, indent=1, default=_jsonable))
+    write_json(out / "report.json", report)
     files["report.json"] = out / "report.json"
     (out / "report.md").write_text(report_markdown(report))
     files["report.md"] = out / "report.md"
@@ -251,13 +252,6 @@ def _positions_to_poses(xyz: np.ndarray) -> np.ndarray:
     T[:, :3, 3] = xyz
     return T
 
-
-def _jsonable(o: object) -> object:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 def _cell(v) -> str:

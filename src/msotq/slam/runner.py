@@ -20,6 +20,7 @@ import numpy as np
 
 from msotq.config import MsotqConfig, save_config
 from msotq.errors import InputError
+from msotq.io.json_out import write_json
 from msotq.io.pcd import write_pcd
 from msotq.io.tum import write_kitti, write_tum
 from msotq.slam.fused_driver import make_fused_driver
@@ -169,7 +170,7 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
     result.files["timing.json"] = out / "timing.json"
     stats = {"mode": result.mode, "n_poses": len(traj), "warnings": result.warnings, "error": result.error,
              **result.stats}
-    (out / "stats.json").write_text(json.dumps(stats, indent=1, default=_jsonable))
+    write_json(out / "stats.json", stats)
     result.files["stats.json"] = out / "stats.json"
     result.files["config.yaml"] = out / "config.yaml"
 
@@ -182,13 +183,6 @@ def kitti_camera_trajectory(traj, calibration):
     poses = np.array([first_inv @ T @ T_base_cam for T in traj.poses])
     return Trajectory(traj.stamps_s, poses)
 
-
-def _jsonable(o: object) -> object:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 class _progress:
