@@ -1,7 +1,7 @@
 """KISS-ICP (PyPI `kiss-icp`) as the LiDAR-only peer for benchmarks.
 
 Its own defaults (`load_config(None)`: voxel = max_range / 100); per-point times are passed
-as they are (KISS-ICP normalises them over the sweep itself). Poses are reported for the
+as they are (KISS-ICP normalises them over the sweep), none for a scan without them. Poses are for the
 base frame through the calibration, stamped at the sweep end like ours.
 """
 
@@ -26,6 +26,8 @@ def run_kiss_icp(scans, T_base_lidar: np.ndarray) -> tuple[Trajectory, list[floa
         ok = np.isfinite(scan.points_m).all(axis=1)
         pts = np.ascontiguousarray(scan.points_m[ok], dtype=np.float64)
         ts = np.ascontiguousarray(scan.time_offset_s[ok], dtype=np.float64)
+        if ts.size == 0 or np.ptp(ts) == 0.0:
+            ts = np.zeros(0)  # no per-point time: KISS-ICP skips its de-skew (it would divide by the span)
         t0 = time.perf_counter()
         kiss.register_frame(pts, ts)
         times_ms.append((time.perf_counter() - t0) * 1e3)

@@ -1,0 +1,141 @@
+"""SLAM on real recordings: every case found under a folder the user names, ours beside KISS-ICP.
+
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.real_data --root DIR [--only NAME,...] [--max-scans N]
+
+Each sub-folder of DIR is one case, read with `msotq.io.open_dataset`; docs/benchmarks.md ("Real
+data") says how to assemble DIR from public recordings. A case's reference, when it has one:
+- `T_target_source.txt` (a 4×4 pose): a scan pair; scored by the second pose's error (cm, deg);
+- `reference.tum`, or `optimized_poses.txt` (KITTI 3×4) stamped by `times.txt`: APE after SE(3)
+  alignment, also as % of the reference's path;
+- none: the map sharpness (`msotq.eval.map_quality`) of both systems' maps from the same scans.
+LiDAR cases run `--mode lo` and KISS-ICP (its own defaults) on the same scans in one process.
+Writes bench/results/real_data.json; the data itself stays where the user keeps it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import tempfile
+from itertools import islice
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from bench._common import markdown_table, save_results
+from msotq.app.kiss_peer import run_kiss_icp
+from msotq.config import load_config
+from msotq.errors import MsotqError
+from msotq.eval.ape import ape
+from msotq.eval.map_quality import map_sharpness_m
+from msotq.io import open_dataset
+from msotq.io.tum import read_kitti_poses, read_times, read_tum
+from msotq.slam.runner import run_odometry
+from msotq.types import Trajectory
+
+log = logging.getLogger(__name__)
+
+
+class _FirstScans:
+    """The first `n` scans of a dataset, as a dataset (`events`, `lidar_scans`, `len`)."""
+
+    def __init__(self, ds, n: int | None) -> None:
+        self._ds, self._n = ds, n
+        self.path, self.sensors, self.calibration, self.stats = ds.path, ds.sensors, ds.calibration, ds.stats
+        self.format_name = getattr(ds, "format_name", "")
+
+    def __len__(self) -> int:
+        return len(self._ds) if self._n is None else min(self._n, len(self._ds))
+
+    def lidar_scans(self):
+        return islice(self._ds.lidar_scans(), len(self))
+
+    def events(self):
+        return iter(self.lidar_scans())
+
+    def map_points(self):
+        return None
+
+
+def reference_of(case: Path) -> tuple[str, object] | None:
+    """("pair", T_target_source) or ("trajectory", Trajectory) from the case folder, else None."""
+    if (case / "T_target_source.txt").is_file():
+        return "pair", np.loadtxt(case / "T_target_source.txt").reshape(4, 4)
+    if (case / "reference.tum").is_file():
+        return "trajectory", read_tum(case / "reference.tum")
+    if (case / "optimized_poses.txt").is_file():
+        stamps = read_times(case / "times.txt") if (case / "times.txt").is_file() else None
+        return "trajectory", read_kitti_poses(case / "optimized_poses.txt", stamps)
+    return None
+
+
+def pair_error(traj: Trajectory, T_target_source: np.ndarray) -> dict[str, float]:
+    """The second pose relative to the first, against the reference transform."""
+    if len(traj) < 2:
+        return {"pair_error_cm": float("nan"), "pair_error_deg": float("nan")}
+    rel = np.linalg.inv(traj.poses[0]) @ traj.poses[1]
+    err = np.linalg.inv(T_target_source) @ rel
+    return {"pair_error_cm": 100.0 * float(np.linalg.norm(err[:3, 3])),
+            "pair_error_deg": float(np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()))}
+
+
+def trajectory_error(traj: Trajectory, ref: Trajectory) -> dict[str, float]:
+    if len(traj) < 3:
+        return {"ape_rmse_m": float("nan"), "ape_pct_path": float("nan")}
+    res = ape(ref, traj, align=True, max_time_diff_s=0.05)
+    return {"ape_rmse_m": res.rmse, "ape_pct_path": 100.0 * res.rmse / max(ref.path_length_m(), 1e-9)}
+
+
+def score(traj: Trajectory, reference, scans: list[np.ndarray], T_base_lidar: np.ndarray) -> dict[str, float]:
+    out: dict[str, float] = {"poses": len(traj), "path_m": traj.path_length_m()}
+    if reference is not None and reference[0] == "pair":
+        out.update(pair_error(traj, reference[1]))
+    elif reference is not None:
+        out.update(trajectory_error(traj, reference[1]))
+    if len(traj) == len(scans) and len(scans) > 2:
+        out["map_sharpness_m"] = map_sharpness_m(scans, (T @ T_base_lidar for T in traj.poses))
+    return out
+
+
+def run_lidar_case(case: Path, max_scans: int | None, work: Path) -> list[dict]:
+    ds = _FirstScans(open_dataset(case, deskew=False), max_scans)
+    reference = reference_of(case)
+    cal = ds.calibration
+    scans = [s.points_m for s in ds.lidar_scans()]
+    res = run_odometry(ds, "lo", load_config(), work / case.name, progress=False)
+    ours = res.trajectory()
+    ours_ms = float(np.median([t["wall"] for t in res.timing])) if res.timing else float("nan")
+    kiss, kiss_times = run_kiss_icp(ds.lidar_scans(), cal.T_base_lidar)
+    rows = []
+    for system, traj, ms in (("msotq lo", ours, ours_ms), ("KISS-ICP", kiss, float(np.median(kiss_times)))):
+        rows.append({"case": case.name, "system": system, "scans": len(scans), "ms_per_scan": ms,
+                     **score(traj, reference, scans, cal.T_base_lidar)})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", type=Path, required=True, help="the folder holding one sub-folder per case")
+    ap.add_argument("--only", default="", help="comma-separated case names (default: all)")
+    ap.add_argument("--max-scans", type=int, default=None, help="the first N scans of each case")
+    ap.add_argument("--name", default="real_data", help="results file bench/results/<name>.json")
+    args = ap.parse_args()
+    only = {n for n in args.only.split(",") if n}
+    cases = sorted(p for p in args.root.iterdir() if p.is_dir() and (not only or p.name in only))
+    rows: list[dict] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in cases:
+            try:
+                rows += run_lidar_case(case, args.max_scans, Path(tmp))
+            except MsotqError as e:  # a case this code cannot read yet: said, not hidden
+                rows.append({"case": case.name, "system": "-", "error": str(e)})
+    keys = ["case", "system", "scans", "poses", "path_m", "pair_error_cm", "pair_error_deg", "ape_rmse_m",
+            "ape_pct_path", "map_sharpness_m", "ms_per_scan", "error"]
+    keys = [k for k in keys if any(k in r for r in rows)]
+    print(markdown_table(keys, [[r.get(k, "") for k in keys] for r in rows]))
+    print(f"saved {save_results(args.name, {'root': str(args.root), 'max_scans': args.max_scans, 'rows': rows})}")
+
+
+if __name__ == "__main__":
+    main()
