@@ -6,6 +6,7 @@ each assertion compares what the loader returns with what was written.
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
 
@@ -101,7 +102,7 @@ def test_time_field_variants_are_detected(tmp_path, fmt, name, dtype, unit, abso
                             time_absolute=absolute, n_scans=3, imu=False))
     ds = open_dataset(path)
     assert ds.sensors == {"lidar"}
-    assert ds.stats["lidar_time"] == {"field": name, "unit_s": unit, "absolute": absolute}
+    assert ds.stats["lidar_time"] == {"field": name, "per_point_time": True, "unit_s": unit, "absolute": absolute}
     for k, scan in enumerate(ds.lidar_scans()):
         # float32 seconds keep ~1e-8 s at 0.1 s; ns and us integers round to their unit
         np.testing.assert_allclose(scan.time_offset_s, sweep_points(k)[1], atol=2e-6)
@@ -140,15 +141,21 @@ def test_given_time_field_and_unit_override_detection(tmp_path):
         open_dataset(path, time_unit="fortnight")
 
 
-def test_cloud_without_time_field_needs_no_deskew(tmp_path):
+def test_cloud_without_time_field_is_read_with_a_warning_and_said_in_stats(tmp_path, caplog):
     path = _bag_path(tmp_path, "ros2_mcap")
     write_bag(path, BagSpec(time_field=None, n_scans=2, imu=False))
-    with pytest.raises(DataError, match="no per-point time field") as e:
-        open_dataset(path)
-    assert str(path) in str(e.value) and "--no-deskew" in str(e.value)
-    ds = open_dataset(path, deskew=False)
-    scan = next(ds.lidar_scans())
-    assert np.all(scan.time_offset_s == 0.0) and scan.stamp_s == pytest.approx(1000.0)
+    with caplog.at_level(logging.WARNING, logger="msotq.io"):
+        ds = open_dataset(path)
+    warned = [r.getMessage() for r in caplog.records if "no per-point time field" in r.getMessage()]
+    assert len(warned) == 1 and str(path) in warned[0] and "/points" in warned[0]
+    assert ds.stats["lidar_time"]["per_point_time"] is False and "none" in ds.stats["lidar_time"]["deskew"]
+    scans = list(ds.lidar_scans())
+    assert len(scans) == 2 and all(len(s) == N_POINTS for s in scans)  # nothing dropped
+    assert np.all(scans[0].time_offset_s == 0.0) and scans[0].stamp_s == pytest.approx(1000.0)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="msotq.io"):
+        open_dataset(path, deskew=False)  # the user asked for no de-skew: nothing to warn about
+    assert not [r for r in caplog.records if "no per-point time field" in r.getMessage()]
 
 
 def test_nan_points_backwards_messages_and_imu_gaps_are_counted(tmp_path):

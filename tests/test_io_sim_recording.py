@@ -129,7 +129,7 @@ def test_two_second_simulated_recording(tmp_path):
     record_run(cfg, seed=1, duration_s=2.0, out_dir=tmp_path / "rec", progress=False, base_motion=make_base_motion(cfg))
     ds = open_dataset(tmp_path / "rec")
     assert ds.sensors == {"lidar", "imu", "stereo", "rgbd"}
-    assert ds.stats["lidar_time"] == {"field": "t", "unit_s": 1.0, "absolute": False}
+    assert ds.stats["lidar_time"] == {"field": "t", "per_point_time": True, "unit_s": 1.0, "absolute": False}
     events = list(ds.events())
     stamps = [event_stamp_s(e) for e in events]
     assert stamps == sorted(stamps)

@@ -46,7 +46,16 @@ def write_pcd(path: str | Path, points: np.ndarray, intensity: np.ndarray | None
 
 def read_pcd(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     """Read a PCD file (ascii or binary): (points (N,3) float64, intensity (N,) float32 or None).
-    Other fields are ignored; `binary_compressed` raises DataError (use `pcl_convert_pcd_ascii_binary`)."""
+    Other fields are ignored (`read_pcd_record` keeps them)."""
+    rec = read_pcd_record(path)
+    pts = np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)
+    inten = rec["intensity"].astype(np.float32) if "intensity" in (rec.dtype.names or ()) else None
+    return pts, inten
+
+
+def read_pcd_record(path: str | Path) -> np.ndarray:
+    """Every field of a PCD file, one record per point (a repeated name gets a `__k` suffix).
+    `binary_compressed` raises DataError (use `pcl_convert_pcd_ascii_binary`)."""
     p = Path(path)
     try:
         raw = p.read_bytes()
@@ -120,6 +129,4 @@ def read_pcd(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
             col += count
     else:
         raise DataError(f"{p}: PCD DATA '{data_kind}': expected ascii or binary")
-    pts = np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)
-    inten = rec["intensity"].astype(np.float32) if "intensity" in names else None
-    return pts, inten
+    return rec

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 
 from msotq.errors import DataError
+from msotq.io.point_time import time_field_of
 
 _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
               "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
               "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 INTENSITY_FIELDS = ("intensity", "scalar_intensity", "reflectivity", "scalar_Intensity")
-TIME_FIELDS = ("t", "time", "timestamp", "offset_time", "scalar_time")
 
 
 @dataclass(frozen=True)
@@ -23,6 +23,8 @@ class PlyCloud:
     intensity: np.ndarray | None  # (N,) float32
     time: np.ndarray | None  # (N,) float64, in the file's own unit
     time_field: str | None
+    time_is_float: bool = True  # the property's declared type (decides the unit of a constant field)
+    fields: tuple[str, ...] = ()  # every vertex property, in file order
 
 
 def read_ply(path: str | Path) -> PlyCloud:
@@ -79,9 +81,11 @@ def read_ply(path: str | Path) -> PlyCloud:
         raise DataError(f"{p}: PLY vertex element: expected properties x, y, z; missing {', '.join(missing)}")
     points = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1)
     inten_name = next((f for f in INTENSITY_FIELDS if f in vertex), None)
-    time_name = next((f for f in TIME_FIELDS if f in vertex), None)
+    time_name = time_field_of(tuple(vertex))
+    types = dict(next(props for name, _, props in elements if name == "vertex"))
     return PlyCloud(points, vertex[inten_name].astype(np.float32) if inten_name else None,
-                    vertex[time_name] if time_name else None, time_name)
+                    vertex[time_name] if time_name else None, time_name,
+                    time_is_float=bool(time_name) and types[time_name].startswith("f"), fields=tuple(vertex))
 
 
 def _header(p: Path, lines: list[str]) -> tuple[str, list[tuple[str, int, list[tuple[str, str]]]]]:

@@ -3,17 +3,14 @@ per-point time encoding, Image pixels, CameraInfo and the TF tree."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from msotq.errors import DataError
 from msotq.io.base import finite_points
+from msotq.io.point_time import NO_TIME, TimeEncoding, absolute_times_s, encoding_from_times, time_field_of
 from msotq.types import CameraInfo, LidarScan
 
-TIME_FIELD_NAMES = ("t", "time", "timestamp", "offset_time", "time_offset", "time_stamp")
-TIME_UNITS_S = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 _POINTFIELD_DTYPES = {1: np.int8, 2: np.uint8, 3: np.int16, 4: np.uint16, 5: np.int32, 6: np.uint32,
                       7: np.float32, 8: np.float64}
 
@@ -21,15 +18,6 @@ _POINTFIELD_DTYPES = {1: np.int8, 2: np.uint8, 3: np.int16, 4: np.uint16, 5: np.
 def stamp_to_s(stamp: object) -> float:
     """builtin_interfaces/Time (sec, nanosec) or ROS 1 time to float seconds."""
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)  # type: ignore[attr-defined]
-
-
-@dataclass(frozen=True)
-class TimeEncoding:
-    """How one topic's per-point times are written."""
-
-    field: str | None  # None: the cloud has no time field (only allowed without deskew)
-    unit_s: float  # seconds per raw unit
-    absolute: bool  # raw values are absolute stamps, not offsets from the header stamp
 
 
 def cloud_array(msg: object, where: str) -> np.ndarray:
@@ -65,40 +53,15 @@ def cloud_array(msg: object, where: str) -> np.ndarray:
     return np.frombuffer(np.ascontiguousarray(data[: n * step]), dtype=dtype, count=n)
 
 
-def _infer_unit_s(raw: np.ndarray, is_float: bool) -> float:
-    """Pick the unit that makes the sweep's time span a plausible LiDAR sweep (2 ms .. 2 s)."""
-    span = float(np.max(raw) - np.min(raw)) if raw.size else 0.0
-    for unit in (1.0, 1e-3, 1e-6, 1e-9):
-        if 2e-3 < span * unit <= 2.0:
-            return unit
-    return 1.0 if is_float else 1e-9
-
-
 def detect_time_encoding(rec: np.ndarray, header_s: float, *, time_field: str | None = None,
                          time_unit: str | None = None, where: str = "cloud") -> TimeEncoding:
-    """Find a sweep's time field, its unit (the one giving a 2 ms..2 s span; constant: s for floats, ns
-    for ints) and whether it is absolute (values nearer the header stamp than zero)."""
-    names = rec.dtype.names or ()
-    if time_field is not None:
-        if time_field not in names:
-            raise DataError(f"{where}: PointCloud2 has no field '{time_field}' (fields: {', '.join(names)})")
-        field = time_field
-    else:
-        found = [n for n in TIME_FIELD_NAMES if n in names]
-        if not found:
-            return TimeEncoding(None, 1.0, False)
-        field = found[0]
-    raw = rec[field].astype(np.float64).reshape(-1)
-    raw = raw[np.isfinite(raw)]
-    if time_unit is not None:
-        if time_unit not in TIME_UNITS_S:
-            raise DataError(f"time_unit: expected one of {', '.join(TIME_UNITS_S)}, got {time_unit!r}")
-        unit = TIME_UNITS_S[time_unit]
-    else:
-        unit = _infer_unit_s(raw, np.issubdtype(rec.dtype[field].base, np.floating))
-    med = float(np.median(raw)) * unit if raw.size else 0.0
-    absolute = abs(med - header_s) < abs(med)
-    return TimeEncoding(field, unit, absolute)
+    """Find the time field of one sweep's records and decide its unit and reference
+    (see `point_time.encoding_from_times`); no field gives `NO_TIME`."""
+    field = time_field_of(rec.dtype.names or (), time_field, f"{where}: PointCloud2")
+    if field is None:
+        return NO_TIME
+    is_float = bool(np.issubdtype(rec.dtype[field].base, np.floating))
+    return encoding_from_times(field, rec[field], is_float, header_s, time_unit)
 
 
 def scan_from_cloud(msg: object, enc: TimeEncoding, where: str) -> tuple[LidarScan, int]:
@@ -115,12 +78,7 @@ def scan_from_cloud(msg: object, enc: TimeEncoding, where: str) -> tuple[LidarSc
     inten = rec[inten_name].astype(np.float32) if inten_name else np.zeros(pts.shape[0], np.float32)
     ring_name = next((n for n in ("ring", "line", "channel") if n in names), None)
     ring = rec[ring_name].astype(np.uint16) if ring_name else np.zeros(pts.shape[0], np.uint16)
-    if enc.field is not None:
-        t_abs = rec[enc.field].astype(np.float64) * enc.unit_s
-        if not enc.absolute:
-            t_abs = t_abs + header_s
-    else:
-        t_abs = np.full(pts.shape[0], header_s)
+    t_abs = absolute_times_s(rec[enc.field] if enc.field else None, enc, header_s, pts.shape[0])
     pts, (inten, ring, t_abs), dropped = finite_points(pts, inten, ring, t_abs)
     good_t = np.isfinite(t_abs)
     if not good_t.all():

@@ -2,12 +2,14 @@
 
 Stamps become float seconds here, at the edge; topics are found by message type unless given.
 A PointCloud2's per-point time (`t`, `time`, `timestamp`, `offset_time`, `time_offset`; s..ns,
-relative or absolute) is detected once per topic (`detect_time_encoding`) or given.
+relative or absolute) is detected once per topic (`msotq.io.point_time`) or given; without one,
+the cloud is read with a warning.
 """
 
 from __future__ import annotations
 
 import itertools
+import logging
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,12 +19,15 @@ from msotq.calibration import Calibration
 from msotq.errors import DataError
 from msotq.io.base import Dataset, Event, MonotonicFilter, new_stats, record_imu_gaps, time_ordered
 from msotq.io.mcap_salvage import McapSalvage
-from msotq.io.ros_messages import (TIME_FIELD_NAMES, TimeEncoding, camera_info_from_msg, cloud_array,
+from msotq.io.point_time import NO_TIME, TIME_FIELD_NAMES, TimeEncoding
+from msotq.io.ros_messages import (camera_info_from_msg, cloud_array,
                                    detect_time_encoding, image_pixels, resolve_tf, scan_from_cloud, stamp_to_s,
                                    tf_to_matrix)
 from msotq.io.tum import read_tum
 from msotq.types import (CameraInfo, DepthImage, Image, ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair,
                          Trajectory)
+
+log = logging.getLogger(__name__)
 
 _PAIR_TOL_S = 1e-3  # left/right and colour/depth images of one instant carry the same stamp
 _BASE_FRAMES = ("base", "base_link", "trunk", "base_footprint", "body")
@@ -146,6 +151,15 @@ class RosbagDataset(Dataset):
             return given
         cands = [t for t in images if word in t.lower()]
         return sorted(cands, key=lambda t: ("image_raw" not in t, "rect" not in t, t))[0] if cands else None
+
+    @property
+    def topics(self) -> dict[str, tuple[str, int]]:
+        """Topic name -> (message type, message count), for every topic in the bag."""
+        return {t: (m, self._counts.get(t, 0)) for t, m in self._topics.items()}
+
+    def messages(self, topics: list[str]) -> Iterator[tuple[str, object]]:
+        """(topic, message) of any type in log order; a DataError where the bag is damaged."""
+        return self._messages(topics)
 
     def _messages(self, topics: list[str], raise_at_damage: bool = True) -> Iterator[tuple[str, object]]:
         """(topic, message) in log order; a damaged bag stops with a DataError naming it (after the
@@ -307,12 +321,12 @@ class RosbagDataset(Dataset):
                 break
         gen.close()
         if enc is None:
-            return TimeEncoding(None, 1.0, False)
+            return NO_TIME
         if enc.field is None and self._deskew:
-            raise DataError(f"{where}: PointCloud2 has no per-point time field (looked for "
-                            f"{', '.join(TIME_FIELD_NAMES)}); de-skewing needs one. Give time_field, or "
-                            f"run without de-skew (--no-deskew) to take every point at the header stamp")
-        self.stats["lidar_time"] = {"field": enc.field, "unit_s": enc.unit_s, "absolute": enc.absolute}
+            log.warning(f"{where}: PointCloud2 has no per-point time field (looked for {', '.join(TIME_FIELD_NAMES)}); "
+                        f"every point is taken at the header stamp and nothing is de-skewed. Give time_field if "
+                        f"the time has another name, or --no-deskew to silence this")
+        self.stats["lidar_time"] = enc.as_stats()
         return enc
 
     # --- streams ------------------------------------------------------------------------------
