@@ -14,6 +14,8 @@ $(STAMP): pyproject.toml CMakeLists.txt
 	$(PIP) install -q "scikit-build-core>=0.10" "pybind11>=2.12"
 	# torch==2.13.0 is the CPU build that lies on this machine's disk (train extra only).
 	$(PIP) install -q --no-build-isolation -e ".[test,train,viz]"
+	# Ouster pcaps and packet bags: ouster-sdk pins rosbags==0.9.23, so without its own dependencies.
+	$(PIP) install -q --no-deps "ouster-sdk>=1.0,<2"
 	touch $(STAMP)
 
 venv: $(STAMP)

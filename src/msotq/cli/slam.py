@@ -11,7 +11,8 @@ from msotq.cli.common import prepare_out_dir
 
 
 def slam(
-    data: Path = typer.Argument(..., help="Recording: sim folder, ROS 1/2 bag, KITTI sequence, scan folder."),
+    data: Path = typer.Argument(..., help="Recording: sim folder, ROS 1/2 bag, KITTI sequence, EuRoC folder, "
+                                          "Ouster or Velodyne .pcap, folder of .pcd/.ply/.bin scans."),
     mode: str = typer.Option("auto", "--mode", "-m",
                              help="auto | fused | lio | lo | vio | vo. auto: fused with LiDAR, stereo and IMU, else the richest the data allows."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
@@ -19,6 +20,9 @@ def slam(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
     lidar_topic: Optional[str] = typer.Option(None, "--lidar-topic", help="PointCloud2 topic (default: found)."),
     imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="Imu topic (default: found)."),
+    metadata: Optional[Path] = typer.Option(None, "--metadata",
+                                            help="Ouster sensor metadata JSON (default: FILE.json beside the pcap, "
+                                                 "or the bag's metadata topic)."),
     backend: str = typer.Option("auto", "--backend", help="auto | core | reference (NumPy, slow)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
@@ -37,12 +41,12 @@ def slam(
     if no_deskew:
         cfg = cfg.model_copy(update={"lio": cfg.lio.model_copy(update={"deskew": False})})
     out_dir = prepare_out_dir(out)
-    ds = open_dataset(data, lidar_topic=lidar_topic, imu_topic=imu_topic, deskew=not no_deskew)
+    ds = open_dataset(data, lidar_topic=lidar_topic, imu_topic=imu_topic, deskew=not no_deskew, metadata=metadata)
     res = run_odometry(ds, mode, cfg, out_dir, RunOptions(deskew=not no_deskew, backend=backend), progress=progress)
     traj = res.trajectory()
     typer.echo(f"{res.mode}: {len(traj)} poses, path {traj.path_length_m():.2f} m; wrote "
                + ", ".join(sorted(p.name for p in res.files.values())) + f" to {out_dir}")
-    for key in ("nan_points_dropped", "backwards_skipped", "odometry_nan_points_dropped",
+    for key in ("nan_points_dropped", "backwards_skipped", "incomplete_scans", "odometry_nan_points_dropped",
                 "odometry_backwards_skipped", "odometry_imu_gaps", "odometry_degenerate_updates"):
         if res.stats.get(key):
             typer.echo(f"  {key}: {res.stats[key]}")

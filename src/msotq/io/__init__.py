@@ -1,8 +1,10 @@
 """Dataset loaders and file formats behind one interface (`msotq.io.base.Dataset`).
 
 `open_dataset(path)` recognises the layout: our sim recording (`rosbag.SimRecording`), ROS 1/2
-bags (`rosbag.RosbagDataset`), KITTI odometry and raw (`kitti.KittiOdometry`, `kitti.KittiRaw`),
-EuRoC ASL (`euroc.EurocDataset`) and a folder of `.pcd`/`.bin` scans (`folder.ScanFolder`).
+bags (`rosbag.RosbagDataset`; of Ouster packets, `ouster_packets.OusterDataset`), Ouster and
+Velodyne pcaps (`ouster_packets.OusterDataset`, `velodyne.VelodynePcap`), KITTI odometry and raw
+(`kitti.KittiOdometry`, `kitti.KittiRaw`), EuRoC ASL (`euroc.EurocDataset`) and a folder of
+`.pcd`/`.ply`/`.bin` scans (`folder.ScanFolder`). docs/reference/io.md has the table.
 """
 
 from __future__ import annotations
@@ -14,22 +16,28 @@ from msotq.io.base import Dataset, Event, event_stamp_s
 from msotq.io.euroc import EurocDataset
 from msotq.io.folder import ScanFolder
 from msotq.io.kitti import KittiOdometry, KittiRaw
+from msotq.io.ouster_packets import OusterDataset, find_metadata, is_ouster_packet_bag
+from msotq.io.pcap_file import inspect_pcap
 from msotq.io.rosbag import RosbagDataset, SimRecording
+from msotq.io.velodyne import VelodynePcap
 
 _LAYOUTS = ("a sim recording (bag/ + calibration.yaml [+ gt_base.tum]), a ROS 1 .bag file, a ROS 2 bag "
             "folder (metadata.yaml + .db3/.mcap), a KITTI odometry sequence (velodyne/ or image_0/ + "
             "times.txt + calib.txt), a KITTI raw drive (velodyne_points/ + oxts/), an EuRoC mav0 folder, "
-            "or a folder of .pcd/.bin scans")
+            "an Ouster .pcap with its metadata .json, a Velodyne .pcap, or a folder of .pcd/.ply/.bin scans")
 
 
-def detect_format(path: str | Path) -> str:
-    """The layout name of `path`: sim, rosbag1, rosbag2, kitti_odometry, kitti_raw, euroc, scan_folder."""
+def detect_format(path: str | Path, metadata: str | Path | None = None) -> str:
+    """The layout name of `path`: sim, rosbag1, rosbag2, kitti_odometry, kitti_raw, euroc, ouster_pcap,
+    velodyne_pcap, scan_folder. (A bag of Ouster packets is told apart once it is open.)"""
     p = Path(path)
     if not p.exists():
         raise DataError(f"{p}: no such file or folder; expected {_LAYOUTS}")
     if p.is_file():
         if p.suffix == ".bag":
             return "rosbag1"
+        if p.suffix == ".pcap":
+            return _pcap_kind(p, metadata)
         if (p.suffix == ".db3" and (p.parent / "metadata.yaml").is_file()) or p.suffix == ".mcap":
             return "rosbag2"
         raise DataError(f"{p}: unknown file type; expected {_LAYOUTS}")
@@ -45,7 +53,7 @@ def detect_format(path: str | Path) -> str:
         return "kitti_odometry"
     if (p / "velodyne_points").is_dir() or (p / "oxts").is_dir():
         return "kitti_raw"
-    if any(p.glob("*.pcd")) or any(p.glob("*.bin")):
+    if any(p.glob("*.pcd")) or any(p.glob("*.ply")) or any(p.glob("*.bin")):
         return "scan_folder"
     bags = sorted(p.glob("*.bag"))
     if len(bags) == 1:
@@ -62,29 +70,50 @@ def detect_format(path: str | Path) -> str:
     raise DataError(f"{p}: unrecognised dataset layout; expected {_LAYOUTS}")
 
 
+def _pcap_kind(p: Path, metadata: str | Path | None) -> str:
+    if metadata is not None:
+        return "ouster_pcap"
+    layout = inspect_pcap(p)
+    if layout.looks_velodyne():
+        return "velodyne_pcap"
+    if find_metadata(p) is not None:
+        return "ouster_pcap"
+    seen = ", ".join(f"{s} B x {k}" for s, k in layout.udp_sizes.most_common(3)) or "no UDP packets"
+    raise DataError(f"{p}: not Velodyne data (1206-byte UDP packets; seen: {seen}) and no Ouster metadata "
+                    f"JSON beside it (looked for {p.stem}.json); give an Ouster capture's JSON with --metadata")
+
+
 def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic: str | None = None,
                  left_topic: str | None = None, right_topic: str | None = None,
                  time_field: str | None = None, time_unit: str | None = None,
-                 deskew: bool = True) -> Dataset:
+                 deskew: bool = True, metadata: str | Path | None = None) -> Dataset:
     """Open any supported recording; topics are found by message type unless given. `time_field`/`time_unit`
-    ('s'..'ns') override per-point time detection; `deskew=False` accepts clouds without one (offset 0)."""
+    ('s'..'ns') override per-point time detection; a cloud without one gets offset 0 and a warning (none with
+    `deskew=False`). `metadata`: an Ouster sensor's JSON (found beside a pcap, or in a packet bag, unless given)."""
     p = Path(path)
-    fmt = detect_format(p)
+    fmt = detect_format(p, metadata)
     if fmt in ("sim", "rosbag1", "rosbag2"):
         cls = SimRecording if fmt == "sim" else RosbagDataset
         if fmt == "rosbag1" and p.is_dir():
             p = sorted(p.glob("*.bag"))[0]
         if fmt == "rosbag2" and p.is_file():
             p = p.parent
-        return cls(p, lidar_topic=lidar_topic, imu_topic=imu_topic, left_topic=left_topic,
-                   right_topic=right_topic, time_field=time_field, time_unit=time_unit, deskew=deskew)
+        ds = cls(p, lidar_topic=lidar_topic, imu_topic=imu_topic, left_topic=left_topic,
+                 right_topic=right_topic, time_field=time_field, time_unit=time_unit, deskew=deskew)
+        if fmt != "sim" and "lidar" not in ds.sensors and lidar_topic is None and is_ouster_packet_bag(ds.topics):
+            return OusterDataset(p, metadata=metadata, bag=ds)
+        return ds
+    if fmt == "ouster_pcap":
+        return OusterDataset(p, metadata=metadata)
+    if fmt == "velodyne_pcap":
+        return VelodynePcap(p)
     if fmt == "kitti_odometry":
         return KittiOdometry(p)
     if fmt == "kitti_raw":
         return KittiRaw(p)
     if fmt == "euroc":
         return EurocDataset(p)
-    return ScanFolder(p)
+    return ScanFolder(p, time_field=time_field, time_unit=time_unit, deskew=deskew)
 
 
 __all__ = ["Dataset", "Event", "event_stamp_s", "open_dataset", "detect_format"]
