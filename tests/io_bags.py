@@ -90,6 +90,33 @@ def cloud_msg(ts, spec: BagSpec, k: int, header_s: float, pts: np.ndarray, offs:
         data=np.frombuffer(rec.tobytes(), dtype=np.uint8), is_dense=False)
 
 
+_PF_CODES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8}
+
+
+def layout_cloud_msg(ts, fmt: str, header_s: float, fields: list[tuple[str, str, int]], point_step: int,
+                     values: dict[str, np.ndarray]):
+    """A PointCloud2 with a driver's exact field layout: (name, dtype, byte offset) and point_step."""
+    T = ts.types
+    n = len(next(iter(values.values())))
+    dt = np.dtype({"names": [f[0] for f in fields], "formats": [f[1] for f in fields],
+                   "offsets": [f[2] for f in fields], "itemsize": point_step})
+    rec = np.zeros(n, dtype=dt)
+    for name, v in values.items():
+        rec[name] = v
+    PF = T["sensor_msgs/msg/PointField"]
+    pfs = [PF(name=name, offset=off, datatype=_PF_CODES[np.dtype(d).str[1:]], count=1) for name, d, off in fields]
+    return T["sensor_msgs/msg/PointCloud2"](
+        header=_header(ts, header_s, "lidar", fmt), height=1, width=n, fields=pfs, is_bigendian=False,
+        point_step=point_step, row_step=point_step * n, data=np.frombuffer(rec.tobytes(), dtype=np.uint8),
+        is_dense=True)
+
+
+def write_clouds(path: Path, fmt: str, clouds: list[tuple[float, object]]) -> Path:
+    """A bag of (log time s, PointCloud2) on /points."""
+    _write(path, fmt, _store(fmt), [("/points", "sensor_msgs/msg/PointCloud2", t, m) for t, m in clouds])
+    return path
+
+
 def imu_msg(ts, stamp_s: float, fmt: str, accel_scale: float = 1.0):
     T = ts.types
     V = T["geometry_msgs/msg/Vector3"]
