@@ -246,8 +246,8 @@ def test_bad_points_are_dropped_and_counted():
 
 
 def test_clouds_already_motion_compensated_pass_through():
-    """Zero offsets (KITTI odometry publishes compensated scans; a missing time field is the
-    loader's DataError unless --no-deskew): de-skew is then the identity, with or without it."""
+    """Zero offsets (KITTI odometry publishes compensated scans; a cloud without a time field is
+    read with offsets 0 and a warning): de-skew is then the identity, with or without it."""
     m = Motion(rest_s=10.0)
     scan, _ = make_scan(m, 0.0, room_boxes())
     flat = LidarScan(scan.stamp_s, scan.points_m, scan.intensity, np.zeros(len(scan)), scan.ring)

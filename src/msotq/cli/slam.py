@@ -16,7 +16,7 @@ def slam(
     mode: str = typer.Option("auto", "--mode", "-m",
                              help="auto | fused | lio | lo | vio | vo. auto: fused with LiDAR, stereo and IMU, else the richest the data allows."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
-    no_deskew: bool = typer.Option(False, "--no-deskew", help="Accept clouds without per-point time; no de-skew."),
+    no_deskew: bool = typer.Option(False, "--no-deskew", help="No de-skew (and no warning for clouds without per-point time)."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
     lidar_topic: Optional[str] = typer.Option(None, "--lidar-topic", help="PointCloud2 topic (default: found)."),
     imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="Imu topic (default: found)."),

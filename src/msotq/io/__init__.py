@@ -87,9 +87,8 @@ def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic:
                  left_topic: str | None = None, right_topic: str | None = None,
                  time_field: str | None = None, time_unit: str | None = None,
                  deskew: bool = True, metadata: str | Path | None = None) -> Dataset:
-    """Open any supported recording; topics are found by message type unless given. `time_field`/`time_unit`
-    ('s'..'ns') override per-point time detection; a cloud without one gets offset 0 and a warning (none with
-    `deskew=False`). `metadata`: an Ouster sensor's JSON (found beside a pcap, or in a packet bag, unless given)."""
+    """Open any supported recording; `time_field`/`time_unit` ('s'..'ns') override per-point time detection
+    (none: offsets 0, a warning unless `deskew=False`); `metadata`: an Ouster JSON, else found."""
     p = Path(path)
     fmt = detect_format(p, metadata)
     if fmt in ("sim", "rosbag1", "rosbag2"):

@@ -1,10 +1,6 @@
-"""A folder of LiDAR scans, one `.pcd`, `.ply` or KITTI-style `.bin` file each, sorted by name.
-
-Stamps come from `times.txt` (one per scan, seconds) when present, else from the scan index at
-`lidar_sweep_s` (0.1 s); per-point times absolute in the file stamp the scan themselves.
-A per-point time field (`t`, `time`, `timestamp`, `offset_time`, ...; see `msotq.io.point_time`)
-is found on the first scan with its unit; without one, offsets are 0 (no de-skew), with a
-warning and `stats["lidar_time"]` saying so. A `calibration.yaml` in the folder is used when present.
+"""A folder of LiDAR scans, one `.pcd`, `.ply` or KITTI `.bin` file each, sorted by name; stamps
+from `times.txt`, else the index at `lidar_sweep_s`. The per-point time field and unit come from the
+first scan (`msotq.io.point_time`); without one, offsets are 0 with a warning. `calibration.yaml` is used.
 """
 
 from __future__ import annotations

@@ -1,10 +1,6 @@
-"""Ouster sensors' raw UDP packets: a pcap capture with its metadata JSON, or a ROS bag of
-ouster-ros `PacketMsg`, decoded with ouster-sdk into scans with per-point (column) times.
-
-Each point's time is its column's timestamp (ns, the sensor's clock); points come column by
-column, so times never decrease within a scan. Columns the sensor did not send (lost packets)
-are left out and the scan is counted in `stats["incomplete_scans"]`; pixels without a return
-(range 0) are no points. Only the first return of dual-return profiles is read.
+"""Ouster UDP packets (a pcap with its metadata JSON, or an ouster-ros `PacketMsg` bag) decoded with
+ouster-sdk: a point's time is its column's timestamp, points come column by column, missing columns
+are left out (`stats["incomplete_scans"]`), range-0 pixels are no points; first return only.
 """
 
 from __future__ import annotations

@@ -1,9 +1,6 @@
-"""Per-point time in LiDAR clouds, whatever the file: which field holds it, its unit, and whether
-it is an absolute stamp or an offset from the scan stamp.
-
-Drivers disagree: Ouster writes `t` (uint32 ns offsets), Livox `offset_time` (uint32 ns) or
-`timestamp` (float64), Hesai `timestamp` (float64 absolute s), Velodyne `time` (float32 s
-offsets). One sweep decides: the unit is the one that makes its span a plausible sweep.
+"""Per-point time in LiDAR clouds: which field holds it, its unit, and whether it is absolute.
+Drivers disagree (Ouster `t` uint32 ns, Livox `offset_time`/`timestamp`, Hesai `timestamp` absolute
+s, Velodyne `time` float32 s), so one sweep decides: the unit that makes its span a plausible sweep.
 """
 
 from __future__ import annotations
@@ -61,10 +58,8 @@ def infer_unit_s(raw: np.ndarray, is_float: bool) -> float:
 
 def encoding_from_times(field: str, raw: np.ndarray, is_float: bool, scan_stamp_s: float,
                         time_unit: str | None = None) -> TimeEncoding:
-    """Decide the unit (or take `time_unit`: s, ms, us, ns) and the reference of one sweep's times.
-
-    Absolute: the values (in that unit) lie nearer the scan stamp than zero.
-    """
+    """The unit (or `time_unit`: s, ms, us, ns) and reference of one sweep's times; absolute when
+    the values (in that unit) lie nearer the scan stamp than zero."""
     vals = np.asarray(raw, dtype=np.float64).reshape(-1)
     vals = vals[np.isfinite(vals)]
     if time_unit is not None:

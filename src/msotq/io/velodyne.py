@@ -1,8 +1,5 @@
-"""Velodyne pcap captures (VLP-16, VLP-32C, HDL-32E, HDL-64E, VLS-128, ...), decoded with
-velodyne-decoder: one scan a turn, each point timed by its firing.
-
-The model comes from the packets' factory byte (HDL-64E from its calibration packets) unless
-given. Point times are the capture clock's (pcap host stamps) plus each firing's offset.
+"""Velodyne pcaps (VLP-16, VLP-32C, HDL-32E/64E, VLS-128, ...) via velodyne-decoder: one scan a turn,
+a point's time the capture clock plus its firing's offset; the model from the factory byte unless given.
 """
 
 from __future__ import annotations
