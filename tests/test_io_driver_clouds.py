@@ -68,3 +68,29 @@ def test_driver_cloud_layouts_give_per_point_seconds(tmp_path, driver):
         np.testing.assert_array_equal(scan.points_m, pts.astype(np.float64))
         np.testing.assert_array_equal(scan.ring, np.arange(len(pts)) % 16)
         np.testing.assert_array_equal(scan.intensity, np.arange(len(pts)) % 200)
+
+
+def test_bag_without_time_field_through_the_cli_warns_and_keeps_every_scan(tmp_path, caplog):
+    """A driver that writes no per-point time: `msotq slam` runs, says so once and in stats.json."""
+    import json
+    import logging
+
+    from lio_synth import Motion, make_scan, room_boxes
+
+    from msotq.cli import main
+
+    ts, boxes, motion = _store("ros1"), room_boxes(), Motion(rest_s=0.0, speed_scale=0.5)
+    fields = XYZ + [("intensity", "<f4", 12)]
+    clouds = []
+    for k in range(5):
+        scan, _ = make_scan(motion, 0.1 * k, boxes, n_azimuth=180)
+        vals = {"x": scan.points_m[:, 0], "y": scan.points_m[:, 1], "z": scan.points_m[:, 2],
+                "intensity": scan.intensity}
+        clouds.append((T0_S + 0.1 * k, layout_cloud_msg(ts, "ros1", T0_S + 0.1 * k, fields, 16, vals)))
+    bag = write_clouds(tmp_path / "plain.bag", "ros1", clouds)
+    with caplog.at_level(logging.WARNING):
+        assert main(["slam", str(bag), "--mode", "lo", "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    warned = [r.getMessage() for r in caplog.records if "no per-point time field" in r.getMessage()]
+    assert len(warned) == 1 and str(bag) in warned[0] and "/points" in warned[0]
+    stats = json.loads((tmp_path / "out" / "stats.json").read_text())
+    assert stats["n_poses"] == 5 and stats["lidar_time"]["per_point_time"] is False
