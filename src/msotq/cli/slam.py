@@ -46,7 +46,35 @@ def slam(
     traj = res.trajectory()
     typer.echo(f"{res.mode}: {len(traj)} poses, path {traj.path_length_m():.2f} m; wrote "
                + ", ".join(sorted(p.name for p in res.files.values())) + f" to {out_dir}")
-    for key in ("nan_points_dropped", "backwards_skipped", "incomplete_scans", "odometry_nan_points_dropped",
+    gt = ds.ground_truth()
+    if gt is not None and len(traj) >= 3:
+        _report_ape(gt, traj, ds, out_dir)
+    for key in ("images_missing", "stereo_unpaired", "nan_points_dropped", "backwards_skipped", "incomplete_scans",
+                "odometry_nan_points_dropped",
                 "odometry_backwards_skipped", "odometry_imu_gaps", "odometry_degenerate_updates"):
         if res.stats.get(key):
             typer.echo(f"  {key}: {res.stats[key]}")
+
+
+def _report_ape(gt, traj, ds, out_dir: Path) -> None:
+    """APE against the dataset's own ground truth (SE(3) Umeyama on positions), to ape.json."""
+    import json
+
+    from msotq.errors import InputError
+    from msotq.eval.ape import ape_clock_offset, ape_in_gt_frame
+
+    try:
+        res = ape_in_gt_frame(gt, traj, ds.T_base_gt)
+    except InputError as e:
+        typer.echo(f"  APE: not computed ({e})")
+        return
+    what = "positions" if ds.gt_positions_only else "poses"
+    typer.echo(f"  APE RMSE {res.rmse:.4f} m over {res.n} poses against the ground-truth {what} "
+               f"(max {res.max:.4f} m)")
+    report = {"against": what, "T_base_gt": ds.T_base_gt.tolist(), **res.to_dict()}
+    if ds.gt_positions_only:  # a tracker on its own clock (EuRoC's Leica): also with its offset fitted
+        off = ape_clock_offset(gt, traj, ds.T_base_gt)
+        typer.echo(f"  APE RMSE {off.result.rmse:.4f} m with the ground truth's clock offset fitted "
+                   f"({off.offset_s:+.4f} s), positions interpolated")
+        report["clock_offset_fitted"] = {"offset_s": off.offset_s, **off.result.to_dict()}
+    (out_dir / "ape.json").write_text(json.dumps(report, indent=1) + "\n")

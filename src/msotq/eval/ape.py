@@ -78,3 +78,50 @@ def ape(gt: Trajectory, est: Trajectory, align: bool = True, max_time_diff_s: fl
     return ApeResult(mean=float(np.mean(err)), median=float(np.median(err)), min=float(np.min(err)),
                      rmse=float(np.sqrt(np.mean(err**2))), max=float(np.max(err)), std=float(np.std(err)),
                      n=int(err.shape[0]))
+
+
+def ape_in_gt_frame(gt: Trajectory, est: Trajectory, T_base_gt: np.ndarray | None = None, align: bool = True,
+                    max_time_diff_s: float = 0.01) -> ApeResult:
+    """APE of the estimated base poses taken to the frame the ground truth tracks
+    (`T_base_gt`: a dataset's, e.g. EuRoC's Leica prism in the body), positions only."""
+    if T_base_gt is not None and len(est):
+        est = Trajectory(est.stamps_s, est.poses @ np.asarray(T_base_gt, dtype=np.float64))
+    return ape(gt, est, align=align, max_time_diff_s=max_time_diff_s)
+
+
+@dataclass(frozen=True)
+class ClockOffsetApe:
+    """APE with the ground-truth clock shifted by the offset that fits best (gt(t + offset_s))."""
+
+    offset_s: float
+    result: ApeResult
+
+
+def _interp_ape(gt: Trajectory, p_est: np.ndarray, stamps_s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    m = (stamps_s >= gt.stamps_s[0]) & (stamps_s <= gt.stamps_s[-1])
+    if m.sum() < 3:
+        return np.inf, m, np.zeros(0)
+    p_gt = np.stack([np.interp(stamps_s[m], gt.stamps_s, gt.positions[:, k]) for k in range(3)], axis=1)
+    T = umeyama_se3(p_est[m], p_gt)
+    err = np.linalg.norm(p_gt - (p_est[m] @ T[:3, :3].T + T[:3, 3]), axis=1)
+    return float(np.sqrt(np.mean(err**2))), m, err
+
+
+def ape_clock_offset(gt: Trajectory, est: Trajectory, T_base_gt: np.ndarray | None = None,
+                     max_offset_s: float = 0.5) -> ClockOffsetApe:
+    """APE for a tracker on its own clock (EuRoC's Leica): the offset within +-max_offset_s that
+    minimises the aligned RMSE (1 ms grid, then 0.1 ms), ground truth interpolated in position."""
+    if len(gt) < 2 or len(est) < 3:
+        raise InputError(f"APE: clock offset needs poses (ground truth {len(gt)}, estimate {len(est)})")
+    T = np.eye(4) if T_base_gt is None else np.asarray(T_base_gt, dtype=np.float64)
+    p_est = (est.poses @ T)[:, :3, 3]
+    best = 0.0
+    for step, half in ((1e-3, max_offset_s), (1e-4, 1e-3)):
+        grid = best + np.arange(-half, half + step / 2, step)
+        best = float(grid[int(np.argmin([_interp_ape(gt, p_est, est.stamps_s + d)[0] for d in grid]))])
+    rmse, _, err = _interp_ape(gt, p_est, est.stamps_s + best)
+    if not np.isfinite(rmse):
+        raise InputError("APE: the estimate and the ground truth do not overlap in time")
+    res = ApeResult(mean=float(np.mean(err)), median=float(np.median(err)), min=float(np.min(err)), rmse=rmse,
+                    max=float(np.max(err)), std=float(np.std(err)), n=int(err.shape[0]))
+    return ClockOffsetApe(best, res)

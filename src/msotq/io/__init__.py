@@ -3,7 +3,7 @@
 `open_dataset(path)` recognises the layout: our sim recording (`rosbag.SimRecording`), ROS 1/2
 bags (`rosbag.RosbagDataset`; of Ouster packets, `ouster_packets.OusterDataset`), Ouster and
 Velodyne pcaps (`ouster_packets.OusterDataset`, `velodyne.VelodynePcap`), KITTI odometry and raw
-(`kitti.KittiOdometry`, `kitti.KittiRaw`), EuRoC ASL (`euroc.EurocDataset`) and a folder of
+(`kitti.KittiOdometry`, `kitti.KittiRaw`), EuRoC ASL, with or without `mav0/` (`euroc.EurocDataset`) and a folder of
 `.pcd`/`.ply`/`.bin` scans (`folder.ScanFolder`). docs/reference/io.md has the table.
 """
 
@@ -47,7 +47,7 @@ def detect_format(path: str | Path, metadata: str | Path | None = None) -> str:
     if ((p / "metadata.yaml").is_file() and any(p.glob("*.db3"))) or any(p.glob("*.mcap")):
         return "rosbag2"
     if (p / "mav0").is_dir() or (p.name == "mav0" and (p / "cam0").is_dir()) or \
-            ((p / "cam0" / "data.csv").is_file() and (p / "imu0").is_dir()):
+            ((p / "cam0" / "data.csv").is_file() and (p / "cam1" / "data.csv").is_file()):
         return "euroc"
     if (p / "times.txt").is_file() and ((p / "velodyne").is_dir() or (p / "image_0").is_dir()):
         return "kitti_odometry"

@@ -110,6 +110,10 @@ class Dataset(ABC):
         if unknown:
             raise ValueError(f"Dataset: unknown sensors {sorted(unknown)}; expected a subset of {sorted(SENSORS)}")
         self.stats: dict = new_stats()
+        # What ground_truth() describes: poses of the frame T_base_gt in the base (a Leica prism
+        # on EuRoC); positions only when it has no orientation.
+        self.T_base_gt: np.ndarray = np.eye(4)
+        self.gt_positions_only: bool = False
 
     # Streams. Loaders override the ones their format has.
     def lidar_scans(self) -> Iterator[LidarScan]:
@@ -128,7 +132,7 @@ class Dataset(ABC):
         return iter(())
 
     def ground_truth(self) -> Trajectory | None:
-        """T_world_base at the dataset's ground-truth stamps. EVALUATION ONLY."""
+        """T_world_base (or T_world_gt, see `T_base_gt`) at the ground-truth stamps. EVALUATION ONLY."""
         return None
 
     def events(self) -> Iterator[Event]:

@@ -1,12 +1,18 @@
-"""EuRoC MAV datasets in the ASL folder format (`mav0/`), undistorted and stereo-rectified.
+"""EuRoC MAV datasets in the ASL folder format, with or without the `mav0/` level, rectified.
 
 Reads `cam0|cam1` (ns stamps, PNGs, `sensor.yaml`: T_BS, pinhole, radial-tangential), `imu0` and
-`state_groundtruth_estimate0` (q w-first); base is the body frame B (the IMU's). `stereoRectify`
-(`alpha=0`) makes `calibration.cam_left` the shared rectified intrinsics, `stereo_baseline_m` the baseline.
+`state_groundtruth_estimate0` (q w-first) or else `leica0` (prism positions); base is the body frame B
+(the IMU's), each extrinsic its sensor's T_BS. `stereoRectify` (`alpha=0`) makes `calibration.cam_left`
+the shared rectified intrinsics, `stereo_baseline_m` the baseline.
+
+Left and right pair by stamp (1 ms). A listed image whose file is missing, or one without a partner,
+drops its pair with one warning and a count in `stats` (`images_missing`, `stereo_unpaired`); without
+`imu0/data.csv` the dataset is stereo only.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,6 +23,8 @@ from msotq.calibration import Calibration
 from msotq.errors import DataError
 from msotq.io.base import Dataset, MonotonicFilter, record_imu_gaps
 from msotq.types import CameraInfo, ImuBatch, StereoPair, Trajectory
+
+log = logging.getLogger(__name__)
 
 _PAIR_TOL_NS = 1_000_000  # cam0 and cam1 are triggered together: stamps agree to well under 1 ms
 
@@ -102,6 +110,49 @@ def _stamped_images(cam_dir: Path) -> tuple[np.ndarray, list[Path]]:
     return ns, [cam_dir / "data" / r[1] for r in rows]
 
 
+def pair_by_stamp(ns0: np.ndarray, files0: list[Path], ns1: np.ndarray, files1: list[Path],
+                  csv1: Path) -> tuple[list[tuple[int, Path, Path]], int]:
+    """(stamp ns, left, right) for each left image with a right one within 1 ms, and the
+    number of images on either side left without a partner (warned about once)."""
+    if ns1.shape[0] == 0:
+        raise DataError(f"{csv1}: no right images; expected one per left image")
+    order1 = np.argsort(ns1, kind="stable")
+    s1 = ns1[order1]
+    j = np.clip(np.searchsorted(s1, ns0), 1, max(s1.shape[0] - 1, 1)) if s1.shape[0] > 1 else np.zeros_like(ns0)
+    prev = np.maximum(j - 1, 0)
+    best = np.where(np.abs(s1[prev] - ns0) <= np.abs(s1[j] - ns0), prev, j)
+    ok = np.abs(s1[best] - ns0) <= _PAIR_TOL_NS
+    # Each right image serves one left image: the first claim keeps it.
+    _, first = np.unique(np.where(ok, best, -1 - np.arange(ns0.shape[0])), return_index=True)
+    taken = np.zeros(ns0.shape[0], dtype=bool)
+    taken[first] = True
+    ok &= taken
+    pairs = [(int(ns0[i]), files0[i], files1[int(order1[best[i]])]) for i in np.flatnonzero(ok)]
+    unpaired = int(ns0.shape[0] - ok.sum()) + int(ns1.shape[0] - ok.sum())
+    if unpaired:
+        i = int(np.flatnonzero(~ok)[0]) if (~ok).any() else None
+        first_bad = f"; first: left image {files0[i].name}" if i is not None else ""
+        log.warning("%s: %d images without a partner within 1 ms on the other side, skipped%s",
+                    csv1, unpaired, first_bad)
+    return pairs, unpaired
+
+
+def _present(pairs: list[tuple[int, Path, Path]]) -> tuple[list[tuple[float, Path, Path]], int]:
+    """The pairs whose two files exist, and the count of listed files that do not."""
+    kept, missing, first = [], 0, None
+    for t, f0, f1 in pairs:
+        gone = [f for f in (f0, f1) if not f.is_file()]
+        if gone:
+            missing += len(gone)
+            first = first or gone[0]
+            continue
+        kept.append((float(t) * 1e-9, f0, f1))
+    if missing:
+        log.warning("%s: image listed in data.csv is missing; %d such files, their %d pairs skipped",
+                    first, missing, len(pairs) - len(kept))
+    return kept, missing
+
+
 class EurocDataset(Dataset):
     """A EuRoC sequence: rectified grey stereo at 20 Hz, IMU at 200 Hz, Vicon/Leica ground truth."""
 
@@ -137,42 +188,34 @@ class EurocDataset(Dataset):
 
         ns0, files0 = _stamped_images(cam0)
         ns1, files1 = _stamped_images(cam1)
-        self._pairs = self._pair(ns0, files0, ns1, files1, cam1 / "data.csv")
+        pairs, unpaired = pair_by_stamp(ns0, files0, ns1, files1, cam1 / "data.csv")
+        self._pairs, missing = _present(pairs)
         self._imu_csv = mav / "imu0" / "data.csv"
         T_B_imu = np.eye(4)
         sensors = {"stereo"}
         if self._imu_csv.is_file():
             sensors.add("imu")
-            if (mav / "imu0" / "sensor.yaml").is_file():
-                T_B_imu = _T_BS(read_sensor_yaml(mav / "imu0" / "sensor.yaml"), mav / "imu0" / "sensor.yaml")
+        else:
+            log.warning("%s: missing; the dataset has no IMU (stereo only)", self._imu_csv)
+        if (mav / "imu0" / "sensor.yaml").is_file():
+            T_B_imu = _T_BS(read_sensor_yaml(mav / "imu0" / "sensor.yaml"), mav / "imu0" / "sensor.yaml")
         calibration = Calibration(T_base_imu=T_B_imu, T_base_cam_left=T_B_c0 @ T_c0_rect,
                                   T_base_cam_right=T_B_c1 @ T_c1_rect, cam_left=cam_left,
                                   stereo_baseline_m=baseline_m)
         super().__init__(root, calibration, sensors)
-
-    @staticmethod
-    def _pair(ns0: np.ndarray, files0: list[Path], ns1: np.ndarray, files1: list[Path],
-              csv1: Path) -> list[tuple[float, Path, Path]]:
-        if ns1.shape[0] == 0:
-            raise DataError(f"{csv1}: no right images; expected one per left image")
-        order1 = np.argsort(ns1)
-        s1 = ns1[order1]
-        pairs = []
-        for t, f0 in zip(ns0, files0):
-            j = int(np.clip(np.searchsorted(s1, t), 1, s1.shape[0] - 1)) if s1.shape[0] > 1 else 0
-            best = min((j - 1, j) if s1.shape[0] > 1 else (0,), key=lambda k: abs(int(s1[k]) - int(t)))
-            if abs(int(s1[best]) - int(t)) > _PAIR_TOL_NS:
-                raise DataError(f"{csv1}: no right image within 1 ms of left image {f0.name} "
-                                f"(stamp {t} ns); left and right timestamps do not pair up")
-            pairs.append((float(t) * 1e-9, f0, files1[int(order1[best])]))
-        if len(ns1) != len(ns0):
-            raise DataError(f"{csv1}: {len(ns1)} right images for {len(ns0)} left images; expected one each")
-        for _, f0, f1 in pairs:
-            for f in (f0, f1):
-                if not f.is_file():
-                    side = "right" if f is f1 else "left"
-                    raise DataError(f"{f}: {side} image listed in data.csv is missing")
-        return pairs
+        leica = mav / "leica0"
+        if not (mav / "state_groundtruth_estimate0" / "data.csv").is_file() and (leica / "data.csv").is_file():
+            # The prism sits some 14 cm from B: an estimate is compared at T_world_base @ T_base_gt.
+            self.gt_positions_only = True
+            if (leica / "sensor.yaml").is_file():
+                self.T_base_gt = _T_BS(read_sensor_yaml(leica / "sensor.yaml"), leica / "sensor.yaml")
+            else:
+                log.warning("%s: missing; the Leica prism's lever arm is taken as zero", leica / "sensor.yaml")
+        self.stats["stereo_unpaired"] = unpaired
+        self.stats["images_missing"] = missing
+        if not self._pairs:
+            raise DataError(f"{cam0 / 'data.csv'}: no stereo pair with both image files present "
+                            f"({missing} listed images missing, {unpaired} unpaired)")
 
     def __len__(self) -> int:
         return len(self._pairs)
@@ -206,13 +249,14 @@ class EurocDataset(Dataset):
         return batch
 
     def ground_truth(self) -> Trajectory | None:
-        """T_world_body from state_groundtruth_estimate0 (or None). EVALUATION ONLY."""
+        """T_world_body from state_groundtruth_estimate0; else the Leica prism's positions
+        (identity rotations; `T_base_gt` is the prism in B); else None. EVALUATION ONLY."""
         from scipy.spatial.transform import Rotation
 
         gt_dir = self.mav0 / "state_groundtruth_estimate0"
         csv = gt_dir / "data.csv"
         if not csv.is_file():
-            return None
+            return self._leica_positions()
         rows = read_csv_rows(csv, 8, "timestamp [ns], p_RS_R xyz, q_RS wxyz")
         a = _numeric(rows, 8, csv, "ground-truth rows")
         t = _ns_column(rows, csv) * 1e-9
@@ -223,3 +267,14 @@ class EurocDataset(Dataset):
             T_BS = _T_BS(read_sensor_yaml(gt_dir / "sensor.yaml"), gt_dir / "sensor.yaml")
             P = P @ np.linalg.inv(T_BS)
         return Trajectory(t, P)
+
+    def _leica_positions(self) -> Trajectory | None:
+        leica = self.mav0 / "leica0"
+        csv = leica / "data.csv"
+        if not csv.is_file():
+            return None
+        rows = read_csv_rows(csv, 4, "timestamp [ns], p_RS_R xyz")
+        a = _numeric(rows, 4, csv, "Leica position rows")
+        P = np.tile(np.eye(4), (a.shape[0], 1, 1))
+        P[:, :3, 3] = a[:, 1:4]
+        return Trajectory(_ns_column(rows, csv) * 1e-9, P)
