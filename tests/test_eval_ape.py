@@ -94,3 +94,26 @@ def test_trajectory_checks_shapes_and_measures_paths():
     tr = Trajectory(np.arange(3.0), P)
     assert len(tr) == 3 and tr.path_length_m() == pytest.approx(7.0)
     assert not tr.poses.flags.writeable
+
+
+def test_lever_arm_and_clock_offset_of_a_position_tracker():
+    """A prism 14 cm off the base, on a clock 0.145 s late: both undone, the error vanishes."""
+    from msotq.eval.ape import ape_clock_offset, ape_in_gt_frame
+    from msotq.geometry.se3 import exp_so3
+
+    t = np.arange(0.0, 10.0, 0.05)
+    poses = np.tile(np.eye(4), (t.shape[0], 1, 1))
+    for k, tk in enumerate(t):
+        poses[k, :3, :3] = exp_so3(np.array([0.3 * np.sin(tk), 0.2 * np.cos(0.7 * tk), 0.8 * np.sin(0.5 * tk)]))
+        poses[k, :3, 3] = [np.sin(0.9 * tk), np.cos(0.6 * tk), 0.1 * tk]
+    T_base_prism = np.eye(4)
+    T_base_prism[:3, 3] = [0.0749, -0.0185, -0.1202]
+    est = Trajectory(t, poses)
+    gt_poses = np.tile(np.eye(4), (t.shape[0], 1, 1))
+    gt_poses[:, :3, 3] = (poses @ T_base_prism)[:, :3, 3]
+    assert ape_in_gt_frame(Trajectory(t, gt_poses), est, T_base_prism).rmse < 1e-9
+    assert ape_in_gt_frame(Trajectory(t, gt_poses), est).rmse > 0.02  # the lever arm, ignored
+    late = Trajectory(t + 0.145, gt_poses)
+    off = ape_clock_offset(late, est, T_base_prism)
+    # 1e-4 s grid; linear interpolation of a 20 Hz track of a ~1 m/s path: well under a millimetre
+    assert off.offset_s == pytest.approx(0.145, abs=2e-4) and off.result.rmse < 1e-3

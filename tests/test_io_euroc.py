@@ -140,23 +140,62 @@ def test_euroc_rectified_stereo_calibration_imu_and_truth(tmp_path):
     np.testing.assert_allclose(gt.poses[0][:2, 0], [0.0, 1.0], atol=1e-9)  # q_w-first: 90 deg about z
 
 
-def test_missing_right_image_file_is_named(tmp_path):
+def test_missing_image_files_skip_their_pairs_with_a_count(tmp_path, caplog):
     mav = make_euroc(tmp_path) / "mav0"
     victim = sorted((mav / "cam1" / "data").iterdir())[1]
     victim.unlink()
-    with pytest.raises(DataError, match=f"{victim.name}: right image listed in data.csv is missing"):
-        open_dataset(mav)
+    with open(mav / "cam0" / "data.csv", "a") as f:  # listed, never written (as in a cut-down copy)
+        f.write(f"{T0_NS + 10 * 50_000_000},{T0_NS + 10 * 50_000_000}.png\n")
+    with open(mav / "cam1" / "data.csv", "a") as f:
+        f.write(f"{T0_NS + 10 * 50_000_000},{T0_NS + 10 * 50_000_000}.png\n")
+    with caplog.at_level("WARNING", logger="msotq.io"):
+        ds = open_dataset(mav)
+    assert len(ds) == N_FRAMES - 1 and ds.stats["images_missing"] == 3
+    assert sum("listed but missing" in r.message for r in caplog.records) == 1
+    assert [p.stamp_s for p in ds.stereo_frames()] == pytest.approx([T0_NS * 1e-9, (T0_NS + 100_000_000) * 1e-9])
 
 
-def test_unpaired_timestamps_are_named(tmp_path):
+def test_unpaired_timestamps_are_skipped_and_counted(tmp_path):
     mav = make_euroc(tmp_path) / "mav0"
     csv = mav / "cam1" / "data.csv"
     lines = csv.read_text().splitlines()
     ns, name = lines[2].split(",")
     lines[2] = f"{int(ns) + 20_000_000},{name}"
     csv.write_text("\n".join(lines) + "\n")
-    with pytest.raises(DataError, match="cam1/data.csv: no right image within 1 ms"):
-        open_dataset(mav)
+    ds = open_dataset(mav)
+    assert len(ds) == N_FRAMES - 1 and ds.stats["stereo_unpaired"] == 2  # one left, one right
+
+
+def test_folder_without_mav0_level_and_without_imu(tmp_path, caplog):
+    seq = make_euroc(tmp_path)
+    flat = tmp_path / "flat"
+    (seq / "mav0").rename(flat)
+    for f in (flat / "imu0").iterdir():
+        f.unlink()
+    assert detect_format(flat) == "euroc"
+    with caplog.at_level("WARNING", logger="msotq.io"):
+        ds = open_dataset(flat)
+    assert ds.sensors == {"stereo"} and len(ds) == N_FRAMES and len(ds.imu()) == 0
+    assert any("no IMU" in r.message for r in caplog.records)
+
+
+def test_leica_positions_are_the_truth_without_the_state_estimate(tmp_path):
+    mav = make_euroc(tmp_path) / "mav0"
+    for f in (mav / "state_groundtruth_estimate0").iterdir():
+        f.unlink()
+    (mav / "leica0").mkdir()
+    (mav / "leica0" / "sensor.yaml").write_text(
+        "sensor_type: position\nT_BS:\n  cols: 4\n  rows: 4\n  data: [1.0, 0.0, 0.0, 7.48903e-02, 0.0, 1.0, 0.0, "
+        "-1.84772e-02, 0.0, 0.0, 1.0, -1.20209e-01, 0.0, 0.0, 0.0, 1.0]\n")
+    rows = ["#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m]"]
+    rows += [f"{T0_NS + k * 50_000_000},{4.78 + 0.01 * k},-1.81,0.84" for k in range(5)]
+    (mav / "leica0" / "data.csv").write_text("\n".join(rows) + "\n")
+    ds = open_dataset(mav.parent)
+    gt = ds.ground_truth()
+    assert ds.gt_positions_only and len(gt) == 5
+    np.testing.assert_allclose(gt.positions[2], [4.80, -1.81, 0.84])
+    np.testing.assert_allclose(gt.poses[:, :3, :3], np.tile(np.eye(3), (5, 1, 1)))
+    np.testing.assert_allclose(ds.T_base_gt[:3, 3], [0.0748903, -0.0184772, -0.120209])  # the prism's lever arm
 
 
 def test_unreadable_image_is_named(tmp_path):

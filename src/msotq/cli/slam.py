@@ -1,4 +1,4 @@
-"""`msotq slam DATA --mode auto|fused|lio|lo|vio|vo --out DIR`: odometry over a recording (thin over slam.runner)."""
+"""`msotq slam DATA --mode auto|fused|lio|lo|vio|vo|rgbd --out DIR`: odometry over a recording (thin over slam.runner)."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from msotq.cli.common import prepare_out_dir
 
 
 def slam(
-    data: Path = typer.Argument(..., help="Recording: sim folder, ROS 1/2 bag, KITTI sequence, EuRoC folder, "
-                                          "Ouster or Velodyne .pcap, folder of .pcd/.ply/.bin scans."),
+    data: Path = typer.Argument(..., help="Recording: sim folder, ROS 1/2 bag, KITTI sequence, EuRoC or TUM RGB-D "
+                                          "folder, Ouster or Velodyne .pcap, folder of .pcd/.ply/.bin scans."),
     mode: str = typer.Option("auto", "--mode", "-m",
-                             help="auto | fused | lio | lo | vio | vo. auto: fused with LiDAR, stereo and IMU, else the richest the data allows."),
+                             help="auto | fused | lio | lo | vio | vo | rgbd. auto: fused with LiDAR, stereo and IMU, else the richest the data allows."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
     no_deskew: bool = typer.Option(False, "--no-deskew", help="No de-skew (and no warning for clouds without per-point time)."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
@@ -41,7 +41,8 @@ def slam(
     if no_deskew:
         cfg = cfg.model_copy(update={"lio": cfg.lio.model_copy(update={"deskew": False})})
     out_dir = prepare_out_dir(out)
-    ds = open_dataset(data, lidar_topic=lidar_topic, imu_topic=imu_topic, deskew=not no_deskew, metadata=metadata)
+    ds = open_dataset(data, lidar_topic=lidar_topic, imu_topic=imu_topic, deskew=not no_deskew, metadata=metadata,
+                      tum_camera=cfg.vo.rgbd.tum_camera)
     res = run_odometry(ds, mode, cfg, out_dir, RunOptions(deskew=not no_deskew, backend=backend), progress=progress)
     traj = res.trajectory()
     typer.echo(f"{res.mode}: {len(traj)} poses, path {traj.path_length_m():.2f} m; wrote "

@@ -94,6 +94,27 @@ class WindowConfig(Section):
         "core", description="Solver: 'core' (C++, ~1 ms per window) or 'gtsam' (the same graph, its reference).")
 
 
+class RgbdConfig(Section):
+    """`--mode rgbd`: the stereo machinery with depth read from a registered depth image."""
+
+    virtual_baseline_m: float = Field(
+        0.5, gt=0, description="Baseline of the virtual right camera that turns depth into a right-image column "
+                               "for the window's stereo factors (ORB-SLAM2's bf), m: sets depth's weight there.")
+    min_depth_m: float = Field(0.3, gt=0, description="Nearest depth used, m (a Kinect sees from about 0.5 m).")
+    max_depth_m: float = Field(4.0, gt=0, description="Farthest depth used, m (Kinect noise grows as depth squared).")
+    max_depth_step: float = Field(
+        0.05, gt=0, description="Largest depth spread in a pixel's 3x3 neighbourhood, as a fraction of its depth: "
+                                "a point on a depth edge is not used.")
+    ransac_reproj_px: float = Field(
+        4.0, gt=0, description="RANSAC inlier threshold in this mode, px (replaces pose.ransac_reproj_px): a "
+                               "rolling-shutter, blurred Kinect image turning fast fits a rigid pose loosely.")
+    huber_px: float = Field(3.0, gt=0, description="Huber threshold of the pose refinement and the window in "
+                                                   "this mode, px (replaces pose.huber_px and window.huber_px).")
+    tum_camera: Literal["auto", "freiburg1", "freiburg2", "freiburg3"] = Field(
+        "auto", description="TUM RGB-D folders: the published intrinsics to use; auto reads the sequence name in "
+                            "groundtruth.txt's header.")
+
+
 class VoConfig(Section):
     """Stereo visual(-inertial) odometry: features, tracking, pose, keyframes, window and threads."""
 
@@ -103,6 +124,7 @@ class VoConfig(Section):
     pose: PoseConfig = Field(PoseConfig(), description="Pose estimation.")
     keyframe: KeyframeConfig = Field(KeyframeConfig(), description="Keyframe selection.")
     window: WindowConfig = Field(WindowConfig(), description="Local bundle adjustment.")
+    rgbd: RgbdConfig = Field(RgbdConfig(), description="RGB-D mode: depth from the depth image.")
     min_init_points: int = Field(30, ge=6, description="Stereo points needed to (re)start tracking.")
     min_texture_std: float = Field(
         3.0, ge=0, description="Grey-level standard deviation below which a view counts as blank.")

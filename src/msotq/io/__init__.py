@@ -3,8 +3,8 @@
 `open_dataset(path)` recognises the layout: our sim recording (`rosbag.SimRecording`), ROS 1/2
 bags (`rosbag.RosbagDataset`; of Ouster packets, `ouster_packets.OusterDataset`), Ouster and
 Velodyne pcaps (`ouster_packets.OusterDataset`, `velodyne.VelodynePcap`), KITTI odometry and raw
-(`kitti.KittiOdometry`, `kitti.KittiRaw`), EuRoC ASL, with or without `mav0/` (`euroc.EurocDataset`) and a folder of
-`.pcd`/`.ply`/`.bin` scans (`folder.ScanFolder`). docs/reference/io.md has the table.
+(`kitti.KittiOdometry`, `kitti.KittiRaw`), EuRoC ASL with or without `mav0/` (`euroc.EurocDataset`),
+TUM RGB-D (`tum_rgbd.TumRgbdDataset`) and a folder of `.pcd`/`.ply`/`.bin` scans (`folder.ScanFolder`). docs/reference/io.md has the table.
 """
 
 from __future__ import annotations
@@ -20,16 +20,18 @@ from msotq.io.ouster_packets import OusterDataset, find_metadata, is_ouster_pack
 from msotq.io.pcap_file import inspect_pcap
 from msotq.io.rosbag import RosbagDataset, SimRecording
 from msotq.io.velodyne import VelodynePcap
+from msotq.io.tum_rgbd import TumRgbdDataset
 
 _LAYOUTS = ("a sim recording (bag/ + calibration.yaml [+ gt_base.tum]), a ROS 1 .bag file, a ROS 2 bag "
             "folder (metadata.yaml + .db3/.mcap), a KITTI odometry sequence (velodyne/ or image_0/ + "
             "times.txt + calib.txt), a KITTI raw drive (velodyne_points/ + oxts/), an EuRoC mav0 folder, "
-            "an Ouster .pcap with its metadata .json, a Velodyne .pcap, or a folder of .pcd/.ply/.bin scans")
+            "a TUM RGB-D folder (rgb.txt + depth.txt), an Ouster .pcap with its metadata .json, a Velodyne "
+            ".pcap, or a folder of .pcd/.ply/.bin scans")
 
 
 def detect_format(path: str | Path, metadata: str | Path | None = None) -> str:
-    """The layout name of `path`: sim, rosbag1, rosbag2, kitti_odometry, kitti_raw, euroc, ouster_pcap,
-    velodyne_pcap, scan_folder. (A bag of Ouster packets is told apart once it is open.)"""
+    """The layout name of `path`: sim, rosbag1, rosbag2, kitti_odometry, kitti_raw, euroc, tum_rgbd,
+    ouster_pcap, velodyne_pcap, scan_folder. (A bag of Ouster packets is told apart once it is open.)"""
     p = Path(path)
     if not p.exists():
         raise DataError(f"{p}: no such file or folder; expected {_LAYOUTS}")
@@ -49,6 +51,8 @@ def detect_format(path: str | Path, metadata: str | Path | None = None) -> str:
     if (p / "mav0").is_dir() or (p.name == "mav0" and (p / "cam0").is_dir()) or \
             ((p / "cam0" / "data.csv").is_file() and (p / "cam1" / "data.csv").is_file()):
         return "euroc"
+    if (p / "rgb.txt").is_file() and (p / "depth.txt").is_file():
+        return "tum_rgbd"
     if (p / "times.txt").is_file() and ((p / "velodyne").is_dir() or (p / "image_0").is_dir()):
         return "kitti_odometry"
     if (p / "velodyne_points").is_dir() or (p / "oxts").is_dir():
@@ -86,9 +90,11 @@ def _pcap_kind(p: Path, metadata: str | Path | None) -> str:
 def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic: str | None = None,
                  left_topic: str | None = None, right_topic: str | None = None,
                  time_field: str | None = None, time_unit: str | None = None,
-                 deskew: bool = True, metadata: str | Path | None = None) -> Dataset:
+                 deskew: bool = True, metadata: str | Path | None = None,
+                 tum_camera: str | None = None) -> Dataset:
     """Open any supported recording; `time_field`/`time_unit` ('s'..'ns') override per-point time detection
-    (none: offsets 0, a warning unless `deskew=False`); `metadata`: an Ouster JSON, else found."""
+    (none: offsets 0, a warning unless `deskew=False`); `metadata`: an Ouster JSON, else found;
+    `tum_camera`: freiburg1|2|3 (or auto) for a TUM RGB-D folder's published intrinsics."""
     p = Path(path)
     fmt = detect_format(p, metadata)
     if fmt in ("sim", "rosbag1", "rosbag2"):
@@ -112,6 +118,8 @@ def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic:
         return KittiRaw(p)
     if fmt == "euroc":
         return EurocDataset(p)
+    if fmt == "tum_rgbd":
+        return TumRgbdDataset(p, camera=tum_camera)
     return ScanFolder(p, time_field=time_field, time_unit=time_unit, deskew=deskew)
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import logging
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -18,6 +19,8 @@ import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.types import ImuBatch, ImuSample, LidarScan, RgbdFrame, StereoPair, Trajectory
+
+log = logging.getLogger(__name__)
 
 Event = Union[LidarScan, ImuSample, StereoPair, RgbdFrame]
 SENSORS = frozenset({"lidar", "imu", "stereo", "rgbd"})
@@ -57,6 +60,42 @@ def record_imu_gaps(stats: dict, stamps_s: np.ndarray, threshold_s: float = IMU_
     stats["imu_gap_max_s"] = max(float(stats["imu_gap_max_s"]), float(dt.max()))
     for i in np.flatnonzero(dt > threshold_s):
         stats["imu_gaps"].append((float(stamps_s[i]), float(dt[i])))
+
+
+def nearest_pairs(stamps_a: np.ndarray, stamps_b: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """One-to-one (i_a, i_b) of stamps within `tol` (same unit), closest pairs first, as TUM's
+    `associate.py` does; pairs come in a's order."""
+    a, b = np.asarray(stamps_a), np.asarray(stamps_b)
+    order = np.argsort(b, kind="stable")
+    sb = b[order]
+    lo, hi = np.searchsorted(sb, a - tol, "left"), np.searchsorted(sb, a + tol, "right")
+    cand = [(abs(int(sb[k]) - int(a[i])) if a.dtype.kind == "i" else abs(float(sb[k]) - float(a[i])), i, k)
+            for i in range(a.shape[0]) for k in range(int(lo[i]), int(hi[i]))]
+    match = np.full(a.shape[0], -1)
+    used = np.zeros(b.shape[0], dtype=bool)
+    for _, i, k in sorted(cand):
+        if match[i] < 0 and not used[k]:
+            match[i], used[k] = k, True
+    ia = np.flatnonzero(match >= 0)
+    return ia, order[match[ia]]
+
+
+def files_present(rows: list[tuple], stats: dict, what: str) -> list[tuple]:
+    """The rows (stamp, file, file, ...) whose files all exist. The missing ones are counted in
+    `stats['images_missing']` and named once in a warning; their rows are skipped."""
+    kept, missing, first = [], 0, None
+    for row in rows:
+        gone = [f for f in row[1:] if not Path(f).is_file()]
+        if gone:
+            missing += len(gone)
+            first = first or gone[0]
+        else:
+            kept.append(row)
+    stats["images_missing"] = stats.get("images_missing", 0) + missing
+    if missing:
+        log.warning("%s: %s listed but missing; %d such files, their %d frames skipped",
+                    first, what, missing, len(rows) - len(kept))
+    return kept
 
 
 class MonotonicFilter:

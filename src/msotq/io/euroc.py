@@ -21,7 +21,7 @@ import yaml
 
 from msotq.calibration import Calibration
 from msotq.errors import DataError
-from msotq.io.base import Dataset, MonotonicFilter, record_imu_gaps
+from msotq.io.base import Dataset, MonotonicFilter, files_present, nearest_pairs, record_imu_gaps
 from msotq.types import CameraInfo, ImuBatch, StereoPair, Trajectory
 
 log = logging.getLogger(__name__)
@@ -116,41 +116,11 @@ def pair_by_stamp(ns0: np.ndarray, files0: list[Path], ns1: np.ndarray, files1: 
     number of images on either side left without a partner (warned about once)."""
     if ns1.shape[0] == 0:
         raise DataError(f"{csv1}: no right images; expected one per left image")
-    order1 = np.argsort(ns1, kind="stable")
-    s1 = ns1[order1]
-    j = np.clip(np.searchsorted(s1, ns0), 1, max(s1.shape[0] - 1, 1)) if s1.shape[0] > 1 else np.zeros_like(ns0)
-    prev = np.maximum(j - 1, 0)
-    best = np.where(np.abs(s1[prev] - ns0) <= np.abs(s1[j] - ns0), prev, j)
-    ok = np.abs(s1[best] - ns0) <= _PAIR_TOL_NS
-    # Each right image serves one left image: the first claim keeps it.
-    _, first = np.unique(np.where(ok, best, -1 - np.arange(ns0.shape[0])), return_index=True)
-    taken = np.zeros(ns0.shape[0], dtype=bool)
-    taken[first] = True
-    ok &= taken
-    pairs = [(int(ns0[i]), files0[i], files1[int(order1[best[i]])]) for i in np.flatnonzero(ok)]
-    unpaired = int(ns0.shape[0] - ok.sum()) + int(ns1.shape[0] - ok.sum())
+    i0, i1 = nearest_pairs(ns0, ns1, _PAIR_TOL_NS)
+    unpaired = int(ns0.shape[0] + ns1.shape[0] - 2 * i0.shape[0])
     if unpaired:
-        i = int(np.flatnonzero(~ok)[0]) if (~ok).any() else None
-        first_bad = f"; first: left image {files0[i].name}" if i is not None else ""
-        log.warning("%s: %d images without a partner within 1 ms on the other side, skipped%s",
-                    csv1, unpaired, first_bad)
-    return pairs, unpaired
-
-
-def _present(pairs: list[tuple[int, Path, Path]]) -> tuple[list[tuple[float, Path, Path]], int]:
-    """The pairs whose two files exist, and the count of listed files that do not."""
-    kept, missing, first = [], 0, None
-    for t, f0, f1 in pairs:
-        gone = [f for f in (f0, f1) if not f.is_file()]
-        if gone:
-            missing += len(gone)
-            first = first or gone[0]
-            continue
-        kept.append((float(t) * 1e-9, f0, f1))
-    if missing:
-        log.warning("%s: image listed in data.csv is missing; %d such files, their %d pairs skipped",
-                    first, missing, len(pairs) - len(kept))
-    return kept, missing
+        log.warning("%s: %d images without a partner within 1 ms on the other side, skipped", csv1, unpaired)
+    return [(int(ns0[i]), files0[i], files1[j]) for i, j in zip(i0.tolist(), i1.tolist())], unpaired
 
 
 class EurocDataset(Dataset):
@@ -189,7 +159,6 @@ class EurocDataset(Dataset):
         ns0, files0 = _stamped_images(cam0)
         ns1, files1 = _stamped_images(cam1)
         pairs, unpaired = pair_by_stamp(ns0, files0, ns1, files1, cam1 / "data.csv")
-        self._pairs, missing = _present(pairs)
         self._imu_csv = mav / "imu0" / "data.csv"
         T_B_imu = np.eye(4)
         sensors = {"stereo"}
@@ -203,6 +172,8 @@ class EurocDataset(Dataset):
                                   T_base_cam_right=T_B_c1 @ T_c1_rect, cam_left=cam_left,
                                   stereo_baseline_m=baseline_m)
         super().__init__(root, calibration, sensors)
+        self._pairs = [(t * 1e-9, f0, f1) for t, f0, f1 in files_present(pairs, self.stats, "image in data.csv")]
+        missing = self.stats["images_missing"]
         leica = mav / "leica0"
         if not (mav / "state_groundtruth_estimate0" / "data.csv").is_file() and (leica / "data.csv").is_file():
             # The prism sits some 14 cm from B: an estimate is compared at T_world_base @ T_base_gt.
@@ -212,7 +183,6 @@ class EurocDataset(Dataset):
             else:
                 log.warning("%s: missing; the Leica prism's lever arm is taken as zero", leica / "sensor.yaml")
         self.stats["stereo_unpaired"] = unpaired
-        self.stats["images_missing"] = missing
         if not self._pairs:
             raise DataError(f"{cam0 / 'data.csv'}: no stereo pair with both image files present "
                             f"({missing} listed images missing, {unpaired} unpaired)")

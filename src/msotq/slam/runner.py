@@ -25,7 +25,7 @@ from msotq.io.pcd import write_pcd
 from msotq.io.tum import write_kitti, write_tum
 from msotq.slam.fused_driver import make_fused_driver
 from msotq.slam.lidar_driver import make_lidar_driver
-from msotq.slam.vo_driver import make_vio_driver, make_vo_driver
+from msotq.slam.vo_driver import make_rgbd_driver, make_vio_driver, make_vo_driver
 from msotq.types import LidarScan, PoseEstimate, Trajectory
 
 log = logging.getLogger(__name__)
@@ -54,10 +54,11 @@ MODES = MappingProxyType({
     "lo": partial(make_lidar_driver, mode="lo"),
     "vo": make_vo_driver,
     "vio": make_vio_driver,
+    "rgbd": make_rgbd_driver,
     "fused": make_fused_driver,
 })
 _NEEDS = MappingProxyType({"lio": {"lidar", "imu"}, "lo": {"lidar"}, "vo": {"stereo"}, "vio": {"stereo", "imu"},
-                           "fused": {"lidar", "stereo", "imu"}})
+                           "rgbd": {"rgbd"}, "fused": {"lidar", "stereo", "imu"}})
 
 
 @dataclass
@@ -82,7 +83,7 @@ class RunResult:
 def auto_mode(sensors: frozenset[str]) -> str:
     """The richest mode the data supports: fused with LiDAR, stereo and IMU."""
     s = set(sensors)
-    for mode in ("fused", "lio", "vio", "lo", "vo"):
+    for mode in ("fused", "lio", "vio", "lo", "vo", "rgbd"):
         if _NEEDS[mode] <= s:
             return mode
     return "lio"  # choose_mode then names what is missing

@@ -104,24 +104,21 @@ class StereoVO:
     """Stereo VO (use_imu=False) or VIO (gyro-aided, use_imu=True) on rectified pairs."""
 
     def __init__(self, cfg: VoConfig, calibration: Calibration, use_imu: bool) -> None:
-        cam = calibration.cam_left
-        if cam is None:
-            raise InputError("calibration: field 'cam_left': expected the rectified stereo intrinsics, got none")
-        if not calibration.stereo_baseline_m > 0:
-            raise InputError(f"calibration: field 'stereo_baseline_m': expected > 0, "
-                             f"got {calibration.stereo_baseline_m}")
+        cam, baseline_m, T_base_cam = self._camera(cfg, calibration)
         self.cfg = cfg
         self.use_imu = use_imu
         if cfg.opencv_threads:
             cv2.setNumThreads(cfg.opencv_threads)
         self.K = cam.K.copy()
         self._hw = (int(cam.height), int(cam.width))
-        self.baseline_m = float(calibration.stereo_baseline_m)
-        self.T_base_cam = np.asarray(calibration.T_base_cam_left, dtype=np.float64)
+        self.baseline_m = float(baseline_m)
+        self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         self.T_cam_base = inv_se3(self.T_base_cam)
         T_cam_imu = self.T_cam_base @ np.asarray(calibration.T_base_imu)
         self.R_cam_imu = T_cam_imu[:3, :3]
         self.R_base_imu = np.asarray(calibration.T_base_imu)[:3, :3]
+        self._depth_range_m = (cfg.stereo.min_depth_m, cfg.stereo.max_depth_m)
+        self._right_is_image = True  # the second view is a right image (not a depth map)
         self._detector = OrbDetector(cfg.orb)
         self._detector_right = OrbDetector(cfg.orb)  # its own cv2.ORB: it may run on another thread
         self._rng = np.random.default_rng(0)
@@ -145,6 +142,16 @@ class StereoVO:
         """The VO (or VIO with `use_imu`) of the `vo` section and the stereo calibration."""
         return cls(cfg, calibration, use_imu)
 
+    @staticmethod
+    def _camera(cfg: VoConfig, calibration: Calibration):
+        """(intrinsics, baseline in m, T_base_cam) of the left camera of the rectified pair."""
+        if calibration.cam_left is None:
+            raise InputError("calibration: field 'cam_left': expected the rectified stereo intrinsics, got none")
+        if not calibration.stereo_baseline_m > 0:
+            raise InputError(f"calibration: field 'stereo_baseline_m': expected > 0, "
+                             f"got {calibration.stereo_baseline_m}")
+        return calibration.cam_left, calibration.stereo_baseline_m, calibration.T_base_cam_left
+
     # -- state ------------------------------------------------------------------------
     def _reset_map(self) -> None:
         self._landmarks: dict[int, np.ndarray] = {}
@@ -159,6 +166,13 @@ class StereoVO:
         self._R_since_kf_gyro = np.eye(3)
 
     # -- the one method ---------------------------------------------------------------
+    def _views(self, frame: StereoPair) -> tuple[np.ndarray, np.ndarray]:
+        """(grey left image, what gives depth: the grey right image)."""
+        if frame.left.shape[:2] != self._hw:
+            raise InputError(f"StereoPair.left: expected {self._hw[1]}x{self._hw[0]} pixels "
+                             f"(calibration cam_left), got {frame.left.shape[1]}x{frame.left.shape[0]}")
+        return to_grey(frame.left), to_grey(frame.right)
+
     def process(self, pair: StereoPair, imu: ImuBatch | None = None) -> PoseEstimate:
         """The base pose in the world for this pair. `imu` holds (at least) the samples since
         the previous pair; it is ignored in VO mode."""
@@ -167,11 +181,9 @@ class StereoVO:
         stamp = float(pair.stamp_s)
         self._stamp = stamp
         if self._prev_stamp is not None and stamp <= self._prev_stamp:
-            raise InputError(f"StereoPair.stamp_s: expected increasing stamps, got {stamp} after {self._prev_stamp}")
-        if pair.left.shape[:2] != self._hw:
-            raise InputError(f"StereoPair.left: expected {self._hw[1]}x{self._hw[0]} pixels "
-                             f"(calibration cam_left), got {pair.left.shape[1]}x{pair.left.shape[0]}")
-        grey_l, grey_r = to_grey(pair.left), to_grey(pair.right)
+            raise InputError(f"{type(pair).__name__}.stamp_s: expected increasing stamps, got {stamp} "
+                             f"after {self._prev_stamp}")
+        grey_l, grey_r = self._views(pair)
         imu = imu if (imu is not None and self.use_imu) else None
 
         R_prev_cur_cam = None  # gyro rotation of the left camera since the previous frame
@@ -368,37 +380,22 @@ class StereoVO:
                       track_xy: np.ndarray, R_prev_cur_cam: np.ndarray | None) -> int:
         """Stereo-observe the tracked points, add new ORB stereo points, run the window BA.
         Returns the number of points the new keyframe tracks."""
-        sc = self.cfg.stereo
-        fx = self.K[0, 0]
         T_wc = self._T_world_cam
-        T_cw = inv_se3(T_wc)
         # The right image's features depend on nothing below: found meanwhile, elsewhere.
-        right_job = _orb_pool().submit(self._detector_right.detect, grey_r) if self.cfg.stereo_orb_thread else None
-        # 1. Right-image positions of the tracked points, guided by their predicted depth.
-        obs_r = np.full(len(track_ids), np.nan)
-        if len(track_ids):
-            X = np.stack([self._landmarks[j] for j in track_ids.tolist()])
-            z = (X @ T_cw[:3, :3].T + T_cw[:3, 3])[:, 2]
-            guess = track_xy.copy()
-            guess[:, 0] -= fx * self.baseline_m / np.maximum(z, sc.min_depth_m)
-            xr, ok = refine_right_klt(grey_l, grey_r, track_xy, guess, max_row_diff_px=sc.max_row_diff_px)
-            d = track_xy[:, 0] - xr[:, 0]
-            ok &= (d >= sc.min_disparity_px) & (d <= fx * self.baseline_m / sc.min_depth_m)
-            obs_r[ok] = xr[ok, 0]
-        # 2. New ORB stereo points away from the tracked ones.
+        right_job = _orb_pool().submit(self._detector_right.detect, grey_r) \
+            if self.cfg.stereo_orb_thread and self._right_is_image else None
+        # 1. Right-image positions of the tracked points.
+        obs_r = self._right_u_of_tracked(grey_l, grey_r, track_ids, track_xy)
+        # 2. New stereo points away from the tracked ones.
         mask = np.full(grey_l.shape[:2], 255, dtype=np.uint8)
         r = int(self.cfg.keyframe.min_new_point_spacing_px)
         for x, y in track_xy.astype(int):
             cv2.circle(mask, (int(x), int(y)), r, 0, -1)
         fl = self._detector.detect(grey_l, mask)
-        fr = right_job.result() if right_job is not None else self._detector_right.detect(grey_r)
-        m = match_stereo(fl, fr, sc, fx, self.baseline_m)
-        xl, xr0 = fl.xy_px[m.left_idx], fr.xy_px[m.right_idx]
-        xr, ok = refine_right_klt(grey_l, grey_r, xl, xr0, max_row_diff_px=sc.max_row_diff_px)
-        xl, xr = xl[ok], xr[ok]
-        xr[:, 1] = xl[:, 1]  # rectified: the same row by construction
+        xl, xr = self._new_stereo_points(grey_l, grey_r, fl, right_job)
+        min_z, max_z = self._depth_range_m
         P_cam = triangulate(xl, xr, self.K, self.baseline_m) if len(xl) else np.zeros((0, 3))
-        good = np.isfinite(P_cam).all(1) & (P_cam[:, 2] >= sc.min_depth_m) & (P_cam[:, 2] <= sc.max_depth_m) \
+        good = np.isfinite(P_cam).all(1) & (P_cam[:, 2] >= min_z) & (P_cam[:, 2] <= max_z) \
             if len(xl) else np.zeros(0, dtype=bool)
         xl, xr, P_cam = xl[good], xr[good], P_cam[good]
         new_ids = np.arange(self._next_landmark_id, self._next_landmark_id + len(xl))
@@ -427,6 +424,34 @@ class StereoVO:
         self._R_since_kf_gyro = np.eye(3)
         self._forget_landmarks()
         return len(ids)
+
+    def _right_u_of_tracked(self, grey_l: np.ndarray, grey_r: np.ndarray, track_ids: np.ndarray,
+                            track_xy: np.ndarray) -> np.ndarray:
+        """Right-image column of each tracked point (NaN where not found), KLT from its predicted depth."""
+        sc, fx = self.cfg.stereo, self.K[0, 0]
+        obs_r = np.full(len(track_ids), np.nan)
+        if len(track_ids):
+            T_cw = inv_se3(self._T_world_cam)
+            X = np.stack([self._landmarks[j] for j in track_ids.tolist()])
+            z = (X @ T_cw[:3, :3].T + T_cw[:3, 3])[:, 2]
+            guess = track_xy.copy()
+            guess[:, 0] -= fx * self.baseline_m / np.maximum(z, sc.min_depth_m)
+            xr, ok = refine_right_klt(grey_l, grey_r, track_xy, guess, max_row_diff_px=sc.max_row_diff_px)
+            d = track_xy[:, 0] - xr[:, 0]
+            ok &= (d >= sc.min_disparity_px) & (d <= fx * self.baseline_m / sc.min_depth_m)
+            obs_r[ok] = xr[ok, 0]
+        return obs_r
+
+    def _new_stereo_points(self, grey_l: np.ndarray, grey_r: np.ndarray, fl, right_job) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right pixels (N, 2) of the new left features matched in the right image."""
+        sc, fx = self.cfg.stereo, self.K[0, 0]
+        fr = right_job.result() if right_job is not None else self._detector_right.detect(grey_r)
+        m = match_stereo(fl, fr, sc, fx, self.baseline_m)
+        xl, xr0 = fl.xy_px[m.left_idx], fr.xy_px[m.right_idx]
+        xr, ok = refine_right_klt(grey_l, grey_r, xl, xr0, max_row_diff_px=sc.max_row_diff_px)
+        xl, xr = xl[ok], xr[ok]
+        xr[:, 1] = xl[:, 1]  # rectified: the same row by construction
+        return xl, xr
 
     def _run_window(self) -> None:
         w = self.cfg.window

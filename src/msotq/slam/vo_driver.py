@@ -1,4 +1,4 @@
-"""`msotq slam --mode vo|vio`: feeds a Dataset's events to `StereoVO` (the runner's driver).
+"""`msotq slam --mode vo|vio|rgbd`: feeds a Dataset's events to `StereoVO` / `RgbdVO` (the runner's driver).
 
 IMU samples are buffered between stereo pairs; each pair is processed with the samples since
 the previous one (plus the last one before it, so that the gyro covers the whole interval).
@@ -14,7 +14,8 @@ import numpy as np
 
 from msotq.slam.imu_propagation import ImuBuffer
 from msotq.slam.vo import StereoVO
-from msotq.types import ImuSample, PoseEstimate, StereoPair
+from msotq.slam.vo_rgbd import RgbdVO
+from msotq.types import ImuSample, PoseEstimate, RgbdFrame, StereoPair
 
 
 class StereoOdometryDriver:
@@ -29,7 +30,7 @@ class StereoOdometryDriver:
         if isinstance(event, ImuSample):
             self._imu.add(event)
             return None
-        if not isinstance(event, StereoPair):
+        if not isinstance(event, (StereoPair, RgbdFrame)):
             return None
         batch = self._imu.take()
         t0 = time.perf_counter()
@@ -55,3 +56,7 @@ def make_vo_driver(cfg, dataset, opts) -> StereoOdometryDriver:
 
 def make_vio_driver(cfg, dataset, opts) -> StereoOdometryDriver:
     return StereoOdometryDriver(StereoVO.from_config(cfg.vo, dataset.calibration, use_imu=True))
+
+
+def make_rgbd_driver(cfg, dataset, opts) -> StereoOdometryDriver:
+    return StereoOdometryDriver(RgbdVO.from_config(cfg.vo, dataset.calibration))
