@@ -72,14 +72,16 @@ void register_lio(py::module_& m) {
       [](const IkdTree& tree, const ArrayD& points, const ArrayD& R_world_body,
          const ArrayD& p_world_body, const py::object& R_body_lidar, const py::object& p_body_lidar,
          bool estimate_extrinsic, int n_neighbours, double max_neighbour_sq_dist_m2,
-         double plane_threshold_m, double point_noise_m2, bool return_rows) {
+         double plane_threshold_m, double point_noise_m2, bool return_rows, double max_correspondence_m,
+         double kernel_scale_m) {
         require_cols(points, 3, "point_to_plane_terms points");
         if (R_world_body.size() != 9) throw std::invalid_argument("point_to_plane_terms: R_world_body must be 3x3");
         if (p_world_body.size() != 3) throw std::invalid_argument("point_to_plane_terms: p_world_body must have 3 entries");
         ArrayD keep_R, keep_p;
         const double* R_bl = optional_array(R_body_lidar, 9, "R_body_lidar", keep_R);
         const double* p_bl = optional_array(p_body_lidar, 3, "p_body_lidar", keep_p);
-        PlaneFitParams params{n_neighbours, max_neighbour_sq_dist_m2, plane_threshold_m, point_noise_m2};
+        PlaneFitParams params{n_neighbours, max_neighbour_sq_dist_m2, plane_threshold_m, point_noise_m2,
+                              max_correspondence_m, kernel_scale_m};
         PlaneTerms t;
         {
           py::gil_scoped_release release;
@@ -106,6 +108,7 @@ void register_lio(py::module_& m) {
       py::arg("estimate_extrinsic") = false, py::arg("n_neighbours") = 5,
       py::arg("max_neighbour_sq_dist_m2") = 5.0, py::arg("plane_threshold_m") = 0.1,
       py::arg("point_noise_m2") = 0.001, py::arg("return_rows") = false,
+      py::arg("max_correspondence_m") = 0.0, py::arg("kernel_scale_m") = 0.0,
       "Point-to-plane residuals against the map and their normal equations (see lio.hpp).");
   m.def(
       "fit_plane_pca",
@@ -213,7 +216,7 @@ void register_lio(py::module_& m) {
       [](const IkdTree& tree, const ArrayD& points, const ArrayD& R0, const ArrayD& p0, const ArrayD& extra0,
          const ArrayD& P0, int n_neighbours, double max_neighbour_sq_dist_m2, double plane_threshold_m,
          double point_noise_m2, int max_iterations, double convergence_threshold, std::int64_t min_points,
-         double reuse_radius_m) {
+         double reuse_radius_m, double max_correspondence_m, double kernel_scale_m) {
         const char* fn = "iekf_update";
         require_cols(points, 3, "iekf_update points");
         const py::ssize_t n_extra = extra0.size();
@@ -223,7 +226,8 @@ void register_lio(py::module_& m) {
         const double* pd = sized(p0, 3, fn, "p0");
         const double* Pd = sized(P0, dim * dim, fn, "P0 (dim x dim)");
         IekfParams params;
-        params.plane = PlaneFitParams{n_neighbours, max_neighbour_sq_dist_m2, plane_threshold_m, point_noise_m2};
+        params.plane = PlaneFitParams{n_neighbours, max_neighbour_sq_dist_m2, plane_threshold_m, point_noise_m2,
+                                      max_correspondence_m, kernel_scale_m};
         params.max_iterations = max_iterations;
         params.convergence_threshold = convergence_threshold;
         params.min_points = min_points;
@@ -238,6 +242,7 @@ void register_lio(py::module_& m) {
         d["p"] = vec_array(r.p, 3);
         d["extra"] = vec_array(r.extra.data(), static_cast<py::ssize_t>(r.extra.size()));
         d["P"] = mat_array(r.P.data(), dim, dim);
+        d["information"] = mat_array(r.info.data(), 6, 6);
         d["iterations"] = r.iterations;
         d["n_valid"] = r.n_valid;
         d["sum_sq_residual_m2"] = r.sum_sq_residual_m2;
@@ -249,7 +254,8 @@ void register_lio(py::module_& m) {
       py::arg("tree"), py::arg("points"), py::arg("R0"), py::arg("p0"), py::arg("extra0"), py::arg("P0"),
       py::arg("n_neighbours") = 5, py::arg("max_neighbour_sq_dist_m2") = 5.0, py::arg("plane_threshold_m") = 0.1,
       py::arg("point_noise_m2") = 0.001, py::arg("max_iterations") = 4, py::arg("convergence_threshold") = 0.001,
-      py::arg("min_points") = 20, py::arg("reuse_radius_m") = 0.0, "FAST-LIO2's iterated update, all iterations in one call (see lio.hpp).");
+      py::arg("min_points") = 20, py::arg("reuse_radius_m") = 0.0, py::arg("max_correspondence_m") = 0.0,
+      py::arg("kernel_scale_m") = 0.0, "FAST-LIO2's iterated update, all iterations in one call (see lio.hpp).");
   m.def(
       "exp_so3",
       [](const ArrayD& w) {

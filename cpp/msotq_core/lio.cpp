@@ -167,6 +167,9 @@ PlaneTerms terms_impl(const IkdTree& tree, const double* points, std::int64_t n,
   const char* fn = "point_to_plane_terms";
   if (params.n_neighbours < 3)
     throw std::invalid_argument(std::string(fn) + ": n_neighbours must be >= 3 to fit a plane");
+  if (!(params.max_correspondence_m >= 0) || !std::isfinite(params.max_correspondence_m) ||
+      !(params.kernel_scale_m >= 0) || !std::isfinite(params.kernel_scale_m))
+    throw std::invalid_argument(std::string(fn) + ": max_correspondence_m and kernel_scale_m must be finite and >= 0");
   if (!(params.max_neighbour_sq_dist_m2 > 0) || !(params.plane_threshold_m > 0) ||
       !(params.point_noise_m2 > 0) || !std::isfinite(params.max_neighbour_sq_dist_m2) ||
       !std::isfinite(params.plane_threshold_m) || !std::isfinite(params.point_noise_m2))
@@ -314,11 +317,28 @@ PlaneTerms terms_impl(const IkdTree& tree, const double* points, std::int64_t n,
     }
     const double* pw = &world[3 * i];
     const double r = nrm[0] * pw[0] + nrm[1] * pw[1] + nrm[2] * pw[2] + d;
-    // ... and a residual small for the point's range: s = 1 - 0.9 |r| / sqrt(|p|) > 0.9.
     const double* p_in = &points[3 * i];
-    const double range = std::sqrt(p_in[0] * p_in[0] + p_in[1] * p_in[1] + p_in[2] * p_in[2]);
-    const double s = 1.0 - 0.9 * std::fabs(r) / std::sqrt(std::max(range, 1e-12));
-    if (!(s > 0.9)) continue;
+    if (params.max_correspondence_m > 0.0) {
+      // ... and, with an adaptive threshold, |r| and the nearest neighbour within it ...
+      if (!(std::fabs(r) <= params.max_correspondence_m)) continue;
+      double nearest = kInfD;
+      for (int j = 0; j < k; ++j) {
+        const double* q = &nb[3 * j];
+        nearest = std::min(nearest, (q[0] - pw[0]) * (q[0] - pw[0]) + (q[1] - pw[1]) * (q[1] - pw[1]) +
+                                        (q[2] - pw[2]) * (q[2] - pw[2]));
+      }
+      if (!(nearest <= params.max_correspondence_m * params.max_correspondence_m)) continue;
+    } else {
+      // ... or a residual small for the point's range: s = 1 - 0.9 |r| / sqrt(|p|) > 0.9.
+      const double range = std::sqrt(p_in[0] * p_in[0] + p_in[1] * p_in[1] + p_in[2] * p_in[2]);
+      const double s = 1.0 - 0.9 * std::fabs(r) / std::sqrt(std::max(range, 1e-12));
+      if (!(s > 0.9)) continue;
+    }
+    double wgt = 1.0;
+    if (params.kernel_scale_m > 0.0) {
+      const double c2 = params.kernel_scale_m * params.kernel_scale_m;
+      wgt = (c2 / (c2 + r * r)) * (c2 / (c2 + r * r));
+    }
     // dr/ddθ = (p_body x Rᵀn)ᵀ, dr/ddp = nᵀ, dr/ddθ_bl = (p_lidar x R_blᵀRᵀn)ᵀ, dr/ddp_bl = (Rᵀn)ᵀ.
     double c[3];
     mat_t_vec(R_world_body, nrm, c);
@@ -335,8 +355,8 @@ PlaneTerms terms_impl(const IkdTree& tree, const double* points, std::int64_t n,
       h[11] = c[2];
     }
     for (int a = 0; a < dim; ++a) {
-      out.HtRinvz[a] += h[a] * r;
-      for (int b = a; b < dim; ++b) out.HtRinvH[a * dim + b] += h[a] * h[b];
+      out.HtRinvz[a] += wgt * h[a] * r;
+      for (int b = a; b < dim; ++b) out.HtRinvH[a * dim + b] += wgt * h[a] * h[b];
     }
     ++out.n_valid;
     out.sum_sq_residual_m2 += r * r;
@@ -689,6 +709,7 @@ IekfResult iekf_update(const IkdTree& tree, const double* points_body, std::int6
   std::copy(R0, R0 + 9, res.R);
   std::copy(p0, p0 + 3, res.p);
   res.extra.assign(extra0, extra0 + n_extra);
+  res.info.assign(36, 0.0);
   std::vector<double> A(P0_inv), L(dim * dim), dx(dim), b(dim);
   Correspondences cache;
   for (int it = 0; it < params.max_iterations; ++it) {
@@ -697,6 +718,7 @@ IekfResult iekf_update(const IkdTree& tree, const double* points_body, std::int6
     res.iterations = it + 1;
     res.n_valid = t.n_valid;
     res.sum_sq_residual_m2 = t.sum_sq_residual_m2;
+    res.info = t.HtRinvH;
     if (t.n_valid < params.min_points) {
       res.degenerate = true;
       break;

@@ -18,6 +18,11 @@ struct PlaneFitParams {
   double max_neighbour_sq_dist_m2 = 5.0;  // reject when the farthest neighbour is beyond
   double plane_threshold_m = 0.1;         // reject when any neighbour is farther from the plane
   double point_noise_m2 = 0.001;          // variance of one residual (R)
+  // > 0: accept a residual when |r| and the nearest neighbour's distance are within this (an
+  // adaptive threshold, as KISS-ICP's) instead of FAST-LIO2's range score; 0: the range score.
+  double max_correspondence_m = 0.0;
+  // > 0: Geman-McClure weights w = (c² / (c² + r²))² with c this scale, m; 0: unweighted.
+  double kernel_scale_m = 0.0;
 };
 
 struct PlaneTerms {
@@ -115,6 +120,7 @@ struct IekfResult {
   double R[9], p[3];
   std::vector<double> extra;  // the rest of the state (v, bg, ba, g for dim 18)
   std::vector<double> P;      // dim x dim
+  std::vector<double> info;   // 6 x 6: the pose block of HᵀR⁻¹H at the last linearisation
   int iterations = 0;
   std::int64_t n_valid = 0;
   double sum_sq_residual_m2 = 0.0;

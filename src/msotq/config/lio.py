@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from msotq.config.base import Section
+
+Auto = Literal["auto"]
 
 
 class LioConfig(Section):
@@ -13,15 +17,20 @@ class LioConfig(Section):
     # Preprocessing
     min_range_m: float = Field(
         0.5, ge=0, description="Returns nearer than this are dropped, m: they are the robot's own legs.")
-    max_range_m: float = Field(60.0, gt=0, description="Returns farther than this are dropped, m.")
-    point_decimation: int = Field(
-        8, ge=1, description="Keep every n-th point of a sweep; on 16 x 1024 sweeps 8 gives the APE of 4 "
-                             "at half the cost (docs/decisions/slam-lio-point-budget.md).")
-    scan_downsample_m: float = Field(
-        0.5, gt=0, description="Voxel size of the registration points, m (FAST-LIO2's default).")
-    map_downsample_m: float = Field(
-        0.1, gt=0, description="Voxel size of the map, m; much finer than the scan, so that planes fit to "
-                               "a 16-beam scan do not straddle edges (docs/decisions/slam-lio-point-budget.md).")
+    max_range_m: float | Auto = Field(
+        "auto", description="Returns farther than this are dropped, m; auto: 3 x each scan's 90th-percentile "
+                            "range (docs/decisions/slam-lo-auto-scale.md).")
+    point_decimation: int | Auto = Field(
+        "auto", description="Keep every n-th point of a sweep (8 halves the cost on 16 x 1024 sweeps, "
+                            "docs/decisions/slam-lio-point-budget.md); auto: 1, the voxel grid thins.")
+    scan_downsample_m: float | Auto = Field(
+        "auto", description="Voxel size of the registration points, m; auto: scan_voxel_per_range x each "
+                            "scan's median range (docs/decisions/slam-lo-auto-scale.md).")
+    map_downsample_m: float | Auto = Field(
+        "auto", description="Voxel size of the map, m, much finer than the scan's so that 5-neighbour planes "
+                            "do not straddle edges; auto: a fifth of the first scan's registration voxel.")
+    scan_voxel_per_range: float = Field(
+        0.15, gt=0, le=1, description="Auto registration voxel per metre of median range (docs/decisions/slam-lo-auto-scale.md).")
     deskew: bool = Field(True, description="Undistort each sweep by IMU propagation before registration.")
     # Plane fit and residual acceptance
     n_neighbours: int = Field(5, ge=3, description="Map neighbours a plane is fitted to.")
@@ -54,6 +63,25 @@ class LioConfig(Section):
         0.05, gt=0, description="LiDAR-only mode: per-scan random-walk std of the rotation prior, rad.")
     lo_trans_std_m: float = Field(
         0.1, gt=0, description="LiDAR-only mode: per-scan random-walk std of the translation prior, m.")
+    lo_initial_threshold_m: float = Field(
+        2.0, gt=0, description="LiDAR-only mode: motion-prior error assumed before any is observed, m "
+                               "(KISS-ICP's initial_threshold).")
+    lo_min_motion_m: float = Field(
+        0.1, ge=0, description="LiDAR-only mode: a scan whose prior was off by less than this does not update the "
+                               "adaptive threshold, m (KISS-ICP's min_motion_th).")
+    lo_max_iterations: int = Field(
+        30, ge=1, description="LiDAR-only mode: iterations of the update per sweep (docs/decisions/slam-lo-adaptive.md).")
+    lo_convergence_threshold: float = Field(
+        1e-4, gt=0, description="LiDAR-only mode: convergence bound on each pose component of a step, rad or m.")
+    lo_refine_sigma_per_voxel: float = Field(
+        0.5, gt=0, description="LiDAR-only mode: where the adaptive sigma is wider, a second stage refines at this "
+                               "x the registration voxel as sigma (docs/decisions/slam-lo-adaptive.md).")
+    adaptive_threshold: Literal["lo", "all", "off"] = Field(
+        "lo", description="Where correspondences are gated at 3 sigma of the observed prior error and weighted by a "
+                          "Geman-McClure kernel of scale sigma: the LiDAR-only mode, both modes, or neither.")
+    degeneracy_min_eigenvalue: float = Field(
+        0.02, gt=0, lt=1, description="A scan is degenerate when the least eigenvalue of its normalised 6 x 6 "
+                                      "information is below this (one plane: 0; docs/decisions/slam-lo-adaptive.md).")
     # Map management
     map_radius_m: float = Field(
         100.0, gt=0, description="Map points beyond this from the robot are removed so memory stays bounded, m.")

@@ -4,6 +4,10 @@ Per scan: IMU propagation to the sweep end, backward de-skew of each point, an i
 point-to-plane residuals (5 neighbours, 0.1 m plane threshold) and a map update. The C++ core
 (`lio_kernel`) runs all of it; without it the NumPy references do, which the core is tested
 against. Without an IMU the same update runs LiDAR-only ("lo") with a constant-velocity prior.
+
+In "lo", as in KISS-ICP, pairs are gated at 3 sigma of the prior's observed error and weighted by a
+Geman-McClure kernel of scale sigma, then refined at a tight gate; voxels and the range cap left on
+"auto" follow the scans' ranges; each scan's normalised information says whether it is degenerate.
 """
 
 from __future__ import annotations
@@ -51,22 +55,65 @@ class UpdateInfo:
     converged: bool = False
     degenerate: bool = False
     n_searched: int = 0  # kNN queries over all iterations (core: later iterations reuse neighbours)
+    information: np.ndarray | None = None  # 6 x 6 pose block of HᵀR⁻¹H at the last linearisation
+
+
+@dataclass(frozen=True)
+class Gate:
+    """Correspondence gate and robust kernel of one update (0, 0: FAST-LIO2's range score, unweighted)."""
+
+    max_correspondence_m: float = 0.0
+    kernel_scale_m: float = 0.0
+    max_iterations: int = 4
+    convergence_threshold: float = 0.001
+
+
+class AdaptiveThreshold:
+    """KISS-ICP's adaptive threshold: sigma, the RMS prior error |t| + 2 r_max sin(θ/2) over the scans
+    whose error exceeds `min_motion_m` (`initial_m` before any)."""
+
+    def __init__(self, initial_m: float, min_motion_m: float) -> None:
+        self.initial_m, self.min_motion_m = float(initial_m), float(min_motion_m)
+        self._sse, self._n = 0.0, 0
+
+    def sigma_m(self) -> float:
+        return self.initial_m if self._n == 0 else float(np.sqrt(self._sse / self._n))
+
+    def update(self, R_pred_post: np.ndarray, t_pred_post: np.ndarray, max_range_m: float) -> None:
+        theta = float(np.arccos(np.clip(0.5 * (np.trace(R_pred_post) - 1.0), -1.0, 1.0)))
+        err = float(np.linalg.norm(t_pred_post)) + 2.0 * max_range_m * np.sin(0.5 * theta)
+        if err > self.min_motion_m:
+            self._sse += err * err
+            self._n += 1
+
+
+def degeneracy(information: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ascending eigen-pairs of the 6 x 6 pose information, rotation scaled by 1/`scale_m` and all by the
+    translation trace (so its eigenvalues sum to 1): one plane in view gives two zeros, a corridor one."""
+    A = np.asarray(information, dtype=np.float64)
+    tr = float(np.trace(A[3:, 3:]))
+    if not tr > 0:
+        return np.zeros(6), np.eye(6)
+    d = np.r_[np.full(3, 1.0 / max(scale_m, 1e-9)), np.ones(3)]
+    return np.linalg.eigh((A * np.outer(d, d)) / tr)
 
 
 def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callable, boxplus: Callable,
-                    boxminus: Callable, terms_fn: Callable, cfg: LioConfig) -> tuple[object, np.ndarray, UpdateInfo]:
+                    boxminus: Callable, terms_fn: Callable, cfg: LioConfig,
+                    gate: Gate | None = None) -> tuple[object, np.ndarray, UpdateInfo]:
     """FAST-LIO2's iterated update (eq. 18) over a state whose first six error components are [dθ, dp];
-    posterior (I − K H) P; converged when every pose |δ| < `convergence_threshold`
-    (docs/decisions/slam-lio-convergence.md)."""
+    posterior (I − K H) P; converged when every pose |δ| < the gate's threshold (docs/decisions/slam-lio-convergence.md)."""
+    gate = gate or Gate(0.0, 0.0, cfg.max_iterations, cfg.convergence_threshold)
     P0_inv = np.linalg.inv(P0)
     x = x0
     info = UpdateInfo()
     A = P0_inv
-    for it in range(cfg.max_iterations):
+    for it in range(gate.max_iterations):
         R, p = pose_of(x)
         terms = terms_fn(points_body, R, p)
         info.iterations = it + 1
         info.n_valid = int(terms.n_valid)
+        info.information = terms.HtRinvH[:6, :6]
         if terms.n_valid < cfg.min_points_for_update:
             info.degenerate = True
             break
@@ -76,7 +123,7 @@ def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callab
         b[:6] -= terms.HtRinvz
         delta = np.linalg.solve(A, b)
         x = boxplus(x, delta)
-        if np.all(np.abs(delta[:6]) < cfg.convergence_threshold):
+        if np.all(np.abs(delta[:6]) < gate.convergence_threshold):
             info.converged = True
             break
     P = np.linalg.inv(A) if not info.degenerate else P0
@@ -91,37 +138,41 @@ class _CoreBackend:
         self.propagate = lio_kernel.propagate
         self.deskew_to_end = lio_kernel.deskew_to_end
 
-    def preprocess(self, scan: LidarScan, c: LioConfig, R_body_lidar: np.ndarray,
-                   p_body_lidar: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    def preprocess(self, scan: LidarScan, decimation: int, min_range_m: float, max_range_m: float,
+                   R_body_lidar: np.ndarray, p_body_lidar: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         pts, times, n_bad = lio_kernel.preprocess_scan(scan.points_m, scan.time_offset_s, scan.stamp_s,
-                                                       c.point_decimation, c.min_range_m, c.max_range_m,
+                                                       decimation, min_range_m, max_range_m,
                                                        R_body_lidar, p_body_lidar)
         return pts, times, int(n_bad)
 
     def update_nav(self, x_pred: ip.NavState, P_pred: np.ndarray, points_body: np.ndarray,
-                   c: LioConfig) -> tuple[ip.NavState, np.ndarray, UpdateInfo]:
+                   c: LioConfig, gate: Gate) -> tuple[ip.NavState, np.ndarray, UpdateInfo]:
         """Neighbours may be reused behind the IMU's prior (`reuse_neighbours_m`)."""
         extra = np.concatenate([x_pred.v, x_pred.bg, x_pred.ba, x_pred.g])
-        R, p, e, P_post, info = self._update(points_body, x_pred.R, x_pred.p, extra, P_pred, c, c.reuse_neighbours_m)
+        R, p, e, P_post, info = self._update(points_body, x_pred.R, x_pred.p, extra, P_pred, c, c.reuse_neighbours_m,
+                                             gate)
         return ip.NavState(R, p, e[0:3], e[3:6], e[6:9], e[9:12]), P_post, info
 
     def update_pose(self, pred: _Pose, P0: np.ndarray, points_body: np.ndarray,
-                    c: LioConfig) -> tuple[_Pose, np.ndarray, UpdateInfo]:
-        """No neighbour reuse: the constant-velocity prior is off by centimetres."""
-        R, p, _, P, info = self._update(points_body, pred.R, pred.p, np.zeros(0), P0, c, 0.0)
+                    c: LioConfig, gate: Gate) -> tuple[_Pose, np.ndarray, UpdateInfo]:
+        """No neighbour reuse beyond the exact one: the constant-velocity prior may be far off."""
+        R, p, _, P, info = self._update(points_body, pred.R, pred.p, np.zeros(0), P0, c, 0.0, gate)
         return _Pose(R, p), P, info
 
     def _update(self, points_body: np.ndarray, R0: np.ndarray, p0: np.ndarray, extra0: np.ndarray,
-                P0: np.ndarray, c: LioConfig,
-                reuse_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, UpdateInfo]:
+                P0: np.ndarray, c: LioConfig, reuse_m: float,
+                gate: Gate) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, UpdateInfo]:
         """The whole iterated update in the core: one call per scan."""
         out = lio_kernel.iekf_update(self.map, points_body, R0, p0, extra0, P0, n_neighbours=c.n_neighbours,
                                      max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
                                      plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2,
-                                     max_iterations=c.max_iterations, convergence_threshold=c.convergence_threshold,
-                                     min_points=c.min_points_for_update, reuse_radius_m=reuse_m)
+                                     max_iterations=gate.max_iterations,
+                                     convergence_threshold=gate.convergence_threshold,
+                                     min_points=c.min_points_for_update, reuse_radius_m=reuse_m,
+                                     max_correspondence_m=gate.max_correspondence_m,
+                                     kernel_scale_m=gate.kernel_scale_m)
         info = UpdateInfo(int(out["iterations"]), int(out["n_valid"]), bool(out["converged"]), bool(out["degenerate"]),
-                          int(out["n_searched"]))
+                          int(out["n_searched"]), out["information"])
         return out["R"], out["p"], out["extra"], out["P"], info
 
 
@@ -133,34 +184,36 @@ class _ReferenceBackend:
         self.propagate = ip.propagate
         self.deskew_to_end = ip.deskew_to_end
 
-    def preprocess(self, scan: LidarScan, c: LioConfig, R_body_lidar: np.ndarray,
-                   p_body_lidar: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    def preprocess(self, scan: LidarScan, decimation: int, min_range_m: float, max_range_m: float,
+                   R_body_lidar: np.ndarray, p_body_lidar: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         pts, off = scan.points_m, scan.time_offset_s
         finite = np.isfinite(pts).all(axis=1) & np.isfinite(off)
         idx = np.flatnonzero(finite)
         n_bad = int(finite.shape[0] - idx.shape[0])
-        idx = idx[:: c.point_decimation]
+        idx = idx[::decimation]
         p = pts[idx]
         r2 = np.einsum("ij,ij->i", p, p)
-        keep = (r2 >= c.min_range_m**2) & (r2 <= c.max_range_m**2)
+        keep = (r2 >= min_range_m**2) & (r2 <= max_range_m**2)
         p, t = p[keep], off[idx[keep]]
         return p @ R_body_lidar.T + p_body_lidar, scan.stamp_s + t, n_bad
 
     def update_nav(self, x_pred: ip.NavState, P_pred: np.ndarray, points_body: np.ndarray,
-                   c: LioConfig) -> tuple[ip.NavState, np.ndarray, UpdateInfo]:
+                   c: LioConfig, gate: Gate) -> tuple[ip.NavState, np.ndarray, UpdateInfo]:
         return iterated_update(x_pred, P_pred, points_body, lambda s: (s.R, s.p), ip.boxplus, ip.boxminus,
-                               self._terms(c), c)
+                               self._terms(c, gate), c, gate)
 
     def update_pose(self, pred: _Pose, P0: np.ndarray, points_body: np.ndarray,
-                    c: LioConfig) -> tuple[_Pose, np.ndarray, UpdateInfo]:
+                    c: LioConfig, gate: Gate) -> tuple[_Pose, np.ndarray, UpdateInfo]:
         return iterated_update(pred, P0, points_body, lambda s: (s.R, s.p), _pose_boxplus, _pose_boxminus,
-                               self._terms(c), c)
+                               self._terms(c, gate), c, gate)
 
-    def _terms(self, c: LioConfig) -> Callable:
+    def _terms(self, c: LioConfig, gate: Gate) -> Callable:
         def terms(points_body: np.ndarray, R: np.ndarray, p: np.ndarray):
             return point_to_plane_terms(self.map, points_body, R, p, n_neighbours=c.n_neighbours,
                                         max_neighbour_sq_dist_m2=c.max_neighbour_sq_dist_m2,
-                                        plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2)
+                                        plane_threshold_m=c.plane_threshold_m, point_noise_m2=c.point_noise_m2,
+                                        max_correspondence_m=gate.max_correspondence_m,
+                                        kernel_scale_m=gate.kernel_scale_m)
         return terms
 
 
@@ -192,12 +245,18 @@ class LioOdometry:
         T_body_lidar = calibration.T_sensor(body, "lidar")
         self._R_body_lidar, self._p_body_lidar = T_body_lidar[:3, :3].copy(), T_body_lidar[:3, 3].copy()
         self._T_body_base = calibration.T_sensor(body, "base")
-        self._backend = make_lio_backend(backend, cfg.map_downsample_m)
+        self._backend_name = backend
+        # An "auto" map voxel is known at the first scan; the backend is made again then.
+        self._backend = make_lio_backend(backend, 0.1 if cfg.map_downsample_m == "auto" else cfg.map_downsample_m)
         self.map = self._backend.map
         self._propagate = self._backend.propagate
         self._deskew = self._backend.deskew_to_end
+        self._map_voxel_m: float | None = None if cfg.map_downsample_m == "auto" else float(cfg.map_downsample_m)
+        self._threshold = AdaptiveThreshold(cfg.lo_initial_threshold_m, cfg.lo_min_motion_m)
         self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
-                            "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0}
+                            "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0,
+                            "degenerate_scans": 0, "deskew": "none"}
+        self._scale: dict[str, float] = {}
         self.last_timing_ms: dict[str, float] = {}
         self._initialised = False
         self._t_s: float | None = None  # time of the state
@@ -220,12 +279,68 @@ class LioOdometry:
         return cls(cfg, calibration, mode=mode, backend=backend)
 
     # ---- preprocessing --------------------------------------------------------------------
+    def _scan_scale(self, scan: LidarScan) -> dict[str, float]:
+        """"auto" settings (docs/decisions/slam-lo-auto-scale.md): range cap 3 x this scan's 90th percentile; voxel
+        `scan_voxel_per_range` x the first scan's median range (fixed: a changing voxel moves the optimum), map a fifth."""
+        c = self.cfg
+        pts = scan.points_m[:: max(1, len(scan) // 4096)]  # percentiles from a few thousand points
+        r = np.linalg.norm(pts[np.isfinite(pts).all(axis=1)], axis=1)
+        r = r[r >= c.min_range_m]
+        r50, r90 = (np.percentile(r, [50, 90]) if r.size else (10.0, 30.0))
+        max_range = 3.0 * float(r90) if c.max_range_m == "auto" else float(c.max_range_m)
+        voxel = self._scale.get("scan_voxel_m") if self._scale else None
+        if voxel is None:
+            voxel = (float(np.clip(c.scan_voxel_per_range * r50, 0.05, 2.0)) if c.scan_downsample_m == "auto"
+                     else float(c.scan_downsample_m))
+        if self._map_voxel_m is None:
+            self._map_voxel_m = voxel / 5.0
+            self._backend = make_lio_backend(self._backend_name, self._map_voxel_m)
+            self.map = self._backend.map
+        return {"scan_voxel_m": voxel, "map_voxel_m": self._map_voxel_m, "max_range_m": max_range,
+                "median_range_m": float(r50)}
+
     def _preprocess(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray]:
-        """Finite, in-range, decimated body-frame points and their absolute times; a cloud without per-point
-        times is the loader's to reject, and all-zero offsets (pre-compensated clouds) de-skew to no change."""
-        pts, times, n_bad = self._backend.preprocess(scan, self.cfg, self._R_body_lidar, self._p_body_lidar)
+        """Finite, in-range, decimated body-frame points and their absolute times; all-zero offsets (no
+        per-point time, or pre-compensated clouds) de-skew to no change, and `stats["deskew"]` says "none"."""
+        self._scale = self._scan_scale(scan)
+        decimation = 1 if self.cfg.point_decimation == "auto" else int(self.cfg.point_decimation)
+        pts, times, n_bad = self._backend.preprocess(scan, decimation, self.cfg.min_range_m,
+                                                     self._scale["max_range_m"], self._R_body_lidar,
+                                                     self._p_body_lidar)
         self.stats["nan_points_dropped"] += n_bad
+        has_times = times.size > 0 and float(np.ptp(times)) > 0.0
+        self.stats["deskew"] = ("none" if not (self.cfg.deskew and has_times)
+                                else "imu" if self.mode == "lio" else "constant_velocity")
         return pts, times
+
+    def _gate(self, lo: bool) -> Gate:
+        """The adaptive gate (3 sigma) and kernel (sigma) where `adaptive_threshold` asks for them."""
+        c = self.cfg
+        iters = (c.lo_max_iterations, c.lo_convergence_threshold) if lo else (c.max_iterations, c.convergence_threshold)
+        if c.adaptive_threshold == "off" or (c.adaptive_threshold == "lo" and not lo):
+            return Gate(0.0, 0.0, *iters)
+        sigma = self._threshold.sigma_m()
+        return Gate(3.0 * sigma, sigma, *iters)
+
+    def _fine_gate(self, gate: Gate) -> Gate | None:
+        """A second, tight stage where the adaptive sigma exceeds `lo_refine_sigma_per_voxel` x the
+        registration voxel (docs/decisions/slam-lo-adaptive.md); None where it does not."""
+        sigma_fine = self.cfg.lo_refine_sigma_per_voxel * self._scale["scan_voxel_m"]
+        if gate.kernel_scale_m <= sigma_fine:
+            return None
+        return Gate(3.0 * sigma_fine, sigma_fine, gate.max_iterations, gate.convergence_threshold)
+
+    def _after_update(self, R_pred: np.ndarray, p_pred: np.ndarray, R_post: np.ndarray, p_post: np.ndarray,
+                      info: UpdateInfo, gate: Gate) -> dict[str, float]:
+        """Feed the adaptive threshold with the prior's error; the scan's degeneracy."""
+        self._threshold.update(R_pred.T @ R_post, R_pred.T @ (p_post - p_pred), self._scale["max_range_m"])
+        eig = degeneracy(info.information, self._scale["median_range_m"])[0] if info.information is not None \
+            else np.zeros(6)
+        degenerate = bool(eig[0] < self.cfg.degeneracy_min_eigenvalue)
+        self.stats["degenerate_scans"] += int(degenerate)
+        return {"sigma_m": self._threshold.sigma_m(), "max_correspondence_m": gate.max_correspondence_m,
+                "degeneracy_min_eig": float(eig[0]), "degenerate": float(degenerate),
+                "scan_voxel_m": self._scale["scan_voxel_m"], "max_range_m": self._scale["max_range_m"]}
 
     # ---- the two modes ----------------------------------------------------------------------
     def process(self, scan: LidarScan, imu: ImuBatch) -> PoseEstimate:
@@ -333,11 +448,13 @@ class LioOdometry:
         if self.cfg.deskew:
             self._last_deskew = (t_end, lambda q, tq: self._deskew(q, tq, trace, x_pred.R, x_pred.p))
             pts = self._deskew(pts, times, trace, x_pred.R, x_pred.p)
-        scan_ds = voxel_downsample(pts, self.cfg.scan_downsample_m)
+        scan_ds = voxel_downsample(pts, self._scale["scan_voxel_m"])
         t2 = time.perf_counter()
-        x_post, P_post, info = self._backend.update_nav(x_pred, P_pred, scan_ds, self.cfg)
+        gate = self._gate(lo=False)
+        x_post, P_post, info = self._backend.update_nav(x_pred, P_pred, scan_ds, self.cfg, gate)
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
+        extra = self._after_update(x_pred.R, x_pred.p, x_post.R, x_post.p, info, gate)
         t3 = time.perf_counter()
         self._update_map(pts, x_post.R, x_post.p)
         t4 = time.perf_counter()
@@ -345,7 +462,7 @@ class LioOdometry:
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
                                "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
                                "iterations": float(info.iterations), "n_valid": float(info.n_valid),
-                               "n_searched": float(info.n_searched), "n_points": float(scan_ds.shape[0])}
+                               "n_searched": float(info.n_searched), "n_points": float(scan_ds.shape[0]), **extra}
         return self._estimate_lio(t_end)
 
     def _process_lo(self, pts: np.ndarray, times: np.ndarray, t_end: float, t0: float) -> PoseEstimate:
@@ -364,12 +481,20 @@ class LioOdometry:
         if self.cfg.deskew:
             self._last_deskew = (t_end, lambda q, tq: ip.deskew_constant_velocity(q, tq, t_end, w, v))
             pts = ip.deskew_constant_velocity(pts, times, t_end, w, v)
-        scan_ds = voxel_downsample(pts, self.cfg.scan_downsample_m)
+        scan_ds = voxel_downsample(pts, self._scale["scan_voxel_m"])
         t2 = time.perf_counter()
         P0 = np.diag(np.concatenate([np.full(3, self.cfg.lo_rot_std_rad**2), np.full(3, self.cfg.lo_trans_std_m**2)]))
-        post, P, info = self._backend.update_pose(pred, P0, scan_ds, self.cfg)
+        gate = self._gate(lo=True)
+        post, P, info = self._backend.update_pose(pred, P0, scan_ds, self.cfg, gate)
+        fine = self._fine_gate(gate)
+        if fine is not None and not info.degenerate:
+            # A wide gate lets wrong pairs in and biases the optimum: refine with a tight one.
+            post, P, info2 = self._backend.update_pose(post, P0, scan_ds, self.cfg, fine)
+            info2.iterations += info.iterations
+            info, gate = info2, fine
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
+        extra = self._after_update(pred.R, pred.p, post.R, post.p, info, gate)
         t3 = time.perf_counter()
         self._update_map(pts, post.R, post.p)
         t4 = time.perf_counter()
@@ -380,14 +505,14 @@ class LioOdometry:
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
                                "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
                                "iterations": float(info.iterations), "n_valid": float(info.n_valid),
-                               "n_searched": float(info.n_searched), "n_points": float(scan_ds.shape[0])}
+                               "n_searched": float(info.n_searched), "n_points": float(scan_ds.shape[0]), **extra}
         return self._estimate_lo(t_end, P)
 
     # ---- shared pieces ----------------------------------------------------------------------
     def _update_map(self, points_body: np.ndarray, R: np.ndarray, p: np.ndarray) -> None:
         """Insert the de-skewed scan at map resolution (sparse points make planes straddle edges), skipping
         points whose voxel is occupied, as FAST-LIO2's map_incremental does, since that search is costly."""
-        world = voxel_downsample(points_body, self.cfg.map_downsample_m) @ R.T + p
+        world = voxel_downsample(points_body, self._map_voxel_m) @ R.T + p
         self.map.add_points_to_empty_voxels(world)
         if self.stats["scans"] % 20 == 0:
             self.map.crop_outside(p, self.cfg.map_radius_m)
@@ -420,4 +545,4 @@ def _base_covariance(P_pose: np.ndarray, R_world_body: np.ndarray, T_body_base: 
     return 0.5 * (C + C.T)
 
 
-__all__ = ["LioOdometry", "UpdateInfo", "iterated_update"]
+__all__ = ["AdaptiveThreshold", "Gate", "LioOdometry", "UpdateInfo", "degeneracy", "iterated_update"]

@@ -25,8 +25,10 @@ def point_to_plane_terms(tree: IkdTree, points_body: np.ndarray, R_world_body: n
                          p_body_lidar: np.ndarray | None = None, estimate_extrinsic: bool = False,
                          n_neighbours: int = 5, max_neighbour_sq_dist_m2: float = 5.0,
                          plane_threshold_m: float = 0.1, point_noise_m2: float = 0.001,
-                         return_rows: bool = False) -> PlaneTerms:
-    """Point-to-plane residuals of the scan against the map, as normal equations (module doc)."""
+                         return_rows: bool = False, max_correspondence_m: float = 0.0,
+                         kernel_scale_m: float = 0.0) -> PlaneTerms:
+    """Point-to-plane residuals of the scan against the map, as normal equations (module doc);
+    `max_correspondence_m` and `kernel_scale_m` as in `lio_reference.point_to_plane_terms`."""
     if not isinstance(tree, IkdTree):
         raise ValueError(f"point_to_plane_terms: tree must be an IkdTree, got {type(tree).__name__}")
     pts = np.ascontiguousarray(points_body, dtype=np.float64)
@@ -39,7 +41,7 @@ def point_to_plane_terms(tree: IkdTree, points_body: np.ndarray, R_world_body: n
         tree.core, pts, R, np.ascontiguousarray(p_world_body, dtype=np.float64).reshape(-1),
         _f64(R_body_lidar), _f64(p_body_lidar), bool(estimate_extrinsic), int(n_neighbours),
         float(max_neighbour_sq_dist_m2), float(plane_threshold_m), float(point_noise_m2),
-        bool(return_rows))
+        bool(return_rows), float(max_correspondence_m), float(kernel_scale_m))
     return PlaneTerms(out["HtRinvH"], out["HtRinvz"], int(out["n_valid"]),
                       float(out["sum_sq_residual_m2"]), out.get("valid"), out.get("residual_m"),
                       out.get("H"), out.get("normal_world"))
@@ -93,9 +95,10 @@ def deskew_to_end(points_imu: np.ndarray, times_s: np.ndarray, trace: ip.Propaga
 def iekf_update(tree: IkdTree, points_body: np.ndarray, R0: np.ndarray, p0: np.ndarray, extra0: np.ndarray,
                 P0: np.ndarray, *, n_neighbours: int = 5, max_neighbour_sq_dist_m2: float = 5.0,
                 plane_threshold_m: float = 0.1, point_noise_m2: float = 0.001, max_iterations: int = 4,
-                convergence_threshold: float = 0.001, min_points: int = 20, reuse_radius_m: float = 0.0) -> dict:
+                convergence_threshold: float = 0.001, min_points: int = 20, reuse_radius_m: float = 0.0,
+                max_correspondence_m: float = 0.0, kernel_scale_m: float = 0.0) -> dict:
     """FAST-LIO2's iterated update in one call (reference `lio.iterated_update`) over (R0, p0), `extra0` ([] or
-    [v, bg, ba, g]) and prior P0: a dict of R, p, extra, P, iterations, converged, degenerate (no update), n_valid."""
+    [v, bg, ba, g]) and prior P0: a dict of R, p, extra, P, information (6 x 6), iterations, converged, degenerate, n_valid."""
     if not isinstance(tree, IkdTree):
         raise TypeError(f"iekf_update: tree must be an IkdTree, got {type(tree).__name__}")
     pts = np.ascontiguousarray(points_body, dtype=np.float64)
@@ -104,7 +107,7 @@ def iekf_update(tree: IkdTree, points_body: np.ndarray, R0: np.ndarray, p0: np.n
     return _core.iekf_update(tree.core, pts, R0, p0, extra0, P0, int(n_neighbours),
                              float(max_neighbour_sq_dist_m2), float(plane_threshold_m), float(point_noise_m2),
                              int(max_iterations), float(convergence_threshold), int(min_points),
-                             float(reuse_radius_m))
+                             float(reuse_radius_m), float(max_correspondence_m), float(kernel_scale_m))
 
 
 def exp_so3(w: np.ndarray) -> np.ndarray:

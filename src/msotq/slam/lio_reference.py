@@ -114,9 +114,10 @@ def point_to_plane_terms(tree, points_body: np.ndarray, R_world_body: np.ndarray
                          R_body_lidar: np.ndarray | None = None, p_body_lidar: np.ndarray | None = None,
                          estimate_extrinsic: bool = False, n_neighbours: int = 5,
                          max_neighbour_sq_dist_m2: float = 5.0, plane_threshold_m: float = 0.1,
-                         point_noise_m2: float = 0.001, return_rows: bool = False) -> PlaneTerms:
-    """Point-to-plane residuals r = n·p_world + d and normal equations by right perturbation (dr/ddp = nᵀ),
-    accepting a valid plane with s = 1 - 0.9|r|/sqrt(‖p‖) > 0.9 (‖p‖ the point's norm as passed)."""
+                         point_noise_m2: float = 0.001, return_rows: bool = False,
+                         max_correspondence_m: float = 0.0, kernel_scale_m: float = 0.0) -> PlaneTerms:
+    """Point-to-plane residuals r = n·p_world + d and normal equations by right perturbation (dr/ddp = nᵀ); a valid plane and
+    s = 1 - 0.9|r|/sqrt(‖p‖) > 0.9, or |r| and nearest neighbour ≤ `max_correspondence_m`; Geman-McClure rows at `kernel_scale_m`."""
     pts = np.asarray(points_body, dtype=np.float64)
     R = np.asarray(R_world_body, dtype=np.float64)
     t = np.asarray(p_world_body, dtype=np.float64)
@@ -128,8 +129,11 @@ def point_to_plane_terms(tree, points_body: np.ndarray, R_world_body: np.ndarray
     sq, nb = tree.knn(world, n_neighbours)
     ok, normal, d = fit_planes(nb, sq, max_neighbour_sq_dist_m2, plane_threshold_m)
     r = np.einsum("ni,ni->n", world, normal) + d
-    score = 1.0 - 0.9 * np.abs(r) / np.sqrt(np.maximum(np.linalg.norm(pts, axis=1), 1e-12))
-    ok &= score > 0.9
+    if max_correspondence_m > 0:
+        ok &= (np.abs(r) <= max_correspondence_m) & (sq.min(axis=1, initial=np.inf) <= max_correspondence_m**2)
+    else:
+        score = 1.0 - 0.9 * np.abs(r) / np.sqrt(np.maximum(np.linalg.norm(pts, axis=1), 1e-12))
+        ok &= score > 0.9
     c = normal @ R  # row i: Rᵀ n_i
     cols = [np.cross(p_body, c), normal]
     if estimate_extrinsic:
@@ -137,7 +141,9 @@ def point_to_plane_terms(tree, points_body: np.ndarray, R_world_body: np.ndarray
     H = np.hstack(cols)
     H[~ok] = 0.0
     r = np.where(ok, r, 0.0)
-    terms = PlaneTerms(H.T @ H / point_noise_m2, H.T @ r / point_noise_m2, int(ok.sum()), float(r @ r))
+    w = np.ones_like(r) if kernel_scale_m <= 0 else (kernel_scale_m**2 / (kernel_scale_m**2 + r * r)) ** 2
+    Hw = H * w[:, None]
+    terms = PlaneTerms(Hw.T @ H / point_noise_m2, Hw.T @ r / point_noise_m2, int(ok.sum()), float(r @ r))
     if not return_rows:
         return terms
     normal = np.where(ok[:, None], normal, 0.0)
