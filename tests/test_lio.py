@@ -322,3 +322,18 @@ def test_fast_log_so3_matches_scipy():
             w *= theta / np.linalg.norm(w)
             R = exp_so3(w)
             assert np.allclose(ip.log_so3(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["lio", "lo"])
+def test_each_mode_reads_its_own_point_settings(mode: str) -> None:
+    """"lio" reads the plain range cap, decimation and voxels, "lo" the `lo_*` ones; the other set is ignored."""
+    scan, _ = make_scan(Motion(), 0.0, room_boxes(), rng=np.random.default_rng(3), n_azimuth=360)
+    plain = dict(max_range_m=5.0, point_decimation=4, scan_downsample_m=0.7, map_downsample_m=0.2)
+    lo = dict(lo_max_range_m=7.0, lo_point_decimation=2, lo_scan_downsample_m=0.3, lo_map_downsample_m=0.05)
+    odo = LioOdometry(LioConfig(**plain, **lo), Calibration(), mode=mode, backend="reference")
+    pts, _ = odo._preprocess(scan)
+    want = plain if mode == "lio" else {k[3:]: v for k, v in lo.items()}
+    r = np.linalg.norm(scan.points_m[:: want["point_decimation"]], axis=1)
+    assert pts.shape[0] == int(np.sum((r >= 0.5) & (r <= want["max_range_m"])))
+    assert odo._scale["scan_voxel_m"] == want["scan_downsample_m"]
+    assert odo._map_voxel_m == want["map_downsample_m"]

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field
 
 from msotq.config.base import Section
 
 Auto = Literal["auto"]
+PositiveM = Annotated[float, Field(gt=0)]
+PositiveInt = Annotated[int, Field(ge=1)]
 
 
 class LioConfig(Section):
@@ -17,20 +19,15 @@ class LioConfig(Section):
     # Preprocessing
     min_range_m: float = Field(
         0.5, ge=0, description="Returns nearer than this are dropped, m: they are the robot's own legs.")
-    max_range_m: float | Auto = Field(
-        "auto", description="Returns farther than this are dropped, m; auto: 3 x each scan's 90th-percentile "
-                            "range (docs/decisions/slam-lo-auto-scale.md).")
-    point_decimation: int | Auto = Field(
-        "auto", description="Keep every n-th point of a sweep (8 halves the cost on 16 x 1024 sweeps, "
-                            "docs/decisions/slam-lio-point-budget.md); auto: 1, the voxel grid thins.")
-    scan_downsample_m: float | Auto = Field(
-        "auto", description="Voxel size of the registration points, m; auto: scan_voxel_per_range x each "
-                            "scan's median range (docs/decisions/slam-lo-auto-scale.md).")
-    map_downsample_m: float | Auto = Field(
-        "auto", description="Voxel size of the map, m, much finer than the scan's so that 5-neighbour planes "
-                            "do not straddle edges; auto: a fifth of the first scan's registration voxel.")
-    scan_voxel_per_range: float = Field(
-        0.15, gt=0, le=1, description="Auto registration voxel per metre of median range (docs/decisions/slam-lo-auto-scale.md).")
+    max_range_m: float = Field(60.0, gt=0, description="Returns farther than this are dropped, m.")
+    point_decimation: int = Field(
+        8, ge=1, description="Keep every n-th point of a sweep; on 16 x 1024 sweeps 8 gives the APE of 4 "
+                             "at half the cost (docs/decisions/slam-lio-point-budget.md).")
+    scan_downsample_m: float = Field(
+        0.5, gt=0, description="Voxel size of the registration points, m (FAST-LIO2's default).")
+    map_downsample_m: float = Field(
+        0.1, gt=0, description="Voxel size of the map, m; much finer than the scan, so that planes fit to "
+                               "a 16-beam scan do not straddle edges (docs/decisions/slam-lio-point-budget.md).")
     deskew: bool = Field(True, description="Undistort each sweep by IMU propagation before registration.")
     # Plane fit and residual acceptance
     n_neighbours: int = Field(5, ge=3, description="Map neighbours a plane is fitted to.")
@@ -63,6 +60,20 @@ class LioConfig(Section):
         0.05, gt=0, description="LiDAR-only mode: per-scan random-walk std of the rotation prior, rad.")
     lo_trans_std_m: float = Field(
         0.1, gt=0, description="LiDAR-only mode: per-scan random-walk std of the translation prior, m.")
+    lo_max_range_m: PositiveM | Auto = Field(
+        "auto", description="LiDAR-only mode: returns farther than this are dropped, m; auto: 3 x each scan's "
+                            "90th-percentile range (docs/decisions/slam-lo-auto-scale.md).")
+    lo_point_decimation: PositiveInt | Auto = Field(
+        "auto", description="LiDAR-only mode: keep every n-th point of a sweep; auto: 1, the voxel grid thins.")
+    lo_scan_downsample_m: PositiveM | Auto = Field(
+        "auto", description="LiDAR-only mode: voxel size of the registration points, m; auto: scan_voxel_per_range "
+                            "x the first scan's median range (docs/decisions/slam-lo-auto-scale.md).")
+    lo_map_downsample_m: PositiveM | Auto = Field(
+        "auto", description="LiDAR-only mode: voxel size of the map, m; auto: a fifth of the registration voxel, so "
+                            "that 5-neighbour planes do not straddle edges.")
+    scan_voxel_per_range: float = Field(
+        0.15, gt=0, le=1, description="LiDAR-only mode: the auto registration voxel per metre of median range "
+                                      "(docs/decisions/slam-lo-auto-scale.md).")
     lo_initial_threshold_m: float = Field(
         2.0, gt=0, description="LiDAR-only mode: motion-prior error assumed before any is observed, m "
                                "(KISS-ICP's initial_threshold).")

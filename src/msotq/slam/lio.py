@@ -217,6 +217,22 @@ class _ReferenceBackend:
         return terms
 
 
+@dataclass(frozen=True)
+class _PointSettings:
+    """The preprocessing and map fields a mode reads: the plain ones in "lio", the `lo_*` ones in "lo"."""
+
+    max_range_m: float | str
+    point_decimation: int | str
+    scan_downsample_m: float | str
+    map_downsample_m: float | str
+
+
+def _point_settings(c: LioConfig, mode: str) -> _PointSettings:
+    if mode == "lo":
+        return _PointSettings(c.lo_max_range_m, c.lo_point_decimation, c.lo_scan_downsample_m, c.lo_map_downsample_m)
+    return _PointSettings(c.max_range_m, c.point_decimation, c.scan_downsample_m, c.map_downsample_m)
+
+
 def make_lio_backend(name: str, resolution_m: float) -> _CoreBackend | _ReferenceBackend:
     """The one choice of the LIO backend: "core" (C++), "reference" (NumPy), or "auto" (the
     core where it is built, else the reference with a warning)."""
@@ -245,13 +261,15 @@ class LioOdometry:
         T_body_lidar = calibration.T_sensor(body, "lidar")
         self._R_body_lidar, self._p_body_lidar = T_body_lidar[:3, :3].copy(), T_body_lidar[:3, 3].copy()
         self._T_body_base = calibration.T_sensor(body, "base")
+        self._points = _point_settings(cfg, mode)
         self._backend_name = backend
         # An "auto" map voxel is known at the first scan; the backend is made again then.
-        self._backend = make_lio_backend(backend, 0.1 if cfg.map_downsample_m == "auto" else cfg.map_downsample_m)
+        map_voxel = self._points.map_downsample_m
+        self._backend = make_lio_backend(backend, 0.1 if map_voxel == "auto" else map_voxel)
         self.map = self._backend.map
         self._propagate = self._backend.propagate
         self._deskew = self._backend.deskew_to_end
-        self._map_voxel_m: float | None = None if cfg.map_downsample_m == "auto" else float(cfg.map_downsample_m)
+        self._map_voxel_m: float | None = None if map_voxel == "auto" else float(map_voxel)
         self._threshold = AdaptiveThreshold(cfg.lo_initial_threshold_m, cfg.lo_min_motion_m)
         self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
                             "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0,
@@ -282,16 +300,16 @@ class LioOdometry:
     def _scan_scale(self, scan: LidarScan) -> dict[str, float]:
         """"auto" settings (docs/decisions/slam-lo-auto-scale.md): range cap 3 x this scan's 90th percentile; voxel
         `scan_voxel_per_range` x the first scan's median range (fixed: a changing voxel moves the optimum), map a fifth."""
-        c = self.cfg
+        c, s = self.cfg, self._points
         pts = scan.points_m[:: max(1, len(scan) // 4096)]  # percentiles from a few thousand points
         r = np.linalg.norm(pts[np.isfinite(pts).all(axis=1)], axis=1)
         r = r[r >= c.min_range_m]
         r50, r90 = (np.percentile(r, [50, 90]) if r.size else (10.0, 30.0))
-        max_range = 3.0 * float(r90) if c.max_range_m == "auto" else float(c.max_range_m)
+        max_range = 3.0 * float(r90) if s.max_range_m == "auto" else float(s.max_range_m)
         voxel = self._scale.get("scan_voxel_m") if self._scale else None
         if voxel is None:
-            voxel = (float(np.clip(c.scan_voxel_per_range * r50, 0.05, 2.0)) if c.scan_downsample_m == "auto"
-                     else float(c.scan_downsample_m))
+            voxel = (float(np.clip(c.scan_voxel_per_range * r50, 0.05, 2.0)) if s.scan_downsample_m == "auto"
+                     else float(s.scan_downsample_m))
         if self._map_voxel_m is None:
             self._map_voxel_m = voxel / 5.0
             self._backend = make_lio_backend(self._backend_name, self._map_voxel_m)
@@ -303,7 +321,7 @@ class LioOdometry:
         """Finite, in-range, decimated body-frame points and their absolute times; all-zero offsets (no
         per-point time, or pre-compensated clouds) de-skew to no change, and `stats["deskew"]` says "none"."""
         self._scale = self._scan_scale(scan)
-        decimation = 1 if self.cfg.point_decimation == "auto" else int(self.cfg.point_decimation)
+        decimation = 1 if self._points.point_decimation == "auto" else int(self._points.point_decimation)
         pts, times, n_bad = self._backend.preprocess(scan, decimation, self.cfg.min_range_m,
                                                      self._scale["max_range_m"], self._R_body_lidar,
                                                      self._p_body_lidar)
