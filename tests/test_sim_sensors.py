@@ -10,6 +10,7 @@ import pytest
 from msotq.config import load_config
 from msotq.config.sim import ImuConfig, LidarConfig, RgbdConfig, StereoConfig
 from msotq.geometry.se3 import make_T
+from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayCaster
 from msotq.sim.robots import ALL_GROUPS, SENSOR_RAY_MASK, load_a1
 from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, R_base_optical, RgbdCamera, StereoCamera
 from msotq.sim.world_spec import make_texture
@@ -25,7 +26,7 @@ def client():
     pb.disconnect(physicsClientId=c)
 
 
-def _room(c: int) -> None:
+def _room(c: int) -> list[int]:
     """A closed box room: floor at z=0, ceiling, and four walls with inner faces at +-hx, +-hy."""
     hx, hy = ROOM_HALF_M
     t = 0.1
@@ -34,10 +35,16 @@ def _room(c: int) -> None:
              ((-hx - t, 0, ROOM_HEIGHT_M / 2), (t, hy + t, ROOM_HEIGHT_M / 2)),
              ((0, hy + t, ROOM_HEIGHT_M / 2), (hx + t, t, ROOM_HEIGHT_M / 2)),
              ((0, -hy - t, ROOM_HEIGHT_M / 2), (hx + t, t, ROOM_HEIGHT_M / 2))]
+    bodies = []
     for pos, he in parts:
         col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=c)
         vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, rgbaColor=[0.7, 0.6, 0.5, 1], physicsClientId=c)
-        pb.createMultiBody(0, col, vis, pos, physicsClientId=c)
+        bodies.append(pb.createMultiBody(0, col, vis, pos, physicsClientId=c))
+    return bodies
+
+
+def _caster(backend: str, c: int, bodies: list[int], ray_mask: int = SENSOR_RAY_MASK) -> RayCaster:
+    return PybulletCaster(c, ray_mask) if backend == "pybullet" else EmbreeCaster(c, bodies, [])
 
 
 def _room_range(origin: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -50,17 +57,18 @@ def _room_range(origin: np.ndarray, d: np.ndarray) -> np.ndarray:
     return t.min(axis=1)
 
 
-def _sweep(lidar: Lidar, c: int, T_world_lidar: np.ndarray):
+def _sweep(lidar: Lidar, T_world_lidar: np.ndarray):
     for tick in range(lidar.ticks_per_sweep):
-        scan = lidar.process(c, tick, T_world_lidar, {})
+        scan = lidar.process(tick, T_world_lidar, {})
     return scan
 
 
-def test_lidar_in_a_box_measures_the_walls(client: int) -> None:
-    _room(client)
+@pytest.mark.parametrize("backend", ["pybullet", "embree"])
+def test_lidar_in_a_box_measures_the_walls(client: int, backend: str) -> None:
+    caster = _caster(backend, client, _room(client))
     T = make_T(np.eye(3), np.array([0.4, -0.3, 1.0]))
     cfg = LidarConfig(range_noise_m=0.0)
-    scan = _sweep(Lidar(cfg, 500.0, np.random.default_rng(0), SENSOR_RAY_MASK), client, T)
+    scan = _sweep(Lidar(cfg, 500.0, np.random.default_rng(0), caster), T)
     # A closed room returns every ray: 16 beams x 1024 azimuths.
     assert len(scan) == cfg.n_beams * cfg.azimuth_steps
     r = np.linalg.norm(scan.points_m, axis=1)
@@ -71,7 +79,7 @@ def test_lidar_in_a_box_measures_the_walls(client: int) -> None:
     assert scan.time_offset_s.min() == 0.0 and 0.095 <= scan.time_offset_s.max() < 0.1
     assert set(np.unique(scan.ring)) == set(range(16))
 
-    noisy = _sweep(Lidar(LidarConfig(), 500.0, np.random.default_rng(1), SENSOR_RAY_MASK), client, T)
+    noisy = _sweep(Lidar(LidarConfig(), 500.0, np.random.default_rng(1), caster), T)
     rn = np.linalg.norm(noisy.points_m, axis=1)
     err = rn - _room_range(T[:3, 3], noisy.points_m / rn[:, None])
     # 16k samples: the mean within 5 standard errors of 0 and the std within 5 % of 2 cm.
@@ -79,15 +87,16 @@ def test_lidar_in_a_box_measures_the_walls(client: int) -> None:
     assert abs(err.std() - 0.02) < 0.001
 
 
-def test_moving_lidar_scan_is_distorted_by_its_motion(client: int) -> None:
+@pytest.mark.parametrize("backend", ["pybullet", "embree"])
+def test_moving_lidar_scan_is_distorted_by_its_motion(client: int, backend: str) -> None:
     """A sensor moving at 1 m/s during the sweep: each slice is cast from its own pose, so the
     points deskewed with the true pose at their time land on the walls, unlike the raw scan."""
-    _room(client)
-    lidar = Lidar(LidarConfig(range_noise_m=0.0), 500.0, np.random.default_rng(0), SENSOR_RAY_MASK)
+    caster = _caster(backend, client, _room(client))
+    lidar = Lidar(LidarConfig(range_noise_m=0.0), 500.0, np.random.default_rng(0), caster)
     v = np.array([1.0, 0.0, 0.0])
     p0 = np.array([-0.5, 0.0, 1.0])
     for tick in range(lidar.ticks_per_sweep):
-        scan = lidar.process(client, tick, make_T(np.eye(3), p0 + v * tick / 500.0), {})
+        scan = lidar.process(tick, make_T(np.eye(3), p0 + v * tick / 500.0), {})
     world = scan.points_m + p0 + v * scan.time_offset_s[:, None]
     raw = scan.points_m + p0
 
@@ -107,8 +116,8 @@ def test_lidar_mask_leaves_out_the_robot(client: int) -> None:
     pos, q = pb.getBasePositionAndOrientation(a1.body_id, physicsClientId=client)
     T = make_T(np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3), np.array(pos))
     cfg = LidarConfig(min_range_m=0.0, range_noise_m=0.0)
-    hit_all = _sweep(Lidar(cfg, 500.0, np.random.default_rng(0), ALL_GROUPS), client, T)
-    masked = _sweep(Lidar(cfg, 500.0, np.random.default_rng(0), SENSOR_RAY_MASK), client, T)
+    hit_all = _sweep(Lidar(cfg, 500.0, np.random.default_rng(0), PybulletCaster(client, ALL_GROUPS)), T)
+    masked = _sweep(Lidar(cfg, 500.0, np.random.default_rng(0), PybulletCaster(client, SENSOR_RAY_MASK)), T)
     r_all = np.linalg.norm(hit_all.points_m, axis=1)
     r_masked = np.linalg.norm(masked.points_m, axis=1)
     # Rays that start inside a convex shape do not report it, but hips, thighs and the trunk's

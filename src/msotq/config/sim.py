@@ -173,6 +173,9 @@ class SimConfig(Section):
     """The simulator: physics rate, world, sensors, target, mounts and faults."""
 
     physics_rate_hz: float = Field(500.0, ge=500, description="Physics step rate, Hz.")
+    backend: Literal["pybullet", "embree"] = Field(
+        "pybullet", description="LiDAR ray caster: PyBullet's rayTestBatch (the reference) or Embree over "
+                                "the same collision shapes.")
     world: WorldConfig = Field(WorldConfig(), description="The arena and its obstacles.")
     lidar: LidarConfig = Field(LidarConfig(), description="The LiDAR.")
     rgbd: RgbdConfig = Field(RgbdConfig(), description="The RGB-D camera.")

@@ -12,13 +12,13 @@ from scipy.spatial.transform import Rotation
 from msotq.calibration import Calibration
 from msotq.config.sim import ImuConfig, LidarConfig, MountConfig, RgbdConfig, SimConfig, StereoConfig
 from msotq.geometry.se3 import exp_so3, make_T
+from msotq.sim.raycast import RayCaster
 from msotq.types import CameraInfo, DepthImage, Image, ImuSample, LidarScan, StereoPair
 
 GRAVITY_MPS2 = 9.81
 # Far clipping plane of every render: colour (and stereo) images show the whole arena; the
 # RGB-D depth is cut at its own `far_m` range. One value keeps a shared left render identical.
 RENDER_FAR_M = 60.0
-RAY_BATCH_MAX = 16383  # rayTestBatch returns at most this many results per call
 
 
 def fire_ticks(rate_hz: float, physics_rate_hz: float, tick: int) -> bool:
@@ -82,11 +82,11 @@ class Lidar:
     pose and time, so a moving sensor's sweep is distorted as a real one's is."""
 
     def __init__(self, cfg: LidarConfig, physics_rate_hz: float, rng: np.random.Generator,
-                 ray_mask: int) -> None:
+                 caster: RayCaster) -> None:
         self.cfg = cfg
         self.physics_rate_hz = physics_rate_hz
         self.rng = rng
-        self.ray_mask = ray_mask
+        self.caster = caster
         self.dirs = lidar_directions(cfg.n_beams, cfg.vertical_fov_deg, cfg.azimuth_steps)
         self.ticks_per_sweep = max(1, int(round(physics_rate_hz / cfg.rate_hz)))
         n_slices = min(cfg.time_slices, self.ticks_per_sweep)
@@ -97,11 +97,10 @@ class Lidar:
         self._sweep_start_tick = 0
 
     @staticmethod
-    def from_config(cfg: SimConfig, rng: np.random.Generator, ray_mask: int) -> "Lidar":
-        return Lidar(cfg.lidar, cfg.physics_rate_hz, rng, ray_mask)
+    def from_config(cfg: SimConfig, rng: np.random.Generator, caster: RayCaster) -> "Lidar":
+        return Lidar(cfg.lidar, cfg.physics_rate_hz, rng, caster)
 
-    def process(self, client: int, tick: int, T_world_lidar: np.ndarray,
-                reflectivity: dict[int, float]) -> LidarScan | None:
+    def process(self, tick: int, T_world_lidar: np.ndarray, reflectivity: dict[int, float]) -> LidarScan | None:
         """Cast the slice due at `tick` (if any); return the sweep when its last slice is cast."""
         k = tick % self.ticks_per_sweep
         if k == 0:
@@ -109,47 +108,28 @@ class Lidar:
             self._sweep_start_tick = tick
         cols = self.slice_ticks.get(k)
         if cols is not None:
-            self._parts.append(self._cast(client, cols, T_world_lidar, (tick - self._sweep_start_tick) / self.physics_rate_hz,
+            self._parts.append(self._cast(cols, T_world_lidar, (tick - self._sweep_start_tick) / self.physics_rate_hz,
                                           reflectivity))
         if k == self.ticks_per_sweep - 1:
             return self._assemble()
         return None
 
-    def _cast(self, client: int, cols: np.ndarray, T_world_lidar: np.ndarray, t_offset_s: float,
+    def _cast(self, cols: np.ndarray, T_world_lidar: np.ndarray, t_offset_s: float,
               reflectivity: dict[int, float]) -> tuple[np.ndarray, ...]:
-        import pybullet as pb
-
         c = self.cfg
         d_l = self.dirs[cols].reshape(-1, 3)
         ring = np.tile(np.arange(c.n_beams, dtype=np.uint16), len(cols))
-        R, p = T_world_lidar[:3, :3], T_world_lidar[:3, 3]
-        d_w = d_l @ R.T
-        start = p + d_w * c.min_range_m
-        end = p + d_w * c.max_range_m
-        results = []
-        for i in range(0, len(d_w), RAY_BATCH_MAX):
-            results += pb.rayTestBatch(start[i:i + RAY_BATCH_MAX], end[i:i + RAY_BATCH_MAX],
-                                       numThreads=c.ray_threads, collisionFilterMask=self.ray_mask,
-                                       physicsClientId=client)
-        if results:
-            # One transpose in C (zip) instead of a Python loop per field: a sweep is 16k rays.
-            uid_t, _, frac_t, _, normal_t = zip(*results)
-            uid = np.array(uid_t, dtype=np.int64)
-            frac = np.array(frac_t, dtype=np.float64)
-            normal = np.array(normal_t, dtype=np.float64)
-        else:
-            uid, frac, normal = np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3))
-        hit = uid >= 0
-        rng_m = c.min_range_m + frac * (c.max_range_m - c.min_range_m)
-        rng_m = rng_m + self.rng.normal(0.0, c.range_noise_m, rng_m.shape)
-        keep = hit & (rng_m >= c.min_range_m) & (rng_m <= c.max_range_m)
+        d_w = d_l @ T_world_lidar[:3, :3].T
+        hits = self.caster.cast(T_world_lidar[:3, 3], d_w, c.min_range_m, c.max_range_m)
+        rng_m = hits.range_m + self.rng.normal(0.0, c.range_noise_m, hits.range_m.shape)
+        keep = hits.hit & (rng_m >= c.min_range_m) & (rng_m <= c.max_range_m)
         # Intensity: the body's reflectivity times the cosine of the incidence angle, in 0..255.
-        hit_uid = uid[keep]
+        hit_uid = hits.body_id[keep]
         lut = np.full(int(max(hit_uid.max(initial=0), max(reflectivity, default=0))) + 1, 0.6)
         for body, r in reflectivity.items():
             lut[body] = r
         refl = lut[hit_uid]
-        cos_inc = np.abs(np.einsum("ij,ij->i", normal[keep], d_w[keep])) if keep.any() else np.zeros(0)
+        cos_inc = np.abs(np.einsum("ij,ij->i", hits.normal_w[keep], d_w[keep])) if keep.any() else np.zeros(0)
         return (d_l[keep] * rng_m[keep, None], (255.0 * refl * cos_inc).astype(np.float32),
                 np.full(int(keep.sum()), t_offset_s), ring[keep])
 

@@ -20,6 +20,7 @@ from msotq.config import MsotqConfig
 from msotq.config.sim import SimConfig
 from msotq.errors import SimError
 from msotq.sim.a1_motion import KinematicFollower
+from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayCaster
 from msotq.sim.robots import A1_IMU_LINK_ID, SENSOR_RAY_MASK, RobotHandle, load_a1, load_husky
 from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, RgbdCamera, RgbdFrame, StereoCamera, fire_ticks, sensor_calibration
 from msotq.sim.target_motion import TargetMotion, target_path
@@ -141,7 +142,7 @@ class Simulation:
         T_base_imu = np.linalg.inv(_T(base_pos, base_q)) @ _T(ls[4], ls[5])
         self.calibration: Calibration = sensor_calibration(c, T_base_imu)
 
-        self.lidar = Lidar.from_config(c, r_lidar, SENSOR_RAY_MASK)
+        self.lidar = Lidar.from_config(c, r_lidar, self._ray_caster())
         self.rgbd = RgbdCamera.from_config(c, r_rgbd)
         self.stereo = StereoCamera.from_config(c)
         self.imu = Imu.from_config(c, r_imu)
@@ -154,6 +155,14 @@ class Simulation:
 
         self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids)
         self.base_motion.after_step(self, 0.0)
+
+    def _ray_caster(self) -> RayCaster:
+        """The LiDAR's caster: the world and the Husky (its rays leave out the A1, as SENSOR_RAY_MASK does)."""
+        if self.cfg.backend == "pybullet":
+            return PybulletCaster(self.client, SENSOR_RAY_MASK, self.cfg.lidar.ray_threads)
+        b = self.bodies
+        return EmbreeCaster(self.client, [b.floor_id, *b.wall_ids, *b.block_ids], [self.husky.body_id],
+                            plane_half_size_m=self.spec.arena_size_m + self.cfg.lidar.max_range_m)
 
     @property
     def t_s(self) -> float:
@@ -197,7 +206,7 @@ class Simulation:
             lap("imu")
         scan = None
         if "lidar" in self.sensors:
-            scan = self.lidar.process(self.client, n, gt.T_world_lidar, self.bodies.reflectivity)
+            scan = self.lidar.process(n, gt.T_world_lidar, self.bodies.reflectivity)
             if scan is not None and (c.faults.lidar_out(scan.stamp_s) or c.faults.lidar_out(scan.end_stamp_s)):
                 scan = None
             lap("lidar")

@@ -1,0 +1,267 @@
+"""Ray casting for the sensors: `PybulletCaster` (Bullet's `rayTestBatch`, the reference) and
+`EmbreeCaster` (the bodies' collision shapes as Embree triangle scenes); both return `RayHits`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import pybullet as pb
+from embreex import mesh_construction, rtcore_scene
+from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+RAY_BATCH_MAX = 16383  # rayTestBatch returns at most this many results per call
+# Box corners and the 12 outward-facing triangles (counter-clockwise seen from outside).
+_BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+_BOX_TRIS = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+_BACKFACE_STEP_M = 1e-4  # how far past a back face a ray goes on
+_MAX_BACKFACES = 6  # back faces one ray may pass (it starts inside at most a few shapes)
+
+
+@dataclass(frozen=True)
+class RayHits:
+    """Per ray: range from the ray's origin (inf: no hit), body id and link (-1: none), and
+    the unit surface normal in the world (zeros where nothing is hit)."""
+
+    range_m: np.ndarray
+    body_id: np.ndarray
+    link: np.ndarray
+    normal_w: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return self.body_id >= 0
+
+
+class RayCaster(Protocol):
+    def cast(self, origin_w: np.ndarray, dirs_w: np.ndarray, near_m: float, far_m: float) -> RayHits:
+        """Cast unit rays `dirs_w` (N, 3) from `origin_w` (3,) between `near_m` and `far_m`."""
+
+
+class PybulletCaster:
+    """Bullet's ray test against the collision shapes whose group meets `ray_mask`."""
+
+    def __init__(self, client: int, ray_mask: int, threads: int = 0) -> None:
+        self.client, self.ray_mask, self.threads = client, ray_mask, threads
+
+    def cast(self, origin_w: np.ndarray, dirs_w: np.ndarray, near_m: float, far_m: float) -> RayHits:
+        start, end = origin_w + dirs_w * near_m, origin_w + dirs_w * far_m
+        results = []
+        for i in range(0, len(dirs_w), RAY_BATCH_MAX):
+            results += pb.rayTestBatch(start[i:i + RAY_BATCH_MAX], end[i:i + RAY_BATCH_MAX], numThreads=self.threads,
+                                       collisionFilterMask=self.ray_mask, physicsClientId=self.client)
+        if not results:
+            return RayHits(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+        # One transpose in C (zip) instead of a Python loop per field: a sweep is 16k rays.
+        uid_t, link_t, frac_t, _, normal_t = zip(*results)
+        uid = np.array(uid_t, dtype=np.int64)
+        hit = uid >= 0
+        rng_m = np.where(hit, near_m + np.array(frac_t) * (far_m - near_m), np.inf)
+        return RayHits(rng_m, uid, np.where(hit, np.array(link_t, dtype=np.int64), -1), np.array(normal_t, float))
+
+
+# ---------------------------------------------------------------- collision shapes as triangles
+
+def _pose(pos: object, quat_xyzw: object) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.array(pb.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
+    T[:3, 3] = pos
+    return T
+
+
+def _hull_triangles(vertices: np.ndarray, margin_m: float) -> np.ndarray:
+    """Outward triangles (T, 3, 3) of the convex hull of `vertices`, grown by Bullet's collision margin."""
+    hull = ConvexHull(vertices)
+    eq = hull.equations.copy()  # n . x + d <= 0 inside, n unit
+    eq[:, 3] -= margin_m
+    grown = HalfspaceIntersection(eq, vertices.mean(axis=0)).intersections
+    hull = ConvexHull(grown)
+    tris = grown[hull.simplices]
+    # Orient each triangle so that its normal points along its facet's outward normal.
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    flip = np.einsum("ij,ij->i", n, hull.equations[:, :3]) < 0
+    tris[flip] = tris[flip][:, [0, 2, 1]]
+    return tris
+
+
+def _plane_triangles(normal: np.ndarray, half_size_m: float) -> np.ndarray:
+    """Two triangles of a square `half_size_m` around the origin of a plane through it, facing `normal`."""
+    n = normal / np.linalg.norm(normal)
+    u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    c = half_size_m * np.array([-u - v, u - v, u + v, -u + v])
+    return np.array([[c[0], c[1], c[2]], [c[0], c[2], c[3]]])
+
+
+def link_triangles(client: int, body: int, link: int, plane_half_size_m: float) -> np.ndarray:
+    """The link's collision shapes as outward triangles (T, 3, 3) in its centre-of-mass frame."""
+    margin = pb.getDynamicsInfo(body, link, physicsClientId=client)[-1]
+    out = []
+    for k, shape in enumerate(pb.getCollisionShapeData(body, link, physicsClientId=client)):
+        geom, dims, T_local = shape[2], np.array(shape[3]), _pose(shape[5], shape[6])
+        if geom == pb.GEOM_BOX:
+            tris = (_BOX_CORNERS * dims / 2)[_BOX_TRIS]
+        elif geom == pb.GEOM_PLANE:
+            tris = _plane_triangles(np.array(shape[3]), plane_half_size_m)
+        elif geom == pb.GEOM_MESH:
+            _, verts = pb.getMeshData(body, link, collisionShapeIndex=k, physicsClientId=client)
+            # getMeshData gives the vertices in the link's frame already.
+            tris, T_local = _hull_triangles(np.array(verts, float), margin), np.eye(4)
+        else:
+            raise ValueError(f"EmbreeCaster: body {body} link {link} has collision geometry type {geom}; "
+                             f"expected a box, a plane or a convex mesh")
+        out.append(tris @ T_local[:3, :3].T + T_local[:3, 3])
+    return np.concatenate(out) if out else np.zeros((0, 3, 3))
+
+
+
+def link_pose(client: int, body: int, link: int) -> np.ndarray:
+    """World pose of a link's centre-of-mass frame (the frame its collision shapes are given in)."""
+    if link < 0:
+        return _pose(*pb.getBasePositionAndOrientation(body, physicsClientId=client))
+    s = pb.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=client)
+    return _pose(s[0], s[1])
+
+
+def _normals(tris: np.ndarray) -> np.ndarray:
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+class _Scene:
+    """One Embree scene over outward triangles, cast so that rays pass through back faces, as
+    Bullet's ray test passes out of a convex shape it starts inside; per triangle, body and link."""
+
+    def __init__(self, tris: np.ndarray, body: np.ndarray, link: np.ndarray) -> None:
+        self.scene = rtcore_scene.EmbreeScene()
+        mesh_construction.TriangleMesh(self.scene, np.ascontiguousarray(tris, np.float32))
+        self.normal = _normals(tris)
+        self.body, self.link = body, link
+
+    def cast(self, start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance from `start` (N, 3) along `dirs` to the first front face within `length_m`
+        (inf: none), and that face's triangle index (-1: none)."""
+        r = self.scene.run(start.astype(np.float32), dirs.astype(np.float32), dists=length_m.astype(np.float32),
+                           output=1)
+        prim = r["primID"].astype(np.int64)
+        dist = np.where(prim >= 0, r["tfar"], np.inf)
+        back = np.flatnonzero(prim >= 0)
+        back = back[np.einsum("ij,ij->i", self.normal[prim[back]], dirs[back]) > 0]
+        # Rays that met a back face (they start inside a shape) go on just past it, a few times at most.
+        offset = np.zeros(len(back))
+        for _ in range(_MAX_BACKFACES):
+            if len(back) == 0:
+                break
+            offset += dist[back] + _BACKFACE_STEP_M
+            r = self.scene.run((start[back] + dirs[back] * offset[:, None]).astype(np.float32),
+                               dirs[back].astype(np.float32), dists=(length_m[back] - offset).astype(np.float32),
+                               output=1)
+            p = r["primID"].astype(np.int64)
+            prim[back] = p
+            dist[back] = np.where(p >= 0, offset + r["tfar"], np.inf)
+            again = p >= 0
+            again[again] = np.einsum("ij,ij->i", self.normal[p[again]], dirs[back[again]]) > 0
+            back, offset = back[again], offset[again]
+        prim[back] = -1  # still inside after that many faces: report no hit
+        dist[back] = np.inf
+        return dist, prim
+
+
+@dataclass(frozen=True)
+class _MovingBody:
+    """A moving body: a scene per link in the link's frame, and bounding spheres (centre in the
+    link's or, for the whole body, the base's frame; radius)."""
+
+    body: int
+    links: tuple[int, ...]
+    scenes: tuple[_Scene, ...]
+    spheres: tuple[tuple[np.ndarray, float], ...]
+    body_sphere: tuple[np.ndarray, float]
+
+
+def _rays_near(start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray, centre: np.ndarray,
+               radius_m: float) -> np.ndarray:
+    """Indices of the rays whose segment passes within `radius_m` of `centre`."""
+    w = centre - start
+    s = np.clip(w @ dirs.T if dirs.ndim == 1 else np.einsum("ij,ij->i", w, dirs), 0.0, length_m)
+    e = w - dirs * s[:, None]
+    return np.flatnonzero(np.einsum("ij,ij->i", e, e) <= radius_m ** 2)
+
+
+class EmbreeCaster:
+    """Embree over the collision shapes of PyBullet bodies: the static ones in one world-frame scene,
+    each link of a moving one in a scene of its own frame that its rays are carried into (an instance)."""
+
+    def __init__(self, client: int, static_bodies: list[int], moving_bodies: list[int],
+                 plane_half_size_m: float = 500.0) -> None:
+        self.client = client
+        tris, body, link = [], [], []
+        for b in static_bodies:
+            for k in range(-1, pb.getNumJoints(b, physicsClientId=client)):
+                t = link_triangles(client, b, k, plane_half_size_m)
+                T = link_pose(client, b, k)
+                tris.append(t @ T[:3, :3].T + T[:3, 3])
+                body.append(np.full(len(t), b))
+                link.append(np.full(len(t), k))
+        self._static = _Scene(np.concatenate(tris), np.concatenate(body), np.concatenate(link)) if tris else None
+        self._moving: list[_MovingBody] = []
+        for b in moving_bodies:
+            links, scenes, spheres, pts_base = [], [], [], []
+            T_base_inv = np.linalg.inv(link_pose(client, b, -1))
+            for k in range(-1, pb.getNumJoints(b, physicsClientId=client)):
+                t = link_triangles(client, b, k, plane_half_size_m)
+                if len(t) == 0:
+                    continue
+                pts = t.reshape(-1, 3)
+                centre = (pts.min(axis=0) + pts.max(axis=0)) / 2
+                radius = float(np.linalg.norm(pts - centre, axis=1).max())
+                links.append(k)
+                scenes.append(_Scene(t, np.full(len(t), b), np.full(len(t), k)))
+                spheres.append((centre, radius))
+                T = T_base_inv @ link_pose(client, b, k)
+                pts_base.append((T[:3, :3] @ centre + T[:3, 3], radius))
+            if not links:
+                continue
+            c = np.mean([p for p, _ in pts_base], axis=0)
+            # Joints move links within their own spheres (wheels spin about their centres).
+            r = max(float(np.linalg.norm(p - c)) + rad for p, rad in pts_base)
+            self._moving.append(_MovingBody(b, tuple(links), tuple(scenes), tuple(spheres), (c, r)))
+
+    def _link_poses(self, m: _MovingBody) -> list[np.ndarray]:
+        child = [k for k in m.links if k >= 0]
+        states = pb.getLinkStates(m.body, child, computeForwardKinematics=1, physicsClientId=self.client) if child else []
+        by_link = {k: _pose(s[0], s[1]) for k, s in zip(child, states)}
+        return [by_link[k] if k >= 0 else link_pose(self.client, m.body, -1) for k in m.links]
+
+    def cast(self, origin_w: np.ndarray, dirs_w: np.ndarray, near_m: float, far_m: float) -> RayHits:
+        n = len(dirs_w)
+        start = np.asarray(origin_w, float) + dirs_w * near_m
+        length = np.full(n, far_m - near_m)
+        if self._static is not None:
+            dist, prim = self._static.cast(start, dirs_w, length)
+            hit = prim >= 0
+            body = np.where(hit, self._static.body[prim], -1)
+            link = np.where(hit, self._static.link[prim], -1)
+            normal = np.where(hit[:, None], self._static.normal[prim], 0.0)
+        else:
+            dist, body, link, normal = np.full(n, np.inf), np.full(n, -1), np.full(n, -1), np.zeros((n, 3))
+        for m in self._moving:
+            T_base = link_pose(self.client, m.body, -1)
+            c, r = m.body_sphere
+            near = _rays_near(start, dirs_w, np.minimum(dist, length), T_base[:3, :3] @ c + T_base[:3, 3], r)
+            if len(near) == 0:
+                continue
+            for k, scene, (c_l, r_l), T in zip(m.links, m.scenes, m.spheres, self._link_poses(m)):
+                R, p = T[:3, :3], T[:3, 3]
+                idx = near[_rays_near(start[near], dirs_w[near], np.minimum(dist[near], length[near]), R @ c_l + p, r_l)]
+                if len(idx) == 0:
+                    continue
+                d_l, prim = scene.cast((start[idx] - p) @ R, dirs_w[idx] @ R, np.minimum(dist[idx], length[idx]))
+                better = d_l < dist[idx]
+                i = idx[better]
+                dist[i], body[i], link[i], normal[i] = d_l[better], m.body, k, scene.normal[prim[better]] @ R.T
+        return RayHits(dist + near_m, body, link, normal)
