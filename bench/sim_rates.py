@@ -1,7 +1,8 @@
-"""Simulator cost: wall (and CPU) time per simulated second, per sensor and in total.
+"""Simulator cost: wall (and CPU) time per simulated second, per sensor and in total, on both
+ray-casting backends (`sim.backend`: pybullet, embree) in one run.
 
-    OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates               # 10 simulated s
-    OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates --duration 20 --record
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates               # 10 simulated s each
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates --duration 20 --record --backend pybullet
 
 Runs `msotq.sim.simulation.Simulation` (default scenario, seed 1, all sensors) and reads its
 per-component timers; `--record` also times a full `record_run` (bag serialisation included).
@@ -18,9 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
-
 from bench._common import markdown_table, save_results
-from msotq.config import load_config
+from msotq.config import MsotqConfig, load_config
 from msotq.locomotion.walking import make_base_motion
 from msotq.sim.bag_recorder import record_run
 from msotq.sim.sensors import RENDER_FAR_M, lidar_directions, projection_matrix, view_matrix
@@ -48,17 +48,13 @@ def peers(sim: Simulation, repeats: int = 5) -> dict[str, float]:
     return {"lidar_one_batch_s": one_batch, "camera_bare_render_s": bare}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
-    ap.add_argument("--record", action="store_true", help="also time record_run (writes a bag to a temp dir)")
-    args = ap.parse_args()
-    cfg = load_config()
+def run_backend(cfg: MsotqConfig, duration_s: float, record: bool) -> dict:
+    """Simulate `duration_s` on `cfg`'s backend; its timers, counts, peers and per-event costs."""
     c = cfg.sim
     t_init = time.perf_counter()
-    sim = Simulation(cfg, seed=1, horizon_s=args.duration + 1.0)
+    sim = Simulation(cfg, seed=1, horizon_s=duration_s + 1.0)
     init_s = time.perf_counter() - t_init
-    n = int(round(args.duration * c.physics_rate_hz))
+    n = int(round(duration_s * c.physics_rate_hz))
     counts = {"lidar": 0, "rgbd": 0, "stereo": 0, "imu": 0}
     wall0, cpu0 = time.perf_counter(), time.process_time()
     for _ in range(n):
@@ -69,25 +65,18 @@ def main() -> None:
         counts["stereo"] += s.stereo is not None
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     peer = peers(sim)
-    timing = dict(sim.timing_s)
-    timing_cpu = dict(sim.timing_cpu_s)
+    timing, timing_cpu = dict(sim.timing_s), dict(sim.timing_cpu_s)
     sim.close()
-    D = args.duration
-    rows = []
-    per_event = {"lidar": "sweep", "rgbd": "frame", "stereo": "pair", "imu": "sample"}
-    for k in ("physics", "motion", "gt", "imu", "lidar", "rgbd", "stereo"):
-        ev = counts.get(k)
-        rows.append([k, timing_cpu[k] / D, timing[k] / D,
-                     f"{1e3 * timing_cpu[k] / ev:.2f} ms/{per_event[k]}" if ev else "-"])
-    rows.append(["total", cpu / D, wall / D, f"{n} ticks"])
-    results = {"duration_s": D, "init_s": init_s, "counts": counts, "timing_s": timing, "timing_cpu_s": timing_cpu,
-               "wall_s": wall, "cpu_s": cpu,
+    D = duration_s
+    results = {"backend": c.backend, "duration_s": D, "init_s": init_s, "ticks": n, "counts": counts,
+               "timing_s": timing, "timing_cpu_s": timing_cpu, "wall_s": wall, "cpu_s": cpu,
                "wall_per_sim_s": wall / D, "cpu_per_sim_s": cpu / D, "peers": peer,
+               "lidar_cpu_per_sim_s": timing_cpu["lidar"] / D,
                "lidar_sweep_s": timing_cpu["lidar"] / max(counts["lidar"], 1),
                "rgbd_frame_s": timing_cpu["rgbd"] / max(counts["rgbd"], 1)}
     results["lidar_sliced_over_one_batch"] = results["lidar_sweep_s"] / peer["lidar_one_batch_s"]
     results["rgbd_frame_over_bare_render"] = results["rgbd_frame_s"] / peer["camera_bare_render_s"]
-    if args.record:
+    if record:
         with tempfile.TemporaryDirectory() as tmp:
             w0, c0 = time.perf_counter(), time.process_time()
             summary = record_run(cfg, seed=1, duration_s=D, out_dir=Path(tmp), progress=False,
@@ -96,19 +85,57 @@ def main() -> None:
             results["record_cpu_per_sim_s"] = (time.process_time() - c0) / D
             results["bag_bytes_per_sim_s"] = sum(p.stat().st_size for p in (Path(tmp) / "bag").iterdir()) / D
             results["record_summary"] = summary.topics
-    print(f"Simulator, default scenario, seed 1, {D:.0f} simulated s, all sensors "
-          f"(init {init_s:.1f} s, not counted)\n")
+    return results
+
+
+def print_backend(r: dict) -> None:
+    D, counts = r["duration_s"], r["counts"]
+    per_event = {"lidar": "sweep", "rgbd": "frame", "stereo": "pair", "imu": "sample"}
+    rows = []
+    for k in ("physics", "motion", "gt", "imu", "lidar", "rgbd", "stereo"):
+        ev = counts.get(k)
+        rows.append([k, r["timing_cpu_s"][k] / D, r["timing_s"][k] / D,
+                     f"{1e3 * r['timing_cpu_s'][k] / ev:.2f} ms/{per_event[k]}" if ev else "-"])
+    rows.append(["total", r["cpu_per_sim_s"], r["wall_per_sim_s"], f"{r['ticks']} ticks"])
+    print(f"Backend {r['backend']}: default scenario, seed 1, {D:.0f} simulated s, all sensors "
+          f"(init {r['init_s']:.1f} s, not counted)\n")
     print(markdown_table(["component", "CPU s per simulated s", "wall s per simulated s", "CPU per event"], rows))
     print()
+    peer = r["peers"]
     print(markdown_table(["ours vs peer (same world, same run), CPU s", "ours", "peer", "ratio"], [
-        ["LiDAR sweep: 50 time slices vs one rayTestBatch", results["lidar_sweep_s"], peer["lidar_one_batch_s"],
-         results["lidar_sliced_over_one_batch"]],
-        ["RGB-D frame vs bare getCameraImage", results["rgbd_frame_s"], peer["camera_bare_render_s"],
-         results["rgbd_frame_over_bare_render"]],
+        ["LiDAR sweep: 50 time slices vs one rayTestBatch", r["lidar_sweep_s"], peer["lidar_one_batch_s"],
+         r["lidar_sliced_over_one_batch"]],
+        ["RGB-D frame vs bare getCameraImage", r["rgbd_frame_s"], peer["camera_bare_render_s"],
+         r["rgbd_frame_over_bare_render"]],
     ]))
-    if args.record:
-        print(f"\nrecord_run: {results['record_wall_per_sim_s']:.3g} s wall, {results['record_cpu_per_sim_s']:.3g} s CPU "
-              f"per simulated s; bag {results['bag_bytes_per_sim_s'] / 1e6:.1f} MB per simulated s")
+    if "record_wall_per_sim_s" in r:
+        print(f"\nrecord_run: {r['record_wall_per_sim_s']:.3g} s wall, {r['record_cpu_per_sim_s']:.3g} s CPU "
+              f"per simulated s; bag {r['bag_bytes_per_sim_s'] / 1e6:.1f} MB per simulated s")
+    print()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per backend")
+    ap.add_argument("--backend", choices=["both", "pybullet", "embree"], default="both")
+    ap.add_argument("--record", action="store_true", help="also time record_run (writes a bag to a temp dir)")
+    args = ap.parse_args()
+    cfg = load_config()
+    backends = ["pybullet", "embree"] if args.backend == "both" else [args.backend]
+    runs = {}
+    for b in backends:
+        cfg_b = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"backend": b})})
+        runs[b] = run_backend(cfg_b, args.duration, args.record)
+        print_backend(runs[b])
+    results: dict = {"duration_s": args.duration, "backends": runs}
+    if len(runs) == 2:
+        py, em = runs["pybullet"], runs["embree"]
+        results["lidar_cpu_embree_over_pybullet"] = em["lidar_cpu_per_sim_s"] / py["lidar_cpu_per_sim_s"]
+        results["total_cpu_embree_over_pybullet"] = em["cpu_per_sim_s"] / py["cpu_per_sim_s"]
+        print(markdown_table(["CPU s per simulated s (same run)", "pybullet", "embree", "embree / pybullet"], [
+            ["LiDAR", py["lidar_cpu_per_sim_s"], em["lidar_cpu_per_sim_s"], results["lidar_cpu_embree_over_pybullet"]],
+            ["whole simulator", py["cpu_per_sim_s"], em["cpu_per_sim_s"], results["total_cpu_embree_over_pybullet"]],
+        ]))
     print(f"\nsaved {save_results('sim_rates', results)}")
 
 

@@ -152,11 +152,10 @@ class _Scene:
         back = np.flatnonzero(prim >= 0)
         back = back[np.einsum("ij,ij->i", self.normal[prim[back]], dirs[back]) > 0]
         # Rays that met a back face (they start inside a shape) go on just past it, a few times at most.
-        offset = np.zeros(len(back))
         for _ in range(_MAX_BACKFACES):
             if len(back) == 0:
                 break
-            offset += dist[back] + _BACKFACE_STEP_M
+            offset = dist[back] + _BACKFACE_STEP_M
             r = self.scene.run((start[back] + dirs[back] * offset[:, None]).astype(np.float32),
                                dirs[back].astype(np.float32), dists=(length_m[back] - offset).astype(np.float32),
                                output=1)
@@ -165,7 +164,7 @@ class _Scene:
             dist[back] = np.where(p >= 0, offset + r["tfar"], np.inf)
             again = p >= 0
             again[again] = np.einsum("ij,ij->i", self.normal[p[again]], dirs[back[again]]) > 0
-            back, offset = back[again], offset[again]
+            back = back[again]
         prim[back] = -1  # still inside after that many faces: report no hit
         dist[back] = np.inf
         return dist, prim
@@ -187,7 +186,7 @@ def _rays_near(start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray, centre
                radius_m: float) -> np.ndarray:
     """Indices of the rays whose segment passes within `radius_m` of `centre`."""
     w = centre - start
-    s = np.clip(w @ dirs.T if dirs.ndim == 1 else np.einsum("ij,ij->i", w, dirs), 0.0, length_m)
+    s = np.clip(np.einsum("ij,ij->i", w, dirs), 0.0, length_m)
     e = w - dirs * s[:, None]
     return np.flatnonzero(np.einsum("ij,ij->i", e, e) <= radius_m ** 2)
 

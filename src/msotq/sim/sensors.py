@@ -95,6 +95,8 @@ class Lidar:
         self.slice_ticks = {int(i * self.ticks_per_sweep // n_slices): c for i, c in enumerate(cols)}
         self._parts: list[tuple[np.ndarray, ...]] = []
         self._sweep_start_tick = 0
+        self._lut_key: tuple[int, ...] = ()
+        self._lut = np.zeros(0)
 
     @staticmethod
     def from_config(cfg: SimConfig, rng: np.random.Generator, caster: RayCaster) -> "Lidar":
@@ -125,13 +127,19 @@ class Lidar:
         keep = hits.hit & (rng_m >= c.min_range_m) & (rng_m <= c.max_range_m)
         # Intensity: the body's reflectivity times the cosine of the incidence angle, in 0..255.
         hit_uid = hits.body_id[keep]
-        lut = np.full(int(max(hit_uid.max(initial=0), max(reflectivity, default=0))) + 1, 0.6)
-        for body, r in reflectivity.items():
-            lut[body] = r
-        refl = lut[hit_uid]
+        refl = self._reflectivity_lut(reflectivity, int(hit_uid.max(initial=0)))[hit_uid]
         cos_inc = np.abs(np.einsum("ij,ij->i", hits.normal_w[keep], d_w[keep])) if keep.any() else np.zeros(0)
         return (d_l[keep] * rng_m[keep, None], (255.0 * refl * cos_inc).astype(np.float32),
                 np.full(int(keep.sum()), t_offset_s), ring[keep])
+
+    def _reflectivity_lut(self, reflectivity: dict[int, float], max_body: int) -> np.ndarray:
+        """Reflectivity by body id (0.6 for bodies not listed), rebuilt only when the table changes."""
+        key = (id(reflectivity), len(reflectivity))
+        if key != self._lut_key or max_body >= len(self._lut):
+            lut = np.full(max(max_body, max(reflectivity, default=0)) + 1, 0.6)
+            lut[list(reflectivity)] = list(reflectivity.values())
+            self._lut, self._lut_key = lut, key
+        return self._lut
 
     def _assemble(self) -> LidarScan:
         stamp = self._sweep_start_tick / self.physics_rate_hz

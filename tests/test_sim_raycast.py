@@ -1,0 +1,153 @@
+"""The Embree caster against exact geometry (a box, the Husky's wheel hull) and against PyBullet's
+ray test, the reference, on the seeded world with the Husky in view and beside a wall."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+import pytest
+from scipy.spatial import ConvexHull
+
+from msotq.config import load_config
+from msotq.geometry.se3 import make_T
+from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayHits, link_pose
+from msotq.sim.robots import SENSOR_RAY_MASK, load_husky
+from msotq.sim.sensors import lidar_directions
+from msotq.sim.simulation import Simulation
+
+
+def _polytope_range(eq: np.ndarray, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Exact entry distance of rays into the convex polytope {x: A x + b <= 0} (inf: missed)."""
+    den = dirs @ eq[:, :3].T
+    num = -(origin @ eq[:, :3].T + eq[:, 3])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = num / den
+    t_in = np.where(den < 0, t, -np.inf).max(axis=1)
+    t_out = np.where(den > 0, t, np.inf).min(axis=1)
+    parallel_outside = ((den == 0) & (num < 0)).any(axis=1)
+    return np.where((t_in <= t_out) & (t_in > 0) & ~parallel_outside, t_in, np.inf)
+
+
+def _rays_at(rng: np.random.Generator, origin: np.ndarray, target: np.ndarray, spread_m: float, n: int) -> np.ndarray:
+    d = target + rng.uniform(-spread_m, spread_m, (n, 3)) - origin
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_embree_hits_a_box_and_the_husky_wheels_where_exact_geometry_does() -> None:
+    """A yawed box and the Husky's wheel hulls (grown by Bullet's 1 mm collision margin): Embree's
+    ranges match the exact ray-polytope entry to 0.01 mm, misses included."""
+    c = pb.connect(pb.DIRECT)
+    try:
+        he, yaw, centre = np.array([0.4, 0.7, 0.5]), 0.6, np.array([2.0, 1.0, 0.5])
+        box = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he.tolist(), physicsClientId=c),
+                                 -1, centre.tolist(), pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=c)
+        husky = load_husky(c, (-2.0, 0.5), 0.4).body_id
+        caster = EmbreeCaster(c, [box], [husky])
+        rng = np.random.default_rng(0)
+        origin = np.array([0.1, -0.2, 0.6])
+
+        R = link_pose(c, box, -1)[:3, :3]
+        d = _rays_at(rng, origin, centre, 1.2, 2000)
+        eq_box = np.vstack([np.c_[R.T * s, -he - s * (R.T @ centre)] for s in (1.0, -1.0)])
+        exact = _polytope_range(eq_box, origin, d)
+        hits = caster.cast(origin, d, 0.0, 20.0)
+        assert 0.2 < np.isfinite(exact).mean() < 0.95  # edges and misses are both exercised
+        assert np.array_equal(np.isfinite(exact), hits.hit)
+        assert np.max(np.abs(hits.range_m[hits.hit] - exact[hits.hit])) < 1e-5
+
+        for wheel in (2, 5):
+            _, verts = pb.getMeshData(husky, wheel, physicsClientId=c)
+            eq = ConvexHull(np.array(verts)).equations.copy()
+            eq[:, 3] -= pb.getDynamicsInfo(husky, wheel, physicsClientId=c)[-1]
+            T = link_pose(c, husky, wheel)
+            d = _rays_at(rng, origin, T[:3, 3], 0.2, 1000)
+            exact = _polytope_range(eq, (origin - T[:3, 3]) @ T[:3, :3], d @ T[:3, :3])
+            hits = caster.cast(origin, d, 0.0, 20.0)
+            on_wheel = hits.link == wheel
+            assert on_wheel.sum() > 50
+            # Elsewhere the ray meets another link first or passes the wheel.
+            assert np.all(hits.range_m[~on_wheel] <= exact[~on_wheel] + 1e-5)
+            assert np.max(np.abs(hits.range_m[on_wheel] - exact[on_wheel])) < 1e-5
+    finally:
+        pb.disconnect(physicsClientId=c)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = Simulation(load_config(), seed=1, horizon_s=5.0, sensors=frozenset())
+    yield s
+    s.close()
+
+
+def _sweep_both(sim: Simulation, T_world_lidar: np.ndarray) -> tuple[RayHits, RayHits]:
+    c = sim.cfg.lidar
+    d = lidar_directions(c.n_beams, c.vertical_fov_deg, c.azimuth_steps).reshape(-1, 3) @ T_world_lidar[:3, :3].T
+    b = sim.bodies
+    embree = EmbreeCaster(sim.client, [b.floor_id, *b.wall_ids, *b.block_ids], [sim.husky.body_id])
+    ref = PybulletCaster(sim.client, SENSOR_RAY_MASK)
+    return (ref.cast(T_world_lidar[:3, 3], d, c.min_range_m, c.max_range_m),
+            embree.cast(T_world_lidar[:3, 3], d, c.min_range_m, c.max_range_m))
+
+
+def _exact_world_range(sim: Simulation, origin: np.ndarray, dirs: np.ndarray, near_m: float) -> np.ndarray:
+    """Exact range to the nearest of the floor (z = 0) and the world spec's boxes, for rays that start
+    `near_m` out; a box that a ray starts inside does not count, as in Bullet (inf: nothing)."""
+    start = origin + dirs * near_m
+    with np.errstate(divide="ignore"):
+        t = np.where(dirs[:, 2] < 0, -start[:, 2] / dirs[:, 2], np.inf)
+    for box in sim.spec.boxes:
+        cy, sy = np.cos(box.yaw_rad), np.sin(box.yaw_rad)
+        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        he, c = np.array(box.half_extents_m), np.array(box.center_m)
+        eq = np.vstack([np.c_[R.T * s, -he - s * (R.T @ c)] for s in (1.0, -1.0)])
+        t = np.minimum(t, _polytope_range(eq, start, dirs))
+    return near_m + t
+
+
+@pytest.mark.parametrize("pose", ["start", "beside_wall"])
+def test_lidar_sweep_agrees_with_pybullet(sim: Simulation, pose: str) -> None:
+    """A whole 16 x 1024 sweep against PyBullet. Agreement is not total: Bullet's convex cast stops
+    within a few mm and now and then reports a body the ray passes; where the two differ on the
+    world, Embree agrees with the exact geometry."""
+    lc = sim.cfg.lidar
+    T = sim.ground_truth().T_world_lidar
+    if pose == "beside_wall":
+        # 0.15 m from the west wall's inner face: rays toward it start inside it (min range 0.3 m).
+        x_inner = -sim.spec.arena_size_m / 2 + 0.1
+        T = make_T(T[:3, :3], np.array([x_inner + 0.15, 1.0, T[2, 3]]))
+    ref, emb = _sweep_both(sim, T)
+    both = ref.hit & emb.hit
+    husky = both & (ref.body_id == sim.husky.body_id)
+    if pose == "start":
+        assert husky.sum() > 100  # the Husky is 3 m ahead
+    assert np.mean(ref.hit == emb.hit) >= 0.999
+    assert np.mean(ref.body_id[both] == emb.body_id[both]) >= 0.999
+    same = both & (ref.body_id == emb.body_id)
+    err = np.abs(ref.range_m[same] - emb.range_m[same])
+    assert np.mean(err <= 1e-3) >= 0.995
+    if pose == "start":
+        # On the Husky's wheel hulls Bullet's cast stops 1-10 mm short on up to one ray in ten.
+        assert np.mean(err[husky[same]] <= 1e-3) >= 0.9
+    # Embree is exact on the world (1e-4 m: float32 at tens of metres), where Bullet is off by more
+    # than 1 mm too: the rays where the two differ are Bullet's error.
+    d = lidar_directions(lc.n_beams, lc.vertical_fov_deg, lc.azimuth_steps).reshape(-1, 3) @ T[:3, :3].T
+    world = np.flatnonzero(emb.hit & (emb.body_id != sim.husky.body_id))
+    exact = _exact_world_range(sim, T[:3, 3], d[world], lc.min_range_m)
+    assert np.max(np.abs(emb.range_m[world] - exact)) < 1e-4
+
+
+def test_simulation_sweeps_agree_across_backends() -> None:
+    """`sim.backend` picks the LiDAR's caster: the first sweep, noise stream and all, on both."""
+    cfg = load_config()
+    scans = {}
+    for backend in ("pybullet", "embree"):
+        c = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"backend": backend})})
+        with Simulation(c, seed=1, horizon_s=1.0, sensors=frozenset({"lidar"})) as s:
+            scans[backend] = next(st.lidar for st in iter(s.step, None) if st.lidar is not None)
+    a, b = scans["pybullet"], scans["embree"]
+    assert abs(len(a) - len(b)) <= 0.001 * len(a)
+    assert np.array_equal(np.unique(a.time_offset_s), np.unique(b.time_offset_s))
+    # The same noise per ray: the range distributions agree to a few mm (a median moves between neighbours).
+    r_a, r_b = np.linalg.norm(a.points_m, axis=1), np.linalg.norm(b.points_m, axis=1)
+    assert np.max(np.abs(np.percentile(r_a, [10, 50, 90]) - np.percentile(r_b, [10, 50, 90]))) < 5e-3
+    assert abs(a.intensity.mean() - b.intensity.mean()) < 0.01 * a.intensity.mean()
