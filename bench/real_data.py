@@ -1,15 +1,13 @@
-"""SLAM on real recordings: every case found under a folder the user names, ours beside KISS-ICP.
+"""SLAM on real recordings: every case found under a folder the user names, beside a peer.
 
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.real_data --root DIR [--only NAME,...] [--max-scans N]
 
 Each sub-folder of DIR is one case, read with `msotq.io.open_dataset`; docs/benchmarks.md ("Real
-data") says how to assemble DIR from public recordings. A case's reference, when it has one:
-- `T_target_source.txt` (a 4×4 pose): a scan pair; scored by the second pose's error (cm, deg);
-- `reference.tum`, or `optimized_poses.txt` (KITTI 3×4) stamped by `times.txt`: APE after SE(3)
-  alignment, also as % of the reference's path;
-- none: the map sharpness (`msotq.eval.map_quality`) of both systems' maps from the same scans.
-LiDAR cases run `--mode lo` and KISS-ICP (its own defaults) on the same scans in one process.
-Writes bench/results/real_data.json; the data itself stays where the user keeps it.
+data") says how to assemble DIR. LiDAR cases run `--mode lo` beside KISS-ICP on the same scans,
+scored against `T_target_source.txt` (a scan pair), `reference.tum` or `optimized_poses.txt` +
+`times.txt` (APE after SE(3) alignment), and by map sharpness (`msotq.eval.map_quality`).
+Stereo cases run `--mode vo` against the dataset's ground truth; RGB-D cases `--mode rgbd` beside
+OpenCV's odometries (`bench.rgbd_vs_opencv`). Writes bench/results/real_data.json.
 """
 
 from __future__ import annotations
@@ -24,10 +22,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bench._common import markdown_table, save_results
+from bench.rgbd_vs_opencv import run_case as run_rgbd_case
 from msotq.app.kiss_peer import run_kiss_icp
-from msotq.config import load_config
+from msotq.config import MsotqConfig, load_config
 from msotq.errors import MsotqError
-from msotq.eval.ape import ape
+from msotq.eval.ape import ape, ape_clock_offset, ape_in_gt_frame
 from msotq.eval.map_quality import map_sharpness_m
 from msotq.io import open_dataset
 from msotq.io.tum import read_kitti_poses, read_times, read_tum
@@ -98,12 +97,12 @@ def score(traj: Trajectory, reference, scans: list[np.ndarray], T_base_lidar: np
     return out
 
 
-def run_lidar_case(case: Path, max_scans: int | None, work: Path) -> list[dict]:
-    ds = _FirstScans(open_dataset(case, deskew=False), max_scans)
+def run_lidar_case(ds, case: Path, cfg: MsotqConfig, max_scans: int | None, work: Path) -> list[dict]:
+    ds = _FirstScans(ds, max_scans)
     reference = reference_of(case)
     cal = ds.calibration
     scans = [s.points_m for s in ds.lidar_scans()]
-    res = run_odometry(ds, "lo", load_config(), work / case.name, progress=False)
+    res = run_odometry(ds, "lo", cfg, work / case.name, progress=False)
     ours = res.trajectory()
     ours_ms = float(np.median([t["wall"] for t in res.timing])) if res.timing else float("nan")
     kiss, kiss_times = run_kiss_icp(ds.lidar_scans(), cal.T_base_lidar)
@@ -111,30 +110,63 @@ def run_lidar_case(case: Path, max_scans: int | None, work: Path) -> list[dict]:
     for system, traj, ms in (("msotq lo", ours, ours_ms), ("KISS-ICP", kiss, float(np.median(kiss_times)))):
         rows.append({"case": case.name, "system": system, "scans": len(scans), "ms_per_scan": ms,
                      **score(traj, reference, scans, cal.T_base_lidar)})
+    rows[0]["degenerate_scans"] = int(res.stats.get("odometry_degenerate_scans", 0))
     return rows
+
+
+def run_stereo_case(ds, case: Path, cfg: MsotqConfig, work: Path) -> list[dict]:
+    """`--mode vo` against the dataset's ground truth; a tracker on its own clock (EuRoC's Leica)
+    is also scored with its clock offset fitted."""
+    res = run_odometry(ds, "vo", cfg, work / case.name, progress=False)
+    traj, gt = res.trajectory(), ds.ground_truth()
+    row = {"case": case.name, "system": "msotq vo", "poses": len(traj), "path_m": traj.path_length_m(),
+           "ms_per_scan": float(np.median([t["wall"] for t in res.timing])) if res.timing else float("nan"),
+           "images_missing": int(ds.stats.get("images_missing", 0))}
+    if gt is not None and len(traj) >= 3:
+        row["ape_rmse_m"] = ape_in_gt_frame(gt, traj, ds.T_base_gt).rmse
+        if ds.gt_positions_only:
+            off = ape_clock_offset(gt, traj, ds.T_base_gt)
+            row["ape_rmse_offset_fitted_m"], row["gt_clock_offset_s"] = off.result.rmse, off.offset_s
+    return [row]
+
+
+def run_case(case: Path, cfg: MsotqConfig, max_scans: int | None, work: Path) -> list[dict]:
+    ds = open_dataset(case, deskew=False)
+    if "lidar" in ds.sensors:
+        return run_lidar_case(ds, case, cfg, max_scans, work)
+    if "rgbd" in ds.sensors:
+        return [{"case": r["sequence"], "system": r["method"], "poses": r["n"], "ape_rmse_m": r["rmse"],
+                 "ms_per_scan": r["ms_per_frame"], "over_best_opencv": r["rmse_over_best_opencv"]}
+                for r in run_rgbd_case(case, max_scans)]
+    return run_stereo_case(ds, case, cfg, work)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", type=Path, required=True, help="the folder holding one sub-folder per case")
     ap.add_argument("--only", default="", help="comma-separated case names (default: all)")
-    ap.add_argument("--max-scans", type=int, default=None, help="the first N scans of each case")
+    ap.add_argument("--max-scans", type=int, default=None, help="the first N scans (RGB-D: frames) of each case")
+    ap.add_argument("--config", type=Path, default=None, help="YAML overrides, for tuning on the tuning cases")
     ap.add_argument("--name", default="real_data", help="results file bench/results/<name>.json")
     args = ap.parse_args()
     only = {n for n in args.only.split(",") if n}
     cases = sorted(p for p in args.root.iterdir() if p.is_dir() and (not only or p.name in only))
+    cfg = load_config(args.config)
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         for case in cases:
             try:
-                rows += run_lidar_case(case, args.max_scans, Path(tmp))
+                rows += run_case(case, cfg, args.max_scans, Path(tmp))
             except MsotqError as e:  # a case this code cannot read yet: said, not hidden
                 rows.append({"case": case.name, "system": "-", "error": str(e)})
     keys = ["case", "system", "scans", "poses", "path_m", "pair_error_cm", "pair_error_deg", "ape_rmse_m",
-            "ape_pct_path", "map_sharpness_m", "ms_per_scan", "error"]
+            "ape_pct_path", "ape_rmse_offset_fitted_m", "over_best_opencv", "map_sharpness_m", "degenerate_scans",
+            "ms_per_scan", "error"]
     keys = [k for k in keys if any(k in r for r in rows)]
     print(markdown_table(keys, [[r.get(k, "") for k in keys] for r in rows]))
-    print(f"saved {save_results(args.name, {'root': str(args.root), 'max_scans': args.max_scans, 'rows': rows})}")
+    saved = save_results(args.name, {"root": str(args.root), "max_scans": args.max_scans, "rows": rows,
+                                     "config_overrides": str(args.config) if args.config else None})
+    print(f"saved {saved}")
 
 
 if __name__ == "__main__":
