@@ -25,14 +25,14 @@ def _scan(stamp_s: float, pts: np.ndarray) -> LidarScan:
 
 @pytest.mark.parametrize("backend", ["core", "reference"])
 def test_pair_from_identity_reaches_the_reference(backend: str) -> None:
-    """The source moved 0.5 m and 0.7° from the target. Tolerances: 2 cm (the issue's bar) and
-    0.3°: point-to-plane ICP started at the reference itself settles 0.2° from it (GICP's)."""
+    """The source moved 0.5 m and 0.7° from the target. Tolerances: 2 cm (the issue's bar) and 0.2°:
+    the reference is GICP's optimum at a 0.1 m voxel, and GICP's own at 0.05-0.5 m lie 0.13-0.33° from it."""
     T_ref = np.loadtxt(DATA / "T_target_source.txt")
     odo = LioOdometry(LioConfig(), Calibration(), mode="lo", backend=backend)
     odo.process(_scan(0.0, read_ply(DATA / "target.ply").points), ImuBatch.empty())
     est = odo.process(_scan(0.1, read_ply(DATA / "source.ply").points), ImuBatch.empty())
     E = np.linalg.inv(T_ref) @ est.T_world_base
     assert np.linalg.norm(E[:3, 3]) < 0.02
-    assert np.degrees(np.linalg.norm(log_so3(E[:3, :3]))) < 0.3
+    assert np.degrees(np.linalg.norm(log_so3(E[:3, :3]))) < 0.2
     assert odo.stats["deskew"] == "none" and odo.stats["degenerate_scans"] == 0
     assert odo.last_timing_ms["degeneracy_min_eig"] > odo.cfg.degeneracy_min_eigenvalue

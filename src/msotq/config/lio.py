@@ -87,6 +87,9 @@ class LioConfig(Section):
     lo_refine_sigma_per_voxel: float = Field(
         0.5, gt=0, description="LiDAR-only mode: where the adaptive sigma is wider, a second stage refines at this "
                                "x the registration voxel as sigma (docs/decisions/slam-lo-adaptive.md).")
+    lo_final_voxel_m: PositiveM | Literal["auto", "off"] = Field(
+        "auto", description="LiDAR-only mode: a last stage registers the scan downsampled at this voxel from the "
+                            "tight stage's result, m; auto: the map voxel (docs/decisions/slam-lo-adaptive.md).")
     adaptive_threshold: Literal["lo", "all", "off"] = Field(
         "lo", description="Where correspondences are gated at 3 sigma of the observed prior error and weighted by a "
                           "Geman-McClure kernel of scale sigma: the LiDAR-only mode, both modes, or neither.")

@@ -6,7 +6,7 @@ point-to-plane residuals (5 neighbours, 0.1 m plane threshold) and a map update.
 against. Without an IMU the same update runs LiDAR-only ("lo") with a constant-velocity prior.
 
 In "lo", as in KISS-ICP, pairs are gated at 3 sigma of the prior's observed error and weighted by a
-Geman-McClure kernel of scale sigma, then refined at a tight gate; voxels and the range cap left on
+Geman-McClure kernel of scale sigma, then refined at a tight gate, last on the scan at the map voxel; voxels and the range cap left on
 "auto" follow the scans' ranges; each scan's normalised information says whether it is degenerate.
 """
 
@@ -348,6 +348,13 @@ class LioOdometry:
             return None
         return Gate(3.0 * sigma_fine, sigma_fine, gate.max_iterations, gate.convergence_threshold)
 
+    def _final_voxel_m(self) -> float | None:
+        """The last stage's voxel (docs/decisions/slam-lo-adaptive.md); None where it is off."""
+        v = self.cfg.lo_final_voxel_m
+        if v == "off":
+            return None
+        return float(self._map_voxel_m) if v == "auto" else float(v)
+
     def _after_update(self, R_pred: np.ndarray, p_pred: np.ndarray, R_post: np.ndarray, p_post: np.ndarray,
                       info: UpdateInfo, gate: Gate) -> dict[str, float]:
         """Feed the adaptive threshold with the prior's error; the scan's degeneracy."""
@@ -510,6 +517,12 @@ class LioOdometry:
             post, P, info2 = self._backend.update_pose(post, P0, scan_ds, self.cfg, fine)
             info2.iterations += info.iterations
             info, gate = info2, fine
+        final_voxel_m = self._final_voxel_m()
+        if final_voxel_m is not None and not info.degenerate:
+            # The coarse voxel leaves too few points to pin the rotation down: finish on more of them.
+            post, P, info3 = self._backend.update_pose(post, P0, voxel_downsample(pts, final_voxel_m), self.cfg, gate)
+            info3.iterations += info.iterations
+            info = info3
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         extra = self._after_update(pred.R, pred.p, post.R, post.p, info, gate)
