@@ -2,8 +2,9 @@
 
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.real_data --root DIR [--only NAME,...] [--max-scans N]
 
-Each sub-folder of DIR is one case, read with `msotq.io.open_dataset`; docs/benchmarks.md ("Real
-data") says how to assemble DIR. LiDAR cases run `--mode lo` beside KISS-ICP on the same scans,
+Each sub-folder of DIR is one case, read with `msotq.io.open_dataset` (a folder holding one `.pcap`:
+that capture, e.g. an Ouster's with its metadata `.json`); docs/benchmarks.md ("Real data") says how to
+assemble DIR. LiDAR cases run `--mode lo` beside KISS-ICP on the same scans,
 scored against `T_target_source.txt` (a scan pair), `reference.tum` or `optimized_poses.txt` +
 `times.txt` (APE after SE(3) alignment), and by map sharpness (`msotq.eval.map_quality`).
 Stereo cases run `--mode vo` against the dataset's ground truth; RGB-D cases `--mode rgbd` beside
@@ -92,7 +93,7 @@ def score(traj: Trajectory, reference, scans: list[np.ndarray], T_base_lidar: np
         out.update(pair_error(traj, reference[1]))
     elif reference is not None:
         out.update(trajectory_error(traj, reference[1]))
-    if len(traj) == len(scans) and len(scans) > 2:
+    if len(traj) == len(scans) and len(scans) > 0:
         out["map_sharpness_m"] = map_sharpness_m(scans, (T @ T_base_lidar for T in traj.poses))
     return out
 
@@ -101,7 +102,9 @@ def run_lidar_case(ds, case: Path, cfg: MsotqConfig, max_scans: int | None, work
     ds = _FirstScans(ds, max_scans)
     reference = reference_of(case)
     cal = ds.calibration
-    scans = [s.points_m for s in ds.lidar_scans()]
+    sweeps = list(ds.lidar_scans())
+    scans = [s.points_m for s in sweeps]
+    timed = any(s.time_offset_s.size and np.ptp(s.time_offset_s[np.isfinite(s.time_offset_s)]) > 0 for s in sweeps)
     res = run_odometry(ds, "lo", cfg, work / case.name, progress=False)
     ours = res.trajectory()
     ours_ms = float(np.median([t["wall"] for t in res.timing])) if res.timing else float("nan")
@@ -111,6 +114,8 @@ def run_lidar_case(ds, case: Path, cfg: MsotqConfig, max_scans: int | None, work
         rows.append({"case": case.name, "system": system, "scans": len(scans), "ms_per_scan": ms,
                      **score(traj, reference, scans, cal.T_base_lidar)})
     rows[0]["degenerate_scans"] = int(res.stats.get("odometry_degenerate_scans", 0))
+    rows[0]["deskew"] = str(res.stats.get("odometry_deskew", ""))
+    rows[1]["deskew"] = "per-point time" if timed else "none"  # as run_kiss_icp passes them
     return rows
 
 
@@ -130,8 +135,14 @@ def run_stereo_case(ds, case: Path, cfg: MsotqConfig, work: Path) -> list[dict]:
     return [row]
 
 
+def recording_of(case: Path) -> Path:
+    """The case folder, or its one `.pcap` (an Ouster capture, its metadata `.json` beside it)."""
+    pcaps = sorted(case.glob("*.pcap"))
+    return pcaps[0] if len(pcaps) == 1 else case
+
+
 def run_case(case: Path, cfg: MsotqConfig, max_scans: int | None, work: Path) -> list[dict]:
-    ds = open_dataset(case, deskew=False)
+    ds = open_dataset(recording_of(case), deskew=False)
     if "lidar" in ds.sensors:
         return run_lidar_case(ds, case, cfg, max_scans, work)
     if "rgbd" in ds.sensors:
@@ -161,7 +172,7 @@ def main() -> None:
                 rows.append({"case": case.name, "system": "-", "error": str(e)})
     keys = ["case", "system", "scans", "poses", "path_m", "pair_error_cm", "pair_error_deg", "ape_rmse_m",
             "ape_pct_path", "ape_rmse_offset_fitted_m", "over_best_opencv", "map_sharpness_m", "degenerate_scans",
-            "ms_per_scan", "error"]
+            "deskew", "ms_per_scan", "error"]
     keys = [k for k in keys if any(k in r for r in rows)]
     print(markdown_table(keys, [[r.get(k, "") for k in keys] for r in rows]))
     saved = save_results(args.name, {"root": str(args.root), "max_scans": args.max_scans, "rows": rows,
