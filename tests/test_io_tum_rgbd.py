@@ -50,6 +50,7 @@ def test_tum_folder_frames_intrinsics_depth_and_truth(tmp_path):
     assert len(frames) == 4 and ds.stats["rgbd_unpaired"] == 1
     f = frames[1]
     assert f.stamp_s == pytest.approx(T0 + 1 / 30, abs=1e-6)
+    assert f.depth.stamp_s == pytest.approx(T0 + 1 / 30 + 0.005, abs=1e-6)  # its own stamp, not the colour's
     assert tuple(f.image.pixels[240, 320]) == (200, 100, 10)  # RGB order in the message
     assert f.depth.depth_m[240, 320] == pytest.approx(1.25) and np.isnan(f.depth.depth_m[0, 0])
     gt = ds.ground_truth()

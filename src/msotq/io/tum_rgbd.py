@@ -115,6 +115,7 @@ class TumRgbdDataset(Dataset):
             log.warning("%s: %d colour or depth images without a partner within %.2f s, skipped",
                         root / "depth.txt", unpaired, ASSOC_TOL_S)
         rows = [(float(t_rgb[i]), f_rgb[i], f_depth[j]) for i, j in zip(i_rgb.tolist(), i_depth.tolist())]
+        self._depth_stamp = {f_depth[j]: float(t_depth[j]) for j in i_depth.tolist()}  # its own clock tick
         self._frames = files_present(rows, self.stats, "image in rgb.txt/depth.txt")
         if not self._frames:
             raise DataError(f"{root / 'rgb.txt'}: no colour image with a depth image within {ASSOC_TOL_S} s "
@@ -144,7 +145,8 @@ class TumRgbdDataset(Dataset):
                 continue
             raw = self._read(f_depth, depth=True)
             depth_m = np.where(raw > 0, raw.astype(np.float32) / np.float32(DEPTH_FACTOR), np.float32(np.nan))
-            yield RgbdFrame(Image(t, self._read(f_rgb, depth=False)), DepthImage(t, depth_m), self.info)
+            yield RgbdFrame(Image(t, self._read(f_rgb, depth=False)), DepthImage(self._depth_stamp[f_depth], depth_m),
+                            self.info)
 
     def ground_truth(self) -> Trajectory | None:
         """T_world_cam of the colour camera from groundtruth.txt (TUM format), or None. EVALUATION ONLY."""
