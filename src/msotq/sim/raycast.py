@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -134,61 +135,76 @@ def _normals(tris: np.ndarray) -> np.ndarray:
 
 class _Scene:
     """One Embree scene over outward triangles, cast so that rays pass through back faces, as
-    Bullet's ray test passes out of a convex shape it starts inside; per triangle, body and link."""
+    Bullet's ray test passes out of a convex shape it starts inside; per triangle, body, link and
+    unit normal, each table ending in a row for "no hit" (-1, -1, zeros) that primitive -1 picks."""
 
     def __init__(self, tris: np.ndarray, body: np.ndarray, link: np.ndarray) -> None:
         self.scene = rtcore_scene.EmbreeScene()
         mesh_construction.TriangleMesh(self.scene, np.ascontiguousarray(tris, np.float32))
-        self.normal = _normals(tris)
-        self.body, self.link = body, link
+        self.normal = np.vstack([_normals(tris), np.zeros((1, 3))])
+        self.body = np.append(np.asarray(body, np.int64), -1)
+        self.link = np.append(np.asarray(link, np.int64), -1)
 
     def cast(self, start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Distance from `start` (N, 3) along `dirs` to the first front face within `length_m`
-        (inf: none), and that face's triangle index (-1: none)."""
-        r = self.scene.run(start.astype(np.float32), dirs.astype(np.float32), dists=length_m.astype(np.float32),
-                           output=1)
-        prim = r["primID"].astype(np.int64)
-        dist = np.where(prim >= 0, r["tfar"], np.inf)
-        back = np.flatnonzero(prim >= 0)
-        back = back[np.einsum("ij,ij->i", self.normal[prim[back]], dirs[back]) > 0]
-        # Rays that met a back face (they start inside a shape) go on just past it, a few times at most.
+        """Distance (float32) from `start` (N, 3) along `dirs` to the first front face within `length_m`
+        (all float32; inf: none), and that face's triangle index (-1: none)."""
+        r = self.scene.run(start, dirs, dists=length_m.copy(), output=1)  # Embree writes tfar into dists
+        prim, dist = r["primID"], r["tfar"]
+        # Embree's Ng is the triangle's outward cross product (zero on a miss): along the ray on a back face.
+        if np.einsum("ij,ij->i", r["Ng"], dirs).max(initial=0.0) > 0:
+            self._pass_back_faces(start, dirs, length_m, prim, dist, r["Ng"])
+        dist[prim < 0] = np.inf
+        return dist, prim
+
+    def _pass_back_faces(self, start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray, prim: np.ndarray,
+                         dist: np.ndarray, ng: np.ndarray) -> None:
+        """Rays that met a back face (they start inside a shape) go on just past it, a few times at most."""
+        back = np.flatnonzero((prim >= 0) & (np.einsum("ij,ij->i", ng, dirs) > 0))
         for _ in range(_MAX_BACKFACES):
             if len(back) == 0:
-                break
-            offset = dist[back] + _BACKFACE_STEP_M
-            r = self.scene.run((start[back] + dirs[back] * offset[:, None]).astype(np.float32),
-                               dirs[back].astype(np.float32), dists=(length_m[back] - offset).astype(np.float32),
-                               output=1)
-            p = r["primID"].astype(np.int64)
+                return
+            offset = dist[back].astype(np.float64) + _BACKFACE_STEP_M
+            d_b = dirs[back]
+            r = self.scene.run((start[back] + d_b * offset[:, None]).astype(np.float32), d_b,
+                               dists=(length_m[back] - offset).astype(np.float32), output=1)
+            p = r["primID"]
             prim[back] = p
             dist[back] = np.where(p >= 0, offset + r["tfar"], np.inf)
-            again = p >= 0
-            again[again] = np.einsum("ij,ij->i", self.normal[p[again]], dirs[back[again]]) > 0
+            again = (p >= 0) & (np.einsum("ij,ij->i", r["Ng"], d_b) > 0)
             back = back[again]
         prim[back] = -1  # still inside after that many faces: report no hit
-        dist[back] = np.inf
-        return dist, prim
 
 
 @dataclass(frozen=True)
 class _MovingBody:
-    """A moving body: a scene per link in the link's frame, and bounding spheres (centre in the
-    link's or, for the whole body, the base's frame; radius)."""
+    """A moving body: a scene per link in the link's frame, and bounding spheres (centres (L, 3) in
+    the links' frames and radii (L,); for the whole body, centre in the base's frame and radius)."""
 
     body: int
     links: tuple[int, ...]
     scenes: tuple[_Scene, ...]
-    spheres: tuple[tuple[np.ndarray, float], ...]
+    centres: np.ndarray
+    radii_m: np.ndarray
     body_sphere: tuple[np.ndarray, float]
 
 
-def _rays_near(start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray, centre: np.ndarray,
-               radius_m: float) -> np.ndarray:
-    """Indices of the rays whose segment passes within `radius_m` of `centre`."""
-    w = centre - start
-    s = np.clip(np.einsum("ij,ij->i", w, dirs), 0.0, length_m)
-    e = w - dirs * s[:, None]
-    return np.flatnonzero(np.einsum("ij,ij->i", e, e) <= radius_m ** 2)
+def _rotate(quat_xyzw: tuple[float, ...], v: np.ndarray) -> np.ndarray:
+    """`v` rotated by a unit quaternion, in scalars (a numpy matrix costs more for one vector)."""
+    x, y, z, w = quat_xyzw
+    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
+    # v + 2 q x (q x v + w v)
+    tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
+    return np.array([vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx])
+
+
+def _cos_within(origin: np.ndarray, centres: np.ndarray, radii_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit directions (K, 3) from `origin` to sphere centres, and the cosine of each sphere's angular
+    radius seen from there (-1 where the origin is inside: every direction)."""
+    w = centres - origin
+    d = np.sqrt(np.einsum("ij,ij->i", w, w))
+    inside = d <= radii_m
+    d = np.where(inside, 1.0, d)
+    return w / d[:, None], np.where(inside, -1.0, np.sqrt(np.maximum(0.0, 1.0 - (radii_m / d) ** 2)))
 
 
 class EmbreeCaster:
@@ -228,39 +244,60 @@ class EmbreeCaster:
             c = np.mean([p for p, _ in pts_base], axis=0)
             # Joints move links within their own spheres (wheels spin about their centres).
             r = max(float(np.linalg.norm(p - c)) + rad for p, rad in pts_base)
-            self._moving.append(_MovingBody(b, tuple(links), tuple(scenes), tuple(spheres), (c, r)))
+            self._moving.append(_MovingBody(b, tuple(links), tuple(scenes), np.array([s[0] for s in spheres]),
+                                            np.array([s[1] for s in spheres]), (c, r)))
 
-    def _link_poses(self, m: _MovingBody) -> list[np.ndarray]:
+    def _link_poses(self, m: _MovingBody, base_pose: tuple) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(R, p) of each of the body's links in the world, the base's from `base_pose` (pos, quat)."""
         child = [k for k in m.links if k >= 0]
         states = pb.getLinkStates(m.body, child, computeForwardKinematics=1, physicsClientId=self.client) if child else []
-        by_link = {k: _pose(s[0], s[1]) for k, s in zip(child, states)}
-        return [by_link[k] if k >= 0 else link_pose(self.client, m.body, -1) for k in m.links]
+        by_link = {k: (s[0], s[1]) for k, s in zip(child, states)}
+        by_link[-1] = base_pose
+        return [(np.reshape(pb.getMatrixFromQuaternion(by_link[k][1]), (3, 3)), np.array(by_link[k][0])) for k in m.links]
 
     def cast(self, origin_w: np.ndarray, dirs_w: np.ndarray, near_m: float, far_m: float) -> RayHits:
         n = len(dirs_w)
-        start = np.asarray(origin_w, float) + dirs_w * near_m
-        length = np.full(n, far_m - near_m)
+        origin = np.asarray(origin_w, float)
+        d32 = dirs_w.astype(np.float32)
         if self._static is not None:
-            dist, prim = self._static.cast(start, dirs_w, length)
-            hit = prim >= 0
-            body = np.where(hit, self._static.body[prim], -1)
-            link = np.where(hit, self._static.link[prim], -1)
-            normal = np.where(hit[:, None], self._static.normal[prim], 0.0)
+            dist, prim = self._static.cast(d32 * np.float32(near_m) + origin.astype(np.float32), d32,
+                                           np.full(n, far_m - near_m, np.float32))
+            s = self._static
+            # np.take: a row gather several times faster than fancy indexing on small arrays.
+            body, link, normal = s.body.take(prim), s.link.take(prim), s.normal.take(prim, axis=0)
         else:
-            dist, body, link, normal = np.full(n, np.inf), np.full(n, -1), np.full(n, -1), np.zeros((n, 3))
+            dist, body, link, normal = np.full(n, np.inf, np.float32), np.full(n, -1), np.full(n, -1), np.zeros((n, 3))
         for m in self._moving:
-            T_base = link_pose(self.client, m.body, -1)
+            base_pose = pb.getBasePositionAndOrientation(m.body, physicsClientId=self.client)
             c, r = m.body_sphere
-            near = _rays_near(start, dirs_w, np.minimum(dist, length), T_base[:3, :3] @ c + T_base[:3, 3], r)
-            if len(near) == 0:
-                continue
-            for k, scene, (c_l, r_l), T in zip(m.links, m.scenes, m.spheres, self._link_poses(m)):
-                R, p = T[:3, :3], T[:3, 3]
-                idx = near[_rays_near(start[near], dirs_w[near], np.minimum(dist[near], length[near]), R @ c_l + p, r_l)]
+            w = _rotate(base_pose[1], c) + base_pose[0] - origin
+            d_c = math.sqrt(w @ w)
+            # Skip a body out of the rays' way, or hidden: every ray toward it stops short of its sphere.
+            if d_c > r:
+                cos_ray = dirs_w @ (w / d_c)
+                cos_r = math.sqrt(1.0 - (r / d_c) ** 2)
+                if cos_ray.max() < cos_r:
+                    continue
+                near = np.flatnonzero(cos_ray >= cos_r)
+                if dist.take(near).max() + near_m < d_c - r:
+                    continue
+            else:
+                near = np.arange(n)
+            poses = self._link_poses(m, base_pose)
+            R_all = np.array([R for R, _ in poses])
+            p_all = np.array([p for _, p in poses])
+            u, cos_r = _cos_within(origin, np.einsum("kij,kj->ki", R_all, m.centres) + p_all, m.radii_m)
+            toward = dirs_w.take(near, axis=0) @ u.T >= cos_r  # (near, links)
+            for j, (k, scene, (R, p)) in enumerate(zip(m.links, m.scenes, poses)):
+                idx = near[toward[:, j]]
                 if len(idx) == 0:
                     continue
-                d_l, prim = scene.cast((start[idx] - p) @ R, dirs_w[idx] @ R, np.minimum(dist[idx], length[idx]))
-                better = d_l < dist[idx]
+                d_l = dirs_w.take(idx, axis=0) @ R
+                o_l = (origin - p) @ R
+                d_hit, prim_l = scene.cast((o_l + d_l * near_m).astype(np.float32), d_l.astype(np.float32),
+                                           np.minimum(dist.take(idx), far_m - near_m).astype(np.float32))
+                better = d_hit < dist.take(idx)
                 i = idx[better]
-                dist[i], body[i], link[i], normal[i] = d_l[better], m.body, k, scene.normal[prim[better]] @ R.T
-        return RayHits(dist + near_m, body, link, normal)
+                dist[i], body[i], link[i] = d_hit[better], m.body, k
+                normal[i] = scene.normal.take(prim_l[better], axis=0) @ R.T
+        return RayHits(np.add(dist, near_m, dtype=np.float64), body, link, normal)

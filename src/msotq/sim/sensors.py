@@ -91,9 +91,16 @@ class Lidar:
         self.ticks_per_sweep = max(1, int(round(physics_rate_hz / cfg.rate_hz)))
         n_slices = min(cfg.time_slices, self.ticks_per_sweep)
         cols = np.array_split(np.arange(cfg.azimuth_steps), n_slices)
-        # Tick (within the sweep) at which each slice is cast.
+        # Tick (within the sweep) at which each slice is cast, and its rays' span in the sweep's ray order.
         self.slice_ticks = {int(i * self.ticks_per_sweep // n_slices): c for i, c in enumerate(cols)}
-        self._parts: list[tuple[np.ndarray, ...]] = []
+        self._slice_rays = {k: (int(c[0]) * cfg.n_beams, (int(c[-1]) + 1) * cfg.n_beams)
+                            for k, c in self.slice_ticks.items()}
+        n = cfg.azimuth_steps * cfg.n_beams
+        self._d_l = self.dirs.reshape(n, 3)
+        self._ring = np.tile(np.arange(cfg.n_beams, dtype=np.uint16), cfg.azimuth_steps)
+        # The sweep's raw hits, slice by slice: range, body id, cosine of incidence, time offset.
+        self._range_m, self._body, self._cos_inc, self._t_s = np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.zeros(n)
+        self._spans: list[tuple[int, int]] = []
         self._sweep_start_tick = 0
         self._lut_key: tuple[int, ...] = ()
         self._lut = np.zeros(0)
@@ -106,31 +113,24 @@ class Lidar:
         """Cast the slice due at `tick` (if any); return the sweep when its last slice is cast."""
         k = tick % self.ticks_per_sweep
         if k == 0:
-            self._parts = []
+            self._spans = []
             self._sweep_start_tick = tick
-        cols = self.slice_ticks.get(k)
-        if cols is not None:
-            self._parts.append(self._cast(cols, T_world_lidar, (tick - self._sweep_start_tick) / self.physics_rate_hz,
-                                          reflectivity))
+        span = self._slice_rays.get(k)
+        if span is not None:
+            self._cast(span, T_world_lidar, (tick - self._sweep_start_tick) / self.physics_rate_hz)
         if k == self.ticks_per_sweep - 1:
-            return self._assemble()
+            return self._assemble(reflectivity)
         return None
 
-    def _cast(self, cols: np.ndarray, T_world_lidar: np.ndarray, t_offset_s: float,
-              reflectivity: dict[int, float]) -> tuple[np.ndarray, ...]:
-        c = self.cfg
-        d_l = self.dirs[cols].reshape(-1, 3)
-        ring = np.tile(np.arange(c.n_beams, dtype=np.uint16), len(cols))
-        d_w = d_l @ T_world_lidar[:3, :3].T
-        hits = self.caster.cast(T_world_lidar[:3, 3], d_w, c.min_range_m, c.max_range_m)
-        rng_m = hits.range_m + self.rng.normal(0.0, c.range_noise_m, hits.range_m.shape)
-        keep = hits.hit & (rng_m >= c.min_range_m) & (rng_m <= c.max_range_m)
-        # Intensity: the body's reflectivity times the cosine of the incidence angle, in 0..255.
-        hit_uid = hits.body_id[keep]
-        refl = self._reflectivity_lut(reflectivity, int(hit_uid.max(initial=0)))[hit_uid]
-        cos_inc = np.abs(np.einsum("ij,ij->i", hits.normal_w[keep], d_w[keep])) if keep.any() else np.zeros(0)
-        return (d_l[keep] * rng_m[keep, None], (255.0 * refl * cos_inc).astype(np.float32),
-                np.full(int(keep.sum()), t_offset_s), ring[keep])
+    def _cast(self, span: tuple[int, int], T_world_lidar: np.ndarray, t_offset_s: float) -> None:
+        a, b = span
+        d_w = self._d_l[a:b] @ T_world_lidar[:3, :3].T
+        hits = self.caster.cast(T_world_lidar[:3, 3], d_w, self.cfg.min_range_m, self.cfg.max_range_m)
+        self._range_m[a:b] = hits.range_m
+        self._body[a:b] = hits.body_id
+        self._cos_inc[a:b] = np.abs(np.einsum("ij,ij->i", hits.normal_w, d_w))
+        self._t_s[a:b] = t_offset_s
+        self._spans.append(span)
 
     def _reflectivity_lut(self, reflectivity: dict[int, float], max_body: int) -> np.ndarray:
         """Reflectivity by body id (0.6 for bodies not listed), rebuilt only when the table changes."""
@@ -141,13 +141,24 @@ class Lidar:
             self._lut, self._lut_key = lut, key
         return self._lut
 
-    def _assemble(self) -> LidarScan:
+    def _assemble(self, reflectivity: dict[int, float]) -> LidarScan:
+        """The sweep's points from its slices' hits: range noise (one draw per ray cast, in ray order),
+        the range window, and intensity = reflectivity x cosine of incidence, in 0..255."""
+        c = self.cfg
         stamp = self._sweep_start_tick / self.physics_rate_hz
-        if not self._parts:
+        spans, self._spans = self._spans, []
+        if not spans:
             return LidarScan(stamp, np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0))
-        pts, inten, t, ring = (np.concatenate(x) for x in zip(*self._parts))
-        self._parts = []
-        return LidarScan(stamp, pts, inten, t, ring)
+        lo, hi = spans[0][0], spans[-1][1]
+        rays = slice(lo, hi) if sum(b - a for a, b in spans) == hi - lo else np.concatenate(
+            [np.arange(a, b) for a, b in spans])
+        rng_m = self._range_m[rays] + self.rng.normal(0.0, c.range_noise_m, len(self._range_m[rays]))
+        keep = (rng_m >= c.min_range_m) & (rng_m <= c.max_range_m)  # a miss (inf) is out of range
+        idx = np.flatnonzero(keep) + lo if isinstance(rays, slice) else rays[keep]
+        body = self._body[idx]
+        refl = self._reflectivity_lut(reflectivity, int(body.max(initial=0)))[body]
+        return LidarScan(stamp, self._d_l.take(idx, axis=0) * rng_m[keep, None], (255.0 * refl * self._cos_inc[idx]).astype(np.float32),
+                         self._t_s[idx], self._ring[idx])
 
 
 # ---------------------------------------------------------------- cameras
