@@ -9,7 +9,8 @@ per-component timers; `--record` also times a full `record_run` (bag serialisati
 Times are process CPU (what the simulator costs; on a shared machine the wall time also
 includes waiting for a core) and wall. Peers measured in the same world and run: one `rayTestBatch` of a whole 16x1024 sweep
 (against our 50 time slices) and one bare `getCameraImage` (against our RGB-D frame with
-depth linearisation and noise). Writes bench/results/sim_rates.json.
+depth linearisation and noise, and against depth and mask by one Embree ray per pixel, which
+`sim.rgbd.depth_by_rays` adds to the colour render). Writes bench/results/sim_rates.json.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from bench._common import markdown_table, save_results
 from msotq.config import MsotqConfig, load_config
 from msotq.locomotion.walking import make_base_motion
 from msotq.sim.bag_recorder import record_run
-from msotq.sim.sensors import RENDER_FAR_M, lidar_directions, projection_matrix, view_matrix
+from msotq.sim.sensors import RENDER_FAR_M, cast_depth, lidar_directions, pixel_rays, projection_matrix, view_matrix
 from msotq.sim.simulation import Simulation
 
 
@@ -45,7 +46,13 @@ def peers(sim: Simulation, repeats: int = 5) -> dict[str, float]:
     for _ in range(repeats):
         pb.getCameraImage(info.width, info.height, vm, pm, renderer=pb.ER_TINY_RENDERER, physicsClientId=sim.client)
     bare = (time.process_time() - t0) / repeats
-    return {"lidar_one_batch_s": one_batch, "camera_bare_render_s": bare}
+    # RGB-D depth and segmentation by one Embree ray per pixel (sim.rgbd.depth_by_rays), beside the render.
+    caster, rays = sim.visual_caster(), pixel_rays(info)
+    t0 = time.process_time()
+    for _ in range(repeats):
+        cast_depth(caster, info, rays, gt.T_world_cam_rgbd, sim.cfg.rgbd.near_m, RENDER_FAR_M)
+    by_rays = (time.process_time() - t0) / repeats
+    return {"lidar_one_batch_s": one_batch, "camera_bare_render_s": bare, "camera_depth_by_rays_s": by_rays}
 
 
 def run_backend(cfg: MsotqConfig, duration_s: float, record: bool) -> dict:
@@ -107,6 +114,8 @@ def print_backend(r: dict) -> None:
          r["lidar_sliced_over_one_batch"]],
         ["RGB-D frame vs bare getCameraImage", r["rgbd_frame_s"], peer["camera_bare_render_s"],
          r["rgbd_frame_over_bare_render"]],
+        ["RGB-D depth + mask by Embree rays vs bare getCameraImage", peer["camera_depth_by_rays_s"],
+         peer["camera_bare_render_s"], peer["camera_depth_by_rays_s"] / peer["camera_bare_render_s"]],
     ]))
     if "record_wall_per_sim_s" in r:
         print(f"\nrecord_run: {r['record_wall_per_sim_s']:.3g} s wall, {r['record_cpu_per_sim_s']:.3g} s CPU "

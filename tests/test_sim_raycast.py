@@ -1,5 +1,5 @@
-"""The Embree caster against exact geometry (a box, the Husky's wheel hull) and against PyBullet's
-ray test, the reference, on the seeded world with the Husky in view and beside a wall."""
+"""The Embree caster against exact geometry (a box, the Husky's wheel hull, the floor) and against
+PyBullet's ray test and renderer, the references, on the seeded world with the Husky in view."""
 
 from __future__ import annotations
 
@@ -9,11 +9,13 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from msotq.config import load_config
-from msotq.geometry.se3 import make_T
+from msotq.geometry.se3 import exp_so3, make_T
+from msotq.sim.fault_injection import TargetHider
 from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayHits, link_pose
 from msotq.sim.robots import SENSOR_RAY_MASK, load_husky
-from msotq.sim.sensors import lidar_directions
+from msotq.sim.sensors import RENDER_FAR_M, camera_info, cast_depth, lidar_directions, pixel_rays, render
 from msotq.sim.simulation import Simulation
+from msotq.sim.world_spec import FLOOR_MESH_Z_M
 
 
 def _polytope_range(eq: np.ndarray, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
@@ -42,7 +44,7 @@ def test_embree_hits_a_box_and_the_husky_wheels_where_exact_geometry_does() -> N
         box = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he.tolist(), physicsClientId=c),
                                  -1, centre.tolist(), pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=c)
         husky = load_husky(c, (-2.0, 0.5), 0.4).body_id
-        caster = EmbreeCaster(c, [box], [husky])
+        caster = EmbreeCaster.from_collision_shapes(c, [box], [husky])
         rng = np.random.default_rng(0)
         origin = np.array([0.1, -0.2, 0.6])
 
@@ -83,7 +85,7 @@ def _sweep_both(sim: Simulation, T_world_lidar: np.ndarray) -> tuple[RayHits, Ra
     c = sim.cfg.lidar
     d = lidar_directions(c.n_beams, c.vertical_fov_deg, c.azimuth_steps).reshape(-1, 3) @ T_world_lidar[:3, :3].T
     b = sim.bodies
-    embree = EmbreeCaster(sim.client, [b.floor_id, *b.wall_ids, *b.block_ids], [sim.husky.body_id])
+    embree = EmbreeCaster.from_collision_shapes(sim.client, [b.floor_id, *b.wall_ids, *b.block_ids], [sim.husky.body_id])
     ref = PybulletCaster(sim.client, SENSOR_RAY_MASK)
     return (ref.cast(T_world_lidar[:3, 3], d, c.min_range_m, c.max_range_m),
             embree.cast(T_world_lidar[:3, 3], d, c.min_range_m, c.max_range_m))
@@ -151,3 +153,46 @@ def test_simulation_sweeps_agree_across_backends() -> None:
     r_a, r_b = np.linalg.norm(a.points_m, axis=1), np.linalg.norm(b.points_m, axis=1)
     assert np.max(np.abs(np.percentile(r_a, [10, 50, 90]) - np.percentile(r_b, [10, 50, 90]))) < 5e-3
     assert abs(a.intensity.mean() - b.intensity.mean()) < 0.01 * a.intensity.mean()
+
+
+@pytest.mark.parametrize("pose", ["start", "turned"])
+def test_camera_depth_and_segmentation_agree_with_the_renderer(sim: Simulation, pose: str) -> None:
+    """One Embree ray per pixel over the visual meshes against the tiny renderer's depth and mask on
+    the same world and pose; on the floor, Embree's depth equals the exact plane's."""
+    rc = sim.cfg.rgbd
+    info = camera_info(rc.width, rc.height, rc.hfov_deg, "cam_rgbd")
+    T = sim.ground_truth().T_world_cam_rgbd
+    if pose == "turned":  # away from the Husky, toward blocks and walls
+        T = make_T(T[:3, :3] @ make_T(exp_so3(np.array([0.0, 1.2, 0.0])), np.zeros(3))[:3, :3], T[:3, 3])
+    _, d_ref, s_ref = render(sim.client, info, T, rc.near_m, RENDER_FAR_M)
+    rays = pixel_rays(info)
+    d_emb, s_emb = cast_depth(sim.visual_caster(), info, rays, T, rc.near_m, RENDER_FAR_M)
+    if pose == "start":
+        assert np.sum(s_ref == sim.husky.body_id) > 500  # the Husky 3 m ahead
+    assert np.mean(s_ref == s_emb) >= 0.995
+    same = (s_ref == s_emb) & np.isfinite(d_ref) & np.isfinite(d_emb)
+    assert np.mean(np.abs(d_ref[same] - d_emb[same]) <= 1e-3) >= 0.995
+    floor = (s_emb == sim.bodies.mesh_ids[0]).reshape(-1)
+    d_w = rays[0][floor] @ T[:3, :3].T
+    exact = (FLOOR_MESH_Z_M - T[2, 3]) / d_w[:, 2] * rays[1][floor]
+    assert floor.sum() > 1000
+    assert np.max(np.abs(d_emb.reshape(-1)[floor] - exact)) < 1e-4
+
+
+def test_a_hidden_target_is_hidden_from_both_casters(sim: Simulation) -> None:
+    """The target-vanishing fault: neither caster's rays see the hidden Husky, and both do again after."""
+    c = sim.cfg.lidar
+    T = sim.ground_truth().T_world_lidar
+    d = lidar_directions(c.n_beams, c.vertical_fov_deg, c.azimuth_steps).reshape(-1, 3) @ T[:3, :3].T
+    b = sim.bodies
+    embree = EmbreeCaster.from_collision_shapes(sim.client, [b.floor_id, *b.wall_ids, *b.block_ids], [sim.husky.body_id])
+    casters = (embree, PybulletCaster(sim.client, SENSOR_RAY_MASK))
+    hider = TargetHider(sim.client, sim.husky.body_id, (embree,))
+    try:
+        hider.set_hidden(True)
+        for caster in casters:
+            assert not np.any(caster.cast(T[:3, 3], d, c.min_range_m, c.max_range_m).body_id == sim.husky.body_id)
+    finally:
+        hider.set_hidden(False)
+    for caster in casters:
+        assert np.sum(caster.cast(T[:3, 3], d, c.min_range_m, c.max_range_m).body_id == sim.husky.body_id) > 100

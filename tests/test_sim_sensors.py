@@ -44,7 +44,7 @@ def _room(c: int) -> list[int]:
 
 
 def _caster(backend: str, c: int, bodies: list[int], ray_mask: int = SENSOR_RAY_MASK) -> RayCaster:
-    return PybulletCaster(c, ray_mask) if backend == "pybullet" else EmbreeCaster(c, bodies, [])
+    return PybulletCaster(c, ray_mask) if backend == "pybullet" else EmbreeCaster.from_collision_shapes(c, bodies, [])
 
 
 def _room_range(origin: np.ndarray, d: np.ndarray) -> np.ndarray:

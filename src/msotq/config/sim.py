@@ -63,6 +63,9 @@ class RgbdConfig(Section):
         20.0, gt=0, description="Depth range, m: NaN beyond it (colour still renders to 60 m).")
     depth_noise_m: float = Field(
         0.01, ge=0, description="Depth noise standard deviation at 1 m, m; it grows with depth squared.")
+    depth_by_rays: bool = Field(
+        False, description="With sim.backend embree: depth and segmentation from one Embree ray per pixel "
+                           "(colour stays the renderer's), else the renderer's.")
 
 
 class StereoConfig(Section):

@@ -44,7 +44,7 @@ class Mission:
         self.slam, self.detector, self.locator = stack.slam, stack.detector, stack.locator
         self.tracker, self.gate, self.planner, self.mpc = stack.tracker, stack.gate, stack.planner, stack.mpc
         self.slam.cpu_clock = self.clock.cpu_now  # its parts, without the detector's thread
-        self.hider = TargetHider(self.sim.client, self.sim.husky.body_id)
+        self.hider = TargetHider(self.sim.client, self.sim.husky.body_id, self.sim.embree_casters)
         self.ground_truth = GroundTruthMonitor(self.sim, self.hider, cfg.perception.target.max_range_m)
 
         m = cfg.mission

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -120,6 +121,43 @@ def link_triangles(client: int, body: int, link: int, plane_half_size_m: float) 
 
 
 
+def read_stl(path: str | Path) -> np.ndarray:
+    """Triangles (T, 3, 3) of a binary or ASCII STL file."""
+    data = Path(path).read_bytes()
+    n = int(np.frombuffer(data[80:84], np.uint32)[0]) if len(data) >= 84 else -1
+    if len(data) == 84 + 50 * n:
+        rec = np.frombuffer(data[84:], np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]))
+        return rec["v"].astype(float)
+    v = [line.split()[1:4] for line in data.decode("ascii", "replace").splitlines() if line.strip().startswith("vertex")]
+    if not v or len(v) % 3:
+        raise ValueError(f"{path}: not an STL file (expected a binary header or ASCII 'vertex' lines)")
+    return np.array(v, float).reshape(-1, 3, 3)
+
+
+def link_visual_triangles(client: int, body: int, link: int) -> np.ndarray:
+    """The link's visual meshes (STL files) as triangles (T, 3, 3) in its centre-of-mass frame,
+    none if it is drawn fully transparent."""
+    out = []
+    for v in pb.getVisualShapeData(body, physicsClientId=client):
+        if v[1] != link or v[7][3] == 0:
+            continue
+        if v[2] != pb.GEOM_MESH:
+            raise ValueError(f"EmbreeCaster: body {body} link {link} has visual geometry type {v[2]}; expected a mesh")
+        T_link_visual = _pose(v[5], v[6])
+        out.append((read_stl(v[4].decode()) * np.array(v[3])) @ T_link_visual[:3, :3].T + T_link_visual[:3, 3])
+    if not out:
+        return np.zeros((0, 3, 3))
+    # Visual frames are given in the URDF link frame; the caster carries links in their centre-of-mass frame.
+    if link >= 0:
+        s = pb.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=client)
+        T_com_link = np.linalg.inv(_pose(s[0], s[1])) @ _pose(s[4], s[5])
+    else:
+        info = pb.getDynamicsInfo(body, -1, physicsClientId=client)
+        T_com_link = np.linalg.inv(_pose(info[3], info[4]))
+    tris = np.concatenate(out)
+    return tris @ T_com_link[:3, :3].T + T_com_link[:3, 3]
+
+
 def link_pose(client: int, body: int, link: int) -> np.ndarray:
     """World pose of a link's centre-of-mass frame (the frame its collision shapes are given in)."""
     if link < 0:
@@ -138,8 +176,9 @@ class _Scene:
     Bullet's ray test passes out of a convex shape it starts inside; per triangle, body, link and
     unit normal, each table ending in a row for "no hit" (-1, -1, zeros) that primitive -1 picks."""
 
-    def __init__(self, tris: np.ndarray, body: np.ndarray, link: np.ndarray) -> None:
+    def __init__(self, tris: np.ndarray, body: np.ndarray, link: np.ndarray, pass_back_faces: bool = True) -> None:
         self.scene = rtcore_scene.EmbreeScene()
+        self.pass_back_faces = pass_back_faces
         mesh_construction.TriangleMesh(self.scene, np.ascontiguousarray(tris, np.float32))
         self.normal = np.vstack([_normals(tris), np.zeros((1, 3))])
         self.body = np.append(np.asarray(body, np.int64), -1)
@@ -151,7 +190,7 @@ class _Scene:
         r = self.scene.run(start, dirs, dists=length_m.copy(), output=1)  # Embree writes tfar into dists
         prim, dist = r["primID"], r["tfar"]
         # Embree's Ng is the triangle's outward cross product (zero on a miss): along the ray on a back face.
-        if np.einsum("ij,ij->i", r["Ng"], dirs).max(initial=0.0) > 0:
+        if self.pass_back_faces and np.einsum("ij,ij->i", r["Ng"], dirs).max(initial=0.0) > 0:
             self._pass_back_faces(start, dirs, length_m, prim, dist, r["Ng"])
         dist[prim < 0] = np.inf
         return dist, prim
@@ -211,31 +250,28 @@ class EmbreeCaster:
     """Embree over the collision shapes of PyBullet bodies: the static ones in one world-frame scene,
     each link of a moving one in a scene of its own frame that its rays are carried into (an instance)."""
 
-    def __init__(self, client: int, static_bodies: list[int], moving_bodies: list[int],
-                 plane_half_size_m: float = 500.0) -> None:
+    def __init__(self, client: int, static: list[tuple[np.ndarray, int, int]],
+                 moving: dict[int, list[tuple[int, np.ndarray]]], pass_back_faces: bool = True) -> None:
+        """`static`: (triangles (T, 3, 3) in the world, body, link); `moving`: per body, (link,
+        triangles in the link's centre-of-mass frame). `pass_back_faces`: as Bullet's ray test does."""
         self.client = client
-        tris, body, link = [], [], []
-        for b in static_bodies:
-            for k in range(-1, pb.getNumJoints(b, physicsClientId=client)):
-                t = link_triangles(client, b, k, plane_half_size_m)
-                T = link_pose(client, b, k)
-                tris.append(t @ T[:3, :3].T + T[:3, 3])
-                body.append(np.full(len(t), b))
-                link.append(np.full(len(t), k))
-        self._static = _Scene(np.concatenate(tris), np.concatenate(body), np.concatenate(link)) if tris else None
+        self.hidden: set[int] = set()  # moving bodies the rays pass through (a hidden target)
+        static = [(t, b, k) for t, b, k in static if len(t)]
+        self._static = _Scene(np.concatenate([t for t, _, _ in static]),
+                              np.concatenate([np.full(len(t), b) for t, b, _ in static]),
+                              np.concatenate([np.full(len(t), k) for t, _, k in static]), pass_back_faces) if static else None
         self._moving: list[_MovingBody] = []
-        for b in moving_bodies:
+        for b, shapes in moving.items():
             links, scenes, spheres, pts_base = [], [], [], []
             T_base_inv = np.linalg.inv(link_pose(client, b, -1))
-            for k in range(-1, pb.getNumJoints(b, physicsClientId=client)):
-                t = link_triangles(client, b, k, plane_half_size_m)
+            for k, t in shapes:
                 if len(t) == 0:
                     continue
                 pts = t.reshape(-1, 3)
                 centre = (pts.min(axis=0) + pts.max(axis=0)) / 2
                 radius = float(np.linalg.norm(pts - centre, axis=1).max())
                 links.append(k)
-                scenes.append(_Scene(t, np.full(len(t), b), np.full(len(t), k)))
+                scenes.append(_Scene(t, np.full(len(t), b), np.full(len(t), k), pass_back_faces))
                 spheres.append((centre, radius))
                 T = T_base_inv @ link_pose(client, b, k)
                 pts_base.append((T[:3, :3] @ centre + T[:3, 3], radius))
@@ -246,6 +282,28 @@ class EmbreeCaster:
             r = max(float(np.linalg.norm(p - c)) + rad for p, rad in pts_base)
             self._moving.append(_MovingBody(b, tuple(links), tuple(scenes), np.array([s[0] for s in spheres]),
                                             np.array([s[1] for s in spheres]), (c, r)))
+
+    @staticmethod
+    def from_collision_shapes(client: int, static_bodies: list[int], moving_bodies: list[int],
+                              plane_half_size_m: float = 500.0) -> "EmbreeCaster":
+        """The bodies' collision shapes, as Bullet's ray test sees them."""
+        static = []
+        for b in static_bodies:
+            for k in range(-1, pb.getNumJoints(b, physicsClientId=client)):
+                t, T = link_triangles(client, b, k, plane_half_size_m), link_pose(client, b, k)
+                static.append((t @ T[:3, :3].T + T[:3, 3], b, k))
+        moving = {b: [(k, link_triangles(client, b, k, plane_half_size_m))
+                      for k in range(-1, pb.getNumJoints(b, physicsClientId=client))] for b in moving_bodies}
+        return EmbreeCaster(client, static, moving)
+
+    @staticmethod
+    def from_visual_shapes(client: int, static_meshes: list[tuple[np.ndarray, int]],
+                           moving_bodies: list[int]) -> "EmbreeCaster":
+        """What the renderer draws: `static_meshes` (world triangles, body) and the moving bodies'
+        visual meshes; every face counts, front or back, as in the tiny renderer."""
+        moving = {b: [(k, link_visual_triangles(client, b, k))
+                      for k in range(-1, pb.getNumJoints(b, physicsClientId=client))] for b in moving_bodies}
+        return EmbreeCaster(client, [(t, b, -1) for t, b in static_meshes], moving, pass_back_faces=False)
 
     def _link_poses(self, m: _MovingBody, base_pose: tuple) -> list[tuple[np.ndarray, np.ndarray]]:
         """(R, p) of each of the body's links in the world, the base's from `base_pose` (pos, quat)."""
@@ -268,6 +326,8 @@ class EmbreeCaster:
         else:
             dist, body, link, normal = np.full(n, np.inf, np.float32), np.full(n, -1), np.full(n, -1), np.zeros((n, 3))
         for m in self._moving:
+            if m.body in self.hidden:
+                continue
             base_pose = pb.getBasePositionAndOrientation(m.body, physicsClientId=self.client)
             c, r = m.body_sphere
             w = _rotate(base_pose[1], c) + base_pose[0] - origin

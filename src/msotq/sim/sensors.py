@@ -211,21 +211,51 @@ class RgbdFrame:
     gt_segmentation: np.ndarray
 
 
-class RgbdCamera:
-    """An RGB-D camera: colour and depth aligned (one optical frame), depth noise ~ z^2."""
+def pixel_rays(info: CameraInfo) -> tuple[np.ndarray, np.ndarray]:
+    """Unit rays (H * W, 3) in the optical frame through each pixel (row-major, at the pixel
+    coordinates that `camera_info`'s K maps them to), and each ray's depth per unit range."""
+    v, u = np.mgrid[0:info.height, 0:info.width]
+    d = np.stack([(u - info.K[0, 2]) / info.fx, (v - info.K[1, 2]) / info.fy, np.ones(u.shape)], axis=-1).reshape(-1, 3)
+    n = np.linalg.norm(d, axis=1)
+    return d / n[:, None], 1.0 / n
 
-    def __init__(self, cfg: RgbdConfig, rng: np.random.Generator) -> None:
+
+def cast_depth(caster: RayCaster, info: CameraInfo, rays: tuple[np.ndarray, np.ndarray], T_world_cam: np.ndarray,
+               near_m: float, far_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (H, W) along the optical axis (inf: nothing within `far_m`) and body-id segmentation
+    (H, W) int32 (-1: background) from one ray per pixel, as `render` gives them."""
+    d_c, z_per_m = rays
+    hits = caster.cast(T_world_cam[:3, 3], d_c @ T_world_cam[:3, :3].T, near_m, far_m / z_per_m.min())
+    depth = hits.range_m * z_per_m
+    out = ~(depth <= far_m)  # a miss (inf) too
+    depth[out] = np.inf
+    seg = hits.body_id.astype(np.int32)
+    seg[out] = -1
+    return depth.reshape(info.height, info.width), seg.reshape(info.height, info.width)
+
+
+class RgbdCamera:
+    """An RGB-D camera: colour and depth aligned (one optical frame), depth noise ~ z^2. Colour comes
+    from the renderer; depth and segmentation too, or from `caster` (one ray per pixel) if given."""
+
+    def __init__(self, cfg: RgbdConfig, rng: np.random.Generator, caster: RayCaster | None = None) -> None:
         self.cfg = cfg
         self.rng = rng
         self.info = camera_info(cfg.width, cfg.height, cfg.hfov_deg, "cam_rgbd")
+        self.caster = caster
+        self._rays = pixel_rays(self.info) if caster is not None else None
 
     @staticmethod
-    def from_config(cfg: SimConfig, rng: np.random.Generator) -> "RgbdCamera":
-        return RgbdCamera(cfg.rgbd, rng)
+    def from_config(cfg: SimConfig, rng: np.random.Generator, caster: RayCaster | None = None) -> "RgbdCamera":
+        return RgbdCamera(cfg.rgbd, rng, caster)
 
     def process(self, client: int, stamp_s: float, T_world_cam: np.ndarray, blackout: bool = False) -> RgbdFrame:
         c = self.cfg
-        rgb, depth, seg = render(client, self.info, T_world_cam, c.near_m, RENDER_FAR_M)
+        if self.caster is None:
+            rgb, depth, seg = render(client, self.info, T_world_cam, c.near_m, RENDER_FAR_M)
+        else:
+            rgb, _, _ = render(client, self.info, T_world_cam, c.near_m, RENDER_FAR_M, segmentation=False)
+            depth, seg = cast_depth(self.caster, self.info, self._rays, T_world_cam, c.near_m, RENDER_FAR_M)
         return self.from_render(stamp_s, rgb, depth, seg, blackout)
 
     def from_render(self, stamp_s: float, rgb: np.ndarray, depth: np.ndarray, seg: np.ndarray,

@@ -24,7 +24,7 @@ from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayCaster
 from msotq.sim.robots import A1_IMU_LINK_ID, SENSOR_RAY_MASK, RobotHandle, load_a1, load_husky
 from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, RgbdCamera, RgbdFrame, StereoCamera, fire_ticks, sensor_calibration
 from msotq.sim.target_motion import TargetMotion, target_path
-from msotq.sim.world_spec import WorldBodies, WorldSpec, build_world_spec, spawn_world
+from msotq.sim.world_spec import FLOOR_MESH_Z_M, WorldBodies, WorldSpec, boxes_mesh, build_world_spec, floor_mesh, spawn_world
 from msotq.types import ImuSample, LidarScan, StereoPair
 
 ALL_SENSORS = frozenset({"lidar", "rgbd", "stereo", "imu"})
@@ -143,7 +143,9 @@ class Simulation:
         self.calibration: Calibration = sensor_calibration(c, T_base_imu)
 
         self.lidar = Lidar.from_config(c, r_lidar, self._ray_caster())
-        self.rgbd = RgbdCamera.from_config(c, r_rgbd)
+        self.rgbd = RgbdCamera.from_config(c, r_rgbd, self._camera_caster())
+        # The Embree casters, which a hidden target must be taken out of (Bullet's follow its flags).
+        self.embree_casters = tuple(x for x in (self.lidar.caster, self.rgbd.caster) if isinstance(x, EmbreeCaster))
         self.stereo = StereoCamera.from_config(c)
         self.imu = Imu.from_config(c, r_imu)
         self.tick = 0
@@ -161,8 +163,27 @@ class Simulation:
         if self.cfg.backend == "pybullet":
             return PybulletCaster(self.client, SENSOR_RAY_MASK, self.cfg.lidar.ray_threads)
         b = self.bodies
-        return EmbreeCaster(self.client, [b.floor_id, *b.wall_ids, *b.block_ids], [self.husky.body_id],
-                            plane_half_size_m=self.spec.arena_size_m + self.cfg.lidar.max_range_m)
+        return EmbreeCaster.from_collision_shapes(self.client, [b.floor_id, *b.wall_ids, *b.block_ids],
+                                                  [self.husky.body_id],
+                                                  plane_half_size_m=self.spec.arena_size_m + self.cfg.lidar.max_range_m)
+
+    def _camera_caster(self) -> EmbreeCaster | None:
+        """The RGB-D depth's and segmentation's caster (None: the renderer's): on Embree, what the renderer
+        draws, the floor's and boxes' visual meshes and the Husky's (the A1 is drawn transparent)."""
+        if self.cfg.backend == "pybullet" or not self.cfg.rgbd.depth_by_rays:
+            return None
+        return self.visual_caster()
+
+    def visual_caster(self) -> EmbreeCaster:
+        """An Embree caster over what the renderer draws."""
+        rng = np.random.default_rng(0)  # the meshes' texture cells, unused here
+        floor_v, floor_i, _, _ = floor_mesh(self.spec.arena_size_m, self.spec.floor_tile_m, 1, rng)
+        box_v, box_i, _, _ = boxes_mesh(self.spec.boxes, 1, rng)
+        floor_id, boxes_id = self.bodies.mesh_ids
+        floor_t = np.array(floor_v)[np.reshape(floor_i, (-1, 3))] + [0.0, 0.0, FLOOR_MESH_Z_M]
+        return EmbreeCaster.from_visual_shapes(
+            self.client, [(floor_t, floor_id), (np.array(box_v)[np.reshape(box_i, (-1, 3))], boxes_id)],
+            [self.husky.body_id])
 
     @property
     def t_s(self) -> float:

@@ -16,6 +16,8 @@ from msotq.config.sim import WorldConfig
 WALL_THICKNESS_M = 0.2
 FLOOR_THICKNESS_M = 0.02
 
+FLOOR_MESH_Z_M = 1e-3  # the floor's visual mesh sits this far above the collision plane (no z-fighting)
+
 
 @dataclass(frozen=True)
 class Box:
@@ -345,7 +347,7 @@ def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_
     verts, idx, uvs, normals = floor_mesh(spec.arena_size_m, spec.floor_tile_m, n_cells, rng)
     floor_vis = pb.createVisualShape(pb.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=normals,
                                      physicsClientId=client)
-    floor_mesh_id = pb.createMultiBody(0, -1, floor_vis, [0, 0, 1e-3], physicsClientId=client)
+    floor_mesh_id = pb.createMultiBody(0, -1, floor_vis, [0, 0, FLOOR_MESH_Z_M], physicsClientId=client)
     pb.changeVisualShape(floor_mesh_id, -1, textureUniqueId=atlas_id, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
     meshes = [floor_mesh_id]
 
