@@ -11,11 +11,25 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from scipy.spatial.transform import Rotation
 
 from msotq.errors import DataError
 from msotq.types import CameraInfo
 
+# A forward-looking optical frame (z forward, x right, y down) in a base frame (x forward, y left, z up).
+R_BASE_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
 _EXTRINSICS = ("T_base_imu", "T_base_lidar", "T_base_cam_left", "T_base_cam_right", "T_base_cam_rgbd")
+
+
+def T_base_mount(xyz_m: tuple[float, float, float], rpy_deg: tuple[float, float, float],
+                 R_base_frame0: np.ndarray = np.eye(3)) -> np.ndarray:
+    """T_base_sensor of a mount at `xyz_m`: the frame `R_base_frame0` turned by roll, pitch, yaw about the
+    base's fixed x, y, z axes (zero angles leave `R_base_frame0` exactly as it is)."""
+    T = np.eye(4)
+    T[:3, :3] = (Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix() if any(rpy_deg) else np.eye(3)) @ R_base_frame0
+    T[:3, 3] = xyz_m
+    return T
 
 
 @dataclass(frozen=True)

@@ -113,14 +113,23 @@ class TargetConfig(Section):
 
 
 class MountConfig(Section):
-    """Sensor mounts on the A1 trunk (base frame: x forward, y left, z up)."""
+    """Sensor mounts on the A1 trunk (base frame: x forward, y left, z up); a rotation is roll, pitch, yaw
+    about the base's fixed x, y, z axes, applied in that order."""
 
     lidar_xyz_m: tuple[float, float, float] = Field(
         (0.05, 0.0, 0.13), description="LiDAR position in the base frame, m: on top of the trunk.")
     camera_xyz_m: tuple[float, float, float] = Field(
-        (0.20, 0.0, 0.04), description="Camera position in the base frame, m: the face of the trunk.")
-    camera_pitch_deg: float = Field(0.0, description="Camera pitch, deg; positive looks down.")
-    imu_from_urdf: bool = Field(True, description="Place the IMU at the A1 URDF's imu_link.")
+        (0.20, 0.0, 0.04), description="T_base_cam_left's translation (the stereo left and RGB-D camera), m: "
+                                       "the face of the trunk.")
+    camera_rpy_deg: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="T_base_cam_left's rotation from a forward-looking optical frame (z forward, "
+                                     "x right, y down), deg; positive pitch looks down.")
+    imu_from_urdf: bool = Field(
+        True, description="Place the IMU at the A1 URDF's imu_link; false places it at imu_xyz_m, imu_rpy_deg.")
+    imu_xyz_m: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="T_base_imu's translation when imu_from_urdf is false, m.")
+    imu_rpy_deg: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="T_base_imu's rotation from the base axes when imu_from_urdf is false, deg.")
 
 
 class A1MotionConfig(Section):

@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from msotq.calibration import T_base_mount
 from msotq.config import MsotqConfig
 from msotq.errors import DataError
 from msotq.perception.camera_model import R_body_optical
@@ -94,13 +95,7 @@ def metrics_table(r: dict) -> str:
 def camera_mount(cfg: MsotqConfig) -> np.ndarray:
     """T_base_cam of the configured RGB-D mount (optical frame: x right, y down, z forward)."""
     m = cfg.sim.mounts
-    pitch = np.radians(m.camera_pitch_deg)
-    c, s = np.cos(pitch), np.sin(pitch)
-    R_pitch = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # positive pitch looks down
-    T = np.eye(4)
-    T[:3, :3] = R_pitch @ R_body_optical
-    T[:3, 3] = m.camera_xyz_m
-    return T
+    return T_base_mount(m.camera_xyz_m, m.camera_rpy_deg, R_body_optical)
 
 
 def evaluate_target_position(cfg: MsotqConfig, n: int, seed: int, max_distance_m: float = 8.0, source: str = "boxes",

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from msotq.calibration import Calibration
+from msotq.calibration import R_BASE_OPTICAL, Calibration, T_base_mount
 from msotq.config.sim import ImuConfig, LidarConfig, MountConfig, RgbdConfig, SimConfig, StereoConfig
 from msotq.geometry.se3 import exp_so3, make_T
 from msotq.sim.raycast import RayCaster
@@ -41,17 +41,18 @@ def camera_info(width: int, height: int, hfov_deg: float, frame_id: str) -> Came
 
 def R_base_optical(pitch_down_rad: float = 0.0) -> np.ndarray:
     """Rotation of a forward-looking optical frame (z fwd, x right, y down) in the base frame."""
-    R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
     # Pitching down is a rotation about the base's +y axis.
-    return Rotation.from_rotvec([0.0, pitch_down_rad, 0.0]).as_matrix() @ R0
+    return Rotation.from_rotvec([0.0, pitch_down_rad, 0.0]).as_matrix() @ R_BASE_OPTICAL
 
 
-def sensor_calibration(cfg: SimConfig, T_base_imu: np.ndarray) -> Calibration:
-    """Extrinsics and intrinsics of every sensor. The stereo left camera coincides with the
-    RGB-D colour camera; the right one sits `baseline_m` along the left's +x (to the right)."""
+def sensor_calibration(cfg: SimConfig, T_base_imu_urdf: np.ndarray) -> Calibration:
+    """Extrinsics and intrinsics of every sensor, from the configured mounts (the IMU at the URDF's
+    `T_base_imu_urdf` unless configured). The stereo left camera coincides with the RGB-D colour
+    camera; the right one sits `baseline_m` along the left's +x (to the right)."""
     m: MountConfig = cfg.mounts
     T_base_lidar = make_T(np.eye(3), np.array(m.lidar_xyz_m))
-    T_base_cam = make_T(R_base_optical(np.radians(m.camera_pitch_deg)), np.array(m.camera_xyz_m))
+    T_base_cam = T_base_mount(m.camera_xyz_m, m.camera_rpy_deg, R_BASE_OPTICAL)
+    T_base_imu = T_base_imu_urdf if m.imu_from_urdf else T_base_mount(m.imu_xyz_m, m.imu_rpy_deg)
     T_cam_left_right = make_T(np.eye(3), np.array([cfg.stereo.baseline_m, 0.0, 0.0]))
     return Calibration(
         T_base_imu=T_base_imu,

@@ -136,11 +136,12 @@ class Simulation:
         yield_m = c.target.yield_distance_m if getattr(self.base_motion, "target_waits_for_a1", False) else 0.0
         self.target = TargetMotion(path, route, husky_height_m, yield_distance_m=yield_m)
 
-        # IMU frame: the A1's imu_link, fixed to the trunk; read off the model once.
+        # The A1's imu_link, fixed to the trunk, read off the model once: the IMU's mount unless configured.
         base_pos, base_q = pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)
         ls = pb.getLinkState(self.a1.body_id, A1_IMU_LINK_ID, computeForwardKinematics=1, physicsClientId=self.client)
-        T_base_imu = np.linalg.inv(_T(base_pos, base_q)) @ _T(ls[4], ls[5])
-        self.calibration: Calibration = sensor_calibration(c, T_base_imu)
+        T_base_imu_urdf = np.linalg.inv(_T(base_pos, base_q)) @ _T(ls[4], ls[5])
+        self.calibration: Calibration = sensor_calibration(c, T_base_imu_urdf)
+        self._imu_at_urdf_link = c.mounts.imu_from_urdf
 
         self.lidar = Lidar.from_config(c, r_lidar, self._ray_caster())
         self.rgbd = RgbdCamera.from_config(c, r_rgbd, self._camera_caster())
@@ -201,11 +202,16 @@ class Simulation:
         pos, q = pb.getBasePositionAndOrientation(body, physicsClientId=cl)
         T_wb = _T(pos, q)
         cal = self.calibration
-        v_base = np.array(pb.getBaseVelocity(body, physicsClientId=cl)[0])
-        ls = pb.getLinkState(body, A1_IMU_LINK_ID, computeLinkVelocity=1, computeForwardKinematics=1, physicsClientId=cl)
+        v_base, w_base = (np.array(v) for v in pb.getBaseVelocity(body, physicsClientId=cl))
+        if self._imu_at_urdf_link:
+            ls = pb.getLinkState(body, A1_IMU_LINK_ID, computeLinkVelocity=1, computeForwardKinematics=1,
+                                 physicsClientId=cl)
+            v_imu = np.array(ls[6])
+        else:  # a point fixed to the trunk: v + ω × r
+            v_imu = v_base + np.cross(w_base, T_wb[:3, :3] @ cal.T_base_imu[:3, 3])
         return GroundTruth(self.t_s, T_wb, T_wb @ cal.T_base_imu, T_wb @ cal.T_base_lidar, T_wb @ cal.T_base_cam_left,
                            T_wb @ cal.T_base_cam_right, T_wb @ cal.T_base_cam_rgbd, self.target.pose(),
-                           v_base, np.array(ls[6]))
+                           v_base, v_imu)
 
     @staticmethod
     def imu_truth(gt: GroundTruth) -> ImuTruth:
