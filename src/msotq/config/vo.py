@@ -94,6 +94,25 @@ class WindowConfig(Section):
         "core", description="Solver: 'core' (C++, ~1 ms per window) or 'gtsam' (the same graph, its reference).")
 
 
+class ZuptConfig(Section):
+    """VIO: zero-velocity detection (still IMU and still image) and the pose hold it triggers."""
+
+    enabled: bool = Field(True, description="Detect rest and hold the pose there (VIO only).")
+    window_s: float = Field(0.3, gt=0, description="IMU samples up to this far before a frame judge its stillness, s.")
+    min_samples: int = Field(10, ge=2, description="Fewest IMU samples in the window for a stillness verdict.")
+    gyro_std_radps: float = Field(
+        0.01, gt=0, description="Largest per-axis gyro standard deviation at rest, rad/s (about 3x a MEMS "
+                                "gyro's white noise at 200 Hz).")
+    accel_std_mps2: float = Field(
+        0.08, gt=0, description="Largest per-axis accelerometer standard deviation at rest, m/s^2 (about 3x "
+                                "a MEMS accelerometer's white noise at 200 Hz).")
+    max_flow_px: float = Field(
+        0.3, gt=0, description="Largest median KLT motion of the tracked points at rest, px.")
+    gyro_bias_gain: float = Field(
+        0.2, ge=0, le=1, description="Fraction of the gap between the still window's mean gyro and the bias "
+                                     "taken up per still frame.")
+
+
 class RgbdConfig(Section):
     """`--mode rgbd`: the stereo machinery with depth read from a registered depth image."""
 
@@ -125,6 +144,7 @@ class VoConfig(Section):
     keyframe: KeyframeConfig = Field(KeyframeConfig(), description="Keyframe selection.")
     window: WindowConfig = Field(WindowConfig(), description="Local bundle adjustment.")
     rgbd: RgbdConfig = Field(RgbdConfig(), description="RGB-D mode: depth from the depth image.")
+    zupt: ZuptConfig = Field(ZuptConfig(), description="VIO: zero-velocity detection and pose hold.")
     min_init_points: int = Field(30, ge=6, description="Stereo points needed to (re)start tracking.")
     min_texture_std: float = Field(
         3.0, ge=0, description="Grey-level standard deviation below which a view counts as blank.")

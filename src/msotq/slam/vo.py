@@ -3,6 +3,8 @@
 Per frame KLT tracks keyframe points (forward-backward checked) and PnP RANSAC plus Gauss-Newton
 gives the pose, with a gyro prior in VIO mode. Keyframes match ORB stereo (ratio test, epipolar),
 triangulate depth = B f / d and run a small window BA; a blank view is lost and the pose coasts.
+In VIO mode a still IMU and a still image hold the pose and zero the velocity (a zero-velocity
+update), take the gyro bias from the still samples, and level the start from their gravity.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from msotq.slam.vo_features import OrbDetector, match_stereo, refine_right_klt, 
 from msotq.slam.vo_pose import (adjoint_rot_trans, log_so3_small, ransac_pnp, ransac_translation,
                                 refine_pose, reprojection_errors)
 from msotq.slam.vo_window import Keyframe, optimise_window
+from msotq.slam.vo_zupt import ZeroVelocityDetector
 from msotq.types import ImuBatch, PoseEstimate, StereoPair
 
 
@@ -46,6 +49,7 @@ class VoStatus:
     rms_px: float
     keyframe: bool
     frames_lost: int  # consecutive frames without a visual pose
+    stationary: bool = False  # at rest: the pose held by the zero-velocity update
 
     @property
     def tracking_lost(self) -> bool:
@@ -131,6 +135,11 @@ class StereoVO:
         self._prev_stamp: float | None = None
         self._last_gyro: np.ndarray | None = None
         self._gyro_bias = np.zeros(3)
+        self._zupt = ZeroVelocityDetector(cfg.zupt)
+        self._moved = False  # a frame has been tracked in motion since the start
+        self._still_accel_sum = np.zeros(3)
+        self._still_windows = 0
+        self._last_cov_cw = np.eye(6) * 1e-6
         self._frames_lost = 0
         self._frame_index = 0
         self._next_landmark_id = 0
@@ -188,6 +197,7 @@ class StereoVO:
 
         R_prev_cur_cam = None  # gyro rotation of the left camera since the previous frame
         if imu is not None and len(imu):
+            self._zupt.add(imu, stamp)
             if self._T_world_cam is None:
                 self._initial_attitude = gravity_aligned_R_world_base(imu.accel_mps2.mean(0), self.R_base_imu)
             if self._prev_stamp is not None:
@@ -263,6 +273,10 @@ class StereoVO:
         tracked_ids = self._track_ids[ok]
         tracked_xy = xy[ok]
         n_tracked = len(tracked_ids)
+        if self.use_imu and self._zupt.still(tracked_xy, self._track_xy[ok]):
+            held = self._hold(stamp, tracked_ids, tracked_xy, grey_l, grey_r, n_tracked)
+            if held is not None:
+                return held
         fit = None
         if n_tracked >= self.cfg.pose.min_inliers:
             X = np.stack([self._landmarks[j] for j in tracked_ids.tolist()])
@@ -272,6 +286,8 @@ class StereoVO:
             return self._lost_or_restart(stamp, grey_l, grey_r, T_pred, T_prev, blank)
 
         T_cam_world, inliers, cov_cw, rms = fit
+        self._moved = True
+        self._last_cov_cw = cov_cw
         self._T_world_cam = inv_se3(T_cam_world)
         self._track_ids, self._track_xy = tracked_ids[inliers], tracked_xy[inliers]
         self._frames_since_kf += 1
@@ -291,6 +307,47 @@ class StereoVO:
         self._set_status(stamp, state, n_tracked, int(inliers.sum()), rms, is_kf)
         cov_base = self._cov_base(cov_cw)
         return self._estimate(stamp, cov_base, valid=True)
+
+    def _hold(self, stamp: float, tracked_ids: np.ndarray, tracked_xy: np.ndarray, grey_l: np.ndarray,
+              grey_r: np.ndarray, n_tracked: int) -> PoseEstimate | None:
+        """Zero-velocity update: keep the last pose, zero the velocity, learn the gyro bias (and, still
+        since the start, gravity); None where too few tracks agree with the held pose."""
+        pc = self.cfg.pose
+        X = np.stack([self._landmarks[j] for j in tracked_ids.tolist()])
+        err = reprojection_errors(self.K, inv_se3(self._T_world_cam), X, tracked_xy)
+        inliers = err < pc.ransac_reproj_px
+        if inliers.sum() < pc.min_inliers:
+            return None
+        self._track_ids, self._track_xy = tracked_ids[inliers], tracked_xy[inliers]
+        self._velocity_cam_mps = np.zeros(3)
+        self._velocity_world_mps = np.zeros(3)
+        g = self.cfg.zupt.gyro_bias_gain
+        self._gyro_bias = self._gyro_bias + g * (self._zupt.gyro_radps.mean(0) - self._gyro_bias)
+        if not self._moved:  # still since the start: gravity from every still window so far
+            self._still_accel_sum = self._still_accel_sum + self._zupt.accel_mps2.mean(0)
+            self._still_windows += 1
+            self._level(self._still_accel_sum / self._still_windows)
+        is_kf = self._need_keyframe()
+        if is_kf:
+            self._add_keyframe(grey_l, grey_r, self._track_ids, self._track_xy, None)
+        self._frames_lost = 0
+        self._set_prev(grey_l)
+        rms = float(np.sqrt(np.mean(err[inliers] ** 2)))
+        self._set_status(stamp, VoState.TRACKING, n_tracked, int(inliers.sum()), rms, is_kf, stationary=True)
+        return self._estimate(stamp, self._cov_base(self._last_cov_cw), valid=True)
+
+    def _level(self, accel_imu_mps2: np.ndarray) -> None:
+        """Turn the map about the base, the least, so that the mean specific force points up."""
+        T_wb = self._T_world_cam @ self.T_cam_base
+        R = gravity_aligned_R_world_base(accel_imu_mps2, T_wb[:3, :3] @ self.R_base_imu)
+        p = T_wb[:3, 3]
+        T_fix = make_T(R, p - R @ p)
+        for j, X in self._landmarks.items():
+            self._landmarks[j] = R @ X + T_fix[:3, 3]
+        for kf in self._window:
+            kf.T_world_cam = T_fix @ kf.T_world_cam
+        self._kf_T_world_cam = T_fix @ self._kf_T_world_cam
+        self._T_world_cam = T_fix @ self._T_world_cam
 
     def _lost_or_restart(self, stamp: float, grey_l: np.ndarray, grey_r: np.ndarray,
                          T_pred: np.ndarray, T_prev: np.ndarray, blank: bool) -> PoseEstimate:
@@ -518,5 +575,5 @@ class StereoVO:
         return PoseEstimate(stamp, T_world_base, cov, v, valid)
 
     def _set_status(self, stamp: float, state: VoState, n_tracked: int, n_inliers: int, rms: float,
-                    keyframe: bool) -> None:
-        self.status = VoStatus(stamp, state, n_tracked, n_inliers, rms, keyframe, self._frames_lost)
+                    keyframe: bool, stationary: bool = False) -> None:
+        self.status = VoStatus(stamp, state, n_tracked, n_inliers, rms, keyframe, self._frames_lost, stationary)

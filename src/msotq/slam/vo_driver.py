@@ -22,8 +22,10 @@ class StereoOdometryDriver:
     def __init__(self, odometry) -> None:
         self.odometry = odometry
         self.stats: dict = {"frames": 0, "frames_lost": 0, "reinitialisations": 0, "keyframes": 0,
-                            "imu_backwards_skipped": 0, "lost_stamps_s": []}
+                            "imu_backwards_skipped": 0, "lost_stamps_s": [], "stationary_frames": 0,
+                            "stationary_intervals_s": []}
         self._imu = ImuBuffer(self.stats)
+        self._still_since: float | None = None
         self.last_timing_ms: dict = {}
 
     def feed(self, event: object) -> PoseEstimate | None:
@@ -44,7 +46,21 @@ class StereoOdometryDriver:
                 self.stats["lost_stamps_s"].append(float(st.stamp_s))
             self.stats["reinitialisations"] += int(st.state.value == "reinitialised")
             self.stats["keyframes"] += int(bool(st.keyframe))
+            if getattr(st, "stationary", False):
+                self._count_stationary(float(st.stamp_s))
+            else:
+                self._still_since = None
         return est
+
+    def _count_stationary(self, stamp_s: float) -> None:
+        """Count a frame held at rest; consecutive ones make one [start, end] interval."""
+        self.stats["stationary_frames"] += 1
+        spans = self.stats["stationary_intervals_s"]
+        if self._still_since is None:
+            spans.append([stamp_s, stamp_s])
+            self._still_since = stamp_s
+        else:
+            spans[-1][1] = stamp_s
 
     def map_points(self) -> np.ndarray | None:
         return None

@@ -8,6 +8,7 @@ from the same trajectory. This is evaluation scaffolding: nothing in the VO impo
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -207,15 +208,17 @@ class SynthSequence:
 def make_sequence(n_frames: int = 30, rate_hz: float = 10.0, width: int = 320, height: int = 240,
                   hfov_deg: float = 87.0, baseline_m: float = 0.12, seed: int = 0,
                   black_frames: tuple[int, int] | None = None, speed_mps: float = 0.5,
-                  gyro_bias: np.ndarray | None = None, supersample: int = 2) -> SynthSequence:
-    """A walking sequence; frames in [black_frames[0], black_frames[1]) are all black."""
+                  gyro_bias: np.ndarray | None = None, supersample: int = 2,
+                  pose_fn: Callable[[float], np.ndarray] | None = None) -> SynthSequence:
+    """A walking sequence (or `pose_fn(t) -> T_world_base`); frames in [black_frames[0], black_frames[1])
+    are all black."""
     rng = np.random.default_rng(seed)
     cam = pinhole(width, height, hfov_deg)
     calib = rig_calibration(cam, baseline_m)
     renderer = StereoRenderer(room_scene(rng), cam, baseline_m, seed=seed, supersample=supersample)
 
     def pose(t: float) -> np.ndarray:
-        return walking_pose(t, speed_mps=speed_mps)
+        return walking_pose(t, speed_mps=speed_mps) if pose_fn is None else pose_fn(t)
 
     pairs, depths, gts = [], [], []
     for i in range(n_frames):
