@@ -7,36 +7,17 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pybullet as pb
 import pytest
 
 from msotq.calibration import R_BASE_OPTICAL, T_base_mount
 from msotq.config import load_config
 from msotq.config.vo import VoConfig
-from msotq.geometry.se3 import make_T, rpy_from_R
+from msotq.geometry.se3 import make_T
+from msotq.sim.a1_motion import StandStill
+from msotq.sim.rigs import EUROC_T_BS_CAM0, euroc_like_mounts
 from msotq.slam.vo import StereoVO
 from msotq.slam.vo_zupt import imu_is_still
 from msotq.slam.vo_synth import make_sequence, walking_pose
-
-# EuRoC MAV cam0's published T_BS (cam0 in the body = IMU frame: x up, y right, z forward).
-EUROC_T_BS_CAM0 = np.array([
-    [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975],
-    [0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768],
-    [-0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949],
-    [0.0, 0.0, 0.0, 1.0]])
-
-
-def euroc_like_mounts(camera_xyz_m=(0.20, 0.0, 0.04)) -> dict:
-    """sim.mounts overrides: cam0 looking forward, the IMU behind it at EuRoC's T_BS (x up, y right,
-    z forward in the base), so that T_imu_cam is EuRoC's."""
-    R_bs = EUROC_T_BS_CAM0[:3, :3]
-    U, _, Vt = np.linalg.svd(R_bs)  # the published rotation, orthonormalised
-    R_imu_cam = U @ Vt
-    R_base_imu = R_BASE_OPTICAL @ R_imu_cam.T  # the camera's optical axes on the base's forward view
-    p_base_imu = np.asarray(camera_xyz_m) - R_base_imu @ EUROC_T_BS_CAM0[:3, 3]
-    return {"camera_xyz_m": tuple(camera_xyz_m), "camera_rpy_deg": (0.0, 0.0, 0.0), "imu_from_urdf": False,
-            "imu_xyz_m": tuple(p_base_imu.tolist()),
-            "imu_rpy_deg": tuple(np.degrees(rpy_from_R(R_base_imu)).tolist())}
 
 
 def test_default_mounts_are_the_forward_camera_and_the_urdf_imu():
@@ -110,23 +91,6 @@ def test_walking_is_never_taken_for_rest():
     assert not any(still)
 
 
-class Standing:
-    """The A1's base held at its start pose, at rest (legs in the stand pose)."""
-
-    name = "standing"
-
-    def before_step(self, sim, t_s: float) -> None:
-        pass
-
-    def after_step(self, sim, t_s: float) -> None:
-        from msotq.sim.robots import A1_STAND_HEIGHT_M
-
-        x, y, yaw = sim.spec.a1_start_xyyaw
-        q = pb.getQuaternionFromEuler([0.0, 0.0, yaw])
-        pb.resetBasePositionAndOrientation(sim.a1.body_id, [x, y, A1_STAND_HEIGHT_M], q, physicsClientId=sim.client)
-        pb.resetBaseVelocity(sim.a1.body_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=sim.client)
-
-
 def _record_and_run(tmp_path, duration_s: float, base_motion, overrides: dict):
     from msotq.io import open_dataset
     from msotq.sim.bag_recorder import record_run
@@ -146,7 +110,7 @@ def _record_and_run(tmp_path, duration_s: float, base_motion, overrides: dict):
 @pytest.mark.slow
 def test_euroc_like_rig_standing_10_s_vio_drift_within_1_cm(tmp_path):
     """The issue's bar: the A1 standing 10 s on the EuRoC-like rig, VIO drift <= 1 cm."""
-    ds, res, stats = _record_and_run(tmp_path, 10.0, Standing(), {})
+    ds, res, stats = _record_and_run(tmp_path, 10.0, StandStill(), {})
     p = np.array([T[:3, 3] for T in res.poses])
     drift_m = float(np.max(np.linalg.norm(p - p[0], axis=1)))
     assert drift_m <= 0.01, drift_m

@@ -186,6 +186,26 @@ class KinematicFollower:
         self.apply(sim.client, sim.a1.body_id, t_s)
 
 
+class StandStill:
+    """The A1's base held where it was loaded, at rest, legs in the stand pose (a recording's still case)."""
+
+    name = "standing"
+
+    def __init__(self) -> None:
+        self._pose: tuple | None = None
+
+    def before_step(self, sim: A1Host, t_s: float) -> None:
+        pass
+
+    def after_step(self, sim: A1Host, t_s: float) -> None:
+        if self._pose is None:
+            self._pose = pb.getBasePositionAndOrientation(sim.a1.body_id, physicsClientId=sim.client)
+        pb.resetBasePositionAndOrientation(sim.a1.body_id, *self._pose, physicsClientId=sim.client)
+        pb.resetBaseVelocity(sim.a1.body_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=sim.client)
+        for jid, angle in zip(A1_JOINT_IDS, A1_STAND_POSE_RAD):
+            pb.resetJointState(sim.a1.body_id, jid, float(angle), 0.0, physicsClientId=sim.client)
+
+
 class PathFollower:
     """Pure pursuit (κ = 2 sin α / d) along a `FollowRoute` from a pose estimate, keeping
     `follow_distance_m` behind the target; beyond `turn_in_place_rad` it turns on the spot."""

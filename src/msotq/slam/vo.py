@@ -166,6 +166,7 @@ class StereoVO:
         self._landmarks: dict[int, np.ndarray] = {}
         self._track_ids = np.zeros(0, dtype=int)
         self._track_xy = np.zeros((0, 2))
+        self._rest_xy: np.ndarray | None = None  # the tracks' pixels where the current rest began
         self._prev_grey: np.ndarray | None = None
         self._window: deque[Keyframe] = deque(maxlen=self.cfg.window.n_keyframes)
         self._kf_T_world_cam: np.ndarray | None = None
@@ -273,10 +274,13 @@ class StereoVO:
         tracked_ids = self._track_ids[ok]
         tracked_xy = xy[ok]
         n_tracked = len(tracked_ids)
-        if self.use_imu and self._zupt.still(tracked_xy, self._track_xy[ok]):
-            held = self._hold(stamp, tracked_ids, tracked_xy, grey_l, grey_r, n_tracked)
+        # Image motion since the rest began, not since the last frame: a slow start adds up.
+        rest_xy = (self._track_xy if self._rest_xy is None else self._rest_xy)[ok]
+        if self.use_imu and self._zupt.still(tracked_xy, rest_xy):
+            held = self._hold(stamp, tracked_ids, tracked_xy, rest_xy, grey_l, grey_r, n_tracked)
             if held is not None:
                 return held
+        self._rest_xy = None
         fit = None
         if n_tracked >= self.cfg.pose.min_inliers:
             X = np.stack([self._landmarks[j] for j in tracked_ids.tolist()])
@@ -308,8 +312,8 @@ class StereoVO:
         cov_base = self._cov_base(cov_cw)
         return self._estimate(stamp, cov_base, valid=True)
 
-    def _hold(self, stamp: float, tracked_ids: np.ndarray, tracked_xy: np.ndarray, grey_l: np.ndarray,
-              grey_r: np.ndarray, n_tracked: int) -> PoseEstimate | None:
+    def _hold(self, stamp: float, tracked_ids: np.ndarray, tracked_xy: np.ndarray, rest_xy: np.ndarray,
+              grey_l: np.ndarray, grey_r: np.ndarray, n_tracked: int) -> PoseEstimate | None:
         """Zero-velocity update: keep the last pose, zero the velocity, learn the gyro bias (and, still
         since the start, gravity); None where too few tracks agree with the held pose."""
         pc = self.cfg.pose
@@ -319,6 +323,7 @@ class StereoVO:
         if inliers.sum() < pc.min_inliers:
             return None
         self._track_ids, self._track_xy = tracked_ids[inliers], tracked_xy[inliers]
+        rest_xy = rest_xy[inliers]
         self._velocity_cam_mps = np.zeros(3)
         self._velocity_world_mps = np.zeros(3)
         g = self.cfg.zupt.gyro_bias_gain
@@ -328,8 +333,10 @@ class StereoVO:
             self._still_windows += 1
             self._level(self._still_accel_sum / self._still_windows)
         is_kf = self._need_keyframe()
-        if is_kf:
+        if is_kf:  # the new points start their rest here
             self._add_keyframe(grey_l, grey_r, self._track_ids, self._track_xy, None)
+            rest_xy = np.concatenate([rest_xy, self._track_xy[len(rest_xy):]])
+        self._rest_xy = rest_xy
         self._frames_lost = 0
         self._set_prev(grey_l)
         rms = float(np.sqrt(np.mean(err[inliers] ** 2)))
@@ -352,6 +359,7 @@ class StereoVO:
     def _lost_or_restart(self, stamp: float, grey_l: np.ndarray, grey_r: np.ndarray,
                          T_pred: np.ndarray, T_prev: np.ndarray, blank: bool) -> PoseEstimate:
         """No visual pose: coast on the prediction, and try a fresh map from this view."""
+        self._rest_xy = None
         self._T_world_cam = T_pred
         self._update_velocity(T_prev, damp=True)
         restarted = (not blank) and self._start_map(stamp, grey_l, grey_r)

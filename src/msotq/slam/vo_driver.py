@@ -26,13 +26,14 @@ class StereoOdometryDriver:
                             "stationary_intervals_s": []}
         self._imu = ImuBuffer(self.stats)
         self._still_since: float | None = None
+        self._frame_type = RgbdFrame if isinstance(odometry, RgbdVO) else StereoPair
         self.last_timing_ms: dict = {}
 
     def feed(self, event: object) -> PoseEstimate | None:
         if isinstance(event, ImuSample):
             self._imu.add(event)
             return None
-        if not isinstance(event, (StereoPair, RgbdFrame)):
+        if not isinstance(event, self._frame_type):  # a recording may hold both kinds of frame
             return None
         batch = self._imu.take()
         t0 = time.perf_counter()
