@@ -131,3 +131,18 @@ def test_euroc_like_rig_moving_vio_within_half_a_percent_of_path(tmp_path):
     r = ape(gt, Trajectory.from_poses(res.stamps_s, res.poses), max_time_diff_s=0.02)
     assert gt.path_length_m() > 4.0 and stats["odometry_frames_lost"] == 0
     assert r.rmse <= 0.005 * gt.path_length_m(), (r.rmse, gt.path_length_m())
+
+
+def test_stereo_driver_passes_over_rgbd_frames_of_a_recording_with_both():
+    """A sim recording holds RGB-D frames beside the stereo pairs: `--mode vio` takes only the pairs."""
+    from msotq.slam.vo_driver import StereoOdometryDriver
+    from msotq.types import DepthImage, Image, RgbdFrame
+
+    seq = make_sequence(3, seed=1, supersample=1)
+    drv = StereoOdometryDriver(StereoVO.from_config(VoConfig(), seq.calibration, use_imu=True))
+    h, w = seq.pairs[0].left.shape[:2]
+    rgbd = RgbdFrame(Image(0.05, np.zeros((h, w, 3), np.uint8)), DepthImage(0.05, np.ones((h, w), np.float32)),
+                     seq.calibration.cam_left)
+    ests = [drv.feed(e) for e in (seq.pairs[0], rgbd, seq.pairs[1])]
+    assert ests[1] is None and ests[0] is not None and ests[2] is not None
+    assert drv.stats["frames"] == 2
