@@ -122,7 +122,7 @@ def test_euroc_like_rig_standing_10_s_vio_drift_within_1_cm(tmp_path):
 @pytest.mark.slow
 def test_euroc_like_rig_moving_vio_within_half_a_percent_of_path(tmp_path):
     """The kinematic A1 (gait sway and vibration, 5 m in 12 s) on the same rig: APE RMSE <= 0.5 % of
-    the path, half the VIO's 1 % walking bar (about 3x what it reaches: 1 cm)."""
+    the path, half the VIO's 1 % walking bar (it reaches 1.1 cm, 0.2 %)."""
     from msotq.eval.ape import ape
     from msotq.types import Trajectory
 

@@ -108,6 +108,9 @@ class ZuptConfig(Section):
                                 "a MEMS accelerometer's white noise at 200 Hz).")
     max_flow_px: float = Field(
         0.3, gt=0, description="Largest median KLT motion of the tracked points at rest, px.")
+    learn_after_s: float = Field(
+        1.0, ge=0, description="Rest that must have lasted before the gyro bias and gravity are learnt from it, s "
+                               "(a one-frame lull may be a slow turn).")
     gyro_bias_gain: float = Field(
         0.2, ge=0, le=1, description="Fraction of the gap between the still window's mean gyro and the bias "
                                      "taken up per still frame.")

@@ -166,7 +166,7 @@ class StereoVO:
         self._landmarks: dict[int, np.ndarray] = {}
         self._track_ids = np.zeros(0, dtype=int)
         self._track_xy = np.zeros((0, 2))
-        self._rest_xy: np.ndarray | None = None  # the tracks' pixels where the current rest began
+        self._end_rest()
         self._prev_grey: np.ndarray | None = None
         self._window: deque[Keyframe] = deque(maxlen=self.cfg.window.n_keyframes)
         self._kf_T_world_cam: np.ndarray | None = None
@@ -280,7 +280,7 @@ class StereoVO:
             held = self._hold(stamp, tracked_ids, tracked_xy, rest_xy, grey_l, grey_r, n_tracked)
             if held is not None:
                 return held
-        self._rest_xy = None
+        self._end_rest()
         fit = None
         if n_tracked >= self.cfg.pose.min_inliers:
             X = np.stack([self._landmarks[j] for j in tracked_ids.tolist()])
@@ -326,12 +326,16 @@ class StereoVO:
         rest_xy = rest_xy[inliers]
         self._velocity_cam_mps = np.zeros(3)
         self._velocity_world_mps = np.zeros(3)
-        g = self.cfg.zupt.gyro_bias_gain
-        self._gyro_bias = self._gyro_bias + g * (self._zupt.gyro_radps.mean(0) - self._gyro_bias)
-        if not self._moved:  # still since the start: gravity from every still window so far
-            self._still_accel_sum = self._still_accel_sum + self._zupt.accel_mps2.mean(0)
-            self._still_windows += 1
-            self._level(self._still_accel_sum / self._still_windows)
+        if self._rest_since_s is None:
+            self._rest_since_s = self._prev_stamp
+        # A brief lull may still turn slowly: learn from rest only once it has lasted.
+        if stamp - self._rest_since_s >= self.cfg.zupt.learn_after_s:
+            g = self.cfg.zupt.gyro_bias_gain
+            self._gyro_bias = self._gyro_bias + g * (self._zupt.gyro_radps.mean(0) - self._gyro_bias)
+            if not self._moved:  # still since the start: gravity from every still window so far
+                self._still_accel_sum = self._still_accel_sum + self._zupt.accel_mps2.mean(0)
+                self._still_windows += 1
+                self._level(self._still_accel_sum / self._still_windows)
         is_kf = self._need_keyframe()
         if is_kf:  # the new points start their rest here
             self._add_keyframe(grey_l, grey_r, self._track_ids, self._track_xy, None)
@@ -342,6 +346,10 @@ class StereoVO:
         rms = float(np.sqrt(np.mean(err[inliers] ** 2)))
         self._set_status(stamp, VoState.TRACKING, n_tracked, int(inliers.sum()), rms, is_kf, stationary=True)
         return self._estimate(stamp, self._cov_base(self._last_cov_cw), valid=True)
+
+    def _end_rest(self) -> None:
+        self._rest_xy: np.ndarray | None = None  # the tracks' pixels where the current rest began
+        self._rest_since_s: float | None = None
 
     def _level(self, accel_imu_mps2: np.ndarray) -> None:
         """Turn the map about the base, the least, so that the mean specific force points up."""
@@ -359,7 +367,7 @@ class StereoVO:
     def _lost_or_restart(self, stamp: float, grey_l: np.ndarray, grey_r: np.ndarray,
                          T_pred: np.ndarray, T_prev: np.ndarray, blank: bool) -> PoseEstimate:
         """No visual pose: coast on the prediction, and try a fresh map from this view."""
-        self._rest_xy = None
+        self._end_rest()
         self._T_world_cam = T_pred
         self._update_velocity(T_prev, damp=True)
         restarted = (not blank) and self._start_map(stamp, grey_l, grey_r)
