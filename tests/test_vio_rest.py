@@ -66,6 +66,9 @@ def _run_vio(seq, cfg: VoConfig):
     return poses, still, vo
 
 
+ZUPT_ON = VoConfig(zupt={"enabled": True})  # the hold is off by default (docs/decisions/slam-vio-rest.md)
+
+
 def test_synthetic_rig_at_rest_is_held_and_learns_the_gyro_bias():
     """4 s still with noisy images and a 0.01 rad/s gyro bias: the position holds to 0.1 mm where the
     VIO without the hold wanders by millimetres, the bias is learnt to 1 mrad/s, and the levelled
@@ -76,7 +79,7 @@ def test_synthetic_rig_at_rest_is_held_and_learns_the_gyro_bias():
     def drift_m(poses):
         return max(np.linalg.norm(T[:3, 3] - poses[0][:3, 3]) for T in poses)
 
-    poses, still, vo = _run_vio(seq, VoConfig())
+    poses, still, vo = _run_vio(seq, ZUPT_ON)
     assert sum(still) >= 35 and drift_m(poses) <= 1e-4, (sum(still), drift_m(poses))
     assert np.linalg.norm(vo._gyro_bias - bias) <= 1e-3, vo._gyro_bias
     tilt_deg = [np.degrees(np.arccos(T[2, 2])) for T in (poses[-1], seq.gt_T_world_base[-1])]
@@ -87,7 +90,7 @@ def test_synthetic_rig_at_rest_is_held_and_learns_the_gyro_bias():
 
 def test_walking_is_never_taken_for_rest():
     seq = make_sequence(30, seed=1, supersample=1)
-    _, still, _ = _run_vio(seq, VoConfig())
+    _, still, _ = _run_vio(seq, ZUPT_ON)
     assert not any(still)
 
 
@@ -96,7 +99,7 @@ def _record_and_run(tmp_path, duration_s: float, base_motion, overrides: dict):
     from msotq.sim.bag_recorder import record_run
     from msotq.slam.runner import run_odometry
 
-    cfg = load_config(overrides={"sim": {"mounts": euroc_like_mounts(), **overrides}})
+    cfg = load_config(overrides={"sim": {"mounts": euroc_like_mounts(), **overrides}, "vo": {"zupt": {"enabled": True}}})
     record_run(cfg, seed=1, duration_s=duration_s, out_dir=tmp_path / "rec", progress=False,
                base_motion=base_motion, sensors=frozenset({"stereo", "imu"}))
     ds = open_dataset(tmp_path / "rec")

@@ -97,7 +97,7 @@ class WindowConfig(Section):
 class ZuptConfig(Section):
     """VIO: zero-velocity detection (still IMU and still image) and the pose hold it triggers."""
 
-    enabled: bool = Field(True, description="Detect rest and hold the pose there (VIO only).")
+    enabled: bool = Field(False, description="Detect rest and hold the pose there (VIO only); off by default until the closed-loop sweep is rerun with it (docs/decisions/slam-vio-rest.md).")
     window_s: float = Field(0.3, gt=0, description="IMU samples up to this far before a frame judge its stillness, s.")
     min_samples: int = Field(10, ge=2, description="Fewest IMU samples in the window for a stillness verdict.")
     gyro_std_radps: float = Field(
