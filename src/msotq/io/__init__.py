@@ -92,9 +92,8 @@ def open_dataset(path: str | Path, *, lidar_topic: str | None = None, imu_topic:
                  time_field: str | None = None, time_unit: str | None = None,
                  deskew: bool = True, metadata: str | Path | None = None,
                  tum_camera: str | None = None) -> Dataset:
-    """Open any supported recording; `time_field`/`time_unit` ('s'..'ns') override per-point time detection
-    (none: offsets 0, a warning unless `deskew=False`); `metadata`: an Ouster JSON, else found;
-    `tum_camera`: freiburg1|2|3 (or auto) for a TUM RGB-D folder's published intrinsics."""
+    """Open any supported recording; `time_field`/`time_unit` override per-point time detection, `metadata`
+    names an Ouster JSON, `tum_camera` (freiburg1|2|3|auto) a TUM folder's published intrinsics."""
     p = Path(path)
     fmt = detect_format(p, metadata)
     if fmt in ("sim", "rosbag1", "rosbag2"):

@@ -172,9 +172,8 @@ def _normals(tris: np.ndarray) -> np.ndarray:
 
 
 class _Scene:
-    """One Embree scene over outward triangles, cast so that rays pass through back faces, as
-    Bullet's ray test passes out of a convex shape it starts inside; per triangle, body, link and
-    unit normal, each table ending in a row for "no hit" (-1, -1, zeros) that primitive -1 picks."""
+    """One Embree scene of outward triangles whose rays pass through back faces, as Bullet's do out of a
+    shape they start in; per-triangle body, link and normal tables end in a "no hit" row (primitive -1)."""
 
     def __init__(self, tris: np.ndarray, body: np.ndarray, link: np.ndarray, pass_back_faces: bool = True) -> None:
         self.scene = rtcore_scene.EmbreeScene()

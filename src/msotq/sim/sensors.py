@@ -46,9 +46,8 @@ def R_base_optical(pitch_down_rad: float = 0.0) -> np.ndarray:
 
 
 def sensor_calibration(cfg: SimConfig, T_base_imu_urdf: np.ndarray) -> Calibration:
-    """Extrinsics and intrinsics of every sensor, from the configured mounts (the IMU at the URDF's
-    `T_base_imu_urdf` unless configured). The stereo left camera coincides with the RGB-D colour
-    camera; the right one sits `baseline_m` along the left's +x (to the right)."""
+    """Every sensor's extrinsics and intrinsics from the configured mounts (the IMU at the URDF's unless
+    configured); stereo left is the RGB-D colour camera, the right `baseline_m` along its +x."""
     m: MountConfig = cfg.mounts
     T_base_lidar = make_T(np.eye(3), np.array(m.lidar_xyz_m))
     T_base_cam = T_base_mount(m.camera_xyz_m, m.camera_rpy_deg, R_BASE_OPTICAL)
