@@ -160,9 +160,8 @@ def write_outputs(run: RunSummary, out_dir: Path, interrupted: bool = False) -> 
     for key, spent in (("compute_s_per_sim_s", run.stage_wall_s), ("compute_cpu_s_per_sim_s", run.stage_cpu_s)):
         report[key] = {k: spent[k] / sim_t for k in run.stack_stages}
         report[key]["stack_total"] = sum(spent[k] for k in run.stack_stages) / sim_t
-    # The slam stage's parts (`FusedDriver.cpu_s`): the LIO, the VO, the GTSAM graph and the
-    # map's scan downsampling; the stage's remainder is the driver's buffering and the IMU
-    # propagation of the pose that the other stages ask for.
+    # The slam stage's parts (`FusedDriver.cpu_s`: LIO, VO, GTSAM graph, map downsampling); the rest
+    # is the driver's buffering and the IMU propagation of the pose the other stages ask for.
     report["slam_cpu_s_per_sim_s"] = {k: v / sim_t for k, v in run.slam_cpu_s.items()}
     report["sim_cpu_s_per_sim_s"] = {k: v / sim_t for k, v in run.sim_cpu_s.items()}
     # Part of the simulator's "motion" (which times all of the A1's before-step hook).

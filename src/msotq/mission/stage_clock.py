@@ -21,9 +21,8 @@ class StageClock:
         self.wall_s = {k: 0.0 for k in stages}
         self.cpu_s = {k: 0.0 for k in stages}
         self._open: list[list] = []  # [stage, wall mark, cpu mark], innermost last
-        # A worker thread's CPU clock, read while it has work in flight: process time minus
-        # the worker's is the CPU of the stages on this thread, and the worker's own work is
-        # charged to its stage by whoever collects it (`charge_cpu`).
+        # A worker thread's CPU clock while it has work in flight: process time minus it is this
+        # thread's stages'; the worker's own CPU is charged by whoever collects it (`charge_cpu`).
         self._worker_cpu = None
         self._worker_cpu_s = 0.0
 

@@ -329,9 +329,8 @@ class OccupancyMap:
             # World-frame voxels of the map's own size are its cells (keys are floor(x / res)).
             pts = voxel_downsample(pts, self.cfg.resolution_m)
         if pts.shape[0]:
-            # lazy_eval (`lazy_inner_updates`): the inner nodes' summaries are left stale
-            # here; every query reads leaves, and `prune` and `write_bt` bring the inner
-            # nodes up to date first.
+            # lazy_eval (`lazy_inner_updates`): inner nodes stay stale here; queries read leaves, and
+            # `prune` and `write_bt` bring the inner nodes up to date first.
             self.tree.insertPointCloud(pts, origin, max_range=max_range, lazy_eval=self.cfg.lazy_inner_updates)
             self._note_insertion(pts, origin, max_range)
         self.n_updates += 1

@@ -31,9 +31,8 @@ def footprint_ok(clearance_m: np.ndarray, classes: np.ndarray, robot_radius_m: f
     return (classes != BLOCKED) & (clearance_m >= robot_radius_m)
 
 
-# Quantities of a (read-only) library that do not depend on the robot's pose: computed once
-# per library and configuration value, not every planning cycle. Keyed by id(library); the
-# library itself is held, so that its id is not reused while the entry lives.
+# Pose-independent quantities of a read-only library, once per library and config value; keyed by
+# id(library), with the library held so that its id is not reused while the entry lives.
 _LIB_CACHE: dict[int, tuple[PeacockLibrary, dict]] = {}
 
 

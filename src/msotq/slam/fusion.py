@@ -190,9 +190,8 @@ class FusionGraph:
         c = self.cfg
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
-        # Roll and pitch come from the mean specific force; while the robot moves (a trot from
-        # the start) that mean is off by about the accel's spread over sqrt(n), over g. Yaw and
-        # position only fix the gauge.
+        # Roll and pitch come from the mean specific force (off by the accel's spread / sqrt(n) / g
+        # while the robot moves); yaw and position only fix the gauge.
         tilt = c.prior_sigma_rot_rad
         if len(imu) > 1:
             spread = float(np.linalg.norm(imu.accel_mps2.std(axis=0)))

@@ -116,9 +116,8 @@ def propagate(x: NavState, P: np.ndarray, t0_s: float, t1_s: float, last_gyro: n
     vs = x.v + np.vstack([np.zeros(3), np.cumsum(acc_world * dts[:, None], axis=0)])
     ps = x.p + np.vstack([np.zeros(3), np.cumsum(vs[:-1] * dts[:, None] + 0.5 * acc_world * (dts**2)[:, None],
                                                  axis=0)])
-    # Covariance in steps of about `cov_step_s` (several IMU segments each, which keeps the
-    # Python work per scan small): F from the step's mean rate and acceleration and its exact
-    # rotation; the noise term sums FAST-LIO2's per-segment q dt² over the step.
+    # Covariance in steps of about `cov_step_s` (several IMU segments, little Python per scan): F from
+    # the step's mean rate, acceleration and exact rotation; noise sums FAST-LIO2's q dt² per segment.
     q = np.array([noise.gyr_cov, noise.acc_cov, noise.bias_gyr_cov, noise.bias_acc_cov])
     rel = stamps[:-1] - t0_s
     step_id = np.floor(rel / cov_step_s).astype(np.int64) if cov_step_s > 0 else np.arange(n_seg)
