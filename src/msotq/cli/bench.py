@@ -45,9 +45,13 @@ def bench_slam(
 
 @app.command("track")
 def bench_track(
-    seeds: str = typer.Option("1-10", help="Seeds: ranges and lists, e.g. 1-20 or 1,4,7."),
-    scenarios: str = typer.Option("default", help="Comma-separated scenarios; each runs every seed."),
-    duration: float = typer.Option(300.0, help="Simulated seconds per run."),
+    seeds: Optional[str] = typer.Option(None, help="Seeds: ranges and lists, e.g. 1-20 or 1,4,7 (default 1-10, "
+                                                   "or the suite's)."),
+    scenarios: Optional[str] = typer.Option(None, help="Comma-separated scenarios; each runs every seed "
+                                                       "(default: default); not with --suite."),
+    duration: Optional[float] = typer.Option(None, help="Simulated seconds per run (default 300, or the suite's)."),
+    suite: Optional[str] = typer.Option(None, help="A fixed suite: 'eval' (held out, with bars per scenario) or "
+                                                   "'tuning' (the seeds defaults are tuned on)."),
     out: Path = typer.Option(Path("out/bench_track"), "--out", "-o", help="Output folder."),
     workers: int = typer.Option(2, help="Local worker processes."),
     ray_address: Optional[str] = typer.Option(None, "--ray-address",
@@ -58,24 +62,44 @@ def bench_track(
     from msotq.cli.common import check_duration
     from msotq.config import config_to_yaml, load_config, save_config
     from msotq.errors import InputError
+    from msotq.app.eval_suite import case_config, get_suite, suite_jobs, suite_markdown, suite_summary
     from msotq.app.scenario_sweep import Job, aggregate, markdown, parse_seeds, run_sweep, write_sweep
 
-    check_duration(duration)
+    if duration is not None:
+        check_duration(duration)
     if workers < 1:
         raise InputError(f"--workers: expected at least 1, got {workers}")
-    seed_list = parse_seeds(seeds)
-    names = [s.strip() for s in scenarios.split(",") if s.strip()]
+    seed_list = parse_seeds(seeds) if seeds is not None else None
     cfg = load_config(config)
-    for name in names:  # validate every scenario name before starting anything
-        load_config(config, overrides={"sim": {"world": {"scenario": name}}})
+    chosen = get_suite(suite) if suite is not None else None
+    if chosen is not None:
+        if scenarios is not None:
+            raise InputError("--scenarios: a suite fixes its scenarios; leave --scenarios out with --suite")
+        for case in chosen.cases:  # validate every case's config before starting anything
+            case_config(cfg, case)
+    else:
+        names = [s.strip() for s in (scenarios or "default").split(",") if s.strip()]
+        for name in names:
+            load_config(config, overrides={"sim": {"world": {"scenario": name}}})
     out_dir = prepare_out_dir(out)
     save_config(cfg, out_dir)
-    text = config_to_yaml(cfg)
-    jobs = [Job(sc, sd, duration, str(out_dir / f"{sc}_seed{sd}"), text) for sc in names for sd in seed_list]
+    if chosen is not None:
+        jobs = suite_jobs(chosen, cfg, str(out_dir), seed_list, duration)
+    else:
+        text = config_to_yaml(cfg)
+        jobs = [Job(sc, sd, duration or 300.0, str(out_dir / f"{sc}_seed{sd}"), text)
+                for sc in names for sd in (seed_list or list(range(1, 11)))]
     rows = run_sweep(jobs, workers=workers, ray_address=ray_address)
     agg = aggregate(rows)
     write_sweep(out_dir, rows, agg)
-    typer.echo(markdown(rows, agg))
+    if chosen is None:
+        typer.echo(markdown(rows, agg))
+        return
+    table = suite_markdown(chosen, rows)
+    (out_dir / "suite.md").write_text(table + "\n")
+    (out_dir / "suite.json").write_text(json.dumps({"suite": chosen.name, "cases": suite_summary(chosen, rows),
+                                                    "runs": rows}, indent=1, default=str))
+    typer.echo(table)
 
 
 @app.command("merge")

@@ -53,6 +53,11 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         raise ConfigError(f"{where}: field '{field}': {err['msg']}") from e
 
 
+def with_overrides(cfg: MsotqConfig, overrides: dict[str, Any]) -> MsotqConfig:
+    """`cfg` with `overrides` (nested dicts) on top, validated like a file."""
+    return load_config(None, overrides=_merge(cfg.model_dump(mode="json"), overrides))
+
+
 def _read_mapping(p: Path) -> dict[str, Any]:
     """A config file's YAML mapping ({} for an empty file), or a ConfigError naming the file."""
     try:
@@ -122,4 +127,5 @@ def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-__all__ = ["MsotqConfig", "changes_from_defaults", "config_to_yaml", "explained_yaml", "load_config", "save_config"]
+__all__ = ["MsotqConfig", "changes_from_defaults", "config_to_yaml", "explained_yaml", "load_config", "save_config",
+           "with_overrides"]
