@@ -17,6 +17,9 @@ class OccupancyConfig(Section):
     resolution_m: float = Field(0.2, ge=0.05, le=0.5, description="Map cell size, m (TROT-Q: 0.2 m).")
     prob_hit: float = Field(0.9, gt=0.5, lt=1.0, description="OctoMap hit probability (TROT-Q: 0.9).")
     prob_miss: float = Field(0.4, gt=0.0, lt=0.5, description="OctoMap miss probability (TROT-Q: 0.4).")
+    clamping_thres_max: float = Field(
+        0.971, gt=0.5, lt=1.0, description="OctoMap's upper clamp on a cell's probability: a person who stood still "
+        "is free again after ceil(logit(this) / -logit(prob_miss)) free rays (docs/decisions/planning-occupancy-clearing.md).")
     max_range_m: float = Field(
         8.0, gt=0.5, description="Rays are cut here, m: cheaper than 12 m per insertion and knows as much of the "
         "floor near the path (docs/decisions/planning-occupancy-range.md).")

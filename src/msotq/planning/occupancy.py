@@ -280,6 +280,7 @@ class OccupancyMap:
         self.tree = pyoctomap.OcTree(cfg.resolution_m)
         self.tree.setProbHit(cfg.prob_hit)
         self.tree.setProbMiss(cfg.prob_miss)
+        self.tree.setClampingThresMax(cfg.clamping_thres_max)
         res = cfg.resolution_m
         lo = np.asarray(cfg.bounds_min_m, dtype=np.float64)
         hi = np.asarray(cfg.bounds_max_m, dtype=np.float64)
