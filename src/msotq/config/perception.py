@@ -70,6 +70,20 @@ class TrackerConfig(Section):
     max_speed_mps: float = Field(1.5, gt=0, description=(
         "The track's speed cap, above the Husky's 1 m/s: faster comes from biased fixes "
         "(docs/decisions/perception-tracker-max-speed.md)."))
+    ambiguity_margin_m: float = Field(0.5, ge=0, description=(
+        "Of two candidates in the gate, the nearer to the prediction is the target only if the other lies this much "
+        "farther; else no fix, the track coasts (docs/decisions/perception-identity.md)."))
+    camera_candidates: int = Field(3, ge=1, description=(
+        "Detection boxes, best score first, located per frame for the gate to choose the track's from."))
+    appearance_min_similarity: float = Field(0.5, ge=0, le=1, description=(
+        "A box whose colour histogram's Bhattacharyya coefficient to the track's is below this is not the target, "
+        "once the track's histogram is learnt (docs/decisions/perception-identity.md)."))
+    appearance_margin: float = Field(0.15, ge=0, le=1, description=(
+        "Two ambiguous boxes: the one more like the track by this coefficient margin is the target."))
+    appearance_learn_fixes: int = Field(5, ge=1, description=(
+        "Confident fixes (unambiguous, camera, VISIBLE) before the track's histogram is used."))
+    appearance_rate: float = Field(0.1, gt=0, le=1, description=(
+        "Weight of a confident fix's histogram in the track's running one."))
 
 
 class LidarFollowConfig(Section):

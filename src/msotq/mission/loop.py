@@ -185,9 +185,11 @@ class Mission:
             meas = None
             last_scan = self._recent_scans[-1] if self._recent_scans else None
             if pose is not None and pose.valid:
-                meas = self.locator.process(dets, s.rgbd.depth, self.sim.rgbd.info, cal.T_base_cam_rgbd,
-                                            pose, lidar=last_scan, T_base_lidar=cal.T_base_lidar)
-            self._last_detected = meas is not None
+                meas = self.locator.process_all(dets, s.rgbd.depth, self.sim.rgbd.info, cal.T_base_cam_rgbd, pose,
+                                                lidar=last_scan, T_base_lidar=cal.T_base_lidar,
+                                                max_candidates=self.cfg.perception.tracker.camera_candidates,
+                                                color=s.rgbd.color.pixels)
+            self._last_detected = bool(meas)
             prev = self.target
             meas = self.gate.measurement(meas, prev, last_scan, pose, cal.T_base_lidar, s.t_s)
             self.target = self.tracker.update(s.t_s, meas)

@@ -10,11 +10,12 @@ import numpy as np
 
 from msotq.calibration import Calibration
 from msotq.config import MsotqConfig
+from msotq.config.perception import TrackerConfig
 from msotq.config.planning import PlanningConfig
 from msotq.control.mpc import VelocityMpc
 from msotq.perception.detector import Detector
 from msotq.perception.lidar_follow import LidarTargetFollower
-from msotq.perception.target_gate import MapExclusion, TargetGate
+from msotq.perception.target_gate import AppearanceRules, MapExclusion, TargetGate
 from msotq.perception.target_locator import TargetLocator
 from msotq.perception.tracker import TargetTracker
 from msotq.planning.planner import Planner
@@ -56,8 +57,16 @@ def build_stack(cfg: MsotqConfig, calibration: Calibration) -> Stack:
                              t.base_height_m, t.target_height_m)
     gate = TargetGate(follower, planner.occupancy, exclusion, search_enabled=lf.search_enabled,
                       search_after_s=lf.search_after_s, floor_cells_static=lf.floor_cells_static,
-                      ground_clearance_m=t.ground_clearance_m)
+                      ground_clearance_m=t.ground_clearance_m, identity=tracker,
+                      appearance=appearance_rules(cfg.perception.tracker),
+                      target_half_diagonal_m=0.5 * float(np.hypot(t.target_length_m, t.target_width_m)))
     return Stack(slam, detector, locator, tracker, gate, planner, mpc)
+
+
+def appearance_rules(tr: TrackerConfig) -> AppearanceRules:
+    """The gate's colour rules from the tracker's section."""
+    return AppearanceRules(tr.appearance_min_similarity, tr.appearance_margin, tr.appearance_learn_fixes,
+                           tr.appearance_rate)
 
 
 def mission_planning_config(cfg: MsotqConfig) -> PlanningConfig:

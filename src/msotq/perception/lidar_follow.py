@@ -1,9 +1,10 @@
 """Keeps a fresh target track on LiDAR alone while the camera (87° ahead) does not see the target.
 
 `process`, while the camera's track is VISIBLE or PREDICTED, clusters the sweep near the prediction,
-drops the mapped static world and objects too tall, low or wide, and fixes the median moved by the
-visible-surface offset (or an own edge when occluded). `search`, for a track LOST or quiet, takes the
-target-shaped moving cluster nearest where it was lost; the tracker confirms it over three fixes.
+drops the mapped static world and objects too tall (people), low or wide, takes the one nearest the
+prediction unless another is about as near, and fixes its median moved by the visible-surface offset
+(or an own edge when occluded). `search`, for a track LOST or quiet, takes the target-shaped moving
+cluster nearest where it was lost, likewise; the tracker confirms it over three fixes.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from msotq.config.perception import LidarFollowConfig, PerceptionConfig, TargetLocatorConfig
+from msotq.perception.identity import hides, nearest_unambiguous
 from msotq.perception.target_locator import TargetMeasurement
 from msotq.types import LidarScan, LidarSpec, PoseEstimate, TargetState
 
@@ -21,8 +23,10 @@ from msotq.types import LidarScan, LidarSpec, PoseEstimate, TargetState
 class LidarTargetFollower:
     """`process(scan, pose, T_base_lidar, target, stamp_s, is_static)` → a fix or None."""
 
-    def __init__(self, follow: LidarFollowConfig, target: TargetLocatorConfig, lidar: LidarSpec) -> None:
+    def __init__(self, follow: LidarFollowConfig, target: TargetLocatorConfig, lidar: LidarSpec,
+                 ambiguity_margin_m: float = 0.5) -> None:
         f, t = follow, target
+        self.ambiguity_margin_m = ambiguity_margin_m
         self.gate_radius_m = f.gate_radius_m
         self.min_points = f.min_points
         self.min_height_m = f.min_height_m
@@ -53,7 +57,7 @@ class LidarTargetFollower:
     @staticmethod
     def from_config(cfg: PerceptionConfig, lidar: LidarSpec) -> "LidarTargetFollower":
         """From the perception section (the follower's own settings and the target's geometry)."""
-        return LidarTargetFollower(cfg.lidar_follow, cfg.target, lidar)
+        return LidarTargetFollower(cfg.lidar_follow, cfg.target, lidar, cfg.tracker.ambiguity_margin_m)
 
     def process(self, scan: LidarScan, pose: PoseEstimate, T_base_lidar: np.ndarray, target: TargetState,
                 stamp_s: float, is_static: Callable[[np.ndarray], np.ndarray] | None = None
@@ -90,16 +94,54 @@ class LidarTargetFollower:
         near = r <= self.gate_radius_m
         if not near.any():
             return None
-        # The whole of what the gate touches: fixes on the trailing end that a lagging
+        # Each object the gate touches, whole: fixes on the trailing end that a lagging
         # track's gate sees would lag further each sweep until the gate loses the target.
         labels, _ = _clusters(pts[:, :2], self.search_cell_m)
-        whole = np.isin(labels, np.unique(labels[near]))
-        for sel in (whole, near):  # an object too large or tall as a whole: its part in the gate
-            fix = self._target_points(pts[sel], h[sel], T_world_lidar[:3, 3], floor_z)
-            if fix is not None:
-                return self._fix(fix, T_world_lidar, floor_z, pose, stamp_s, "lidar track",
-                                 above_floor, target.velocity_world_mps[:2])
-        return None
+        candidates = []
+        for k in np.unique(labels[near]):
+            candidates += self._candidates(pts, h, labels == k, near, T_world_lidar[:3, 3], floor_z)
+        # Target-sized objects beside each other (the look-alike): the one nearest the prediction
+        # by the ambiguity margin, else none and the track coasts; one in front of it hides the target.
+        eye = T_world_lidar[:2, 3]
+        candidates = [c for c in candidates if not hides(self._centre_xy(c, T_world_lidar), guess, eye,
+                                                         self.target_half_diagonal_m)]
+        pick = nearest_unambiguous(np.array([self._distance_m(c, T_world_lidar, guess) for c in candidates]),
+                                   self.ambiguity_margin_m)
+        if pick is None:
+            return None
+        return self._fix(candidates[pick], T_world_lidar, floor_z, pose, stamp_s, "lidar track", above_floor,
+                         target.velocity_world_mps[:2])
+
+    def _candidates(self, pts: np.ndarray, h: np.ndarray, whole: np.ndarray, near: np.ndarray,
+                    sensor_m: np.ndarray, floor_z: float) -> list[np.ndarray]:
+        """The target-sized objects of one cluster: itself; else its parts at half the cell (two objects
+        side by side, the look-alike beside the target); else, too large or tall, its part in the gate."""
+        fix = self._target_points(pts[whole], h[whole], sensor_m, floor_z)
+        if fix is not None:
+            return [fix]
+        idx = np.flatnonzero(whole)
+        sub, n_sub = _clusters(pts[idx, :2], 0.5 * self.search_cell_m)
+        parts = []
+        for j in range(n_sub):
+            part = idx[sub == j]
+            if near[part].any():
+                fix = self._target_points(pts[part], h[part], sensor_m, floor_z)
+                parts += [] if fix is None else [fix]
+        if len(parts) > 0 and n_sub > 1:
+            return parts
+        sel = whole & near
+        fix = self._target_points(pts[sel], h[sel], sensor_m, floor_z)
+        return [] if fix is None else [fix]
+
+    def _centre_xy(self, pts: np.ndarray, T_world_lidar: np.ndarray) -> np.ndarray:
+        """An object's centre: its median moved along the ray by the surface offset."""
+        c = np.median(pts[:, :2], axis=0)
+        ray = c - T_world_lidar[:2, 3]
+        return c + ray / max(float(np.linalg.norm(ray)), 1e-6) * self.surface_to_centre_m
+
+    def _distance_m(self, pts: np.ndarray, T_world_lidar: np.ndarray, guess_m: np.ndarray) -> float:
+        """How far an object's centre lies from the prediction."""
+        return float(np.hypot(*(self._centre_xy(pts, T_world_lidar) - guess_m[:2])))
 
     def _target_points(self, pts: np.ndarray, h: np.ndarray, sensor_m: np.ndarray, floor_z: float
                        ) -> np.ndarray | None:
@@ -155,7 +197,7 @@ class LidarTargetFollower:
             return None
         static = np.zeros(len(pts), bool) if is_static is None else np.asarray(is_static(pts), dtype=bool)
         labels, n = _clusters(pts[:, :2], self.search_cell_m)
-        best, best_d = None, np.inf
+        cands, dists = [], []
         for k in range(n):
             sel = labels == k
             if sel.sum() < self.min_points or static[sel].mean() > self.search_max_static_fraction:
@@ -167,12 +209,13 @@ class LidarTargetFollower:
             cand = pts[sel]
             if self._extent_m(cand) > 2.0 * self.target_half_diagonal_m + 0.1:
                 continue
-            d = float(np.hypot(*(np.median(cand[:, :2], axis=0) - centre)))
-            if d < best_d:
-                best, best_d = cand, d
-        if best is None:
+            cands.append(cand)
+            dists.append(float(np.hypot(*(np.median(cand[:, :2], axis=0) - centre))))
+        # Two target-shaped objects about as near: the look-alike may be either, so neither.
+        pick = nearest_unambiguous(np.array(dists), self.ambiguity_margin_m)
+        if pick is None:
             return None
-        return self._fix(best, T_world_lidar, floor_z, pose, stamp_s, "lidar search")
+        return self._fix(cands[pick], T_world_lidar, floor_z, pose, stamp_s, "lidar search")
 
     @staticmethod
     def _extent_m(pts: np.ndarray) -> float:

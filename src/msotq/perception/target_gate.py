@@ -1,8 +1,9 @@
 """Which measurement the target tracker gets, and where the map must not learn the target.
 
-Each detection tick the camera's fix wins; without one the LiDAR follower carries a VISIBLE or
-PREDICTED track, and the LiDAR search's fix stands in for a track gone quiet. The target's own
-points stay out of the occupancy map, so it never becomes a wall the planner avoids.
+Each detection tick the camera's fix that the tracker associates wins (in its gate, unambiguous, like
+the track in colour); without one the LiDAR follower carries a VISIBLE or PREDICTED track, then a box
+outside the gate, then the LiDAR search's fix for a track gone quiet. Two boxes about as near the
+prediction give no fix: the track coasts. The target's points stay out of the occupancy map.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from typing import Protocol
 
 import numpy as np
 
+from msotq.perception.identity import AppearanceModel, hides
 from msotq.perception.target_locator import TargetMeasurement
+from msotq.perception.tracker import Association
 from msotq.types import LidarScan, PoseEstimate, TargetState, TrackStatus
 
 
@@ -24,6 +27,22 @@ class StaticMap(Protocol):
 
     def occupied_above(self, points_world: np.ndarray, above_z_m: float | None,
                        cells: np.ndarray | None) -> np.ndarray: ...
+
+
+class Identity(Protocol):
+    """Which candidate the track takes (`TargetTracker.associate`)."""
+
+    def associate(self, stamp_s: float, candidates: list[TargetMeasurement]) -> Association: ...
+
+
+@dataclass(frozen=True)
+class AppearanceRules:
+    """`TrackerConfig.appearance_*`: the least similarity of a box, and the tie-breaking margin."""
+
+    min_similarity: float
+    margin: float
+    learn_fixes: int
+    rate: float
 
 
 @dataclass(frozen=True)
@@ -41,8 +60,18 @@ class TargetGate:
     """Arbitrates the tracker's measurement and the map's exclusion zone (see module doc)."""
 
     def __init__(self, follower, occupancy: StaticMap, exclusion: MapExclusion, *, search_enabled: bool,
-                 search_after_s: float, floor_cells_static: bool, ground_clearance_m: float) -> None:
+                 search_after_s: float, floor_cells_static: bool, ground_clearance_m: float,
+                 identity: Identity | None = None, appearance: AppearanceRules | None = None,
+                 target_half_diagonal_m: float = 0.61) -> None:
         self.follower = follower  # a LidarTargetFollower, or None when the LiDAR does not follow
+        self.identity = identity  # None: the best box is the target's, as the only candidate
+        self.appearance_rules = appearance
+        self.appearance = None if appearance is None else AppearanceModel(appearance.rate, appearance.learn_fixes)
+        self.ambiguous_ticks = 0  # detection ticks without a fix because two candidates were about as near
+        self.appearance_rejections = 0  # boxes dropped as unlike the track
+        self.occluder_boxes = 0  # boxes held back as lying in front of a PREDICTED track
+        self.target_half_diagonal_m = target_half_diagonal_m
+        self._learn_from: TargetMeasurement | None = None  # a confident camera fix, for `track_updated`
         self.occupancy = occupancy
         self.exclusion_spec = exclusion
         self.search_enabled = search_enabled
@@ -90,25 +119,69 @@ class TargetGate:
         self._search_fix = fix
         return self.exclusion_around(fix.position_world_m[:2], pose)
 
-    def measurement(self, camera_fix: TargetMeasurement | None, prev: TargetState | None,
+    def measurement(self, camera_fix: TargetMeasurement | list[TargetMeasurement] | None, prev: TargetState | None,
                     last_scan: LidarScan | None, pose: PoseEstimate | None, T_base_lidar: np.ndarray,
                     t_s: float) -> TargetMeasurement | None:
-        """The tracker's measurement this tick: the camera's, else the follower's, else the
-        search's (one sweep, one fix: a search fix the camera beat is dropped)."""
-        meas = camera_fix
+        """The tracker's measurement this tick: the camera's associated box, else the follower's, else a
+        box outside a fresh track's gate, else the search's (one sweep, one fix: one the camera beat is dropped)."""
+        boxes = [] if camera_fix is None else [camera_fix] if isinstance(camera_fix, TargetMeasurement) \
+            else list(camera_fix)
+        if boxes and prev is not None and pose is not None and prev.status is TrackStatus.PREDICTED:
+            kept = [b for b in boxes if not self._hides(b, prev, pose, t_s)]
+            self.occluder_boxes += len(boxes) - len(kept)
+            boxes = kept
+        meas, outside = self._camera_choice(boxes, t_s)
         if (meas is None and self.follower is not None and last_scan is not None and prev is not None
                 and pose is not None and prev.status in (TrackStatus.VISIBLE, TrackStatus.PREDICTED)):
             meas = self.follower.process(last_scan, pose, T_base_lidar, prev, t_s, self._static_test(pose))
             self.lidar_fixes += meas is not None
+        if meas is None:
+            meas = outside
         if meas is None and self._search_fix is not None:
             meas = self._search_fix
             self.lidar_search_fixes += 1
         self._search_fix = None
         return meas
 
+    def _hides(self, box: TargetMeasurement, prev: TargetState, pose: PoseEstimate, t_s: float) -> bool:
+        """Whether a box stands in front of the track's prediction (`identity.hides`)."""
+        guess = prev.position_world_m[:2] + np.nan_to_num(prev.velocity_world_mps[:2]) * max(0.0, t_s - prev.stamp_s)
+        return hides(box.position_world_m, guess, pose.T_world_base[:2, 3], self.target_half_diagonal_m)
+
+    def _camera_choice(self, boxes: list[TargetMeasurement], t_s: float
+                       ) -> tuple[TargetMeasurement | None, TargetMeasurement | None]:
+        """(the box the track takes, a box outside a fresh track's gate as a last resort)."""
+        self._learn_from = None
+        if not boxes or self.identity is None:
+            return (boxes[0] if boxes else None), None
+        sims = [1.0] * len(boxes)
+        if self.appearance is not None:
+            sims = [self.appearance.similarity(b.appearance) for b in boxes]
+            keep = [i for i, v in enumerate(sims) if v >= self.appearance_rules.min_similarity]
+            self.appearance_rejections += len(boxes) - len(keep)
+            boxes, sims = [boxes[i] for i in keep], [sims[i] for i in keep]
+        a = self.identity.associate(t_s, boxes)
+        if a.index is not None:
+            if len(a.in_gate) == 1:  # a fresh track's only box in its gate: confident
+                self._learn_from = boxes[a.index]
+            return boxes[a.index], None
+        if a.ambiguous:
+            # Look-alikes in the gate: colour tells them apart only by a clear margin, else the track coasts.
+            g = sorted(a.in_gate, key=lambda i: -sims[i])
+            if self.appearance is not None and self.appearance.ready \
+                    and sims[g[0]] - sims[g[1]] >= self.appearance_rules.margin:
+                return boxes[g[0]], None
+            self.ambiguous_ticks += 1
+            return None, None
+        return None, (boxes[0] if boxes else None)
+
     def track_updated(self, target: TargetState) -> None:
         """A VISIBLE track's points were kept out of the map until now: remember the map as it
-        is, the static world the search compares against while the track is quiet."""
+        is, the static world the search compares against while the track is quiet; a confident camera
+        fix that made it VISIBLE teaches the track's colour."""
+        if self._learn_from is not None and target.status is TrackStatus.VISIBLE and self.appearance is not None:
+            self.appearance.update(self._learn_from.appearance)
+        self._learn_from = None
         if target.status is TrackStatus.VISIBLE or self._cells_at_last_fix is None:
             self._cells_at_last_fix = self.occupancy.cells.copy()
 

@@ -8,12 +8,13 @@ width gives (`surface_to_centre_m` where the box is cut); height is half the tar
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from msotq.config.perception import TargetLocatorConfig
 from msotq.errors import InputError
+from msotq.perception.identity import colour_histogram
 from msotq.types import CameraInfo, DepthImage, Detection, LidarScan, PoseEstimate
 
 
@@ -27,6 +28,7 @@ class TargetMeasurement:
     source: str  # "depth" | "lidar"
     score: float
     box_xyxy: np.ndarray
+    appearance: np.ndarray | None = None  # the box's colour histogram (`identity.colour_histogram`)
 
 
 def backproject(u: np.ndarray, v: np.ndarray, z: np.ndarray, info: CameraInfo) -> np.ndarray:
@@ -130,6 +132,16 @@ class TargetLocator:
     def process(self, detections: list[Detection], depth: DepthImage | None, info: CameraInfo,
                 T_base_cam: np.ndarray, pose: PoseEstimate, lidar: LidarScan | None = None,
                 T_base_lidar: np.ndarray | None = None) -> TargetMeasurement | None:
+        """The best-scoring box's fix, or None."""
+        fixes = self.process_all(detections, depth, info, T_base_cam, pose, lidar, T_base_lidar)
+        return fixes[0] if fixes else None
+
+    def process_all(self, detections: list[Detection], depth: DepthImage | None, info: CameraInfo,
+                    T_base_cam: np.ndarray, pose: PoseEstimate, lidar: LidarScan | None = None,
+                    T_base_lidar: np.ndarray | None = None, max_candidates: int = 1,
+                    color: np.ndarray | None = None) -> list[TargetMeasurement]:
+        """`process` for each of the `max_candidates` best boxes, best score first, with each box's
+        colour histogram from the RGB `color` pixels when given: the gate picks the track's."""
         T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         if T_base_cam.shape != (4, 4):
             raise InputError(f"T_base_cam: expected a 4x4 transform, got shape {T_base_cam.shape}")
@@ -137,11 +149,19 @@ class TargetLocator:
             raise InputError(f"depth: expected ({info.height}, {info.width}) to match CameraInfo, "
                              f"got {depth.depth_m.shape}")
         if not pose.valid:
-            return None
-        good = [d for d in detections if d.score >= self.min_score]
-        if not good:
-            return None
-        det = max(good, key=lambda d: d.score)
+            return []
+        good = sorted((d for d in detections if d.score >= self.min_score), key=lambda d: -d.score)
+        out = []
+        for det in good[:max_candidates]:
+            m = self._locate(det, depth, info, T_base_cam, pose, lidar, T_base_lidar)
+            if m is not None:
+                out.append(m if color is None else replace(m, appearance=colour_histogram(color, det.box_xyxy)))
+        return out
+
+    def _locate(self, det: Detection, depth: DepthImage | None, info: CameraInfo, T_base_cam: np.ndarray,
+                pose: PoseEstimate, lidar: LidarScan | None, T_base_lidar: np.ndarray | None
+                ) -> TargetMeasurement | None:
+        """One box's fix (`process`)."""
         source = "depth"
         pts_cam = (box_depth_points(det.box_xyxy, depth.depth_m, info, self.box_shrink, self.max_range_m)
                    if depth is not None else np.zeros((0, 3)))

@@ -14,10 +14,21 @@ import numpy as np
 
 from msotq.config.perception import TrackerConfig
 from msotq.errors import InputError
+from msotq.perception.identity import nearest_unambiguous
 from msotq.perception.target_locator import TargetMeasurement
 from msotq.types import TargetState, TrackStatus
 
 H = np.hstack([np.eye(3), np.zeros((3, 3))])
+
+
+@dataclass(frozen=True)
+class Association:
+    """Which candidate is the target: `index`, or None; `in_gate`, the candidates inside a fresh track's
+    χ² gate; `ambiguous`, several lie there and none is nearer the prediction by the margin."""
+
+    index: int | None
+    in_gate: tuple[int, ...]
+    ambiguous: bool
 
 
 def cv_transition(dt_s: float) -> np.ndarray:
@@ -72,7 +83,7 @@ class TargetTracker:
     def __init__(self, *, lost_after_s: float = 3.0, gate_chi2: float = 11.34, accel_noise_mps2: float = 1.0,
                  measurement_noise_m: float = 0.15, init_velocity_std_mps: float = 1.0,
                  confirm_fixes: int = 3, confirm_max_gap_s: float = 0.5, confirm_after_s: float = 1.0,
-                 max_speed_mps: float = np.inf) -> None:
+                 max_speed_mps: float = np.inf, ambiguity_margin_m: float = 0.5) -> None:
         if confirm_fixes < 1 or confirm_max_gap_s <= 0 or confirm_after_s < 0:
             raise InputError("TargetTracker: confirm_fixes >= 1, confirm_max_gap_s > 0 and confirm_after_s >= 0 "
                              f"expected, got {confirm_fixes}, {confirm_max_gap_s}, {confirm_after_s}")
@@ -85,6 +96,7 @@ class TargetTracker:
         self.confirm_max_gap_s = confirm_max_gap_s
         self.confirm_after_s = confirm_after_s
         self.max_speed_mps = max_speed_mps
+        self.ambiguity_margin_m = ambiguity_margin_m
         self._track: _Track | None = None
         self._tentative: _Track | None = None
         self._stamp_s: float | None = None
@@ -97,12 +109,33 @@ class TargetTracker:
                              accel_noise_mps2=cfg.accel_noise_mps2, measurement_noise_m=cfg.measurement_noise_m,
                              init_velocity_std_mps=cfg.init_velocity_std_mps, confirm_fixes=cfg.confirm_fixes,
                              confirm_max_gap_s=cfg.confirm_max_gap_s, confirm_after_s=cfg.confirm_after_s,
-                             max_speed_mps=cfg.max_speed_mps)
+                             max_speed_mps=cfg.max_speed_mps, ambiguity_margin_m=cfg.ambiguity_margin_m)
 
     @property
     def tentative_fixes(self) -> int:
         """Consistent fixes gathered towards a new track (0 when none is pending)."""
         return 0 if self._tentative is None else self._tentative.n_fixes
+
+    def associate(self, stamp_s: float, candidates: list[TargetMeasurement]) -> Association:
+        """The candidate a fresh track takes: inside its χ² gate (`gate_chi2`) at the prediction from
+        its own velocity, and nearest it by `ambiguity_margin_m`; a stale track takes the nearest, none the first."""
+        if not candidates:
+            return Association(None, (), False)
+        tr = self._track
+        if tr is None:
+            return Association(0, (), False)
+        pred = _Track(tr.x.copy(), tr.P.copy(), tr.stamp_s, tr.last_fix_s)
+        pred.predict(min(stamp_s, tr.last_fix_s + self.lost_after_s), self.accel_noise_mps2)
+        zs = [np.asarray(c.position_world_m, float) for c in candidates]
+        dist = np.array([float(np.hypot(*(z[:2] - pred.x[:2]))) for z in zs])
+        if stamp_s - tr.last_fix_s >= self.confirm_after_s:
+            return Association(int(np.argmin(dist)), (), False)
+        gated = tuple(i for i, (z, c) in enumerate(zip(zs, candidates))
+                      if pred.gate(z, self._measurement_cov(c))[0] <= self.gate_chi2)
+        if not gated:
+            return Association(None, (), False)
+        pick = nearest_unambiguous(dist[list(gated)], self.ambiguity_margin_m)
+        return Association(None if pick is None else gated[pick], gated, pick is None)
 
     def update(self, stamp_s: float, measurement: TargetMeasurement | None) -> TargetState:
         if self._stamp_s is not None and stamp_s < self._stamp_s:
