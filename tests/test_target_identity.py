@@ -160,22 +160,28 @@ def test_the_look_alike_passing_within_1_m_does_not_take_the_track() -> None:
 
 
 def test_a_person_crossing_between_the_a1_and_the_target_does_not_take_the_track() -> None:
-    """A person walks at 1.2 m/s across the line of sight 0.8 m in front of the target (3.5 m ahead,
-    driving slowly across); while the person hides it the camera has no box and the LiDAR sees them both."""
-    rng = np.random.default_rng(2)
+    """A person walks at 1.2 m/s across the line of sight 0.5 m in front of the target (3.5 m ahead,
+    driving slowly across), or brushing its near face; while the person hides it the camera has no box
+    and the LiDAR sees them both, in one cluster when they touch."""
+    for lane_x_m in (2.3, 2.9):
+        rng = np.random.default_rng(2)
 
-    def movers(t: float):
-        return [(np.array([3.5, -0.5 + 0.3 * t]), HUSKY_M), (np.array([2.3, 2.0 - 1.2 * t]), PERSON_M)]
+        def person_at(t: float, lane_x_m=lane_x_m) -> np.ndarray:
+            return np.array([lane_x_m, 2.0 - 1.2 * t])
 
-    def camera_sees(t: float, m):
-        (tgt, _), (person, _) = m
-        return [] if hidden_by(person, 0.2, tgt) else [camera_fix(t, tgt, YELLOW, rng)]
+        def movers(t: float):
+            return [(np.array([3.5, -0.5 + 0.3 * t]), HUSKY_M), (person_at(t), PERSON_M)]
 
-    ticks = run(movers, camera_sees, 4.0, rng)
-    assert len(ticks) >= 35
-    person_at = lambda t: np.array([2.3, 2.0 - 1.2 * t])  # noqa: E731
-    assert max(float(np.linalg.norm(track - true)) for _, true, track, _ in ticks) < 0.5
-    assert min(float(np.linalg.norm(track - person_at(t))) for t, _, track, _ in ticks) > 0.7
+        def camera_sees(t: float, m, rng=rng):
+            (tgt, _), (person, _) = m
+            return [] if hidden_by(person, 0.2, tgt) else [camera_fix(t, tgt, YELLOW, rng)]
+
+        ticks = run(movers, camera_sees, 4.0, rng)
+        assert len(ticks) >= 35
+        for t, true, track, _ in ticks:
+            # 0.18 m at most over four noise seeds.
+            assert np.linalg.norm(track - true) < 0.3, f"lane x = {lane_x_m} m, t = {t:.1f} s"
+            assert np.linalg.norm(track - true) < np.linalg.norm(track - person_at(t))
 
 
 def test_a_box_unlike_the_tracks_colour_is_dropped_once_the_colour_is_learnt() -> None:
