@@ -45,7 +45,8 @@ def stack() -> tuple[TargetTracker, TargetGate]:
                       search_enabled=lf.search_enabled, search_after_s=lf.search_after_s,
                       floor_cells_static=lf.floor_cells_static, ground_clearance_m=t.ground_clearance_m,
                       identity=tracker, appearance=appearance_rules(TR),
-                      target_half_diagonal_m=0.5 * float(np.hypot(t.target_length_m, t.target_width_m)))
+                      target_half_diagonal_m=0.5 * float(np.hypot(t.target_length_m, t.target_width_m)),
+                      reach_radius_m=lf.gate_radius_m, reach_speed_mps=TR.max_speed_mps)
     return tracker, gate
 
 
@@ -206,3 +207,42 @@ def test_a_box_unlike_the_tracks_colour_is_dropped_once_the_colour_is_learnt() -
     person = camera_fix(1.5, np.array([3.1, 0.1]), SHIRT, rng)
     assert gate.measurement([person], target, None, pose(1.5), T_BASE_LIDAR, 1.5) is None
     assert gate.appearance_rejections == 1
+
+
+def test_a_look_alike_farther_than_the_hidden_target_can_have_gone_does_not_take_the_track() -> None:
+    """The target drives behind a wall for 1.8 s (no box, no LiDAR return) while the look-alike drives
+    in view 4 m away: the track coasts PREDICTED, then takes the target back where it comes out."""
+    rng = np.random.default_rng(4)
+
+    def target_at(t: float) -> np.ndarray:
+        return np.array([3.5, -2.5 + 0.8 * t])
+
+    def twin_at(t: float) -> np.ndarray:
+        return np.array([5.5, 1.0 + 0.3 * t])
+
+    def hidden(t: float) -> bool:
+        return 1.5 <= t < 3.3
+
+    def movers(t: float):
+        return ([] if hidden(t) else [(target_at(t), HUSKY_M)]) + [(twin_at(t), HUSKY_M)]
+
+    def camera_sees(t: float, m, rng=rng):  # the look-alike (last) scores higher
+        return [camera_fix(t, c, YELLOW, rng, score=0.95 if k == len(m) - 1 else 0.9)
+                for k, (c, _) in enumerate(m) if in_view(c)]
+
+    tracker, gate = stack()
+    target, switched, statuses = None, [], []
+    for k in range(50):
+        t = 0.1 * k
+        m = movers(t)
+        meas = gate.measurement(camera_sees(t, m), target, sweep(t, m), pose(t), T_BASE_LIDAR, t)
+        target = tracker.update(t, meas)
+        gate.track_updated(target)
+        if np.all(np.isfinite(target.position_world_m)):
+            switched.append(float(np.linalg.norm(target.position_world_m[:2] - twin_at(t))) < 1.0)
+            statuses.append((t, target.status))
+    assert not any(switched)
+    assert any(s is TrackStatus.PREDICTED for t, s in statuses if hidden(t))
+    assert gate.unreachable_boxes > 0  # the look-alike's boxes while the target was hidden
+    assert statuses[-1][1] is TrackStatus.VISIBLE
+    assert np.linalg.norm(target.position_world_m[:2] - target_at(4.9)) < 0.3

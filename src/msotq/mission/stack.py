@@ -59,7 +59,8 @@ def build_stack(cfg: MsotqConfig, calibration: Calibration) -> Stack:
                       search_after_s=lf.search_after_s, floor_cells_static=lf.floor_cells_static,
                       ground_clearance_m=t.ground_clearance_m, identity=tracker,
                       appearance=appearance_rules(cfg.perception.tracker),
-                      target_half_diagonal_m=0.5 * float(np.hypot(t.target_length_m, t.target_width_m)))
+                      target_half_diagonal_m=0.5 * float(np.hypot(t.target_length_m, t.target_width_m)),
+                      reach_radius_m=lf.gate_radius_m, reach_speed_mps=cfg.perception.tracker.max_speed_mps)
     return Stack(slam, detector, locator, tracker, gate, planner, mpc)
 
 

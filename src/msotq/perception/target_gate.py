@@ -62,7 +62,8 @@ class TargetGate:
     def __init__(self, follower, occupancy: StaticMap, exclusion: MapExclusion, *, search_enabled: bool,
                  search_after_s: float, floor_cells_static: bool, ground_clearance_m: float,
                  identity: Identity | None = None, appearance: AppearanceRules | None = None,
-                 target_half_diagonal_m: float = 0.61) -> None:
+                 target_half_diagonal_m: float = 0.61, reach_radius_m: float = np.inf,
+                 reach_speed_mps: float = np.inf) -> None:
         self.follower = follower  # a LidarTargetFollower, or None when the LiDAR does not follow
         self.identity = identity  # None: the best box is the target's, as the only candidate
         self.appearance_rules = appearance
@@ -71,6 +72,9 @@ class TargetGate:
         self.appearance_rejections = 0  # boxes dropped as unlike the track
         self.occluder_boxes = 0  # boxes held back as lying in front of a PREDICTED track
         self.target_half_diagonal_m = target_half_diagonal_m
+        self.reach_radius_m = reach_radius_m  # a PREDICTED target is within this plus speed × time of where it was seen
+        self.reach_speed_mps = reach_speed_mps
+        self.unreachable_boxes = 0  # boxes held back as farther than a PREDICTED target can have gone
         self._learn_from: TargetMeasurement | None = None  # a confident camera fix, for `track_updated`
         self.occupancy = occupancy
         self.exclusion_spec = exclusion
@@ -127,9 +131,15 @@ class TargetGate:
         boxes = [] if camera_fix is None else [camera_fix] if isinstance(camera_fix, TargetMeasurement) \
             else list(camera_fix)
         if boxes and prev is not None and pose is not None and prev.status is TrackStatus.PREDICTED:
+            # Holding beats switching: a box in front of the prediction, or farther from where the target
+            # was seen than it can have gone, is someone else (the LOST track takes any box again).
             kept = [b for b in boxes if not self._hides(b, prev, pose, t_s)]
             self.occluder_boxes += len(boxes) - len(kept)
-            boxes = kept
+            reach_m = self.reach_radius_m + self.reach_speed_mps * max(0.0, t_s - prev.last_seen_stamp_s)
+            seen = prev.last_seen_position_world_m[:2]
+            boxes = [b for b in kept if not np.all(np.isfinite(seen))
+                     or float(np.hypot(*(b.position_world_m[:2] - seen))) <= reach_m]
+            self.unreachable_boxes += len(kept) - len(boxes)
         meas, outside = self._camera_choice(boxes, t_s)
         if (meas is None and self.follower is not None and last_scan is not None and prev is not None
                 and pose is not None and prev.status in (TrackStatus.VISIBLE, TrackStatus.PREDICTED)):
