@@ -358,3 +358,16 @@ def test_an_unhidden_target_gets_the_plain_median_and_a_hidden_one_without_headi
     scan = scan_of(cast([HUSKY_AHEAD, (3.0, 0.36, 0.6, 0.6, 0.8), (3.0, -0.36, 0.6, 0.6, 0.8), BACK_WALL]))
     a = f.process(scan, pose(), np.eye(4), driving_away(), 0.0)
     assert a is not None and a.covariance[1, 1] > 4.0 * CFG.perception.lidar_follow.sigma_m**2
+
+
+def test_two_husky_sized_objects_side_by_side_give_the_one_at_the_prediction_or_none() -> None:
+    """The look-alike 0.14 m beside the target: one cluster at the map's cell, two at half of it. The
+    fix is the object at the prediction; with the prediction between them, none (the track coasts)."""
+    f = follower(CFG)
+    target, twin = box_faces(0.0, 2.5), box_faces(1.15, 2.5)
+    both = scan_of(np.vstack([target, twin]))
+    for obj, track in ((target, track_at(0.05, 2.45)), (twin, track_at(1.1, 2.45))):
+        alone = f.process(scan_of(obj), pose(), np.eye(4), track, 0.0)
+        m = f.process(both, pose(), np.eye(4), track, 0.0)
+        assert m is not None and np.allclose(m.position_world_m, alone.position_world_m)  # as if alone
+    assert f.process(both, pose(), np.eye(4), track_at(0.575, 2.5), 0.0) is None
