@@ -20,6 +20,7 @@ from msotq.config import MsotqConfig
 from msotq.config.sim import SimConfig
 from msotq.errors import SimError
 from msotq.sim.a1_motion import KinematicFollower
+from msotq.sim.actors import Actors
 from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayCaster
 from msotq.sim.robots import A1_IMU_LINK_ID, SENSOR_RAY_MASK, RobotHandle, load_a1, load_husky
 from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, RgbdCamera, RgbdFrame, StereoCamera, fire_ticks, sensor_calibration
@@ -129,6 +130,7 @@ class Simulation:
         for link in range(-1, pb.getNumJoints(self.a1.body_id, physicsClientId=self.client)):
             pb.changeVisualShape(self.a1.body_id, link, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client)
         self.bodies.reflectivity[self.a1.body_id] = 0.5
+        self.actors = Actors()
 
         path, route = target_path(self.spec, c.target, r_target, horizon_s)
         self.base_motion: BaseMotion = base_motion or KinematicFollower(
