@@ -39,7 +39,7 @@ def test_walks_after_the_target_and_keeps_it_tracked(run) -> None:
     # The A1 must really walk after the target, not trot on the spot.
     assert robot.path_length_m() >= 5.0
     # The target starts 3 m ahead in view and drives off at 0.3-1 m/s; the tracker must hold
-    # it (estimate within 1 m of the truth) for most of the run: 80 % leaves room for a lost
+    # it (estimate within 0.5 m of the truth) for most of the run: 80 % leaves room for a lost
     # second or two (the 300 s sweep tracks over 99 %, docs/benchmarks.md "Closed loop").
     assert report["tracking"]["tracked_fraction"] >= 0.8
     d = np.linalg.norm(robot.positions[:, :2] - target.positions[:, :2], axis=1)
@@ -209,33 +209,48 @@ def test_the_same_seed_gives_the_same_run(run, tmp_path) -> None:
     assert not diff, f"first difference at row {diff[0]}: {first[diff[0]]!r} vs {again[diff[0]]!r}"
 
 
-def test_a_collision_event_names_the_a1_link_the_obstacle_and_the_mode() -> None:
-    """A block moved (a test fixture's hand, not the planner's) so that it stands in the A1's
-    front-right leg: the next logged tick counts a collision, and its event says which links
-    touched, that the obstacle was a block, and in which planner mode."""
+def test_a_collision_lasting_2_ms_is_counted_and_its_event_names_the_a1_link_the_obstacle_and_the_mode() -> None:
+    """A block put (a test fixture's hand, not the planner's) across the standing A1's front for one
+    physics tick (2 ms), between two log ticks, and taken away again: the loop's per-tick check counts
+    one collision, its event says which links touched a block in which planner mode, and the next
+    log row shows it."""
     import pybullet as pb
 
     m = Mission(load_config(), seed=1, duration_s=5.0)
     try:
         sim = m.sim
+        log_every = round(sim.cfg.physics_rate_hz / m.cfg.mission.log_rate_hz)
         block = sim.bodies.block_ids[0]
+        away = pb.getBasePositionAndOrientation(block, physicsClientId=sim.client)
         pb.resetBasePositionAndOrientation(block, (0.0, 0.0, 5.0), (0, 0, 0, 1), physicsClientId=sim.client)
         lo, hi = pb.getAABB(block, -1, physicsClientId=sim.client)  # unrotated
-        half_x, half_z = 0.5 * (hi[0] - lo[0]), 0.5 * (hi[2] - lo[2])
-        a1_xyz, _ = pb.getBasePositionAndOrientation(sim.a1.body_id, physicsClientId=sim.client)
-        # The block's near face 0.2 m ahead of the base, 0.1 m to its right: across the FR hip.
-        centre = (a1_xyz[0] + 0.2 + half_x, a1_xyz[1] - 0.1, half_z)
-        pb.resetBasePositionAndOrientation(block, centre, (0, 0, 0, 1), physicsClientId=sim.client)
-        while m.ground_truth.collisions == 0 and sim.t_s < 1.0:
+        half_x = 0.5 * (hi[0] - lo[0])
+        while sim.tick < 5 * log_every + log_every // 2:  # standing (startup_s), midway between log ticks
+            m.step()
+        assert m.ground_truth.tally.collisions == 0
+        a1_xyz, a1_q = pb.getBasePositionAndOrientation(sim.a1.body_id, physicsClientId=sim.client)
+        forward = np.array(pb.getMatrixFromQuaternion(a1_q)).reshape(3, 3)[:, 0]
+        # The block's near face 0.1 m ahead of the base, at the trunk's height: across the trunk's front.
+        centre = np.array(a1_xyz) + (0.1 + half_x) * forward
+        yaw = float(np.arctan2(forward[1], forward[0]))
+        pb.resetBasePositionAndOrientation(block, centre.tolist(), pb.getQuaternionFromEuler([0, 0, yaw]),
+                                           physicsClientId=sim.client)
+        m.step()  # one tick: 2 ms at 500 Hz
+        pb.resetBasePositionAndOrientation(block, *away, physicsClientId=sim.client)
+        while sim.tick <= 6 * log_every:
             m.step()
     finally:
         m.close()
+    assert sim.cfg.physics_rate_hz == 500.0
+    tally = m.ground_truth.tally
+    assert tally.collisions == 1 and tally.contacts["obstacle"].ticks == 1
     events = [e for e in m.events if e["event"] == "collision"]
-    assert m.ground_truth.collisions == 1 and len(events) == 1
+    assert len(events) == 1
     assert events[0]["obstacles"] == ["block"]
     assert events[0]["a1_links"] and all(isinstance(n, str) and n for n in events[0]["a1_links"])
-    assert any(n.startswith("FR_") or n == "trunk" for n in events[0]["a1_links"])
+    assert any(n.startswith(("FR_", "FL_")) or n == "trunk" for n in events[0]["a1_links"])
     assert events[0]["planner_mode"] in {mode.value for mode in PlannerMode}
+    assert m.log.in_collision[-2:] == [False, True]  # the log row after it, not the one before
 
 
 def test_the_detector_thread_changes_the_clocks_only() -> None:

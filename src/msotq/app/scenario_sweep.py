@@ -68,14 +68,22 @@ def summarise(report: dict) -> dict:
     sf = report.get("safety", {})
     return {
         "duration_s": report.get("duration_s"),
-        "tracked_fraction": tr.get("tracked_fraction"),
+        "tracked_fraction": tr.get("tracked_fraction"),  # within tracking.tolerance_m (0.5 m by default)
+        "tracked_fraction_loose": tr.get("tracked_fraction_loose"),
+        "identity_switches": tr.get("identity_switches"),
+        "identity_switch_ticks": tr.get("identity_switch_ticks"),
         "longest_tracked_s": tr.get("longest_tracked_s"),
         "losses": tr.get("losses"),
         "median_reacquire_s": tr.get("median_reacquire_s"),
         "reacquire_s": tr.get("reacquire_s"),  # None in a report without it
         "mean_following_distance_m": tr.get("mean_following_distance_m"),
-        "collisions": sf.get("collisions"),
-        "falls": sf.get("falls"),
+        "collisions": sf.get("collisions"),  # with obstacles and actors, every physics tick
+        "obstacle_collisions": sf.get("obstacle_collisions"),
+        "actor_collisions": sf.get("actor_collisions"),
+        "falls": sf.get("falls"),  # ground truth
+        "controller_falls": sf.get("controller_falls"),
+        "min_clearance_static_m": sf.get("min_clearance_static_m"),
+        "min_clearance_people_m": sf.get("min_clearance_people_m"),
         "target_contacts": sf.get("target_contacts"),
         "target_yielded_s": sf.get("target_yielded_s"),
         "ape_rmse_m": report.get("slam_ape_m", {}).get("rmse"),
@@ -86,7 +94,7 @@ def summarise(report: dict) -> dict:
 
 def success(row: dict, min_tracked_fraction: float = 0.9) -> bool:
     return ("error" not in row and row.get("falls") == 0 and row.get("collisions") == 0
-            and (row.get("tracked_fraction") or 0.0) >= min_tracked_fraction)
+            and not row.get("identity_switches") and (row.get("tracked_fraction") or 0.0) >= min_tracked_fraction)
 
 
 def run_sweep(jobs: list, workers: int = 2, ray_address: str | None = None, fn=run_job) -> list[dict]:
@@ -133,7 +141,9 @@ def aggregate(rows: list[dict]) -> dict:
         "success_rate": float(np.mean([success(r) for r in rows])) if rows else float("nan"),
         "runs_without_collision": int(sum(r.get("collisions") == 0 for r in ok)),
         "runs_without_fall": int(sum(r.get("falls") == 0 for r in ok)),
-        **{f"median_{k}": med(k) for k in ("tracked_fraction", "longest_tracked_s", "median_reacquire_s",
+        "runs_without_identity_switch": int(sum(r.get("identity_switches") == 0 for r in ok)),
+        **{f"median_{k}": med(k) for k in ("tracked_fraction", "tracked_fraction_loose", "longest_tracked_s",
+                                           "median_reacquire_s",
                                            "mean_following_distance_m", "ape_rmse_m", "stack_compute_s_per_sim_s",
                                            "stack_cpu_s_per_sim_s")},
         "reacquisitions": len(pooled) if known else None,
@@ -142,8 +152,9 @@ def aggregate(rows: list[dict]) -> dict:
 
 
 def markdown(rows: list[dict], agg: dict) -> str:
-    head = ["scenario", "seed", "tracked %", "longest [s]", "losses", "reacquire [s]", "distance [m]",
-            "collisions", "falls", "target contacts", "target waited [s]", "APE RMSE [m]", "stack CPU [s/s]"]
+    head = ["scenario", "seed", "tracked (0.5 m) %", "tracked (1 m) %", "identity switches", "collisions", "falls",
+            "longest [s]", "losses", "reacquire [s]", "distance [m]", "target contacts", "target waited [s]",
+            "least clearance static / people [m]", "APE RMSE [m]", "stack CPU [s/s]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def f(v, fmt="{:.2f}"):
@@ -153,14 +164,38 @@ def markdown(rows: list[dict], agg: dict) -> str:
         if "error" in r:
             lines.append(f"| {r['scenario']} | {r['seed']} | failed: {r['error']} |" + " |" * (len(head) - 3))
             continue
+        loose = r.get("tracked_fraction_loose")
         lines.append(f"| {r['scenario']} | {r['seed']} | {f(100 * r['tracked_fraction'], '{:.0f}')} | "
+                     f"{f(100 * loose if loose is not None else None, '{:.0f}')} | {_switches_cell(r)} | "
+                     f"{_collisions_cell(r)} | {_falls_cell(r)} | "
                      f"{f(r['longest_tracked_s'], '{:.1f}')} | {r['losses']} | {f(r['median_reacquire_s'], '{:.1f}')} | "
-                     f"{f(r['mean_following_distance_m'])} | {r['collisions']} | {r['falls']} | "
+                     f"{f(r['mean_following_distance_m'])} | "
                      f"{f(r.get('target_contacts'), '{}')} | {f(r.get('target_yielded_s'), '{:.1f}')} | "
+                     f"{f(r.get('min_clearance_static_m'))} / {f(r.get('min_clearance_people_m'))} | "
                      f"{f(r['ape_rmse_m'], '{:.3f}')} | {f(r.get('stack_cpu_s_per_sim_s'))} |")
     lines += ["", "| aggregate | value |", "|---|---|"] + [f"| {k} | {f(v) if isinstance(v, float) else v} |"
                                                           for k, v in agg.items()]
     return "\n".join(lines)
+
+
+def _switches_cell(r: dict) -> str:
+    n, ticks = r.get("identity_switches"), r.get("identity_switch_ticks")
+    return "–" if n is None else f"{n}" + (f" ({ticks} ticks)" if n else "")
+
+
+def _collisions_cell(r: dict) -> str:
+    """The total, and where there were any, with what: "2 (obstacle 1, pedestrian 1)"."""
+    n = r.get("collisions")
+    if not n or r.get("obstacle_collisions") is None:
+        return str(n)
+    parts = {"obstacle": r["obstacle_collisions"], **(r.get("actor_collisions") or {})}
+    return f"{n} (" + ", ".join(f"{k} {v}" for k, v in parts.items() if v) + ")"
+
+
+def _falls_cell(r: dict) -> str:
+    """Ground truth's count, and the controller's where it differs."""
+    n, own = r.get("falls"), r.get("controller_falls")
+    return f"{n}" + (f" (controller {own})" if own is not None and own != n else "")
 
 
 def merge_sweeps(dirs: list[Path]) -> list[dict]:

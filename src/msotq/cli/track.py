@@ -50,8 +50,10 @@ def summary_line(r: dict) -> str:
     ape = r.get("slam_ape_m", {})
     parts = [f"{r.get('duration_s', 0):.1f} s" + (" (interrupted)" if r.get("interrupted") else "")]
     if tr:
-        parts.append(f"tracked {100 * tr['tracked_fraction']:.0f}% (longest {tr['longest_tracked_s']:.1f} s), "
-                     f"losses {tr['losses']}, mean distance {tr['mean_following_distance_m']:.2f} m")
+        within = f" within {tr['tolerance_m']:.1f} m" if "tolerance_m" in tr else ""
+        parts.append(f"tracked {100 * tr['tracked_fraction']:.0f}%{within} (longest {tr['longest_tracked_s']:.1f} s), "
+                     f"losses {tr['losses']}, identity switches {tr.get('identity_switches', 'n/a')}, "
+                     f"mean distance {tr['mean_following_distance_m']:.2f} m")
     if sf:
         parts.append(f"collisions {sf['collisions']}, falls {sf['falls']}")
     if "rmse" in ape:

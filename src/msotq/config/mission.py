@@ -1,4 +1,4 @@
-"""Closed-loop mission settings: stage rates, evaluation tolerances, the target-hiding fault."""
+"""Closed-loop mission settings: stage rates, evaluation tolerances and thresholds, the target-hiding fault."""
 
 from __future__ import annotations
 
@@ -50,7 +50,18 @@ class MissionConfig(Section):
                           "IMU propagation; false takes the raw sweep (docs/decisions/mission-deskewed-map.md).")
     log_rate_hz: float = Field(10.0, gt=0, description="Rate of the timeline log, Hz.")
     tracked_tolerance_m: float = Field(
-        1.0, gt=0, description="A track counts as tracked only within this of the truth, m.")
+        0.5, gt=0, description="A claimed track counts as tracked only within this of the true target, m; "
+                               "within this of an actor instead it is an identity switch.")
+    tracked_loose_tolerance_m: float = Field(
+        1.0, gt=0, description="The looser tolerance of the secondary tracked figure, m.")
+    fall_tilt_rad: float = Field(
+        0.7, gt=0, description="Ground truth: the trunk rolled or pitched past this has fallen, rad.")
+    fall_trunk_height_m: float = Field(
+        0.15, ge=0, description="Ground truth: the trunk's origin below this height has fallen, m.")
+    clearance_rate_hz: float = Field(
+        50.0, gt=0, description="Rate of the true minimum-clearance check, Hz (contacts are checked every tick).")
+    clearance_range_m: float = Field(
+        1.0, gt=0, description="Clearances are measured up to this, m; a run reports this when nothing came closer.")
     slam_start_s: float = Field(
         0.3, ge=0, description="Time SLAM starts, s: the A1 lands after ~0.2 s, and the IMU initialises at rest.")
     imu_init_s: float = Field(

@@ -21,7 +21,8 @@ from msotq.eval.ape import ape
 from msotq.eval.faults import configured_faults, fault_report
 from msotq.eval.machine import code_version, cpu_facts
 from msotq.eval.map_accuracy import map_accuracy
-from msotq.eval.tracking import tracked_mask, tracking_metrics
+from msotq.eval.safety import SafetyTally
+from msotq.eval.tracking import identity_switches, time_fraction, tracked_mask, tracking_metrics
 from msotq.io.json_out import write_json
 from msotq.io.pcd import write_pcd
 from msotq.io.tum import write_tum
@@ -42,7 +43,8 @@ class RunLog:
     visible_gt: list[bool] = field(default_factory=list)
     planner_mode: list[str] = field(default_factory=list)
     command: list[tuple[float, float, float]] = field(default_factory=list)
-    in_collision: list[bool] = field(default_factory=list)
+    in_collision: list[bool] = field(default_factory=list)  # touched an obstacle or actor since the last row
+    gt_actor_xy: list[np.ndarray] = field(default_factory=list)  # (N, 2) per row, `RunSummary.actor_kinds` order
     # SLAM health: keyframes so far, those without a LiDAR / VO measurement, and how old the
     # keyframe is that the IMU propagates the pose from (seconds of dead reckoning).
     keyframes: list[int] = field(default_factory=list)
@@ -66,8 +68,8 @@ class RunSummary:
     locomotion_stats: dict
     lidar_fixes: int
     lidar_search_fixes: int
-    collisions: int
-    target_contacts: int
+    safety: SafetyTally  # the per-tick contact, fall and clearance checks
+    actor_kinds: tuple[str, ...]  # each actor's kind, in the order of `RunLog.gt_actor_xy`'s rows
     target_yielded_s: float
     slam_stats: dict
     slam_health: list  # per keyframe and source: .source, .ok
@@ -123,18 +125,23 @@ def write_outputs(run: RunSummary, out_dir: Path, interrupted: bool = False) -> 
     tgt_est_sim = tgt_est @ T_sim_est[:3, :3].T + T_sim_est[:3, 3]
     tgt_gt = np.stack(g.gt_target_xyz)
     claimed = np.isin(np.asarray(g.track_status), [TrackStatus.VISIBLE.value, TrackStatus.PREDICTED.value])
-    tracked = tracked_mask(claimed, tgt_est_sim[:, :2], tgt_gt[:, :2], run.cfg.mission.tracked_tolerance_m)
+    m = run.cfg.mission
+    tracked = tracked_mask(claimed, tgt_est_sim[:, :2], tgt_gt[:, :2], m.tracked_tolerance_m)
     metrics = tracking_metrics(t, tracked, np.asarray(g.visible_gt), gt_T[:, :2, 3], tgt_gt[:, :2])
-    report["tracking"] = metrics.to_dict()
+    loose = tracked_mask(claimed, tgt_est_sim[:, :2], tgt_gt[:, :2], m.tracked_loose_tolerance_m)
+    actors_xy = np.stack(g.gt_actor_xy) if g.gt_actor_xy else np.zeros((len(t), 0, 2))
+    switches = identity_switches(t, claimed, tgt_est_sim[:, :2], tgt_gt[:, :2], actors_xy, run.actor_kinds,
+                                 m.tracked_tolerance_m)
+    report["tracking"] = {**metrics.to_dict(), "tolerance_m": m.tracked_tolerance_m,
+                          "tracked_fraction_loose": time_fraction(t, loose), "loose_tolerance_m": m.tracked_loose_tolerance_m,
+                          "identity_switches": switches.episodes, "identity_switch_ticks": switches.ticks,
+                          "identity_switch_s": switches.time_s, "identity_switch_ticks_by_kind": switches.ticks_by_kind}
     report["detected_fraction"] = float(np.mean(g.detected))
     # Tracker updates the LiDAR follower gave while the camera had no fix (at the detection rate).
     report["lidar_follow_fixes"] = run.lidar_fixes
     report["lidar_search_fixes"] = run.lidar_search_fixes
-    falls = [e for e in run.locomotion_events if e.kind == "fall"]
-    report["safety"] = {"collisions": run.collisions, "falls": len(falls),
-                        "time_in_collision_s": float(np.sum(g.in_collision) / run.cfg.mission.log_rate_hz),
-                        "target_contacts": run.target_contacts,
-                        "target_yielded_s": run.target_yielded_s}
+    controller_falls = sum(1 for e in run.locomotion_events if e.kind == "fall")
+    report["safety"] = {**run.safety.report(controller_falls, run.duration_s), "target_yielded_s": run.target_yielded_s}
     kf = run.keyframes
     files_traj = {}
     if kf:
@@ -271,9 +278,18 @@ def report_markdown(r: dict) -> str:
         lines += [f"| detected_fraction | {r.get('detected_fraction', float('nan')):.3f} |", ""]
     if "safety" in r:
         sf = r["safety"]
-        lines += ["## Safety", "", f"collisions: {sf['collisions']}, falls: {sf['falls']}, "
+        actors = sf.get("actor_collisions", {})
+        people = sf.get("min_clearance_people_m")
+        lines += ["## Safety (ground truth, every physics tick)", "",
+                  f"collisions: {sf['collisions']} (obstacles {sf.get('obstacle_collisions', 'n/a')}, "
+                  + ", ".join(f"{k} {v}" for k, v in actors.items()) + "), "
+                  f"falls: {sf['falls']} (the controller's own: {sf.get('controller_falls', 'n/a')}), "
                   f"contacts with the target: {sf.get('target_contacts', 'n/a')}, "
-                  f"the target waited for the A1: {sf.get('target_yielded_s', float('nan')):.1f} s", ""]
+                  f"the target waited for the A1: {sf.get('target_yielded_s', float('nan')):.1f} s", "",
+                  f"least clearance (up to {sf.get('clearance_range_m', float('nan')):.1f} m, checked at "
+                  f"{sf.get('clearance_rate_hz', float('nan')):.0f} Hz): static obstacles "
+                  f"{sf.get('min_clearance_static_m', float('nan')):.3f} m, people "
+                  + (f"{people:.3f} m" if people is not None else "none in the world"), ""]
     ape = r.get("slam_ape_m", {})
     if "rmse" in ape:
         lines += ["## SLAM APE (fused, aligned) [m]", "", "| MEAN | MEDIAN | MIN | RMSE | MAX |", "|---|---|---|---|---|",
@@ -315,6 +331,8 @@ def report_markdown(r: dict) -> str:
 def _event_detail(e: dict) -> str:
     if e.get("event") == "collision" and "a1_links" in e:
         return f" ({', '.join(e['a1_links'])} on a {'/'.join(e['obstacles'])}, in {e['planner_mode']})"
+    if e.get("event") == "target contact" and "a1_links" in e:
+        return f" ({', '.join(e['a1_links'])}, in {e['planner_mode']})"
     return ""
 
 

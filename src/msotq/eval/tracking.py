@@ -2,7 +2,7 @@
 
 Ground truth enters here and only here: `tracked` means the tracker claimed the target and
 its estimate lay within `tolerance_m` of the true target position, so a confident but wrong
-track does not count.
+track does not count; one near an actor instead is an identity switch.
 """
 
 from __future__ import annotations
@@ -41,9 +41,56 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
-def tracked_mask(claimed: np.ndarray, est_xy: np.ndarray, gt_xy: np.ndarray, tolerance_m: float = 1.0) -> np.ndarray:
+def tracked_mask(claimed: np.ndarray, est_xy: np.ndarray, gt_xy: np.ndarray, tolerance_m: float = 0.5) -> np.ndarray:
     err = np.linalg.norm(np.asarray(est_xy) - np.asarray(gt_xy), axis=1)
     return np.asarray(claimed, dtype=bool) & np.isfinite(err) & (err <= tolerance_m)
+
+
+def _durations(stamps_s: np.ndarray) -> np.ndarray:
+    """Each stamp's share of the time: up to the next stamp, the median step for the last."""
+    t = np.asarray(stamps_s, dtype=np.float64)
+    if t.ndim != 1 or len(t) < 2:
+        raise ValueError("tracking metrics: need at least two stamps")
+    return np.diff(t, append=t[-1] + np.median(np.diff(t)))
+
+
+def time_fraction(stamps_s: np.ndarray, mask: np.ndarray) -> float:
+    """The fraction of the run's time where `mask` holds."""
+    dt = _durations(stamps_s)
+    return float(dt[np.asarray(mask, dtype=bool)].sum() / dt.sum())
+
+
+@dataclass(frozen=True)
+class IdentitySwitches:
+    """Log ticks where a claimed track lay within the tolerance of an actor and not of the target."""
+
+    ticks: int
+    episodes: int  # runs of consecutive such ticks
+    time_s: float
+    ticks_by_kind: dict[str, int]  # the nearest actor's kind at each such tick
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def identity_switches(stamps_s: np.ndarray, claimed: np.ndarray, est_xy: np.ndarray, target_xy: np.ndarray,
+                      actors_xy: np.ndarray, actor_kinds: tuple[str, ...], tolerance_m: float = 0.5) -> IdentitySwitches:
+    """`actors_xy` (T, N, 2): each actor's true position at each stamp, in the order of `actor_kinds`."""
+    dt = _durations(stamps_s)
+    est = np.asarray(est_xy, dtype=np.float64)
+    actors = np.asarray(actors_xy, dtype=np.float64).reshape(len(est), len(actor_kinds), 2)
+    err_target = np.linalg.norm(est - np.asarray(target_xy), axis=1)
+    on_target = np.isfinite(err_target) & (err_target <= tolerance_m)
+    d = np.linalg.norm(est[:, None, :] - actors, axis=2)  # NaN where the estimate is
+    d = np.where(np.isfinite(d), d, np.inf)
+    nearest = np.argmin(d, axis=1) if len(actor_kinds) else np.zeros(len(est), dtype=int)
+    near_actor = (d.min(axis=1) <= tolerance_m) if len(actor_kinds) else np.zeros(len(est), dtype=bool)
+    switched = np.asarray(claimed, dtype=bool) & near_actor & ~on_target
+    by_kind: dict[str, int] = {}
+    for i in np.flatnonzero(switched):
+        by_kind[actor_kinds[nearest[i]]] = by_kind.get(actor_kinds[nearest[i]], 0) + 1
+    return IdentitySwitches(ticks=int(switched.sum()), episodes=len(_runs(switched)),
+                            time_s=float(dt[switched].sum()), ticks_by_kind=by_kind)
 
 
 def tracking_metrics(stamps_s: np.ndarray, tracked: np.ndarray, visible: np.ndarray,
@@ -51,9 +98,7 @@ def tracking_metrics(stamps_s: np.ndarray, tracked: np.ndarray, visible: np.ndar
     """Metrics over (possibly non-uniform) stamps. A loss is a gap in `tracked` longer than `min_loss_s`;
     its length is the time to reacquire; a gap open at the end is a loss but not in the reacquisition figures."""
     t = np.asarray(stamps_s, dtype=np.float64)
-    if t.ndim != 1 or len(t) < 2:
-        raise ValueError("tracking_metrics: need at least two stamps")
-    dt = np.diff(t, append=t[-1] + np.median(np.diff(t)))
+    dt = _durations(t)
     tracked = np.asarray(tracked, dtype=bool)
     visible = np.asarray(visible, dtype=bool)
     duration = float(dt.sum())

@@ -1,48 +1,92 @@
-"""Ground truth the loop logs beside its estimates, for evaluation alone: the A1's contacts
-with obstacles and with the target, and whether the camera could see the target."""
+"""Ground truth the loop logs beside its estimates, for evaluation alone: the A1's contacts, falls
+and clearances at every physics tick, and whether the camera could see the target."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pybullet as pb
 
+from msotq.config.mission import MissionConfig
+from msotq.eval.safety import OBSTACLE, PEDESTRIAN, TARGET, SafetyTally, fallen
 from msotq.sim.fault_injection import TargetHider
-from msotq.sim.simulation import Simulation
+from msotq.sim.simulation import Simulation, SimStep
+
+# Farther than any A1 link reaches from the base origin, m: the box that preselects bodies for clearances.
+A1_REACH_M = 0.7
 
 
 class GroundTruthMonitor:
-    """Counts contact episodes (one per onset) and tells the target's true visibility."""
+    """Counts contact episodes per category (one collision per onset), falls and the least clearances,
+    tick by tick into `tally`; and tells the target's true visibility."""
 
-    def __init__(self, sim: Simulation, hider: TargetHider, max_range_m: float) -> None:
+    def __init__(self, sim: Simulation, hider: TargetHider, max_range_m: float, mission: MissionConfig) -> None:
         self.sim, self.hider, self.max_range_m = sim, hider, max_range_m
-        self.obstacle_ids = frozenset(sim.bodies.wall_ids + sim.bodies.block_ids)
-        self._wall_ids = frozenset(sim.bodies.wall_ids)
-        self.collisions = 0
-        self.target_contacts = 0  # the A1 touching the target: not an obstacle, but unsafe
-        self._collision_prev = False
-        self._target_contact_prev = False
+        self.mission = mission
+        b, kinds = sim.bodies, sim.actors.body_kinds
+        self._category: dict[int, str] = {i: OBSTACLE for i in b.wall_ids + b.block_ids}
+        self._category.update(kinds)
+        self._category[sim.husky.body_id] = TARGET
+        self._wall_ids = frozenset(b.wall_ids)
+        self._static_ids = frozenset(b.wall_ids + b.block_ids)
+        self._people_ids = frozenset(i for i, k in kinds.items() if k == PEDESTRIAN)
+        phys_hz = sim.cfg.physics_rate_hz
+        self._clearance_every = max(1, round(phys_hz / mission.clearance_rate_hz))
+        self.tally = SafetyTally(sim.dt_s, phys_hz / self._clearance_every, mission.clearance_range_m,
+                                 bool(self._people_ids))
+        self._touched_since_log = False
 
-    def contacts(self, t_s: float, planner_mode: str, events: list[dict]) -> bool:
-        """Whether the A1 touches an obstacle now; a new episode's event goes to `events`."""
-        sim = self.sim
-        contacts = pb.getContactPoints(bodyA=sim.a1.body_id, physicsClientId=sim.client)
-        hits = [c for c in contacts if c[2] in self.obstacle_ids]
-        hit = bool(hits)
-        if hit and not self._collision_prev:
-            self.collisions += 1
-            # Which part of the A1 touched what, in which mode: a foot clipping a wall in a turn
-            # is not the body walking into it.
-            links = sorted({self._a1_link_name(c[3]) for c in hits})
+    def tick(self, s: SimStep, planner_mode: str, events: list[dict]) -> None:
+        """Check the physics step `s` just took; a new episode's event goes to `events`."""
+        cpu0 = time.process_time()
+        sim, tally = self.sim, self.tally
+        by_category: dict[str, list] = {}
+        for c in pb.getContactPoints(bodyA=sim.a1.body_id, physicsClientId=sim.client):
+            category = self._category.get(c[2])
+            if category is not None:
+                by_category.setdefault(category, []).append(c)
+        for category, counter in tally.contacts.items():
+            hits = by_category.get(category)
+            if counter.update(bool(hits)):
+                events.append(self._contact_event(s.t_s, category, hits, planner_mode))
+        self._touched_since_log |= any(k != TARGET for k in by_category)
+        m = self.mission
+        if tally.falls.update(fallen(s.gt.T_world_base, m.fall_tilt_rad, m.fall_trunk_height_m)):
+            events.append({"t_s": s.t_s, "event": "fall (ground truth)", "planner_mode": planner_mode})
+        if s.tick % self._clearance_every == 0:
+            self._clearances(s.gt.T_world_base[:3, 3])
+        tally.cpu_s += time.process_time() - cpu0
+
+    def in_collision_since_log(self) -> bool:
+        """Whether the A1 touched an obstacle or an actor at any tick since the last call."""
+        touched, self._touched_since_log = self._touched_since_log, False
+        return touched
+
+    def _clearances(self, p_base: np.ndarray) -> None:
+        """The least distance from the A1 to static obstacles and to people, within the range:
+        the broadphase preselects the bodies near the base, `getClosestPoints` measures them."""
+        sim, tally = self.sim, self.tally
+        cap = tally.clearance_range_m
+        r = A1_REACH_M + cap
+        near = pb.getOverlappingObjects((p_base - r).tolist(), (p_base + r).tolist(), physicsClientId=sim.client) or ()
+        ids = {body for body, _ in near}
+        for group, attr in ((self._static_ids, "min_clearance_static_m"), (self._people_ids, "min_clearance_people_m")):
+            for body in ids & group:
+                for c in pb.getClosestPoints(sim.a1.body_id, body, cap, physicsClientId=sim.client):
+                    setattr(tally, attr, min(getattr(tally, attr), max(float(c[8]), 0.0)))
+
+    def _contact_event(self, t_s: float, category: str, hits: list, planner_mode: str) -> dict:
+        # Which part of the A1 touched what, in which mode: a foot clipping a wall in a turn is not
+        # the body walking into it.
+        links = sorted({self._a1_link_name(c[3]) for c in hits})
+        if category == TARGET:
+            return {"t_s": t_s, "event": "target contact", "a1_links": links, "planner_mode": planner_mode}
+        if category == OBSTACLE:
             kinds = sorted({"wall" if c[2] in self._wall_ids else "block" for c in hits})
-            events.append({"t_s": t_s, "event": "collision", "a1_links": links, "obstacles": kinds,
-                           "planner_mode": planner_mode})
-        self._collision_prev = hit
-        touch = any(c[2] == sim.husky.body_id for c in contacts)
-        if touch and not self._target_contact_prev:
-            self.target_contacts += 1
-            events.append({"t_s": t_s, "event": "target contact"})
-        self._target_contact_prev = touch
-        return hit
+        else:
+            kinds = [category]
+        return {"t_s": t_s, "event": "collision", "a1_links": links, "obstacles": kinds, "planner_mode": planner_mode}
 
     def target_visible(self) -> bool:
         """The target is in the camera's view, within range and not occluded (a ray from the

@@ -45,7 +45,7 @@ class Mission:
         self.tracker, self.gate, self.planner, self.mpc = stack.tracker, stack.gate, stack.planner, stack.mpc
         self.slam.cpu_clock = self.clock.cpu_now  # its parts, without the detector's thread
         self.hider = TargetHider(self.sim.client, self.sim.husky.body_id, self.sim.embree_casters)
-        self.ground_truth = GroundTruthMonitor(self.sim, self.hider, cfg.perception.target.max_range_m)
+        self.ground_truth = GroundTruthMonitor(self.sim, self.hider, cfg.perception.target.max_range_m, cfg.mission)
 
         m = cfg.mission
         phys = cfg.sim.physics_rate_hz
@@ -83,6 +83,7 @@ class Mission:
             self._hidden_prev = hidden
         self._note_sensor_faults(self.sim.t_s)
         s = self.sim.step()
+        self.ground_truth.tick(s, self._planner_mode(), self.events)  # evaluation: every physics tick
         t = s.t_s
         detect_due = s.rgbd is not None and t - self._last_detect_s >= self._detect_period_s - 1e-9
         if detect_due and self.detector_worker is not None:
@@ -121,6 +122,9 @@ class Mission:
             self._plan(t)
         if s.tick % self._log_every == 0:
             self._log(s)
+
+    def _planner_mode(self) -> str:
+        return self._last_plan.mode.value if self._last_plan is not None else "stop"
 
     def _note_sensor_faults(self, t: float) -> None:
         """Events for the injected sensor faults (the stages see only their effect)."""
@@ -236,9 +240,10 @@ class Mission:
         g.track_status.append(tgt.status.value if tgt is not None else TrackStatus.LOST.value)
         g.detected.append(self._last_detected)
         g.visible_gt.append(self.ground_truth.target_visible())
-        g.planner_mode.append(self._last_plan.mode.value if self._last_plan is not None else "stop")
+        g.planner_mode.append(self._planner_mode())
         g.command.append(tuple(float(x) for x in self._u_prev))
-        g.in_collision.append(self.ground_truth.contacts(s.t_s, g.planner_mode[-1], self.events))
+        g.in_collision.append(self.ground_truth.in_collision_since_log())
+        g.gt_actor_xy.append(self.sim.actors.positions_xy())
         st = self.slam.stats
         g.keyframes.append(int(st["keyframes"]))
         g.keyframes_without_lio.append(int(st["keyframes_without_lio"]))
@@ -281,8 +286,9 @@ class Mission:
             cfg=self.cfg, seed=self.sim.seed, duration_s=float(self.sim.t_s), log=self.log, keyframes=self.keyframes,
             events=self.events, locomotion_events=self.locomotion.events,
             locomotion_stats=dict(vars(self.locomotion.stats)), lidar_fixes=int(self.gate.lidar_fixes),
-            lidar_search_fixes=int(self.gate.lidar_search_fixes), collisions=self.ground_truth.collisions,
-            target_contacts=self.ground_truth.target_contacts, target_yielded_s=float(self.sim.target.yielded_s),
+            lidar_search_fixes=int(self.gate.lidar_search_fixes), safety=self.ground_truth.tally,
+            actor_kinds=tuple(self.sim.actors.body_kinds[i] for i in self.sim.actors.body_ids),
+            target_yielded_s=float(self.sim.target.yielded_s),
             slam_stats=dict(self.slam.stats), slam_health=self.slam.health, slam_cpu_s=dict(self.slam.cpu_s),
             stack_stages=STAGES, stage_wall_s=dict(self.clock.wall_s), stage_cpu_s=dict(self.clock.cpu_s),
             motor_cpu_s=self.clock.cpu_s[MOTOR_STAGE], record_cpu_s=self.clock.cpu_s[RECORD_STAGE],
