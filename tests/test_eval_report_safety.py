@@ -70,16 +70,18 @@ def test_report_and_sweep_row_carry_the_stricter_metric_and_the_safety_counts(tm
     assert tr["tracked_fraction_loose"] == pytest.approx(30 / N)
     assert (tr["identity_switches"], tr["identity_switch_ticks"]) == (1, 10)
     assert tr["identity_switch_ticks_by_kind"] == {"distractor": 10}
-    assert (sf["collisions"], sf["obstacle_collisions"], sf["actor_collisions"]) == (2, 1, {"pedestrian": 1, "distractor": 0})
+    assert (sf["collisions"], sf["people_collisions"]) == (1, 1)
+    assert sf["actor_collisions"] == {"pedestrian": 1, "distractor": 0}
     assert (sf["falls"], sf["controller_falls"]) == (1, 2)
-    assert sf["min_clearance_people_m"] == pytest.approx(0.42) and sf["time_in_collision_s"] == pytest.approx(0.004)
+    assert sf["min_clearance_people_m"] == pytest.approx(0.42) and sf["time_in_collision_s"] == pytest.approx(0.002)
     timeline = (tmp_path / "timeline.csv").read_text().splitlines()
     assert [row.split(",")[13] for row in timeline[1:]] == ["1"] * 20 + ["0"] * 20  # the `tracked` column: 0.5 m
     assert "identity_switches" in (tmp_path / "report.md").read_text()
     row = {"scenario": "default", "seed": 7, **summarise(res.report)}
     assert (row["tracked_fraction"], row["identity_switches"], row["falls"]) == (pytest.approx(0.5), 1, 1)
+    assert (row["collisions"], row["people_collisions"]) == (1, 1)  # the keys `app.eval_suite`'s bars read
     table = markdown([row], aggregate([row]))
     head = table.splitlines()[0]
     for column in ("tracked (0.5 m) %", "identity switches", "collisions", "falls"):
         assert column in head
-    assert "| 50 | 75 | 1 (10 ticks) | 2 (obstacle 1, pedestrian 1) | 1 (controller 2) |" in table
+    assert "| 50 | 75 | 1 (10 ticks) | 1 (+ pedestrian 1) | 1 (controller 2) |" in table

@@ -97,13 +97,18 @@ def test_a_long_contact_is_one_episode_and_each_category_counts_apart(world) -> 
     assert (tally.contacts[OBSTACLE].episodes, tally.contacts[OBSTACLE].ticks) == (3, 63)
     assert (tally.contacts[PEDESTRIAN].episodes, tally.contacts[PEDESTRIAN].ticks) == (1, 4)
     assert (tally.contacts[TARGET].episodes, tally.contacts[TARGET].ticks) == (1, 7)
-    assert tally.collisions == 4  # the target's contact is counted apart
+    assert tally.collisions == 3  # walls and blocks; the pedestrian and the target apart
     r = tally.report(controller_falls=0, duration_s=world.tick / PHYSICS_HZ)
-    assert r["obstacle_collisions"] == 3 and r["actor_collisions"] == {"pedestrian": 1, "distractor": 0}
+    assert r["collisions"] == 3 and r["people_collisions"] == 1
+    assert r["actor_collisions"] == {"pedestrian": 1, "distractor": 0}
     assert r["target_contacts"] == 1
-    assert r["time_in_collision_s"] == pytest.approx(67 / PHYSICS_HZ)  # the target's 7 ticks apart
+    assert r["time_in_collision_s"] == pytest.approx(63 / PHYSICS_HZ)
     kinds = [e["obstacles"] for e in world.events if e["event"] == "collision"]
     assert kinds == [["wall"], ["wall"], ["block"], ["pedestrian"]]
+    assert [e["event"] for e in world.events][-1] == "target contact"
+    assert world.monitor.in_collision_since_log()
+    world.step(5.85)  # the pedestrian alone: an actor, not a wall or block, in the log's flag
+    assert not world.monitor.in_collision_since_log()
 
 
 def test_least_clearance_to_static_obstacles_and_people(world) -> None:

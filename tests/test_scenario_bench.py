@@ -23,12 +23,14 @@ def test_parse_seeds() -> None:
             parse_seeds(bad)
 
 
-def test_success_needs_no_fall_no_collision_and_tracking() -> None:
+def test_success_needs_no_fall_no_collision_no_identity_switch_and_tracking() -> None:
     good = {"falls": 0, "collisions": 0, "tracked_fraction": 0.95}
     assert success(good)
     assert not success({**good, "collisions": 1})
     assert not success({**good, "falls": 1})
     assert not success({**good, "tracked_fraction": 0.5})
+    assert not success({**good, "people_collisions": 1})
+    assert not success({**good, "identity_switches": 1})
     assert not success({"error": "boom"})
 
 

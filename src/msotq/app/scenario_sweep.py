@@ -77,8 +77,8 @@ def summarise(report: dict) -> dict:
         "median_reacquire_s": tr.get("median_reacquire_s"),
         "reacquire_s": tr.get("reacquire_s"),  # None in a report without it
         "mean_following_distance_m": tr.get("mean_following_distance_m"),
-        "collisions": sf.get("collisions"),  # with obstacles and actors, every physics tick
-        "obstacle_collisions": sf.get("obstacle_collisions"),
+        "collisions": sf.get("collisions"),  # with walls and blocks, checked every physics tick
+        "people_collisions": sf.get("people_collisions"),
         "actor_collisions": sf.get("actor_collisions"),
         "falls": sf.get("falls"),  # ground truth
         "controller_falls": sf.get("controller_falls"),
@@ -94,7 +94,8 @@ def summarise(report: dict) -> dict:
 
 def success(row: dict, min_tracked_fraction: float = 0.9) -> bool:
     return ("error" not in row and row.get("falls") == 0 and row.get("collisions") == 0
-            and not row.get("identity_switches") and (row.get("tracked_fraction") or 0.0) >= min_tracked_fraction)
+            and not row.get("people_collisions") and not row.get("identity_switches")
+            and (row.get("tracked_fraction") or 0.0) >= min_tracked_fraction)
 
 
 def run_sweep(jobs: list, workers: int = 2, ray_address: str | None = None, fn=run_job) -> list[dict]:
@@ -184,12 +185,9 @@ def _switches_cell(r: dict) -> str:
 
 
 def _collisions_cell(r: dict) -> str:
-    """The total, and where there were any, with what: "2 (obstacle 1, pedestrian 1)"."""
-    n = r.get("collisions")
-    if not n or r.get("obstacle_collisions") is None:
-        return str(n)
-    parts = {"obstacle": r["obstacle_collisions"], **(r.get("actor_collisions") or {})}
-    return f"{n} (" + ", ".join(f"{k} {v}" for k, v in parts.items() if v) + ")"
+    """With walls and blocks, and with actors where there were any: "0 (+ pedestrian 1)"."""
+    actors = [f"{k} {v}" for k, v in (r.get("actor_collisions") or {}).items() if v]
+    return f"{r.get('collisions')}" + (f" (+ {', '.join(actors)})" if actors else "")
 
 
 def _falls_cell(r: dict) -> str:

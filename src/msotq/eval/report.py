@@ -43,7 +43,7 @@ class RunLog:
     visible_gt: list[bool] = field(default_factory=list)
     planner_mode: list[str] = field(default_factory=list)
     command: list[tuple[float, float, float]] = field(default_factory=list)
-    in_collision: list[bool] = field(default_factory=list)  # touched an obstacle or actor since the last row
+    in_collision: list[bool] = field(default_factory=list)  # touched a wall or block since the last row
     gt_actor_xy: list[np.ndarray] = field(default_factory=list)  # (N, 2) per row, `RunSummary.actor_kinds` order
     # SLAM health: keyframes so far, those without a LiDAR / VO measurement, and how old the
     # keyframe is that the IMU propagates the pose from (seconds of dead reckoning).
@@ -281,8 +281,8 @@ def report_markdown(r: dict) -> str:
         actors = sf.get("actor_collisions", {})
         people = sf.get("min_clearance_people_m")
         lines += ["## Safety (ground truth, every physics tick)", "",
-                  f"collisions: {sf['collisions']} (obstacles {sf.get('obstacle_collisions', 'n/a')}, "
-                  + ", ".join(f"{k} {v}" for k, v in actors.items()) + "), "
+                  f"collisions with walls and blocks: {sf['collisions']}, with actors: "
+                  + (", ".join(f"{k} {v}" for k, v in actors.items()) or "n/a") + ", "
                   f"falls: {sf['falls']} (the controller's own: {sf.get('controller_falls', 'n/a')}), "
                   f"contacts with the target: {sf.get('target_contacts', 'n/a')}, "
                   f"the target waited for the A1: {sf.get('target_yielded_s', float('nan')):.1f} s", "",

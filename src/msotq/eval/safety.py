@@ -58,8 +58,8 @@ class SafetyTally:
 
     @property
     def collisions(self) -> int:
-        """Collision episodes with anything but the target (obstacles and actors)."""
-        return sum(c.episodes for k, c in self.contacts.items() if k != TARGET)
+        """Collision episodes with static obstacles (walls and blocks); actors and the target apart."""
+        return self.contacts[OBSTACLE].episodes
 
     def report(self, controller_falls: int, duration_s: float) -> dict:
         """The report's "safety" entries."""
@@ -67,10 +67,10 @@ class SafetyTally:
         people = min(self.min_clearance_people_m, self.clearance_range_m) if self.has_people else None
         return {
             "collisions": self.collisions,
-            "obstacle_collisions": c[OBSTACLE].episodes,
+            "people_collisions": c[PEDESTRIAN].episodes,
             "actor_collisions": {PEDESTRIAN: c[PEDESTRIAN].episodes, DISTRACTOR: c[DISTRACTOR].episodes},
             "target_contacts": c[TARGET].episodes,
-            "time_in_collision_s": sum(v.ticks for k, v in c.items() if k != TARGET) * self.dt_s,
+            "time_in_collision_s": c[OBSTACLE].ticks * self.dt_s,
             "falls": self.falls.episodes,
             "controller_falls": controller_falls,
             "min_clearance_static_m": min(self.min_clearance_static_m, self.clearance_range_m),

@@ -50,7 +50,7 @@ class GroundTruthMonitor:
             hits = by_category.get(category)
             if counter.update(bool(hits)):
                 events.append(self._contact_event(s.t_s, category, hits, planner_mode))
-        self._touched_since_log |= any(k != TARGET for k in by_category)
+        self._touched_since_log |= OBSTACLE in by_category
         m = self.mission
         if tally.falls.update(fallen(s.gt.T_world_base, m.fall_tilt_rad, m.fall_trunk_height_m)):
             events.append({"t_s": s.t_s, "event": "fall (ground truth)", "planner_mode": planner_mode})
@@ -59,7 +59,7 @@ class GroundTruthMonitor:
         tally.cpu_s += time.process_time() - cpu0
 
     def in_collision_since_log(self) -> bool:
-        """Whether the A1 touched an obstacle or an actor at any tick since the last call."""
+        """Whether the A1 touched a wall or block at any tick since the last call."""
         touched, self._touched_since_log = self._touched_since_log, False
         return touched
 
