@@ -3,9 +3,9 @@ world, with clearances at several rates and ranges, beside the physics step it f
 
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.safety_monitor [--duration-s 20] [--seeds 1,2]
 
-The A1 walks a slow circle by a fixed command (no stack: the monitor reads ground truth only, so
-the stack's cost does not change it). Every monitor sees the same ticks; each one's process CPU
-is its own (`SafetyTally.cpu_s`). Writes bench/results/safety_monitor.json and prints a table.
+The A1 trots a fixed circle that runs into blocks, with no stack (the monitor reads ground truth
+only). Every monitor sees the same ticks and keeps its own process CPU (`SafetyTally.cpu_s`).
+Writes bench/results/safety_monitor.json and prints a table.
 """
 
 from __future__ import annotations
