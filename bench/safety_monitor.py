@@ -4,7 +4,7 @@ world, with clearances at several rates and ranges, beside the physics step it f
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.safety_monitor [--duration-s 20] [--seeds 1,2]
 
 The A1 trots a fixed circle that runs into blocks, with no stack (the monitor reads ground truth
-only). Every monitor sees the same ticks and keeps its own process CPU (`SafetyTally.cpu_s`).
+only). Every monitor sees the same ticks and keeps its own thread CPU (`SafetyTally.cpu_s`).
 Writes bench/results/safety_monitor.json and prints a table.
 """
 

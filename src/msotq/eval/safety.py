@@ -54,7 +54,7 @@ class SafetyTally:
     falls: EpisodeCounter = field(default_factory=EpisodeCounter)
     min_clearance_static_m: float = float("inf")
     min_clearance_people_m: float = float("inf")
-    cpu_s: float = 0.0  # process CPU of the checks themselves
+    cpu_s: float = 0.0  # CPU time of the checks themselves (their thread's)
 
     @property
     def collisions(self) -> int:

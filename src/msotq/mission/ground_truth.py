@@ -39,7 +39,7 @@ class GroundTruthMonitor:
 
     def tick(self, s: SimStep, planner_mode: str, events: list[dict]) -> None:
         """Check the physics step `s` just took; a new episode's event goes to `events`."""
-        cpu0 = time.process_time()
+        cpu0 = time.thread_time()  # this thread's: the detector's thread runs meanwhile
         sim, tally = self.sim, self.tally
         by_category: dict[str, list] = {}
         for c in pb.getContactPoints(bodyA=sim.a1.body_id, physicsClientId=sim.client):
@@ -56,7 +56,7 @@ class GroundTruthMonitor:
             events.append({"t_s": s.t_s, "event": "fall (ground truth)", "planner_mode": planner_mode})
         if s.tick % self._clearance_every == 0:
             self._clearances(s.gt.T_world_base[:3, 3])
-        tally.cpu_s += time.process_time() - cpu0
+        tally.cpu_s += time.thread_time() - cpu0
 
     def in_collision_since_log(self) -> bool:
         """Whether the A1 touched a wall or block at any tick since the last call."""
