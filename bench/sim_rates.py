@@ -3,8 +3,9 @@ ray-casting backends (`sim.backend`: pybullet, embree) in one run.
 
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates               # 10 simulated s each
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates --duration 20 --record --backend pybullet
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates --scenario crowd   # 4 pedestrians + the look-alike
 
-Runs `msotq.sim.simulation.Simulation` (default scenario, seed 1, all sensors) and reads its
+Runs `msotq.sim.simulation.Simulation` (`--scenario`, default `default`; seed 1, all sensors) and reads its
 per-component timers; `--record` also times a full `record_run` (bag serialisation included).
 Times are process CPU (what the simulator costs; on a shared machine the wall time also
 includes waiting for a core) and wall. Peers measured in the same world and run: one `rayTestBatch` of a whole 16x1024 sweep
@@ -75,7 +76,7 @@ def run_backend(cfg: MsotqConfig, duration_s: float, record: bool) -> dict:
     timing, timing_cpu = dict(sim.timing_s), dict(sim.timing_cpu_s)
     sim.close()
     D = duration_s
-    results = {"backend": c.backend, "duration_s": D, "init_s": init_s, "ticks": n, "counts": counts,
+    results = {"backend": c.backend, "scenario": c.world.scenario, "n_actors": len(sim.actors.body_ids), "duration_s": D, "init_s": init_s, "ticks": n, "counts": counts,
                "timing_s": timing, "timing_cpu_s": timing_cpu, "wall_s": wall, "cpu_s": cpu,
                "wall_per_sim_s": wall / D, "cpu_per_sim_s": cpu / D, "peers": peer,
                "lidar_cpu_per_sim_s": timing_cpu["lidar"] / D,
@@ -99,12 +100,14 @@ def print_backend(r: dict) -> None:
     D, counts = r["duration_s"], r["counts"]
     per_event = {"lidar": "sweep", "rgbd": "frame", "stereo": "pair", "imu": "sample"}
     rows = []
-    for k in ("physics", "motion", "gt", "imu", "lidar", "rgbd", "stereo"):
+    for k in ("physics", "motion", "actors", "gt", "imu", "lidar", "rgbd", "stereo"):
+        if k not in r["timing_cpu_s"]:
+            continue
         ev = counts.get(k)
         rows.append([k, r["timing_cpu_s"][k] / D, r["timing_s"][k] / D,
                      f"{1e3 * r['timing_cpu_s'][k] / ev:.2f} ms/{per_event[k]}" if ev else "-"])
     rows.append(["total", r["cpu_per_sim_s"], r["wall_per_sim_s"], f"{r['ticks']} ticks"])
-    print(f"Backend {r['backend']}: default scenario, seed 1, {D:.0f} simulated s, all sensors "
+    print(f"Backend {r['backend']}: {r['scenario']} scenario, seed 1, {D:.0f} simulated s, all sensors "
           f"(init {r['init_s']:.1f} s, not counted)\n")
     print(markdown_table(["component", "CPU s per simulated s", "wall s per simulated s", "CPU per event"], rows))
     print()
@@ -128,15 +131,16 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per backend")
     ap.add_argument("--backend", choices=["both", "pybullet", "embree"], default="both")
     ap.add_argument("--record", action="store_true", help="also time record_run (writes a bag to a temp dir)")
+    ap.add_argument("--scenario", default="default", help="world scenario (crowd: 4 pedestrians and the look-alike)")
     args = ap.parse_args()
-    cfg = load_config()
+    cfg = load_config(overrides={"sim": {"world": {"scenario": args.scenario}}})
     backends = ["pybullet", "embree"] if args.backend == "both" else [args.backend]
     runs = {}
     for b in backends:
         cfg_b = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"backend": b})})
         runs[b] = run_backend(cfg_b, args.duration, args.record)
         print_backend(runs[b])
-    results: dict = {"duration_s": args.duration, "backends": runs}
+    results: dict = {"duration_s": args.duration, "scenario": args.scenario, "backends": runs}
     if len(runs) == 2:
         py, em = runs["pybullet"], runs["embree"]
         results["lidar_cpu_embree_over_pybullet"] = em["lidar_cpu_per_sim_s"] / py["lidar_cpu_per_sim_s"]
@@ -145,7 +149,8 @@ def main() -> None:
             ["LiDAR", py["lidar_cpu_per_sim_s"], em["lidar_cpu_per_sim_s"], results["lidar_cpu_embree_over_pybullet"]],
             ["whole simulator", py["cpu_per_sim_s"], em["cpu_per_sim_s"], results["total_cpu_embree_over_pybullet"]],
         ]))
-    print(f"\nsaved {save_results('sim_rates', results)}")
+    name = "sim_rates" if args.scenario == "default" else f"sim_rates_{args.scenario}"
+    print(f"\nsaved {save_results(name, results)}")
 
 
 if __name__ == "__main__":

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from msotq.config.base import Section
 
-ScenarioName = Literal["default", "corridor", "blocks", "open"]
+ScenarioName = Literal["default", "corridor", "blocks", "open", "crowd"]
 
 
 class WorldConfig(Section):
@@ -110,6 +110,55 @@ class TargetConfig(Section):
                                "0 drives through.")
     scripted_waypoints_m: tuple[tuple[float, float], ...] = Field(
         (), description="Scripted route as world (x, y) waypoints, m; empty means a seeded random route.")
+    profile: Literal["gentle", "fast"] = Field(
+        "gentle", description="How the Husky drives: gentle (braking and turning in place at every corner) or "
+                              "fast (cruising on a smoothed route with curvature-limited turns).")
+    fast_speed_mps: tuple[float, float] = Field(
+        (1.0, 1.3), description="Fast profile: range (min, max) of the cruise speed, drawn per leg, m/s.")
+    fast_lateral_accel_mps2: float = Field(
+        1.0, gt=0, description="Fast profile: cap on the centripetal acceleration v^2 * curvature, m/s^2.")
+    fast_corner_margin_m: float = Field(
+        0.4, ge=0, description="Fast profile: extra inflation of the route planner, m, room for the "
+                               "smoothed corners to cut inside the planned ones.")
+    fast_hide_probability: float = Field(
+        0.5, ge=0, le=1, description="Fast profile: chance that a waypoint lies behind a box, seen from "
+                                     "the previous one, so that the route passes out of sight.")
+
+
+class ActorsConfig(Section):
+    """Moving actors beside the target: pedestrians (PyBullet's humanoid) and a look-alike Husky."""
+
+    n_pedestrians: int = Field(0, ge=0, le=6, description="Number of walking pedestrians.")
+    pedestrian_speed_mps: tuple[float, float] = Field(
+        (0.8, 1.5), description="Range (min, max) of a pedestrian's walking speed, drawn per leg, m/s.")
+    pedestrian_accel_mps2: float = Field(1.0, gt=0, description="Pedestrians' acceleration limit, m/s^2.")
+    pedestrian_yaw_rate_radps: float = Field(
+        2.0, gt=0, description="Pedestrians' turning rate at a corner (they turn standing), rad/s.")
+    pedestrian_height_m: float = Field(1.75, gt=0.5, le=2.2, description="Pedestrians' standing height, m.")
+    pedestrian_stride_m: float = Field(
+        1.3, gt=0.2, description="Length of one gait cycle (two steps), m: the swing's phase advances with distance.")
+    pedestrian_clearance_m: float = Field(
+        0.45, ge=0, description="Pedestrians' route planner inflation, m: a shoulder half width plus a margin.")
+    stop_probability: float = Field(
+        0.3, ge=0, le=1, description="Chance that an actor stops at each waypoint of its route.")
+    stop_duration_s: tuple[float, float] = Field(
+        (1.0, 4.0), description="Range (min, max) of an actor's stop, s.")
+    crossing_fraction: float = Field(
+        0.5, ge=0, le=1, description="Fraction of a pedestrian's waypoints drawn near the target's route "
+                                     "(the A1's likely path) rather than anywhere free.")
+    distractor: bool = Field(False, description="Add a second Husky, same model and colour, on its own route.")
+    distractor_speed_mps: tuple[float, float] = Field(
+        (0.3, 1.0), description="Range (min, max) of the distractor's cruise speed, drawn per leg, m/s.")
+    distractor_near_target_fraction: float = Field(
+        0.5, ge=0, le=1, description="Fraction of the distractor's waypoints drawn near the target's route, "
+                                     "so that it passes near the target and between it and the A1.")
+    start_clearance_m: float = Field(
+        2.0, ge=0, description="Distance kept between the actors' routes and the A1's start, m.")
+    start_separation_m: float = Field(
+        1.5, ge=0, description="Least distance between an actor's start and the target's or another actor's, m.")
+    scripted_routes_m: tuple[tuple[tuple[float, float], ...], ...] = Field(
+        (), description="Scripted routes as world (x, y) waypoints, m, one per actor in order (pedestrians, "
+                        "then the distractor), each starting at its first point; actors beyond them are seeded.")
 
 
 class MountConfig(Section):
@@ -194,6 +243,31 @@ class SimConfig(Section):
     stereo: StereoConfig = Field(StereoConfig(), description="The stereo pair.")
     imu: ImuConfig = Field(ImuConfig(), description="The IMU.")
     target: TargetConfig = Field(TargetConfig(), description="The Husky target.")
+    actors: ActorsConfig = Field(ActorsConfig(), description="Pedestrians and a look-alike robot.")
     mounts: MountConfig = Field(MountConfig(), description="Sensor mounts on the A1.")
     a1_motion: A1MotionConfig = Field(A1MotionConfig(), description="How recordings move the A1.")
     faults: FaultConfig = Field(FaultConfig(), description="Injected sensor faults.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _scenario_presets(cls, data: Any) -> Any:
+        """A scenario's presets (SCENARIO_PRESETS) under the settings given explicitly."""
+        if not isinstance(data, dict):
+            return data
+        world = data.get("world")
+        name = world.get("scenario") if isinstance(world, dict) else getattr(world, "scenario", None)
+        preset = SCENARIO_PRESETS.get(name) if isinstance(name, str) else None
+        if not preset:
+            return data
+        out = dict(data)
+        for section, values in preset.items():
+            given = out.get(section, {})
+            if isinstance(given, dict):  # a section given as a model is taken as it is
+                out[section] = {**values, **given}
+        return out
+
+
+# What a scenario implies beyond its layout, under any setting given explicitly.
+SCENARIO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "crowd": {"actors": {"n_pedestrians": 4, "distractor": True}, "target": {"profile": "fast"}},
+}

@@ -99,23 +99,58 @@ def _plane_triangles(normal: np.ndarray, half_size_m: float) -> np.ndarray:
     return np.array([[c[0], c[1], c[2]], [c[0], c[2], c[3]]])
 
 
+def capsule_triangles(radius_m: float, length_m: float, n_az: int = 24, n_cap: int = 6) -> np.ndarray:
+    """Outward triangles (T, 3, 3) of a capsule along z (a cylinder `length_m` long capped by hemispheres;
+    a sphere at length 0), inscribed in it with `n_az` steps round and `n_cap` rings per cap."""
+    el = np.concatenate([np.linspace(-np.pi / 2, 0.0, n_cap + 1), np.linspace(0.0, np.pi / 2, n_cap + 1)])
+    dz = np.concatenate([np.full(n_cap + 1, -length_m / 2), np.full(n_cap + 1, length_m / 2)])
+    az = 2 * np.pi * np.arange(n_az) / n_az
+    ring = np.stack([np.cos(el)[:, None] * np.cos(az), np.cos(el)[:, None] * np.sin(az),
+                     np.repeat(np.sin(el)[:, None], n_az, axis=1)], axis=-1) * radius_m
+    ring[..., 2] += dz[:, None]
+    a, b = np.arange(n_az), (np.arange(n_az) + 1) % n_az
+    tris = []
+    for k in range(len(el) - 1):
+        lo, hi = ring[k], ring[k + 1]
+        tris += [np.stack([lo[a], lo[b], hi[b]], axis=1), np.stack([lo[a], hi[b], hi[a]], axis=1)]
+    t = np.concatenate(tris)
+    # Drop the slivers at the poles and in the zero-height band, then turn every face outward (convex).
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    t = t[np.linalg.norm(n, axis=1) > 1e-12 * max(radius_m, 1e-9) ** 2]
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    flip = np.einsum("ij,ij->i", n, t.mean(axis=1)) < 0
+    t[flip] = t[flip][:, [0, 2, 1]]
+    return t
+
+
+def primitive_triangles(geom: int, dims: np.ndarray) -> np.ndarray | None:
+    """A box, sphere or capsule (Bullet's dimensions: full extents; radius; length, radius) as outward
+    triangles in its own frame; None for another geometry."""
+    if geom == pb.GEOM_BOX:
+        return (_BOX_CORNERS * dims / 2)[_BOX_TRIS]
+    if geom == pb.GEOM_SPHERE:
+        return capsule_triangles(float(dims[0]), 0.0)
+    if geom == pb.GEOM_CAPSULE:
+        return capsule_triangles(float(dims[1]), float(dims[0]))
+    return None
+
+
 def link_triangles(client: int, body: int, link: int, plane_half_size_m: float) -> np.ndarray:
     """The link's collision shapes as outward triangles (T, 3, 3) in its centre-of-mass frame."""
     margin = pb.getDynamicsInfo(body, link, physicsClientId=client)[-1]
     out = []
     for k, shape in enumerate(pb.getCollisionShapeData(body, link, physicsClientId=client)):
         geom, dims, T_local = shape[2], np.array(shape[3]), _pose(shape[5], shape[6])
-        if geom == pb.GEOM_BOX:
-            tris = (_BOX_CORNERS * dims / 2)[_BOX_TRIS]
-        elif geom == pb.GEOM_PLANE:
+        tris = primitive_triangles(geom, dims)
+        if tris is None and geom == pb.GEOM_PLANE:
             tris = _plane_triangles(np.array(shape[3]), plane_half_size_m)
-        elif geom == pb.GEOM_MESH:
+        elif tris is None and geom == pb.GEOM_MESH:
             _, verts = pb.getMeshData(body, link, collisionShapeIndex=k, physicsClientId=client)
             # getMeshData gives the vertices in the link's frame already.
             tris, T_local = _hull_triangles(np.array(verts, float), margin), np.eye(4)
-        else:
+        elif tris is None:
             raise ValueError(f"EmbreeCaster: body {body} link {link} has collision geometry type {geom}; "
-                             f"expected a box, a plane or a convex mesh")
+                             f"expected a box, a sphere, a capsule, a plane or a convex mesh")
         out.append(tris @ T_local[:3, :3].T + T_local[:3, 3])
     return np.concatenate(out) if out else np.zeros((0, 3, 3))
 
@@ -135,16 +170,18 @@ def read_stl(path: str | Path) -> np.ndarray:
 
 
 def link_visual_triangles(client: int, body: int, link: int) -> np.ndarray:
-    """The link's visual meshes (STL files) as triangles (T, 3, 3) in its centre-of-mass frame,
-    none if it is drawn fully transparent."""
+    """The link's visual shapes (STL meshes, boxes, spheres, capsules) as triangles (T, 3, 3) in its
+    centre-of-mass frame, none if it is drawn fully transparent."""
     out = []
     for v in pb.getVisualShapeData(body, physicsClientId=client):
         if v[1] != link or v[7][3] == 0:
             continue
-        if v[2] != pb.GEOM_MESH:
-            raise ValueError(f"EmbreeCaster: body {body} link {link} has visual geometry type {v[2]}; expected a mesh")
+        tris = read_stl(v[4].decode()) * np.array(v[3]) if v[2] == pb.GEOM_MESH else primitive_triangles(v[2], np.array(v[3]))
+        if tris is None:
+            raise ValueError(f"EmbreeCaster: body {body} link {link} has visual geometry type {v[2]}; "
+                             f"expected a mesh, a box, a sphere or a capsule")
         T_link_visual = _pose(v[5], v[6])
-        out.append((read_stl(v[4].decode()) * np.array(v[3])) @ T_link_visual[:3, :3].T + T_link_visual[:3, 3])
+        out.append(tris @ T_link_visual[:3, :3].T + T_link_visual[:3, 3])
     if not out:
         return np.zeros((0, 3, 3))
     # Visual frames are given in the URDF link frame; the caster carries links in their centre-of-mass frame.

@@ -29,6 +29,8 @@ from msotq.sim.world_spec import FLOOR_MESH_Z_M, WorldBodies, WorldSpec, boxes_m
 from msotq.types import ImuSample, LidarScan, StereoPair
 
 ALL_SENSORS = frozenset({"lidar", "rgbd", "stereo", "imu"})
+TARGET_REFLECTIVITY = 0.85
+ACTOR_REFLECTIVITY = {"pedestrian": 0.45, "distractor": TARGET_REFLECTIVITY}  # the look-alike's is the target's
 
 
 class BaseMotion(Protocol):
@@ -107,9 +109,10 @@ class Simulation:
         self.sensors = frozenset(sensors)
         self.seed = seed
         self.horizon_s = horizon_s
-        # Independent streams, so that switching a sensor off does not change the others' noise.
+        # Independent streams, so that switching a sensor off does not change the others' noise; a new
+        # stream goes last, which leaves the earlier ones as they were.
         ss = np.random.SeedSequence([seed, 20261213])
-        r_world, r_target, r_lidar, r_rgbd, r_imu = (np.random.default_rng(s) for s in ss.spawn(5))
+        r_world, r_target, r_lidar, r_rgbd, r_imu, r_actors = (np.random.default_rng(s) for s in ss.spawn(6))
         self.client = pb.connect(pb.DIRECT)
         if self.client < 0:
             raise SimError("PyBullet: cannot open a DIRECT client")
@@ -124,19 +127,23 @@ class Simulation:
                                                  self.spec.husky_start_xyyaw[2])
         husky_height_m = self._settled_husky_height()  # before the A1 exists: it would sag meanwhile
         self.a1: RobotHandle = load_a1(self.client, self.spec.a1_start_xyyaw[:2], self.spec.a1_start_xyyaw[2])
-        self.bodies.reflectivity[self.husky.body_id] = 0.85
+        self.bodies.reflectivity[self.husky.body_id] = TARGET_REFLECTIVITY
         # The cameras never see the A1's own body, yet the renderer spends ~100 ms a frame on its
         # meshes: hide them (alpha 0). Rays use collision shapes and are unaffected.
         for link in range(-1, pb.getNumJoints(self.a1.body_id, physicsClientId=self.client)):
             pb.changeVisualShape(self.a1.body_id, link, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client)
         self.bodies.reflectivity[self.a1.body_id] = 0.5
-        self.actors = Actors()
 
         path, route = target_path(self.spec, c.target, r_target, horizon_s)
         self.base_motion: BaseMotion = base_motion or KinematicFollower(
             c.a1_motion, self.spec.a1_start_xyyaw, path, c.physics_rate_hz, horizon_s)
         yield_m = c.target.yield_distance_m if getattr(self.base_motion, "target_waits_for_a1", False) else 0.0
         self.target = TargetMotion(path, route, husky_height_m, yield_distance_m=yield_m)
+        with _quiet_c_stdout():  # the humanoid's URDF makes Bullet print a warning per spherical joint
+            self.actors = Actors(self.client, self.spec, c.actors, c.target, route, husky_height_m, r_actors, horizon_s,
+                                 self.bodies.floor_id)
+        for b, kind in self.actors.body_kinds.items():
+            self.bodies.reflectivity[b] = ACTOR_REFLECTIVITY[kind]
 
         # The A1's imu_link, fixed to the trunk, read off the model once: the IMU's mount unless configured.
         base_pos, base_q = pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)
@@ -155,6 +162,8 @@ class Simulation:
         self.latest_imu: ImuSample | None = None  # the newest IMU sample of the current tick, if any
         # Time spent per component (wall and process CPU; the CPU includes ray-cast threads).
         self.timing_s: dict[str, float] = {k: 0.0 for k in ("physics", "motion", "lidar", "rgbd", "stereo", "imu", "gt")}
+        if self.actors.body_ids:
+            self.timing_s["actors"] = 0.0
         self.timing_cpu_s: dict[str, float] = dict(self.timing_s)
         self._lap_wall = self._lap_cpu = 0.0
 
@@ -167,7 +176,7 @@ class Simulation:
             return PybulletCaster(self.client, SENSOR_RAY_MASK, self.cfg.lidar.ray_threads)
         b = self.bodies
         return EmbreeCaster.from_collision_shapes(self.client, [b.floor_id, *b.wall_ids, *b.block_ids],
-                                                  [self.husky.body_id],
+                                                  [self.husky.body_id, *self.actors.body_ids],
                                                   plane_half_size_m=self.spec.arena_size_m + self.cfg.lidar.max_range_m)
 
     def _camera_caster(self) -> EmbreeCaster | None:
@@ -186,7 +195,7 @@ class Simulation:
         floor_t = np.array(floor_v)[np.reshape(floor_i, (-1, 3))] + [0.0, 0.0, FLOOR_MESH_Z_M]
         return EmbreeCaster.from_visual_shapes(
             self.client, [(floor_t, floor_id), (np.array(box_v)[np.reshape(box_i, (-1, 3))], boxes_id)],
-            [self.husky.body_id])
+            [self.husky.body_id, *self.actors.body_ids])
 
     @property
     def t_s(self) -> float:
@@ -264,6 +273,12 @@ class Simulation:
         self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids)
         self.base_motion.after_step(self, self.t_s)
         lap("motion")
+        if self.actors.body_ids:
+            if a1_xy is None:
+                a1_xy = np.asarray(pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)[0][:2])
+            self.actors.advance(self.dt_s, a1_xy, self.target.pose()[:2, 3])
+            self.actors.apply()
+            lap("actors")
         return SimStep(n, t, imu, scan, rgbd, stereo, gt)
 
     def _lap(self, name: str | None) -> None:

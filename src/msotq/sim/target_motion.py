@@ -1,10 +1,11 @@
 """The Husky target's kinematic motion: A* routes between seeded free waypoints on the inflated grid,
-pruned to line-of-sight legs and driven as a unicycle (cruise, brake, turn in place, stop).
+pruned to line-of-sight legs and driven as a unicycle (gentle: cruise, brake, turn in place, stop).
 """
 
 from __future__ import annotations
 
 import heapq
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,10 +96,25 @@ def prune_path(occupied: np.ndarray, origin: np.ndarray, res_m: float, pts: np.n
     return np.array(out)
 
 
-def plan_route(spec: WorldSpec, waypoints_m: np.ndarray, res_m: float, inflation_m: float) -> np.ndarray:
-    """A polyline (N, 2) through the waypoints around the inflated obstacles; unreachable
-    waypoints are skipped."""
+def keep_out_grid(spec: WorldSpec, res_m: float, inflation_m: float,
+                  discs_m: Sequence[tuple[np.ndarray, float]] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """The inflated occupancy grid and its origin, with the discs ((x, y), radius) marked occupied too."""
     occ, origin = spec.occupancy_grid(res_m, inflation_m)
+    if not discs_m:
+        return occ, origin
+    occ = occ.copy()
+    c = origin[0] + (np.arange(occ.shape[1]) + 0.5) * res_m
+    X, Y = np.meshgrid(c, origin[1] + (np.arange(occ.shape[0]) + 0.5) * res_m)
+    for xy, r in discs_m:
+        occ |= np.hypot(X - xy[0], Y - xy[1]) < r
+    return occ, origin
+
+
+def plan_route(spec: WorldSpec, waypoints_m: np.ndarray, res_m: float, inflation_m: float,
+               keep_out_m: Sequence[tuple[np.ndarray, float]] = ()) -> np.ndarray:
+    """A polyline (N, 2) through the waypoints around the inflated obstacles and the `keep_out_m` discs
+    ((x, y), radius); unreachable waypoints are skipped."""
+    occ, origin = keep_out_grid(spec, res_m, inflation_m, keep_out_m)
     route = [np.asarray(waypoints_m[0], float)]
     for wp in waypoints_m[1:]:
         cells = astar(occ, world_to_cell(route[-1], origin, res_m), world_to_cell(wp, origin, res_m))
@@ -137,10 +153,27 @@ class TimedPath:
         return float(self.t_s[-1])
 
 
-def drive_polyline(route: np.ndarray, yaw0_rad: float, cfg: TargetConfig, rng: np.random.Generator,
+@dataclass(frozen=True)
+class DriveLimits:
+    """How a unicycle drives a polyline: cruise speed range (drawn per leg), limits and stops."""
+
+    speed_range_mps: tuple[float, float]
+    max_accel_mps2: float
+    max_yaw_rate_radps: float
+    stop_probability: float
+    stop_duration_s: tuple[float, float]
+
+    @staticmethod
+    def of_target(cfg: TargetConfig) -> "DriveLimits":
+        return DriveLimits((min(0.3, cfg.max_speed_mps), cfg.max_speed_mps), cfg.max_accel_mps2,
+                           cfg.max_yaw_rate_radps, cfg.stop_probability, cfg.stop_duration_s)
+
+
+def drive_polyline(route: np.ndarray, yaw0_rad: float, cfg: TargetConfig | DriveLimits, rng: np.random.Generator,
                    horizon_s: float) -> TimedPath:
     """Drive the route as a unicycle: turn in place at corners, straight legs with a trapezoidal
     speed profile (cruise speed drawn per leg), random stops at corners, until `horizon_s`."""
+    lim = cfg if isinstance(cfg, DriveLimits) else DriveLimits.of_target(cfg)
     dt = TRAJ_DT_S
     ts, xs, ys, yaws, vs = [0.0], [route[0][0]], [route[0][1]], [yaw0_rad], [0.0]
     yaw = yaw0_rad
@@ -162,25 +195,31 @@ def drive_polyline(route: np.ndarray, yaw0_rad: float, cfg: TargetConfig, rng: n
             continue
         heading = float(np.arctan2(d[1], d[0]))
         dyaw = (heading - yaw + np.pi) % (2 * np.pi) - np.pi
-        if rng.random() < cfg.stop_probability:
-            for _ in range(int(rng.uniform(*cfg.stop_duration_s) / dt)):
+        if rng.random() < lim.stop_probability:
+            for _ in range(int(rng.uniform(*lim.stop_duration_s) / dt)):
                 push(xs[-1], ys[-1], yaw, 0.0)
-        n_turn = int(np.ceil(abs(dyaw) / (cfg.max_yaw_rate_radps * dt)))
+        n_turn = int(np.ceil(abs(dyaw) / (lim.max_yaw_rate_radps * dt)))
         for i in range(1, n_turn + 1):
             push(xs[-1], ys[-1], yaw + dyaw * i / n_turn, 0.0)
         yaw += dyaw
-        cruise = float(rng.uniform(min(0.3, cfg.max_speed_mps), cfg.max_speed_mps))
+        cruise = float(rng.uniform(*lim.speed_range_mps))
         s, v = 0.0, 0.0
         u = d / length
+        a_max = lim.max_accel_mps2
         while s < length - 1e-6:
             remaining = length - s
-            v_brake = np.sqrt(2 * cfg.max_accel_mps2 * remaining)
-            v = min(cruise, v + cfg.max_accel_mps2 * dt, v_brake)
-            v = max(v, min(cfg.max_accel_mps2 * dt, cruise))  # never stall short of the corner
+            v_brake = np.sqrt(2 * a_max * remaining)
+            v = min(cruise, v + a_max * dt, v_brake)
+            v = max(v, min(a_max * dt, cruise))  # never stall short of the corner
             s = min(length, s + v * dt)
             push(*(p0 + u * s), yaw, v)
-    t = np.array(ts)
-    xy = np.column_stack([xs, ys])
+    return timed_path(np.array(ts), np.column_stack([xs, ys]), yaws, vs, horizon_s)
+
+
+def timed_path(t: np.ndarray, xy: np.ndarray, yaws: list[float], vs: list[float], horizon_s: float) -> TimedPath:
+    """The TimedPath of samples every TRAJ_DT_S, held at its end until `horizon_s` if it ends before."""
+    dt = TRAJ_DT_S
+    yaws, vs = list(yaws), list(vs)
     if t[-1] < horizon_s:  # the route ended: wait at its end
         n_more = int(np.ceil((horizon_s - t[-1]) / dt)) + 1
         t = np.concatenate([t, t[-1] + dt * np.arange(1, n_more + 1)])
@@ -202,13 +241,171 @@ def target_path(spec: WorldSpec, cfg: TargetConfig, rng: np.random.Generator, ho
             raise SimError(f"sim.target.scripted_waypoints_m: waypoint {int(np.argmax(bad))} "
                            f"{wps[1:][bad][0].tolist()} is not free of obstacles (clearance {cfg.inflation_m} m)")
     else:
-        n = max(cfg.route_waypoints, int(horizon_s * cfg.max_speed_mps / 6.0) + 2)
+        top_mps = cfg.fast_speed_mps[1] if cfg.profile == "fast" else cfg.max_speed_mps
+        n = max(cfg.route_waypoints, int(horizon_s * top_mps / 6.0) + 2)
         # Clearance a little above the inflation so that each waypoint's cell is free on the grid.
         wps = np.vstack([start, spec.sample_free_points(n, rng, cfg.inflation_m + cfg.grid_resolution_m)])
+    if cfg.profile == "fast":
+        return fast_target_path(spec, cfg, wps, rng, horizon_s)
     route = plan_route(spec, wps, cfg.grid_resolution_m, cfg.inflation_m)
     if len(route) < 2:
         raise SimError(f"world '{spec.scenario}' seed {spec.seed}: no route for the target from {start.tolist()}")
     return drive_polyline(route, spec.husky_start_xyyaw[2], cfg, rng, horizon_s), route
+
+
+# ---------------------------------------------------------------- the fast profile
+
+_FAST_DS_M = 0.02  # arc-length step of the smoothed route
+
+
+def hidden_waypoints(spec: WorldSpec, wps: np.ndarray, clearance_m: float, probability: float,
+                     rng: np.random.Generator) -> np.ndarray:
+    """The waypoints with some (each with `probability`) moved behind a block or inner wall, seen from
+    the waypoint before it, where that spot is free by `clearance_m`."""
+    a = spec.arena_size_m / 2 - 1.0
+    covers = [b for b in spec.boxes if b.kind == "block" or max(abs(b.center_m[0]), abs(b.center_m[1])) < a]
+    out = np.array(wps, float)
+    for k in range(1, len(out)):
+        if not covers or rng.random() >= probability:
+            continue
+        b = covers[int(rng.integers(len(covers)))]
+        c = np.array(b.center_m[:2])
+        away = c - out[k - 1]
+        if np.linalg.norm(away) < 1e-6:
+            continue
+        spot = c + away / np.linalg.norm(away) * (np.hypot(*b.half_extents_m[:2]) + clearance_m + 0.2)
+        if spec.is_free(spot[None], clearance_m)[0]:
+            out[k] = spot
+    return out
+
+
+def onward_waypoints(start: np.ndarray, yaw0_rad: float, pool: np.ndarray, n: int,
+                     max_turn_rad: float = 1.6, min_leg_m: float = 3.0) -> np.ndarray:
+    """`n` waypoints after `start` taken from `pool` in order, each the first left whose bearing turns
+    less than `max_turn_rad` from the last leg and lies `min_leg_m` away (else the first left):
+    a route that drives on rather than doubling back."""
+    out, heading, left = [np.asarray(start, float)], yaw0_rad, list(pool)
+    while len(out) <= n and left:
+        pick = 0
+        for i, q in enumerate(left):
+            d = q - out[-1]
+            turn = abs((np.arctan2(d[1], d[0]) - heading + np.pi) % (2 * np.pi) - np.pi)
+            if turn < max_turn_rad and np.hypot(*d) >= min_leg_m:
+                pick = i
+                break
+        q = left.pop(pick)
+        heading = float(np.arctan2(*(q - out[-1])[::-1]))
+        out.append(q)
+    return np.array(out)
+
+
+def fillet_route(route: np.ndarray, occ: np.ndarray, origin: np.ndarray, res_m: float,
+                 max_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The route with each corner rounded by the widest arc (radius up to `max_radius_m`) whose points
+    stay on free cells: points (M, 2) every _FAST_DS_M and the path's curvature there (M,), 1/m."""
+    pts: list[np.ndarray] = [route[0]]
+    kappa: list[float] = [0.0]
+
+    def line_to(p: np.ndarray) -> None:
+        a = pts[-1]
+        n = int(np.ceil(np.linalg.norm(p - a) / _FAST_DS_M))
+        pts.extend(a + (p - a) * (np.arange(1, n + 1) / n)[:, None])
+        kappa.extend([0.0] * n)
+
+    for k in range(1, len(route) - 1):
+        a, b, c = route[k - 1], route[k], route[k + 1]
+        u0, u1 = (b - a) / np.linalg.norm(b - a), (c - b) / np.linalg.norm(c - b)
+        turn = float(np.arctan2(u0[0] * u1[1] - u0[1] * u1[0], u0 @ u1))
+        if abs(turn) < 1e-3:
+            line_to(b)
+            continue
+        half = np.tan(abs(turn) / 2)
+        t = min(np.linalg.norm(b - pts[-1]), 0.5 * np.linalg.norm(c - b), max_radius_m * half)
+        while True:  # the widest free arc, down to a 5 cm corner
+            p0, r = b - u0 * t, t / half
+            normal = np.array([-u0[1], u0[0]]) * np.sign(turn)
+            centre = p0 + normal * r
+            n = max(2, int(np.ceil(r * abs(turn) / _FAST_DS_M)))
+            phi = np.linspace(0.0, turn, n + 1)[1:]
+            start = p0 - centre
+            cs, sn = np.cos(phi), np.sin(phi)
+            arc = centre + np.column_stack([start[0] * cs - start[1] * sn, start[0] * sn + start[1] * cs])
+            if t <= 0.05 or segment_free_points(occ, origin, res_m, arc):
+                break
+            t *= 0.7
+        line_to(p0)
+        pts.extend(arc)
+        kappa.extend([1.0 / r] * len(arc))
+    line_to(route[-1])
+    return np.array(pts), np.array(kappa)
+
+
+def segment_free_points(occ: np.ndarray, origin: np.ndarray, res_m: float, pts: np.ndarray) -> bool:
+    """Whether every point (N, 2) lies on a free cell inside the grid."""
+    ij = np.floor((pts - origin) / res_m).astype(int)
+    ny, nx = occ.shape
+    if np.any(ij < 0) or np.any(ij[:, 0] >= nx) or np.any(ij[:, 1] >= ny):
+        return False
+    return not bool(occ[ij[:, 1], ij[:, 0]].any())
+
+
+def drive_smooth(pts: np.ndarray, kappa: np.ndarray, leg_speed_mps: np.ndarray, yaw0_rad: float,
+                 cfg: TargetConfig, horizon_s: float) -> TimedPath:
+    """Drive the smoothed route: speed capped by the leg's cruise speed, v^2 * curvature and
+    v * curvature (lateral acceleration, yaw rate), with the acceleration limit both ways; a turn in
+    place only at the start, toward the route's first heading."""
+    ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    with np.errstate(divide="ignore"):
+        v_cap = np.minimum.reduce([leg_speed_mps, np.sqrt(cfg.fast_lateral_accel_mps2 / kappa),
+                                   cfg.max_yaw_rate_radps / kappa])
+    v_cap[0] = v_cap[-1] = 0.0
+    a = cfg.max_accel_mps2
+    for i in range(1, len(v_cap)):  # accelerate forward, brake backward
+        v_cap[i] = min(v_cap[i], np.sqrt(v_cap[i - 1] ** 2 + 2 * a * ds[i - 1]))
+    for i in range(len(v_cap) - 2, -1, -1):
+        v_cap[i] = min(v_cap[i], np.sqrt(v_cap[i + 1] ** 2 + 2 * a * ds[i]))
+    v_mid = np.maximum((v_cap[1:] + v_cap[:-1]) / 2, 1e-3)
+    heading = np.unwrap(np.arctan2(*np.diff(pts, axis=0).T[::-1]))
+    # A segment takes its length at speed, or the turn onto it at the yaw rate limit if longer (a sharp
+    # corner, or a reversal, turns nearly in place).
+    turn_s = np.abs(np.diff(heading, prepend=heading[0])) / cfg.max_yaw_rate_radps
+    t_pts = np.concatenate([[0.0], np.cumsum(np.maximum(ds / v_mid, turn_s))])
+    heading = np.concatenate([heading[:1], heading])
+    dyaw = (heading[0] - yaw0_rad + np.pi) % (2 * np.pi) - np.pi
+    t_turn = abs(dyaw) / cfg.max_yaw_rate_radps
+    heading += (yaw0_rad + dyaw) - heading[0]
+    t = np.arange(0.0, min(horizon_s + TRAJ_DT_S, t_turn + t_pts[-1]), TRAJ_DT_S)
+    tr = np.clip(t - t_turn, 0.0, None)
+    xy = np.column_stack([np.interp(tr, t_pts, pts[:, 0]), np.interp(tr, t_pts, pts[:, 1])])
+    yaw = np.where(t < t_turn, yaw0_rad + dyaw * t / max(t_turn, 1e-9), np.interp(tr, t_pts, heading))
+    v = np.interp(tr, t_pts, v_cap) * (t >= t_turn)
+    return timed_path(t, xy, list(yaw), list(v), horizon_s)
+
+
+def fast_target_path(spec: WorldSpec, cfg: TargetConfig, wps: np.ndarray, rng: np.random.Generator,
+                     horizon_s: float) -> tuple[TimedPath, np.ndarray]:
+    """The fast profile: waypoints partly behind cover, an A* route with extra clearance whose corners
+    are rounded within the planner's inflation, driven with curvature-limited speed and no stops."""
+    res, infl = cfg.grid_resolution_m, cfg.inflation_m
+    if not cfg.scripted_waypoints_m:
+        pool = np.vstack([wps[1:], spec.sample_free_points(2 * len(wps), rng, infl + res)])
+        wps = onward_waypoints(wps[0], spec.husky_start_xyyaw[2], pool, len(wps) - 1)
+        wps = hidden_waypoints(spec, wps, infl + cfg.fast_corner_margin_m + res, cfg.fast_hide_probability, rng)
+    route = plan_route(spec, wps, res, infl + cfg.fast_corner_margin_m)
+    if len(route) < 3:  # the extra clearance closed every passage
+        route = plan_route(spec, wps, res, infl)
+    if len(route) < 2:
+        raise SimError(f"world '{spec.scenario}' seed {spec.seed}: no route for the target from {wps[0].tolist()}")
+    occ, origin = spec.occupancy_grid(res, infl)
+    v_top = cfg.fast_speed_mps[1]
+    pts, kappa = fillet_route(route, occ, origin, res, v_top**2 / cfg.fast_lateral_accel_mps2)
+    # A cruise speed per leg of the planned route, drawn in order, held along the leg's points.
+    cruise = rng.uniform(*cfg.fast_speed_mps, size=len(route))
+    s_pts = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    s_route = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
+    leg = np.clip(np.searchsorted(s_route, s_pts * s_route[-1] / max(s_pts[-1], 1e-9), side="right") - 1,
+                  0, len(route) - 1)
+    return drive_smooth(pts, kappa, cruise[leg], spec.husky_start_xyyaw[2], cfg, horizon_s), route
 
 
 class TargetMotion:
@@ -224,23 +421,30 @@ class TargetMotion:
         self.yield_distance_m = yield_distance_m
         self.clock_s = 0.0
         self.yielded_s = 0.0  # simulated time spent waiting for the A1
+        self._at = path.at  # (x, y, yaw) at a route time
 
     def advance(self, dt_s: float, a1_xy_m: np.ndarray | None = None) -> None:
         """Move the route clock on by `dt_s`, unless that step closes in on (or turns beside)
         an A1 within the yield distance."""
+        others = [(a1_xy_m, self.yield_distance_m)] if a1_xy_m is not None and self.yield_distance_m > 0.0 else []
+        self.advance_among(dt_s, others)
+
+    def advance_among(self, dt_s: float, others: Sequence[tuple[np.ndarray, float]]) -> None:
+        """Move the route clock on by `dt_s`, unless that step closes in on (or turns beside) one of
+        the `others` ((x, y), distance to keep)."""
         nxt = self.clock_s + dt_s
-        if a1_xy_m is not None and self.yield_distance_m > 0.0:
-            x0, y0, yaw0 = self.path.at(self.clock_s)
-            x1, y1, yaw1 = self.path.at(nxt)
-            d0 = float(np.hypot(x0 - a1_xy_m[0], y0 - a1_xy_m[1]))
-            d1 = float(np.hypot(x1 - a1_xy_m[0], y1 - a1_xy_m[1]))
-            # A turn in place keeps d constant but sweeps the Husky's corners (0.6 m from its
-            # centre): inside the yield distance only a step that opens the gap is taken.
-            near = min(d0, d1) < self.yield_distance_m
+        if others:
+            x0, y0, yaw0 = self._at(self.clock_s)
+            x1, y1, yaw1 = self._at(nxt)
             moving = abs(x1 - x0) + abs(y1 - y0) > 1e-9 or abs(yaw1 - yaw0) > 1e-9
-            if near and moving and d1 <= d0 + 1e-6:
-                self.yielded_s += dt_s
-                return
+            for xy, keep_m in others:
+                d0 = float(np.hypot(x0 - xy[0], y0 - xy[1]))
+                d1 = float(np.hypot(x1 - xy[0], y1 - xy[1]))
+                # A turn in place keeps d constant but sweeps the Husky's corners (0.6 m from its
+                # centre): inside the yield distance only a step that opens the gap is taken.
+                if min(d0, d1) < keep_m and moving and d1 <= d0 + 1e-6:
+                    self.yielded_s += dt_s
+                    return
         self.clock_s = nxt
 
     def pose(self, t_s: float | None = None) -> np.ndarray:

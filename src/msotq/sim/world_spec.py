@@ -16,6 +16,9 @@ from msotq.config.sim import WorldConfig
 WALL_THICKNESS_M = 0.2
 FLOOR_THICKNESS_M = 0.02
 
+# Scenarios that reuse another's walls and blocks (they differ in what moves: SCENARIO_PRESETS).
+SCENARIO_LAYOUT = {"crowd": "default"}
+
 FLOOR_MESH_Z_M = 1e-3  # the floor's visual mesh sits this far above the collision plane (no z-fighting)
 
 
@@ -154,9 +157,10 @@ def _random_blocks(rng: np.random.Generator, n: int, cfg: WorldConfig, walls: li
 
 
 def build_world_spec(cfg: WorldConfig, seed: int) -> WorldSpec:
-    """The arena for `cfg.scenario` (default, corridor, blocks, open) and `seed`: walls, boxes, and the
-    A1 near the west wall facing east with the Husky `start_distance` ahead of it."""
-    rng = np.random.default_rng([seed, _scenario_code(cfg.scenario)])
+    """The arena for `cfg.scenario` (default, corridor, blocks, open; crowd is default's layout) and `seed`:
+    walls, boxes, and the A1 near the west wall facing east with the Husky `start_distance` ahead of it."""
+    layout = SCENARIO_LAYOUT.get(cfg.scenario, cfg.scenario)
+    rng = np.random.default_rng([seed, _scenario_code(layout)])
     a = cfg.arena_size_m
     hgt, seg = cfg.wall_height_m, cfg.wall_segment_m
     walls = _perimeter(a, hgt, seg)
@@ -164,12 +168,12 @@ def build_world_spec(cfg: WorldConfig, seed: int) -> WorldSpec:
     husky_xy = a1_xy + np.array([3.0, 0.0])
     keep = [a1_xy, husky_xy, (a1_xy + husky_xy) / 2]
     n_blocks = cfg.n_blocks
-    if cfg.scenario == "default":
+    if layout == "default":
         # Two interior walls with gaps, so the target can pass behind them.
         q = a / 4
         walls += _segmented_wall(np.array([-q * 0.3, q * 0.4]), np.array([-q * 0.3, a / 2]), hgt, seg)
         walls += _segmented_wall(np.array([q, -a / 2]), np.array([q, -q * 0.6]), hgt, seg)
-    elif cfg.scenario == "corridor":
+    elif layout == "corridor":
         w = 1.5  # half width of the corridor along x
         for y in (-w, w):
             # Each corridor wall has two door openings of 2 m.
@@ -177,12 +181,12 @@ def build_world_spec(cfg: WorldConfig, seed: int) -> WorldSpec:
             for x0, x1 in ((xs[0], xs[1]), (xs[2], xs[3]), (xs[4], xs[5])):
                 walls += _segmented_wall(np.array([x0, y]), np.array([x1, y]), hgt, seg)
         n_blocks = max(2, n_blocks // 3)
-    elif cfg.scenario == "blocks":
+    elif layout == "blocks":
         n_blocks = 2 * n_blocks
-    elif cfg.scenario == "open":
+    elif layout == "open":
         n_blocks = min(3, n_blocks)
     blocks = _random_blocks(rng, n_blocks, cfg, walls, a, keep, cfg.start_clearance_m)
-    if cfg.scenario == "corridor":
+    if layout == "corridor":
         # Blocks only in the side rooms: one in the corridor could close it to the Husky.
         blocks = [b for b in blocks if np.all(np.abs(b.footprint_xy()[:, 1]) > 1.5)]
     return WorldSpec(cfg.scenario, seed, a, tuple(walls), tuple(blocks),
