@@ -105,11 +105,13 @@ def test_gait_swings_in_phase_with_distance_and_rests_when_standing() -> None:
     assert hip.max() > 0.4 and hip.min() < -0.4 and abs(hip[0] - hip[-1]) < 1e-9  # one cycle per stride
 
 
-def test_a_pedestrian_in_view_appears_in_the_scan_and_the_segmentation() -> None:
+@pytest.mark.parametrize("backend,depth_by_rays", [("pybullet", False), ("embree", True)])
+def test_a_pedestrian_in_view_appears_in_the_scan_and_the_segmentation(backend: str, depth_by_rays: bool) -> None:
     """A pedestrian crossing 2 m ahead of the A1: LiDAR points land on it, the RGB-D segmentation shows
-    its body id (not the target's), and the target keeps its own id."""
-    cfg = load_config(overrides={"sim": {"actors": {"n_pedestrians": 1, "stop_probability": 0.0,
-                                                   "scripted_routes_m": [[[-6.3, 1.2], [-6.3, -0.9]]]}}})
+    its body id (not the target's), and the target keeps its own id; on both backends."""
+    cfg = load_config(overrides={"sim": {"backend": backend, "rgbd": {"depth_by_rays": depth_by_rays},
+                                         "actors": {"n_pedestrians": 1, "stop_probability": 0.0,
+                                                    "scripted_routes_m": [[[-6.3, 1.2], [-6.3, -0.9]]]}}})
     with Simulation(cfg, seed=1, horizon_s=2.0, sensors=frozenset({"lidar", "rgbd"})) as sim:
         ped = sim.actors.body_ids[0]
         assert sim.actors.body_kinds == {ped: "pedestrian"} and ped != sim.husky.body_id

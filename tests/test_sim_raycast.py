@@ -196,3 +196,54 @@ def test_a_hidden_target_is_hidden_from_both_casters(sim: Simulation) -> None:
         hider.set_hidden(False)
     for caster in casters:
         assert np.sum(caster.cast(T[:3, 3], d, c.min_range_m, c.max_range_m).body_id == sim.husky.body_id) > 100
+
+
+@pytest.fixture(scope="module")
+def crowd_sim():
+    """A pedestrian crossing 2 m ahead of the A1 and the look-alike Husky behind it, on their scripted routes."""
+    over = {"n_pedestrians": 1, "distractor": True, "stop_probability": 0.0,
+            "scripted_routes_m": [[[-6.3, 0.6], [-6.3, -0.9]], [[-3.0, 2.5], [0.0, 2.5]]]}
+    s = Simulation(load_config(overrides={"sim": {"actors": over}}), seed=1, horizon_s=5.0, sensors=frozenset())
+    for _ in range(300):  # 0.6 s: the pedestrian is in mid-stride
+        s.step()
+    yield s
+    s.close()
+
+
+def test_lidar_sweep_with_a_pedestrian_agrees_with_pybullet(crowd_sim: Simulation) -> None:
+    """The walker's spheres and capsules, triangulated, and the look-alike: hit or miss agrees on 99.9 %
+    of a sweep, body ids on 99.9 % of the common hits; on the walker, ranges within 1 mm on 80 % of rays
+    and 5 mm on 99 % (near grazing both are off the exact sphere by mm: Bullet's GJK cast, Embree's facets)."""
+    sim = crowd_sim
+    c = sim.cfg.lidar
+    T = sim.ground_truth().T_world_lidar
+    d = lidar_directions(c.n_beams, c.vertical_fov_deg, c.azimuth_steps).reshape(-1, 3) @ T[:3, :3].T
+    b = sim.bodies
+    moving = [sim.husky.body_id, *sim.actors.body_ids]
+    embree = EmbreeCaster.from_collision_shapes(sim.client, [b.floor_id, *b.wall_ids, *b.block_ids], moving,
+                                                reach_m=sim.actors.reach_m)
+    ref = PybulletCaster(sim.client, SENSOR_RAY_MASK).cast(T[:3, 3], d, c.min_range_m, c.max_range_m)
+    emb = embree.cast(T[:3, 3], d, c.min_range_m, c.max_range_m)
+    ped, look_alike = sim.actors.body_ids
+    assert abs(pb.getJointState(ped, sim.actors.bodies[0].swing_joint_ids[0], physicsClientId=sim.client)[0]) > 0.05
+    assert np.sum(ref.body_id == ped) > 200 and np.sum(ref.body_id == look_alike) > 50
+    assert np.mean(ref.hit == emb.hit) >= 0.999
+    both = ref.hit & emb.hit
+    assert np.mean(ref.body_id[both] == emb.body_id[both]) >= 0.999
+    on_ped = both & (ref.body_id == ped) & (emb.body_id == ped)
+    err = np.abs(ref.range_m[on_ped] - emb.range_m[on_ped])
+    assert np.mean(err <= 1e-3) >= 0.8 and np.mean(err <= 5e-3) >= 0.99
+
+
+def test_camera_segmentation_with_a_pedestrian_agrees_with_the_renderer(crowd_sim: Simulation) -> None:
+    """Embree over the walker's visual spheres, capsules and boxes against the tiny renderer's mask."""
+    sim = crowd_sim
+    rc = sim.cfg.rgbd
+    info = camera_info(rc.width, rc.height, rc.hfov_deg, "cam_rgbd")
+    T = sim.ground_truth().T_world_cam_rgbd
+    _, d_ref, s_ref = render(sim.client, info, T, rc.near_m, RENDER_FAR_M)
+    d_emb, s_emb = cast_depth(sim.visual_caster(), info, pixel_rays(info), T, rc.near_m, RENDER_FAR_M)
+    ped = sim.actors.body_ids[0]
+    assert np.sum(s_ref == ped) > 1000
+    assert np.mean(s_ref == s_emb) >= 0.995
+    assert np.sum((s_ref == ped) & (s_emb == ped)) >= 0.97 * np.sum(s_ref == ped)

@@ -24,6 +24,7 @@ KNEE_FLEX_RAD = 0.7
 SHOULDER_SWING_RAD = 0.35
 ELBOW_FLEX_RAD = 0.35
 PEDESTRIAN_REF_MPS = 1.3
+PEDESTRIAN_REACH = 0.7  # of its height, about the pelvis: the soles lie 0.55 of it away, head and hands nearer
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,9 @@ class Actors:
             self.motions.append(motion)
         self.body_ids: tuple[int, ...] = tuple(b.body_id for b in self.bodies)
         self.body_kinds: dict[int, str] = dict(zip(self.body_ids, self.kinds))
+        # A sphere about a pedestrian's base (its pelvis) that holds it at any phase of its gait.
+        self.reach_m: dict[int, float] = {b.body_id: PEDESTRIAN_REACH * cfg.pedestrian_height_m
+                                          for b in self.bodies if isinstance(b, Pedestrian)}
         self.apply()
 
     def _limits(self, kind: str, tc: TargetConfig) -> tuple[DriveLimits, float]:

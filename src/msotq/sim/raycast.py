@@ -99,7 +99,7 @@ def _plane_triangles(normal: np.ndarray, half_size_m: float) -> np.ndarray:
     return np.array([[c[0], c[1], c[2]], [c[0], c[2], c[3]]])
 
 
-def capsule_triangles(radius_m: float, length_m: float, n_az: int = 24, n_cap: int = 6) -> np.ndarray:
+def capsule_triangles(radius_m: float, length_m: float, n_az: int = 48, n_cap: int = 12) -> np.ndarray:
     """Outward triangles (T, 3, 3) of a capsule along z (a cylinder `length_m` long capped by hemispheres;
     a sphere at length 0), inscribed in it with `n_az` steps round and `n_cap` rings per cap."""
     el = np.concatenate([np.linspace(-np.pi / 2, 0.0, n_cap + 1), np.linspace(0.0, np.pi / 2, n_cap + 1)])
@@ -287,9 +287,12 @@ class EmbreeCaster:
     each link of a moving one in a scene of its own frame that its rays are carried into (an instance)."""
 
     def __init__(self, client: int, static: list[tuple[np.ndarray, int, int]],
-                 moving: dict[int, list[tuple[int, np.ndarray]]], pass_back_faces: bool = True) -> None:
+                 moving: dict[int, list[tuple[int, np.ndarray]]], pass_back_faces: bool = True,
+                 reach_m: dict[int, float] | None = None) -> None:
         """`static`: (triangles (T, 3, 3) in the world, body, link); `moving`: per body, (link,
-        triangles in the link's centre-of-mass frame). `pass_back_faces`: as Bullet's ray test does."""
+        triangles in the link's centre-of-mass frame). `pass_back_faces`: as Bullet's ray test does.
+        `reach_m`: for a body whose limbs swing, a radius about its base that holds it in any pose."""
+        reach_m = reach_m or {}
         self.client = client
         self.hidden: set[int] = set()  # moving bodies the rays pass through (a hidden target)
         static = [(t, b, k) for t, b, k in static if len(t)]
@@ -316,12 +319,14 @@ class EmbreeCaster:
             c = np.mean([p for p, _ in pts_base], axis=0)
             # Joints move links within their own spheres (wheels spin about their centres).
             r = max(float(np.linalg.norm(p - c)) + rad for p, rad in pts_base)
+            if b in reach_m:
+                c, r = np.zeros(3), reach_m[b]
             self._moving.append(_MovingBody(b, tuple(links), tuple(scenes), np.array([s[0] for s in spheres]),
                                             np.array([s[1] for s in spheres]), (c, r)))
 
     @staticmethod
     def from_collision_shapes(client: int, static_bodies: list[int], moving_bodies: list[int],
-                              plane_half_size_m: float = 500.0) -> "EmbreeCaster":
+                              plane_half_size_m: float = 500.0, reach_m: dict[int, float] | None = None) -> "EmbreeCaster":
         """The bodies' collision shapes, as Bullet's ray test sees them."""
         static = []
         for b in static_bodies:
@@ -330,16 +335,17 @@ class EmbreeCaster:
                 static.append((t @ T[:3, :3].T + T[:3, 3], b, k))
         moving = {b: [(k, link_triangles(client, b, k, plane_half_size_m))
                       for k in range(-1, pb.getNumJoints(b, physicsClientId=client))] for b in moving_bodies}
-        return EmbreeCaster(client, static, moving)
+        return EmbreeCaster(client, static, moving, reach_m=reach_m)
 
     @staticmethod
     def from_visual_shapes(client: int, static_meshes: list[tuple[np.ndarray, int]],
-                           moving_bodies: list[int]) -> "EmbreeCaster":
+                           moving_bodies: list[int], reach_m: dict[int, float] | None = None) -> "EmbreeCaster":
         """What the renderer draws: `static_meshes` (world triangles, body) and the moving bodies'
         visual meshes; every face counts, front or back, as in the tiny renderer."""
         moving = {b: [(k, link_visual_triangles(client, b, k))
                       for k in range(-1, pb.getNumJoints(b, physicsClientId=client))] for b in moving_bodies}
-        return EmbreeCaster(client, [(t, b, -1) for t, b in static_meshes], moving, pass_back_faces=False)
+        return EmbreeCaster(client, [(t, b, -1) for t, b in static_meshes], moving, pass_back_faces=False,
+                            reach_m=reach_m)
 
     def _link_poses(self, m: _MovingBody, base_pose: tuple) -> list[tuple[np.ndarray, np.ndarray]]:
         """(R, p) of each of the body's links in the world, the base's from `base_pose` (pos, quat)."""

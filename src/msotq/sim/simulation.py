@@ -176,7 +176,7 @@ class Simulation:
             return PybulletCaster(self.client, SENSOR_RAY_MASK, self.cfg.lidar.ray_threads)
         b = self.bodies
         return EmbreeCaster.from_collision_shapes(self.client, [b.floor_id, *b.wall_ids, *b.block_ids],
-                                                  [self.husky.body_id, *self.actors.body_ids],
+                                                  [self.husky.body_id, *self.actors.body_ids], reach_m=self.actors.reach_m,
                                                   plane_half_size_m=self.spec.arena_size_m + self.cfg.lidar.max_range_m)
 
     def _camera_caster(self) -> EmbreeCaster | None:
@@ -195,7 +195,7 @@ class Simulation:
         floor_t = np.array(floor_v)[np.reshape(floor_i, (-1, 3))] + [0.0, 0.0, FLOOR_MESH_Z_M]
         return EmbreeCaster.from_visual_shapes(
             self.client, [(floor_t, floor_id), (np.array(box_v)[np.reshape(box_i, (-1, 3))], boxes_id)],
-            [self.husky.body_id, *self.actors.body_ids])
+            [self.husky.body_id, *self.actors.body_ids], self.actors.reach_m)
 
     @property
     def t_s(self) -> float:
