@@ -132,15 +132,20 @@ def main() -> None:
     ap.add_argument("--backend", choices=["both", "pybullet", "embree"], default="both")
     ap.add_argument("--record", action="store_true", help="also time record_run (writes a bag to a temp dir)")
     ap.add_argument("--scenario", default="default", help="world scenario (crowd: 4 pedestrians and the look-alike)")
+    ap.add_argument("--actor-rate-hz", type=float, default=None, help="sim.actors.update_rate_hz (default: the config's)")
     args = ap.parse_args()
-    cfg = load_config(overrides={"sim": {"world": {"scenario": args.scenario}}})
+    over: dict = {"world": {"scenario": args.scenario}}
+    if args.actor_rate_hz is not None:
+        over["actors"] = {"update_rate_hz": args.actor_rate_hz}
+    cfg = load_config(overrides={"sim": over})
     backends = ["pybullet", "embree"] if args.backend == "both" else [args.backend]
     runs = {}
     for b in backends:
         cfg_b = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"backend": b})})
         runs[b] = run_backend(cfg_b, args.duration, args.record)
         print_backend(runs[b])
-    results: dict = {"duration_s": args.duration, "scenario": args.scenario, "backends": runs}
+    results: dict = {"duration_s": args.duration, "scenario": args.scenario,
+                     "actor_rate_hz": cfg.sim.actors.update_rate_hz, "backends": runs}
     if len(runs) == 2:
         py, em = runs["pybullet"], runs["embree"]
         results["lidar_cpu_embree_over_pybullet"] = em["lidar_cpu_per_sim_s"] / py["lidar_cpu_per_sim_s"]
@@ -150,6 +155,8 @@ def main() -> None:
             ["whole simulator", py["cpu_per_sim_s"], em["cpu_per_sim_s"], results["total_cpu_embree_over_pybullet"]],
         ]))
     name = "sim_rates" if args.scenario == "default" else f"sim_rates_{args.scenario}"
+    if args.actor_rate_hz is not None:
+        name += f"_actors{args.actor_rate_hz:g}hz"
     print(f"\nsaved {save_results(name, results)}")
 
 

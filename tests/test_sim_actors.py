@@ -84,12 +84,16 @@ def test_actors_are_deterministic_per_seed() -> None:
 
 def test_no_actors_by_default_and_the_crowd_preset() -> None:
     """By default there are no actors; `crowd` implies 4 pedestrians, the distractor and the fast
-    target on default's layout, under any setting given explicitly."""
+    target on default's layout, in place of defaults but under any other value given."""
     assert load_config().sim.actors.n_pedestrians == 0 and not load_config().sim.actors.distractor
     crowd = load_config(overrides={"sim": {"world": {"scenario": "crowd"}}}).sim
     assert (crowd.actors.n_pedestrians, crowd.actors.distractor, crowd.target.profile) == (4, True, "fast")
     mixed = load_config(overrides={"sim": {"world": {"scenario": "crowd"}, "actors": {"n_pedestrians": 1}}}).sim
     assert (mixed.actors.n_pedestrians, mixed.actors.distractor) == (1, True)
+    # A dumped config holds every default: the preset still takes their place.
+    dumped = load_config().model_dump(mode="json")
+    dumped["sim"]["world"]["scenario"] = "crowd"
+    assert load_config(overrides=dumped).sim.actors.n_pedestrians == 4
     a, b = build_world_spec(crowd.world, 7), build_world_spec(load_config().sim.world, 7)
     assert a.blocks == b.blocks and a.walls == b.walls
     with Simulation(load_config(), seed=1, horizon_s=1.0, sensors=frozenset()) as sim:

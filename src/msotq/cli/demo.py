@@ -11,7 +11,7 @@ import typer
 def demo(
     out: Path = typer.Option(Path("out/demo"), "--out", "-o", help="Output folder."),
     duration: float = typer.Option(60.0, help="Simulated seconds."),
-    scenario: str = typer.Option("default", help="default | corridor | blocks | open"),
+    scenario: str = typer.Option("default", help="default | corridor | blocks | open | crowd"),
     seed: int = typer.Option(1, help="World and route seed."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
     record: bool = typer.Option(False, "--record", help="Also write run.rrd (rerun) and bag/ (ROS 2 MCAP)."),

@@ -14,7 +14,7 @@ app = typer.Typer(no_args_is_help=True, help="Simulated world and recordings.")
 
 @app.command("record")
 def record(
-    scenario: str = typer.Option("default", help="default | corridor | blocks | open"),
+    scenario: str = typer.Option("default", help="default | corridor | blocks | open | crowd"),
     seed: int = typer.Option(1, help="World and route seed."),
     duration: float = typer.Option(20.0, help="Simulated seconds."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
@@ -56,7 +56,7 @@ def record(
 def preview(
     out: Path = typer.Option(Path("out/preview"), "--out", "-o", help="Output folder."),
     duration: float = typer.Option(15.0, help="Simulated seconds."),
-    scenario: str = typer.Option("default", help="default | corridor | blocks | open"),
+    scenario: str = typer.Option("default", help="default | corridor | blocks | open | crowd"),
     seed: int = typer.Option(1, help="World and route seed."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config overrides."),
 ) -> None:

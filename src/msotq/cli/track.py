@@ -11,7 +11,7 @@ from msotq.cli.common import check_duration, prepare_out_dir
 
 
 def track(
-    scenario: str = typer.Option("default", help="default | corridor | blocks | open"),
+    scenario: str = typer.Option("default", help="default | corridor | blocks | open | crowd"),
     seed: int = typer.Option(1, help="World and route seed."),
     duration: float = typer.Option(60.0, help="Simulated seconds."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),

@@ -129,6 +129,9 @@ class ActorsConfig(Section):
     """Moving actors beside the target: pedestrians (PyBullet's humanoid) and a look-alike Husky."""
 
     n_pedestrians: int = Field(0, ge=0, le=6, description="Number of walking pedestrians.")
+    update_rate_hz: float = Field(
+        100.0, gt=0, description="Rate the actors are moved at, Hz (at most the physics rate): 1.5 cm "
+                                 "steps at 1.5 m/s, a fifth of the cost of every 500 Hz tick.")
     pedestrian_speed_mps: tuple[float, float] = Field(
         (0.8, 1.5), description="Range (min, max) of a pedestrian's walking speed, drawn per leg, m/s.")
     pedestrian_accel_mps2: float = Field(1.0, gt=0, description="Pedestrians' acceleration limit, m/s^2.")
@@ -251,7 +254,8 @@ class SimConfig(Section):
     @model_validator(mode="before")
     @classmethod
     def _scenario_presets(cls, data: Any) -> Any:
-        """A scenario's presets (SCENARIO_PRESETS) under the settings given explicitly."""
+        """A scenario's presets (SCENARIO_PRESETS) in place of settings left at their defaults (a dumped
+        config holds every default), under any other value given."""
         if not isinstance(data, dict):
             return data
         world = data.get("world")
@@ -263,7 +267,9 @@ class SimConfig(Section):
         for section, values in preset.items():
             given = out.get(section, {})
             if isinstance(given, dict):  # a section given as a model is taken as it is
-                out[section] = {**values, **given}
+                fields = cls.model_fields[section].annotation.model_fields
+                out[section] = {**given, **{k: v for k, v in values.items()
+                                            if k not in given or given[k] == fields[k].default}}
         return out
 
 

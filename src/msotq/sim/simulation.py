@@ -162,6 +162,7 @@ class Simulation:
         self.latest_imu: ImuSample | None = None  # the newest IMU sample of the current tick, if any
         # Time spent per component (wall and process CPU; the CPU includes ray-cast threads).
         self.timing_s: dict[str, float] = {k: 0.0 for k in ("physics", "motion", "lidar", "rgbd", "stereo", "imu", "gt")}
+        self._actors_due_s = 0.0  # simulated time the actors have still to be moved on by
         if self.actors.body_ids:
             self.timing_s["actors"] = 0.0
         self.timing_cpu_s: dict[str, float] = dict(self.timing_s)
@@ -274,10 +275,13 @@ class Simulation:
         self.base_motion.after_step(self, self.t_s)
         lap("motion")
         if self.actors.body_ids:
-            if a1_xy is None:
-                a1_xy = np.asarray(pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)[0][:2])
-            self.actors.advance(self.dt_s, a1_xy, self.target.pose()[:2, 3])
-            self.actors.apply()
+            self._actors_due_s += self.dt_s
+            if fire_ticks(c.actors.update_rate_hz, c.physics_rate_hz, self.tick):
+                if a1_xy is None:
+                    a1_xy = np.asarray(pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)[0][:2])
+                self.actors.advance(self._actors_due_s, a1_xy, self.target.pose()[:2, 3])
+                self.actors.apply()
+                self._actors_due_s = 0.0
             lap("actors")
         return SimStep(n, t, imu, scan, rgbd, stereo, gt)
 
