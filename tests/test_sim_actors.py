@@ -131,3 +131,21 @@ def test_a_pedestrian_in_view_appears_in_the_scan_and_the_segmentation(backend: 
         xy = sim.actors.positions_xy()[0]
         on_ped = (np.linalg.norm(pts_w[:, :2] - xy, axis=1) < 0.5) & (pts_w[:, 2] > 0.1)
         assert on_ped.sum() > 50
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_distractor_passes_near_the_target(seed: int) -> None:
+    """On their routes (yields aside) the look-alike comes within 2.5 m of the target in 120 s and spends
+    a few per cent of the time within 3 m: near enough to pass beside it and between it and the A1."""
+    cfg = _sim_cfg(n_pedestrians=0)
+    spec = build_world_spec(cfg.world, seed)
+    target, route = target_path(spec, cfg.target, np.random.default_rng(seed), 120.0)
+    client = pb.connect(pb.DIRECT)
+    try:
+        actors = Actors(client, spec, cfg.actors, cfg.target, route, 0.2, np.random.default_rng([seed, 7]), 120.0)
+        t = np.arange(0.0, 120.0, 0.1)
+        gap = np.hypot(*(np.array([actors.motions[0].path.at(x)[:2] for x in t])
+                         - np.array([target.at(x)[:2] for x in t])).T)
+        assert gap.min() < 2.5 and np.mean(gap < 3.0) > 0.02
+    finally:
+        pb.disconnect(client)
