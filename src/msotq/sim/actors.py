@@ -1,5 +1,5 @@
-"""Moving actors beside the target: pedestrians (PyBullet's humanoid, moved kinematically each physics
-tick with a leg and arm swing) and a look-alike Husky, each on a seeded route planned like the target's.
+"""Moving actors beside the target: pedestrians (PyBullet's humanoid as a walker, posed kinematically
+with a leg and arm swing) and a look-alike Husky, each on a seeded route planned like the target's.
 """
 
 from __future__ import annotations
