@@ -149,3 +149,28 @@ def test_the_distractor_passes_near_the_target(seed: int) -> None:
         assert gap.min() < 2.5 and np.mean(gap < 3.0) > 0.02
     finally:
         pb.disconnect(client)
+
+
+def test_actors_mostly_keep_apart_and_never_hold_the_target_long() -> None:
+    """20 s of `crowd` with the A1 following the target: footprints (pedestrian 0.3 m, Husky 0.6 m radius)
+    overlap on under 15 % of samples (only in a squeeze after a standoff), and the actors hold the target
+    up for under a quarter of the time, never longer than a standoff at a stretch."""
+    from msotq.sim.actors import SQUEEZE_S, STANDOFF_S
+
+    cfg = load_config(overrides={"sim": {"world": {"scenario": "crowd"}}})
+    with Simulation(cfg, seed=2, horizon_s=21.0, sensors=frozenset()) as sim:
+        r = np.array([0.3 if k == "pedestrian" else 0.6 for k in sim.actors.kinds] + [0.6])
+        overlap, samples, stretch, longest = 0, 0, 0.0, 0.0
+        for tick in range(int(20.0 / sim.dt_s)):
+            sim.step()
+            stretch = stretch + sim.dt_s if sim.target.waiting else 0.0
+            longest = max(longest, stretch)
+            if tick % 25:
+                continue
+            xy = np.vstack([sim.actors.positions_xy(), sim.target.pose()[:2, 3]])
+            gap = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - (r[:, None] + r[None])
+            overlap += bool(gap[np.triu_indices(len(r), 1)].min() < 0.0)
+            samples += 1
+        assert overlap / samples < 0.15
+        assert sim.target.yielded_s < 0.25 * 20.0
+        assert longest <= STANDOFF_S + SQUEEZE_S + 0.01

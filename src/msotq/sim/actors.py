@@ -24,6 +24,8 @@ KNEE_FLEX_RAD = 0.7
 SHOULDER_SWING_RAD = 0.35
 ELBOW_FLEX_RAD = 0.35
 PEDESTRIAN_REF_MPS = 1.3
+STANDOFF_S = 3.0  # an actor (or the target) that has waited this long, net of the time it moved, ...
+SQUEEZE_S = 2.0  # ... squeezes past the others for this long (never past the A1)
 PEDESTRIAN_REACH = 0.7  # of its height, about the pelvis: the soles lie 0.55 of it away, head and hands nearer
 
 
@@ -90,6 +92,9 @@ class Actors:
             self.bodies.append(body)
             self.motions.append(motion)
         self.body_ids: tuple[int, ...] = tuple(b.body_id for b in self.bodies)
+        # Per agent (the actors in order, then the target): net time waited, and squeeze time left.
+        self._wait_s = [0.0] * (len(self.kinds) + 1)
+        self._squeeze_s = [0.0] * (len(self.kinds) + 1)
         self.body_kinds: dict[int, str] = dict(zip(self.body_ids, self.kinds))
         # A sphere about a pedestrian's base (its pelvis) that holds it at any phase of its gait.
         self.reach_m: dict[int, float] = {b.body_id: PEDESTRIAN_REACH * cfg.pedestrian_height_m
@@ -147,15 +152,40 @@ class Actors:
         return np.array([m.at_fast(m.clock_s)[:2] for m in self.motions]).reshape(-1, 2)
 
     def advance(self, dt_s: float, a1_xy_m: np.ndarray, target_xy_m: np.ndarray) -> None:
-        """Move each actor's clock on, unless the step closes in on the A1, the target or an actor
-        before it in order (a fixed priority: no two wait on each other)."""
-        xy: list[tuple[float, float]] = []
-        for kind, m in zip(self.kinds, self.motions):
+        """Move each actor's clock on, unless the step closes in on the A1, the target or another actor. One
+        that has waited STANDOFF_S (net of the time it moved) disregards all but the A1 for SQUEEZE_S."""
+        xy = [m.at_fast(m.clock_s)[:2] for m in self.motions]
+        for i, (kind, m) in enumerate(zip(self.kinds, self.motions)):
             r = RADIUS_M[kind] + KEEP_MARGIN_M
-            others = [(a1_xy_m, r + RADIUS_M["a1"]), (target_xy_m, r + RADIUS_M["target"])]
-            others += [(p, r + RADIUS_M[k]) for p, k in zip(xy, self.kinds)]
+            others = [(a1_xy_m, r + RADIUS_M["a1"])]
+            if not self._squeeze(i, dt_s):
+                others.append((target_xy_m, r + RADIUS_M["target"]))
+                others += [(xy[j], r + RADIUS_M[self.kinds[j]]) for j in range(len(xy)) if j != i]
             m.advance_among(dt_s, others)
-            xy.append(m.at_fast(m.clock_s)[:2])
+            self._waited(i, dt_s, m.waiting and m.blocked_by > 0)
+            xy[i] = m.at_fast(m.clock_s)[:2]
+
+    def _waited(self, i: int, dt_s: float, waited: bool) -> None:
+        """Count agent `i`'s wait (net of the time it moves); past STANDOFF_S it squeezes for SQUEEZE_S."""
+        self._wait_s[i] = max(0.0, self._wait_s[i] + (dt_s if waited else -dt_s))
+        if self._wait_s[i] > STANDOFF_S:
+            self._wait_s[i], self._squeeze_s[i] = 0.0, SQUEEZE_S
+
+    def _squeeze(self, i: int, dt_s: float) -> bool:
+        """Whether agent `i` squeezes past the others now, spending `dt_s` of its squeeze."""
+        if self._squeeze_s[i] <= 0.0:
+            return False
+        self._squeeze_s[i] -= dt_s
+        return True
+
+    def keep_clear(self, dt_s: float, target_waited: bool) -> list[tuple[tuple[float, float], float]]:
+        """Where the actors are and how far the target keeps from each ((x, y), m), for its waits over the
+        next `dt_s`; none while it squeezes past them (`target_waited`: its last step waited for an actor)."""
+        self._waited(-1, dt_s, target_waited)
+        if self._squeeze(-1, dt_s):
+            return []
+        r = RADIUS_M["target"] + KEEP_MARGIN_M
+        return [(m.at_fast(m.clock_s)[:2], r + RADIUS_M[k]) for k, m in zip(self.kinds, self.motions)]
 
     def apply(self) -> None:
         """Put every actor's body where its route clock says, legs and arms swung for a pedestrian."""

@@ -270,7 +270,12 @@ class Simulation:
         a1_xy = None  # only a Husky that waits for the A1 needs to know where it is
         if self.target.yield_distance_m > 0.0:
             a1_xy = np.asarray(pb.getBasePositionAndOrientation(self.a1.body_id, physicsClientId=self.client)[0][:2])
-        self.target.advance(self.dt_s, a1_xy)
+        if self.actors.body_ids:  # the target also waits rather than drive into an actor
+            near_a1 = [(a1_xy, self.target.yield_distance_m)] if a1_xy is not None else []
+            waited = self.target.waiting and self.target.blocked_by >= len(near_a1)  # for an actor
+            self.target.advance_among(self.dt_s, near_a1 + self.actors.keep_clear(self.dt_s, waited))
+        else:
+            self.target.advance(self.dt_s, a1_xy)
         self.target.apply(self.client, self.husky.body_id, self.husky.joint_ids)
         self.base_motion.after_step(self, self.t_s)
         lap("motion")

@@ -422,6 +422,8 @@ class TargetMotion:
         self.clock_s = 0.0
         self.yielded_s = 0.0  # simulated time spent waiting for the A1
         self._at = path.at  # (x, y, yaw) at a route time
+        self.waiting = False  # whether the last step was waited out
+        self.blocked_by = -1  # which of the `others` it waited for
 
     def advance(self, dt_s: float, a1_xy_m: np.ndarray | None = None) -> None:
         """Move the route clock on by `dt_s`, unless that step closes in on (or turns beside)
@@ -431,21 +433,37 @@ class TargetMotion:
 
     def advance_among(self, dt_s: float, others: Sequence[tuple[np.ndarray, float]]) -> None:
         """Move the route clock on by `dt_s`, unless that step closes in on (or turns beside) one of
-        the `others` ((x, y), distance to keep)."""
+        the `others` ((x, y), distance to keep): then `blocked_by` is its index (else -1)."""
         nxt = self.clock_s + dt_s
-        if others:
-            x0, y0, yaw0 = self._at(self.clock_s)
-            x1, y1, yaw1 = self._at(nxt)
-            moving = abs(x1 - x0) + abs(y1 - y0) > 1e-9 or abs(yaw1 - yaw0) > 1e-9
-            for xy, keep_m in others:
-                d0 = float(np.hypot(x0 - xy[0], y0 - xy[1]))
-                d1 = float(np.hypot(x1 - xy[0], y1 - xy[1]))
-                # A turn in place keeps d constant but sweeps the Husky's corners (0.6 m from its
-                # centre): inside the yield distance only a step that opens the gap is taken.
-                if min(d0, d1) < keep_m and moving and d1 <= d0 + 1e-6:
-                    self.yielded_s += dt_s
-                    return
-        self.clock_s = nxt
+        self.blocked_by = self._blocker(nxt, others) if others else -1
+        self.waiting = self.blocked_by >= 0
+        if self.waiting:
+            self.yielded_s += dt_s
+        else:
+            self.clock_s = nxt
+
+    def retreat(self, dt_s: float, others: Sequence[tuple[np.ndarray, float]]) -> None:
+        """Move the route clock back by `dt_s` (not before 0), unless that step closes in on one of `others`."""
+        prev = max(0.0, self.clock_s - dt_s)
+        self.blocked_by = self._blocker(prev, others) if others else -1
+        self.waiting = True
+        self.yielded_s += dt_s
+        if self.blocked_by < 0:
+            self.clock_s = prev
+
+    def _blocker(self, t1_s: float, others: Sequence[tuple[np.ndarray, float]]) -> int:
+        """The first of `others` that the step from now to `t1_s` closes in on within its distance, or -1."""
+        x0, y0, yaw0 = self._at(self.clock_s)
+        x1, y1, yaw1 = self._at(t1_s)
+        moving = abs(x1 - x0) + abs(y1 - y0) > 1e-9 or abs(yaw1 - yaw0) > 1e-9
+        for k, (xy, keep_m) in enumerate(others):
+            d0 = float(np.hypot(x0 - xy[0], y0 - xy[1]))
+            d1 = float(np.hypot(x1 - xy[0], y1 - xy[1]))
+            # A turn in place keeps d constant but sweeps the Husky's corners (0.6 m from its
+            # centre): inside the yield distance only a step that opens the gap is taken.
+            if min(d0, d1) < keep_m and moving and d1 <= d0 + 1e-6:
+                return k
+        return -1
 
     def pose(self, t_s: float | None = None) -> np.ndarray:
         """T_world_target (4x4) at route time `t_s` (default: now, `clock_s`)."""
