@@ -58,3 +58,12 @@ def test_suite_table_has_one_section_per_case() -> None:
         assert f"### {case.scenario}" in text
     assert text.count("| met |") == len(rows) - 1
     assert "tracked 50.0 % < 95 %" in text
+
+
+def test_crowd_case_runs_people_a_look_alike_and_the_fast_target() -> None:
+    """The crowd case's config holds what the issue names: four pedestrians, the look-alike, the fast target."""
+    crowd = next(c for c in SUITES["eval"].cases if c.scenario == "crowd")
+    cfg = case_config(load_config(), crowd)
+    assert cfg.sim.actors.n_pedestrians == 4 and cfg.sim.actors.distractor
+    assert cfg.sim.target.profile == "fast"
+    assert crowd.bars.min_tracked_fraction == 0.90

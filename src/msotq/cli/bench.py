@@ -62,7 +62,7 @@ def bench_track(
     from msotq.cli.common import check_duration
     from msotq.config import config_to_yaml, load_config, save_config
     from msotq.errors import InputError
-    from msotq.app.eval_suite import case_config, get_suite, suite_jobs, suite_markdown, suite_summary
+    from msotq.app.eval_suite import case_config, get_suite, suite_jobs
     from msotq.app.scenario_sweep import Job, aggregate, markdown, parse_seeds, run_sweep, write_sweep
 
     if duration is not None:
@@ -92,26 +92,33 @@ def bench_track(
     rows = run_sweep(jobs, workers=workers, ray_address=ray_address)
     agg = aggregate(rows)
     write_sweep(out_dir, rows, agg)
-    if chosen is None:
-        typer.echo(markdown(rows, agg))
-        return
-    table = suite_markdown(chosen, rows)
+    typer.echo(markdown(rows, agg) if chosen is None else _write_suite(out_dir, chosen, rows))
+
+
+def _write_suite(out_dir: Path, suite, rows: list[dict]) -> str:
+    """suite.md and suite.json: one table per case against its bars; returns the tables."""
+    from msotq.app.eval_suite import suite_markdown, suite_summary
+
+    table = suite_markdown(suite, rows)
     (out_dir / "suite.md").write_text(table + "\n")
-    (out_dir / "suite.json").write_text(json.dumps({"suite": chosen.name, "cases": suite_summary(chosen, rows),
+    (out_dir / "suite.json").write_text(json.dumps({"suite": suite.name, "cases": suite_summary(suite, rows),
                                                     "runs": rows}, indent=1, default=str))
-    typer.echo(table)
+    return table
 
 
 @app.command("merge")
 def bench_merge(
     sweeps: List[Path] = typer.Argument(..., help="Folders of `msotq bench track` runs (each with sweep.json)."),
     out: Path = typer.Option(Path("out/bench_merge"), "--out", "-o", help="Output folder for the merged table."),
+    suite: Optional[str] = typer.Option(None, help="Also tabulate the runs as this suite's cases, against its bars."),
 ) -> None:
     """One table from several sweeps: halves run at different times or on different machines."""
+    from msotq.app.eval_suite import get_suite
     from msotq.app.scenario_sweep import aggregate, markdown, merge_sweeps, write_sweep
 
+    chosen = get_suite(suite) if suite is not None else None
     rows = merge_sweeps(sweeps)
     out_dir = prepare_out_dir(out)
     agg = aggregate(rows)
     write_sweep(out_dir, rows, agg)
-    typer.echo(markdown(rows, agg))
+    typer.echo(markdown(rows, agg) if chosen is None else _write_suite(out_dir, chosen, rows))
