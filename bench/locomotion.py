@@ -1,7 +1,7 @@
 """Locomotion benchmark: velocity tracking, push recovery, rough floor, IMU vibration, compute.
 
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion                  # all but endurance
-    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --endurance-s 600 --only endurance  # arena floor
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only endurance  # 300 s up to the speed limit, arena floor
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only turnlimit  # is the |v|·|ω| cap needed?
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only replay --timeline RUN/timeline.csv \
         --replay-starts 165,168 --replay-end 176            # a closed-loop run's commands, replayed
@@ -150,7 +150,8 @@ def push_case(force_n: float, v_mps: float, direction: int, seed: int,
     run = Run(w)
     run.run(SETTLE_S)
     run.cmd = VelocityCommand(v_mps, 0.0, 0.0)
-    run.run(2.0)
+    # 2 s into trotting, or 1 s after the speed ramp reaches v_mps if that is later.
+    run.run(max(2.0, abs(v_mps) / w.controller.cfg.limits.accel_v_up_mps2 + 1.0))
     _, _, _, yaw = w.base_pose()
     # Lateral in the robot's own frame: along its left (+) or right (-) side.
     f = (-math.sin(yaw) * force_n * direction, math.cos(yaw) * force_n * direction, 0.0)
@@ -285,8 +286,10 @@ class RandomInArena:
     """Random commands within the limits, a new one every 2-5 s; beyond `return_radius_m` from the
     centre (by its own estimate) it walks back until within `resume_radius_m`."""
 
-    def __init__(self, rng: np.random.Generator, return_radius_m: float = 5.0, resume_radius_m: float = 2.5) -> None:
+    def __init__(self, rng: np.random.Generator, return_radius_m: float = 5.0, resume_radius_m: float = 2.5,
+                 v_range_mps: tuple[float, float] = (-0.5, 1.0)) -> None:
         self.rng = rng
+        self.v_range_mps = v_range_mps
         self.return_radius_m = return_radius_m
         self.resume_radius_m = resume_radius_m
         self.returning = False
@@ -312,16 +315,19 @@ class RandomInArena:
             return VelocityCommand(v, 0.0, float(np.clip(2.0 * err, -1.0, 1.0)), t_s)
         if t_s >= self._next_s:
             rng = self.rng
-            self._cmd = VelocityCommand(float(rng.uniform(-0.5, 1.0)), float(rng.uniform(-0.3, 0.3)),
+            self._cmd = VelocityCommand(float(rng.uniform(*self.v_range_mps)), float(rng.uniform(-0.3, 0.3)),
                                         float(rng.uniform(-1.5, 1.5)), t_s)
             self._next_s = t_s + float(rng.uniform(2.0, 5.0))
             self.commands += 1
         return self._cmd
 
 
-def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
-    """`duration_s` of random commands on the arena floor (scenario open, no blocks: walls only)."""
-    policy = RandomInArena(np.random.default_rng(seed))
+def endurance(duration_s: float, seed: int, name: str, v_max_mps: float | None = None) -> dict[str, Any]:
+    """`duration_s` of random commands on the arena floor (scenario open, no blocks: walls only), forward
+    speeds from the lowest limit up to `v_max_mps` (default: the highest limit)."""
+    lim = load_config().locomotion.limits
+    v_range = (lim.v_min_mps, lim.v_max_mps if v_max_mps is None else v_max_mps)
+    policy = RandomInArena(np.random.default_rng(seed), v_range_mps=v_range)
     run = ArenaRun(seed, policy)
     run.run(SETTLE_S)
     wall0, cpu0 = time.time(), time.process_time()
@@ -334,7 +340,8 @@ def endurance(duration_s: float, seed: int, name: str) -> dict[str, Any]:
                                                       "wall_s": time.time() - wall0}})
     ev = [e.kind for e in run.loco.events]
     xy = run.true_xy()
-    out = {"world": "arena (scenario open, walls only)", "floor_friction": run.floor_friction,
+    out = {"world": "arena (scenario open, walls only)", "v_range_mps": list(v_range),
+           "floor_friction": run.floor_friction,
            "foot_friction": run.foot_friction, "combined_friction": run.floor_friction * run.foot_friction,
            "requested_s": duration_s, "simulated_s": run.sim.t_s - SETTLE_S, "commands": policy.commands,
            "returns_to_centre": policy.returns, "falls_ground_truth": run.falls,
@@ -493,7 +500,9 @@ def switch_case(lateral_sign: float, switch_delay_s: float, accel_s_mps2: float 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", default="tracking,push,rough,imu,wide")
-    ap.add_argument("--endurance-s", type=float, default=600.0)
+    ap.add_argument("--endurance-s", type=float, default=300.0)
+    ap.add_argument("--endurance-v-max", type=float, help="endurance: highest random forward speed, m/s "
+                                                           "(default: the command limit)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timeline", type=Path, help="replay: a closed-loop run's timeline.csv")
     ap.add_argument("--replay-starts", default="165,168", help="replay: start times in the run (s), comma-separated")
@@ -518,7 +527,9 @@ def main() -> None:
     ticks_cpu: list[float] = []
     if "tracking" in parts:
         cases = [("v=0.2", VelocityCommand(0.2, 0, 0)), ("v=0.5", VelocityCommand(0.5, 0, 0)),
-                 ("v=0.8", VelocityCommand(0.8, 0, 0)), ("s=+0.2", VelocityCommand(0, 0.2, 0)),
+                 ("v=0.8", VelocityCommand(0.8, 0, 0)), ("v=1.0", VelocityCommand(1.0, 0, 0)),
+                 ("v=1.2", VelocityCommand(1.2, 0, 0)), ("v=1.5", VelocityCommand(1.5, 0, 0)),
+                 ("s=+0.2", VelocityCommand(0, 0.2, 0)),
                  ("s=-0.2", VelocityCommand(0, -0.2, 0)), ("w=+1.0", VelocityCommand(0, 0, 1.0)),
                  ("w=-1.0", VelocityCommand(0, 0, -1.0))]
         res["tracking"] = []
@@ -544,8 +555,8 @@ def main() -> None:
               f"p90 {c['cpu_p90_ms']:.3f} ms (1-min load average {c['load_average_1min']:.1f} on "
               f"{os.cpu_count()} cores)\n")
     if "push" in parts:
-        res["push"] = [push_case(f, v, d, args.seed + 10) for f in (100.0, 150.0) for v in (0.0, 0.5)
-                       for d in (1, -1)]
+        res["push"] = [push_case(100.0, v, d, args.seed + 10) for v in (0.0, 0.5, 1.0, 1.2, 1.5) for d in (1, -1)]
+        res["push"] += [push_case(150.0, v, d, args.seed + 10) for v in (0.0, 0.5) for d in (1, -1)]
         # Beyond the issue: 150 N with the stance feet 3 cm further out (gait.foot_lateral_offset_m).
         res["push"] += [push_case(150.0, v, d, args.seed + 10, foot_lateral_offset_m=0.03)
                         for v in (0.0, 0.5) for d in (1, -1)]
@@ -669,13 +680,14 @@ def main() -> None:
         print(markdown_table(["v (m/s)", "s (m/s)", "max tilt, ω = -0.25 (rad)", "ω = 0", "ω = +0.25"], rows))
         print(f"locomotion settings tried: {over or 'the defaults'}\n")
     if "endurance" in parts:
-        res["endurance"] = endurance(args.endurance_s, args.seed + 40, name)
+        res["endurance"] = endurance(args.endurance_s, args.seed + 40, name, args.endurance_v_max)
         e = res["endurance"]
-        print(markdown_table(["world", "friction (floor × foot)", "simulated (s)", "commands", "returns to centre",
+        print(markdown_table(["world", "forward speeds (m/s)", "friction (floor × foot)", "simulated (s)", "commands", "returns to centre",
                               "falls (ground truth)", "fall events", "wall contacts", "turn-limited commands",
                               "min trunk z (m)", "max tilt (rad)", "path (m)", "dead-reckoning drift at end (m)",
                               "CPU (s)"],
-                             [[e["world"], f"{e['floor_friction']:.2g} × {e['foot_friction']:.2g}", e["simulated_s"],
+                             [[e["world"], f"{e['v_range_mps'][0]:g} to {e['v_range_mps'][1]:g}",
+                               f"{e['floor_friction']:.2g} × {e['foot_friction']:.2g}", e["simulated_s"],
                                e["commands"], e["returns_to_centre"], e["falls_ground_truth"],
                                e["controller_fall_events"], e["wall_collisions"], e["turn_limited_commands"],
                                e["min_trunk_z_m"], e["max_tilt_rad"], e["path_m"],

@@ -47,7 +47,8 @@ def test_the_sideways_cap_falls_with_forward_speed() -> None:
     # Full |s| up to 0.7 m/s forward or back, then 1 m/s less |s| per m/s more v, never below
     # 0.1 m/s (the cap tried in docs/decisions/locomotion-sideways-limits.md; off by default).
     lim = CommandLimits(lateral_cap_from_v_mps=0.7)
-    assert CommandLimits().lateral_cap_from_v_mps >= CommandLimits().v_max_mps  # the default: off
+    # The default: off up to the base trot's 1 m/s, falling in the fast trot above it.
+    assert lateral_cap_mps(1.0, CommandLimits()) == CommandLimits().s_max_mps > lateral_cap_mps(1.2, CommandLimits())
     v = np.linspace(-1.0, 1.0, 201)
     cap = np.array([lateral_cap_mps(float(x), lim) for x in v])
     np.testing.assert_allclose(cap, cap[::-1])  # the same backwards
@@ -160,6 +161,28 @@ def test_trots_forward_at_the_commanded_speed() -> None:
     assert not ctrl.events
     # Trunk height: the stand settles at about 0.30 m; no sagging or bouncing off.
     assert heights.min() > 0.25 and heights.max() < 0.36
+
+
+def test_fast_trot_holds_the_top_speed_and_stays_up() -> None:
+    from msotq.locomotion.harness import make_walk_world
+
+    v_max = CommandLimits().v_max_mps
+    assert v_max == 1.5
+    world = make_walk_world(seed=3)
+    try:
+        world.run(0.7)
+        world.controller.set_command(VelocityCommand(v_max, 0.0, 0.0))
+        world.run(v_max / world.controller.cfg.limits.accel_v_up_mps2 + 1.0)  # the ramp, then 1 s to settle
+        vx, z = [], []
+        for k in range(int(round(4.0 / 0.002))):
+            world.step()
+            vx.append(world.base_velocity_body()[0][0])
+            z.append(world.base_pose()[0][2])
+    finally:
+        world.close()
+    # The bound: the steady forward speed (ground truth, 4 s ≈ 10 gait cycles) within 5 %.
+    assert np.mean(vx) == pytest.approx(v_max, rel=0.05)
+    assert not world.controller.events and min(z) > 0.25  # no fall, no sag
 
 
 def test_turns_under_a_yaw_rate_command() -> None:

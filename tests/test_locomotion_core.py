@@ -17,7 +17,12 @@ from msotq.types import ImuSample, VelocityCommand
 LEVEL_IMU_ACCEL = np.array([0.0, 0.0, 9.81])
 
 
-def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None, modes: list | None = None):
+def _wavy(t: float) -> VelocityCommand:
+    return VelocityCommand(0.8 * math.sin(0.5 * t), 0.25 * math.sin(0.9 * t + 1.0), math.sin(0.3 * t), t)
+
+
+def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None, modes: list | None = None,
+              command=_wavy):
     """Every tick's (torque, q_des, kp, kd, ff) over a walk with changing commands in all three axes
     and a sideways shove that knocks the A1 over; each tick's (time, mode) into `modes` if given."""
     from msotq.locomotion.harness import make_walk_world
@@ -38,8 +43,7 @@ def _walk_log(ctrl: Locomotion, duration_s: float, push_at_s: float | None, mode
         for i in range(int(round(duration_s / 0.002))):
             t = world.t_s
             if i % 25 == 0:  # 20 Hz, the follower's rate
-                ctrl.set_command(VelocityCommand(0.8 * math.sin(0.5 * t), 0.25 * math.sin(0.9 * t + 1.0),
-                                                 math.sin(0.3 * t), t))
+                ctrl.set_command(command(t))
             if push_at_s is not None and push_at_s <= t < push_at_s + 0.15:
                 world.push((0.0, 900.0, 0.0))
             world.step()
@@ -63,6 +67,25 @@ def test_core_ticks_equal_the_reference_bit_for_bit_through_a_fall_and_recovery(
     assert core.mode == ref.mode == Mode.TROT
     assert core.state == ref.state
     np.testing.assert_array_equal(core.command, ref.command)
+
+
+def test_core_follows_the_reference_into_the_fast_trot_and_back() -> None:
+    """Forward speed swept 0.2 to 1.5 m/s and back: the fast trot's blend (cycle, reach, odometry) alike."""
+    ref, core = Locomotion(), CoreLocomotion()
+    cycles = []
+
+    def fast(t: float) -> VelocityCommand:
+        cycles.append(ref._cycle_s)  # the reference's followed cycle, read while it walks
+        return VelocityCommand(0.85 - 0.65 * math.cos(0.8 * t), 0.0, 0.2 * math.sin(0.4 * t), t)
+
+    rows_ref, p_ref = _walk_log(ref, 8.0, None, command=fast)
+    g = ref.cfg.gait
+    assert min(cycles) == pytest.approx(g.fast_cycle_s) and cycles[-1] == g.cycle_s  # fully in and out
+    assert not ref.events
+    rows_core, p_core = _walk_log(core, 8.0, None, command=fast)
+    mismatched = np.nonzero((rows_ref != rows_core).any(axis=1))[0]
+    assert mismatched.size == 0, f"first different tick: {mismatched[:1]}"
+    np.testing.assert_array_equal(p_ref, p_core)
 
 
 def test_both_backends_stand_until_the_startup_settle_time_with_the_same_bits() -> None:

@@ -37,7 +37,8 @@ TrotParams params_from(const py::dict& d) {
   TrotParams p;
 #define MSOTQ_D(name) p.name = get_d(d, #name)
   MSOTQ_D(cycle_s); MSOTQ_D(duty_factor); MSOTQ_D(swing_height_m); MSOTQ_D(body_height_m);
-  MSOTQ_D(raibert_gain_s); MSOTQ_D(max_foothold_offset_m);
+  MSOTQ_D(raibert_gain_s); MSOTQ_D(max_foothold_offset_m); MSOTQ_D(fast_from_mps); MSOTQ_D(fast_reach_growth_s);
+  MSOTQ_D(fast_blend_mps); MSOTQ_D(fast_cycle_s); MSOTQ_D(fast_odometry_skip);
   MSOTQ_D(kp_stance); MSOTQ_D(kd_stance); MSOTQ_D(kp_swing); MSOTQ_D(kd_swing);
   MSOTQ_D(body_mass_kg); MSOTQ_D(height_kp); MSOTQ_D(height_kd); MSOTQ_D(attitude_kp); MSOTQ_D(attitude_kd);
   MSOTQ_D(velocity_kp); MSOTQ_D(tracking_kp); MSOTQ_D(tracking_ki_per_s);

@@ -33,6 +33,9 @@ TrotController::TrotController(const TrotParams& params, TrotDistribute distribu
     : p_(params), distribute_(std::move(distribute)) {
   if (!(p_.cycle_s > 0.0) || !(p_.duty_factor > 0.0 && p_.duty_factor < 1.0))
     throw std::invalid_argument("TrotController: cycle_s must be > 0 and duty_factor in (0, 1)");
+  if (!(p_.fast_cycle_s > 0.0) || !(p_.fast_blend_mps > 0.0))
+    throw std::invalid_argument("TrotController: fast_cycle_s and fast_blend_mps must be > 0");
+  cycle_now_s_ = p_.cycle_s;
   if (!(p_.velocity_time_constant_s > 0.0))
     throw std::invalid_argument("TrotController: velocity_time_constant_s must be > 0");
   if (!distribute_) throw std::invalid_argument("TrotController: a force distribution is required");
@@ -212,16 +215,20 @@ int TrotController::step(double t_s, const double* q, const double* qd, bool has
     s.cmd[i] += pmin(st, pmax(-st, s.cmd_target[i] - s.cmd[i]));
   }
   const double duty = p_.duty_factor;
+  // fast_blend
+  const double blend = pmin(1.0, pmax(0.0, (std::fabs(s.cmd[0]) - p_.fast_from_mps) / p_.fast_blend_mps));
+  cycle_now_s_ = p_.cycle_s + (p_.fast_cycle_s - p_.cycle_s) * blend;
   std::array<double, 4> phases{0.0, 0.0, 0.0, 0.0};
   std::array<bool, 4> stance{true, true, true, true};
   std::array<double, 4> stance_w{1.0, 1.0, 1.0, 1.0};
   if (s.mode == TrotMode::kTrot) {
     const double base = s.gait_time_s / p_.cycle_s;
+    const double skip = 0.05 + (p_.fast_odometry_skip - 0.05) * blend;
     for (int leg = 0; leg < 4; ++leg) {
       const double ph = pmod(base + kPhaseOffsets[leg], 1.0);
       phases[leg] = ph;
       stance[leg] = ph < duty;
-      stance_w[leg] = (0.05 * duty < ph && ph < 0.9 * duty) ? 1.0 : 0.0;
+      stance_w[leg] = (skip * duty < ph && ph < 0.9 * duty) ? 1.0 : 0.0;
     }
   }
   update_body(dt, q, qd, stance_w);
@@ -239,7 +246,7 @@ int TrotController::step(double t_s, const double* q, const double* qd, bool has
     s.gait_time_s = 0.0;
     s.prev_stance = {true, true, true, true};
   }
-  if (s.mode == TrotMode::kTrot) s.gait_time_s += dt;
+  if (s.mode == TrotMode::kTrot) s.gait_time_s += dt * (p_.cycle_s / cycle_now_s_);
   gait_step(dt, q, qd, phases, stance, out);
   return flags | kTrotCommand;
 }
@@ -275,8 +282,10 @@ void TrotController::gait_step(double dt, const double* q, const double* qd, con
     sw = w_c + trim[2];
   }
 
-  const double half_stance = p_.cycle_s * p_.duty_factor / 2.0;
+  const double half_stance = cycle_now_s_ * p_.duty_factor / 2.0;
   const double k_r = p_.raibert_gain_s;
+  const double reach_y = p_.max_foothold_offset_m;
+  const double reach_x = reach_y + p_.fast_reach_growth_s * pmax(0.0, std::fabs(vx_c) - p_.fast_from_mps);
   auto& targets = s.p;
   for (int leg = 0; leg < 4; ++leg) {
     auto& p = targets[leg];
@@ -299,9 +308,8 @@ void TrotController::gait_step(double dt, const double* q, const double* qd, con
       const double vhx_c = vx_c - w_c * ny, vhy_c = vy_c + w_c * nx;
       double lx = nx + vhx_e * half_stance + k_r * (vhx_e - vhx_c);
       double ly = ny + vhy_e * half_stance + k_r * (vhy_e - vhy_c);
-      const double reach = p_.max_foothold_offset_m;
-      lx = nx + pmin(reach, pmax(-reach, lx - nx));
-      ly = ny + pmin(reach, pmax(-reach, ly - ny));
+      lx = nx + pmin(reach_x, pmax(-reach_x, lx - nx));
+      ly = ny + pmin(reach_y, pmax(-reach_y, ly - ny));
       const double prog = pmin(1.0, pmax(0.0, (phases[leg] - p_.duty_factor) / (1.0 - p_.duty_factor)));
       const double frac = prog <= 0.5 ? 0.8 * std::sin(prog * kPi) : 0.8 + (prog - 0.5) * 0.4;
       const double x0 = s.liftoff[leg][0], y0 = s.liftoff[leg][1], z0 = s.liftoff[leg][2];

@@ -16,7 +16,8 @@ enum class TrotMode : int { kStand = 0, kTrot = 1, kRecover = 2 };
 struct TrotParams {
   // gait
   double cycle_s = 0.5, duty_factor = 0.6, swing_height_m = 0.08, body_height_m = 0.28;
-  double raibert_gain_s = 0.03, max_foothold_offset_m = 0.15;
+  double raibert_gain_s = 0.03, max_foothold_offset_m = 0.15, fast_from_mps = 1.0, fast_reach_growth_s = 0.1;
+  double fast_blend_mps = 0.2, fast_cycle_s = 0.42, fast_odometry_skip = 0.3;
   // pd
   double kp_stance = 100.0, kd_stance = 2.0, kp_swing = 60.0, kd_swing = 1.5;
   double body_mass_kg = 12.5, height_kp = 400.0, height_kd = 40.0;
@@ -108,6 +109,7 @@ class TrotController {
 
   TrotParams p_;
   TrotDistribute distribute_;
+  double cycle_now_s_ = 0.0;  // the cycle now followed (the fast trot shortens it)
 };
 
 }  // namespace msotq

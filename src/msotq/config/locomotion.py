@@ -24,6 +24,18 @@ class GaitConfig(Section):
         0.03, ge=0, description="Raibert foothold gain, s: m of foothold shift per m/s of velocity error.")
     max_foothold_offset_m: float = Field(
         0.15, gt=0.02, le=0.25, description="Largest foothold shift from the nominal foothold, per axis, m.")
+    fast_from_mps: float = Field(
+        1.0, ge=0, description="Commanded |v| above which the fast trot blends in, m/s; at or below it the "
+                               "trot is the base gait (docs/decisions/locomotion-fast-trot.md).")
+    fast_blend_mps: float = Field(
+        0.2, gt=0, description="Speed range over which the fast trot blends in fully, above fast_from_mps, m/s.")
+    fast_cycle_s: float = Field(0.42, gt=0.1, description="Gait cycle of the fully blended fast trot, s.")
+    fast_reach_growth_s: float = Field(
+        0.1, ge=0, le=0.3, description="Growth of the forward foothold reach per m/s of commanded |v| above "
+                                       "fast_from_mps, s.")
+    fast_odometry_skip: float = Field(
+        0.3, ge=0.05, lt=0.9, description="Share of each stance after touch-down that the fast trot leaves out "
+                                          "of leg odometry (the base trot: 0.05), dimensionless.")
     foot_lateral_offset_m: float = Field(
         0.0, ge=-0.05, le=0.08,
         description="Nominal stance foot offset outward from the hip, m; widens the support polygon.")
@@ -65,7 +77,7 @@ class CommandLimits(Section):
     """Limits on the velocity command (v forward, s sideways, ω yaw) and how fast it may change."""
 
     v_min_mps: float = Field(-0.5, description="Lowest forward speed (backwards), m/s.")
-    v_max_mps: float = Field(1.0, description="Highest forward speed, m/s.")
+    v_max_mps: float = Field(1.5, description="Highest forward speed, m/s (the fast trot above 1 m/s).")
     s_max_mps: float = Field(0.3, ge=0, description="Largest sideways speed, m/s.")
     omega_max_radps: float = Field(1.5, ge=0, description="Largest yaw rate, rad/s.")
     max_turn_accel_mps2: float = Field(
@@ -81,8 +93,8 @@ class CommandLimits(Section):
         0.25, gt=0, description="Sideways speed ramp, m/s^2; sideways the trot is weakest "
                                 "(docs/decisions/locomotion-sideways-limits.md).")
     lateral_cap_from_v_mps: float = Field(
-        1.0, ge=0, description="|v| above which the cap on |s| falls from s_max_mps, m/s; at v_max_mps or more "
-                               "(the default) the cap is off (docs/decisions/locomotion-sideways-limits.md).")
+        1.0, ge=0, description="|v| above which the cap on |s| falls from s_max_mps, m/s: in the fast trot "
+                               "(docs/decisions/locomotion-sideways-limits.md).")
     lateral_cap_slope: float = Field(
         1.0, ge=0, description="Fall of the |s| cap per unit of |v| above lateral_cap_from_v_mps, (m/s)/(m/s).")
     lateral_cap_min_mps: float = Field(0.1, ge=0, description="Floor of the |s| cap, m/s.")

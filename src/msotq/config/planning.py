@@ -48,7 +48,8 @@ class OccupancyConfig(Section):
 
 class PeacockConfig(Section):
     speed_classes_mps: tuple[float, ...] = Field(
-        (0.3, 0.5, 0.8, 1.0), description="Forward speed rows of the library (s = 0), m/s, up to the A1's 1.0 m/s.")
+        (0.3, 0.5, 0.8, 1.0, 1.5), description="Forward speed rows of the library (s = 0), m/s, up to the A1's "
+                                               "1.5 m/s.")
     lateral_rows_mps: tuple[tuple[float, float], ...] = Field(
         ((0.5, 0.25), (0.5, -0.25)), description="Side-stepping rows as body (v, s), m/s, facing the path's "
         "heading less atan2(s, v).")
@@ -210,7 +211,7 @@ class MpcConfig(Section):
     w_yaw: float = Field(1.0, ge=0.0, description="Eq. 16 yaw weight (TROT-Q: 1).")
     w_input: float = Field(0.5, ge=0.0, description="Eq. 16 input weight (TROT-Q: 0.5).")
     w_smooth: float = Field(2.0, ge=0.0, description="Eq. 16 smoothness weight (TROT-Q: 2).")
-    v_bounds_mps: tuple[float, float] = Field((-0.5, 1.0), description="Forward speed bounds (min, max), m/s.")
+    v_bounds_mps: tuple[float, float] = Field((-0.5, 1.5), description="Forward speed bounds (min, max), m/s.")
     s_bounds_mps: tuple[float, float] = Field((-0.3, 0.3), description="Sideways speed bounds (min, max), m/s.")
     omega_bounds_radps: tuple[float, float] = Field((-1.5, 1.5), description="Yaw rate bounds (min, max), rad/s.")
     solver: Literal["core_de", "scipy_de", "slsqp"] = Field(

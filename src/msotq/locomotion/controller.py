@@ -25,6 +25,7 @@ from msotq.locomotion.constants import (
 from msotq.locomotion.estimator import BodyState, LegImuEstimator
 from msotq.locomotion.gait import (
     TrotScheduler,
+    fast_blend,
     raibert_foothold,
     swing_fraction,
     swing_z,
@@ -144,6 +145,7 @@ class Locomotion:
         self._t_last: float | None = None
         self._mode_start_s = 0.0
         self._gait_time_s = 0.0
+        self._cycle_s = self.cfg.gait.cycle_s  # the cycle now followed (the fast trot shortens it)
         self._prev_stance = [True] * 4
         self._recover_from_q = STAND_POSE_RAD.copy()
         self._recovery_failed_reported = False
@@ -206,12 +208,16 @@ class Locomotion:
         self._ramp_command(dt)
 
         duty = self.scheduler.duty_factor
+        g = self.cfg.gait
+        blend = fast_blend(self._cmd_f[0], g.fast_from_mps, g.fast_blend_mps)
+        self._cycle_s = g.cycle_s + (g.fast_cycle_s - g.cycle_s) * blend
         if self.mode == Mode.TROT:
             phases = self.scheduler.leg_phases(self._gait_time_s)
             stance = [ph < duty for ph in phases]
             # Leg odometry only from legs well inside their stance: touch-down and lift-off
             # moments are when a foot is most likely to slip or not yet be loaded.
-            stance_w = [1.0 if 0.05 * duty < ph < 0.9 * duty else 0.0 for ph in phases]
+            skip = 0.05 + (g.fast_odometry_skip - 0.05) * blend
+            stance_w = [1.0 if skip * duty < ph < 0.9 * duty else 0.0 for ph in phases]
         else:
             phases = [0.0] * 4
             stance = [True] * 4
@@ -234,7 +240,8 @@ class Locomotion:
             self._gait_time_s = 0.0
             self._prev_stance = [True] * 4
         if self.mode == Mode.TROT:
-            self._gait_time_s += dt
+            # Gait time counts base cycles, so that a change of cycle keeps the phase continuous.
+            self._gait_time_s += dt * (g.cycle_s / self._cycle_s)
         return self._gait_step(t_s, dt, q, qd, state, phases, stance)
 
     # -- gait -------------------------------------------------------------------------------
@@ -278,8 +285,11 @@ class Locomotion:
                 trim[i] = pd.tracking_kp * err + self._twist_integral[i]
             sx, sy, sw = vx_c + trim[0], vy_c + trim[1], w_c + trim[2]
 
-        half_stance = self.scheduler.stance_s / 2.0
+        half_stance = self._cycle_s * self.scheduler.duty_factor / 2.0
         k_r = g.raibert_gain_s
+        reach_y = g.max_foothold_offset_m
+        # Above fast_from_mps the stride outgrows the base reach: the forward reach grows with |v|.
+        reach_x = reach_y + g.fast_reach_growth_s * max(0.0, abs(vx_c) - g.fast_from_mps)
         targets = self._p
         for leg in range(4):
             p = targets[leg]
@@ -304,9 +314,8 @@ class Locomotion:
                 nx, ny, _ = self._nominal[leg]
                 lx, ly = raibert_foothold(nx, ny, vx_e, vy_e, w_e, vx_c, vy_c, w_c, half_stance, k_r)
                 # A landing point never further than the leg can reach well.
-                reach = g.max_foothold_offset_m
-                lx = nx + min(reach, max(-reach, lx - nx))
-                ly = ny + min(reach, max(-reach, ly - ny))
+                lx = nx + min(reach_x, max(-reach_x, lx - nx))
+                ly = ny + min(reach_y, max(-reach_y, ly - ny))
                 prog = self.scheduler.swing_progress(phases[leg])
                 frac = swing_fraction(prog)
                 x0, y0, z0 = self._liftoff[leg]

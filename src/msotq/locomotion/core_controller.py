@@ -40,7 +40,9 @@ def _params(cfg: LocomotionConfig, nominal: list[list[float]], startup_settle_s:
     return dict(
         cycle_s=g.cycle_s, duty_factor=g.duty_factor, swing_height_m=g.swing_height_m,
         body_height_m=g.body_height_m, raibert_gain_s=g.raibert_gain_s,
-        max_foothold_offset_m=g.max_foothold_offset_m,
+        max_foothold_offset_m=g.max_foothold_offset_m, fast_from_mps=g.fast_from_mps,
+        fast_reach_growth_s=g.fast_reach_growth_s, fast_blend_mps=g.fast_blend_mps, fast_cycle_s=g.fast_cycle_s,
+        fast_odometry_skip=g.fast_odometry_skip,
         kp_stance=pd.kp_stance_nm_per_rad, kd_stance=pd.kd_stance_nms_per_rad,
         kp_swing=pd.kp_swing_nm_per_rad, kd_swing=pd.kd_swing_nms_per_rad,
         body_mass_kg=pd.body_mass_kg, height_kp=pd.height_kp_n_per_m, height_kd=pd.height_kd_ns_per_m,

@@ -35,6 +35,11 @@ class TrotScheduler:
         return min(1.0, max(0.0, (phase - self.duty_factor) / (1.0 - self.duty_factor)))
 
 
+def fast_blend(v_cmd_mps: float, from_mps: float, blend_mps: float) -> float:
+    """0 at |v| ≤ from_mps (the base trot), rising linearly to 1 (the fast trot) at from_mps + blend_mps."""
+    return min(1.0, max(0.0, (abs(v_cmd_mps) - from_mps) / blend_mps))
+
+
 def raibert_foothold(hip_x_m: float, hip_y_m: float, vx_est: float, vy_est: float, w_est: float,
                      vx_cmd: float, vy_cmd: float, w_cmd: float, half_stance_s: float,
                      gain_s: float) -> tuple[float, float]:
