@@ -8,12 +8,13 @@
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only switch --switch-accel-s 0.125,0.5
         # side step, then ahead: the switch at 10 phases of the gait
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only envelope  # steady (v, s, ω) grid
-    # switch, envelope: --set SECTION.FIELD=X,... tries locomotion settings (a candidate fix)
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.locomotion --only fast  # 1.2, 1.5 m/s: speed, pushes at 4 phases
+    # switch, envelope, fast: --set SECTION.FIELD=X,... tries locomotion settings (a candidate fix)
 
 Ground truth (pybullet base pose and velocity) is read here only to score the controller,
 which itself sees encoders and the (noisy, 200 Hz) IMU. Writes bench/results/locomotion.json
 (or locomotion_endurance.json, locomotion_turn_limit.json, locomotion_replay.json,
-locomotion_switch.json, locomotion_envelope.json) and prints
+locomotion_switch.json, locomotion_envelope.json, locomotion_fast.json) and prints
 markdown tables.
 """
 
@@ -142,16 +143,20 @@ def tracking_case(name: str, cmd: VelocityCommand, seed: int, controller=None) -
 
 
 def push_case(force_n: float, v_mps: float, direction: int, seed: int,
-              foot_lateral_offset_m: float | None = None) -> dict[str, Any]:
+              foot_lateral_offset_m: float | None = None, loco_overrides: dict | None = None,
+              delay_s: float = 0.0) -> dict[str, Any]:
+    """`delay_s` later than the default push time: another phase of the gait."""
     controller = None
     if foot_lateral_offset_m is not None:  # a wider stance than the default
         controller = Locomotion(LocomotionConfig(gait=GaitConfig(foot_lateral_offset_m=foot_lateral_offset_m)))
+    elif loco_overrides:
+        controller = make_locomotion(load_config(overrides={"locomotion": loco_overrides}).locomotion)
     w = make_walk_world(controller, seed=seed)
     run = Run(w)
     run.run(SETTLE_S)
     run.cmd = VelocityCommand(v_mps, 0.0, 0.0)
     # 2 s into trotting, or 1 s after the speed ramp reaches v_mps if that is later.
-    run.run(max(2.0, abs(v_mps) / w.controller.cfg.limits.accel_v_up_mps2 + 1.0))
+    run.run(max(2.0, abs(v_mps) / w.controller.cfg.limits.accel_v_up_mps2 + 1.0) + delay_s)
     _, _, _, yaw = w.base_pose()
     # Lateral in the robot's own frame: along its left (+) or right (-) side.
     f = (-math.sin(yaw) * force_n * direction, math.cos(yaw) * force_n * direction, 0.0)
@@ -161,6 +166,7 @@ def push_case(force_n: float, v_mps: float, direction: int, seed: int,
     w.close()
     stance = w.controller.cfg.gait.foot_lateral_offset_m
     return {"force_n": force_n, "duration_s": 0.1, "v_mps": v_mps, "side": "left" if direction > 0 else "right",
+            "delay_s": delay_s,
             "foot_lateral_offset_m": stance,
             "survived": not run.fell, "max_tilt_rad": run.max_tilt_rad,
             "events": [e.kind for e in w.controller.events]}
@@ -246,12 +252,15 @@ class ArenaRun(FallCounter):
         self._xy_prev = np.array(sim.spec.a1_start_xyyaw[:2])
         self._every = int(round(COMMAND_PERIOD_S / sim.dt_s))
         self.drift_m: list[float] = []
+        self.fast_s = {1.0: 0.0, 1.2: 0.0}  # time with the followed forward command above each speed
 
     def step(self) -> None:
         sim = self.sim
         if sim.tick % self._every == 0:
             self.loco.set_command(self.policy(sim.t_s, self.odometry.pose))
         st = sim.step()
+        for v in self.fast_s:
+            self.fast_s[v] += sim.dt_s if self.loco.command[0] > v else 0.0
         if self.loco.state is not None:
             self.odometry.update(sim.dt_s, self.loco.state)
         # Ground truth, to judge only.
@@ -322,11 +331,12 @@ class RandomInArena:
         return self._cmd
 
 
-def endurance(duration_s: float, seed: int, name: str, v_max_mps: float | None = None) -> dict[str, Any]:
+def endurance(duration_s: float, seed: int, name: str, v_max_mps: float | None = None,
+              v_min_mps: float | None = None) -> dict[str, Any]:
     """`duration_s` of random commands on the arena floor (scenario open, no blocks: walls only), forward
-    speeds from the lowest limit up to `v_max_mps` (default: the highest limit)."""
+    speeds from `v_min_mps` to `v_max_mps` (default: the command limits)."""
     lim = load_config().locomotion.limits
-    v_range = (lim.v_min_mps, lim.v_max_mps if v_max_mps is None else v_max_mps)
+    v_range = (lim.v_min_mps if v_min_mps is None else v_min_mps, lim.v_max_mps if v_max_mps is None else v_max_mps)
     policy = RandomInArena(np.random.default_rng(seed), v_range_mps=v_range)
     run = ArenaRun(seed, policy)
     run.run(SETTLE_S)
@@ -345,6 +355,7 @@ def endurance(duration_s: float, seed: int, name: str, v_max_mps: float | None =
            "foot_friction": run.foot_friction, "combined_friction": run.floor_friction * run.foot_friction,
            "requested_s": duration_s, "simulated_s": run.sim.t_s - SETTLE_S, "commands": policy.commands,
            "returns_to_centre": policy.returns, "falls_ground_truth": run.falls,
+           "seconds_above_1_0_mps": run.fast_s[1.0], "seconds_above_1_2_mps": run.fast_s[1.2],
            "controller_fall_events": ev.count("fall"), "recovered_events": ev.count("recovered"),
            "wall_collisions": run.collisions, "turn_limited_commands": run.loco.stats.turn_limited,
            "max_turn_accel_mps2": run.cfg.locomotion.limits.max_turn_accel_mps2,
@@ -503,6 +514,9 @@ def main() -> None:
     ap.add_argument("--endurance-s", type=float, default=300.0)
     ap.add_argument("--endurance-v-max", type=float, help="endurance: highest random forward speed, m/s "
                                                            "(default: the command limit)")
+    ap.add_argument("--endurance-v-min", type=float,
+                    help="endurance: lowest random forward speed, m/s (default: the lowest command limit); "
+                         "given, the run writes locomotion_endurance_fast.json")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timeline", type=Path, help="replay: a closed-loop run's timeline.csv")
     ap.add_argument("--replay-starts", default="165,168", help="replay: start times in the run (s), comma-separated")
@@ -510,7 +524,8 @@ def main() -> None:
     ap.add_argument("--replay-accel-s", default="0.25", help="replay: lateral ramps (m/s²) to try beside the default")
     ap.add_argument("--switch-accel-s", default="", help="switch: lateral ramps (m/s²) to try beside the default")
     ap.add_argument("--switch-phases", type=int, default=10, help="switch: switch times over one 0.5 s gait cycle")
-    ap.add_argument("--set", default="", help="switch, envelope: locomotion settings to try, e.g. "
+    ap.add_argument("--fast-phases", type=int, default=4, help="fast: push times, 0.1 s apart")
+    ap.add_argument("--set", default="", help="switch, envelope, fast: locomotion settings to try, e.g. "
                                               "pd.attitude_kd_nms_per_rad=8,gait.raibert_gain_s=0.05")
     # ';' between the names: the first one has a comma of its own.
     ap.add_argument("--switch-variants", default=";".join(SWITCH_VARIANTS),
@@ -518,20 +533,20 @@ def main() -> None:
     args = ap.parse_args()
     parts = set(args.only.split(","))
     res: dict[str, Any] = {}
-    name = ("locomotion_endurance" if parts == {"endurance"}
+    name = ("locomotion_endurance" + ("_fast" if args.endurance_v_min is not None else "") if parts == {"endurance"}
             else "locomotion_turn_limit" if parts == {"turnlimit"}
             else "locomotion_replay" if parts == {"replay"}
             else "locomotion_switch" if parts == {"switch"}
-            else "locomotion_envelope" if parts == {"envelope"} else "locomotion")
+            else "locomotion_envelope" if parts == {"envelope"}
+            else "locomotion_fast" if parts == {"fast"} else "locomotion")
     ticks: list[float] = []
     ticks_cpu: list[float] = []
     if "tracking" in parts:
         cases = [("v=0.2", VelocityCommand(0.2, 0, 0)), ("v=0.5", VelocityCommand(0.5, 0, 0)),
-                 ("v=0.8", VelocityCommand(0.8, 0, 0)), ("v=1.0", VelocityCommand(1.0, 0, 0)),
-                 ("v=1.2", VelocityCommand(1.2, 0, 0)), ("v=1.5", VelocityCommand(1.5, 0, 0)),
-                 ("s=+0.2", VelocityCommand(0, 0.2, 0)),
+                 ("v=0.8", VelocityCommand(0.8, 0, 0)), ("s=+0.2", VelocityCommand(0, 0.2, 0)),
                  ("s=-0.2", VelocityCommand(0, -0.2, 0)), ("w=+1.0", VelocityCommand(0, 0, 1.0)),
-                 ("w=-1.0", VelocityCommand(0, 0, -1.0))]
+                 ("w=-1.0", VelocityCommand(0, 0, -1.0)), ("v=1.0", VelocityCommand(1.0, 0, 0)),
+                 ("v=1.2", VelocityCommand(1.2, 0, 0)), ("v=1.5", VelocityCommand(1.5, 0, 0))]
         res["tracking"] = []
         for i, (n, c) in enumerate(cases):
             r, run = tracking_case(n, c, args.seed + i)
@@ -631,7 +646,7 @@ def main() -> None:
                              [[r["start_s"], r["end_s"], r["variant"], r["accel_s_mps2"], r["falls"],
                                r["max_tilt_rad"], r["min_trunk_z_m"], r["collisions"]]
                               for r in res["replay"]["cases"]]) + "\n")
-    if parts & {"switch", "envelope"}:
+    if parts & {"switch", "envelope", "fast"}:
         try:
             over = parse_settings(args.set)
             load_config(overrides={"locomotion": over})
@@ -679,16 +694,41 @@ def main() -> None:
                                        for r in cells])
         print(markdown_table(["v (m/s)", "s (m/s)", "max tilt, ω = -0.25 (rad)", "ω = 0", "ω = +0.25"], rows))
         print(f"locomotion settings tried: {over or 'the defaults'}\n")
+    if "fast" in parts:
+        # The fast trot under --set: steady speed at 1.2 and 1.5 m/s, 100 N pushes at four gait phases.
+        res["fast"] = {"tracking": [], "push": []}
+        for i, v in enumerate((1.2, 1.5)):
+            ctrl = make_locomotion(load_config(overrides={"locomotion": over}).locomotion)
+            r, _ = tracking_case(f"v={v}", VelocityCommand(v, 0, 0), args.seed + 2, ctrl)
+            res["fast"]["tracking"].append(r)
+            for k in range(args.fast_phases):
+                for d in (1, -1):
+                    res["fast"]["push"].append(push_case(100.0, v, d, args.seed + 10, loco_overrides=over,
+                                                         delay_s=0.1 * k))
+            save_results(name, res)
+        rows = []
+        for r in res["fast"]["tracking"]:
+            v = r["command"][0]
+            sel = [p for p in res["fast"]["push"] if p["v_mps"] == v]
+            rows.append([v, r["steady_error_pct"], r["fell"], f"{sum(p['survived'] for p in sel)}/{len(sel)}",
+                         max(p["max_tilt_rad"] for p in sel if p["survived"]) if any(p["survived"] for p in sel)
+                         else float("nan")])
+        print(markdown_table(["v (m/s)", "steady error %", "fell", "100 N pushes survived (phases × sides)",
+                              "max tilt of those (rad)"], rows))
+        print(f"locomotion settings tried: {over or 'the defaults'}\n")
     if "endurance" in parts:
-        res["endurance"] = endurance(args.endurance_s, args.seed + 40, name, args.endurance_v_max)
+        res["endurance"] = endurance(args.endurance_s, args.seed + 40, name, args.endurance_v_max,
+                                     args.endurance_v_min)
         e = res["endurance"]
-        print(markdown_table(["world", "forward speeds (m/s)", "friction (floor × foot)", "simulated (s)", "commands", "returns to centre",
-                              "falls (ground truth)", "fall events", "wall contacts", "turn-limited commands",
-                              "min trunk z (m)", "max tilt (rad)", "path (m)", "dead-reckoning drift at end (m)",
-                              "CPU (s)"],
+        print(markdown_table(["world", "forward speeds (m/s)", "friction (floor × foot)", "simulated (s)", "commands",
+                              "returns to centre", "s above 1.0 / 1.2 m/s", "falls (ground truth)", "fall events",
+                              "wall contacts", "turn-limited commands", "min trunk z (m)", "max tilt (rad)",
+                              "path (m)", "dead-reckoning drift at end (m)", "CPU (s)"],
                              [[e["world"], f"{e['v_range_mps'][0]:g} to {e['v_range_mps'][1]:g}",
                                f"{e['floor_friction']:.2g} × {e['foot_friction']:.2g}", e["simulated_s"],
-                               e["commands"], e["returns_to_centre"], e["falls_ground_truth"],
+                               e["commands"], e["returns_to_centre"],
+                               f"{e['seconds_above_1_0_mps']:.0f} / {e['seconds_above_1_2_mps']:.0f}",
+                               e["falls_ground_truth"],
                                e["controller_fall_events"], e["wall_collisions"], e["turn_limited_commands"],
                                e["min_trunk_z_m"], e["max_tilt_rad"], e["path_m"],
                                e["dead_reckoning_drift_final_m"], e["cpu_s"]]]))
