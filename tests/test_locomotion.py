@@ -10,7 +10,7 @@ import pytest
 
 from msotq.config.locomotion import CommandLimits, LocomotionConfig
 from msotq.locomotion.constants import STAND_POSE_RAD, TORQUE_LIMIT_NM
-from msotq.locomotion.controller import Locomotion, Mode, lateral_cap_mps
+from msotq.locomotion.controller import Locomotion, Mode, lateral_cap_mps, turn_accel_cap_mps2
 from msotq.locomotion.estimator import MahonyAttitude, quat_to_matrix, roll_pitch_yaw
 from msotq.types import ImuSample, VelocityCommand
 
@@ -25,18 +25,20 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
     loco = Locomotion()
     loco.set_command(VelocityCommand(5.0, -1.0, 9.0))
     assert loco.stats.clipped == 1 and loco.stats.non_finite == 0
-    # Per-axis limits (the sideways cap is off by default), then the turn limit
-    # |v|·|ω| <= 0.5 m/s² lowers ω at full speed.
+    # Per-axis limits; at full speed no side step (the sideways cap), then the turn limit
+    # |v|·|ω| <= 0.35 m/s² there lowers ω.
+    np.testing.assert_allclose(loco._cmd_target, [1.5, 0.0, 0.35 / 1.5])
+    assert loco.stats.turn_limited == 1 and loco.stats.lateral_limited == 1
+    loco.set_command(VelocityCommand(1.0, -1.0, 9.0))  # at 1 m/s: the full |s| and 0.5 m/s²
     speed = math.hypot(1.0, 0.3)
     np.testing.assert_allclose(loco._cmd_target, [1.0, -0.3, 0.5 / speed])
-    assert loco.stats.turn_limited == 1 and loco.stats.lateral_limited == 0
     loco.set_command(VelocityCommand(0.0, 0.0, -9.0))  # turning on the spot: full ω
     np.testing.assert_allclose(loco._cmd_target, [0.0, 0.0, -1.5])
     loco.set_command(VelocityCommand(float("nan"), 0.1, float("inf")))
     assert loco.stats.non_finite == 1
     np.testing.assert_allclose(loco._cmd_target, [0.0, 0.1, 0.0])
     loco.set_command(VelocityCommand(0.3, 0.0, 0.0))
-    assert loco.stats.received == 4 and loco.stats.clipped == 2
+    assert loco.stats.received == 5 and loco.stats.clipped == 3
     for k in range(50):
         cmd = _tick(loco, k * 0.002)
         assert np.all(np.isfinite(cmd.torque_nm))
@@ -46,7 +48,7 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
 def test_the_sideways_cap_falls_with_forward_speed() -> None:
     # Full |s| up to 0.7 m/s forward or back, then 1 m/s less |s| per m/s more v, never below
     # 0.1 m/s (the cap tried in docs/decisions/locomotion-sideways-limits.md; off by default).
-    lim = CommandLimits(lateral_cap_from_v_mps=0.7)
+    lim = CommandLimits(lateral_cap_from_v_mps=0.7, lateral_cap_slope=1.0, lateral_cap_min_mps=0.1)
     # The default: off up to the base trot's 1 m/s, falling in the fast trot above it.
     assert lateral_cap_mps(1.0, CommandLimits()) == CommandLimits().s_max_mps > lateral_cap_mps(1.2, CommandLimits())
     v = np.linspace(-1.0, 1.0, 201)
@@ -63,6 +65,20 @@ def test_the_sideways_cap_falls_with_forward_speed() -> None:
     assert loco.stats.lateral_limited == 1 and loco.stats.clipped == 0
     off = CommandLimits(lateral_cap_from_v_mps=lim.v_max_mps)  # switched off
     assert all(lateral_cap_mps(float(x), off) == off.s_max_mps for x in v)
+
+
+def test_the_turn_cap_falls_above_1_mps_and_is_unchanged_below() -> None:
+    lim = CommandLimits()
+    assert turn_accel_cap_mps2(0.5, lim) == turn_accel_cap_mps2(lim.turn_cap_from_v_mps, lim) == lim.max_turn_accel_mps2
+    assert turn_accel_cap_mps2(lim.v_max_mps, lim) == pytest.approx(lim.turn_accel_at_v_max_mps2)
+    caps = [turn_accel_cap_mps2(v, lim) for v in np.linspace(1.0, lim.v_max_mps, 11)]
+    assert np.all(np.diff(caps) < 0)
+    loco = Locomotion()
+    loco.set_command(VelocityCommand(1.5, 0.0, -1.0))  # a right turn at top speed: the one that tips
+    np.testing.assert_allclose(loco._cmd_target, [1.5, 0.0, -lim.turn_accel_at_v_max_mps2 / 1.5])
+    loco.set_command(VelocityCommand(1.0, 0.0, 1.0))  # at 1 m/s the cap it always had
+    np.testing.assert_allclose(loco._cmd_target, [1.0, 0.0, lim.max_turn_accel_mps2])
+    assert loco.stats.turn_limited == 2
 
 
 def test_acceleration_limit_ramps_the_command() -> None:

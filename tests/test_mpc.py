@@ -83,11 +83,12 @@ def test_solvers_improve_on_the_reference_inputs() -> None:
 
 @pytest.mark.parametrize("solver", ["core_de", "slsqp"])
 def test_infeasible_reference_gives_best_bounded_command_and_flag(solver: str) -> None:
-    """A 2 m/s reference is beyond v_max = 1 m/s: full speed ahead, flagged infeasible."""
+    """A 2 m/s reference is beyond v_max (1.5 m/s): full speed ahead, flagged infeasible."""
     mpc = VelocityMpc.from_config(CFG.model_copy(update={"solver": solver}))
-    cmd = mpc.solve(straight_reference(2.0), np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    v_max = CFG.v_bounds_mps[1]
+    cmd = mpc.solve(straight_reference(2.0), np.zeros(3), np.array([v_max, 0.0, 0.0]))
     assert not cmd.feasible
-    assert cmd.v_mps == pytest.approx(1.0, abs=0.02)
+    assert cmd.v_mps == pytest.approx(v_max, abs=0.02)
     assert not mpc.last_solution.feasible
 
 

@@ -280,9 +280,10 @@ def open_grid(n: int = 80, res: float = 0.2) -> TraversabilityGrid:
 def test_ties_go_straight() -> None:
     planner = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy))
     lib = planner.library
-    # Moving at 0.5 m/s every row is inside the dynamic window; in the open all score > 0.
+    # Moving at 0.5 m/s every row up to 1.0 m/s is inside the dynamic window; in the open all score > 0.
     M = score_matrix(lib, open_grid(), np.zeros(3), np.array([0.5, 0.0, 0.0]), CFG.scoring)
-    assert np.all(M[lib.valid] > 0)
+    near = lib.valid & (lib.speeds_mps <= 1.0 + 1e-9)[:, None]
+    assert near.sum() > lib.valid.sum() // 2 and np.all(M[near] > 0)
     S = np.ones_like(M)
     assert select(S, 0.01, lib.middle) == lib.middle
     # A target straight ahead: the straight column wins.
@@ -330,17 +331,18 @@ def test_unseen_space_close_ahead_limits_speed() -> None:
     unseen = TraversabilityGrid(cls, g.clearance_m, g.origin_xy_m, g.resolution_m,
                                 np.zeros(cls.shape, dtype=bool))
     seen = TraversabilityGrid(cls, g.clearance_m, g.origin_xy_m, g.resolution_m, cls == TRAV_UNKNOWN)
-    moving = np.array([0.8, 0.0, 0.0])  # every forward row inside the dynamic window
+    moving = np.array([0.8, 0.0, 0.0])  # every forward row up to 1 m/s inside the dynamic window
     c = lib.middle[1]
     M_unseen = score_matrix(lib, unseen, np.zeros(3), moving, sc)
     M_seen = score_matrix(lib, seen, np.zeros(3), moving, sc)
     for r, v in enumerate(lib.speeds_mps):
-        if lib.lateral_mps[r] != 0.0:
+        if lib.lateral_mps[r] != 0.0 or v > 1.0:
             continue
         stop = v * sc.reaction_time_s + v**2 / (2 * sc.max_accel_mps2) + sc.unknown_stop_margin_m
         assert (M_unseen[r, c] > 0) == (stop <= 1.0 + g.resolution_m), (v, stop)
         assert M_seen[r, c] > 0
-    assert M_unseen[int(np.argmax(lib.speeds_mps)), c] == 0.0 and M_unseen[0, c] > 0
+    one = int(np.flatnonzero(np.isclose(lib.speeds_mps, 1.0))[0])  # the fastest row in the window
+    assert M_unseen[one, c] == 0.0 and M_unseen[0, c] > 0
 
 
 def test_library_has_lateral_rows_and_reaches_the_speed_limit() -> None:
@@ -468,13 +470,13 @@ def test_escape_with_no_path_keeps_turning() -> None:
 
 
 def test_dynamic_window_excludes_unreachable_speeds() -> None:
-    """At rest, the 0.8 m/s row is beyond 1 m/s² × 0.5 s: it scores 0; at 0.8 m/s it does not."""
+    """At rest, the fastest row is beyond 1 m/s² × 0.5 s: it scores 0; moving at its speed it does not."""
     planner = Planner.from_config(CFG, OccupancyMap.from_config(CFG.occupancy))
     lib = planner.library
     g = open_grid()
     fast = int(np.argmax(lib.speeds_mps))
     M_rest = score_matrix(lib, g, np.zeros(3), np.zeros(3), CFG.scoring)
-    M_fast = score_matrix(lib, g, np.zeros(3), np.array([0.8, 0.0, 0.0]), CFG.scoring)
+    M_fast = score_matrix(lib, g, np.zeros(3), np.array([lib.speeds_mps[fast], 0.0, 0.0]), CFG.scoring)
     assert M_rest[fast, lib.middle[1]] == 0.0 and M_fast[fast, lib.middle[1]] > 0.0
 
 

@@ -83,6 +83,11 @@ class CommandLimits(Section):
     max_turn_accel_mps2: float = Field(
         0.5, gt=0, description="Cap on |v|·|ω| (the turn's centripetal acceleration), m/s^2, kept by lowering "
                                "|ω|; a limit of this trot (docs/decisions/locomotion-turn-accel-cap.md).")
+    turn_cap_from_v_mps: float = Field(
+        1.0, ge=0, description="Forward speed |v| above which the |v|·|ω| cap falls linearly to "
+                               "turn_accel_at_v_max_mps2 at v_max_mps, m/s (docs/decisions/locomotion-fast-trot.md).")
+    turn_accel_at_v_max_mps2: float = Field(
+        0.35, gt=0, description="Cap on |v|·|ω| at v_max_mps, m/s^2.")
     accel_v_mps2: float = Field(
         0.5, gt=0, description="Forward speed ramp, m/s^2; faster reversals tip the trot on the arena floor "
                                "(docs/decisions/locomotion-speed-ramps.md).")
@@ -96,8 +101,8 @@ class CommandLimits(Section):
         1.0, ge=0, description="|v| above which the cap on |s| falls from s_max_mps, m/s: in the fast trot "
                                "(docs/decisions/locomotion-sideways-limits.md).")
     lateral_cap_slope: float = Field(
-        1.0, ge=0, description="Fall of the |s| cap per unit of |v| above lateral_cap_from_v_mps, (m/s)/(m/s).")
-    lateral_cap_min_mps: float = Field(0.1, ge=0, description="Floor of the |s| cap, m/s.")
+        3.0, ge=0, description="Fall of the |s| cap per unit of |v| above lateral_cap_from_v_mps, (m/s)/(m/s).")
+    lateral_cap_min_mps: float = Field(0.0, ge=0, description="Floor of the |s| cap, m/s.")
     accel_omega_radps2: float = Field(1.5, gt=0, description="Yaw rate ramp, rad/s^2.")
 
 

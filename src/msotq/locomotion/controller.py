@@ -82,7 +82,7 @@ class CommandStats:
     received: int = 0
     clipped: int = 0  # any component beyond the limits
     non_finite: int = 0  # NaN or inf in any component: replaced by 0 (stop)
-    turn_limited: int = 0  # |v|·|ω| above limits.max_turn_accel_mps2: ω lowered
+    turn_limited: int = 0  # |v|·|ω| above the cap (limits.max_turn_accel_mps2, lower at speed): ω lowered
     lateral_limited: int = 0  # |s| above the cap at this |v| (limits.lateral_cap_*): s lowered
     bad_sensor_ticks: int = 0  # non-finite encoder or IMU readings: IMU sample dropped, legs limp
 
@@ -93,6 +93,16 @@ def lateral_cap_mps(v_mps: float, lim: CommandLimits) -> float:
     if excess <= 0.0:
         return lim.s_max_mps
     return min(lim.s_max_mps, max(lim.lateral_cap_min_mps, lim.s_max_mps - lim.lateral_cap_slope * excess))
+
+
+def turn_accel_cap_mps2(v_mps: float, lim: CommandLimits) -> float:
+    """The cap on |(v, s)|·|ω| at forward speed |v|: max_turn_accel_mps2, falling above turn_cap_from_v_mps."""
+    span = lim.v_max_mps - lim.turn_cap_from_v_mps
+    excess = abs(v_mps) - lim.turn_cap_from_v_mps
+    if excess <= 0.0 or span <= 0.0:
+        return lim.max_turn_accel_mps2
+    frac = min(1.0, excess / span)
+    return lim.max_turn_accel_mps2 + (lim.turn_accel_at_v_max_mps2 - lim.max_turn_accel_mps2) * frac
 
 
 def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStats) -> np.ndarray:
@@ -114,8 +124,9 @@ def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStat
         out[1] = math.copysign(s_cap, out[1])
         stats.lateral_limited += 1
     speed = math.hypot(out[0], out[1])
-    if speed * abs(out[2]) > lim.max_turn_accel_mps2:
-        out[2] = math.copysign(lim.max_turn_accel_mps2 / speed, out[2])
+    turn_cap = turn_accel_cap_mps2(abs(float(out[0])), lim)
+    if speed * abs(out[2]) > turn_cap:
+        out[2] = math.copysign(turn_cap / speed, out[2])
         stats.turn_limited += 1
     return out
 
