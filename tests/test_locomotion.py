@@ -10,7 +10,7 @@ import pytest
 
 from msotq.config.locomotion import CommandLimits, LocomotionConfig
 from msotq.locomotion.constants import STAND_POSE_RAD, TORQUE_LIMIT_NM
-from msotq.locomotion.controller import Locomotion, Mode, lateral_cap_mps
+from msotq.locomotion.controller import Locomotion, Mode, lateral_cap_mps, turn_accel_cap_mps2
 from msotq.locomotion.estimator import MahonyAttitude, quat_to_matrix, roll_pitch_yaw
 from msotq.types import ImuSample, VelocityCommand
 
@@ -25,18 +25,20 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
     loco = Locomotion()
     loco.set_command(VelocityCommand(5.0, -1.0, 9.0))
     assert loco.stats.clipped == 1 and loco.stats.non_finite == 0
-    # Per-axis limits (the sideways cap is off by default), then the turn limit
-    # |v|·|ω| <= 0.5 m/s² lowers ω at full speed.
+    # Per-axis limits; at full speed no side step (the sideways cap), then the turn limit
+    # |v|·|ω| <= 0.35 m/s² there lowers ω.
+    np.testing.assert_allclose(loco._cmd_target, [1.5, 0.0, 0.35 / 1.5])
+    assert loco.stats.turn_limited == 1 and loco.stats.lateral_limited == 1
+    loco.set_command(VelocityCommand(1.0, -1.0, 9.0))  # at 1 m/s: the full |s| and 0.5 m/s²
     speed = math.hypot(1.0, 0.3)
     np.testing.assert_allclose(loco._cmd_target, [1.0, -0.3, 0.5 / speed])
-    assert loco.stats.turn_limited == 1 and loco.stats.lateral_limited == 0
     loco.set_command(VelocityCommand(0.0, 0.0, -9.0))  # turning on the spot: full ω
     np.testing.assert_allclose(loco._cmd_target, [0.0, 0.0, -1.5])
     loco.set_command(VelocityCommand(float("nan"), 0.1, float("inf")))
     assert loco.stats.non_finite == 1
     np.testing.assert_allclose(loco._cmd_target, [0.0, 0.1, 0.0])
     loco.set_command(VelocityCommand(0.3, 0.0, 0.0))
-    assert loco.stats.received == 4 and loco.stats.clipped == 2
+    assert loco.stats.received == 5 and loco.stats.clipped == 3
     for k in range(50):
         cmd = _tick(loco, k * 0.002)
         assert np.all(np.isfinite(cmd.torque_nm))
@@ -46,8 +48,9 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
 def test_the_sideways_cap_falls_with_forward_speed() -> None:
     # Full |s| up to 0.7 m/s forward or back, then 1 m/s less |s| per m/s more v, never below
     # 0.1 m/s (the cap tried in docs/decisions/locomotion-sideways-limits.md; off by default).
-    lim = CommandLimits(lateral_cap_from_v_mps=0.7)
-    assert CommandLimits().lateral_cap_from_v_mps >= CommandLimits().v_max_mps  # the default: off
+    lim = CommandLimits(lateral_cap_from_v_mps=0.7, lateral_cap_slope=1.0, lateral_cap_min_mps=0.1)
+    # The default: off up to the base trot's 1 m/s, falling in the fast trot above it.
+    assert lateral_cap_mps(1.0, CommandLimits()) == CommandLimits().s_max_mps > lateral_cap_mps(1.2, CommandLimits())
     v = np.linspace(-1.0, 1.0, 201)
     cap = np.array([lateral_cap_mps(float(x), lim) for x in v])
     np.testing.assert_allclose(cap, cap[::-1])  # the same backwards
@@ -62,6 +65,20 @@ def test_the_sideways_cap_falls_with_forward_speed() -> None:
     assert loco.stats.lateral_limited == 1 and loco.stats.clipped == 0
     off = CommandLimits(lateral_cap_from_v_mps=lim.v_max_mps)  # switched off
     assert all(lateral_cap_mps(float(x), off) == off.s_max_mps for x in v)
+
+
+def test_the_turn_cap_falls_above_1_mps_and_is_unchanged_below() -> None:
+    lim = CommandLimits()
+    assert turn_accel_cap_mps2(0.5, lim) == turn_accel_cap_mps2(lim.turn_cap_from_v_mps, lim) == lim.max_turn_accel_mps2
+    assert turn_accel_cap_mps2(lim.v_max_mps, lim) == pytest.approx(lim.turn_accel_at_v_max_mps2)
+    caps = [turn_accel_cap_mps2(v, lim) for v in np.linspace(1.0, lim.v_max_mps, 11)]
+    assert np.all(np.diff(caps) < 0)
+    loco = Locomotion()
+    loco.set_command(VelocityCommand(1.5, 0.0, -1.0))  # a right turn at top speed: the one that tips
+    np.testing.assert_allclose(loco._cmd_target, [1.5, 0.0, -lim.turn_accel_at_v_max_mps2 / 1.5])
+    loco.set_command(VelocityCommand(1.0, 0.0, 1.0))  # at 1 m/s the cap it always had
+    np.testing.assert_allclose(loco._cmd_target, [1.0, 0.0, lim.max_turn_accel_mps2])
+    assert loco.stats.turn_limited == 2
 
 
 def test_acceleration_limit_ramps_the_command() -> None:
@@ -160,6 +177,28 @@ def test_trots_forward_at_the_commanded_speed() -> None:
     assert not ctrl.events
     # Trunk height: the stand settles at about 0.30 m; no sagging or bouncing off.
     assert heights.min() > 0.25 and heights.max() < 0.36
+
+
+def test_fast_trot_holds_the_top_speed_and_stays_up() -> None:
+    from msotq.locomotion.harness import make_walk_world
+
+    v_max = CommandLimits().v_max_mps
+    assert v_max == 1.5
+    world = make_walk_world(seed=3)
+    try:
+        world.run(0.7)
+        world.controller.set_command(VelocityCommand(v_max, 0.0, 0.0))
+        world.run(v_max / world.controller.cfg.limits.accel_v_up_mps2 + 1.0)  # the ramp, then 1 s to settle
+        vx, z = [], []
+        for k in range(int(round(4.0 / 0.002))):
+            world.step()
+            vx.append(world.base_velocity_body()[0][0])
+            z.append(world.base_pose()[0][2])
+    finally:
+        world.close()
+    # The bound: the steady forward speed (ground truth, 4 s ≈ 10 gait cycles) within 5 %.
+    assert np.mean(vx) == pytest.approx(v_max, rel=0.05)
+    assert not world.controller.events and min(z) > 0.25  # no fall, no sag
 
 
 def test_turns_under_a_yaw_rate_command() -> None:

@@ -25,6 +25,7 @@ from msotq.locomotion.constants import (
 from msotq.locomotion.estimator import BodyState, LegImuEstimator
 from msotq.locomotion.gait import (
     TrotScheduler,
+    fast_blend,
     raibert_foothold,
     swing_fraction,
     swing_z,
@@ -81,7 +82,7 @@ class CommandStats:
     received: int = 0
     clipped: int = 0  # any component beyond the limits
     non_finite: int = 0  # NaN or inf in any component: replaced by 0 (stop)
-    turn_limited: int = 0  # |v|·|ω| above limits.max_turn_accel_mps2: ω lowered
+    turn_limited: int = 0  # |v|·|ω| above the cap (limits.max_turn_accel_mps2, lower at speed): ω lowered
     lateral_limited: int = 0  # |s| above the cap at this |v| (limits.lateral_cap_*): s lowered
     bad_sensor_ticks: int = 0  # non-finite encoder or IMU readings: IMU sample dropped, legs limp
 
@@ -92,6 +93,16 @@ def lateral_cap_mps(v_mps: float, lim: CommandLimits) -> float:
     if excess <= 0.0:
         return lim.s_max_mps
     return min(lim.s_max_mps, max(lim.lateral_cap_min_mps, lim.s_max_mps - lim.lateral_cap_slope * excess))
+
+
+def turn_accel_cap_mps2(v_mps: float, lim: CommandLimits) -> float:
+    """The cap on |(v, s)|·|ω| at forward speed |v|: max_turn_accel_mps2, falling above turn_cap_from_v_mps."""
+    span = lim.v_max_mps - lim.turn_cap_from_v_mps
+    excess = abs(v_mps) - lim.turn_cap_from_v_mps
+    if excess <= 0.0 or span <= 0.0:
+        return lim.max_turn_accel_mps2
+    frac = min(1.0, excess / span)
+    return lim.max_turn_accel_mps2 + (lim.turn_accel_at_v_max_mps2 - lim.max_turn_accel_mps2) * frac
 
 
 def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStats) -> np.ndarray:
@@ -113,8 +124,9 @@ def clip_command(cmd: VelocityCommand, cfg: LocomotionConfig, stats: CommandStat
         out[1] = math.copysign(s_cap, out[1])
         stats.lateral_limited += 1
     speed = math.hypot(out[0], out[1])
-    if speed * abs(out[2]) > lim.max_turn_accel_mps2:
-        out[2] = math.copysign(lim.max_turn_accel_mps2 / speed, out[2])
+    turn_cap = turn_accel_cap_mps2(abs(float(out[0])), lim)
+    if speed * abs(out[2]) > turn_cap:
+        out[2] = math.copysign(turn_cap / speed, out[2])
         stats.turn_limited += 1
     return out
 
@@ -144,6 +156,7 @@ class Locomotion:
         self._t_last: float | None = None
         self._mode_start_s = 0.0
         self._gait_time_s = 0.0
+        self._cycle_s = self.cfg.gait.cycle_s  # the cycle now followed (the fast trot shortens it)
         self._prev_stance = [True] * 4
         self._recover_from_q = STAND_POSE_RAD.copy()
         self._recovery_failed_reported = False
@@ -206,12 +219,16 @@ class Locomotion:
         self._ramp_command(dt)
 
         duty = self.scheduler.duty_factor
+        g = self.cfg.gait
+        blend = fast_blend(self._cmd_f[0], g.fast_from_mps, g.fast_blend_mps)
+        self._cycle_s = g.cycle_s + (g.fast_cycle_s - g.cycle_s) * blend
         if self.mode == Mode.TROT:
             phases = self.scheduler.leg_phases(self._gait_time_s)
             stance = [ph < duty for ph in phases]
             # Leg odometry only from legs well inside their stance: touch-down and lift-off
             # moments are when a foot is most likely to slip or not yet be loaded.
-            stance_w = [1.0 if 0.05 * duty < ph < 0.9 * duty else 0.0 for ph in phases]
+            skip = 0.05 + (g.fast_odometry_skip - 0.05) * blend
+            stance_w = [1.0 if skip * duty < ph < 0.9 * duty else 0.0 for ph in phases]
         else:
             phases = [0.0] * 4
             stance = [True] * 4
@@ -234,7 +251,8 @@ class Locomotion:
             self._gait_time_s = 0.0
             self._prev_stance = [True] * 4
         if self.mode == Mode.TROT:
-            self._gait_time_s += dt
+            # Gait time counts base cycles, so that a change of cycle keeps the phase continuous.
+            self._gait_time_s += dt * (g.cycle_s / self._cycle_s)
         return self._gait_step(t_s, dt, q, qd, state, phases, stance)
 
     # -- gait -------------------------------------------------------------------------------
@@ -278,8 +296,11 @@ class Locomotion:
                 trim[i] = pd.tracking_kp * err + self._twist_integral[i]
             sx, sy, sw = vx_c + trim[0], vy_c + trim[1], w_c + trim[2]
 
-        half_stance = self.scheduler.stance_s / 2.0
+        half_stance = self._cycle_s * self.scheduler.duty_factor / 2.0
         k_r = g.raibert_gain_s
+        reach_y = g.max_foothold_offset_m
+        # Above fast_from_mps the stride outgrows the base reach: the forward reach grows with |v|.
+        reach_x = reach_y + g.fast_reach_growth_s * max(0.0, abs(vx_c) - g.fast_from_mps)
         targets = self._p
         for leg in range(4):
             p = targets[leg]
@@ -304,9 +325,8 @@ class Locomotion:
                 nx, ny, _ = self._nominal[leg]
                 lx, ly = raibert_foothold(nx, ny, vx_e, vy_e, w_e, vx_c, vy_c, w_c, half_stance, k_r)
                 # A landing point never further than the leg can reach well.
-                reach = g.max_foothold_offset_m
-                lx = nx + min(reach, max(-reach, lx - nx))
-                ly = ny + min(reach, max(-reach, ly - ny))
+                lx = nx + min(reach_x, max(-reach_x, lx - nx))
+                ly = ny + min(reach_y, max(-reach_y, ly - ny))
                 prog = self.scheduler.swing_progress(phases[leg])
                 frac = swing_fraction(prog)
                 x0, y0, z0 = self._liftoff[leg]
