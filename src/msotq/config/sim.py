@@ -238,8 +238,8 @@ class SimConfig(Section):
 
     physics_rate_hz: float = Field(500.0, ge=500, description="Physics step rate, Hz.")
     backend: Literal["pybullet", "embree"] = Field(
-        "pybullet", description="LiDAR ray caster: PyBullet's rayTestBatch (the reference) or Embree over "
-                                "the same collision shapes.")
+        "embree", description="LiDAR ray caster: Embree over PyBullet's collision shapes, or PyBullet's "
+                              "rayTestBatch (the reference; docs/decisions/sim-backend-default.md).")
     world: WorldConfig = Field(WorldConfig(), description="The arena and its obstacles.")
     lidar: LidarConfig = Field(LidarConfig(), description="The LiDAR.")
     rgbd: RgbdConfig = Field(RgbdConfig(), description="The RGB-D camera.")
