@@ -160,3 +160,42 @@ def make_scan(motion: Motion, t_start: float, boxes: np.ndarray, sweep_s: float 
     pts = d_l[ok] * r[ok, None]
     scan = LidarScan(t_start, pts, np.ones(int(ok.sum()), np.float32), offs[ok], ring[ok].astype(np.uint16))
     return scan, times[ok]
+
+
+def yard_boxes() -> np.ndarray:
+    """(B, 2, 3) boxes: a 40 m floor and 60 blocks 0.5-2 m wide and 0.5-3 m tall around the origin."""
+    rng = np.random.default_rng(7)
+    boxes = [[[-20.0, -20.0, -0.2], [20.0, 20.0, 0.0]]]
+    for c in rng.uniform(-15, 15, (60, 2)):
+        if np.hypot(*c) < 3.0:
+            continue
+        w, h = rng.uniform(0.5, 2.0, 2), rng.uniform(0.5, 3.0)
+        boxes.append([[c[0] - w[0], c[1] - w[1], 0.0], [c[0] + w[0], c[1] + w[1], h]])
+    return np.array(boxes)
+
+
+_YARD = yard_boxes()
+
+
+def narrow_scan(T_world_sensor: np.ndarray, stamp_s: float) -> LidarScan:
+    """A static 70 x 40 degree scan (Livox Avia-like field of view) of the yard, in the sensor frame."""
+    az, el = np.meshgrid(np.radians(np.linspace(-35, 35, 140)), np.radians(np.linspace(-20, 20, 40)))
+    d = np.c_[(np.cos(el) * np.cos(az)).ravel(), (np.cos(el) * np.sin(az)).ravel(), np.sin(el).ravel()]
+    dirs_w = d @ T_world_sensor[:3, :3].T
+    r = ray_cast(np.repeat(T_world_sensor[None, :3, 3], d.shape[0], axis=0), dirs_w, _YARD)
+    ok = np.isfinite(r)
+    pts = d[ok] * r[ok, None]
+    n = pts.shape[0]
+    return LidarScan(stamp_s, pts, np.ones(n, np.float32), np.zeros(n), np.zeros(n, np.uint16))
+
+
+def turning_route(n: int) -> list[np.ndarray]:
+    """A hand-held turn near the yard's centre: 10 degrees and 5 cm per keyframe."""
+    poses = []
+    for k in range(n):
+        yaw = np.radians(10.0 * k)
+        T = np.eye(4)
+        T[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+        T[:3, 3] = [0.05 * k * np.cos(yaw) - 1.0, 0.05 * k * np.sin(yaw), 0.8]
+        poses.append(T)
+    return poses

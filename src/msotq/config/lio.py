@@ -13,6 +13,29 @@ PositiveM = Annotated[float, Field(gt=0)]
 PositiveInt = Annotated[int, Field(ge=1)]
 
 
+class LoopClosureConfig(Section):
+    """The LO back end: Scan Context loop candidates, ICP verification and a GTSAM pose graph."""
+
+    enabled: bool = Field(False, description="Close loops over the LO's scans after the run (trajectory_smoothed.tum).")
+    rings: int = Field(20, ge=2, description="Scan Context rings (Kim & Kim 2018).")
+    sectors: int = Field(60, ge=4, description="Scan Context sectors over 360 degrees.")
+    max_radius_m: float = Field(80.0, gt=0, description="Scan Context's outer radius, m.")
+    min_index_gap: int = Field(30, ge=1, description="Scans between a query and its loop candidates.")
+    loop_radius_m: float = Field(10.0, gt=0, description="A revisit lies this near by odometry, plus the drift allowance, m.")
+    drift_per_m: float = Field(0.1, ge=0, description="Odometry drift allowed per metre of path between a loop's scans.")
+    candidates: int = Field(10, ge=1, description="Candidates per query by ring-key distance, then Scan Context's.")
+    max_descriptor_distance: float = Field(
+        0.3, gt=0, le=1, description="Largest Scan Context distance (1 - mean column cosine) of a candidate.")
+    icp_voxel_m: float = Field(1.0, gt=0, description="Voxel of the verification ICP's points, m.")
+    icp_start_correspondence_m: float = Field(5.0, gt=0, description="The ICP's first correspondence distance, m.")
+    inlier_distance_m: float = Field(0.5, gt=0, description="A verified point lies this near its match, m.")
+    min_fitness: float = Field(0.5, gt=0, le=1, description="Fewest inlier fraction of a loop after ICP.")
+    odom_trans_std_per_m: float = Field(0.02, gt=0, description="Odometry edge translation std per metre of step.")
+    odom_rot_std_per_m: float = Field(0.001, gt=0, description="Odometry edge rotation std per metre of step, rad/m.")
+    loop_trans_std_m: float = Field(0.1, gt=0, description="Loop edge translation std, m.")
+    loop_rot_std_rad: float = Field(0.01, gt=0, description="Loop edge rotation std, rad.")
+
+
 class LioConfig(Section):
     """The LIO: preprocessing, point-to-plane IEKF update, IMU noise and map management."""
 
@@ -60,6 +83,9 @@ class LioConfig(Section):
         0.05, gt=0, description="LiDAR-only mode: per-scan random-walk std of the rotation prior, rad.")
     lo_trans_std_m: float = Field(
         0.1, gt=0, description="LiDAR-only mode: per-scan random-walk std of the translation prior, m.")
+    lo_motion_prior: Literal["per_scan", "per_second"] = Field(
+        "per_scan", description="LiDAR-only mode: the prior repeats the last step (KISS-ICP's model; keyframes) or the "
+                                "last velocity over the new interval (docs/decisions/slam-lo-prior.md).")
     lo_max_range_m: PositiveM | Auto = Field(
         "auto", description="LiDAR-only mode: returns farther than this are dropped, m; auto: 3 x each scan's "
                             "90th-percentile range (docs/decisions/slam-lo-auto-scale.md).")
@@ -96,6 +122,7 @@ class LioConfig(Section):
     degeneracy_min_eigenvalue: float = Field(
         0.02, gt=0, lt=1, description="A scan is degenerate when the least eigenvalue of its normalised 6 x 6 "
                                       "information is below this (one plane: 0; docs/decisions/slam-lo-adaptive.md).")
+    loop_closure: LoopClosureConfig = Field(LoopClosureConfig(), description="LiDAR-only mode: loop closure back end.")
     # Map management
     map_radius_m: float = Field(
         100.0, gt=0, description="Map points beyond this from the robot are removed so memory stays bounded, m.")

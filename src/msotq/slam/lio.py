@@ -25,7 +25,7 @@ from msotq.errors import SlamError
 from msotq.geometry.se3 import exp_so3, hat, make_T
 from msotq.geometry.voxel import voxel_downsample
 from msotq.slam import imu_propagation as ip
-from msotq.slam import lio_kernel
+from msotq.slam import lio_kernel, lo_prior
 from msotq.slam.ikdtree import IkdTree
 from msotq.slam.imu_propagation import log_so3
 from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
@@ -288,6 +288,7 @@ class LioOdometry:
         self._last_deskew: tuple[float, Callable[[np.ndarray, np.ndarray], np.ndarray]] | None = None
         self._pose: _Pose | None = None  # LO mode
         self._twist_per_s = np.zeros(6)  # LO mode: body twist [ω, v] in rad/s, m/s
+        self._dt_prev_s: float | None = None  # LO mode: the last interval between scans
         self._last_estimate: PoseEstimate | None = None
 
     @classmethod
@@ -343,10 +344,31 @@ class LioOdometry:
     def _fine_gate(self, gate: Gate) -> Gate | None:
         """A second, tight stage where the adaptive sigma exceeds `lo_refine_sigma_per_voxel` x the
         registration voxel (docs/decisions/slam-lo-adaptive.md); None where it does not."""
-        sigma_fine = self.cfg.lo_refine_sigma_per_voxel * self._scale["scan_voxel_m"]
+        sigma_fine = self._fine_sigma_m()
         if gate.kernel_scale_m <= sigma_fine:
             return None
         return Gate(3.0 * sigma_fine, sigma_fine, gate.max_iterations, gate.convergence_threshold)
+
+    def _fine_sigma_m(self) -> float:
+        return self.cfg.lo_refine_sigma_per_voxel * self._scale["scan_voxel_m"]
+
+    def _register_lo(self, pred: _Pose, pts: np.ndarray, scan_ds: np.ndarray, P0: np.ndarray,
+                     gate: Gate) -> tuple[_Pose, np.ndarray, UpdateInfo, Gate]:
+        """The LO stages from `pred`: adaptive gate, tight gate, then the map voxel (docs/decisions/slam-lo-adaptive.md)."""
+        post, P, info = self._backend.update_pose(pred, P0, scan_ds, self.cfg, gate)
+        fine = self._fine_gate(gate)
+        if fine is not None and not info.degenerate:
+            # A wide gate lets wrong pairs in and biases the optimum: refine with a tight one.
+            post, P, info2 = self._backend.update_pose(post, P0, scan_ds, self.cfg, fine)
+            info2.iterations += info.iterations
+            info, gate = info2, fine
+        final_voxel_m = self._final_voxel_m()
+        if final_voxel_m is not None and not info.degenerate:
+            # The coarse voxel leaves too few points to pin the rotation down: finish on more of them.
+            post, P, info3 = self._backend.update_pose(post, P0, voxel_downsample(pts, final_voxel_m), self.cfg, gate)
+            info3.iterations += info.iterations
+            info = info3
+        return post, P, info, gate
 
     def _final_voxel_m(self) -> float | None:
         """The last stage's voxel (docs/decisions/slam-lo-adaptive.md); None where it is off."""
@@ -501,7 +523,6 @@ class LioOdometry:
             return self._estimate_lo(t_end, np.eye(6) * 1e-6)
         dt = t_end - self._t_s
         w, v = self._twist_per_s[:3], self._twist_per_s[3:]
-        pred = _Pose(self._pose.R @ exp_so3(w * dt), self._pose.p + self._pose.R @ (v * dt))
         t1 = time.perf_counter()
         if self.cfg.deskew:
             self._last_deskew = (t_end, lambda q, tq: ip.deskew_constant_velocity(q, tq, t_end, w, v))
@@ -509,20 +530,9 @@ class LioOdometry:
         scan_ds = voxel_downsample(pts, self._scale["scan_voxel_m"])
         t2 = time.perf_counter()
         P0 = np.diag(np.concatenate([np.full(3, self.cfg.lo_rot_std_rad**2), np.full(3, self.cfg.lo_trans_std_m**2)]))
-        gate = self._gate(lo=True)
-        post, P, info = self._backend.update_pose(pred, P0, scan_ds, self.cfg, gate)
-        fine = self._fine_gate(gate)
-        if fine is not None and not info.degenerate:
-            # A wide gate lets wrong pairs in and biases the optimum: refine with a tight one.
-            post, P, info2 = self._backend.update_pose(post, P0, scan_ds, self.cfg, fine)
-            info2.iterations += info.iterations
-            info, gate = info2, fine
-        final_voxel_m = self._final_voxel_m()
-        if final_voxel_m is not None and not info.degenerate:
-            # The coarse voxel leaves too few points to pin the rotation down: finish on more of them.
-            post, P, info3 = self._backend.update_pose(post, P0, voxel_downsample(pts, final_voxel_m), self.cfg, gate)
-            info3.iterations += info.iterations
-            info = info3
+        interval_s = self._dt_prev_s if self.cfg.lo_motion_prior == "per_scan" and self._dt_prev_s else dt
+        pred = _Pose(*lo_prior.extrapolate(self._pose.R, self._pose.p, self._twist_per_s, interval_s))
+        post, P, info, gate = self._register_lo(pred, pts, scan_ds, P0, self._gate(lo=True))
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         extra = self._after_update(pred.R, pred.p, post.R, post.p, info, gate)
@@ -532,7 +542,7 @@ class LioOdometry:
         if dt > 0:
             delta = _pose_boxminus(post, self._pose)  # [log(R_prev^T R), p - p_prev] in world
             self._twist_per_s = np.concatenate([delta[:3], self._pose.R.T @ delta[3:]]) / dt
-        self._pose, self._t_s = post, t_end
+        self._pose, self._t_s, self._dt_prev_s = post, t_end, (dt if dt > 0 else self._dt_prev_s)
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
                                "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
                                "iterations": float(info.iterations), "n_valid": float(info.n_valid),

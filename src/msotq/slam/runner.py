@@ -164,6 +164,7 @@ def _write_outputs(result: RunResult, driver: OdometryDriver, dataset) -> None:
     extra = getattr(driver, "write_outputs", None)  # a mode's own files (fused: health.csv)
     if extra is not None:
         result.files.update(extra(out))
+    result.stats.update({f"odometry_{k}": v for k, v in driver.stats.items()})  # a back end's counts (loops)
     keys = ("propagate", "deskew", "update", "map", "fusion", "fusion_cpu", "total", "wall")
     summary = {k: float(np.median([t[k] for t in result.timing if k in t])) for k in keys
                if any(k in t for t in result.timing)}
