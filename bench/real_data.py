@@ -4,7 +4,7 @@
 
 Each sub-folder of DIR is one case, read with `msotq.io.open_dataset` (a folder holding one `.pcap`:
 that capture, e.g. an Ouster's with its metadata `.json`); docs/benchmarks.md ("Real data") says how to
-assemble DIR. LiDAR cases run `--mode lo` beside KISS-ICP on the same scans,
+assemble DIR. LiDAR cases run `--mode lo` beside KISS-ICP on the same scans, with and without the loop-closure back end,
 scored against `T_target_source.txt` (a scan pair), `reference.tum` or `optimized_poses.txt` +
 `times.txt` (APE after SE(3) alignment), and by map sharpness (`msotq.eval.map_quality`).
 Stereo cases run `--mode vo` against the dataset's ground truth; RGB-D cases `--mode rgbd` beside
@@ -105,7 +105,9 @@ def run_lidar_case(ds, case: Path, cfg: MsotqConfig, max_scans: int | None, work
     sweeps = list(ds.lidar_scans())
     scans = [s.points_m for s in sweeps]
     timed = any(s.time_offset_s.size and np.ptp(s.time_offset_s[np.isfinite(s.time_offset_s)]) > 0 for s in sweeps)
-    res = run_odometry(ds, "lo", cfg, work / case.name, progress=False)
+    # The loop-closure back end changes no online pose: one run scores both.
+    loops_on = cfg.lio.model_copy(update={"loop_closure": cfg.lio.loop_closure.model_copy(update={"enabled": True})})
+    res = run_odometry(ds, "lo", cfg.model_copy(update={"lio": loops_on}), work / case.name, progress=False)
     ours = res.trajectory()
     ours_ms = float(np.median([t["wall"] for t in res.timing])) if res.timing else float("nan")
     kiss, kiss_times = run_kiss_icp(ds.lidar_scans(), cal.T_base_lidar)
@@ -116,6 +118,10 @@ def run_lidar_case(ds, case: Path, cfg: MsotqConfig, max_scans: int | None, work
     rows[0]["degenerate_scans"] = int(res.stats.get("odometry_degenerate_scans", 0))
     rows[0]["deskew"] = str(res.stats.get("odometry_deskew", ""))
     rows[1]["deskew"] = "per-point time" if timed else "none"  # as run_kiss_icp passes them
+    if res.smoothed is not None and len(res.smoothed) == len(ours):
+        rows.insert(1, {"case": case.name, "system": "msotq lo + loops", "scans": len(scans), "ms_per_scan": ours_ms,
+                        "loops": int(res.stats.get("odometry_loop_edges", 0)),
+                        **score(res.smoothed, reference, scans, cal.T_base_lidar)})
     return rows
 
 
@@ -171,7 +177,7 @@ def main() -> None:
             except MsotqError as e:  # a case this code cannot read yet: said, not hidden
                 rows.append({"case": case.name, "system": "-", "error": str(e)})
     keys = ["case", "system", "scans", "poses", "path_m", "pair_error_cm", "pair_error_deg", "ape_rmse_m",
-            "ape_pct_path", "ape_rmse_offset_fitted_m", "over_best_opencv", "map_sharpness_m", "degenerate_scans",
+            "ape_pct_path", "ape_rmse_offset_fitted_m", "over_best_opencv", "map_sharpness_m", "loops", "degenerate_scans",
             "deskew", "ms_per_scan", "error"]
     keys = [k for k in keys if any(k in r for r in rows)]
     print(markdown_table(keys, [[r.get(k, "") for k in keys] for r in rows]))
