@@ -186,9 +186,8 @@ class TargetGate:
         return None, (boxes[0] if boxes else None)
 
     def track_updated(self, target: TargetState) -> None:
-        """A VISIBLE track's points were kept out of the map until now: remember the map as it
-        is, the static world the search compares against while the track is quiet; a confident camera
-        fix that made it VISIBLE teaches the track's colour."""
+        """Remember the map as the static world the search compares against (a VISIBLE track was kept
+        out of it); a confident camera fix that made the track VISIBLE teaches its colour."""
         if self._learn_from is not None and target.status is TrackStatus.VISIBLE and self.appearance is not None:
             self.appearance.update(self._learn_from.appearance)
         self._learn_from = None

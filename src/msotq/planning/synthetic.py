@@ -87,10 +87,8 @@ def walk_through(occupancy: OccupancyMap, static: np.ndarray, mover: tuple[float
                  path_m: np.ndarray, speed_mps: float, origins_m: np.ndarray, scan_rate_hz: float,
                  insert_rate_hz: float, duration_s: float, hold_s: float = 0.0, azimuth_steps: int = 720,
                  sensor_range_m: float = 30.0) -> dict:
-    """Scan a world of `static` boxes and one `mover` (l, w, h) that stands `hold_s` at the start of `path_m`
-    (from, to), then goes at `speed_mps`, from sensor origins spread over the run; insert at `insert_rate_hz`
-    (returns within `sensor_range_m`, which the map cuts at its own range).
-    Returns the map's cache over time: {'t_s': (T,), 'cells': [(nx, ny, nz) int8 ...], 'mover_xy': (T, 2)}."""
+    """Scan `static` boxes and a `mover` (l, w, h) that stands `hold_s` then walks `path_m` at `speed_mps`,
+    inserting at `insert_rate_hz`; returns {'t_s': (T,), 'cells': [(nx, ny, nz) int8], 'mover_xy': (T, 2)}."""
     dirs = lidar_directions(azimuth_steps=azimuth_steps)
     a, b = np.asarray(path_m, dtype=np.float64)
     length_m = float(np.linalg.norm(b - a))

@@ -289,9 +289,8 @@ class EmbreeCaster:
     def __init__(self, client: int, static: list[tuple[np.ndarray, int, int]],
                  moving: dict[int, list[tuple[int, np.ndarray]]], pass_back_faces: bool = True,
                  reach_m: dict[int, float] | None = None) -> None:
-        """`static`: (triangles (T, 3, 3) in the world, body, link); `moving`: per body, (link,
-        triangles in the link's centre-of-mass frame). `pass_back_faces`: as Bullet's ray test does.
-        `reach_m`: for a body whose limbs swing, a radius about its base that holds it in any pose."""
+        """`static`: (world triangles (T, 3, 3), body, link); `moving`: per body, (link, triangles in the link's
+        inertial frame); `reach_m`: per swinging body, a radius about its base holding it in any pose."""
         reach_m = reach_m or {}
         self.client = client
         self.hidden: set[int] = set()  # moving bodies the rays pass through (a hidden target)

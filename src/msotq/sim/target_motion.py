@@ -281,9 +281,8 @@ def hidden_waypoints(spec: WorldSpec, wps: np.ndarray, clearance_m: float, proba
 
 def onward_waypoints(start: np.ndarray, yaw0_rad: float, pool: np.ndarray, n: int,
                      max_turn_rad: float = 1.6, min_leg_m: float = 3.0) -> np.ndarray:
-    """`n` waypoints after `start` taken from `pool` in order, each the first left whose bearing turns
-    less than `max_turn_rad` from the last leg and lies `min_leg_m` away (else the first left):
-    a route that drives on rather than doubling back."""
+    """`n` waypoints after `start` from `pool`, each the first turning less than `max_turn_rad` from the
+    last leg and `min_leg_m` away (else the first left): a route that drives on, not back."""
     out, heading, left = [np.asarray(start, float)], yaw0_rad, list(pool)
     while len(out) <= n and left:
         pick = 0
@@ -351,9 +350,8 @@ def segment_free_points(occ: np.ndarray, origin: np.ndarray, res_m: float, pts: 
 
 def drive_smooth(pts: np.ndarray, kappa: np.ndarray, leg_speed_mps: np.ndarray, yaw0_rad: float,
                  cfg: TargetConfig, horizon_s: float) -> TimedPath:
-    """Drive the smoothed route: speed capped by the leg's cruise speed, v^2 * curvature and
-    v * curvature (lateral acceleration, yaw rate), with the acceleration limit both ways; a turn in
-    place only at the start, toward the route's first heading."""
+    """Drive the smoothed route under the leg's cruise speed, the lateral-acceleration and yaw-rate caps
+    and the acceleration limit; a turn in place only at the start, toward the first heading."""
     ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     with np.errstate(divide="ignore"):
         v_cap = np.minimum.reduce([leg_speed_mps, np.sqrt(cfg.fast_lateral_accel_mps2 / kappa),
