@@ -31,20 +31,24 @@ def main() -> None:
         rows = json.loads(args.from_json.read_text())["results"]["runs"]
     else:
         rows = merge_sweeps(args.sweeps)
-        timing = {f"{r['scenario']}_seed{r['seed']}": _timing(r) for r in rows}
+        timing = {f"{r['scenario']}_seed{r['seed']}": _timing(r, args.sweeps) for r in rows}
         path = save_results(args.name, {"suite": suite.name, "cases": suite_summary(suite, rows), "runs": rows,
                                         "timing": timing})
         print(f"saved {path}")
     print(suite_markdown(suite, rows))
 
 
-def _timing(row: dict) -> dict | None:
-    """A run's wall time and real-time factor, from its report.json while the folder is still there."""
-    try:
-        report = json.loads((Path(row["out_dir"]) / "report.json").read_text())
-    except (OSError, KeyError, ValueError):
-        return None
-    return {"wall_s": report.get("wall_s"), "real_time_factor": report.get("real_time_factor")}
+def _timing(row: dict, sweeps: list[Path]) -> dict | None:
+    """A run's wall time and real-time factor, from its report.json while the folder is still there
+    (as written, or by its name under one of the sweep folders)."""
+    run = Path(row.get("out_dir", ""))
+    for folder in [run] + [d / run.name for d in sweeps]:
+        try:
+            report = json.loads((folder / "report.json").read_text())
+        except (OSError, ValueError):
+            continue
+        return {"wall_s": report.get("wall_s"), "real_time_factor": report.get("real_time_factor")}
+    return None
 
 
 if __name__ == "__main__":
