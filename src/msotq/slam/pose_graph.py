@@ -11,28 +11,24 @@ from msotq.config.lio import LoopClosureConfig
 from msotq.slam.loop_closure import LoopEdge
 
 
-def _pose3(T: np.ndarray) -> gtsam.Pose3:
-    return gtsam.Pose3(gtsam.Rot3(T[:3, :3]), gtsam.Point3(*T[:3, 3]))
-
-
 def build_graph(poses: np.ndarray, edges: list[LoopEdge],
                 cfg: LoopClosureConfig) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     """Between factors of each step (std growing with its length), loop factors, the first pose fixed."""
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    graph.add(gtsam.PriorFactorPose3(0, _pose3(poses[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    graph.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(poses[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
     for k, T in enumerate(poses):
-        values.insert(k, _pose3(T))
+        values.insert(k, gtsam.Pose3(T))
         if k == 0:
             continue
         rel = np.linalg.inv(poses[k - 1]) @ T
         step_m = max(float(np.linalg.norm(rel[:3, 3])), 1.0)
         sig = np.r_[np.full(3, cfg.odom_rot_std_per_m * step_m), np.full(3, cfg.odom_trans_std_per_m * step_m)]
-        graph.add(gtsam.BetweenFactorPose3(k - 1, k, _pose3(rel), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        graph.add(gtsam.BetweenFactorPose3(k - 1, k, gtsam.Pose3(rel), gtsam.noiseModel.Diagonal.Sigmas(sig)))
     # Gaussian: after metres of drift a robust kernel would discount the very loops that remove it; the
     # ICP's fitness gate is the outlier test.
     loop_noise = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.loop_rot_std_rad), np.full(3, cfg.loop_trans_std_m)])
     for e in edges:
-        graph.add(gtsam.BetweenFactorPose3(e.i, e.j, _pose3(e.T_i_j), loop_noise))
+        graph.add(gtsam.BetweenFactorPose3(e.i, e.j, gtsam.Pose3(e.T_i_j), loop_noise))
     return graph, values
 
 
