@@ -8,7 +8,9 @@ import pytest
 
 from msotq.errors import InputError
 from msotq.errors import DataError
-from msotq.app.scenario_sweep import aggregate, merge_sweeps, parse_seeds, run_sweep, success, write_sweep
+from msotq.app.scenario_sweep import (Job, aggregate, job_config, merge_sweeps, parse_seeds, run_sweep, success,
+                                     write_sweep)
+from msotq.config import config_to_yaml, load_config
 
 
 def square_job(x: int) -> dict:
@@ -94,3 +96,13 @@ def test_merge_sweeps_tabulates_halves_as_one(tmp_path) -> None:
     (tmp_path / "c" / "sweep.json").write_text('{"aggregate": {}}')
     with pytest.raises(DataError, match="field 'runs'"):
         merge_sweeps([tmp_path / "c"])
+
+
+def test_a_sweeps_scenario_brings_its_presets() -> None:
+    """`--scenarios crowd` runs the crowd: its people, look-alike and fast target, not only its walls."""
+    cfg = job_config(Job("crowd", 1, 1.0, "unused", config_to_yaml(load_config())))
+    assert cfg.sim.world.scenario == "crowd"
+    assert cfg.sim.actors.n_pedestrians == 4 and cfg.sim.actors.distractor
+    assert cfg.sim.target.profile == "fast"
+    plain = job_config(Job("corridor", 1, 1.0, "unused", config_to_yaml(load_config())))
+    assert plain.sim.actors.n_pedestrians == 0 and not plain.sim.actors.distractor

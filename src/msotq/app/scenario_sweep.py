@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from msotq.config import MsotqConfig
+from msotq.config import MsotqConfig, with_overrides
 from msotq.errors import DataError, InputError
 from msotq.mission import run_mission
 
@@ -51,12 +51,16 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def job_config(job: Job) -> MsotqConfig:
+    """The job's config with its scenario set through validation, so the scenario's presets apply."""
+    cfg = MsotqConfig.model_validate(yaml.safe_load(job.config_yaml))
+    return with_overrides(cfg, {"sim": {"world": {"scenario": job.scenario}}})
+
+
 def run_job(job: Job) -> dict:
     """One run; returns its summary (never raises: a failed run is a failed row)."""
     try:
-        cfg = MsotqConfig.model_validate(yaml.safe_load(job.config_yaml))
-        cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={
-            "world": cfg.sim.world.model_copy(update={"scenario": job.scenario})})})
+        cfg = job_config(job)
         res = run_mission(cfg, job.seed, job.duration_s, job.out_dir, progress=False)
         return {"scenario": job.scenario, "seed": job.seed, "out_dir": job.out_dir, **summarise(res.report)}
     except Exception as e:  # noqa: BLE001 - one failed run must not stop the sweep
