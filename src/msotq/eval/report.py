@@ -45,6 +45,7 @@ class RunLog:
     command: list[tuple[float, float, float]] = field(default_factory=list)
     in_collision: list[bool] = field(default_factory=list)  # touched a wall or block since the last row
     gt_actor_xy: list[np.ndarray] = field(default_factory=list)  # (N, 2) per row, `RunSummary.actor_kinds` order
+    fix_source: list[str] = field(default_factory=list)  # the last tracker fix's source ("" none)
     # SLAM health: keyframes so far, those without a LiDAR / VO measurement, and how old the
     # keyframe is that the IMU propagates the pose from (seconds of dead reckoning).
     keyframes: list[int] = field(default_factory=list)
@@ -182,6 +183,8 @@ def write_outputs(run: RunSummary, out_dir: Path, interrupted: bool = False) -> 
     position_error = np.where(have, np.linalg.norm(est_in_sim[:, :3, 3] - gt_T[:, :3, 3], axis=1), np.nan)
     est_xyz_sim = np.where(have[:, None], est_in_sim[:, :3, 3], np.nan)
     files["timeline.csv"] = write_timeline(out / "timeline.csv", g, est_xyz_sim, tgt_est_sim, tracked, position_error)
+    if run.actor_kinds:
+        files["actors.csv"] = write_actors(out / "actors.csv", g, run.actor_kinds, tgt_est_sim)
     report["faults"] = [fault_report(w, t, tracked, np.asarray(g.detected), g.track_status, g.planner_mode, position_error,
                                      np.asarray(g.keyframes), np.asarray(g.keyframes_without_lio), np.asarray(g.pose_age_s))
                         for w in configured_faults(run.cfg)]
@@ -250,6 +253,20 @@ def write_timeline(path: Path, g: RunLog, est_xyz_sim: np.ndarray, tgt_est_sim: 
                         int(g.visible_gt[i]), g.planner_mode[i], *(f"{x:.3f}" for x in g.command[i]),
                         int(g.in_collision[i]), g.keyframes[i], g.keyframes_without_lio[i], g.keyframes_without_vo[i],
                         f"{g.pose_age_s[i]:.3f}"])
+    return path
+
+
+def write_actors(path: Path, g: RunLog, actor_kinds: tuple[str, ...], tgt_est_sim: np.ndarray) -> Path:
+    """Each actor's true position beside the track and its last fix's source, one row per log tick:
+    which actor a track that left the target went to (evaluation only)."""
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "target_est_x_m", "target_est_y_m", "fix_source",
+                    *(f"{k}{i}_{c}_m" for i, k in enumerate(actor_kinds) for c in "xy")])
+        sources = g.fix_source + [""] * (len(g.t_s) - len(g.fix_source))
+        for i, t in enumerate(g.t_s):
+            w.writerow([f"{t:.3f}", *(f"{x:.4f}" for x in tgt_est_sim[i, :2]), sources[i],
+                        *(f"{x:.4f}" for x in np.asarray(g.gt_actor_xy[i]).ravel())])
     return path
 
 

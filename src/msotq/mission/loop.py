@@ -66,6 +66,7 @@ class Mission:
         self.log = RunLog()
         self.events: list[dict] = []
         self._last_detected = False
+        self._last_fix_source = ""  # what fed the tracker at the last detection tick ("" none)
         self._hidden_prev = False
         self._faults_prev = {"lidar dropout": False, "camera blackout": False}
         self.detector_worker = DetectorWorker(self.detector, self.clock) if m.detector_thread else None
@@ -197,6 +198,7 @@ class Mission:
             prev = self.target
             meas = self.gate.measurement(meas, prev, last_scan, pose, cal.T_base_lidar, s.t_s)
             self.target = self.tracker.update(s.t_s, meas)
+            self._last_fix_source = "" if meas is None else meas.source
             self.gate.track_updated(self.target)
             if (meas is not None and meas.source == "lidar search" and self.target.status is TrackStatus.VISIBLE
                     and prev is not None and prev.status is not TrackStatus.VISIBLE):
@@ -244,6 +246,7 @@ class Mission:
         g.command.append(tuple(float(x) for x in self._u_prev))
         g.in_collision.append(self.ground_truth.in_collision_since_log())
         g.gt_actor_xy.append(self.sim.actors.positions_xy())
+        g.fix_source.append(self._last_fix_source)
         st = self.slam.stats
         g.keyframes.append(int(st["keyframes"]))
         g.keyframes_without_lio.append(int(st["keyframes_without_lio"]))
