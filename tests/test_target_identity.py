@@ -95,7 +95,7 @@ def run(movers, camera_sees, duration_s: float, rng) -> list[tuple[float, np.nda
         m = movers(t)
         scan = sweep(t, m)
         meas = gate.measurement(camera_sees(t, m), target, scan, pose(t), T_BASE_LIDAR, t)
-        target = tracker.update(t, meas)
+        target = tracker.update(t, meas, others=gate.others)
         gate.track_updated(target)
         if np.all(np.isfinite(target.position_world_m)):
             out.append((t, m[0][0], target.position_world_m[:2].copy(), target.status))
@@ -246,3 +246,50 @@ def test_a_look_alike_farther_than_the_hidden_target_can_have_gone_does_not_take
     assert gate.unreachable_boxes > 0  # the look-alike's boxes while the target was hidden
     assert statuses[-1][1] is TrackStatus.VISIBLE
     assert np.linalg.norm(target.position_world_m[:2] - target_at(4.9)) < 0.3
+
+
+def hide_and_reappear(hidden_s: float, rivals: bool) -> tuple[list[bool], list[tuple[float, float, TrackStatus]]]:
+    """The target drives in view beside a look-alike parked 3.5 m away, then is hidden from the camera
+    and the LiDAR for `hidden_s` and comes out where it drove on. Returns, per tick once confirmed,
+    whether the track is on the look-alike, and (t, distance to the target, status)."""
+    rng = np.random.default_rng(5)
+    twin = np.array([4.0, -2.0])
+
+    def target_at(t: float) -> np.ndarray:
+        return np.array([3.0 + 0.5 * t, 1.5])
+
+    def hidden(t: float) -> bool:
+        return 2.0 <= t < 2.0 + hidden_s
+
+    tracker, gate = stack()
+    if not rivals:
+        tracker.rival_forget_s = 0.0
+    target, on_twin, ticks = None, [], []
+    for k in range(int(round((4.0 + hidden_s) * 10))):
+        t = 0.1 * k
+        m = ([] if hidden(t) else [(target_at(t), HUSKY_M)]) + [(twin, HUSKY_M)]
+        scan = sweep(t, m)
+        if gate.searching(target, t):
+            gate.search(scan, pose(t), T_BASE_LIDAR, target)
+        boxes = [camera_fix(t, c, YELLOW, rng, score=0.95 if k == len(m) - 1 else 0.9) for k, (c, _) in enumerate(m)]
+        meas = gate.measurement(boxes, target, scan, pose(t), T_BASE_LIDAR, t)
+        target = tracker.update(t, meas, others=gate.others)
+        gate.track_updated(target)
+        if np.all(np.isfinite(target.position_world_m)):
+            on_twin.append(float(np.linalg.norm(target.position_world_m[:2] - twin)) < 0.5)
+            ticks.append((t, float(np.linalg.norm(target.position_world_m[:2] - target_at(t))), target.status))
+    return on_twin, ticks
+
+
+def test_a_look_alike_seen_beside_the_target_stays_a_rival_while_the_target_is_hidden() -> None:
+    """Hidden 2.5 s (PREDICTED, the look-alike within reach) or 4.5 s (LOST): the look-alike, boxed in
+    the same frames as the target before, is a rival, so its boxes and LiDAR returns never feed the
+    track; the target is taken back within 0.3 s of coming out, and tracked to 0.3 m after."""
+    for hidden_s in (2.5, 4.5):
+        on_twin, ticks = hide_and_reappear(hidden_s, rivals=True)
+        assert not any(on_twin), f"hidden {hidden_s} s"
+        back = [(t, d) for t, d, s in ticks if t >= 2.3 + hidden_s]
+        assert back and all(d < 0.3 for _, d in back), f"hidden {hidden_s} s: {back[:5]}"
+        # Without rivals, the same scene hands the track to the look-alike: what the rivals prevent.
+        on_twin_without, _ = hide_and_reappear(hidden_s, rivals=False)
+        assert any(on_twin_without), f"hidden {hidden_s} s"

@@ -197,7 +197,7 @@ class Mission:
             self._last_detected = bool(meas)
             prev = self.target
             meas = self.gate.measurement(meas, prev, last_scan, pose, cal.T_base_lidar, s.t_s)
-            self.target = self.tracker.update(s.t_s, meas)
+            self.target = self.tracker.update(s.t_s, meas, others=self.gate.others)
             self._last_fix_source = "" if meas is None else meas.source
             self.gate.track_updated(self.target)
             if (meas is not None and meas.source == "lidar search" and self.target.status is TrackStatus.VISIBLE

@@ -34,6 +34,8 @@ class Identity(Protocol):
 
     def associate(self, stamp_s: float, candidates: list[TargetMeasurement]) -> Association: ...
 
+    def is_rival(self, stamp_s: float, m: TargetMeasurement) -> bool: ...
+
 
 @dataclass(frozen=True)
 class AppearanceRules:
@@ -85,6 +87,8 @@ class TargetGate:
         self.lidar_fixes = 0  # tracker updates that came from the LiDAR follower
         self.lidar_search_fixes = 0  # ... and from its search for a quiet track
         self._search_fix: TargetMeasurement | None = None  # the last sweep's search fix
+        self.others: list[TargetMeasurement] = []  # this tick's candidates not passed on: the rivals' fixes
+        self.rival_fixes_dropped = 0  # LiDAR fixes held back as lying on a rival
         self._cells_at_last_fix: np.ndarray | None = None  # the map's cache when the track last had a fix
 
     def searching(self, target: TargetState | None, stamp_s: float) -> bool:
@@ -130,6 +134,7 @@ class TargetGate:
         box outside a fresh track's gate, else the search's (one sweep, one fix: one the camera beat is dropped)."""
         boxes = [] if camera_fix is None else [camera_fix] if isinstance(camera_fix, TargetMeasurement) \
             else list(camera_fix)
+        candidates = list(boxes)
         if boxes and prev is not None and pose is not None and prev.status is TrackStatus.PREDICTED:
             # Holding beats switching: a box in front of the prediction, or farther from where the target
             # was seen than it can have gone, is someone else (the LOST track takes any box again).
@@ -143,15 +148,26 @@ class TargetGate:
         meas, outside = self._camera_choice(boxes, t_s)
         if (meas is None and self.follower is not None and last_scan is not None and prev is not None
                 and pose is not None and prev.status in (TrackStatus.VISIBLE, TrackStatus.PREDICTED)):
-            meas = self.follower.process(last_scan, pose, T_base_lidar, prev, t_s, self._static_test(pose))
+            meas = self._unless_rival(self.follower.process(last_scan, pose, T_base_lidar, prev, t_s,
+                                                            self._static_test(pose)), t_s, candidates)
             self.lidar_fixes += meas is not None
         if meas is None:
             meas = outside
         if meas is None and self._search_fix is not None:
-            meas = self._search_fix
-            self.lidar_search_fixes += 1
+            meas = self._unless_rival(self._search_fix, t_s, candidates)
+            self.lidar_search_fixes += meas is not None
         self._search_fix = None
+        self.others = [b for b in candidates if b is not meas]
         return meas
+
+    def _unless_rival(self, fix: TargetMeasurement | None, t_s: float, candidates: list[TargetMeasurement]
+                      ) -> TargetMeasurement | None:
+        """A LiDAR fix, or None where it lies on a rival (then it is one of the tick's other candidates)."""
+        if fix is None or self.identity is None or not self.identity.is_rival(t_s, fix):
+            return fix
+        self.rival_fixes_dropped += 1
+        candidates.append(fix)
+        return None
 
     def _hides(self, box: TargetMeasurement, prev: TargetState, pose: PoseEstimate, t_s: float) -> bool:
         """Whether a box stands in front of the track's prediction (`identity.hides`)."""

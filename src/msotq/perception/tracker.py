@@ -3,11 +3,14 @@
 A fresh track (last fix under `confirm_after_s` old) takes fixes inside its χ² gate; any other fix
 feeds a tentative track that needs `confirm_fixes` consistent fixes, so one false box after a loss
 never moves the target. Speed is capped at the target's top speed; status is VISIBLE on a fix,
-PREDICTED for `lost_after_s`, then LOST, and the last-seen position is kept for recovery.
+PREDICTED for `lost_after_s`, then LOST, and the last-seen position is kept for recovery. A candidate
+seen the same tick as a fix of the track, apart from it, is a rival (the look-alike): fixes near it feed
+its own filter and never the track or a tentative one, until it goes `rival_forget_s` unseen.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,7 +86,8 @@ class TargetTracker:
     def __init__(self, *, lost_after_s: float = 3.0, gate_chi2: float = 11.34, accel_noise_mps2: float = 1.0,
                  measurement_noise_m: float = 0.15, init_velocity_std_mps: float = 1.0,
                  confirm_fixes: int = 3, confirm_max_gap_s: float = 0.5, confirm_after_s: float = 1.0,
-                 max_speed_mps: float = np.inf, ambiguity_margin_m: float = 0.5) -> None:
+                 max_speed_mps: float = np.inf, ambiguity_margin_m: float = 0.5, rival_forget_s: float = 0.0,
+                 rival_min_separation_m: float = 1.2, max_rivals: int = 4, rival_claim_radius_m: float = 0.9) -> None:
         if confirm_fixes < 1 or confirm_max_gap_s <= 0 or confirm_after_s < 0:
             raise InputError("TargetTracker: confirm_fixes >= 1, confirm_max_gap_s > 0 and confirm_after_s >= 0 "
                              f"expected, got {confirm_fixes}, {confirm_max_gap_s}, {confirm_after_s}")
@@ -97,6 +101,12 @@ class TargetTracker:
         self.confirm_after_s = confirm_after_s
         self.max_speed_mps = max_speed_mps
         self.ambiguity_margin_m = ambiguity_margin_m
+        self.rival_forget_s = rival_forget_s
+        self.rival_min_separation_m = rival_min_separation_m
+        self.max_rivals = max_rivals
+        self.rival_claim_radius_m = rival_claim_radius_m  # a rival claims fixes within this of its prediction
+        self.rival_fixes = 0  # fixes that went to a rival instead of the track
+        self._rivals: list[_Track] = []
         self._track: _Track | None = None
         self._tentative: _Track | None = None
         self._stamp_s: float | None = None
@@ -109,7 +119,9 @@ class TargetTracker:
                              accel_noise_mps2=cfg.accel_noise_mps2, measurement_noise_m=cfg.measurement_noise_m,
                              init_velocity_std_mps=cfg.init_velocity_std_mps, confirm_fixes=cfg.confirm_fixes,
                              confirm_max_gap_s=cfg.confirm_max_gap_s, confirm_after_s=cfg.confirm_after_s,
-                             max_speed_mps=cfg.max_speed_mps, ambiguity_margin_m=cfg.ambiguity_margin_m)
+                             max_speed_mps=cfg.max_speed_mps, ambiguity_margin_m=cfg.ambiguity_margin_m,
+                             rival_forget_s=cfg.rival_forget_s, rival_min_separation_m=cfg.rival_min_separation_m,
+                             max_rivals=cfg.max_rivals, rival_claim_radius_m=cfg.rival_claim_radius_m)
 
     @property
     def tentative_fixes(self) -> int:
@@ -124,6 +136,11 @@ class TargetTracker:
         tr = self._track
         if tr is None:
             return Association(0, (), False)
+        free = [i for i, c in enumerate(candidates) if not self.is_rival(stamp_s, c)]
+        if len(free) < len(candidates):
+            a = self.associate(stamp_s, [candidates[i] for i in free])
+            return Association(None if a.index is None else free[a.index], tuple(free[i] for i in a.in_gate),
+                               a.ambiguous)
         pred = _Track(tr.x.copy(), tr.P.copy(), tr.stamp_s, tr.last_fix_s)
         pred.predict(min(stamp_s, tr.last_fix_s + self.lost_after_s), self.accel_noise_mps2)
         zs = [np.asarray(c.position_world_m, float) for c in candidates]
@@ -137,7 +154,19 @@ class TargetTracker:
         pick = nearest_unambiguous(dist[list(gated)], self.ambiguity_margin_m)
         return Association(None if pick is None else gated[pick], gated, pick is None)
 
-    def update(self, stamp_s: float, measurement: TargetMeasurement | None) -> TargetState:
+    @property
+    def rivals_xy(self) -> np.ndarray:
+        """(N, 2) each rival's position as last predicted or fixed."""
+        return np.array([r.x[:2] for r in self._rivals]).reshape(-1, 2)
+
+    def is_rival(self, stamp_s: float, m: TargetMeasurement) -> bool:
+        """Whether a candidate lies on a rival: within its χ² gate and `rival_claim_radius_m` of its prediction."""
+        return self._claiming_rival(stamp_s, np.asarray(m.position_world_m, float), self._measurement_cov(m)) is not None
+
+    def update(self, stamp_s: float, measurement: TargetMeasurement | None,
+               others: Sequence[TargetMeasurement] = ()) -> TargetState:
+        """One tick: `measurement` for the track; `others`, the tick's candidates the gate did not pass, feed
+        the rivals (and start one where the track took a fix apart from them)."""
         if self._stamp_s is not None and stamp_s < self._stamp_s:
             raise InputError(f"TargetTracker.update: stamp {stamp_s} s is before the last one, {self._stamp_s} s")
         self._stamp_s = stamp_s
@@ -148,12 +177,56 @@ class TargetTracker:
             horizon_s = min(stamp_s, self._track.last_fix_s + self.lost_after_s)
             if horizon_s > self._track.stamp_s:
                 self._track.predict(horizon_s, self.accel_noise_mps2)
+        took = False
         if measurement is not None:
             z = np.asarray(measurement.position_world_m, float)
             R = self._measurement_cov(measurement)
-            if not self._update_track(z, R, stamp_s):
-                self._update_tentative(z, R, stamp_s)
+            took = self._update_track(z, R, stamp_s)
+            if not took and not self._feed_rival(stamp_s, z, R):
+                took = self._update_tentative(z, R, stamp_s)
+        self._observe_others(stamp_s, others, took)
         return self._state(stamp_s)
+
+    def _claiming_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> int | None:
+        """The rival a fix lies on (nearest in χ²), or None; rivals unseen `rival_forget_s` are gone."""
+        self._rivals = [r for r in self._rivals if stamp_s - r.last_fix_s < self.rival_forget_s]
+        best, best_d2 = None, self.gate_chi2
+        for i, r in enumerate(self._rivals):
+            pred = _Track(r.x.copy(), r.P.copy(), r.stamp_s, r.last_fix_s)
+            pred.predict(stamp_s, self.accel_noise_mps2)
+            d2 = pred.gate(z, R)[0]
+            if d2 <= best_d2 and float(np.hypot(*(z[:2] - pred.x[:2]))) <= self.rival_claim_radius_m:
+                best, best_d2 = i, d2
+        return best
+
+    def _feed_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> bool:
+        """Correct the rival a fix lies on; False if none."""
+        i = self._claiming_rival(stamp_s, z, R)
+        if i is None:
+            return False
+        r = self._rivals[i]
+        r.predict(stamp_s, self.accel_noise_mps2)
+        _, y, S = r.gate(z, R)
+        r.correct(y, S, R, stamp_s)
+        self.rival_fixes += 1
+        return True
+
+    def _observe_others(self, stamp_s: float, others: Sequence[TargetMeasurement], track_fixed: bool) -> None:
+        """Feed the rivals the tick's other candidates; one apart from a fix the track took is a new rival."""
+        if self.rival_forget_s <= 0 or self.max_rivals <= 0:
+            return
+        for m in others:
+            z = np.asarray(m.position_world_m, float)
+            R = self._measurement_cov(m)
+            if self._feed_rival(stamp_s, z, R) or not track_fixed or self._track is None \
+                    or float(np.hypot(*(z[:2] - self._track.x[:2]))) < self.rival_min_separation_m:
+                continue
+            P = np.zeros((6, 6))
+            P[:3, :3] = R
+            P[3:, 3:] = np.eye(3) * self.init_velocity_std_mps**2
+            self._rivals.append(_Track(np.r_[z, np.zeros(3)], P, stamp_s, stamp_s))
+            if len(self._rivals) > self.max_rivals:
+                self._rivals.remove(min(self._rivals, key=lambda r: r.last_fix_s))
 
     def _update_track(self, z: np.ndarray, R: np.ndarray, stamp_s: float) -> bool:
         tr = self._track
@@ -167,7 +240,8 @@ class TargetTracker:
         self._seen()
         return True
 
-    def _update_tentative(self, z: np.ndarray, R: np.ndarray, stamp_s: float) -> None:
+    def _update_tentative(self, z: np.ndarray, R: np.ndarray, stamp_s: float) -> bool:
+        """Feed the tentative track (a new one where the fix does not fit it); True when it became the track."""
         cand = self._tentative
         if cand is not None and stamp_s - cand.last_fix_s <= self.confirm_max_gap_s:
             cand.predict(stamp_s, self.accel_noise_mps2)
@@ -184,9 +258,11 @@ class TargetTracker:
             P[3:, 3:] = np.eye(3) * self.init_velocity_std_mps**2
             cand = _Track(np.r_[z, np.zeros(3)], P, stamp_s, stamp_s)
         self._tentative = cand
-        if cand.n_fixes >= self.confirm_fixes:
-            self._track, self._tentative = cand, None
-            self._seen()
+        if cand.n_fixes < self.confirm_fixes:
+            return False
+        self._track, self._tentative = cand, None
+        self._seen()
+        return True
 
     def _measurement_cov(self, m: TargetMeasurement) -> np.ndarray:
         R = np.asarray(m.covariance, float)
