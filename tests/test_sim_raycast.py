@@ -13,7 +13,8 @@ from msotq.geometry.se3 import exp_so3, make_T
 from msotq.sim.fault_injection import TargetHider
 from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayHits, link_pose
 from msotq.sim.robots import SENSOR_RAY_MASK, load_husky
-from msotq.sim.sensors import RENDER_FAR_M, camera_info, cast_depth, lidar_directions, pixel_rays, render
+from msotq.sim.sensors import (RENDER_FAR_M, StereoCamera, camera_info, cast_depth, cast_image, lidar_directions,
+                               pixel_rays, render)
 from msotq.sim.simulation import Simulation
 from msotq.sim.world_spec import FLOOR_MESH_Z_M
 
@@ -179,6 +180,48 @@ def test_camera_depth_and_segmentation_agree_with_the_renderer(sim: Simulation, 
     assert np.max(np.abs(d_emb.reshape(-1)[floor] - exact)) < 1e-4
 
 
+@pytest.mark.parametrize("pose", ["start", "turned"])
+def test_camera_colour_by_rays_agrees_with_the_renderer(sim: Simulation, pose: str) -> None:
+    """Colour, depth and mask from one cast against the tiny renderer's on the same world and pose: per-pixel
+    mean absolute difference (0-255, over RGB) at most 0.5 on the Husky, the floor, the boxes and the
+    background each (texels at a tile's edge may swap), and at most 0.5 % of a part's pixels off by over 8."""
+    rc = sim.cfg.rgbd
+    info = camera_info(rc.width, rc.height, rc.hfov_deg, "cam_rgbd")
+    T = sim.ground_truth().T_world_cam_rgbd
+    if pose == "turned":
+        T = make_T(T[:3, :3] @ make_T(exp_so3(np.array([0.0, 1.2, 0.0])), np.zeros(3))[:3, :3], T[:3, 3])
+    rgb_ref, d_ref, s_ref = render(sim.client, info, T, rc.near_m, RENDER_FAR_M)
+    caster = sim.visual_caster()
+    d_emb, s_emb, rgb_emb = cast_image(caster, info, pixel_rays(info), T, rc.near_m, RENDER_FAR_M,
+                                       sim.colour_shader(caster))
+    assert np.mean(s_ref == s_emb) >= 0.995
+    same = (s_ref == s_emb) & np.isfinite(d_ref) & np.isfinite(d_emb)
+    assert np.mean(np.abs(d_ref[same] - d_emb[same]) <= 1e-3) >= 0.995
+    err = np.abs(rgb_ref.astype(int) - rgb_emb.astype(int))
+    parts = {"background": -1, "floor": sim.bodies.mesh_ids[0], "boxes": sim.bodies.mesh_ids[1], "husky": sim.husky.body_id}
+    for name, body in parts.items():
+        m = s_ref == body
+        if name == "husky" and pose == "start":
+            assert m.sum() > 500
+        if m.sum() == 0:
+            continue
+        assert err[m].mean() <= 0.5, name
+        assert np.mean(err[m].max(axis=1) > 8) <= 0.005, name
+
+
+def test_stereo_by_rays_agrees_with_the_renderer(sim: Simulation) -> None:
+    """Both grey images of the pair from the shared caster against the renderer's: mean absolute difference
+    at most 0.5 grey level, at most 0.5 % of pixels off by over 8."""
+    gt = sim.ground_truth()
+    caster = sim.visual_caster()
+    ref = StereoCamera.from_config(sim.cfg).process(sim.client, 0.0, gt.T_world_cam_left, gt.T_world_cam_right)
+    rays = StereoCamera.from_config(sim.cfg, caster, sim.colour_shader(caster)).process(
+        sim.client, 0.0, gt.T_world_cam_left, gt.T_world_cam_right)
+    for a, b in ((ref.left, rays.left), (ref.right, rays.right)):
+        err = np.abs(a.astype(int) - b.astype(int))
+        assert err.mean() <= 0.5 and np.mean(err > 8) <= 0.005
+
+
 def test_a_hidden_target_is_hidden_from_both_casters(sim: Simulation) -> None:
     """The target-vanishing fault: neither caster's rays see the hidden Husky, and both do again after."""
     c = sim.cfg.lidar
@@ -247,3 +290,18 @@ def test_camera_segmentation_with_a_pedestrian_agrees_with_the_renderer(crowd_si
     assert np.sum(s_ref == ped) > 1000
     assert np.mean(s_ref == s_emb) >= 0.995
     assert np.sum((s_ref == ped) & (s_emb == ped)) >= 0.97 * np.sum(s_ref == ped)
+
+
+def test_simulation_cameras_by_rays_draw_what_the_renderer_draws() -> None:
+    """`sim.camera_colour: rays`: the RGB-D frame's colour and mask agree with the renderer's at the same pose."""
+    s = Simulation(load_config(overrides={"sim": {"camera_colour": "rays"}}), seed=1, horizon_s=2.0,
+                   sensors=frozenset({"rgbd", "stereo"}))
+    try:
+        assert s.rgbd.shader is not None and s.stereo.shader is not None
+        T = s.ground_truth().T_world_cam_rgbd
+        frame = s.rgbd.process(s.client, 0.0, T)
+        rgb_ref, _, seg_ref = render(s.client, s.rgbd.info, T, s.cfg.rgbd.near_m, RENDER_FAR_M)
+        assert np.mean(frame.gt_segmentation == seg_ref) >= 0.995
+        assert np.abs(np.asarray(frame.color.pixels, int) - rgb_ref.astype(int)).mean() <= 0.5
+    finally:
+        s.close()

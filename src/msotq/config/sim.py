@@ -240,6 +240,10 @@ class SimConfig(Section):
     backend: Literal["pybullet", "embree"] = Field(
         "embree", description="LiDAR ray caster: Embree over PyBullet's collision shapes, or PyBullet's "
                               "rayTestBatch (the reference; docs/decisions/sim-backend-default.md).")
+    camera_colour: Literal["renderer", "rays"] = Field(
+        "renderer", description="What draws the cameras' colour: PyBullet's tiny renderer, or (with backend "
+                                "embree) one Embree ray per pixel shaded as it shades, which also gives the RGB-D "
+                                "depth and mask (docs/decisions/sim-colour-by-rays.md).")
     world: WorldConfig = Field(WorldConfig(), description="The arena and its obstacles.")
     lidar: LidarConfig = Field(LidarConfig(), description="The LiDAR.")
     rgbd: RgbdConfig = Field(RgbdConfig(), description="The RGB-D camera.")

@@ -26,12 +26,15 @@ _MAX_BACKFACES = 6  # back faces one ray may pass (it starts inside at most a fe
 @dataclass(frozen=True)
 class RayHits:
     """Per ray: range from the ray's origin (inf: no hit), body id and link (-1: none), and
-    the unit surface normal in the world (zeros where nothing is hit)."""
+    the unit surface normal in the world (zeros where nothing is hit); from Embree also the hit
+    triangle (`EmbreeCaster.spans` numbering, -1: none) and its barycentric coordinates (u, v)."""
 
     range_m: np.ndarray
     body_id: np.ndarray
     link: np.ndarray
     normal_w: np.ndarray
+    triangle: np.ndarray | None = None
+    bary: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def hit(self) -> np.ndarray:
@@ -172,7 +175,12 @@ def read_stl(path: str | Path) -> np.ndarray:
 def link_visual_triangles(client: int, body: int, link: int) -> np.ndarray:
     """The link's visual shapes (STL meshes, boxes, spheres, capsules) as triangles (T, 3, 3) in its
     centre-of-mass frame, none if it is drawn fully transparent."""
-    out = []
+    return link_visual_mesh(client, body, link)[0]
+
+
+def link_visual_mesh(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
+    """`link_visual_triangles` and each triangle's URDF material colour, RGBA in 0..1 (T, 4)."""
+    out, rgba = [], []
     for v in pb.getVisualShapeData(body, physicsClientId=client):
         if v[1] != link or v[7][3] == 0:
             continue
@@ -182,8 +190,9 @@ def link_visual_triangles(client: int, body: int, link: int) -> np.ndarray:
                              f"expected a mesh, a box, a sphere or a capsule")
         T_link_visual = _pose(v[5], v[6])
         out.append(tris @ T_link_visual[:3, :3].T + T_link_visual[:3, 3])
+        rgba.append(np.tile(np.asarray(v[7], float), (len(tris), 1)))
     if not out:
-        return np.zeros((0, 3, 3))
+        return np.zeros((0, 3, 3)), np.zeros((0, 4))
     # Visual frames are given in the URDF link frame; the caster carries links in their centre-of-mass frame.
     if link >= 0:
         s = pb.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=client)
@@ -192,7 +201,7 @@ def link_visual_triangles(client: int, body: int, link: int) -> np.ndarray:
         info = pb.getDynamicsInfo(body, -1, physicsClientId=client)
         T_com_link = np.linalg.inv(_pose(info[3], info[4]))
     tris = np.concatenate(out)
-    return tris @ T_com_link[:3, :3].T + T_com_link[:3, 3]
+    return tris @ T_com_link[:3, :3].T + T_com_link[:3, 3], np.concatenate(rgba)
 
 
 def link_pose(client: int, body: int, link: int) -> np.ndarray:
@@ -212,24 +221,28 @@ class _Scene:
     """One Embree scene of outward triangles whose rays pass through back faces, as Bullet's do out of a
     shape they start in; per-triangle body, link and normal tables end in a "no hit" row (primitive -1)."""
 
-    def __init__(self, tris: np.ndarray, body: np.ndarray, link: np.ndarray, pass_back_faces: bool = True) -> None:
+    def __init__(self, tris: np.ndarray, body: np.ndarray, link: np.ndarray, pass_back_faces: bool = True,
+                 first_id: int = 0) -> None:
         self.scene = rtcore_scene.EmbreeScene()
         self.pass_back_faces = pass_back_faces
+        self.first_id = first_id  # the caster-wide number of this scene's first triangle
         mesh_construction.TriangleMesh(self.scene, np.ascontiguousarray(tris, np.float32))
         self.normal = np.vstack([_normals(tris), np.zeros((1, 3))])
         self.body = np.append(np.asarray(body, np.int64), -1)
         self.link = np.append(np.asarray(link, np.int64), -1)
 
-    def cast(self, start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def cast(self, start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray,
+             bary: bool = False) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
         """Distance (float32) from `start` (N, 3) along `dirs` to the first front face within `length_m`
-        (all float32; inf: none), and that face's triangle index (-1: none)."""
+        (all float32; inf: none), that face's triangle index (-1: none) and, if asked, its barycentric
+        coordinates (u, v) (a scene that passes back faces gives them only for a first hit)."""
         r = self.scene.run(start, dirs, dists=length_m.copy(), output=1)  # Embree writes tfar into dists
         prim, dist = r["primID"], r["tfar"]
         # Embree's Ng is the triangle's outward cross product (zero on a miss): along the ray on a back face.
         if self.pass_back_faces and np.einsum("ij,ij->i", r["Ng"], dirs).max(initial=0.0) > 0:
             self._pass_back_faces(start, dirs, length_m, prim, dist, r["Ng"])
         dist[prim < 0] = np.inf
-        return dist, prim
+        return dist, prim, (r["u"], r["v"]) if bary else None
 
     def _pass_back_faces(self, start: np.ndarray, dirs: np.ndarray, length_m: np.ndarray, prim: np.ndarray,
                          dist: np.ndarray, ng: np.ndarray) -> None:
@@ -298,6 +311,10 @@ class EmbreeCaster:
         self._static = _Scene(np.concatenate([t for t, _, _ in static]),
                               np.concatenate([np.full(len(t), b) for t, b, _ in static]),
                               np.concatenate([np.full(len(t), k) for t, _, k in static]), pass_back_faces) if static else None
+        # (body, link, first triangle number, triangle count) per shape, in the numbering of `RayHits.triangle`.
+        self.spans: list[tuple[int, int, int, int]] = []
+        for t, b, k in static:
+            self.spans.append((b, k, sum(s[3] for s in self.spans), len(t)))
         self._moving: list[_MovingBody] = []
         for b, shapes in moving.items():
             links, scenes, spheres, pts_base = [], [], [], []
@@ -309,7 +326,9 @@ class EmbreeCaster:
                 centre = (pts.min(axis=0) + pts.max(axis=0)) / 2
                 radius = float(np.linalg.norm(pts - centre, axis=1).max())
                 links.append(k)
-                scenes.append(_Scene(t, np.full(len(t), b), np.full(len(t), k), pass_back_faces))
+                first = sum(s[3] for s in self.spans)
+                self.spans.append((b, k, first, len(t)))
+                scenes.append(_Scene(t, np.full(len(t), b), np.full(len(t), k), pass_back_faces, first))
                 spheres.append((centre, radius))
                 T = T_base_inv @ link_pose(client, b, k)
                 pts_base.append((T[:3, :3] @ centre + T[:3, 3], radius))
@@ -354,18 +373,24 @@ class EmbreeCaster:
         by_link[-1] = base_pose
         return [(np.reshape(pb.getMatrixFromQuaternion(by_link[k][1]), (3, 3)), np.array(by_link[k][0])) for k in m.links]
 
-    def cast(self, origin_w: np.ndarray, dirs_w: np.ndarray, near_m: float, far_m: float) -> RayHits:
+    def cast(self, origin_w: np.ndarray, dirs_w: np.ndarray, near_m: float, far_m: float,
+             surface: bool = False) -> RayHits:
+        """As `RayCaster.cast`; `surface` also gives each hit's triangle and barycentric coordinates."""
         n = len(dirs_w)
         origin = np.asarray(origin_w, float)
         d32 = dirs_w.astype(np.float32)
+        tri = bary = None
         if self._static is not None:
-            dist, prim = self._static.cast(d32 * np.float32(near_m) + origin.astype(np.float32), d32,
-                                           np.full(n, far_m - near_m, np.float32))
+            dist, prim, bary = self._static.cast(d32 * np.float32(near_m) + origin.astype(np.float32), d32,
+                                                 np.full(n, far_m - near_m, np.float32), surface)
             s = self._static
             # np.take: a row gather several times faster than fancy indexing on small arrays.
             body, link, normal = s.body.take(prim), s.link.take(prim), s.normal.take(prim, axis=0)
+            tri = prim if surface else None
         else:
             dist, body, link, normal = np.full(n, np.inf, np.float32), np.full(n, -1), np.full(n, -1), np.zeros((n, 3))
+            if surface:
+                tri, bary = np.full(n, -1, np.int64), (np.zeros(n, np.float32), np.zeros(n, np.float32))
         for m in self._moving:
             if m.body in self.hidden:
                 continue
@@ -395,10 +420,13 @@ class EmbreeCaster:
                     continue
                 d_l = dirs_w.take(idx, axis=0) @ R
                 o_l = (origin - p) @ R
-                d_hit, prim_l = scene.cast((o_l + d_l * near_m).astype(np.float32), d_l.astype(np.float32),
-                                           np.minimum(dist.take(idx), far_m - near_m).astype(np.float32))
+                d_hit, prim_l, bary_l = scene.cast((o_l + d_l * near_m).astype(np.float32), d_l.astype(np.float32),
+                                                   np.minimum(dist.take(idx), far_m - near_m).astype(np.float32), surface)
                 better = d_hit < dist.take(idx)
                 i = idx[better]
                 dist[i], body[i], link[i] = d_hit[better], m.body, k
                 normal[i] = scene.normal.take(prim_l[better], axis=0) @ R.T
-        return RayHits(np.add(dist, near_m, dtype=np.float64), body, link, normal)
+                if surface:
+                    tri[i] = prim_l[better] + scene.first_id
+                    bary[0][i], bary[1][i] = bary_l[0][better], bary_l[1][better]
+        return RayHits(np.add(dist, near_m, dtype=np.float64), body, link, normal, tri, bary)

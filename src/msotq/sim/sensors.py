@@ -13,6 +13,7 @@ from msotq.calibration import R_BASE_OPTICAL, Calibration, T_base_mount
 from msotq.config.sim import ImuConfig, LidarConfig, MountConfig, RgbdConfig, SimConfig, StereoConfig
 from msotq.geometry.se3 import exp_so3, make_T
 from msotq.sim.raycast import RayCaster
+from msotq.sim.shading import RayShader
 from msotq.types import CameraInfo, DepthImage, Image, ImuSample, LidarScan, StereoPair
 
 GRAVITY_MPS2 = 9.81
@@ -224,35 +225,53 @@ def cast_depth(caster: RayCaster, info: CameraInfo, rays: tuple[np.ndarray, np.n
                near_m: float, far_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) along the optical axis (inf: nothing within `far_m`) and body-id segmentation
     (H, W) int32 (-1: background) from one ray per pixel, as `render` gives them."""
+    depth, seg, _ = cast_image(caster, info, rays, T_world_cam, near_m, far_m)
+    return depth, seg
+
+
+def cast_image(caster: RayCaster, info: CameraInfo, rays: tuple[np.ndarray, np.ndarray], T_world_cam: np.ndarray,
+               near_m: float, far_m: float, shader: RayShader | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """`cast_depth`'s depth and segmentation and, with `shader` (over an `EmbreeCaster`), the RGB (H, W, 3)
+    uint8 of the same rays, shaded as the renderer shades (white beyond `far_m`)."""
     d_c, z_per_m = rays
-    hits = caster.cast(T_world_cam[:3, 3], d_c @ T_world_cam[:3, :3].T, near_m, far_m / z_per_m.min())
+    args = (T_world_cam[:3, 3], d_c @ T_world_cam[:3, :3].T, near_m, far_m / z_per_m.min())
+    hits = caster.cast(*args) if shader is None else caster.cast(*args, surface=True)  # type: ignore[call-arg]
     depth = hits.range_m * z_per_m
     out = ~(depth <= far_m)  # a miss (inf) too
     depth[out] = np.inf
     seg = hits.body_id.astype(np.int32)
     seg[out] = -1
-    return depth.reshape(info.height, info.width), seg.reshape(info.height, info.width)
+    rgb = None if shader is None else shader.shade(hits, ~out).reshape(info.height, info.width, 3)
+    return depth.reshape(info.height, info.width), seg.reshape(info.height, info.width), rgb
 
 
 class RgbdCamera:
     """An RGB-D camera: colour and depth aligned (one optical frame), depth noise ~ z^2. Colour comes
-    from the renderer; depth and segmentation too, or from `caster` (one ray per pixel) if given."""
+    from the renderer, or with `shader` from `caster`'s rays; depth and segmentation from `caster`
+    (one ray per pixel) if given, else from the renderer."""
 
-    def __init__(self, cfg: RgbdConfig, rng: np.random.Generator, caster: RayCaster | None = None) -> None:
+    def __init__(self, cfg: RgbdConfig, rng: np.random.Generator, caster: RayCaster | None = None,
+                 shader: RayShader | None = None) -> None:
         self.cfg = cfg
         self.rng = rng
         self.info = camera_info(cfg.width, cfg.height, cfg.hfov_deg, "cam_rgbd")
         self.caster = caster
+        self.shader = shader if caster is not None else None
         self._rays = pixel_rays(self.info) if caster is not None else None
 
     @staticmethod
-    def from_config(cfg: SimConfig, rng: np.random.Generator, caster: RayCaster | None = None) -> "RgbdCamera":
-        return RgbdCamera(cfg.rgbd, rng, caster)
+    def from_config(cfg: SimConfig, rng: np.random.Generator, caster: RayCaster | None = None,
+                    shader: RayShader | None = None) -> "RgbdCamera":
+        return RgbdCamera(cfg.rgbd, rng, caster, shader)
 
     def process(self, client: int, stamp_s: float, T_world_cam: np.ndarray, blackout: bool = False) -> RgbdFrame:
         c = self.cfg
         if self.caster is None:
             rgb, depth, seg = render(client, self.info, T_world_cam, c.near_m, RENDER_FAR_M)
+        elif self.shader is not None:
+            depth, seg, rgb = cast_image(self.caster, self.info, self._rays, T_world_cam, c.near_m, RENDER_FAR_M,
+                                         self.shader)
         else:
             rgb, _, _ = render(client, self.info, T_world_cam, c.near_m, RENDER_FAR_M, segmentation=False)
             depth, seg = cast_depth(self.caster, self.info, self._rays, T_world_cam, c.near_m, RENDER_FAR_M)
@@ -278,17 +297,26 @@ def to_mono8(rgb: np.ndarray) -> np.ndarray:
 
 
 class StereoCamera:
-    """A rectified grey stereo pair: same intrinsics, parallel axes, right = left + B along x."""
+    """A rectified grey stereo pair: same intrinsics, parallel axes, right = left + B along x; drawn by
+    the renderer, or by `caster`'s rays shaded by `shader` if both are given."""
 
-    def __init__(self, cfg: StereoConfig, near_m: float = 0.1, far_m: float = RENDER_FAR_M) -> None:
+    def __init__(self, cfg: StereoConfig, near_m: float = 0.1, far_m: float = RENDER_FAR_M,
+                 caster: RayCaster | None = None, shader: RayShader | None = None) -> None:
         self.cfg = cfg
         self.near_m, self.far_m = near_m, far_m
         self.info_left = camera_info(cfg.width, cfg.height, cfg.hfov_deg, "cam_left")
         self.info_right = camera_info(cfg.width, cfg.height, cfg.hfov_deg, "cam_right")
+        self.caster, self.shader = (caster, shader) if caster is not None and shader is not None else (None, None)
+        self._rays = pixel_rays(self.info_left) if self.shader is not None else None
 
     @staticmethod
-    def from_config(cfg: SimConfig) -> "StereoCamera":
-        return StereoCamera(cfg.stereo, cfg.rgbd.near_m, RENDER_FAR_M)
+    def from_config(cfg: SimConfig, caster: RayCaster | None = None, shader: RayShader | None = None) -> "StereoCamera":
+        return StereoCamera(cfg.stereo, cfg.rgbd.near_m, RENDER_FAR_M, caster, shader)
+
+    def _colour(self, client: int, info: CameraInfo, T_world_cam: np.ndarray) -> np.ndarray:
+        if self.shader is None:
+            return render(client, info, T_world_cam, self.near_m, self.far_m, False)[0]
+        return cast_image(self.caster, info, self._rays, T_world_cam, self.near_m, self.far_m, self.shader)[2]
 
     def shares_rgbd_render(self, rgbd: RgbdCamera) -> bool:
         return np.allclose(self.info_left.K, rgbd.info.K) and (self.info_left.width, self.info_left.height) == (
@@ -298,8 +326,8 @@ class StereoCamera:
                 left_rgb: np.ndarray | None = None, blackout: bool = False) -> StereoPair:
         """Render the pair; `left_rgb` reuses an RGB-D render of the same pose and time."""
         if left_rgb is None:
-            left_rgb, _, _ = render(client, self.info_left, T_world_left, self.near_m, self.far_m, False)
-        right_rgb, _, _ = render(client, self.info_right, T_world_right, self.near_m, self.far_m, False)
+            left_rgb = self._colour(client, self.info_left, T_world_left)
+        right_rgb = self._colour(client, self.info_right, T_world_right)
         left, right = to_mono8(left_rgb), to_mono8(right_rgb)
         if blackout:
             left, right = np.zeros_like(left), np.zeros_like(right)

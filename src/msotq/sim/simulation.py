@@ -23,9 +23,10 @@ from msotq.sim.a1_motion import KinematicFollower
 from msotq.sim.actors import Actors
 from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayCaster
 from msotq.sim.robots import A1_IMU_LINK_ID, SENSOR_RAY_MASK, RobotHandle, load_a1, load_husky
+from msotq.sim.shading import RayShader, atlas_rgb
 from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, RgbdCamera, RgbdFrame, StereoCamera, fire_ticks, sensor_calibration
 from msotq.sim.target_motion import TargetMotion, target_path
-from msotq.sim.world_spec import FLOOR_MESH_Z_M, WorldBodies, WorldSpec, boxes_mesh, build_world_spec, floor_mesh, spawn_world
+from msotq.sim.world_spec import WorldBodies, WorldSpec, build_world_spec, spawn_world
 from msotq.types import ImuSample, LidarScan, StereoPair
 
 ALL_SENSORS = frozenset({"lidar", "rgbd", "stereo", "imu"})
@@ -153,10 +154,12 @@ class Simulation:
         self._imu_at_urdf_link = c.mounts.imu_from_urdf
 
         self.lidar = Lidar.from_config(c, r_lidar, self._ray_caster())
-        self.rgbd = RgbdCamera.from_config(c, r_rgbd, self._camera_caster())
+        camera_caster = self._camera_caster()
+        shader = self.colour_shader(camera_caster) if camera_caster is not None and c.camera_colour == "rays" else None
+        self.rgbd = RgbdCamera.from_config(c, r_rgbd, camera_caster, shader)
         # The Embree casters, which a hidden target must be taken out of (Bullet's follow its flags).
         self.embree_casters = tuple(x for x in (self.lidar.caster, self.rgbd.caster) if isinstance(x, EmbreeCaster))
-        self.stereo = StereoCamera.from_config(c)
+        self.stereo = StereoCamera.from_config(c, camera_caster, shader)
         self.imu = Imu.from_config(c, r_imu)
         self.tick = 0
         self.latest_imu: ImuSample | None = None  # the newest IMU sample of the current tick, if any
@@ -181,22 +184,22 @@ class Simulation:
                                                   plane_half_size_m=self.spec.arena_size_m + self.cfg.lidar.max_range_m)
 
     def _camera_caster(self) -> EmbreeCaster | None:
-        """The RGB-D depth's and segmentation's caster (None: the renderer's): on Embree, what the renderer
-        draws, the floor's and boxes' visual meshes and the Husky's (the A1 is drawn transparent)."""
-        if self.cfg.backend == "pybullet" or not self.cfg.rgbd.depth_by_rays:
+        """The cameras' caster (None: the renderer's): on Embree, what the renderer draws, the floor's and
+        boxes' visual meshes and the Husky's (the A1 is drawn transparent), for depth and mask, and colour."""
+        if self.cfg.backend == "pybullet" or not (self.cfg.rgbd.depth_by_rays or self.cfg.camera_colour == "rays"):
             return None
         return self.visual_caster()
 
     def visual_caster(self) -> EmbreeCaster:
         """An Embree caster over what the renderer draws."""
-        rng = np.random.default_rng(0)  # the meshes' texture cells, unused here
-        floor_v, floor_i, _, _ = floor_mesh(self.spec.arena_size_m, self.spec.floor_tile_m, 1, rng)
-        box_v, box_i, _, _ = boxes_mesh(self.spec.boxes, 1, rng)
-        floor_id, boxes_id = self.bodies.mesh_ids
-        floor_t = np.array(floor_v)[np.reshape(floor_i, (-1, 3))] + [0.0, 0.0, FLOOR_MESH_Z_M]
         return EmbreeCaster.from_visual_shapes(
-            self.client, [(floor_t, floor_id), (np.array(box_v)[np.reshape(box_i, (-1, 3))], boxes_id)],
+            self.client, [(t, b) for (t, _), b in zip(self.bodies.mesh_triangles, self.bodies.mesh_ids)],
             [self.husky.body_id, *self.actors.body_ids], self.actors.reach_m)
+
+    def colour_shader(self, caster: EmbreeCaster) -> RayShader:
+        """The tiny renderer's shading of `caster`'s hits (a `visual_caster`): atlas texels and URDF colours."""
+        meshes = dict(zip(self.bodies.mesh_ids, self.bodies.mesh_triangles))
+        return RayShader.from_caster(self.client, caster, meshes, atlas_rgb(self.bodies.atlas_path))
 
     @property
     def t_s(self) -> float:

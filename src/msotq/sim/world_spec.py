@@ -328,6 +328,9 @@ class WorldBodies:
     block_ids: tuple[int, ...]
     mesh_ids: tuple[int, ...]  # visual-only meshes: the floor tiles and all box faces
     reflectivity: dict[int, float]
+    # Per visual mesh: its world triangles (T, 3, 3) and their atlas UVs (T, 3, 2); the atlas image.
+    mesh_triangles: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+    atlas_path: Path | None = None
 
 
 def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_px: int = 256,
@@ -354,6 +357,7 @@ def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_
     floor_mesh_id = pb.createMultiBody(0, -1, floor_vis, [0, 0, FLOOR_MESH_Z_M], physicsClientId=client)
     pb.changeVisualShape(floor_mesh_id, -1, textureUniqueId=atlas_id, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
     meshes = [floor_mesh_id]
+    tri_uv = [_triangles_uv(verts, idx, uvs, (0.0, 0.0, FLOOR_MESH_Z_M))]
 
     # Walls and blocks: a collision-only body each (for rays, contacts and reflectivity), and
     # all of their faces in ONE visual mesh, each face showing a random atlas cell.
@@ -375,4 +379,11 @@ def spawn_world(client: int, spec: WorldSpec, rng: np.random.Generator, texture_
     boxes_mesh_id = pb.createMultiBody(0, -1, box_vis, [0, 0, 0], physicsClientId=client)
     pb.changeVisualShape(boxes_mesh_id, -1, textureUniqueId=atlas_id, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
     meshes.append(boxes_mesh_id)
-    return WorldBodies(floor, walls, blocks, tuple(meshes), reflectivity)
+    tri_uv.append(_triangles_uv(verts, idx, uvs, (0.0, 0.0, 0.0)))
+    return WorldBodies(floor, walls, blocks, tuple(meshes), reflectivity, tuple(tri_uv), atlas_path)
+
+
+def _triangles_uv(verts: list, idx: list, uvs: list, offset_m: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh's triangles (T, 3, 3) moved by `offset_m` and their vertices' UVs (T, 3, 2)."""
+    tri = np.reshape(idx, (-1, 3))
+    return np.asarray(verts, float)[tri] + offset_m, np.asarray(uvs, float)[tri]
