@@ -4,10 +4,11 @@ camera draws them, by PyBullet's tiny renderer and by Embree rays shaded alike (
 the same camera and Husky poses; AP50, AP50:95, precision and recall of each, and the images' difference.
 
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.detector_colour            # 150 frames, seeds 940000-940014
-    OMP_NUM_THREADS=1 .venv/bin/python -m bench.detector_colour --n 30 --seed 960000
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.detector_colour --jitter   # the dataset's camera jitter on both
 
 Boxes are the exact bounds of each image's own Husky mask; a positive pose showing under 30 Husky pixels
-(in the renderer's mask) is drawn again. Writes bench/results/detector_colour.json.
+(in the renderer's mask) is drawn again; `--jitter` applies the training data's colour jitter (gain, gamma,
+noise, blur), the same draw to both images. Writes bench/results/detector_colour[_jitter].json.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import pybullet as pb
 from bench._common import markdown_table, save_results
 from msotq.config import load_config
 from msotq.perception.camera_model import R_body_optical
-from msotq.perception.dataset import CAMERA_HEIGHT_RANGE_M, SCENARIOS
+from msotq.perception.dataset import CAMERA_HEIGHT_RANGE_M, SCENARIOS, colour_jitter
 from msotq.perception.detector import Detector
 from msotq.perception.metrics import evaluate
 from msotq.sim.sensors import RENDER_FAR_M, cast_image, pixel_rays, render
@@ -64,6 +65,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=940000, help="first world seed (held out from training)")
     ap.add_argument("--frames-per-world", type=int, default=10)
     ap.add_argument("--negative-fraction", type=float, default=0.15)
+    ap.add_argument("--jitter", action="store_true", help="the dataset's colour jitter on both images")
     args = ap.parse_args()
     cfg = load_config()
     rc = cfg.sim.rgbd
@@ -77,7 +79,7 @@ def main() -> None:
         world = cfg.sim.world.model_copy(update={"scenario": SCENARIOS[seed % len(SCENARIOS)]})
         sim = Simulation(cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"world": world})}), seed,
                          horizon_s=1.0, sensors=frozenset())
-        rng = np.random.default_rng([seed, 39])
+        rng, jitter_rng = np.random.default_rng([seed, 39]), np.random.default_rng([seed, 40])
         caster = sim.visual_caster()
         shader, info = sim.colour_shader(caster), sim.rgbd.info
         rays = pixel_rays(info)
@@ -99,7 +101,10 @@ def main() -> None:
                 husky_mad.append(float(err[on].mean()))
             world_mad.append(float(err[~on].mean()))
             distances.append(dist)
+            jitter_seed = int(jitter_rng.integers(2**31))  # its own stream: the poses are the same either way
             for name, rgb, seg in (("renderer", rgb_r, seg_r), ("rays", rgb_e, seg_e)):
+                if args.jitter:
+                    rgb = colour_jitter(rgb, np.random.default_rng(jitter_seed))
                 dets = det.detect(Image(0.0, rgb))
                 out[name]["gt"].append(_box(seg == sim.husky.body_id))
                 out[name]["boxes"].append(np.array([d.box_xyxy for d in dets]).reshape(-1, 4))
@@ -107,7 +112,7 @@ def main() -> None:
             done += 1
         sim.close()
     thr = cfg.perception.detector.score_threshold
-    results: dict = {"n_frames": done, "seed": args.seed, "n_worlds": w, "score_threshold": thr,
+    results: dict = {"n_frames": done, "seed": args.seed, "jitter": args.jitter, "n_worlds": w, "score_threshold": thr,
                      "husky_mad_mean": float(np.mean(husky_mad)), "husky_mad_p95": float(np.percentile(husky_mad, 95)),
                      "world_mad_mean": float(np.mean(world_mad)), "world_mad_max": float(np.max(world_mad))}
     rows = []
@@ -120,7 +125,7 @@ def main() -> None:
     print(f"\nper-frame MAD (0-255) renderer vs rays: Husky pixels mean {results['husky_mad_mean']:.3f} "
           f"(p95 {results['husky_mad_p95']:.3f}), the rest mean {results['world_mad_mean']:.3f} "
           f"(max {results['world_mad_max']:.3f})")
-    print(f"\nsaved {save_results('detector_colour', results)}")
+    print(f"\nsaved {save_results('detector_colour_jitter' if args.jitter else 'detector_colour', results)}")
 
 
 if __name__ == "__main__":
