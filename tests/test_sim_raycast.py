@@ -279,17 +279,22 @@ def test_lidar_sweep_with_a_pedestrian_agrees_with_pybullet(crowd_sim: Simulatio
 
 
 def test_camera_segmentation_with_a_pedestrian_agrees_with_the_renderer(crowd_sim: Simulation) -> None:
-    """Embree over the walker's visual spheres, capsules and boxes against the tiny renderer's mask."""
+    """Embree over the walker's visual spheres, capsules and boxes against the tiny renderer's mask; its
+    colour within 3 grey levels on mean (the renderer tessellates its primitives more coarsely)."""
     sim = crowd_sim
     rc = sim.cfg.rgbd
     info = camera_info(rc.width, rc.height, rc.hfov_deg, "cam_rgbd")
     T = sim.ground_truth().T_world_cam_rgbd
-    _, d_ref, s_ref = render(sim.client, info, T, rc.near_m, RENDER_FAR_M)
-    d_emb, s_emb = cast_depth(sim.visual_caster(), info, pixel_rays(info), T, rc.near_m, RENDER_FAR_M)
+    rgb_ref, d_ref, s_ref = render(sim.client, info, T, rc.near_m, RENDER_FAR_M)
+    caster = sim.visual_caster()
+    d_emb, s_emb, rgb_emb = cast_image(caster, info, pixel_rays(info), T, rc.near_m, RENDER_FAR_M,
+                                       sim.colour_shader(caster))
     ped = sim.actors.body_ids[0]
     assert np.sum(s_ref == ped) > 1000
     assert np.mean(s_ref == s_emb) >= 0.995
-    assert np.sum((s_ref == ped) & (s_emb == ped)) >= 0.97 * np.sum(s_ref == ped)
+    both = (s_ref == ped) & (s_emb == ped)
+    assert np.sum(both) >= 0.97 * np.sum(s_ref == ped)
+    assert np.abs(rgb_ref[both].astype(int) - rgb_emb[both].astype(int)).mean() <= 3.0
 
 
 def test_simulation_cameras_by_rays_draw_what_the_renderer_draws() -> None:

@@ -178,9 +178,18 @@ def link_visual_triangles(client: int, body: int, link: int) -> np.ndarray:
     return link_visual_mesh(client, body, link)[0]
 
 
-def link_visual_mesh(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
-    """`link_visual_triangles` and each triangle's URDF material colour, RGBA in 0..1 (T, 4)."""
-    out, rgba = [], []
+def vertex_normals(geom: int, tris: np.ndarray) -> np.ndarray:
+    """Unit normals (T, 3, 3) at the corners of a shape's triangles in its own frame, as the tiny renderer
+    gives them: a mesh's face normal; on a primitive (box, sphere, capsule) the direction to the corner."""
+    if geom == pb.GEOM_MESH:
+        return np.repeat(_normals(tris)[:, None], 3, axis=1)
+    return tris / np.linalg.norm(tris, axis=-1, keepdims=True)
+
+
+def link_visual_mesh(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`link_visual_triangles`, each triangle's URDF material colour, RGBA in 0..1 (T, 4), and its
+    corners' normals (T, 3, 3) in the same frame (`vertex_normals`)."""
+    out, rgba, normals = [], [], []
     for v in pb.getVisualShapeData(body, physicsClientId=client):
         if v[1] != link or v[7][3] == 0:
             continue
@@ -191,8 +200,9 @@ def link_visual_mesh(client: int, body: int, link: int) -> tuple[np.ndarray, np.
         T_link_visual = _pose(v[5], v[6])
         out.append(tris @ T_link_visual[:3, :3].T + T_link_visual[:3, 3])
         rgba.append(np.tile(np.asarray(v[7], float), (len(tris), 1)))
+        normals.append(vertex_normals(v[2], tris) @ T_link_visual[:3, :3].T)
     if not out:
-        return np.zeros((0, 3, 3)), np.zeros((0, 4))
+        return np.zeros((0, 3, 3)), np.zeros((0, 4)), np.zeros((0, 3, 3))
     # Visual frames are given in the URDF link frame; the caster carries links in their centre-of-mass frame.
     if link >= 0:
         s = pb.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=client)
@@ -201,7 +211,8 @@ def link_visual_mesh(client: int, body: int, link: int) -> tuple[np.ndarray, np.
         info = pb.getDynamicsInfo(body, -1, physicsClientId=client)
         T_com_link = np.linalg.inv(_pose(info[3], info[4]))
     tris = np.concatenate(out)
-    return tris @ T_com_link[:3, :3].T + T_com_link[:3, 3], np.concatenate(rgba)
+    return (tris @ T_com_link[:3, :3].T + T_com_link[:3, 3], np.concatenate(rgba),
+            np.concatenate(normals) @ T_com_link[:3, :3].T)
 
 
 def link_pose(client: int, body: int, link: int) -> np.ndarray:
@@ -226,6 +237,7 @@ class _Scene:
         self.scene = rtcore_scene.EmbreeScene()
         self.pass_back_faces = pass_back_faces
         self.first_id = first_id  # the caster-wide number of this scene's first triangle
+        self.vertex_normals: np.ndarray | None = None  # (T, 3, 3): a surface cast interpolates them
         mesh_construction.TriangleMesh(self.scene, np.ascontiguousarray(tris, np.float32))
         self.normal = np.vstack([_normals(tris), np.zeros((1, 3))])
         self.body = np.append(np.asarray(body, np.int64), -1)
@@ -301,9 +313,12 @@ class EmbreeCaster:
 
     def __init__(self, client: int, static: list[tuple[np.ndarray, int, int]],
                  moving: dict[int, list[tuple[int, np.ndarray]]], pass_back_faces: bool = True,
-                 reach_m: dict[int, float] | None = None) -> None:
+                 reach_m: dict[int, float] | None = None,
+                 vertex_normals: dict[tuple[int, int], np.ndarray] | None = None) -> None:
         """`static`: (world triangles (T, 3, 3), body, link); `moving`: per body, (link, triangles in the link's
-        inertial frame); `reach_m`: per swinging body, a radius about its base holding it in any pose."""
+        inertial frame); `reach_m`: per swinging body, a radius about its base holding it in any pose;
+        `vertex_normals`: per moving (body, link), its corners' normals (T, 3, 3) for a surface cast."""
+        vertex_normals = vertex_normals or {}
         reach_m = reach_m or {}
         self.client = client
         self.hidden: set[int] = set()  # moving bodies the rays pass through (a hidden target)
@@ -329,6 +344,7 @@ class EmbreeCaster:
                 first = sum(s[3] for s in self.spans)
                 self.spans.append((b, k, first, len(t)))
                 scenes.append(_Scene(t, np.full(len(t), b), np.full(len(t), k), pass_back_faces, first))
+                scenes[-1].vertex_normals = vertex_normals.get((b, k))
                 spheres.append((centre, radius))
                 T = T_base_inv @ link_pose(client, b, k)
                 pts_base.append((T[:3, :3] @ centre + T[:3, 3], radius))
@@ -360,10 +376,11 @@ class EmbreeCaster:
                            moving_bodies: list[int], reach_m: dict[int, float] | None = None) -> "EmbreeCaster":
         """What the renderer draws: `static_meshes` (world triangles, body) and the moving bodies'
         visual meshes; every face counts, front or back, as in the tiny renderer."""
-        moving = {b: [(k, link_visual_triangles(client, b, k))
-                      for k in range(-1, pb.getNumJoints(b, physicsClientId=client))] for b in moving_bodies}
-        return EmbreeCaster(client, [(t, b, -1) for t, b in static_meshes], moving, pass_back_faces=False,
-                            reach_m=reach_m)
+        meshes = {b: [(k, link_visual_mesh(client, b, k)) for k in range(-1, pb.getNumJoints(b, physicsClientId=client))]
+                  for b in moving_bodies}
+        return EmbreeCaster(client, [(t, b, -1) for t, b in static_meshes],
+                            {b: [(k, m[0]) for k, m in links] for b, links in meshes.items()}, pass_back_faces=False,
+                            reach_m=reach_m, vertex_normals={(b, k): m[2] for b, links in meshes.items() for k, m in links})
 
     def _link_poses(self, m: _MovingBody, base_pose: tuple) -> list[tuple[np.ndarray, np.ndarray]]:
         """(R, p) of each of the body's links in the world, the base's from `base_pose` (pos, quat)."""
@@ -427,6 +444,10 @@ class EmbreeCaster:
                 dist[i], body[i], link[i] = d_hit[better], m.body, k
                 normal[i] = scene.normal.take(prim_l[better], axis=0) @ R.T
                 if surface:
-                    tri[i] = prim_l[better] + scene.first_id
-                    bary[0][i], bary[1][i] = bary_l[0][better], bary_l[1][better]
+                    p_b, u_b, v_b = prim_l[better], bary_l[0][better], bary_l[1][better]
+                    tri[i], bary[0][i], bary[1][i] = p_b + scene.first_id, u_b, v_b
+                    if scene.vertex_normals is not None:  # the renderer's interpolated normal
+                        vn = scene.vertex_normals.take(p_b, axis=0)
+                        n_l = vn[:, 0] * (1.0 - u_b - v_b)[:, None] + vn[:, 1] * u_b[:, None] + vn[:, 2] * v_b[:, None]
+                        normal[i] = (n_l / np.linalg.norm(n_l, axis=1, keepdims=True)) @ R.T
         return RayHits(np.add(dist, near_m, dtype=np.float64), body, link, normal, tri, bary)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from msotq.errors import DataError
 from msotq.sim.raycast import EmbreeCaster, RayHits, link_visual_mesh
 
 # The tiny renderer's defaults with z up and no light given: direction toward the light, and the
@@ -46,7 +47,7 @@ class RayShader:
         for body, link, first, count in caster.spans:
             span = slice(first, first + count)
             if body not in meshes:
-                _, rgba = link_visual_mesh(client, body, link)
+                _, rgba, _ = link_visual_mesh(client, body, link)
                 if len(rgba) != count:
                     raise ValueError(f"RayShader: body {body} link {link} has {count} triangles and {len(rgba)} colours")
                 shader.rgb[span] = np.floor(255.0 * rgba[:, :3])
@@ -93,6 +94,5 @@ def atlas_rgb(path: object) -> np.ndarray:
 
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise ValueError(f"{path}: not an image file (expected the world's texture atlas PNG)")
+        raise DataError(f"{path}: cannot read it as an image (expected the world's texture atlas PNG)")
     return np.ascontiguousarray(img[..., ::-1])
-

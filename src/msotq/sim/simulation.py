@@ -23,8 +23,8 @@ from msotq.sim.a1_motion import KinematicFollower
 from msotq.sim.actors import Actors
 from msotq.sim.raycast import EmbreeCaster, PybulletCaster, RayCaster
 from msotq.sim.robots import A1_IMU_LINK_ID, SENSOR_RAY_MASK, RobotHandle, load_a1, load_husky
-from msotq.sim.shading import RayShader, atlas_rgb
 from msotq.sim.sensors import GRAVITY_MPS2, Imu, ImuTruth, Lidar, RgbdCamera, RgbdFrame, StereoCamera, fire_ticks, sensor_calibration
+from msotq.sim.shading import RayShader, atlas_rgb
 from msotq.sim.target_motion import TargetMotion, target_path
 from msotq.sim.world_spec import WorldBodies, WorldSpec, build_world_spec, spawn_world
 from msotq.types import ImuSample, LidarScan, StereoPair
