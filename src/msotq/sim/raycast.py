@@ -401,7 +401,9 @@ class EmbreeCaster:
             dist, prim, bary = self._static.cast(d32 * np.float32(near_m) + origin.astype(np.float32), d32,
                                                  np.full(n, far_m - near_m, np.float32), surface)
             s = self._static
-            # np.take: a row gather several times faster than fancy indexing on small arrays.
+            # np.take: a row gather several times faster than fancy indexing on small arrays, and on a
+            # 1-D table ten times faster with pointer-sized indices than with Embree's int32.
+            prim = prim.astype(np.intp)
             body, link, normal = s.body.take(prim), s.link.take(prim), s.normal.take(prim, axis=0)
             tri = prim if surface else None
         else:

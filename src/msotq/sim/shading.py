@@ -67,10 +67,8 @@ class RayShader:
 
     def shade(self, hits: RayHits, keep: np.ndarray | None = None) -> np.ndarray:
         """RGB (N, 3) uint8 of `hits` (cast with `surface=True`); background where missed or not `keep`."""
-        none = len(self.rgb) - 1
-        tri = np.where(hits.triangle >= 0, hits.triangle, none)
-        if keep is not None:
-            tri[~keep] = none
+        # Triangle -1 (no hit, or not kept) takes each table's last row: the background's.
+        tri = (hits.triangle if keep is None else np.where(keep, hits.triangle, -1)).astype(np.intp, copy=False)
         base = self.rgb.take(tri, axis=0)
         tex = np.flatnonzero(self.textured.take(tri))
         if len(tex):
