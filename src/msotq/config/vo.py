@@ -116,6 +116,29 @@ class ZuptConfig(Section):
                                      "taken up per still frame.")
 
 
+class RgbdAnchorConfig(Section):
+    """`--mode rgbd`: keyframe views kept as anchors that a view seen again is pulled back toward."""
+
+    enabled: bool = Field(True, description="Match each keyframe to the anchors and correct the pose toward them.")
+    spacing_deg: float = Field(
+        5.0, gt=0, description="A keyframe whose optical axis is farther than this from every anchor's becomes "
+                               "one, deg (docs/decisions/slam-rgbd-anchors.md).")
+    view_deg: float = Field(20.0, gt=0, description="Anchors within this angle of the keyframe's optical axis are "
+                                                    "matched, deg.")
+    candidates: int = Field(4, ge=1, description="Nearest anchors (by view angle) matched per keyframe.")
+    min_inliers: int = Field(40, ge=6, description="Fewest PnP inliers for an anchor's pose to be used.")
+    ratio: float = Field(0.8, gt=0, le=1.0, description="Lowe's ratio test bound of the descriptor matches.")
+    max_hamming: int = Field(64, ge=1, le=256, description="Largest descriptor distance of a match, bits.")
+    ransac_iterations: int = Field(200, ge=10, description="RANSAC iterations of the PnP against an anchor.")
+    gain: float = Field(
+        0.3, gt=0, le=1.0, description="Fraction of the way to the anchor's pose taken per keyframe: the anchor's "
+                                       "own pose is noisy too (docs/decisions/slam-rgbd-anchors.md).")
+    max_jump_m: float = Field(0.2, gt=0, description="An anchor's pose farther than this from the VO's is a wrong "
+                                                     "match, m.")
+    max_turn_deg: float = Field(10.0, gt=0, description="An anchor's pose turned more than this from the VO's is a "
+                                                        "wrong match, deg.")
+
+
 class RgbdConfig(Section):
     """`--mode rgbd`: the stereo machinery with depth read from a registered depth image."""
 
@@ -132,6 +155,7 @@ class RgbdConfig(Section):
                                "rolling-shutter, blurred Kinect image turning fast fits a rigid pose loosely.")
     huber_px: float = Field(3.0, gt=0, description="Huber threshold of the pose refinement and the window in "
                                                    "this mode, px (replaces pose.huber_px and window.huber_px).")
+    anchors: RgbdAnchorConfig = Field(RgbdAnchorConfig(), description="View anchors against drift.")
     tum_camera: Literal["auto", "freiburg1", "freiburg2", "freiburg3"] = Field(
         "auto", description="TUM RGB-D folders: the published intrinsics to use; auto reads the sequence name in "
                             "groundtruth.txt's header.")

@@ -356,9 +356,13 @@ class StereoVO:
         T_wb = self._T_world_cam @ self.T_cam_base
         R = gravity_aligned_R_world_base(accel_imu_mps2, T_wb[:3, :3] @ self.R_base_imu)
         p = T_wb[:3, 3]
-        T_fix = make_T(R, p - R @ p)
+        self._move_world(make_T(R, p - R @ p))
+
+    def _move_world(self, T_fix: np.ndarray) -> None:
+        """Apply a world-frame correction T_fix to the landmarks, the window and the pose."""
+        R, t = T_fix[:3, :3], T_fix[:3, 3]
         for j, X in self._landmarks.items():
-            self._landmarks[j] = R @ X + T_fix[:3, 3]
+            self._landmarks[j] = R @ X + t
         for kf in self._window:
             kf.T_world_cam = T_fix @ kf.T_world_cam
         self._kf_T_world_cam = T_fix @ self._kf_T_world_cam

@@ -4,9 +4,13 @@ A keyframe's points take their depth from the registered depth image instead of 
 matching; each gets a virtual right-image column u - f b / z (ORB-SLAM2's RGB-D trick,
 b = `vo.rgbd.virtual_baseline_m`), so the window's stereo factors hold the depth as they hold
 a disparity. Points on a depth edge (3x3 spread over `max_depth_step` of the depth) are not used.
+Each keyframe is also matched to the view anchors (`vo_anchors`), which bound the drift of a camera
+that keeps returning to the views it has seen.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -14,6 +18,7 @@ from msotq.calibration import Calibration
 from msotq.config.vo import VoConfig
 from msotq.errors import InputError
 from msotq.slam.vo import StereoVO
+from msotq.slam.vo_anchors import ViewAnchors, partial_correction
 from msotq.slam.vo_features import Features, to_grey
 from msotq.types import RgbdFrame
 
@@ -45,6 +50,8 @@ class RgbdVO(StereoVO):
         super().__init__(cfg, calibration, use_imu=False)
         self._depth_range_m = (cfg.rgbd.min_depth_m, cfg.rgbd.max_depth_m)
         self._right_is_image = False
+        self._anchors = ViewAnchors(r.anchors, self.K, r.ransac_reproj_px, r.huber_px)
+        self.anchor_corrections = 0  # keyframes moved toward an anchor
 
     @classmethod
     def from_config(cls, cfg: VoConfig, calibration: Calibration, use_imu: bool = False) -> "RgbdVO":
@@ -88,3 +95,27 @@ class RgbdVO(StereoVO):
         ok = np.isfinite(ur)
         xl = fl.xy_px[ok]
         return xl, np.column_stack([ur[ok], xl[:, 1]])
+
+    def _add_keyframe(self, grey_l: np.ndarray, depth: np.ndarray, track_ids: np.ndarray,
+                      track_xy: np.ndarray, R_prev_cur_cam: np.ndarray | None) -> int:
+        n = super()._add_keyframe(grey_l, depth, track_ids, track_xy, R_prev_cur_cam)
+        if self.cfg.rgbd.anchors.enabled:
+            t0 = time.perf_counter()
+            self._anchor(grey_l, depth)
+            self.last_timing_ms["anchors"] = (time.perf_counter() - t0) * 1e3
+        return n
+
+    def _anchor(self, grey: np.ndarray, depth: np.ndarray) -> None:
+        """Move the pose (and the map) toward the anchors' view of this keyframe; keep it if new."""
+        fl = self._detector.detect(grey)
+        z = depth_at(depth, fl.xy_px, self.cfg.rgbd.max_depth_step)
+        lo, hi = self._depth_range_m
+        ok = np.isfinite(z) & (z >= lo) & (z <= hi)
+        xy, z = fl.xy_px[ok], z[ok]
+        K = self.K
+        X_cam = np.column_stack([(xy[:, 0] - K[0, 2]) / K[0, 0] * z, (xy[:, 1] - K[1, 2]) / K[1, 1] * z, z])
+        T_meas = self._anchors.locate(self._T_world_cam, xy, X_cam, fl.descriptors[ok])
+        if T_meas is not None:
+            self._move_world(partial_correction(self._T_world_cam, T_meas, self.cfg.rgbd.anchors.gain))
+            self.anchor_corrections += 1
+        self._anchors.add_if_new(self._T_world_cam, X_cam, fl.descriptors[ok])
