@@ -5,7 +5,8 @@ feeds a tentative track that needs `confirm_fixes` consistent fixes, so one fals
 never moves the target. Speed is capped at the target's top speed; status is VISIBLE on a fix,
 PREDICTED for `lost_after_s`, then LOST, and the last-seen position is kept for recovery. A candidate
 seen the same tick as a fix of the track, apart from it, is a rival (the look-alike): fixes near it feed
-its own filter and never the track or a tentative one, until it goes `rival_forget_s` unseen.
+its own filter and never the track or a tentative one, until it goes `rival_forget_s` unseen or as long
+without being seen apart from the track again.
 """
 
 from __future__ import annotations
@@ -82,6 +83,14 @@ class _Track:
         self.n_fixes += 1
 
 
+@dataclass
+class _Rival:
+    """A look-alike's filter, and when it was last seen apart from a fix of the track."""
+
+    track: _Track
+    apart_s: float
+
+
 class TargetTracker:
     def __init__(self, *, lost_after_s: float = 3.0, gate_chi2: float = 11.34, accel_noise_mps2: float = 1.0,
                  measurement_noise_m: float = 0.15, init_velocity_std_mps: float = 1.0,
@@ -106,7 +115,7 @@ class TargetTracker:
         self.max_rivals = max_rivals
         self.rival_claim_radius_m = rival_claim_radius_m  # a rival claims fixes within this of its prediction
         self.rival_fixes = 0  # fixes that went to a rival instead of the track
-        self._rivals: list[_Track] = []
+        self._rivals: list[_Rival] = []
         self._track: _Track | None = None
         self._tentative: _Track | None = None
         self._stamp_s: float | None = None
@@ -157,7 +166,7 @@ class TargetTracker:
     @property
     def rivals_xy(self) -> np.ndarray:
         """(N, 2) each rival's position as last predicted or fixed."""
-        return np.array([r.x[:2] for r in self._rivals]).reshape(-1, 2)
+        return np.array([r.track.x[:2] for r in self._rivals]).reshape(-1, 2)
 
     def is_rival(self, stamp_s: float, m: TargetMeasurement) -> bool:
         """Whether a candidate lies on a rival: within its χ² gate and `rival_claim_radius_m` of its prediction."""
@@ -182,51 +191,60 @@ class TargetTracker:
             z = np.asarray(measurement.position_world_m, float)
             R = self._measurement_cov(measurement)
             took = self._update_track(z, R, stamp_s)
-            if not took and not self._feed_rival(stamp_s, z, R):
+            if not took and self._feed_rival(stamp_s, z, R) is None:
                 took = self._update_tentative(z, R, stamp_s)
         self._observe_others(stamp_s, others, took)
         return self._state(stamp_s)
 
     def _claiming_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> int | None:
-        """The rival a fix lies on (nearest in χ²), or None; rivals unseen `rival_forget_s` are gone."""
-        self._rivals = [r for r in self._rivals if stamp_s - r.last_fix_s < self.rival_forget_s]
+        """The rival a fix lies on (nearest in χ²), or None. A rival goes after `rival_forget_s` unseen, or
+        as long without being seen apart from a fix of the track, so a rival made in error lets go."""
+        self._rivals = [r for r in self._rivals
+                        if stamp_s - max(r.track.last_fix_s, r.apart_s) < self.rival_forget_s
+                        and stamp_s - r.apart_s < self.rival_forget_s]
         best, best_d2 = None, self.gate_chi2
         for i, r in enumerate(self._rivals):
-            pred = _Track(r.x.copy(), r.P.copy(), r.stamp_s, r.last_fix_s)
+            pred = _Track(r.track.x.copy(), r.track.P.copy(), r.track.stamp_s, r.track.last_fix_s)
             pred.predict(stamp_s, self.accel_noise_mps2)
             d2 = pred.gate(z, R)[0]
             if d2 <= best_d2 and float(np.hypot(*(z[:2] - pred.x[:2]))) <= self.rival_claim_radius_m:
                 best, best_d2 = i, d2
         return best
 
-    def _feed_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> bool:
-        """Correct the rival a fix lies on; False if none."""
+    def _feed_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> _Rival | None:
+        """Correct the rival a fix lies on, and return it; None if none."""
         i = self._claiming_rival(stamp_s, z, R)
         if i is None:
-            return False
-        r = self._rivals[i]
+            return None
+        r = self._rivals[i].track
         r.predict(stamp_s, self.accel_noise_mps2)
         _, y, S = r.gate(z, R)
         r.correct(y, S, R, stamp_s)
         self.rival_fixes += 1
-        return True
+        return self._rivals[i]
 
     def _observe_others(self, stamp_s: float, others: Sequence[TargetMeasurement], track_fixed: bool) -> None:
-        """Feed the rivals the tick's other candidates; one apart from a fix the track took is a new rival."""
+        """Feed the rivals the tick's other candidates; one apart from a fix the track took (farther than
+        `rival_min_separation_m` and outside its χ² gate) is seen apart: a new rival, or a rival renewed."""
         if self.rival_forget_s <= 0 or self.max_rivals <= 0:
             return
         for m in others:
             z = np.asarray(m.position_world_m, float)
             R = self._measurement_cov(m)
-            if self._feed_rival(stamp_s, z, R) or not track_fixed or self._track is None \
-                    or float(np.hypot(*(z[:2] - self._track.x[:2]))) < self.rival_min_separation_m:
+            rival = self._feed_rival(stamp_s, z, R)
+            tr = self._track
+            apart = track_fixed and tr is not None \
+                and float(np.hypot(*(z[:2] - tr.x[:2]))) >= self.rival_min_separation_m and tr.gate(z, R)[0] > self.gate_chi2
+            if rival is not None and apart:
+                rival.apart_s = stamp_s
+            if rival is not None or not apart:
                 continue
             P = np.zeros((6, 6))
             P[:3, :3] = R
             P[3:, 3:] = np.eye(3) * self.init_velocity_std_mps**2
-            self._rivals.append(_Track(np.r_[z, np.zeros(3)], P, stamp_s, stamp_s))
+            self._rivals.append(_Rival(_Track(np.r_[z, np.zeros(3)], P, stamp_s, stamp_s), stamp_s))
             if len(self._rivals) > self.max_rivals:
-                self._rivals.remove(min(self._rivals, key=lambda r: r.last_fix_s))
+                self._rivals.remove(min(self._rivals, key=lambda r: r.track.last_fix_s))
 
     def _update_track(self, z: np.ndarray, R: np.ndarray, stamp_s: float) -> bool:
         tr = self._track
