@@ -85,3 +85,18 @@ def test_report_and_sweep_row_carry_the_stricter_metric_and_the_safety_counts(tm
     for column in ("tracked (0.5 m) %", "identity switches", "collisions", "falls"):
         assert column in head
     assert "| 50 | 75 | 1 (10 ticks) | 1 (+ pedestrian 1) | 1 (controller 2) |" in table
+
+
+def test_a_trunk_rocking_on_the_floor_is_one_fall_and_a_fall_after_standing_again_is_another() -> None:
+    """A fallen trunk crossing the tilt threshold back and forth (tens of ms apart) is one fall; upright
+    for `fall_recovery_s` (0.1 s here) ends it, and the next fall counts."""
+    tally = SafetyTally(dt_s=0.002, clearance_rate_hz=50.0, clearance_range_m=1.0, has_people=False,
+                        fall_recovery_s=0.1)
+    rocking = ([True] * 10 + [False] * 20) * 6  # 30 ms fallen, 40 ms past the threshold, six times
+    for on in rocking + [False] * 50 + [True] * 5:
+        tally.falls.update(on)
+    assert tally.falls.episodes == 2 and tally.falls.ticks == 65
+    # Contacts keep one episode per onset: a 2 ms touch counts.
+    for on in [True, False, True]:
+        tally.contacts[OBSTACLE].update(on)
+    assert tally.collisions == 2

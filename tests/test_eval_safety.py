@@ -153,11 +153,14 @@ def test_falls_from_ground_truth_pose() -> None:
 
 
 def test_a_fall_episode_is_one_fall(world) -> None:
-    poses = [_pose()] * 5 + [_pose(0.9)] * 20 + [_pose(z_m=0.1)] * 5 + [_pose()] * 10 + [_pose(pitch_rad=0.8)] * 3
+    """Fallen, briefly past the thresholds again (20 ms), fallen: one fall; upright for the mission's
+    `fall_recovery_s` (1 s), then fallen again: the second."""
+    poses = [_pose()] * 5 + [_pose(0.9)] * 20 + [_pose(z_m=0.1)] * 5 + [_pose()] * 10 + [_pose(pitch_rad=0.8)] * 3 \
+        + [_pose()] * 500 + [_pose(0.9)] * 2
     for T in poses:
         world.step(FREE_X, T)
-    assert world.monitor.tally.falls.episodes == 2 and world.monitor.tally.falls.ticks == 28
-    assert [e["t_s"] for e in world.events if e["event"] == "fall (ground truth)"] == pytest.approx([0.01, 0.08])
+    assert world.monitor.tally.falls.episodes == 2 and world.monitor.tally.falls.ticks == 30
+    assert [e["t_s"] for e in world.events if e["event"] == "fall (ground truth)"] == pytest.approx([0.01, 1.086])
     assert world.monitor.tally.report(controller_falls=1, duration_s=1.0)["controller_falls"] == 1
 
 

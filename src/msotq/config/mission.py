@@ -58,6 +58,9 @@ class MissionConfig(Section):
         0.7, gt=0, description="Ground truth: the trunk rolled or pitched past this has fallen, rad.")
     fall_trunk_height_m: float = Field(
         0.15, ge=0, description="Ground truth: the trunk's origin below this height has fallen, m.")
+    fall_recovery_s: float = Field(
+        1.0, gt=0, description="Ground truth: a fall ends once the trunk has been upright this long, s, so a "
+                               "trunk rocking about the thresholds on the floor is one fall.")
     clearance_rate_hz: float = Field(
         50.0, gt=0, description="Rate of the true minimum-clearance check, Hz (contacts are checked every tick).")
     clearance_range_m: float = Field(

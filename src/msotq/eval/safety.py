@@ -14,19 +14,21 @@ CONTACT_CATEGORIES = (OBSTACLE, PEDESTRIAN, DISTRACTOR, TARGET)
 
 
 class EpisodeCounter:
-    """Episodes of a per-tick flag: each rise from False to True starts one; true ticks are counted too."""
+    """Episodes of a per-tick flag: each rise from False to True starts one, unless the flag was off for
+    fewer than `min_off_ticks` since the last true tick (the same episode); true ticks are counted too."""
 
-    def __init__(self) -> None:
+    def __init__(self, min_off_ticks: int = 1) -> None:
         self.episodes = 0
         self.ticks = 0
-        self._prev = False
+        self.min_off_ticks = max(1, int(min_off_ticks))
+        self._off_ticks = self.min_off_ticks  # ticks off since the last true one
 
     def update(self, on: bool) -> bool:
         """Feed one tick; True when an episode starts at it."""
-        onset = on and not self._prev
+        onset = on and self._off_ticks >= self.min_off_ticks
         self.episodes += int(onset)
         self.ticks += int(on)
-        self._prev = on
+        self._off_ticks = 0 if on else self._off_ticks + 1
         return onset
 
 
@@ -51,10 +53,14 @@ class SafetyTally:
     clearance_range_m: float
     has_people: bool
     contacts: dict[str, EpisodeCounter] = field(default_factory=lambda: {k: EpisodeCounter() for k in CONTACT_CATEGORIES})
-    falls: EpisodeCounter = field(default_factory=EpisodeCounter)
+    fall_recovery_s: float = 1.0  # a fall ends once the trunk has been upright this long
+    falls: EpisodeCounter = field(init=False)
     min_clearance_static_m: float = float("inf")
     min_clearance_people_m: float = float("inf")
     cpu_s: float = 0.0  # CPU time of the checks themselves (their thread's)
+
+    def __post_init__(self) -> None:
+        self.falls = EpisodeCounter(int(round(self.fall_recovery_s / self.dt_s)))
 
     @property
     def collisions(self) -> int:

@@ -34,7 +34,7 @@ class GroundTruthMonitor:
         phys_hz = sim.cfg.physics_rate_hz
         self._clearance_every = max(1, round(phys_hz / mission.clearance_rate_hz))
         self.tally = SafetyTally(sim.dt_s, phys_hz / self._clearance_every, mission.clearance_range_m,
-                                 bool(self._people_ids))
+                                 bool(self._people_ids), fall_recovery_s=mission.fall_recovery_s)
         self._touched_since_log = False
 
     def tick(self, s: SimStep, planner_mode: str, events: list[dict]) -> None:
