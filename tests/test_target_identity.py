@@ -293,3 +293,29 @@ def test_a_look_alike_seen_beside_the_target_stays_a_rival_while_the_target_is_h
         # Without rivals, the same scene hands the track to the look-alike: what the rivals prevent.
         on_twin_without, _ = hide_and_reappear(hidden_s, rivals=False)
         assert any(on_twin_without), f"hidden {hidden_s} s"
+
+
+def test_a_rival_closing_on_the_hidden_target_keeps_its_own_boxes() -> None:
+    """The target waits at (4, 0), boxed beside the look-alike that drives up to 0.6 m from it; then only
+    the look-alike is boxed, inside the coasting track's gate: nearer its own filter, it feeds that."""
+    def drive(rivals: bool) -> float:
+        rng = np.random.default_rng(6)
+        tracker = TargetTracker.from_config(TR)
+        if not rivals:
+            tracker.rival_forget_s = 0.0
+        here = np.array([4.0, 0.0])
+        worst = 0.0
+        for k in range(40):
+            t = 0.1 * k
+            twin = np.array([4.0, min(-0.6, -3.0 + 0.8 * t)])
+            twin_box = camera_fix(t, twin, YELLOW, rng)
+            if t < 2.0:  # both boxed; the look-alike 1.4 m or more away
+                s = tracker.update(t, camera_fix(t, here, YELLOW, rng), others=[twin_box])
+            else:
+                s = tracker.update(t, twin_box)
+            if t >= 1.0:
+                worst = max(worst, float(np.linalg.norm(s.position_world_m[:2] - here)))
+        return worst
+
+    assert drive(rivals=True) < 0.3
+    assert drive(rivals=False) > 0.3  # without the rival the look-alike's boxes pull the track

@@ -199,7 +199,8 @@ class TargetGate:
                 return boxes[g[0]], None
             self.ambiguous_ticks += 1
             return None, None
-        return None, (boxes[0] if boxes else None)
+        # A box on a rival is the look-alike's, not a last resort for the track.
+        return None, next((b for b in boxes if not self.identity.is_rival(t_s, b)), None)
 
     def track_updated(self, target: TargetState) -> None:
         """Remember the map as the static world the search compares against (a VISIBLE track was kept

@@ -190,11 +190,28 @@ class TargetTracker:
         if measurement is not None:
             z = np.asarray(measurement.position_world_m, float)
             R = self._measurement_cov(measurement)
-            took = self._update_track(z, R, stamp_s)
-            if not took and self._feed_rival(stamp_s, z, R) is None:
-                took = self._update_tentative(z, R, stamp_s)
+            if self._rival_nearer(stamp_s, z, R):
+                self._feed_rival(stamp_s, z, R)
+            else:
+                took = self._update_track(z, R, stamp_s)
+                if not took and self._feed_rival(stamp_s, z, R) is None:
+                    took = self._update_tentative(z, R, stamp_s)
         self._observe_others(stamp_s, others, took)
         return self._state(stamp_s)
+
+    def _rival_nearer(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> bool:
+        """Whether a rival claims a fix that a fresh track's gate also holds, nearer in χ² than the track."""
+        tr = self._track
+        if tr is None or stamp_s - tr.last_fix_s >= self.confirm_after_s:
+            return False
+        d2_track = tr.gate(z, R)[0]
+        i = self._claiming_rival(stamp_s, z, R)
+        return d2_track <= self.gate_chi2 and i is not None and self._rival_d2(self._rivals[i], stamp_s, z, R) < d2_track
+
+    def _rival_d2(self, r: _Rival, stamp_s: float, z: np.ndarray, R: np.ndarray) -> float:
+        pred = _Track(r.track.x.copy(), r.track.P.copy(), r.track.stamp_s, r.track.last_fix_s)
+        pred.predict(stamp_s, self.accel_noise_mps2)
+        return pred.gate(z, R)[0]
 
     def _claiming_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> int | None:
         """The rival a fix lies on (nearest in χ²), or None. A rival goes after `rival_forget_s` unseen, or
