@@ -241,7 +241,7 @@ class SimConfig(Section):
         "embree", description="LiDAR ray caster: Embree over PyBullet's collision shapes, or PyBullet's "
                               "rayTestBatch (the reference; docs/decisions/sim-backend-default.md).")
     camera_colour: Literal["renderer", "rays"] = Field(
-        "renderer", description="What draws the cameras' colour: PyBullet's tiny renderer, or (with backend "
+        "rays", description="What draws the cameras' colour: PyBullet's tiny renderer, or (with backend "
                                 "embree) one Embree ray per pixel shaded as it shades, which also gives the RGB-D "
                                 "depth and mask (docs/decisions/sim-colour-by-rays.md).")
     world: WorldConfig = Field(WorldConfig(), description="The arena and its obstacles.")
