@@ -86,6 +86,16 @@ class LioConfig(Section):
     lo_motion_prior: Literal["per_scan", "per_second"] = Field(
         "per_scan", description="LiDAR-only mode: the prior repeats the last step (KISS-ICP's model; keyframes) or the "
                                 "last velocity over the new interval (docs/decisions/slam-lo-prior.md).")
+    lo_restarts: Literal["off", "on"] = Field(
+        "on", description="LiDAR-only mode: a registration that moves far from its prior, or priors that disagree, "
+                          "is redone from the other starts, the lowest robust cost kept (docs/decisions/slam-lo-restarts.md).")
+    lo_search_radius_m: float = Field(
+        60.0, gt=0, description="LiDAR-only mode: the restarts' correlative search reaches at most this far, and "
+                                "scores the scan points within it, m (docs/decisions/slam-lo-restarts.md).")
+    lo_search_yaw_deg: float = Field(
+        10.0, ge=0, description="LiDAR-only mode: the correlative search tries yaws within this of the prior's, deg.")
+    lo_search_yaw_step_deg: float = Field(
+        2.5, gt=0, description="LiDAR-only mode: the correlative search's yaw step, deg.")
     lo_max_range_m: PositiveM | Auto = Field(
         "auto", description="LiDAR-only mode: returns farther than this are dropped, m; auto: 3 x each scan's "
                             "90th-percentile range (docs/decisions/slam-lo-auto-scale.md).")

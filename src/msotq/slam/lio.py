@@ -29,6 +29,7 @@ from msotq.slam import lio_kernel, lo_prior
 from msotq.slam.ikdtree import IkdTree
 from msotq.slam.imu_propagation import log_so3
 from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
+from msotq.slam.lo_robust import AdaptiveThreshold, degeneracy, plane_cost, prior_error_m, search_pose
 from msotq.types import ImuBatch, LidarScan, PoseEstimate
 
 log = logging.getLogger(__name__)
@@ -66,36 +67,6 @@ class Gate:
     kernel_scale_m: float = 0.0
     max_iterations: int = 4
     convergence_threshold: float = 0.001
-
-
-class AdaptiveThreshold:
-    """KISS-ICP's adaptive threshold: sigma, the RMS prior error |t| + 2 r_max sin(θ/2) over the scans
-    whose error exceeds `min_motion_m` (`initial_m` before any)."""
-
-    def __init__(self, initial_m: float, min_motion_m: float) -> None:
-        self.initial_m, self.min_motion_m = float(initial_m), float(min_motion_m)
-        self._sse, self._n = 0.0, 0
-
-    def sigma_m(self) -> float:
-        return self.initial_m if self._n == 0 else float(np.sqrt(self._sse / self._n))
-
-    def update(self, R_pred_post: np.ndarray, t_pred_post: np.ndarray, max_range_m: float) -> None:
-        theta = float(np.arccos(np.clip(0.5 * (np.trace(R_pred_post) - 1.0), -1.0, 1.0)))
-        err = float(np.linalg.norm(t_pred_post)) + 2.0 * max_range_m * np.sin(0.5 * theta)
-        if err > self.min_motion_m:
-            self._sse += err * err
-            self._n += 1
-
-
-def degeneracy(information: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ascending eigen-pairs of the 6 x 6 pose information, rotation scaled by 1/`scale_m` and all by the
-    translation trace (so its eigenvalues sum to 1): one plane in view gives two zeros, a corridor one."""
-    A = np.asarray(information, dtype=np.float64)
-    tr = float(np.trace(A[3:, 3:]))
-    if not tr > 0:
-        return np.zeros(6), np.eye(6)
-    d = np.r_[np.full(3, 1.0 / max(scale_m, 1e-9)), np.ones(3)]
-    return np.linalg.eigh((A * np.outer(d, d)) / tr)
 
 
 def iterated_update(x0, P0: np.ndarray, points_body: np.ndarray, pose_of: Callable, boxplus: Callable,
@@ -136,6 +107,7 @@ class _CoreBackend:
     def __init__(self, resolution_m: float) -> None:
         self.map = IkdTree(resolution_m)
         self.propagate = lio_kernel.propagate
+        self.plane_terms = lio_kernel.point_to_plane_terms
         self.deskew_to_end = lio_kernel.deskew_to_end
 
     def preprocess(self, scan: LidarScan, decimation: int, min_range_m: float, max_range_m: float,
@@ -182,6 +154,7 @@ class _ReferenceBackend:
     def __init__(self, resolution_m: float) -> None:
         self.map = ReferenceMap(resolution_m)
         self.propagate = ip.propagate
+        self.plane_terms = point_to_plane_terms
         self.deskew_to_end = ip.deskew_to_end
 
     def preprocess(self, scan: LidarScan, decimation: int, min_range_m: float, max_range_m: float,
@@ -273,7 +246,7 @@ class LioOdometry:
         self._threshold = AdaptiveThreshold(cfg.lo_initial_threshold_m, cfg.lo_min_motion_m)
         self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
                             "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0,
-                            "degenerate_scans": 0, "deskew": "none"}
+                            "degenerate_scans": 0, "deskew": "none", "lo_restarts": 0, "lo_restarts_won": 0}
         self._scale: dict[str, float] = {}
         self.last_timing_ms: dict[str, float] = {}
         self._initialised = False
@@ -352,23 +325,56 @@ class LioOdometry:
     def _fine_sigma_m(self) -> float:
         return self.cfg.lo_refine_sigma_per_voxel * self._scale["scan_voxel_m"]
 
-    def _register_lo(self, pred: _Pose, pts: np.ndarray, scan_ds: np.ndarray, P0: np.ndarray,
-                     gate: Gate) -> tuple[_Pose, np.ndarray, UpdateInfo, Gate]:
-        """The LO stages from `pred`: adaptive gate, tight gate, then the map voxel (docs/decisions/slam-lo-adaptive.md)."""
-        post, P, info = self._backend.update_pose(pred, P0, scan_ds, self.cfg, gate)
+    def _register_lo(self, pred: _Pose, final_pts: np.ndarray | None, scan_ds: np.ndarray, P0: np.ndarray,
+                     gate: Gate, wide: bool = True) -> tuple[_Pose, np.ndarray, UpdateInfo, Gate]:
+        """The LO stages from `pred`: adaptive gate (unless not `wide`), tight gate, then the map voxel
+        (docs/decisions/slam-lo-adaptive.md)."""
         fine = self._fine_gate(gate)
+        post, P, info = pred, P0, UpdateInfo()
+        if wide or fine is None:
+            post, P, info = self._backend.update_pose(pred, P0, scan_ds, self.cfg, gate)
         if fine is not None and not info.degenerate:
             # A wide gate lets wrong pairs in and biases the optimum: refine with a tight one.
             post, P, info2 = self._backend.update_pose(post, P0, scan_ds, self.cfg, fine)
             info2.iterations += info.iterations
             info, gate = info2, fine
-        final_voxel_m = self._final_voxel_m()
-        if final_voxel_m is not None and not info.degenerate:
+        if final_pts is not None and not info.degenerate:
             # The coarse voxel leaves too few points to pin the rotation down: finish on more of them.
-            post, P, info3 = self._backend.update_pose(post, P0, voxel_downsample(pts, final_voxel_m), self.cfg, gate)
+            post, P, info3 = self._backend.update_pose(post, P0, final_pts, self.cfg, gate)
             info3.iterations += info.iterations
             info = info3
         return post, P, info, gate
+
+    def _register_lo_checked(self, starts: list[_Pose], final_pts: np.ndarray | None, scan_ds: np.ndarray,
+                             P0: np.ndarray) -> tuple[_Pose, np.ndarray, UpdateInfo, Gate, dict]:
+        """Register from the prior `starts[0]`; where the result moves a point at the median range farther from
+        it than the tight gate, or the starts disagree that much, also from the prior at the tight gate only, the
+        other starts and a correlative search, keeping the lowest robust cost (docs/decisions/slam-lo-restarts.md)."""
+        best = self._register_lo(starts[0], final_pts, scan_ds, P0, self._gate(lo=True))
+        gate, lever_m, s0 = best[3], self._scale["median_range_m"], starts[0]
+        moved_m, *spread = (prior_error_m(s0.R.T @ x.R, s0.R.T @ (x.p - s0.p), lever_m) for x in [best[0], *starts[1:]])
+        extra = {"prior_correction_m": moved_m, "restarted": 0.0, "restart_won": 0.0}  # won: 1 + the try's index
+        if self.cfg.lo_restarts == "off" or max(moved_m, *spread) <= gate.max_correspondence_m:
+            return (*best, extra)
+        best_cost = plane_cost(self._backend.plane_terms, self.map, scan_ds, best[0].R, best[0].p, self.cfg, gate)
+        tries = [(s0, False)] + [(x, True) for x in starts[1:]] + [(self._search_start(starts, scan_ds), True)]
+        for k, (start, wide) in enumerate(tries):  # on the registration voxel; the winner alone gets the last stage
+            cand = self._register_lo(start, None, scan_ds, P0, self._gate(lo=True), wide=wide)
+            cost = plane_cost(self._backend.plane_terms, self.map, scan_ds, cand[0].R, cand[0].p, self.cfg, gate)
+            if cost < best_cost and not cand[2].degenerate:
+                best, best_cost, extra["restart_won"] = cand, cost, float(k + 1)
+        if extra["restart_won"]:
+            best = self._register_lo(best[0], final_pts, scan_ds, P0, self._gate(lo=True), wide=False)
+        self.stats["lo_restarts"] += 1
+        self.stats["lo_restarts_won"] += int(extra["restart_won"] > 0)
+        extra["restarted"] = 1.0
+        return (*best, extra)
+
+    def _search_start(self, starts: list[_Pose], scan_ds: np.ndarray) -> _Pose:
+        c = self.cfg
+        yaws = np.radians(np.arange(-c.lo_search_yaw_deg, c.lo_search_yaw_deg + 1e-9, c.lo_search_yaw_step_deg))
+        return _Pose(*search_pose(self.map, np.array([x.p for x in starts]), starts[0].R, scan_ds,
+                                  self._scale["scan_voxel_m"], c.lo_search_radius_m, yaws))
 
     def _final_voxel_m(self) -> float | None:
         """The last stage's voxel (docs/decisions/slam-lo-adaptive.md); None where it is off."""
@@ -530,9 +536,13 @@ class LioOdometry:
         scan_ds = voxel_downsample(pts, self._scale["scan_voxel_m"])
         t2 = time.perf_counter()
         P0 = np.diag(np.concatenate([np.full(3, self.cfg.lo_rot_std_rad**2), np.full(3, self.cfg.lo_trans_std_m**2)]))
-        interval_s = self._dt_prev_s if self.cfg.lo_motion_prior == "per_scan" and self._dt_prev_s else dt
-        pred = _Pose(*lo_prior.extrapolate(self._pose.R, self._pose.p, self._twist_per_s, interval_s))
-        post, P, info, gate = self._register_lo(pred, pts, scan_ds, P0, self._gate(lo=True))
+        per_scan = _Pose(*lo_prior.extrapolate(self._pose.R, self._pose.p, self._twist_per_s, self._dt_prev_s or dt))
+        per_second = _Pose(*lo_prior.extrapolate(self._pose.R, self._pose.p, self._twist_per_s, dt))
+        starts = [per_scan, per_second] if self.cfg.lo_motion_prior == "per_scan" else [per_second, per_scan]
+        pred = starts[0]
+        final_voxel_m = self._final_voxel_m()
+        final_pts = voxel_downsample(pts, final_voxel_m) if final_voxel_m is not None else None
+        post, P, info, gate, checked = self._register_lo_checked(starts + [self._pose], final_pts, scan_ds, P0)
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         extra = self._after_update(pred.R, pred.p, post.R, post.p, info, gate)
@@ -546,7 +556,7 @@ class LioOdometry:
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
                                "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
                                "iterations": float(info.iterations), "n_valid": float(info.n_valid),
-                               "n_searched": float(info.n_searched), "n_points": float(scan_ds.shape[0]), **extra}
+                               "n_searched": float(info.n_searched), "n_points": float(scan_ds.shape[0]), **extra, **checked}
         return self._estimate_lo(t_end, P)
 
     # ---- shared pieces ----------------------------------------------------------------------
