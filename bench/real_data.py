@@ -116,6 +116,7 @@ def run_lidar_case(ds, case: Path, cfg: MsotqConfig, max_scans: int | None, work
         rows.append({"case": case.name, "system": system, "scans": len(scans), "ms_per_scan": ms,
                      **score(traj, reference, scans, cal.T_base_lidar)})
     rows[0]["degenerate_scans"] = int(res.stats.get("odometry_degenerate_scans", 0))
+    rows[0]["restarts"] = int(res.stats.get("odometry_lo_restarts", 0))
     rows[0]["deskew"] = str(res.stats.get("odometry_deskew", ""))
     rows[1]["deskew"] = "per-point time" if timed else "none"  # as run_kiss_icp passes them
     if res.smoothed is not None and len(res.smoothed) == len(ours):
@@ -177,7 +178,7 @@ def main() -> None:
             except MsotqError as e:  # a case this code cannot read yet: said, not hidden
                 rows.append({"case": case.name, "system": "-", "error": str(e)})
     keys = ["case", "system", "scans", "poses", "path_m", "pair_error_cm", "pair_error_deg", "ape_rmse_m",
-            "ape_pct_path", "ape_rmse_offset_fitted_m", "over_best_opencv", "map_sharpness_m", "loops", "degenerate_scans",
+            "ape_pct_path", "ape_rmse_offset_fitted_m", "over_best_opencv", "map_sharpness_m", "loops", "degenerate_scans", "restarts",
             "deskew", "ms_per_scan", "error"]
     keys = [k for k in keys if any(k in r for r in rows)]
     print(markdown_table(keys, [[r.get(k, "") for k in keys] for r in rows]))
