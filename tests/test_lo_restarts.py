@@ -45,8 +45,8 @@ def test_robust_cost_is_zero_on_a_perfect_fit_and_one_with_nothing_matched() -> 
 
 def test_correlative_search_finds_a_start_metres_off() -> None:
     """A scan 3.5 m and 7.5 degrees from its start is placed within one search voxel (0.5 m) and one yaw step."""
-    tree = IkdTree(0.1)
-    tree.add_points(sample_box_surfaces(_YARD, 0.1))
+    tree = IkdTree(0.25)
+    tree.add_points(sample_box_surfaces(_YARD, 0.25))
     truth = _pose(2.0, -1.0, 20.0)
     scan = _round_scan(truth, 0.0).points_m
     start = _pose(-1.0, 0.8, 12.5)
@@ -56,11 +56,11 @@ def test_correlative_search_finds_a_start_metres_off() -> None:
     assert np.degrees(np.linalg.norm(log_so3(R.T @ truth[:3, :3]))) <= 2.5
 
 
-def _worst_step_error_m(restarts: str) -> float:
+def _worst_step_error_m(restarts: str, backend: str = "core") -> float:
     """Keyframes on a straight line whose steps jump between 0.5 and 4 m, one a second."""
     steps = [0.5, 0.5, 4.0, 0.5, 0.5, 3.5, 0.5, 4.0, 0.5]
     truth = [_pose(x - 6.0, 0.5, 0.0) for x in np.r_[0.0, np.cumsum(steps)]]
-    odo = LioOdometry(LioConfig(lo_restarts=restarts), Calibration(), mode="lo")
+    odo = LioOdometry(LioConfig(lo_restarts=restarts), Calibration(), mode="lo", backend=backend)
     est = [odo.process(_round_scan(T, float(k)), ImuBatch.empty()).T_world_base for k, T in enumerate(truth)]
     return max(np.linalg.norm((np.linalg.inv(np.linalg.inv(truth[k - 1]) @ truth[k])
                                @ (np.linalg.inv(est[k - 1]) @ est[k]))[:3, 3]) for k in range(1, len(truth)))
@@ -71,3 +71,8 @@ def test_steps_that_jump_from_half_a_metre_to_four_are_tracked() -> None:
     is off by more than half a metre (the failure the restarts are for)."""
     assert _worst_step_error_m("on") < 0.10
     assert _worst_step_error_m("off") > 0.5
+
+
+def test_the_numpy_reference_restarts_too() -> None:
+    """The same keyframes on the NumPy reference backend (its map has the box search the restarts use)."""
+    assert _worst_step_error_m("on", backend="reference") < 0.10

@@ -7,7 +7,8 @@ against. Without an IMU the same update runs LiDAR-only ("lo") with a constant-v
 
 In "lo", as in KISS-ICP, pairs are gated at 3 sigma of the prior's observed error and weighted by a
 Geman-McClure kernel of scale sigma, then refined at a tight gate, last on the scan at the map voxel; voxels and the range cap left on
-"auto" follow the scans' ranges; each scan's normalised information says whether it is degenerate.
+"auto" follow the scans' ranges; each scan's normalised information says whether it is degenerate. A scan
+that lands far from its prior is registered again from other starts, the lowest robust cost kept (`lo_robust`).
 """
 
 from __future__ import annotations

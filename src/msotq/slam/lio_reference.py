@@ -75,6 +75,11 @@ class ReferenceMap:
         nb = np.where(valid[..., None], self._points[np.where(valid, i, 0)], np.nan)
         return np.where(valid, d * d, np.inf), nb
 
+    def box_search(self, min_xyz: np.ndarray, max_xyz: np.ndarray) -> np.ndarray:
+        """The points in the closed box (K x 3)."""
+        inside = np.all((self._points >= np.asarray(min_xyz)) & (self._points <= np.asarray(max_xyz)), axis=1)
+        return self._points[inside]
+
     def points(self) -> np.ndarray:
         return self._points.copy()
 
