@@ -86,8 +86,8 @@ class TrackerConfig(Section):
         "Weight of a confident fix's histogram in the track's running one."))
     rival_forget_s: float = Field(5.0, ge=0, description=(
         "A look-alike seen while the track had a fix elsewhere is a rival: fixes on it never feed the track, "
-        "until it goes this long unseen or this long without being seen apart from the track again (past "
-        "LOST, 3 s); 0 keeps no rivals (docs/decisions/perception-rivals.md)."))
+        "until this long after it was last seen so (past LOST, 3 s); 0 keeps no rivals "
+        "(docs/decisions/perception-rivals.md)."))
     rival_min_separation_m: float = Field(1.2, gt=0, description=(
         "How far from the track's fix another candidate must lie, the same tick, to be a rival: twice the "
         "target's half diagonal, so two fixes on one object never make it its own rival."))

@@ -5,8 +5,8 @@ feeds a tentative track that needs `confirm_fixes` consistent fixes, so one fals
 never moves the target. Speed is capped at the target's top speed; status is VISIBLE on a fix,
 PREDICTED for `lost_after_s`, then LOST, and the last-seen position is kept for recovery. A candidate
 seen the same tick as a fix of the track, apart from it, is a rival (the look-alike): fixes near it feed
-its own filter and never the track or a tentative one, until it goes `rival_forget_s` unseen or as long
-without being seen apart from the track again.
+its own filter and never the track or a tentative one, until `rival_forget_s` after it was last seen
+apart from the track.
 """
 
 from __future__ import annotations
@@ -170,7 +170,8 @@ class TargetTracker:
 
     def is_rival(self, stamp_s: float, m: TargetMeasurement) -> bool:
         """Whether a candidate lies on a rival: within its χ² gate and `rival_claim_radius_m` of its prediction."""
-        return self._claiming_rival(stamp_s, np.asarray(m.position_world_m, float), self._measurement_cov(m)) is not None
+        z = np.asarray(m.position_world_m, float)
+        return self._claiming_rival(stamp_s, z, self._measurement_cov(m)) is not None
 
     def update(self, stamp_s: float, measurement: TargetMeasurement | None,
                others: Sequence[TargetMeasurement] = ()) -> TargetState:
@@ -206,25 +207,23 @@ class TargetTracker:
             return False
         d2_track = tr.gate(z, R)[0]
         i = self._claiming_rival(stamp_s, z, R)
-        return d2_track <= self.gate_chi2 and i is not None and self._rival_d2(self._rivals[i], stamp_s, z, R) < d2_track
+        return (d2_track <= self.gate_chi2 and i is not None
+                and self._rival_gate(self._rivals[i], stamp_s, z, R)[0] < d2_track)
 
-    def _rival_d2(self, r: _Rival, stamp_s: float, z: np.ndarray, R: np.ndarray) -> float:
+    def _rival_gate(self, r: _Rival, stamp_s: float, z: np.ndarray, R: np.ndarray) -> tuple[float, np.ndarray]:
+        """(a fix's χ² distance to a rival's prediction, the predicted position)."""
         pred = _Track(r.track.x.copy(), r.track.P.copy(), r.track.stamp_s, r.track.last_fix_s)
         pred.predict(stamp_s, self.accel_noise_mps2)
-        return pred.gate(z, R)[0]
+        return pred.gate(z, R)[0], pred.x[:2]
 
     def _claiming_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> int | None:
-        """The rival a fix lies on (nearest in χ²), or None. A rival goes after `rival_forget_s` unseen, or
-        as long without being seen apart from a fix of the track, so a rival made in error lets go."""
-        self._rivals = [r for r in self._rivals
-                        if stamp_s - max(r.track.last_fix_s, r.apart_s) < self.rival_forget_s
-                        and stamp_s - r.apart_s < self.rival_forget_s]
+        """The rival a fix lies on (nearest in χ²), or None. A rival goes `rival_forget_s` after it was last
+        seen apart from a fix of the track (never later than its last fix), so one made in error lets go."""
+        self._rivals = [r for r in self._rivals if stamp_s - r.apart_s < self.rival_forget_s]
         best, best_d2 = None, self.gate_chi2
         for i, r in enumerate(self._rivals):
-            pred = _Track(r.track.x.copy(), r.track.P.copy(), r.track.stamp_s, r.track.last_fix_s)
-            pred.predict(stamp_s, self.accel_noise_mps2)
-            d2 = pred.gate(z, R)[0]
-            if d2 <= best_d2 and float(np.hypot(*(z[:2] - pred.x[:2]))) <= self.rival_claim_radius_m:
+            d2, pred_xy = self._rival_gate(r, stamp_s, z, R)
+            if d2 <= best_d2 and float(np.hypot(*(z[:2] - pred_xy))) <= self.rival_claim_radius_m:
                 best, best_d2 = i, d2
         return best
 
@@ -250,8 +249,9 @@ class TargetTracker:
             R = self._measurement_cov(m)
             rival = self._feed_rival(stamp_s, z, R)
             tr = self._track
-            apart = track_fixed and tr is not None \
-                and float(np.hypot(*(z[:2] - tr.x[:2]))) >= self.rival_min_separation_m and tr.gate(z, R)[0] > self.gate_chi2
+            apart = (track_fixed and tr is not None
+                     and float(np.hypot(*(z[:2] - tr.x[:2]))) >= self.rival_min_separation_m
+                     and tr.gate(z, R)[0] > self.gate_chi2)
             if rival is not None and apart:
                 rival.apart_s = stamp_s
             if rival is not None or not apart:
