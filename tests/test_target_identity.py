@@ -65,10 +65,11 @@ def sweep(t_s: float, movers: list[tuple[np.ndarray, tuple[float, float, float]]
     return LidarScan(t_s, pts, np.zeros(n), np.zeros(n), np.zeros(n))
 
 
-def camera_fix(t_s: float, centre: np.ndarray, pixels: np.ndarray, rng, score: float = 0.9) -> TargetMeasurement:
+def camera_fix(t_s: float, centre: np.ndarray, pixels: np.ndarray, rng, score: float = 0.9,
+               sigma_m: float = 0.1) -> TargetMeasurement:
     """A box's fix as the locator gives it: the centre with depth noise, and the box's colour."""
     p = np.r_[centre + rng.normal(0.0, 0.05, 2), 0.2]
-    return TargetMeasurement(t_s, p, np.eye(3) * 0.1**2, p, 100, "depth", score, np.zeros(4),
+    return TargetMeasurement(t_s, p, np.eye(3) * sigma_m**2, p, 100, "depth", score, np.zeros(4),
                              colour_histogram(pixels, np.array([0, 0, pixels.shape[1], pixels.shape[0]])))
 
 
@@ -319,3 +320,36 @@ def test_a_rival_closing_on_the_hidden_target_keeps_its_own_boxes() -> None:
 
     assert drive(rivals=True) < 0.3
     assert drive(rivals=False) > 0.3  # without the rival the look-alike's boxes pull the track
+
+
+def test_a_box_between_the_target_and_a_rival_goes_to_the_nearer_so_the_rival_never_takes_the_target() -> None:
+    """Boxes 8-10 m away (0.2 m noise). The look-alike drives beside the target 1.3 m away and is boxed
+    with it from 1.5 s: a rival. At 2 s it passes behind the target for 0.5 s, and that first frame boxes
+    a blend of the two, 0.55 m from the target: nearer the track in χ², it must not drag the rival onto
+    the target. Then the target goes unboxed for 0.5 s while the look-alike is boxed: its boxes are the
+    rival's, and the track coasts on the target and takes it back."""
+    def drive(rivals: bool) -> tuple[float, float]:
+        rng = np.random.default_rng(8)
+        tracker, gate = stack()
+        if not rivals:
+            tracker.rival_forget_s = 0.0
+        target, worst, nearest_twin = None, 0.0, np.inf
+        for k in range(50):
+            t = 0.1 * k
+            here, twin = np.array([3.0 + 0.6 * t, 1.0]), np.array([3.0 + 0.6 * t, -0.3])
+            boxes = [] if 3.0 <= t < 3.5 else [camera_fix(t, here, YELLOW, rng, sigma_m=0.2)]
+            if 1.45 <= t < 1.95 or t >= 2.45:
+                boxes.append(camera_fix(t, twin, YELLOW, rng, sigma_m=0.2))
+            if abs(t - 2.0) < 1e-9:
+                boxes.append(camera_fix(t, here + np.array([0.0, -0.55]), YELLOW, rng, sigma_m=0.2))
+            meas = gate.measurement(boxes, target, None, pose(t), T_BASE_LIDAR, t)
+            target = tracker.update(t, meas, others=gate.others)
+            gate.track_updated(target)
+            if t >= 1.0:
+                worst = max(worst, float(np.linalg.norm(target.position_world_m[:2] - here)))
+                nearest_twin = min(nearest_twin, float(np.linalg.norm(target.position_world_m[:2] - twin)))
+        return worst, nearest_twin
+
+    worst, nearest_twin = drive(rivals=True)
+    assert worst < 0.4 and nearest_twin > 0.8, (worst, nearest_twin)
+    assert drive(rivals=False)[1] < 0.5  # without rivals the look-alike's boxes take the coasting track

@@ -169,9 +169,9 @@ class TargetTracker:
         return np.array([r.track.x[:2] for r in self._rivals]).reshape(-1, 2)
 
     def is_rival(self, stamp_s: float, m: TargetMeasurement) -> bool:
-        """Whether a candidate lies on a rival: within its χ² gate and `rival_claim_radius_m` of its prediction."""
+        """Whether a candidate is a rival's (`_rival_of`)."""
         z = np.asarray(m.position_world_m, float)
-        return self._claiming_rival(stamp_s, z, self._measurement_cov(m)) is not None
+        return self._rival_of(stamp_s, z, self._measurement_cov(m)) is not None
 
     def update(self, stamp_s: float, measurement: TargetMeasurement | None,
                others: Sequence[TargetMeasurement] = ()) -> TargetState:
@@ -191,24 +191,39 @@ class TargetTracker:
         if measurement is not None:
             z = np.asarray(measurement.position_world_m, float)
             R = self._measurement_cov(measurement)
-            if self._rival_nearer(stamp_s, z, R):
-                self._feed_rival(stamp_s, z, R)
+            i = self._rival_of(stamp_s, z, R)
+            if i is not None:
+                self._feed_rival(i, stamp_s, z, R)
             else:
-                took = self._update_track(z, R, stamp_s)
-                if not took and self._feed_rival(stamp_s, z, R) is None:
-                    took = self._update_tentative(z, R, stamp_s)
+                took = self._update_track(z, R, stamp_s) or self._update_tentative(z, R, stamp_s)
         self._observe_others(stamp_s, others, took)
         return self._state(stamp_s)
 
-    def _rival_nearer(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> bool:
-        """Whether a rival claims a fix that a fresh track's gate also holds, nearer in χ² than the track."""
+    def _rival_of(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> int | None:
+        """The rival whose fix this is, or None: the nearest in χ² among those that hold it in their gate and
+        within `rival_claim_radius_m`, unless a fresh track's gate holds it at least as near. The one
+        rule for every candidate, so a box between the two goes to the nearer and a rival never
+        takes the target's own fixes. A rival goes `rival_forget_s` after it was last seen apart from a
+        fix of the track, so one made in error lets go."""
+        self._rivals = [r for r in self._rivals if stamp_s - r.apart_s < self.rival_forget_s]
+        best, best_d2 = None, self.gate_chi2
+        for i, r in enumerate(self._rivals):
+            d2, pred_xy = self._rival_gate(r, stamp_s, z, R)
+            if d2 <= best_d2 and float(np.hypot(*(z[:2] - pred_xy))) <= self.rival_claim_radius_m:
+                best, best_d2 = i, d2
+        if best is None:
+            return None
+        d2_track = self._track_d2(stamp_s, z, R)
+        return None if d2_track <= self.gate_chi2 and d2_track <= best_d2 else best
+
+    def _track_d2(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> float:
+        """A fix's χ² distance to a fresh track's prediction; inf without one."""
         tr = self._track
         if tr is None or stamp_s - tr.last_fix_s >= self.confirm_after_s:
-            return False
-        d2_track = tr.gate(z, R)[0]
-        i = self._claiming_rival(stamp_s, z, R)
-        return (d2_track <= self.gate_chi2 and i is not None
-                and self._rival_gate(self._rivals[i], stamp_s, z, R)[0] < d2_track)
+            return float("inf")
+        pred = _Track(tr.x.copy(), tr.P.copy(), tr.stamp_s, tr.last_fix_s)
+        pred.predict(min(stamp_s, tr.last_fix_s + self.lost_after_s), self.accel_noise_mps2)
+        return pred.gate(z, R)[0]
 
     def _rival_gate(self, r: _Rival, stamp_s: float, z: np.ndarray, R: np.ndarray) -> tuple[float, np.ndarray]:
         """(a fix's χ² distance to a rival's prediction, the predicted position)."""
@@ -216,22 +231,8 @@ class TargetTracker:
         pred.predict(stamp_s, self.accel_noise_mps2)
         return pred.gate(z, R)[0], pred.x[:2]
 
-    def _claiming_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> int | None:
-        """The rival a fix lies on (nearest in χ²), or None. A rival goes `rival_forget_s` after it was last
-        seen apart from a fix of the track (never later than its last fix), so one made in error lets go."""
-        self._rivals = [r for r in self._rivals if stamp_s - r.apart_s < self.rival_forget_s]
-        best, best_d2 = None, self.gate_chi2
-        for i, r in enumerate(self._rivals):
-            d2, pred_xy = self._rival_gate(r, stamp_s, z, R)
-            if d2 <= best_d2 and float(np.hypot(*(z[:2] - pred_xy))) <= self.rival_claim_radius_m:
-                best, best_d2 = i, d2
-        return best
-
-    def _feed_rival(self, stamp_s: float, z: np.ndarray, R: np.ndarray) -> _Rival | None:
-        """Correct the rival a fix lies on, and return it; None if none."""
-        i = self._claiming_rival(stamp_s, z, R)
-        if i is None:
-            return None
+    def _feed_rival(self, i: int, stamp_s: float, z: np.ndarray, R: np.ndarray) -> _Rival:
+        """Correct rival `i` with a fix, and return it."""
         r = self._rivals[i].track
         r.predict(stamp_s, self.accel_noise_mps2)
         _, y, S = r.gate(z, R)
@@ -247,7 +248,8 @@ class TargetTracker:
         for m in others:
             z = np.asarray(m.position_world_m, float)
             R = self._measurement_cov(m)
-            rival = self._feed_rival(stamp_s, z, R)
+            i = self._rival_of(stamp_s, z, R)
+            rival = None if i is None else self._feed_rival(i, stamp_s, z, R)
             tr = self._track
             apart = (track_fixed and tr is not None
                      and float(np.hypot(*(z[:2] - tr.x[:2]))) >= self.rival_min_separation_m
