@@ -36,8 +36,8 @@ def test_gentle_path_is_the_stored_one(scenario: str, seed: int) -> None:
 @pytest.mark.parametrize("scenario,seed", [("default", 1), ("default", 3), ("blocks", 2), ("corridor", 4)])
 def test_fast_path_cruises_and_turns_within_its_limits(scenario: str, seed: int) -> None:
     """Speed: half the time at or above 1.0 m/s, never above 1.3; |v * yaw rate| (the centripetal
-    acceleration) within 5 % of its cap and the yaw rate within its limit (10 ms differences);
-    rare stands; and every sample clear of the world by the planner's inflation, less one cell."""
+    acceleration) within 5 % of its cap and the yaw rate within its limit (10 ms differences); rare
+    stands, each at a sharp corner; and every sample clear of the world by the planner's inflation, less one cell."""
     cfg = _cfg(scenario, "fast")
     tc = cfg.target
     spec = build_world_spec(cfg.world, seed)
@@ -53,9 +53,16 @@ def test_fast_path_cruises_and_turns_within_its_limits(scenario: str, seed: int)
     moving = v > 0.05
     assert np.percentile(np.abs(v * yaw_rate)[moving], 99.9) <= 1.05 * tc.fast_lateral_accel_mps2
     assert np.abs(yaw_rate).max() <= 1.05 * tc.max_yaw_rate_radps
-    # It stands (to turn round where the route doubles back) under 6 % of the time, once per 20 s at most.
+    # It stands only to turn a corner too sharp for an arc (the heading turns by 45 degrees or more within
+    # 1 m of the stand: a reversal, or a tight gap between blocks), and for under 10 % of the time (2.6-5.9 %
+    # on these cases, 1.3-11 % on other seeds: how many such corners a route has is the world's).
     slow = v < 0.05
-    assert np.mean(slow) < 0.06 and np.count_nonzero(np.diff(slow.astype(int)) == 1) <= 6
+    assert np.mean(slow) < 0.10
+    t_s, s_m = p.t_s[1:][driving], p.s_m[1:][driving]
+    heading = np.unwrap(np.asarray(p.yaw_rad[1:], float)[driving])
+    for k in np.flatnonzero(np.diff(slow.astype(int)) == 1) + 1:
+        near = np.abs(s_m - s_m[k]) <= 1.0
+        assert np.degrees(heading[near].max() - heading[near].min()) >= 45.0, f"a stand at {t_s[k]:.2f} s"
     assert np.all(spec.is_free(p.xy_m, tc.inflation_m - 1.5 * tc.grid_resolution_m))
 
 
