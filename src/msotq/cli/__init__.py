@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+import os
+
+# One BLAS / OpenMP thread unless the user asks for more, set before NumPy loads: the stack's matrices
+# are small, so a second OpenBLAS thread only spins, nearly doubling the stack's CPU time for the
+# same wall time (docs/decisions/cli-blas-threads.md).
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 from pathlib import Path
 from typing import Optional
 
