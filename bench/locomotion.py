@@ -21,6 +21,7 @@ markdown tables.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import os
 import time
@@ -480,11 +481,11 @@ def parse_settings(text: str) -> dict[str, dict[str, float]]:
 
 def switch_case(lateral_sign: float, switch_delay_s: float, accel_s_mps2: float | None, seed: int,
                 variant: str = "v, s and ω", loco_overrides: dict | None = None, side_s: float = 3.0,
-                after_s: float = 3.0) -> dict[str, Any]:
-    """A side step (0.5, ±0.25, ∓0.25) switched to ahead (0.9, 0, ∓0.12) `side_s + switch_delay_s` after
-    the start, one component only per `variant`; the max tilt after it is ground truth, evaluation only."""
+                after_s: float = 3.0, ahead_v_mps: float = 0.9) -> dict[str, Any]:
+    """A side step (0.5, ±0.25, ∓0.25) switched to ahead (ahead_v_mps, 0, ∓0.12) `side_s + switch_delay_s`
+    after the start, one component only per `variant`; the max tilt after it is ground truth, evaluation only."""
     side = (0.5, 0.25 * lateral_sign, -0.25 * lateral_sign)
-    full = (0.9, 0.0, -0.12 * lateral_sign)
+    full = (ahead_v_mps, 0.0, -0.12 * lateral_sign)
     keep = {"v, s and ω": (), "v only": (1, 2), "s only": (0, 2), "ω only": (0, 1)}[variant]
     ahead = tuple(side[i] if i in keep else full[i] for i in range(3))
     cmd = {"c": VelocityCommand(*side)}
@@ -524,6 +525,9 @@ def main() -> None:
     ap.add_argument("--replay-accel-s", default="0.25", help="replay: lateral ramps (m/s²) to try beside the default")
     ap.add_argument("--switch-accel-s", default="", help="switch: lateral ramps (m/s²) to try beside the default")
     ap.add_argument("--switch-phases", type=int, default=10, help="switch: switch times over one 0.5 s gait cycle")
+    ap.add_argument("--switch-ahead-v", type=float, default=0.9, help="switch: forward speed after the side step, m/s")
+    ap.add_argument("--peer", default="", help="switch: locomotion settings to run beside --set in the same run, "
+                                               "e.g. limits.lateral_cap_from_v_mps=1.0")
     ap.add_argument("--fast-phases", type=int, default=4, help="fast: push times, 0.1 s apart")
     ap.add_argument("--set", default="", help="switch, envelope, fast: locomotion settings to try, e.g. "
                                               "pd.attitude_kd_nms_per_rad=8,gait.raibert_gain_s=0.05")
@@ -536,7 +540,8 @@ def main() -> None:
     name = ("locomotion_endurance" + ("_fast" if args.endurance_v_min is not None else "") if parts == {"endurance"}
             else "locomotion_turn_limit" if parts == {"turnlimit"}
             else "locomotion_replay" if parts == {"replay"}
-            else "locomotion_switch" if parts == {"switch"}
+            else "locomotion_switch" + ("" if args.switch_ahead_v == 0.9 else f"_ahead{args.switch_ahead_v:g}")
+            if parts == {"switch"}
             else "locomotion_envelope" if parts == {"envelope"}
             else "locomotion_fast" if parts == {"fast"} else "locomotion")
     ticks: list[float] = []
@@ -662,18 +667,21 @@ def main() -> None:
                                                   for x in args.switch_accel_s.split(",") if x]
         res["switch"] = []
         rows = []
-        for a, variant in groups:
+        settings = [(args.set or "defaults", over)] + ([(args.peer, parse_settings(args.peer))] if args.peer else [])
+        for (label, s_over), (a, variant) in itertools.product(settings, groups):
             for sign in (1.0, -1.0):
-                sel = [switch_case(sign, 0.5 * k / args.switch_phases, a, args.seed + 70, variant, over)
-                       for k in range(args.switch_phases)]
+                sel = [switch_case(sign, 0.5 * k / args.switch_phases, a, args.seed + 70, variant, s_over,
+                                   ahead_v_mps=args.switch_ahead_v) for k in range(args.switch_phases)]
+                for r in sel:
+                    r["settings"] = label
                 res["switch"] += sel
                 save_results(name, res)
                 after = [r["max_tilt_after_rad"] for r in sel]
-                rows.append([sel[0]["accel_s_mps2"], "left" if sign > 0 else "right", variant,
+                rows.append([label, sel[0]["accel_s_mps2"], "left" if sign > 0 else "right", variant,
                              str(sel[0]["side_command"]), str(sel[0]["ahead_command"]),
                              max(r["max_tilt_before_rad"] for r in sel), min(after), float(np.median(after)),
                              max(after), sum(x > 0.3 for x in after), sum(r["falls"] for r in sel)])
-        print(markdown_table(["lateral ramp (m/s²)", "side step", "switched", "side (v, s, ω)", "then (v, s, ω)",
+        print(markdown_table(["settings", "lateral ramp (m/s²)", "side step", "switched", "side (v, s, ω)", "then (v, s, ω)",
                               "max tilt before (rad)", f"after: min over {args.switch_phases} phases",
                               "median", "max", "phases > 0.3 rad", "falls (ground truth)"], rows))
         print(f"locomotion settings tried: {over or 'the defaults'}\n")

@@ -29,9 +29,9 @@ def test_commands_are_clipped_and_non_finite_counted() -> None:
     # |v|·|ω| <= 0.35 m/s² there lowers ω.
     np.testing.assert_allclose(loco._cmd_target, [1.5, 0.0, 0.35 / 1.5])
     assert loco.stats.turn_limited == 1 and loco.stats.lateral_limited == 1
-    loco.set_command(VelocityCommand(1.0, -1.0, 9.0))  # at 1 m/s: the full |s| and 0.5 m/s²
-    speed = math.hypot(1.0, 0.3)
-    np.testing.assert_allclose(loco._cmd_target, [1.0, -0.3, 0.5 / speed])
+    loco.set_command(VelocityCommand(0.7, -1.0, 9.0))  # at 0.7 m/s: the full |s| and 0.5 m/s²
+    speed = math.hypot(0.7, 0.3)
+    np.testing.assert_allclose(loco._cmd_target, [0.7, -0.3, 0.5 / speed])
     loco.set_command(VelocityCommand(0.0, 0.0, -9.0))  # turning on the spot: full ω
     np.testing.assert_allclose(loco._cmd_target, [0.0, 0.0, -1.5])
     loco.set_command(VelocityCommand(float("nan"), 0.1, float("inf")))
@@ -49,8 +49,10 @@ def test_the_sideways_cap_falls_with_forward_speed() -> None:
     # Full |s| up to 0.7 m/s forward or back, then 1 m/s less |s| per m/s more v, never below
     # 0.1 m/s (the cap tried in docs/decisions/locomotion-sideways-limits.md; off by default).
     lim = CommandLimits(lateral_cap_from_v_mps=0.7, lateral_cap_slope=1.0, lateral_cap_min_mps=0.1)
-    # The default: off up to the base trot's 1 m/s, falling in the fast trot above it.
-    assert lateral_cap_mps(1.0, CommandLimits()) == CommandLimits().s_max_mps > lateral_cap_mps(1.2, CommandLimits())
+    # The default: the full |s| up to 0.7 m/s, none from 0.9 m/s.
+    default = CommandLimits()
+    assert lateral_cap_mps(0.7, default) == default.s_max_mps > lateral_cap_mps(0.8, default) > 0.0
+    assert lateral_cap_mps(0.9, default) == 0.0 == lateral_cap_mps(1.2, default)
     v = np.linspace(-1.0, 1.0, 201)
     cap = np.array([lateral_cap_mps(float(x), lim) for x in v])
     np.testing.assert_allclose(cap, cap[::-1])  # the same backwards
@@ -65,6 +67,33 @@ def test_the_sideways_cap_falls_with_forward_speed() -> None:
     assert loco.stats.lateral_limited == 1 and loco.stats.clipped == 0
     off = CommandLimits(lateral_cap_from_v_mps=lim.v_max_mps)  # switched off
     assert all(lateral_cap_mps(float(x), off) == off.s_max_mps for x in v)
+
+
+def test_a_growing_forward_speed_waits_for_the_side_step_to_ramp_down() -> None:
+    # From a side step at walking pace to full speed ahead: |s| stays within its cap at the ramped
+    # |v| at every tick, and both reach their targets once s has ramped out. Braking does not wait.
+    lim = CommandLimits()
+    loco = Locomotion()
+    loco._cmd_f = [0.5, 0.3, 0.0]
+    loco.set_command(VelocityCommand(1.2, 0.0, 0.0))
+    v, s = [], []
+    for _ in range(2000):  # 4 s at 500 Hz
+        loco._ramp_command(0.002)
+        v.append(loco._cmd_f[0])
+        s.append(loco._cmd_f[1])
+    v, s = np.array(v), np.array(s)
+    cap = np.array([lateral_cap_mps(float(x), lim) for x in v])
+    assert np.all(np.abs(s) <= cap + 1e-12)
+    assert np.all(np.diff(v) >= 0) and np.all(np.diff(s) <= 0)
+    assert v[-1] == pytest.approx(1.2) and s[-1] == 0.0
+    # v holds at the cap's speed while s falls at accel_s_mps2, so it lags a plain ramp: at 0.25 m/s²
+    # s needs 1.2 s to vanish, and v may pass 0.9 m/s (no side step) only after that.
+    t_s = np.arange(1, 2001) * 0.002
+    assert t_s[np.argmax(v > 0.9)] >= 0.3 / lim.accel_s_mps2 - 1e-9
+    loco._cmd_f = [1.0, 0.3, 0.0]  # above the cap already: braking goes at its own ramp
+    loco.set_command(VelocityCommand(0.2, 0.3, 0.0))
+    loco._ramp_command(0.002)
+    assert loco._cmd_f[0] == pytest.approx(1.0 - lim.accel_v_mps2 * 0.002)
 
 
 def test_the_turn_cap_falls_above_1_mps_and_is_unchanged_below() -> None:
@@ -108,7 +137,7 @@ def test_each_axis_ramps_at_its_own_limit() -> None:
     lim = CommandLimits()
     assert lim.accel_s_mps2 < lim.accel_v_mps2
     loco = Locomotion(LocomotionConfig(limits=lim))
-    loco.set_command(VelocityCommand(1.0, -0.3, 1.0))
+    loco.set_command(VelocityCommand(0.7, -0.3, 0.6))  # within every cap
     for k in range(101):  # 0.2 s at 500 Hz
         _tick(loco, k * 0.002)
     np.testing.assert_allclose(loco.command, [lim.accel_v_mps2 * 0.2, -lim.accel_s_mps2 * 0.2,

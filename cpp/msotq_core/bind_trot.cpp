@@ -43,7 +43,8 @@ TrotParams params_from(const py::dict& d) {
   MSOTQ_D(body_mass_kg); MSOTQ_D(height_kp); MSOTQ_D(height_kd); MSOTQ_D(attitude_kp); MSOTQ_D(attitude_kd);
   MSOTQ_D(velocity_kp); MSOTQ_D(tracking_kp); MSOTQ_D(tracking_ki_per_s);
   MSOTQ_D(mahony_kp); MSOTQ_D(mahony_ki); MSOTQ_D(velocity_time_constant_s);
-  MSOTQ_D(accel_v); MSOTQ_D(accel_v_up); MSOTQ_D(accel_s); MSOTQ_D(accel_omega); MSOTQ_D(max_tilt_rad); MSOTQ_D(min_height_m);
+  MSOTQ_D(accel_v); MSOTQ_D(accel_v_up); MSOTQ_D(accel_s); MSOTQ_D(accel_omega);
+  MSOTQ_D(s_max); MSOTQ_D(lateral_cap_from_v); MSOTQ_D(lateral_cap_slope); MSOTQ_D(lateral_cap_min); MSOTQ_D(max_tilt_rad); MSOTQ_D(min_height_m);
   MSOTQ_D(thigh_m); MSOTQ_D(calf_m); MSOTQ_D(r2_lo); MSOTQ_D(r2_hi);
   MSOTQ_D(settle_s); MSOTQ_D(startup_settle_s); MSOTQ_D(stand_up_rate_mps); MSOTQ_D(foot_radius_m); MSOTQ_D(gravity_mps2);
 #undef MSOTQ_D

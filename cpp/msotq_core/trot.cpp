@@ -210,9 +210,18 @@ int TrotController::step(double t_s, const double* q, const double* qd, bool has
   // _ramp_command
   const bool speeding_up = s.cmd[0] * (s.cmd_target[0] - s.cmd[0]) > 0.0 || s.cmd[0] == 0.0;
   const double rates[3] = {speeding_up ? p_.accel_v_up : p_.accel_v, p_.accel_s, p_.accel_omega};
+  const double v_before = s.cmd[0];
   for (int i = 0; i < 3; ++i) {
     const double st = rates[i] * dt;
     s.cmd[i] += pmin(st, pmax(-st, s.cmd_target[i] - s.cmd[i]));
+  }
+  // A growing |v| waits while the side step is above its cap at that |v| (v_for_lateral_mps).
+  if (std::fabs(s.cmd[0]) > std::fabs(v_before)) {
+    const double a = std::fabs(s.cmd[1]);
+    if (!(a <= p_.lateral_cap_min || p_.lateral_cap_slope <= 0.0 || a <= 0.0)) {
+      const double v_ok = p_.lateral_cap_from_v + pmax(0.0, p_.s_max - a) / p_.lateral_cap_slope;
+      if (std::fabs(s.cmd[0]) > v_ok) s.cmd[0] = std::copysign(pmax(std::fabs(v_before), v_ok), s.cmd[0]);
+    }
   }
   const double duty = p_.duty_factor;
   // fast_blend

@@ -98,10 +98,12 @@ class CommandLimits(Section):
         0.25, gt=0, description="Sideways speed ramp, m/s^2; sideways the trot is weakest "
                                 "(docs/decisions/locomotion-sideways-limits.md).")
     lateral_cap_from_v_mps: float = Field(
-        1.0, ge=0, description="|v| above which the cap on |s| falls from s_max_mps, m/s: in the fast trot "
-                               "(docs/decisions/locomotion-sideways-limits.md).")
+        0.7, ge=0, description="|v| above which the cap on |s| falls from s_max_mps, m/s; a growing |v| also "
+                               "waits while |s| is above the cap at that |v|: side step and speed together rock "
+                               "the trot in roll (docs/decisions/locomotion-side-step-before-speed.md).")
     lateral_cap_slope: float = Field(
-        3.0, ge=0, description="Fall of the |s| cap per unit of |v| above lateral_cap_from_v_mps, (m/s)/(m/s).")
+        1.5, ge=0, description="Fall of the |s| cap per unit of |v| above lateral_cap_from_v_mps, (m/s)/(m/s): "
+                               "no side step from 0.9 m/s.")
     lateral_cap_min_mps: float = Field(0.0, ge=0, description="Floor of the |s| cap, m/s.")
     accel_omega_radps2: float = Field(1.5, gt=0, description="Yaw rate ramp, rad/s^2.")
 

@@ -95,6 +95,15 @@ def lateral_cap_mps(v_mps: float, lim: CommandLimits) -> float:
     return min(lim.s_max_mps, max(lim.lateral_cap_min_mps, lim.s_max_mps - lim.lateral_cap_slope * excess))
 
 
+def v_for_lateral_mps(s_mps: float, lim: CommandLimits) -> float:
+    """The highest |v| whose lateral cap still holds |s| (inf where every |v| does): a growing |v|
+    waits there until the side step has ramped down."""
+    a = abs(s_mps)
+    if a <= lim.lateral_cap_min_mps or lim.lateral_cap_slope <= 0.0 or a <= 0.0:
+        return math.inf
+    return lim.lateral_cap_from_v_mps + max(0.0, lim.s_max_mps - a) / lim.lateral_cap_slope
+
+
 def turn_accel_cap_mps2(v_mps: float, lim: CommandLimits) -> float:
     """The cap on |(v, s)|·|ω| at forward speed |v|: max_turn_accel_mps2, falling above turn_cap_from_v_mps."""
     span = lim.v_max_mps - lim.turn_cap_from_v_mps
@@ -262,9 +271,16 @@ class Locomotion:
         # Speeding up (|v| growing) is slower than slowing down: limits.accel_v_up_mps2.
         speeding_up = c[0] * (self._cmd_target_f[0] - c[0]) > 0.0 or c[0] == 0.0
         rates = (lim.accel_v_up_mps2 if speeding_up else lim.accel_v_mps2, lim.accel_s_mps2, lim.accel_omega_radps2)
+        v_before = c[0]
         for i in range(3):
             step = rates[i] * dt
             c[i] += min(step, max(-step, self._cmd_target_f[i] - c[i]))
+        # A growing |v| waits while the side step is above its cap at that |v|: a forward ramp
+        # under a fading side step rocks the trot in roll (docs/decisions/locomotion-side-step-before-speed.md).
+        if abs(c[0]) > abs(v_before):
+            v_ok = v_for_lateral_mps(c[1], lim)
+            if abs(c[0]) > v_ok:
+                c[0] = math.copysign(max(abs(v_before), v_ok), c[0])
 
     def _gait_step(self, t_s: float, dt: float, q: list[float], qd: list[float], state: BodyState,
                    phases: list[float], stance: list[bool]) -> JointCommand:

@@ -50,6 +50,8 @@ def _params(cfg: LocomotionConfig, nominal: list[list[float]], startup_settle_s:
         velocity_kp=pd.velocity_kp_n_per_mps, tracking_kp=pd.tracking_kp, tracking_ki_per_s=pd.tracking_ki_per_s,
         mahony_kp=e.mahony_kp, mahony_ki=e.mahony_ki, velocity_time_constant_s=e.velocity_time_constant_s,
         accel_v=lim.accel_v_mps2, accel_v_up=lim.accel_v_up_mps2, accel_s=lim.accel_s_mps2, accel_omega=lim.accel_omega_radps2,
+        s_max=lim.s_max_mps, lateral_cap_from_v=lim.lateral_cap_from_v_mps, lateral_cap_slope=lim.lateral_cap_slope,
+        lateral_cap_min=lim.lateral_cap_min_mps,
         max_tilt_rad=f.max_tilt_rad, min_height_m=f.min_height_m,
         thigh_m=lt, calf_m=lc,
         # The IK's reach clamp exactly as `leg_ik` computes it (Python's ** on floats).
