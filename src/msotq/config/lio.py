@@ -96,6 +96,14 @@ class LioConfig(Section):
         10.0, ge=0, description="LiDAR-only mode: the correlative search tries yaws within this of the prior's, deg.")
     lo_search_yaw_step_deg: float = Field(
         2.5, gt=0, description="LiDAR-only mode: the correlative search's yaw step, deg.")
+    lo_global_start: Literal["off", "on"] = Field(
+        "on", description="LiDAR-only mode: the restarts also start from a global registration of the scan onto the "
+                          "last scan (FPFH features and RANSAC), which needs no prior: steps of 10 m or more lie "
+                          "beyond the search about the prior (docs/decisions/slam-lo-global-start.md).")
+    lo_global_voxel_per_scan_voxel: float = Field(
+        0.6, gt=0, description="LiDAR-only mode: the global registration's voxel, as a multiple of the scan's "
+                               "registration voxel; its normals use 2 and its features 5 of these voxels. Coarser "
+                               "voxels leave too few features (docs/decisions/slam-lo-global-start.md).")
     lo_max_range_m: PositiveM | Auto = Field(
         "auto", description="LiDAR-only mode: returns farther than this are dropped, m; auto: 3 x each scan's "
                             "90th-percentile range (docs/decisions/slam-lo-auto-scale.md).")

@@ -30,6 +30,7 @@ from msotq.slam import lio_kernel, lo_prior
 from msotq.slam.ikdtree import IkdTree
 from msotq.slam.imu_propagation import log_so3
 from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
+from msotq.slam.lo_global import register_global
 from msotq.slam.lo_robust import AdaptiveThreshold, degeneracy, plane_cost, prior_error_m, search_pose
 from msotq.types import ImuBatch, LidarScan, PoseEstimate
 
@@ -247,8 +248,10 @@ class LioOdometry:
         self._threshold = AdaptiveThreshold(cfg.lo_initial_threshold_m, cfg.lo_min_motion_m)
         self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
                             "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0,
-                            "degenerate_scans": 0, "deskew": "none", "lo_restarts": 0, "lo_restarts_won": 0}
+                            "degenerate_scans": 0, "deskew": "none", "lo_restarts": 0, "lo_restarts_won": 0,
+                            "lo_global_starts": 0}
         self._scale: dict[str, float] = {}
+        self._lo_last_points: np.ndarray | None = None  # the last LO scan, body frame, for the global start
         self.last_timing_ms: dict[str, float] = {}
         self._initialised = False
         self._t_s: float | None = None  # time of the state
@@ -347,7 +350,7 @@ class LioOdometry:
         return post, P, info, gate
 
     def _register_lo_checked(self, starts: list[_Pose], final_pts: np.ndarray | None, scan_ds: np.ndarray,
-                             P0: np.ndarray) -> tuple[_Pose, np.ndarray, UpdateInfo, Gate, dict]:
+                             P0: np.ndarray, pts: np.ndarray) -> tuple[_Pose, np.ndarray, UpdateInfo, Gate, dict]:
         """Register from the prior `starts[0]`; where the result moves a point at the median range farther from
         it than the tight gate, or the starts disagree that much, also from the prior at the tight gate only, the
         other starts and a correlative search, keeping the lowest robust cost (docs/decisions/slam-lo-restarts.md)."""
@@ -359,6 +362,10 @@ class LioOdometry:
             return (*best, extra)
         best_cost = plane_cost(self._backend.plane_terms, self.map, scan_ds, best[0].R, best[0].p, self.cfg, gate)
         tries = [(s0, False)] + [(x, True) for x in starts[1:]] + [(self._search_start(starts, scan_ds), True)]
+        if self.cfg.lo_global_start == "on":
+            glob = self._global_start(pts)
+            if glob is not None:
+                tries.append((glob, True))
         for k, (start, wide) in enumerate(tries):  # on the registration voxel; the winner alone gets the last stage
             cand = self._register_lo(start, None, scan_ds, P0, self._gate(lo=True), wide=wide)
             cost = plane_cost(self._backend.plane_terms, self.map, scan_ds, cand[0].R, cand[0].p, self.cfg, gate)
@@ -376,6 +383,24 @@ class LioOdometry:
         yaws = np.radians(np.arange(-c.lo_search_yaw_deg, c.lo_search_yaw_deg + 1e-9, c.lo_search_yaw_step_deg))
         return _Pose(*search_pose(self.map, np.array([x.p for x in starts]), starts[0].R, scan_ds,
                                   self._scale["scan_voxel_m"], c.lo_search_radius_m, yaws))
+
+    def _keep_for_global_start(self, pts: np.ndarray) -> None:
+        if self.cfg.lo_restarts == "on" and self.cfg.lo_global_start == "on":
+            self._lo_last_points = pts[np.linalg.norm(pts, axis=1) < self.cfg.lo_search_radius_m]
+
+    def _global_start(self, pts: np.ndarray) -> _Pose | None:
+        """The scan registered by features onto the last scan (no motion prior), placed at the last pose. The
+        scan-to-scan pair matches better than the scan against the denser map about the starts."""
+        last = self._lo_last_points
+        if last is None or self._pose is None:
+            return None
+        r = self.cfg.lo_search_radius_m
+        match = register_global(pts[np.linalg.norm(pts, axis=1) < r], last,
+                                self.cfg.lo_global_voxel_per_scan_voxel * self._scale["scan_voxel_m"])
+        self.stats["lo_global_starts"] += int(match is not None)
+        if match is None:
+            return None
+        return _Pose(self._pose.R @ match.R, self._pose.p + self._pose.R @ match.t)
 
     def _final_voxel_m(self) -> float | None:
         """The last stage's voxel (docs/decisions/slam-lo-adaptive.md); None where it is off."""
@@ -525,6 +550,7 @@ class LioOdometry:
             self._t_s = t_end
             t1 = time.perf_counter()
             self._update_map(pts, self._pose.R, self._pose.p)
+            self._keep_for_global_start(pts)
             self.last_timing_ms = {"propagate": 0.0, "deskew": 0.0, "update": 0.0,
                                    "map": (time.perf_counter() - t1) * 1e3}
             return self._estimate_lo(t_end, np.eye(6) * 1e-6)
@@ -543,7 +569,7 @@ class LioOdometry:
         pred = starts[0]
         final_voxel_m = self._final_voxel_m()
         final_pts = voxel_downsample(pts, final_voxel_m) if final_voxel_m is not None else None
-        post, P, info, gate, checked = self._register_lo_checked(starts + [self._pose], final_pts, scan_ds, P0)
+        post, P, info, gate, checked = self._register_lo_checked(starts + [self._pose], final_pts, scan_ds, P0, pts)
         if info.degenerate:
             self.stats["degenerate_updates"] += 1
         extra = self._after_update(pred.R, pred.p, post.R, post.p, info, gate)
@@ -554,6 +580,7 @@ class LioOdometry:
             delta = _pose_boxminus(post, self._pose)  # [log(R_prev^T R), p - p_prev] in world
             self._twist_per_s = np.concatenate([delta[:3], self._pose.R.T @ delta[3:]]) / dt
         self._pose, self._t_s, self._dt_prev_s = post, t_end, (dt if dt > 0 else self._dt_prev_s)
+        self._keep_for_global_start(pts)
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
                                "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
                                "iterations": float(info.iterations), "n_valid": float(info.n_valid),
