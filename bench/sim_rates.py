@@ -1,6 +1,7 @@
 """Simulator cost: wall (and CPU) time per simulated second, per sensor and in total, on both
-ray-casting backends (`sim.backend`: pybullet, embree) and on embree with the cameras' colour by rays
-(`sim.camera_colour: rays`) in one run.
+ray-casting backends (`sim.backend`: pybullet, embree), on embree with the cameras' colour by rays
+(`sim.camera_colour: rays`) with their static world by Embree and by footprints (`sim.camera_world_cast`,
+the defaults) in one run.
 
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates               # 10 simulated s each
     OMP_NUM_THREADS=1 .venv/bin/python -m bench.sim_rates --duration 20 --record --backend pybullet
@@ -61,8 +62,13 @@ def peers(sim: Simulation, repeats: int = 5) -> dict[str, float]:
     for _ in range(repeats):
         cast_image(caster, info, rays, gt.T_world_cam_rgbd, sim.cfg.rgbd.near_m, RENDER_FAR_M, shader)
     colour = (time.process_time() - t0) / repeats
+    caster.world_by_footprints = True  # the static world by footprints (sim.camera_world_cast), the same rays
+    t0 = time.process_time()
+    for _ in range(repeats):
+        cast_image(caster, info, rays, gt.T_world_cam_rgbd, sim.cfg.rgbd.near_m, RENDER_FAR_M, shader)
+    footprints = (time.process_time() - t0) / repeats
     return {"lidar_one_batch_s": one_batch, "camera_bare_render_s": bare, "camera_depth_by_rays_s": by_rays,
-            "camera_colour_by_rays_s": colour}
+            "camera_colour_by_rays_s": colour, "camera_colour_by_footprints_s": footprints}
 
 
 def run_backend(cfg: MsotqConfig, duration_s: float, record: bool) -> dict:
@@ -85,7 +91,8 @@ def run_backend(cfg: MsotqConfig, duration_s: float, record: bool) -> dict:
     timing, timing_cpu = dict(sim.timing_s), dict(sim.timing_cpu_s)
     sim.close()
     D = duration_s
-    results = {"backend": c.backend, "camera_colour": c.camera_colour, "scenario": c.world.scenario, "n_actors": len(sim.actors.body_ids), "duration_s": D, "init_s": init_s, "ticks": n, "counts": counts,
+    results = {"backend": c.backend, "camera_colour": c.camera_colour, "camera_world_cast": c.camera_world_cast,
+               "scenario": c.world.scenario, "n_actors": len(sim.actors.body_ids), "duration_s": D, "init_s": init_s, "ticks": n, "counts": counts,
                "timing_s": timing, "timing_cpu_s": timing_cpu, "wall_s": wall, "cpu_s": cpu,
                "wall_per_sim_s": wall / D, "cpu_per_sim_s": cpu / D, "peers": peer,
                "lidar_cpu_per_sim_s": timing_cpu["lidar"] / D,
@@ -116,7 +123,7 @@ def print_backend(r: dict) -> None:
         rows.append([k, r["timing_cpu_s"][k] / D, r["timing_s"][k] / D,
                      f"{1e3 * r['timing_cpu_s'][k] / ev:.2f} ms/{per_event[k]}" if ev else "-"])
     rows.append(["total", r["cpu_per_sim_s"], r["wall_per_sim_s"], f"{r['ticks']} ticks"])
-    print(f"Backend {r['backend']}, colour by {r['camera_colour']}: {r['scenario']} scenario, seed 1, {D:.0f} simulated s, all sensors "
+    print(f"Backend {r['backend']}, colour by {r['camera_colour']}, cameras' world by {r['camera_world_cast']}: {r['scenario']} scenario, seed 1, {D:.0f} simulated s, all sensors "
           f"(init {r['init_s']:.1f} s, not counted)\n")
     print(markdown_table(["component", "CPU s per simulated s", "wall s per simulated s", "CPU per event"], rows))
     print()
@@ -130,6 +137,8 @@ def print_backend(r: dict) -> None:
          peer["camera_bare_render_s"], peer["camera_depth_by_rays_s"] / peer["camera_bare_render_s"]],
         ["RGB-D colour + depth + mask by Embree rays vs bare getCameraImage", peer["camera_colour_by_rays_s"],
          peer["camera_bare_render_s"], peer["camera_colour_by_rays_s"] / peer["camera_bare_render_s"]],
+        ["the same, static world by footprints vs by Embree rays", peer["camera_colour_by_footprints_s"],
+         peer["camera_colour_by_rays_s"], peer["camera_colour_by_footprints_s"] / peer["camera_colour_by_rays_s"]],
     ]))
     if "record_wall_per_sim_s" in r:
         print(f"\nrecord_run: {r['record_wall_per_sim_s']:.3g} s wall, {r['record_cpu_per_sim_s']:.3g} s CPU "
@@ -140,8 +149,10 @@ def print_backend(r: dict) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per backend")
-    ap.add_argument("--backend", choices=["both", "pybullet", "embree", "embree+rays"], default="both",
-                    help="both: pybullet, embree and embree+rays (embree with sim.camera_colour rays)")
+    ap.add_argument("--backend", choices=["both", "pybullet", "embree", "embree+rays", "embree+footprints"],
+                    default="both", help="both: all four; embree+rays: embree with sim.camera_colour rays and "
+                                         "sim.camera_world_cast embree; embree+footprints: the same with footprints "
+                                         "(the defaults)")
     ap.add_argument("--record", action="store_true", help="also time record_run (writes a bag to a temp dir)")
     ap.add_argument("--scenario", default="default", help="world scenario (crowd: 4 pedestrians and the look-alike)")
     ap.add_argument("--actor-rate-hz", type=float, default=None, help="sim.actors.update_rate_hz (default: the config's)")
@@ -150,23 +161,25 @@ def main() -> None:
     if args.actor_rate_hz is not None:
         over["actors"] = {"update_rate_hz": args.actor_rate_hz}
     cfg = load_config(overrides={"sim": over})
-    backends = ["pybullet", "embree", "embree+rays"] if args.backend == "both" else [args.backend]
+    backends = ["pybullet", "embree", "embree+rays", "embree+footprints"] if args.backend == "both" else [args.backend]
     runs = {}
     for b in backends:
-        colour = "rays" if b.endswith("+rays") else "renderer"
-        cfg_b = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"backend": b.split("+")[0], "camera_colour": colour})})
+        colour = "rays" if "+" in b else "renderer"
+        world_cast = "footprints" if b.endswith("+footprints") else "embree"
+        cfg_b = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={
+            "backend": b.split("+")[0], "camera_colour": colour, "camera_world_cast": world_cast})})
         runs[b] = run_backend(cfg_b, args.duration, args.record)
         print_backend(runs[b])
     results: dict = {"duration_s": args.duration, "scenario": args.scenario,
                      "actor_rate_hz": cfg.sim.actors.update_rate_hz, "backends": runs}
-    if len(runs) == 3:
-        py, em, er = runs["pybullet"], runs["embree"], runs["embree+rays"]
+    if len(runs) == 4:
+        py, em = runs["pybullet"], runs["embree"]
         cams = {k: (r["timing_cpu_s"]["rgbd"] + r["timing_cpu_s"]["stereo"]) / r["duration_s"] for k, r in runs.items()}
         results["cameras_cpu_per_sim_s"] = cams
-        print(markdown_table(["CPU s per simulated s (same run)", "pybullet", "embree", "embree+rays"], [
-            ["RGB-D + stereo", cams["pybullet"], cams["embree"], cams["embree+rays"]],
-            ["whole simulator", py["cpu_per_sim_s"], em["cpu_per_sim_s"], er["cpu_per_sim_s"]],
+        print(markdown_table(["CPU s per simulated s (same run)", *runs], [
+            ["RGB-D + stereo", *cams.values()], ["whole simulator", *(r["cpu_per_sim_s"] for r in runs.values())],
         ]))
+        results["cameras_cpu_footprints_over_rays"] = cams["embree+footprints"] / cams["embree+rays"]
         results["lidar_cpu_embree_over_pybullet"] = em["lidar_cpu_per_sim_s"] / py["lidar_cpu_per_sim_s"]
         results["total_cpu_embree_over_pybullet"] = em["cpu_per_sim_s"] / py["cpu_per_sim_s"]
         print(markdown_table(["CPU s per simulated s (same run)", "pybullet", "embree", "embree / pybullet"], [

@@ -310,3 +310,67 @@ def test_simulation_cameras_by_rays_draw_what_the_renderer_draws() -> None:
         assert np.abs(np.asarray(frame.color.pixels, int) - rgb_ref.astype(int)).mean() <= 0.5
     finally:
         s.close()
+
+
+def _footprints_and_embree(sim: Simulation, T: np.ndarray) -> tuple[tuple, tuple]:
+    """Depth, mask and colour of one RGB-D view, the static world by footprints and by Embree."""
+    rc = sim.cfg.rgbd
+    info = camera_info(rc.width, rc.height, rc.hfov_deg, "cam_rgbd")
+    caster = sim.visual_caster()
+    shader = sim.colour_shader(caster)
+    ref = cast_image(caster, info, pixel_rays(info), T, rc.near_m, RENDER_FAR_M, shader)
+    caster.world_by_footprints = True
+    return cast_image(caster, info, pixel_rays(info), T, rc.near_m, RENDER_FAR_M, shader), ref
+
+
+@pytest.mark.parametrize("pose", ["start", "turned", "pedestrian"])
+def test_camera_footprints_agree_with_embree(sim: Simulation, crowd_sim: Simulation, pose: str) -> None:
+    """`sim.camera_world_cast: footprints` against Embree per ray, the same caster, world and pose: hit or
+    miss and mask agree on 99.9 % of pixels, depth within 1 mm where both hit the same body, colour equal
+    on 99.5 % (mean difference at most 0.1 of 255): they part only where a ray meets a shared edge or a
+    texel border, in float32 in Embree and float64 here."""
+    s = crowd_sim if pose == "pedestrian" else sim
+    T = s.ground_truth().T_world_cam_rgbd
+    if pose == "turned":
+        T = make_T(T[:3, :3] @ make_T(exp_so3(np.array([0.0, 1.2, 0.0])), np.zeros(3))[:3, :3], T[:3, 3])
+    (d_f, s_f, rgb_f), (d_e, s_e, rgb_e) = _footprints_and_embree(s, T)
+    if pose == "pedestrian":
+        assert np.sum(s_e == s.actors.body_ids[0]) > 1000
+    assert np.mean(np.isfinite(d_f) == np.isfinite(d_e)) >= 0.999
+    assert np.mean(s_f == s_e) >= 0.999
+    same = (s_f == s_e) & np.isfinite(d_f) & np.isfinite(d_e)
+    assert np.max(np.abs(d_f[same] - d_e[same])) <= 1e-3
+    err = np.abs(rgb_f.astype(int) - rgb_e.astype(int))
+    assert np.mean(np.all(err == 0, axis=2)) >= 0.995 and err.mean() <= 0.1
+
+
+def test_footprint_cast_meets_a_triangle_where_the_exact_ray_does() -> None:
+    """One triangle 2 m ahead, tilted: each pixel's hit (range, barycentric coordinates) against the exact
+    ray-plane solution; nearer-than-near and beyond-far hits dropped; a bad camera refused."""
+    from msotq import _core
+
+    tri = np.array([[[-1.0, -1.0, 2.0], [1.5, -0.5, 2.5], [-0.5, 1.5, 1.5]]])
+    fx, cx, w, h = 20.0, 9.5, 20, 16
+    rng_m, idx, u, v = _core.cast_pinhole(tri, np.eye(3), np.zeros(3), fx, fx, cx, 7.5, w, h, 0.1, 50.0)
+    r, c = np.divmod(np.arange(w * h), w)
+    d = np.c_[(c - cx) / fx, (r - 7.5) / fx, np.ones(w * h)]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    p0, e1, e2 = tri[0, 0], tri[0, 1] - tri[0, 0], tri[0, 2] - tri[0, 0]
+    n = np.cross(e1, e2)
+    t = (p0 @ n) / (d @ n)
+    x = d * t[:, None] - p0
+    bu, bv = np.linalg.lstsq(np.c_[e1, e2], x.T, rcond=None)[0]
+    inside = (bu >= 0) & (bv >= 0) & (bu + bv <= 1)
+    clear = np.minimum(np.minimum(np.abs(bu), np.abs(bv)), np.abs(1 - bu - bv)) > 1e-9  # not on an edge
+    assert 50 < inside.sum() < w * h and clear.sum() > w * h - 10
+    assert np.array_equal((idx >= 0)[clear], inside[clear])
+    hit = inside & clear
+    assert np.max(np.abs(rng_m[hit] - t[hit])) < 1e-9
+    assert np.max(np.abs(u[hit] - bu[hit])) < 1e-6 and np.max(np.abs(v[hit] - bv[hit])) < 1e-6
+    assert np.all(np.isinf(rng_m[~inside & clear]))
+    assert np.all(_core.cast_pinhole(tri, np.eye(3), np.zeros(3), fx, fx, cx, 7.5, w, h, 3.0, 50.0)[1] == -1)
+    assert np.all(_core.cast_pinhole(tri, np.eye(3), np.zeros(3), fx, fx, cx, 7.5, w, h, 0.1, 1.0)[1] == -1)
+    with pytest.raises(ValueError):
+        _core.cast_pinhole(tri, np.eye(3), np.zeros(3), 0.0, fx, cx, 7.5, w, h, 0.1, 50.0)
+    with pytest.raises(ValueError):
+        _core.cast_pinhole(tri[0], np.eye(3), np.zeros(3), fx, fx, cx, 7.5, w, h, 0.1, 50.0)

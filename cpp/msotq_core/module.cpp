@@ -11,6 +11,7 @@ void register_de(py::module_& m);
 void register_occupancy(py::module_& m);
 void register_stereo_ba(py::module_& m);
 void register_trot(py::module_& m);
+void register_pinhole(py::module_& m);
 }  // namespace msotq
 
 PYBIND11_MODULE(_core, m) {
@@ -23,4 +24,5 @@ PYBIND11_MODULE(_core, m) {
   msotq::register_occupancy(m);
   msotq::register_stereo_ba(m);
   msotq::register_trot(m);
+  msotq::register_pinhole(m);
 }

@@ -244,6 +244,11 @@ class SimConfig(Section):
         "rays", description="What draws the cameras' colour: PyBullet's tiny renderer, or (with backend "
                                 "embree) one Embree ray per pixel shaded as it shades, which also gives the RGB-D "
                                 "depth and mask (docs/decisions/sim-colour-by-rays.md).")
+    camera_world_cast: Literal["footprints", "embree"] = Field(
+        "footprints", description="With the cameras on Embree rays: how their rays meet the static world (floor, "
+                                  "walls, blocks), by walking each triangle's screen footprint in the C++ core "
+                                  "(the same first hits, 3-4x faster) or by Embree per ray (the reference). Moving "
+                                  "bodies stay on Embree (docs/decisions/sim-camera-footprints.md).")
     world: WorldConfig = Field(WorldConfig(), description="The arena and its obstacles.")
     lidar: LidarConfig = Field(LidarConfig(), description="The LiDAR.")
     rgbd: RgbdConfig = Field(RgbdConfig(), description="The RGB-D camera.")

@@ -14,6 +14,8 @@ import pybullet as pb
 from embreex import mesh_construction, rtcore_scene
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
+from msotq import _core
+
 RAY_BATCH_MAX = 16383  # rayTestBatch returns at most this many results per call
 # Box corners and the 12 outward-facing triangles (counter-clockwise seen from outside).
 _BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
@@ -322,7 +324,10 @@ class EmbreeCaster:
         reach_m = reach_m or {}
         self.client = client
         self.hidden: set[int] = set()  # moving bodies the rays pass through (a hidden target)
+        self.world_by_footprints = False  # the cameras cast the static scene with `cast_pinhole`
         static = [(t, b, k) for t, b, k in static if len(t)]
+        # The static world triangles, for `cast_pinhole`'s footprints.
+        self._static_tris = np.ascontiguousarray(np.concatenate([t for t, _, _ in static]), float) if static else None
         self._static = _Scene(np.concatenate([t for t, _, _ in static]),
                               np.concatenate([np.full(len(t), b) for t, b, _ in static]),
                               np.concatenate([np.full(len(t), k) for t, _, k in static]), pass_back_faces) if static else None
@@ -395,21 +400,49 @@ class EmbreeCaster:
         """As `RayCaster.cast`; `surface` also gives each hit's triangle and barycentric coordinates."""
         n = len(dirs_w)
         origin = np.asarray(origin_w, float)
+        if self._static is None:
+            return self._cast_moving(origin, dirs_w, near_m, far_m, surface, *self._no_hits(n, surface))
         d32 = dirs_w.astype(np.float32)
-        tri = bary = None
+        dist, prim, bary = self._static.cast(d32 * np.float32(near_m) + origin.astype(np.float32), d32,
+                                             np.full(n, far_m - near_m, np.float32), surface)
+        return self._cast_moving(origin, dirs_w, near_m, far_m, surface, dist, prim, bary)
+
+    def cast_pinhole(self, T_world_cam: np.ndarray, K: np.ndarray, width: int, height: int, dirs_w: np.ndarray,
+                     near_m: float, far_m: float, surface: bool = False) -> RayHits:
+        """As `cast` for one ray per pixel of a pinhole camera (`dirs_w`, row-major, through the pixels that
+        `K` maps them to): the static scene by walking each triangle's screen footprint in the C++ core,
+        which finds the same first hits (every face counts, as in `from_visual_shapes`); the moving bodies
+        as in `cast`."""
+        if self._static is None:
+            return self.cast(T_world_cam[:3, 3], dirs_w, near_m, far_m, surface)
+        if self._static.pass_back_faces:
+            raise ValueError("EmbreeCaster.cast_pinhole: expected a caster whose every face counts "
+                             "(from_visual_shapes), got one that passes back faces")
+        range_m, prim, u, v = _core.cast_pinhole(
+            self._static_tris, np.ascontiguousarray(T_world_cam[:3, :3], float), np.array(T_world_cam[:3, 3], float),
+            float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height, near_m, far_m)
+        return self._cast_moving(np.asarray(T_world_cam[:3, 3], float), dirs_w, near_m, far_m, surface,
+                                 range_m - near_m, prim, (u, v) if surface else None)
+
+    @staticmethod
+    def _no_hits(n: int, surface: bool) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+        return (np.full(n, np.inf, np.float32), np.full(n, -1, np.int64),
+                (np.zeros(n, np.float32), np.zeros(n, np.float32)) if surface else None)
+
+    def _cast_moving(self, origin: np.ndarray, dirs_w: np.ndarray, near_m: float, far_m: float, surface: bool,
+                     dist: np.ndarray, prim: np.ndarray, bary: tuple[np.ndarray, np.ndarray] | None) -> RayHits:
+        """The static scene's hits (`dist` from each ray's start at `near_m`, inf: none; triangle `prim`, -1:
+        none; `bary`) with the moving bodies' nearer hits put in."""
+        n = len(dirs_w)
         if self._static is not None:
-            dist, prim, bary = self._static.cast(d32 * np.float32(near_m) + origin.astype(np.float32), d32,
-                                                 np.full(n, far_m - near_m, np.float32), surface)
             s = self._static
             # np.take: a row gather several times faster than fancy indexing on small arrays, and on a
             # 1-D table ten times faster with pointer-sized indices than with Embree's int32.
             prim = prim.astype(np.intp)
             body, link, normal = s.body.take(prim), s.link.take(prim), s.normal.take(prim, axis=0)
-            tri = prim if surface else None
         else:
-            dist, body, link, normal = np.full(n, np.inf, np.float32), np.full(n, -1), np.full(n, -1), np.zeros((n, 3))
-            if surface:
-                tri, bary = np.full(n, -1, np.int64), (np.zeros(n, np.float32), np.zeros(n, np.float32))
+            body, link, normal = np.full(n, -1), np.full(n, -1), np.zeros((n, 3))
+        tri = prim if surface else None
         for m in self._moving:
             if m.body in self.hidden:
                 continue

@@ -235,8 +235,14 @@ def cast_image(caster: RayCaster, info: CameraInfo, rays: tuple[np.ndarray, np.n
     """`cast_depth`'s depth and segmentation and, with `shader` (over an `EmbreeCaster`), the RGB (H, W, 3)
     uint8 of the same rays, shaded as the renderer shades (white beyond `far_m`)."""
     d_c, z_per_m = rays
-    args = (T_world_cam[:3, 3], d_c @ T_world_cam[:3, :3].T, near_m, far_m / z_per_m.min())
-    hits = caster.cast(*args) if shader is None else caster.cast(*args, surface=True)  # type: ignore[call-arg]
+    dirs_w, far_ray_m = d_c @ T_world_cam[:3, :3].T, far_m / z_per_m.min()
+    if getattr(caster, "world_by_footprints", False):  # an EmbreeCaster told so (sim.camera_world_cast)
+        hits = caster.cast_pinhole(T_world_cam, info.K, info.width, info.height, dirs_w, near_m,  # type: ignore
+                                   far_ray_m, surface=shader is not None)
+    elif shader is None:
+        hits = caster.cast(T_world_cam[:3, 3], dirs_w, near_m, far_ray_m)
+    else:
+        hits = caster.cast(T_world_cam[:3, 3], dirs_w, near_m, far_ray_m, surface=True)  # type: ignore[call-arg]
     depth = hits.range_m * z_per_m
     out = ~(depth <= far_m)  # a miss (inf) too
     depth[out] = np.inf

@@ -188,7 +188,9 @@ class Simulation:
         boxes' visual meshes and the Husky's (the A1 is drawn transparent), for depth and mask, and colour."""
         if self.cfg.backend == "pybullet" or not (self.cfg.rgbd.depth_by_rays or self.cfg.camera_colour == "rays"):
             return None
-        return self.visual_caster()
+        caster = self.visual_caster()
+        caster.world_by_footprints = self.cfg.camera_world_cast == "footprints"
+        return caster
 
     def visual_caster(self) -> EmbreeCaster:
         """An Embree caster over what the renderer draws."""
