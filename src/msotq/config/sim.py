@@ -247,7 +247,7 @@ class SimConfig(Section):
     camera_world_cast: Literal["footprints", "embree"] = Field(
         "footprints", description="With the cameras on Embree rays: how their rays meet the static world (floor, "
                                   "walls, blocks), by walking each triangle's screen footprint in the C++ core "
-                                  "(the same first hits, 3-4x faster) or by Embree per ray (the reference). Moving "
+                                  "(the same first hits; the cameras take 0.63x the CPU) or by Embree per ray (the reference). Moving "
                                   "bodies stay on Embree (docs/decisions/sim-camera-footprints.md).")
     world: WorldConfig = Field(WorldConfig(), description="The arena and its obstacles.")
     lidar: LidarConfig = Field(LidarConfig(), description="The LiDAR.")
