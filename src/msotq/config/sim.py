@@ -247,8 +247,8 @@ class SimConfig(Section):
     camera_world_cast: Literal["footprints", "embree"] = Field(
         "footprints", description="With the cameras on Embree rays: how their rays meet the static world (floor, "
                                   "walls, blocks), by walking each triangle's screen footprint in the C++ core "
-                                  "(the same first hits; the cameras take 0.63x the CPU) or by Embree per ray (the reference). Moving "
-                                  "bodies stay on Embree (docs/decisions/sim-camera-footprints.md).")
+                                  "(the same first hits; the cameras take 0.63x the CPU) or by Embree per ray (the "
+                                  "reference). Moving bodies stay on Embree (docs/decisions/sim-camera-footprints.md).")
     world: WorldConfig = Field(WorldConfig(), description="The arena and its obstacles.")
     lidar: LidarConfig = Field(LidarConfig(), description="The LiDAR.")
     rgbd: RgbdConfig = Field(RgbdConfig(), description="The RGB-D camera.")
