@@ -28,7 +28,7 @@ struct TrotParams {
   // limits (the acceleration ramp; clipping stays in Python)
   double accel_v = 0.5, accel_v_up = 0.25, accel_s = 0.25, accel_omega = 1.5;  // accel_v_up: while |v| grows
   // the lateral cap a growing |v| waits for (CommandLimits.lateral_cap_*, s_max_mps)
-  double s_max = 0.3, lateral_cap_from_v = 1.0, lateral_cap_slope = 3.0, lateral_cap_min = 0.0;
+  double s_max = 0.3, lateral_cap_from_v = 0.7, lateral_cap_slope = 1.5, lateral_cap_min = 0.0;
   // falls
   double max_tilt_rad = 0.7, min_height_m = 0.14;
   // geometry and constants, as the Python module computes them
