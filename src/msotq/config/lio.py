@@ -100,6 +100,9 @@ class LioConfig(Section):
         "on", description="LiDAR-only mode: the restarts also start from a global registration of the scan onto the "
                           "last scan (FPFH features and RANSAC), which needs no prior: steps of 10 m or more lie "
                           "beyond the search about the prior (docs/decisions/slam-lo-global-start.md).")
+    lo_global_margin: float = Field(
+        0.2, ge=0, lt=1, description="LiDAR-only mode: the global start wins only with a robust cost this fraction "
+                                     "below the other starts' best (docs/decisions/slam-lo-global-start.md).")
     lo_global_voxel_per_scan_voxel: float = Field(
         0.6, gt=0, description="LiDAR-only mode: the global registration's voxel, as a multiple of the scan's "
                                "registration voxel; its normals use 2 and its features 5 of these voxels. Coarser "

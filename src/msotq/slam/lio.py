@@ -249,7 +249,7 @@ class LioOdometry:
         self.stats: dict = {"scans": 0, "nan_points_dropped": 0, "backwards_skipped": 0, "imu_gaps": 0,
                             "uninitialised_scans": 0, "degenerate_updates": 0, "imu_samples": 0,
                             "degenerate_scans": 0, "deskew": "none", "lo_restarts": 0, "lo_restarts_won": 0,
-                            "lo_global_starts": 0}
+                            "lo_global_starts": 0, "lo_global_starts_won": 0}
         self._scale: dict[str, float] = {}
         self._lo_last_points: np.ndarray | None = None  # the last LO scan, body frame, for the global start
         self.last_timing_ms: dict[str, float] = {}
@@ -362,19 +362,21 @@ class LioOdometry:
             return (*best, extra)
         best_cost = plane_cost(self._backend.plane_terms, self.map, scan_ds, best[0].R, best[0].p, self.cfg, gate)
         tries = [(s0, False)] + [(x, True) for x in starts[1:]] + [(self._search_start(starts, scan_ds), True)]
-        if self.cfg.lo_global_start == "on":
-            glob = self._global_start(pts)
-            if glob is not None:
-                tries.append((glob, True))
+        glob = self._global_start(pts) if self.cfg.lo_global_start == "on" else None
+        if glob is not None:
+            tries.append((glob, True))
         for k, (start, wide) in enumerate(tries):  # on the registration voxel; the winner alone gets the last stage
             cand = self._register_lo(start, None, scan_ds, P0, self._gate(lo=True), wide=wide)
             cost = plane_cost(self._backend.plane_terms, self.map, scan_ds, cand[0].R, cand[0].p, self.cfg, gate)
+            if glob is not None and k == len(tries) - 1:  # the global start, last: it must win by the margin
+                cost /= 1.0 - self.cfg.lo_global_margin
             if cost < best_cost and not cand[2].degenerate:
                 best, best_cost, extra["restart_won"] = cand, cost, float(k + 1)
         if extra["restart_won"]:
             best = self._register_lo(best[0], final_pts, scan_ds, P0, self._gate(lo=True), wide=False)
         self.stats["lo_restarts"] += 1
         self.stats["lo_restarts_won"] += int(extra["restart_won"] > 0)
+        self.stats["lo_global_starts_won"] += int(glob is not None and extra["restart_won"] == len(tries))
         extra["restarted"] = 1.0
         return (*best, extra)
 
