@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Annotated, Literal
 
 from pydantic import Field
@@ -149,3 +150,20 @@ class LioConfig(Section):
         100.0, gt=0, description="Map points beyond this from the robot are removed so memory stays bounded, m.")
     min_points_for_update: int = Field(
         20, ge=6, description="Fewest matched points for a sweep to update the state.")
+
+    def point_settings(self, mode: str) -> PointSettings:
+        """The preprocessing and map fields `mode` reads: the plain ones in "lio", the `lo_*` ones in "lo"."""
+        if mode == "lo":
+            return PointSettings(self.lo_max_range_m, self.lo_point_decimation, self.lo_scan_downsample_m,
+                                 self.lo_map_downsample_m)
+        return PointSettings(self.max_range_m, self.point_decimation, self.scan_downsample_m, self.map_downsample_m)
+
+
+@dataclass(frozen=True)
+class PointSettings:
+    """One mode's preprocessing and map fields ("auto" or a value)."""
+
+    max_range_m: float | str
+    point_decimation: int | str
+    scan_downsample_m: float | str
+    map_downsample_m: float | str

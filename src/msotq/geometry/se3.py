@@ -60,3 +60,15 @@ def rpy_from_R(R: np.ndarray) -> np.ndarray:
 
 def yaw_from_R(R: np.ndarray) -> float:
     return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def base_covariance(P_pose: np.ndarray, R_world_body: np.ndarray, T_body_base: np.ndarray) -> np.ndarray:
+    """Covariance of [dθ_base (right, base frame), dp_base (world)] from the body's, via
+    dθ_base = R_body_baseᵀ dθ and dp_base = dp − R hat(t_body_base) dθ."""
+    R_bb, t_bb = T_body_base[:3, :3], T_body_base[:3, 3]
+    J = np.zeros((6, 6))
+    J[:3, :3] = R_bb.T
+    J[3:, :3] = -R_world_body @ hat(t_bb)
+    J[3:, 3:] = np.eye(3)
+    C = J @ P_pose @ J.T
+    return 0.5 * (C + C.T)

@@ -23,14 +23,14 @@ import numpy as np
 from msotq.calibration import Calibration
 from msotq.config.lio import LioConfig
 from msotq.errors import SlamError
-from msotq.geometry.se3 import exp_so3, hat, make_T
+from msotq.geometry.se3 import base_covariance, exp_so3, make_T
 from msotq.geometry.voxel import voxel_downsample
 from msotq.slam import imu_propagation as ip
 from msotq.slam import lio_kernel, lo_prior
 from msotq.slam.ikdtree import IkdTree
 from msotq.slam.imu_propagation import log_so3
 from msotq.slam.lio_reference import ReferenceMap, point_to_plane_terms
-from msotq.slam.lo_global import register_global
+from msotq.slam.lo_global import LastScanMatcher
 from msotq.slam.lo_robust import AdaptiveThreshold, degeneracy, plane_cost, prior_error_m, search_pose
 from msotq.types import ImuBatch, LidarScan, PoseEstimate
 
@@ -192,22 +192,6 @@ class _ReferenceBackend:
         return terms
 
 
-@dataclass(frozen=True)
-class _PointSettings:
-    """The preprocessing and map fields a mode reads: the plain ones in "lio", the `lo_*` ones in "lo"."""
-
-    max_range_m: float | str
-    point_decimation: int | str
-    scan_downsample_m: float | str
-    map_downsample_m: float | str
-
-
-def _point_settings(c: LioConfig, mode: str) -> _PointSettings:
-    if mode == "lo":
-        return _PointSettings(c.lo_max_range_m, c.lo_point_decimation, c.lo_scan_downsample_m, c.lo_map_downsample_m)
-    return _PointSettings(c.max_range_m, c.point_decimation, c.scan_downsample_m, c.map_downsample_m)
-
-
 def make_lio_backend(name: str, resolution_m: float) -> _CoreBackend | _ReferenceBackend:
     """The one choice of the LIO backend: "core" (C++), "reference" (NumPy), or "auto" (the
     core where it is built, else the reference with a warning)."""
@@ -236,7 +220,7 @@ class LioOdometry:
         T_body_lidar = calibration.T_sensor(body, "lidar")
         self._R_body_lidar, self._p_body_lidar = T_body_lidar[:3, :3].copy(), T_body_lidar[:3, 3].copy()
         self._T_body_base = calibration.T_sensor(body, "base")
-        self._points = _point_settings(cfg, mode)
+        self._points = cfg.point_settings(mode)
         self._backend_name = backend
         # An "auto" map voxel is known at the first scan; the backend is made again then.
         map_voxel = self._points.map_downsample_m
@@ -251,7 +235,7 @@ class LioOdometry:
                             "degenerate_scans": 0, "deskew": "none", "lo_restarts": 0, "lo_restarts_won": 0,
                             "lo_global_starts": 0, "lo_global_starts_won": 0}
         self._scale: dict[str, float] = {}
-        self._lo_last_points: np.ndarray | None = None  # the last LO scan, body frame, for the global start
+        self._last_scan = LastScanMatcher(cfg.lo_search_radius_m)  # the global start's (lo_global_start)
         self.last_timing_ms: dict[str, float] = {}
         self._initialised = False
         self._t_s: float | None = None  # time of the state
@@ -386,23 +370,11 @@ class LioOdometry:
         return _Pose(*search_pose(self.map, np.array([x.p for x in starts]), starts[0].R, scan_ds,
                                   self._scale["scan_voxel_m"], c.lo_search_radius_m, yaws))
 
-    def _keep_for_global_start(self, pts: np.ndarray) -> None:
-        if self.cfg.lo_restarts == "on" and self.cfg.lo_global_start == "on":
-            self._lo_last_points = pts[np.linalg.norm(pts, axis=1) < self.cfg.lo_search_radius_m]
-
     def _global_start(self, pts: np.ndarray) -> _Pose | None:
-        """The scan registered by features onto the last scan (no motion prior), placed at the last pose. The
-        scan-to-scan pair matches better than the scan against the denser map about the starts."""
-        last = self._lo_last_points
-        if last is None or self._pose is None:
-            return None
-        r = self.cfg.lo_search_radius_m
-        match = register_global(pts[np.linalg.norm(pts, axis=1) < r], last,
-                                self.cfg.lo_global_voxel_per_scan_voxel * self._scale["scan_voxel_m"])
+        """The scan matched by features onto the last scan (`LastScanMatcher`), placed at the last pose."""
+        match = self._last_scan.match(pts, self.cfg.lo_global_voxel_per_scan_voxel * self._scale["scan_voxel_m"])
         self.stats["lo_global_starts"] += int(match is not None)
-        if match is None:
-            return None
-        return _Pose(self._pose.R @ match.R, self._pose.p + self._pose.R @ match.t)
+        return None if match is None else _Pose(self._pose.R @ match.R, self._pose.p + self._pose.R @ match.t)
 
     def _final_voxel_m(self) -> float | None:
         """The last stage's voxel (docs/decisions/slam-lo-adaptive.md); None where it is off."""
@@ -552,7 +524,7 @@ class LioOdometry:
             self._t_s = t_end
             t1 = time.perf_counter()
             self._update_map(pts, self._pose.R, self._pose.p)
-            self._keep_for_global_start(pts)
+            self._last_scan.keep(pts)
             self.last_timing_ms = {"propagate": 0.0, "deskew": 0.0, "update": 0.0,
                                    "map": (time.perf_counter() - t1) * 1e3}
             return self._estimate_lo(t_end, np.eye(6) * 1e-6)
@@ -582,7 +554,7 @@ class LioOdometry:
             delta = _pose_boxminus(post, self._pose)  # [log(R_prev^T R), p - p_prev] in world
             self._twist_per_s = np.concatenate([delta[:3], self._pose.R.T @ delta[3:]]) / dt
         self._pose, self._t_s, self._dt_prev_s = post, t_end, (dt if dt > 0 else self._dt_prev_s)
-        self._keep_for_global_start(pts)
+        self._last_scan.keep(pts)
         self.last_timing_ms = {"propagate": (t1 - t0) * 1e3, "deskew": (t2 - t1) * 1e3,
                                "update": (t3 - t2) * 1e3, "map": (t4 - t3) * 1e3,
                                "iterations": float(info.iterations), "n_valid": float(info.n_valid),
@@ -601,7 +573,7 @@ class LioOdometry:
     def _estimate_lio(self, stamp_s: float) -> PoseEstimate:
         x = self._x
         T_world_base = make_T(x.R, x.p) @ self._T_body_base
-        return PoseEstimate(stamp_s, T_world_base, _base_covariance(self._P[:6, :6], x.R, self._T_body_base),
+        return PoseEstimate(stamp_s, T_world_base, base_covariance(self._P[:6, :6], x.R, self._T_body_base),
                             velocity_world_mps=x.v)
 
     def _estimate_lo(self, stamp_s: float, P: np.ndarray) -> PoseEstimate:
@@ -612,18 +584,6 @@ class LioOdometry:
     def map_points(self) -> np.ndarray:
         """The downsampled global map in the world frame (N, 3)."""
         return np.asarray(self.map.points(), dtype=np.float64).reshape(-1, 3)
-
-
-def _base_covariance(P_pose: np.ndarray, R_world_body: np.ndarray, T_body_base: np.ndarray) -> np.ndarray:
-    """Covariance of [dθ_base (right, base frame), dp_base (world)] from the body's, via
-    dθ_base = R_body_baseᵀ dθ and dp_base = dp − R hat(t_body_base) dθ."""
-    R_bb, t_bb = T_body_base[:3, :3], T_body_base[:3, 3]
-    J = np.zeros((6, 6))
-    J[:3, :3] = R_bb.T
-    J[3:, :3] = -R_world_body @ hat(t_bb)
-    J[3:, 3:] = np.eye(3)
-    C = J @ P_pose @ J.T
-    return 0.5 * (C + C.T)
 
 
 __all__ = ["AdaptiveThreshold", "Gate", "LioOdometry", "UpdateInfo", "degeneracy", "iterated_update"]

@@ -159,3 +159,21 @@ def register_global(source_m: np.ndarray, target_m: np.ndarray, voxel_m: float, 
     if mutual.shape[0] < 3:
         return None
     return ransac_match(src[mutual], dst[fwd[mutual]], 1.5 * voxel_m, iterations, np.random.default_rng(seed))
+
+
+class LastScanMatcher:
+    """The last LO scan (body frame, points within `radius_m`) and the global registration of a new scan
+    onto it: a start with no motion prior. Scan to scan matches better than scan to the denser map."""
+
+    def __init__(self, radius_m: float) -> None:
+        self.radius_m = radius_m
+        self._last: np.ndarray | None = None
+
+    def keep(self, points_body: np.ndarray) -> None:
+        self._last = points_body[np.linalg.norm(points_body, axis=1) < self.radius_m]
+
+    def match(self, points_body: np.ndarray, voxel_m: float) -> GlobalMatch | None:
+        """The new scan in the last scan's frame, or None (no last scan, or no match)."""
+        if self._last is None:
+            return None
+        return register_global(points_body[np.linalg.norm(points_body, axis=1) < self.radius_m], self._last, voxel_m)
