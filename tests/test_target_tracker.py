@@ -213,3 +213,20 @@ def test_biased_fixes_with_a_wide_across_std_slow_the_track_less() -> None:
     wide, narrow = velocity_x_at_loss(0.8), velocity_x_at_loss(0.05)
     assert wide >= 0.7
     assert narrow < 0.3
+
+
+def test_past_max_rivals_the_one_fixed_longest_ago_goes_wherever_it_is_listed() -> None:
+    """Two rivals at most: the first made is fed again, so the one fixed longest ago is second in the
+    list; a third makes it go, with no comparison of rivals (== on their NumPy fields is ambiguous)."""
+    tr = TargetTracker(rival_forget_s=5.0, max_rivals=2)
+    target, first, second, third = (np.array(p) for p in ([3.0, 0.0, 0.2], [0.0, 5.0, 0.2], [0.0, -5.0, 0.2],
+                                                           [6.0, 5.0, 0.2]))
+    for k in range(5):  # a confirmed track on the target
+        tr.update(0.1 * k, fix(0.1 * k, target))
+    tr.update(0.5, fix(0.5, target), others=[fix(0.5, first)])
+    tr.update(0.6, fix(0.6, target), others=[fix(0.6, second)])
+    tr.update(0.7, fix(0.7, target), others=[fix(0.7, first), fix(0.7, third)])
+    kept = tr.rivals_xy
+    assert kept.shape == (2, 2)
+    assert min(np.linalg.norm(kept - first[:2], axis=1)) < 0.3 and min(np.linalg.norm(kept - third[:2], axis=1)) < 0.3
+    assert min(np.linalg.norm(kept - second[:2], axis=1)) > 1.0

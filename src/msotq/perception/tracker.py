@@ -263,7 +263,8 @@ class TargetTracker:
             P[3:, 3:] = np.eye(3) * self.init_velocity_std_mps**2
             self._rivals.append(_Rival(_Track(np.r_[z, np.zeros(3)], P, stamp_s, stamp_s), stamp_s))
             if len(self._rivals) > self.max_rivals:
-                self._rivals.remove(min(self._rivals, key=lambda r: r.track.last_fix_s))
+                # By index: `list.remove` compares rivals with ==, which NumPy fields make ambiguous.
+                del self._rivals[min(range(len(self._rivals)), key=lambda j: self._rivals[j].track.last_fix_s)]
 
     def _update_track(self, z: np.ndarray, R: np.ndarray, stamp_s: float) -> bool:
         tr = self._track
