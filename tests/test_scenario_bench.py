@@ -8,8 +8,8 @@ import pytest
 
 from msotq.errors import InputError
 from msotq.errors import DataError
-from msotq.app.scenario_sweep import (Job, aggregate, job_config, merge_sweeps, parse_seeds, run_sweep, success,
-                                     write_sweep)
+from msotq.app.scenario_sweep import (Job, aggregate, job_config, merge_sweeps, parse_seeds, run_job, run_sweep,
+                                     success, write_sweep)
 from msotq.config import config_to_yaml, load_config
 
 
@@ -34,6 +34,17 @@ def test_success_needs_no_fall_no_collision_no_identity_switch_and_tracking() ->
     assert not success({**good, "people_collisions": 1})
     assert not success({**good, "identity_switches": 1})
     assert not success({"error": "boom"})
+
+
+def test_a_failed_run_keeps_its_traceback_in_its_folder(tmp_path) -> None:
+    """A run that raises is a failed row naming the error; its folder keeps the whole traceback."""
+    job = Job(scenario="default", seed=1, duration_s=1.0, out_dir=str(tmp_path / "run"),
+              config_yaml="sim:\n  no_such_section: 1\n")
+    row = run_job(job)
+    assert row["error"].startswith("ValidationError")
+    text = (tmp_path / "run" / "error.txt").read_text()
+    assert text.startswith("Traceback") and "no_such_section" in text
+    assert row["traceback_file"] == str(tmp_path / "run" / "error.txt")
 
 
 def test_aggregate_counts_and_medians() -> None:

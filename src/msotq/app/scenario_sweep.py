@@ -8,6 +8,7 @@ msotq[ray]`): "local" starts a local instance, anything else goes to `ray.init(a
 from __future__ import annotations
 
 import json
+import traceback
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,13 +59,24 @@ def job_config(job: Job) -> MsotqConfig:
 
 
 def run_job(job: Job) -> dict:
-    """One run; returns its summary (never raises: a failed run is a failed row)."""
+    """One run; returns its summary (never raises: a failed run is a failed row).
+
+    A failed row names the error, and its run folder keeps the whole traceback in `error.txt`
+    beside whatever the run wrote before it failed."""
     try:
         cfg = job_config(job)
         res = run_mission(cfg, job.seed, job.duration_s, job.out_dir, progress=False)
         return {"scenario": job.scenario, "seed": job.seed, "out_dir": job.out_dir, **summarise(res.report)}
     except Exception as e:  # noqa: BLE001 - one failed run must not stop the sweep
-        return {"scenario": job.scenario, "seed": job.seed, "out_dir": job.out_dir, "error": f"{type(e).__name__}: {e}"}
+        row = {"scenario": job.scenario, "seed": job.seed, "out_dir": job.out_dir, "error": f"{type(e).__name__}: {e}"}
+        try:
+            out = Path(job.out_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "error.txt").write_text(traceback.format_exc())
+            row["traceback_file"] = str(out / "error.txt")
+        except OSError as write_error:
+            row["traceback_file"] = f"not written: {write_error}"
+        return row
 
 
 def summarise(report: dict) -> dict:
