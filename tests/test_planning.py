@@ -17,7 +17,7 @@ from msotq.planning.peacock import to_world
 from msotq.planning.planner import Planner, PlannerMode
 from msotq.planning.scoring import distance_matrix, score_matrix, select
 from msotq.planning.synthetic import BoxWorld, map_world, wall
-from msotq.types import PoseEstimate, TargetState, TrackStatus
+from msotq.types import PoseEstimate, TargetState, TrackStatus, VelocityCommand
 
 CFG = PlanningConfig()
 RADIUS = CFG.scoring.robot_radius_m
@@ -72,6 +72,23 @@ def check_track(world: BoxWorld, occ: OccupancyMap, pose: PoseEstimate, target: 
 def wall_ahead():
     world = box_world(wall(2.0, -1.5, 2.0, 1.5))
     return world, build_map(world, [(0, 0), (0.5, 1.0), (0.5, -1.0)])
+
+
+def test_round_an_obstacle_the_carrot_keeps_the_speed(wall_ahead) -> None:
+    """Target behind a wall, the robot trotting at 1 m/s 3 m short of the wall: the carrot lies up to
+    `carrot_lookahead_m` on along the A* path and in sight, so the 1 m/s row wins; with the
+    median reach (None, about 2 m) a 0.56 m/s side-step row wins. Collision-free either way."""
+    world, occ = wall_ahead
+    speeds = {}
+    for look in (None, CFG.scoring.carrot_lookahead_m):
+        cfg = CFG.model_copy(update={"scoring": CFG.scoring.model_copy(update={"carrot_lookahead_m": look})})
+        planner = Planner.from_config(cfg, occ)
+        res = planner.plan(pose_at(-1.0, 0.0, 0.0), target_at(5.0, 0.0), VelocityCommand(1.0, 0.0, 0.0, 0.0))
+        assert res.mode == PlannerMode.TRACK
+        assert clear_of_boxes(res.reference.poses_xyyaw[:, :2], world, RADIUS - CFG.occupancy.resolution_m)
+        speeds[look] = float(planner.library.speeds_mps[res.scores.best[0]])
+    assert speeds[None] < 0.6
+    assert speeds[CFG.scoring.carrot_lookahead_m] >= 1.0
 
 
 def test_wall_ahead_collision_free_and_nearer(wall_ahead) -> None:

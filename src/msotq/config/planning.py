@@ -137,6 +137,12 @@ class ScoringConfig(Section):
     known_fraction_min: float = Field(
         0.2, ge=0.0, le=1.0, description="Below this known fraction around the robot the map counts as empty: "
         "slowest row only.")
+    carrot_lookahead_m: float | None = Field(
+        5.25, gt=0.0, description="With the target behind an obstacle, TRACK aims at a carrot this far ahead on the "
+        "A* path, m, and at least following_distance_m of path short of the target; D then favours the row that "
+        "ends there, so this sets the speed round obstacles: 5.25 m is the 1.5 m/s row's reach. None: the median "
+        "trajectory's reach, about 2 m, which the 0.56 m/s side-stepping rows end at "
+        "(docs/decisions/planning-carrot-lookahead.md).")
 
     @model_validator(mode="after")
     def _give_way_inside_following(self) -> "ScoringConfig":

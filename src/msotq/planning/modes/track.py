@@ -17,6 +17,7 @@ from msotq.planning.modes.base import Cycle, PlannerMode, PlanResult, Step, ToEs
 from msotq.planning.modes.context import ModeContext, line_blocked
 from msotq.planning.modes.stop import stop
 from msotq.planning.peacock import PeacockLibrary, to_world
+from msotq.planning.recovery import path_arc_length_m
 from msotq.planning.scoring import score
 from msotq.types import ReferenceTrajectory
 
@@ -48,16 +49,31 @@ def approach_speed_cap(sc: ScoringConfig, x: np.ndarray, target_xy: np.ndarray,
 
 
 def carrot(ctx: ModeContext, t: float, x: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-    """A point about one trajectory length ahead on the (cached) A* path to goal."""
+    """The first point of the (cached) A* path to goal `scoring.carrot_lookahead_m` from the robot,
+    but none with less than the following distance of path left to the goal, nor one hidden
+    behind an obstacle."""
     ctx.update_path(t, x, goal)
     path = ctx.path.xy
     if path is None:
         return None
+    sc = ctx.cfg.scoring
     k = int(np.argmin(np.linalg.norm(path - x[:2], axis=1)))
-    ahead = np.linalg.norm(path[k:] - x[:2], axis=1)
-    lookahead = float(np.median(np.linalg.norm(ctx.library.poses_body[:, :, -1, :2], axis=2)))
-    far = np.nonzero(ahead >= lookahead)[0]
-    return path[k + far[0]] if far.size else path[-1]
+    rest = path[k:]
+    ahead = np.linalg.norm(rest - x[:2], axis=1)
+    if sc.carrot_lookahead_m is None:
+        lookahead = float(np.median(np.linalg.norm(ctx.library.poses_body[:, :, -1, :2], axis=2)))
+        far = np.nonzero(ahead >= lookahead)[0]
+        return rest[far[0]] if far.size else rest[-1]
+    along = path_arc_length_m(rest)
+    short = np.nonzero(along[-1] - along >= sc.following_distance_m)[0]
+    last = int(short[-1]) if short.size else 0
+    far = np.nonzero(ahead[: last + 1] >= sc.carrot_lookahead_m)[0]
+    i = int(far[0]) if far.size else last
+    # A carrot round a corner would pull D into the wall that the path goes round: step back
+    # along the path to the farthest point in straight sight.
+    while i > 0 and line_blocked(ctx.occupancy.grid, x[:2], rest[i]):
+        i -= 1
+    return rest[i]
 
 
 def track(ctx: ModeContext, state: TrackState, cyc: Cycle, target_xy: np.ndarray,
