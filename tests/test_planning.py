@@ -16,7 +16,7 @@ from msotq.planning.modes.track import approach_speed_cap
 from msotq.planning.peacock import to_world
 from msotq.planning.planner import Planner, PlannerMode
 from msotq.planning.scoring import distance_matrix, score_matrix, select
-from msotq.planning.synthetic import BoxWorld, map_world, wall
+from msotq.planning.synthetic import BoxWorld, box_at, map_world, wall
 from msotq.types import PoseEstimate, TargetState, TrackStatus, VelocityCommand
 
 CFG = PlanningConfig()
@@ -727,6 +727,31 @@ def test_give_way_tries_another_direction_when_a_point_is_not_reached() -> None:
     angle = np.arccos(np.clip(np.dot(first, second) / (np.linalg.norm(first) * np.linalg.norm(second)), -1, 1))
     assert angle >= np.pi / 4 - 1e-6
     assert np.linalg.norm(second - [0.9, 0.3]) >= np.hypot(0.9, 0.3) + 0.3  # it still opens the gap
+
+
+def test_give_way_leaves_a_way_a_person_has_stepped_into() -> None:
+    """The point a give-way walks to was chosen with room on the way; a person then stops on it
+    (they wait for the robot to pass). At the next cycle the way is closed: GIVE_WAY walks to a
+    point in another direction, at least 45° off, and its walk there keeps the footprint (less a
+    map cell) from the person."""
+    world = box_world()
+    occ = build_map(world, [(-4.0, 0.0), (0.0, 0.0), (4.0, 0.0)])
+    planner = Planner.from_config(CFG, occ)
+    tgt = lambda t: target_at(0.9, 0.3, t=t)  # noqa: E731 - waiting, 0.95 m off
+    first = planner.plan(pose_at(0.0, 0.0, 0.0, 1.0), tgt(1.0)).reference.poses_xyyaw[-1, :2].copy()
+    person_xy = 0.8 * first
+    with_person = BoxWorld(np.vstack([world.boxes_m, box_at(person_xy, (0.4, 0.4, 1.7))]))
+    map_world(occ, with_person, np.array([[0.0, 0.0, SENSOR_Z], [0.2, 0.2, SENSOR_Z]]), azimuth_steps=540)
+    occ.refresh()
+    here = 0.1 * first
+    res = planner.plan(pose_at(here[0], here[1], 0.0, 1.5), tgt(1.5))  # long before it is overdue
+    assert res.mode == PlannerMode.GIVE_WAY and "out of its way" in res.reason, res.reason
+    second = res.reference.poses_xyyaw[-1, :2]
+    d1, d2 = first - here, second - here
+    angle = np.arccos(np.clip(np.dot(d1, d2) / (np.linalg.norm(d1) * np.linalg.norm(d2)), -1, 1))
+    assert angle >= np.pi / 4 - 1e-6
+    assert clear_of_boxes(res.reference.poses_xyyaw[:, :2], BoxWorld(with_person.boxes_m[-1:]),
+                          RADIUS - CFG.occupancy.resolution_m)
 
 
 def test_give_way_needs_room_to_turn_at_its_end_point() -> None:

@@ -47,24 +47,32 @@ def give_way(ctx: ModeContext, state: GiveWayState, cyc: Cycle, target_xy: np.nd
     dyaw = float(np.arctan2(np.sin(bearing - x[2]), np.cos(bearing - x[2])))
     yaw_k = x[2] + np.clip(sc.face_target_yaw_rate_radps * dt * np.arange(n), 0.0, abs(dyaw)) * np.sign(dyaw)
 
+    def clear_to(end: np.ndarray, end_clearance_m: float = sc.robot_radius_m) -> tuple[float, bool]:
+        """The end point's clearance, and whether the map has room for the walk there."""
+        cls, clr = grid.lookup(end[None])
+        ok = (cls[0] != BLOCKED and float(clr[0]) >= end_clearance_m
+              and not line_blocked(grid, x[:2], end) and line_min_clearance(grid, x[:2], end) >= along_m)
+        d = end - x[:2]
+        dist = float(np.linalg.norm(d))
+        if ok and dist > 1e-9:
+            # The body's discs too, as the step turns it toward the target: a step
+            # backwards leads with the rear, 0.35 m behind the centre.
+            s_m = np.linspace(0.0, dist, int(np.ceil(dist / 0.05)) + 1)
+            turned = np.clip(sc.face_target_yaw_rate_radps * s_m / sc.give_way_speed_mps, 0.0, abs(dyaw))
+            poses = np.column_stack([x[0] + s_m * d[0] / dist, x[1] + s_m * d[1] / dist,
+                                     x[2] + turned * np.sign(dyaw)])
+            ok = bool(body_discs_ok(grid, poses[None, None], x, sc)[0][0, 0])
+        return float(clr[0]), ok
+
     def way(yaw: float, end_clearance_m: float = sc.robot_radius_m,
             step_m: float = step_m) -> tuple[np.ndarray, float, bool]:
         end = x[:2] + step_m * np.array([np.cos(yaw), np.sin(yaw)])
-        cls, clr = grid.lookup(end[None])
         # A step must open the gap: square to a velocity off the line between the two, it
         # can lead into the target.
-        opens = float(np.linalg.norm(end - target_xy)) >= gap + 0.3
-        ok = (opens and cls[0] != BLOCKED and float(clr[0]) >= end_clearance_m
-              and not line_blocked(grid, x[:2], end) and line_min_clearance(grid, x[:2], end) >= along_m)
-        if ok:
-            # The body's discs too, as the step turns it toward the target: a step
-            # backwards leads with the rear, 0.35 m behind the centre.
-            s_m = np.linspace(0.0, step_m, int(np.ceil(step_m / 0.05)) + 1)
-            turned = np.clip(sc.face_target_yaw_rate_radps * s_m / sc.give_way_speed_mps, 0.0, abs(dyaw))
-            poses = np.column_stack([x[0] + s_m * np.cos(yaw), x[1] + s_m * np.sin(yaw),
-                                     x[2] + turned * np.sign(dyaw)])
-            ok = bool(body_discs_ok(grid, poses[None, None], x, sc)[0][0, 0])
-        return end, float(clr[0]), ok
+        if float(np.linalg.norm(end - target_xy)) < gap + 0.3:
+            return end, float(grid.lookup(end[None])[1][0]), False
+        clr, ok = clear_to(end, end_clearance_m)
+        return end, clr, ok
 
     fresh = cyc.prev != PlannerMode.GIVE_WAY
     if fresh:
@@ -78,12 +86,15 @@ def give_way(ctx: ModeContext, state: GiveWayState, cyc: Cycle, target_xy: np.nd
             left, right = way(path_yaw + np.pi / 2)[1], way(path_yaw - np.pi / 2)[1]
             state.side = 1.0 if left >= right else -1.0
     goal = state.goal_xy
-    # A new point once there, or when it has taken longer than it should (blocked).
+    # A new point once there, when it has taken longer than it should, or when the map no
+    # longer has room for the rest of the way (a person stepped into it since).
+    there = goal is not None and np.linalg.norm(goal - x[:2]) < 0.15
     overdue = t - state.goal_t > step_m / sc.give_way_speed_mps + 2.0
-    if fresh or goal is None or overdue or np.linalg.norm(goal - x[:2]) < 0.15:
-        if overdue and goal is not None and not fresh and np.linalg.norm(goal - x[:2]) >= 0.15:
-            # Not reached in time: something the map does not hold (beside the target, whose
-            # points stay out of the map) is in the way. Another direction, then.
+    closed = goal is not None and not fresh and not there and not clear_to(goal)[1]
+    if fresh or goal is None or overdue or closed or there:
+        if (overdue or closed) and goal is not None and not fresh and not there:
+            # Not reached in time (something the map does not hold, beside the target whose
+            # points stay out of the map), or closed: another direction, then.
             d = goal - x[:2]
             state.blocked_yaw.append(float(np.arctan2(d[1], d[0])))
         state.goal_t = t
