@@ -235,7 +235,8 @@ class LioOdometry:
                             "degenerate_scans": 0, "deskew": "none", "lo_restarts": 0, "lo_restarts_won": 0,
                             "lo_global_starts": 0, "lo_global_starts_won": 0}
         self._scale: dict[str, float] = {}
-        self._last_scan = LastScanMatcher(cfg.lo_search_radius_m)  # the global start's (lo_global_start)
+        self._last_scan = LastScanMatcher(cfg.lo_search_radius_m,  # the global start's
+                                          enabled=cfg.lo_restarts == "on" and cfg.lo_global_start == "on")
         self.last_timing_ms: dict[str, float] = {}
         self._initialised = False
         self._t_s: float | None = None  # time of the state

@@ -163,14 +163,17 @@ def register_global(source_m: np.ndarray, target_m: np.ndarray, voxel_m: float, 
 
 class LastScanMatcher:
     """The last LO scan (body frame, points within `radius_m`) and the global registration of a new scan
-    onto it: a start with no motion prior. Scan to scan matches better than scan to the denser map."""
+    onto it: a start with no motion prior. Scan to scan matches better than scan to the denser map.
+    Disabled (`enabled=False`, the global start or the restarts off), it keeps nothing."""
 
-    def __init__(self, radius_m: float) -> None:
+    def __init__(self, radius_m: float, enabled: bool = True) -> None:
         self.radius_m = radius_m
+        self.enabled = enabled
         self._last: np.ndarray | None = None
 
     def keep(self, points_body: np.ndarray) -> None:
-        self._last = points_body[np.linalg.norm(points_body, axis=1) < self.radius_m]
+        if self.enabled:
+            self._last = points_body[np.linalg.norm(points_body, axis=1) < self.radius_m]
 
     def match(self, points_body: np.ndarray, voxel_m: float) -> GlobalMatch | None:
         """The new scan in the last scan's frame, or None (no last scan, or no match)."""
